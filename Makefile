@@ -1,0 +1,52 @@
+# One-command set-up on a fresh clone: `make run` serves the dashboard, `make test` runs everything.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+PORT   ?= 5006
+
+.PHONY: install run test test-fast lint bench warm chromium clean reproduce
+
+$(PY):
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+
+# Re-install when pyproject.toml changes.
+$(VENV)/.installed: pyproject.toml | $(PY)
+	$(PY) -m pip install --quiet -e '.[test,bench]'
+	touch $@
+
+install: $(VENV)/.installed
+
+# Debian's chromium for the Playwright browser tests (never `playwright install`).
+chromium:
+	@if [ -x /usr/bin/chromium ]; then echo "chromium: $$(/usr/bin/chromium --version 2>/dev/null)"; \
+	elif [ "$$(id -u)" = "0" ]; then \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null; \
+	else echo "Debian's chromium is missing: run 'sudo apt-get install -y chromium chromium-driver'"; exit 1; fi
+
+# Compile (and cache) the numba kernels once, so the first page opens fast.
+warm: install
+	$(PY) -m engine warm
+
+run: warm
+	$(VENV)/bin/panel serve app --port $(PORT) --static-dirs assets=./assets
+
+lint: install
+	$(VENV)/bin/ruff check .
+
+test: install chromium
+	$(VENV)/bin/ruff check .
+	$(PY) -m pytest
+
+test-fast: install
+	$(PY) -m pytest -m "not browser and not slow"
+
+bench: install
+	$(PY) -m benchmarks
+
+reproduce: install
+	$(PY) -m engine reproduce --out reproduce-out
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache build *.egg-info
+	find . -name __pycache__ -prune -exec rm -rf {} +

@@ -1,0 +1,36 @@
+"""Error types of the engine.
+
+Every error the engine raises on purpose derives from :class:`EngineError`, itself a
+``ValueError``, so callers can catch one type. Messages name the field, what was
+expected and what was found.
+"""
+
+from __future__ import annotations
+
+
+class EngineError(ValueError):
+    """Base class of every error raised on purpose by the engine."""
+
+
+class ScenarioError(EngineError):
+    """A scenario field is missing, malformed or out of range.
+
+    ``field`` names the offending field (e.g. ``"dt"`` or ``"A"``), so a user interface can
+    attach the message to the right control.
+    """
+
+    def __init__(self, field: str, message: str):
+        self.field = field
+        super().__init__(f"`{field}`: {message}")
+
+
+class SareError(EngineError):
+    """The stochastic algebraic Riccati equation has no usable solution.
+
+    Raised when (A, B, C) is not mean-square stabilizable, or when a solver fails to reach a
+    symmetric positive definite solution with a small residual.
+    """
+
+
+class GraphError(EngineError):
+    """The weight matrix or graph given as the communication topology is invalid."""

@@ -1,0 +1,149 @@
+"""`Result`: what a simulation returns, on the recording grid, and its export formats."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from .protocols import ProtocolGains
+from .scenario import Scenario
+
+QUANTILE_LEVELS = (0.1, 0.5, 0.9)
+
+
+@dataclass(frozen=True, eq=False)
+class Result:
+    """Sample paths and ensemble statistics of one (possibly partial) run.
+
+    Shapes: R records, N agents, n states, S sample paths, Nb = min(N, 8) banded agents.
+    Every statistic is over the ``n_paths_used`` paths that did not diverge.
+
+    Attributes
+    ----------
+    t : (R,)  recording times.
+    sample_x : (S, R, N, n)  full states of paths 0 … S−1 (NaN after a divergence).
+    sample_gain, sample_sigma_gain, sample_input_norm : (S, R, N)  c_i, Σ_i and |u_i|.
+    ms_relative_error : (R, N, n)  E (x_ik − x_1k)², the paper's m.s. relative states.
+    ms_disagreement : (R,)  E |ϑ|², ϑ = x − 1⊗x̄ (the disagreement vector).
+    mean_gain : (R, N)  E c_i.
+    disagreement_quantiles : (3, R)  10/50/90 % quantiles of |ϑ|² over paths.
+    component_error_quantiles : (3, R, n)  quantiles of Σ_i (x_ik − x_1k)².
+    gain_quantiles : (3, R, Nb)  quantiles of c_i.
+    """
+
+    scenario: Scenario
+    gains: ProtocolGains
+    t: np.ndarray
+    sample_path_index: np.ndarray
+    sample_x: np.ndarray
+    sample_gain: np.ndarray
+    sample_sigma_gain: np.ndarray
+    sample_input_norm: np.ndarray
+    sample_diverged: np.ndarray
+    ms_relative_error: np.ndarray
+    ms_disagreement: np.ndarray
+    mean_gain: np.ndarray
+    disagreement_quantiles: np.ndarray
+    component_error_quantiles: np.ndarray
+    gain_quantiles: np.ndarray
+    n_paths_done: int
+    n_paths_used: int
+    n_diverged: int
+    diverged_paths: np.ndarray
+    first_divergence_time: float | None
+    complete: bool
+    cancelled: bool
+    elapsed: float
+    quantile_levels: tuple[float, float, float] = QUANTILE_LEVELS
+    quantile_resolution_decades: float = 0.1
+
+    # ---- conveniences --------------------------------------------------------------------
+    @property
+    def n_paths(self) -> int:
+        """Paths requested by the scenario."""
+        return self.scenario.n_paths
+
+    @property
+    def progress(self) -> float:
+        """Fraction of the requested paths done."""
+        return self.n_paths_done / self.scenario.n_paths
+
+    def summary(self) -> str:
+        """One plain-language line about the run."""
+        state = "complete" if self.complete else ("cancelled" if self.cancelled else "partial")
+        text = (f"{state}: {self.n_paths_used} of {self.n_paths_done} paths used "
+                f"({self.scenario.n_paths} requested), {self.t.size} records, "
+                f"{self.elapsed:.2f} s")
+        if self.n_diverged:
+            text += (f"; {self.n_diverged} path(s) diverged, first at t = "
+                     f"{self.first_divergence_time:.4g}")
+        return text
+
+    # ---- export --------------------------------------------------------------------------
+    _ARRAYS = ("t", "sample_path_index", "sample_x", "sample_gain", "sample_sigma_gain",
+               "sample_input_norm", "sample_diverged", "ms_relative_error", "ms_disagreement",
+               "mean_gain", "disagreement_quantiles", "component_error_quantiles",
+               "gain_quantiles", "diverged_paths")
+
+    def to_npz(self, path: str | Path) -> Path:
+        """Write every array, the scenario JSON and the gains to a compressed ``.npz``."""
+        path = Path(path)
+        meta = {name: getattr(self, name) for name in (
+            "n_paths_done", "n_paths_used", "n_diverged", "first_divergence_time", "complete",
+            "cancelled", "elapsed", "quantile_resolution_decades")}
+        meta["quantile_levels"] = list(self.quantile_levels)
+        meta["sare_residual"] = self.gains.sare_residual
+        meta["gains_from_sare"] = self.gains.from_sare
+        np.savez_compressed(
+            path, **{name: getattr(self, name) for name in self._ARRAYS},
+            P=self.gains.P, K=self.gains.K, Gamma=self.gains.Gamma,
+            scenario_json=np.array(self.scenario.to_json()), meta_json=np.array(json.dumps(meta)),
+        )
+        return path
+
+    @classmethod
+    def from_npz(cls, path: str | Path) -> Result:
+        """Read a file written by :meth:`to_npz`."""
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data["meta_json"]))
+            gains = ProtocolGains(P=data["P"], K=data["K"], Gamma=data["Gamma"],
+                                  sare_residual=meta.pop("sare_residual"),
+                                  from_sare=meta.pop("gains_from_sare"))
+            arrays = {name: data[name] for name in cls._ARRAYS}
+            scenario = Scenario.from_json(str(data["scenario_json"]))
+        meta["quantile_levels"] = tuple(meta["quantile_levels"])
+        names = {f.name for f in fields(cls)}
+        return cls(scenario=scenario, gains=gains, **arrays,
+                   **{k: v for k, v in meta.items() if k in names})
+
+    def to_csv(self, path: str | Path | None = None) -> str:
+        """Ensemble statistics as a wide CSV, one row per recording time.
+
+        Columns: ``t``, ``ms_disagreement``, its quantiles, ``ms_rel_err_agent{i}_x{k}``
+        (E (x_ik − x_1k)², agents and components counted from 1 as in the paper) and
+        ``mean_gain_agent{i}``. Returns the text; also writes it when ``path`` is given.
+        """
+        N, n = self.ms_relative_error.shape[1:]
+        header = ["t", "ms_disagreement"]
+        header += [f"disagreement_q{int(q * 100)}" for q in self.quantile_levels]
+        header += [f"ms_rel_err_agent{i + 1}_x{k + 1}" for i in range(N) for k in range(n)]
+        header += [f"mean_gain_agent{i + 1}" for i in range(N)]
+        table = np.column_stack([
+            self.t, self.ms_disagreement, self.disagreement_quantiles.T,
+            self.ms_relative_error.reshape(self.t.size, N * n), self.mean_gain,
+        ])
+        buffer = io.StringIO()
+        buffer.write(f"# {self.summary()}\n")
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow(header)
+        for row in table:
+            writer.writerow([f"{v:.10g}" for v in row])
+        text = buffer.getvalue()
+        if path is not None:
+            Path(path).write_text(text)
+        return text

@@ -1,0 +1,400 @@
+"""`Scenario`: a validated, immutable description of one simulation run.
+
+Validation follows ``scipy.integrate.solve_ivp``'s habit: every field is checked up front, in a
+fixed order, and a bad value raises :class:`~engine.errors.ScenarioError` whose ``field`` names
+it and whose message says what was expected and what was found.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from . import paper
+from .errors import ScenarioError
+from .protocols import PROTOCOLS
+from .schemes import DEFAULT_SCHEME, IMPLICIT_MAX_SYSTEM, SCHEMES
+
+NOISE_MODELS = ("common", "independent")
+MAX_STATE_DIM = 20
+_INT_LIMIT = 2**63 - 1
+
+
+def _matrix(name: str, value: Any, *, ndim: int = 2) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(name, f"must be a numeric array, found {value!r:.80}") from exc
+    if arr.ndim != ndim:
+        raise ScenarioError(name, f"must be {ndim}-dimensional, found shape {arr.shape}")
+    if arr.size == 0:
+        raise ScenarioError(name, "must not be empty")
+    if not np.all(np.isfinite(arr)):
+        bad = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0])
+        raise ScenarioError(name, f"all entries must be finite, found {arr[bad]} at {bad}")
+    arr.setflags(write=False)
+    return arr
+
+
+def _number(name: str, value: Any, *, low: float | None = None, high: float | None = None,
+            low_open: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ScenarioError(name, f"must be a number, found {value!r:.80}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ScenarioError(name, f"must be finite, found {v}")
+    if low is not None and (v <= low if low_open else v < low):
+        raise ScenarioError(name, f"must be {'>' if low_open else '≥'} {low:g}, found {v:g}")
+    if high is not None and v > high:
+        raise ScenarioError(name, f"must be ≤ {high:g}, found {v:g}")
+    return v
+
+
+def _integer(name: str, value: Any, *, low: int, high: int = _INT_LIMIT) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        else:
+            raise ScenarioError(name, f"must be an integer, found {value!r:.80}")
+    v = int(value)
+    if v < low or v > high:
+        raise ScenarioError(name, f"must be between {low} and {high}, found {v}")
+    return v
+
+
+def _choice(name: str, value: Any, options) -> str:
+    if value not in options:
+        raise ScenarioError(name, f"must be one of {', '.join(map(repr, options))}; "
+                                  f"found {value!r:.80}")
+    return str(value)
+
+
+def _adjacency(value: Any) -> np.ndarray | sp.csr_array:
+    """Validate W (dense or scipy sparse): square, finite, ≥ 0, zero diagonal."""
+    if sp.issparse(value):
+        W = sp.csr_array(value, dtype=float)
+        W.sum_duplicates()
+        W.eliminate_zeros()
+        data = W.data
+        if W.shape[0] != W.shape[1] or W.shape[0] == 0:
+            raise ScenarioError("adjacency", f"must be a square N×N matrix, found {W.shape}")
+        if not np.all(np.isfinite(data)):
+            raise ScenarioError("adjacency", "all weights must be finite")
+        if np.any(data < 0):
+            raise ScenarioError("adjacency", "weights must be ≥ 0 (a negative weight was found)")
+        if np.any(W.diagonal() != 0):
+            i = int(np.flatnonzero(W.diagonal())[0])
+            raise ScenarioError("adjacency", f"W[{i}, {i}] ≠ 0: self loops are not allowed")
+        return W
+    W = _matrix("adjacency", value)
+    if W.shape[0] != W.shape[1]:
+        raise ScenarioError("adjacency", f"must be a square N×N matrix, found {W.shape}")
+    if np.any(W < 0):
+        i, j = (int(k) for k in np.argwhere(W < 0)[0])
+        raise ScenarioError("adjacency", f"W[{i}, {j}] = {W[i, j]:g} is negative: "
+                                         "weights must be ≥ 0")
+    diag = np.diag(W)
+    if np.any(diag != 0):
+        i = int(np.flatnonzero(diag)[0])
+        raise ScenarioError("adjacency", f"W[{i}, {i}] = {diag[i]:g}: self loops are not "
+                                         "allowed")
+    return W
+
+
+def _adjacency_to_json(W) -> Any:
+    if sp.issparse(W):
+        coo = sp.coo_array(W)
+        return {"format": "coo", "shape": list(coo.shape), "row": coo.row.tolist(),
+                "col": coo.col.tolist(), "data": coo.data.tolist()}
+    return W.tolist()
+
+
+def _adjacency_from_json(value: Any) -> Any:
+    if isinstance(value, dict):
+        try:
+            if value.get("format") != "coo":
+                raise ValueError("format must be 'coo'")
+            return sp.csr_array((value["data"], (value["row"], value["col"])),
+                                shape=tuple(value["shape"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ScenarioError("adjacency", f"sparse form must be {{'format': 'coo', 'shape',"
+                                             f" 'row', 'col', 'data'}}: {exc}") from exc
+    return value
+
+
+_ARRAY_FIELDS = ("A", "B", "C", "c0", "x0", "K", "Gamma", "P")
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """One run: agents dx_i = (A x_i + B u_i) dt + noise_scale·C x_i dw, protocol, graph, grid.
+
+    Parameters (all keyword; see docs/ARCHITECTURE.md for the table)
+    ----------
+    A : (n, n), B : (n, m), C : (n, n)
+        Agent dynamics; ``noise_scale`` multiplies C.
+    adjacency : (N, N) array or scipy sparse
+        Weights W, W[i, j] > 0 when agent i receives from agent j.
+    protocol : {"unified", "remark", "undirected", "none"}
+    gamma, mu, k1, k2 : float
+        ċ_i = e^{γt} ξ_iᵀΓξ_i and Σ_i = k1 (k2 + σ_i/c_i)^μ (unified) or k1 (k2 + σ_i)^μ.
+    c0 : float or (N,)
+        Initial adaptive gains c_i(0) > 0.
+    x0 : (N, n) or (N·n,) or None
+        Initial states; None draws them uniformly from ``x0_range`` with ``seed``.
+    T, dt : float
+        Horizon and step (T is rounded to a whole number of steps).
+    n_paths, seed : int
+        Monte Carlo paths; path p's noise depends only on (seed, p).
+    scheme : {"euler", "milstein", "tamed", "implicit"}
+    record_every : int or None
+        Record every k-th step; None picks about 500 records (fewer for very large N).
+    noise : {"common", "independent"}
+        One Brownian motion for all agents (the paper), or one per agent (beyond the paper).
+    K, Gamma, P : arrays or None
+        Overrides of K = −BᵀP (m, n), Γ = PBBᵀP (n, n) and the SARE solution P (n, n).
+    n_sample_paths : int
+        Number of full sample paths kept in the result (paths 0 … S−1).
+    """
+
+    A: Any = field(default_factory=lambda: paper.PAPER_A.copy())
+    B: Any = field(default_factory=lambda: paper.PAPER_B.copy())
+    C: Any = field(default_factory=lambda: paper.PAPER_C.copy())
+    adjacency: Any = field(default_factory=paper.directed_six)
+    protocol: str = "unified"
+    gamma: float = 0.0
+    mu: float = 1.0
+    k1: float = 1.0
+    k2: float = 1.0
+    c0: Any = 1.0
+    x0: Any = None
+    x0_range: tuple[float, float] = (-2.0, 2.0)
+    T: float = 10.0
+    dt: float = 1e-3
+    n_paths: int = 100
+    seed: int = 0
+    scheme: str = DEFAULT_SCHEME
+    record_every: int | None = None
+    noise: str = "common"
+    noise_scale: float = 1.0
+    K: Any = None
+    Gamma: Any = None
+    P: Any = None
+    n_sample_paths: int = 3
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        A = _matrix("A", self.A)
+        n = A.shape[0]
+        if A.shape != (n, n):
+            raise ScenarioError("A", f"must be square, found shape {A.shape}")
+        if n > MAX_STATE_DIM:
+            raise ScenarioError("A", f"state dimension n must be ≤ {MAX_STATE_DIM}, found {n}")
+        B = np.array(self.B, dtype=float) if not isinstance(self.B, np.ndarray) else self.B
+        if np.ndim(B) == 1:
+            B = np.reshape(B, (-1, 1))
+        B = _matrix("B", B)
+        if B.shape[0] != n:
+            raise ScenarioError("B", f"must have as many rows as A ({n}), found shape "
+                                     f"{B.shape}")
+        C = _matrix("C", self.C)
+        if C.shape != (n, n):
+            raise ScenarioError("C", f"must have the shape of A ({n}, {n}), found {C.shape}")
+        set_(self, "A", A)
+        set_(self, "B", B)
+        set_(self, "C", C)
+        W = _adjacency(self.adjacency)
+        set_(self, "adjacency", W)
+        N = W.shape[0]
+        m = B.shape[1]
+        set_(self, "protocol", _choice("protocol", self.protocol, tuple(PROTOCOLS)))
+        set_(self, "scheme", _choice("scheme", self.scheme, tuple(SCHEMES)))
+        set_(self, "noise", _choice("noise", self.noise, NOISE_MODELS))
+        set_(self, "gamma", _number("gamma", self.gamma, low=0.0, high=50.0))
+        set_(self, "mu", _number("mu", self.mu, low=1.0, high=20.0))
+        set_(self, "k1", _number("k1", self.k1, low=0.0, low_open=True))
+        set_(self, "k2", _number("k2", self.k2, low=0.0, low_open=True))
+        if np.ndim(self.c0) == 0:
+            c0 = np.full(N, _number("c0", self.c0, low=0.0, low_open=True))
+        else:
+            c0 = _matrix("c0", self.c0, ndim=1).copy()
+            if c0.shape != (N,):
+                raise ScenarioError("c0", f"must be a scalar or have one entry per agent "
+                                          f"({N}), found shape {c0.shape}")
+            if np.any(c0 <= 0):
+                raise ScenarioError("c0", f"every c_i(0) must be > 0, found {c0.min():g}")
+        c0.setflags(write=False)
+        set_(self, "c0", c0)
+        if self.x0 is not None:
+            x0 = np.array(self.x0, dtype=float)
+            if x0.ndim == 1 and x0.size == N * n:
+                x0 = x0.reshape(N, n)
+            x0 = _matrix("x0", x0)
+            if x0.shape != (N, n):
+                raise ScenarioError("x0", f"must have shape (N, n) = ({N}, {n}) or N·n = "
+                                          f"{N * n} entries, found {np.shape(self.x0)}")
+            set_(self, "x0", x0)
+        try:
+            lo, hi = (float(v) for v in self.x0_range)
+        except (TypeError, ValueError) as exc:
+            raise ScenarioError("x0_range", f"must be a pair (low, high), found "
+                                            f"{self.x0_range!r:.80}") from exc
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise ScenarioError("x0_range", f"must be finite with low < high, found "
+                                            f"({lo:g}, {hi:g})")
+        set_(self, "x0_range", (lo, hi))
+        T = _number("T", self.T, low=0.0, low_open=True)
+        dt = _number("dt", self.dt, low=0.0, low_open=True)
+        if dt > T:
+            raise ScenarioError("dt", f"must be ≤ T ({T:g}), found {dt:g}")
+        if T / dt > 1e8:
+            raise ScenarioError("dt", f"T/dt = {T / dt:.3g} steps exceeds the limit of 1e8")
+        set_(self, "T", T)
+        set_(self, "dt", dt)
+        set_(self, "n_paths", _integer("n_paths", self.n_paths, low=1, high=10_000_000))
+        set_(self, "seed", _integer("seed", self.seed, low=0))
+        if self.record_every is not None:
+            set_(self, "record_every", _integer("record_every", self.record_every, low=1,
+                                                high=self.n_steps))
+        set_(self, "noise_scale", _number("noise_scale", self.noise_scale, low=0.0,
+                                          high=1e6))
+        if self.P is not None:
+            P = _matrix("P", self.P)
+            if P.shape != (n, n):
+                raise ScenarioError("P", f"must have shape ({n}, {n}), found {P.shape}")
+            if not np.allclose(P, P.T, rtol=1e-10, atol=1e-12):
+                raise ScenarioError("P", "must be symmetric")
+            if np.linalg.eigvalsh(P)[0] <= 0:
+                raise ScenarioError("P", "must be positive definite")
+            set_(self, "P", P)
+        if self.K is not None:
+            K = _matrix("K", self.K)
+            if K.shape != (m, n):
+                raise ScenarioError("K", f"must have shape (m, n) = ({m}, {n}), found "
+                                         f"{K.shape}")
+            set_(self, "K", K)
+        if self.Gamma is not None:
+            G = _matrix("Gamma", self.Gamma)
+            if G.shape != (n, n):
+                raise ScenarioError("Gamma", f"must have shape ({n}, {n}), found {G.shape}")
+            if not np.allclose(G, G.T, rtol=1e-10, atol=1e-12):
+                raise ScenarioError("Gamma", "must be symmetric")
+            if np.linalg.eigvalsh(G)[0] < -1e-12 * max(1.0, np.abs(G).max()):
+                raise ScenarioError("Gamma", "must be positive semidefinite (else c_i can "
+                                             "decrease through zero)")
+            set_(self, "Gamma", G)
+        set_(self, "n_sample_paths", _integer("n_sample_paths", self.n_sample_paths, low=0,
+                                              high=50))
+        if self.scheme == "implicit" and N * m > IMPLICIT_MAX_SYSTEM:
+            raise ScenarioError("scheme", f"'implicit' solves an (N·m)×(N·m) system each step "
+                                          f"and allows N·m ≤ {IMPLICIT_MAX_SYSTEM}; here "
+                                          f"N·m = {N * m}. Use 'tamed' for large networks.")
+
+    # ---- derived sizes -------------------------------------------------------------------
+    @property
+    def n_agents(self) -> int:
+        """N, the number of agents."""
+        return int(self.adjacency.shape[0])
+
+    @property
+    def n_states(self) -> int:
+        """n, the state dimension of one agent."""
+        return int(self.A.shape[0])
+
+    @property
+    def n_inputs(self) -> int:
+        """m, the input dimension of one agent."""
+        return int(self.B.shape[1])
+
+    @property
+    def n_steps(self) -> int:
+        """Number of time steps, round(T/dt) (at least 1)."""
+        return max(1, int(round(self.T / self.dt)))
+
+    @property
+    def noise_matrix(self) -> np.ndarray:
+        """The diffusion matrix actually used, noise_scale · C."""
+        return self.noise_scale * self.C
+
+    def initial_state(self) -> np.ndarray:
+        """x(0) as an (N, n) array: ``x0``, or a uniform draw from ``x0_range`` keyed by seed."""
+        if self.x0 is not None:
+            return np.array(self.x0)
+        rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(1,)))
+        lo, hi = self.x0_range
+        return rng.uniform(lo, hi, size=(self.n_agents, self.n_states))
+
+    def replace(self, **changes: Any) -> Scenario:
+        """A validated copy with some fields changed."""
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            name = sorted(unknown)[0]
+            raise ScenarioError(name, "is not a field of Scenario")
+        return dataclasses.replace(self, **changes)
+
+    # ---- serialisation -------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-Python (JSON-ready) dictionary of every field."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name == "adjacency":
+                value = _adjacency_to_json(value)
+            elif f.name == "c0":
+                value = float(value[0]) if np.all(value == value[0]) else value.tolist()
+            elif isinstance(value, np.ndarray):
+                value = value.tolist()
+            elif isinstance(value, tuple):
+                value = list(value)
+            out[f.name] = value
+        return out
+
+    def to_json(self, **kwargs: Any) -> str:
+        """JSON text of :meth:`to_dict` (pass ``indent=2`` for a readable file)."""
+        return json.dumps(self.to_dict(), **kwargs)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Scenario:
+        """Build and validate a Scenario from a dictionary; unknown keys are refused."""
+        if not isinstance(data, dict):
+            raise ScenarioError("scenario", f"must be a JSON object, found "
+                                            f"{type(data).__name__}")
+        names = {f.name for f in dataclasses.fields(cls)}
+        for key in data:
+            if key not in names:
+                raise ScenarioError(str(key), "is not a field of Scenario")
+        kwargs = dict(data)
+        if "adjacency" in kwargs:
+            kwargs["adjacency"] = _adjacency_from_json(kwargs["adjacency"])
+        if "x0_range" in kwargs and isinstance(kwargs["x0_range"], list):
+            kwargs["x0_range"] = tuple(kwargs["x0_range"])
+        return cls(**kwargs)
+
+    @classmethod
+    def from_json(cls, text: str | bytes) -> Scenario:
+        """Parse JSON text (as written by :meth:`to_json`) into a validated Scenario."""
+        try:
+            data = json.loads(text)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ScenarioError("scenario", f"is not valid JSON: {exc}") from exc
+        return cls.from_dict(data)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Scenario):
+            return NotImplemented
+        return self.to_dict() == other.to_dict()
+
+    __hash__ = object.__hash__
+
+    def __repr__(self) -> str:
+        return (f"Scenario(N={self.n_agents}, n={self.n_states}, m={self.n_inputs}, "
+                f"protocol={self.protocol!r}, gamma={self.gamma:g}, mu={self.mu:g}, "
+                f"k1={self.k1:g}, k2={self.k2:g}, T={self.T:g}, dt={self.dt:g}, "
+                f"n_paths={self.n_paths}, seed={self.seed}, scheme={self.scheme!r}, "
+                f"noise={self.noise!r})")

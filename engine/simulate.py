@@ -1,0 +1,362 @@
+"""The engine's entry points: :func:`simulate` and its incremental form :func:`simulate_iter`.
+
+Paths are integrated in fixed blocks of ``BLOCK_SIZE`` paths; block b always holds paths
+[b·BLOCK_SIZE, (b+1)·BLOCK_SIZE). Each block sums its statistics sequentially and blocks are
+merged in index order, so results are bit-identical for any number of threads and any
+batching. Path p's Brownian increments depend only on (seed, p).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Protocol as TypingProtocol
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+
+from . import _kernels
+from .errors import SareError
+from .protocols import PROTOCOLS, ProtocolGains, default_gains
+from .result import QUANTILE_LEVELS, Result
+from .riccati import sare_residual, solve_sare
+from .scenario import Scenario
+from .schemes import SCHEMES
+
+#: Paths per block (the unit of work whose sums are accumulated sequentially).
+BLOCK_SIZE = 8
+#: Records aimed at when ``record_every`` is None, and the cap on records × N × n.
+TARGET_RECORDS = 500
+MAX_RECORD_FLOATS = 2_000_000
+#: Quantile histograms: log10 bins of this width over [−40, 40].
+HIST_LOW, HIST_HIGH, HIST_WIDTH = -40.0, 40.0, 0.1
+N_BINS = int(round((HIST_HIGH - HIST_LOW) / HIST_WIDTH))
+#: Up to this many paths, quantiles are exact (per-path traces kept); beyond, they
+#: come from the log10 histograms (resolution HIST_WIDTH decades) clamped to the exact min/max.
+EXACT_QUANTILE_MAX_PATHS = 1000
+#: Agents whose gain quantiles are kept.
+MAX_BANDED_AGENTS = 8
+
+
+class CancelFlag(TypingProtocol):
+    """Anything with ``is_set()``, e.g. :class:`threading.Event`."""
+
+    def is_set(self) -> bool: ...
+
+
+@lru_cache(maxsize=64)
+def _cached_sare(A: bytes, B: bytes, C: bytes, n: int, m: int):
+    A_ = np.frombuffer(A).reshape(n, n)
+    B_ = np.frombuffer(B).reshape(n, m)
+    C_ = np.frombuffer(C).reshape(n, n)
+    return solve_sare(A_, B_, C_)
+
+
+def protocol_gains(scenario: Scenario) -> ProtocolGains:
+    """P, K = −BᵀP and Γ = PBBᵀP of a scenario (user overrides take precedence).
+
+    P solves the SARE AᵀP + PA − PBBᵀP + C̃ᵀPC̃ + I = 0 with C̃ = noise_scale · C. Raises
+    :class:`SareError` when it has no stabilizing solution, except for protocol ``"none"``,
+    which needs no gains (P = I, K = 0, Γ = 0 are then used for the read-outs).
+    """
+    A, B, C = scenario.A, scenario.B, scenario.noise_matrix
+    n, m = scenario.n_states, scenario.n_inputs
+    if scenario.P is not None:
+        P = np.array(scenario.P)
+        residual: float | None = sare_residual(A, B, C, P)
+        from_sare = False
+    else:
+        try:
+            solution = _cached_sare(np.ascontiguousarray(A, float).tobytes(),
+                                    np.ascontiguousarray(B, float).tobytes(),
+                                    np.ascontiguousarray(C, float).tobytes(), n, m)
+        except SareError:
+            if scenario.protocol != "none":
+                raise
+            return ProtocolGains(P=np.eye(n), K=np.zeros((m, n)), Gamma=np.zeros((n, n)),
+                                 sare_residual=None, from_sare=False)
+        P, residual, from_sare = solution.P, solution.residual, True
+    K, Gamma = default_gains(B, P)
+    if scenario.K is not None:
+        K = np.array(scenario.K)
+    if scenario.Gamma is not None:
+        Gamma = np.array(scenario.Gamma)
+    return ProtocolGains(P=P, K=K, Gamma=Gamma, sare_residual=residual, from_sare=from_sare)
+
+
+def recording_step(scenario: Scenario) -> int:
+    """Steps between records: ``record_every`` or an automatic choice (≈ 500 records)."""
+    if scenario.record_every is not None:
+        return scenario.record_every
+    n_steps = scenario.n_steps
+    per_record = scenario.n_agents * scenario.n_states
+    target = max(20, min(TARGET_RECORDS, MAX_RECORD_FLOATS // max(per_record, 1)))
+    step = max(1, math.ceil(n_steps / target))
+    for candidate in range(step, 2 * step + 1):  # prefer a divisor so t ends at T
+        if n_steps % candidate == 0:
+            return candidate
+    return step
+
+
+def brownian_increments(scenario: Scenario, paths) -> np.ndarray:
+    """The increments ΔW (P, n_steps, n_noise) that the kernel draws for the given paths.
+
+    ``n_noise`` is 1 for ``noise="common"`` and N for ``"independent"``. Meant for tests and
+    for re-implementations that must follow the very same sample paths.
+    """
+    key0, key1 = _stream_keys(scenario.seed)
+    n_noise = 1 if scenario.noise == "common" else scenario.n_agents
+    normals = _kernels.brownian_normals(key0, key1, np.asarray(paths, dtype=np.int64),
+                                        scenario.n_steps, n_noise)
+    return math.sqrt(scenario.dt) * normals
+
+
+def _stream_keys(seed: int) -> tuple[np.uint64, np.uint64]:
+    words = np.random.SeedSequence(seed).generate_state(2, dtype=np.uint64)
+    return np.uint64(words[0]), np.uint64(words[1])
+
+
+@dataclass
+class _Prepared:
+    """Kernel-ready arrays of one scenario."""
+
+    args: tuple
+    gains: ProtocolGains
+    n_records: int
+    record_every: int
+    n_band: int
+
+
+def _prepare(scenario: Scenario) -> _Prepared:
+    gains = protocol_gains(scenario)
+    A = np.ascontiguousarray(scenario.A, dtype=float)
+    B = np.ascontiguousarray(scenario.B, dtype=float)
+    C = np.ascontiguousarray(scenario.noise_matrix, dtype=float)
+    W = sp.csr_array(scenario.adjacency, dtype=float)
+    W.sum_duplicates()
+    W.sort_indices()
+    degree = np.asarray(W.sum(axis=1)).ravel().astype(float)
+    N, n = scenario.n_agents, scenario.n_states
+    dt = scenario.dt
+    if scenario.scheme == "implicit":
+        laplacian = np.diag(degree) - W.toarray()
+        F = np.linalg.inv(np.eye(n) - dt * A)
+        FB = F @ B
+        KF = gains.K @ F
+        KFB = KF @ B
+    else:
+        laplacian = np.zeros((1, 1))
+        F = FB = KF = KFB = np.zeros((1, 1))
+    record_every = recording_step(scenario)
+    n_records = scenario.n_steps // record_every + 1
+    key0, key1 = _stream_keys(scenario.seed)
+    args = (
+        A, B, C, C @ C, np.ascontiguousarray(gains.K, dtype=float),
+        np.ascontiguousarray(gains.P, dtype=float), np.ascontiguousarray(gains.Gamma, dtype=float),
+        W.indptr.astype(np.int64), W.indices.astype(np.int64), W.data.astype(float), degree,
+        np.ascontiguousarray(laplacian), F, FB, KF, KFB,
+        PROTOCOLS[scenario.protocol].code, SCHEMES[scenario.scheme].code,
+        0 if scenario.noise == "common" else 1,
+        float(scenario.gamma), float(scenario.mu), float(scenario.k1), float(scenario.k2),
+        np.ascontiguousarray(scenario.c0, dtype=float),
+        np.ascontiguousarray(scenario.initial_state(), dtype=float),
+        float(dt), int(scenario.n_steps), int(record_every), key0, key1,
+    )
+    return _Prepared(args=args, gains=gains, n_records=n_records, record_every=record_every,
+                     n_band=min(N, MAX_BANDED_AGENTS))
+
+
+def _batch_schedule(n_blocks: int, threads: int, max_batch: int) -> Iterator[int]:
+    """Batch sizes in blocks: start with one block per thread, double up to ``max_batch``."""
+    size = max(1, threads)
+    done = 0
+    while done < n_blocks:
+        take = min(size, n_blocks - done, max_batch)
+        yield take
+        done += take
+        size = min(2 * size, max_batch)
+
+
+def _quantiles_from_histogram(hist: np.ndarray, n_used: int, low: np.ndarray,
+                              high: np.ndarray) -> np.ndarray:
+    """Quantiles (3, R, q) from log10 histograms (R, q, N_BINS), interpolated inside bins.
+
+    ``low``/``high`` (R, q) are the exact minimum and maximum; results are clamped to them, so a
+    distribution concentrated in one bin gives the exact value rather than the bin's spread.
+    """
+    R, q, _ = hist.shape
+    out = np.full((len(QUANTILE_LEVELS), R, q), np.nan)
+    if n_used == 0:
+        return out
+    occupied = np.flatnonzero(hist.reshape(-1, N_BINS).any(axis=0))
+    lo, hi = int(occupied[0]), int(occupied[-1]) + 1
+    counts = hist[:, :, lo:hi]
+    cum = np.cumsum(counts, axis=2)
+    for level_index, level in enumerate(QUANTILE_LEVELS):
+        target = level * n_used
+        idx = np.argmax(cum >= target, axis=2)
+        before = np.take_along_axis(cum, idx[..., None], axis=2)[..., 0] - \
+            np.take_along_axis(counts, idx[..., None], axis=2)[..., 0]
+        inside = np.take_along_axis(counts, idx[..., None], axis=2)[..., 0]
+        frac = np.clip((target - before) / np.maximum(inside, 1), 0.0, 1.0)
+        out[level_index] = np.clip(10.0 ** (HIST_LOW + (lo + idx + frac) * HIST_WIDTH),
+                                   low, high)
+    return out
+
+
+def _ensemble_quantiles(exact: list[np.ndarray] | None, hist: np.ndarray, n_used: int,
+                        low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Quantiles (3, R, q): exact from the kept traces, else from the histograms."""
+    if exact is not None:
+        if n_used == 0:
+            return np.full((len(QUANTILE_LEVELS),) + hist.shape[:2], np.nan)
+        values = np.concatenate(exact, axis=0)
+        return np.quantile(values, QUANTILE_LEVELS, axis=0)
+    return _quantiles_from_histogram(hist, n_used, low, high)
+
+
+def _bin_index(values: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        logs = np.log10(values)
+    idx = np.floor((logs - HIST_LOW) / HIST_WIDTH)
+    idx = np.nan_to_num(idx, nan=0.0, neginf=0.0, posinf=N_BINS - 1)
+    return np.clip(idx, 0, N_BINS - 1).astype(np.int64)
+
+
+def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
+                  progress: Callable[[int, int], None] | None = None) -> Iterator[Result]:
+    """Run ``scenario`` and yield a :class:`Result` after every batch of paths.
+
+    The first batch has one block of ``BLOCK_SIZE`` paths per thread, so a coarse ensemble
+    appears quickly; later batches double in size. The last result has ``complete=True``. If
+    ``cancel.is_set()`` becomes true, iteration ends after the current batch with a result whose
+    ``cancelled`` is True. ``progress(done_paths, total_paths)`` is called after every batch.
+    """
+    start = time.perf_counter()
+    prep = _prepare(scenario)
+    N, n = scenario.n_agents, scenario.n_states
+    R, S = prep.n_records, min(scenario.n_sample_paths, scenario.n_paths)
+    q = 1 + n + prep.n_band
+    total_rel = np.zeros((R, N, n))
+    total_gain = np.zeros((R, N))
+    total_dis = np.zeros(R)
+    keep_exact = scenario.n_paths <= EXACT_QUANTILE_MAX_PATHS
+    exact: list[np.ndarray] | None = [] if keep_exact else None
+    hist = np.zeros((R, q, 1 if keep_exact else N_BINS), dtype=np.int64)
+    trace_low = np.full((R, q), np.inf)
+    trace_high = np.full((R, q), -np.inf)
+    sample_x = np.full((S, R, N, n), np.nan)
+    sample_gain = np.full((S, R, N), np.nan)
+    sample_sigma_gain = np.full((S, R, N), np.nan)
+    sample_input_norm = np.full((S, R, N), np.nan)
+    diverged_paths: list[np.ndarray] = []
+    first_divergence: float | None = None
+    n_done = n_used = 0
+    t = np.arange(R) * prep.record_every * scenario.dt
+    n_blocks = math.ceil(scenario.n_paths / BLOCK_SIZE)
+    floats_per_block = R * N * (n + 1) + BLOCK_SIZE * R * q
+    max_batch = max(1, min(256, int(3e7 // floats_per_block)))
+    threads = numba.get_num_threads()
+    bin_offsets = (np.arange(R)[:, None] * q + np.arange(q)[None, :]) * N_BINS
+
+    block = 0
+    for size in _batch_schedule(n_blocks, threads, max_batch):
+        acc_rel = np.zeros((size, R, N, n))
+        acc_gain = np.zeros((size, R, N))
+        traces = np.zeros((size * BLOCK_SIZE, R, q))
+        diverged_step = np.empty(size * BLOCK_SIZE, dtype=np.int64)
+        _kernels.simulate_batch(
+            *prep.args, block, size, BLOCK_SIZE, scenario.n_paths, S,
+            acc_rel, acc_gain, traces, diverged_step,
+            sample_x, sample_gain, sample_sigma_gain, sample_input_norm,
+        )
+        ran = diverged_step != -2
+        ok = diverged_step == -1
+        for g in range(size):  # merge in block order: thread-count independent
+            total_rel += acc_rel[g]
+            total_gain += acc_gain[g]
+            rows = slice(g * BLOCK_SIZE, (g + 1) * BLOCK_SIZE)
+            total_dis += traces[rows, :, 0][ok[rows]].sum(axis=0)
+        bad = np.flatnonzero(ran & ~ok)
+        if bad.size:
+            diverged_paths.append(block * BLOCK_SIZE + bad)
+            t_bad = float(diverged_step[bad].min() * scenario.dt)
+            first_divergence = t_bad if first_divergence is None else min(first_divergence,
+                                                                           t_bad)
+        if ok.any():
+            good = traces[ok]
+            if exact is not None:
+                exact.append(good.copy())
+            else:
+                flat = (_bin_index(good) + bin_offsets[None]).ravel()
+                hist += np.bincount(flat, minlength=hist.size).reshape(hist.shape)
+                np.minimum(trace_low, good.min(axis=0), out=trace_low)
+                np.maximum(trace_high, good.max(axis=0), out=trace_high)
+        n_done += int(ran.sum())
+        n_used += int(ok.sum())
+        block += size
+        cancelled = cancel is not None and cancel.is_set() and block < n_blocks
+        complete = block >= n_blocks
+        if progress is not None:
+            progress(n_done, scenario.n_paths)
+        quantiles = _ensemble_quantiles(exact, hist, n_used, trace_low, trace_high)
+        yield _make_result(scenario, prep, t, total_rel, total_gain, total_dis, quantiles,
+                           n_done, n_used,
+                           diverged_paths, first_divergence, sample_x, sample_gain,
+                           sample_sigma_gain, sample_input_norm, complete, cancelled,
+                           time.perf_counter() - start)
+        if cancelled:
+            return
+
+
+def _make_result(scenario, prep, t, total_rel, total_gain, total_disagreement, quantiles,
+                 n_done, n_used,
+                 diverged_paths, first_divergence, sample_x, sample_gain, sample_sigma_gain,
+                 sample_input_norm, complete, cancelled, elapsed) -> Result:
+    n = scenario.n_states
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = 1.0 / n_used if n_used else np.nan
+    diverged = (np.concatenate(diverged_paths) if diverged_paths
+                else np.zeros(0, dtype=np.int64))
+    S = sample_x.shape[0]
+    sample_index = np.arange(S)
+    return Result(
+        scenario=scenario, gains=prep.gains, t=t,
+        sample_path_index=sample_index,
+        sample_x=sample_x.copy(), sample_gain=sample_gain.copy(),
+        sample_sigma_gain=sample_sigma_gain.copy(), sample_input_norm=sample_input_norm.copy(),
+        sample_diverged=np.isin(sample_index, diverged),
+        ms_relative_error=total_rel * scale,
+        ms_disagreement=total_disagreement * scale,
+        mean_gain=total_gain * scale,
+        disagreement_quantiles=quantiles[:, :, 0],
+        component_error_quantiles=quantiles[:, :, 1:1 + n],
+        gain_quantiles=quantiles[:, :, 1 + n:],
+        n_paths_done=n_done, n_paths_used=n_used, n_diverged=int(diverged.size),
+        diverged_paths=diverged, first_divergence_time=first_divergence,
+        complete=complete, cancelled=cancelled, elapsed=elapsed,
+        quantile_resolution_decades=0.0 if scenario.n_paths <= EXACT_QUANTILE_MAX_PATHS
+        else HIST_WIDTH,
+    )
+
+
+def simulate(scenario: Scenario, *, progress: Callable[[int, int], None] | None = None,
+             cancel: CancelFlag | None = None) -> Result:
+    """Run ``scenario`` to the end (or until ``cancel`` is set) and return the last Result.
+
+    Equivalent to exhausting :func:`simulate_iter`. Example::
+
+        >>> import engine
+        >>> result = engine.simulate(engine.Scenario(n_paths=20, T=1.0))
+        >>> result.ms_relative_error.shape   # (records, agents, states)
+        (501, 6, 2)
+    """
+    last: Result | None = None
+    for partial in simulate_iter(scenario, cancel=cancel, progress=progress):
+        last = partial
+    assert last is not None
+    return last
