@@ -1,0 +1,23 @@
+"""Server lifecycle hooks of the ``app`` directory application (run once per server)."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+log = logging.getLogger(__name__)
+
+
+def on_server_loaded(server_context) -> None:
+    """Compile (or load from the numba cache) the engine's kernels before the first page."""
+    try:
+        import engine
+
+        start = time.perf_counter()
+        scenario = engine.presets.paper_directed(n_paths=2, T=0.05, dt=1e-3)
+        for scheme in engine.SCHEMES:
+            engine.simulate(scenario.replace(scheme=scheme))
+        engine.check_theorems(scenario)
+        log.info("engine warmed in %.1f s", time.perf_counter() - start)
+    except Exception as exc:  # a failed warm-up must not stop the server
+        log.warning("engine warm-up failed: %s", exc)

@@ -1,0 +1,810 @@
+"""The dashboard: ``create_app()`` builds one session's page from one ``ExplorerState``.
+
+Layout: a FastListTemplate with presets, sliders, advanced settings and sharing in the sidebar;
+the network editor, graph facts and theorem panel on top of the main area, then the plots, the γ
+comparison and the "watch the agents converge" animation. Widgets write to the state; watchers
+on the state redraw the views (sources' ``.data`` only). Heavy work never runs here: it runs in
+the state's background runners, whose results arrive through the document's next-tick queue.
+"""
+
+from __future__ import annotations
+
+import functools
+import html
+import io
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+import panel as pn
+from panel.io.state import set_curdoc
+
+import engine
+
+from . import plots, views
+from .figures import TimeFigures
+from .network_editor import NetworkEditor, circular_positions
+from .sharing import QUERY_KEY, ShareError, decode_view, encode_view
+from .state import SLIDER_FIELDS, ExplorerState, describe_error
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Dashboard", "create_app"]
+
+ASSETS = Path(__file__).resolve().parent.parent / "assets"
+TITLE = "Adaptive consensus explorer"
+
+#: Slider ranges (start, end, step); a loaded value outside widens the range.
+SLIDER_RANGES = {
+    "noise_scale": (0.0, 3.0, 0.05),
+    "gamma": (0.0, 3.0, 0.05),
+    "mu": (1.0, 5.0, 0.1),
+    "k1": (0.1, 5.0, 0.1),
+    "k2": (0.1, 5.0, 0.1),
+}
+FIELD_LABELS = {
+    "A": "A", "B": "B", "C": "C", "adjacency": "graph", "c0": "c(0)", "x0": "x(0)",
+    "T": "T", "dt": "dt", "n_paths": "paths", "seed": "seed", "scheme": "scheme",
+    "protocol": "protocol", "noise": "noise model", "noise_scale": "noise intensity",
+    "gamma": "γ", "mu": "μ", "k1": "k₁", "k2": "k₂", "record_every": "record every",
+    "K": "K", "Gamma": "Γ", "P": "P", "x0_range": "x(0) range", "n_sample_paths": "sample paths",
+}
+
+EXPLAIN = {
+    "relative": (
+        "Relative states of sample paths",
+        "Each agent's state minus agent 0's, one plot per state component (the paper's Figures "
+        "6 and 8; agents are numbered from 0 as in the graph, so agent 0 is the paper's agent 1)."
+        " Consensus means every curve goes to 0. Solid: the first recorded path; dashed: two more.",
+        "x<sub>ik</sub>(t) − x<sub>0k</sub>(t),  dx<sub>i</sub> = (Ax<sub>i</sub> + "
+        "Bu<sub>i</sub>)dt + Cx<sub>i</sub>dw"),
+    "gains": (
+        "Adaptive gains",
+        "Each agent tunes its own coupling gain from what it sees of its neighbours; no one needs "
+        "global information. Thick: mean over paths; shaded: 10–90 % of paths; dashed: one path.",
+        "ċ<sub>i</sub> = e<sup>γt</sup> ξ<sub>i</sub><sup>T</sup>Γξ<sub>i</sub>,  "
+        "ξ<sub>i</sub> = Σ<sub>j</sub> w<sub>ij</sub>(x<sub>i</sub> − x<sub>j</sub>),  "
+        "Γ = PBB<sup>T</sup>P"),
+    "errors": (
+        "Mean-square relative errors",
+        "The ensemble average over the paths that did not diverge, on a log axis (the paper's "
+        "m.s. plots). Thin: each agent; thick: summed over agents; shaded: 10–90 % of paths. "
+        "Where Theorem 3.2 applies, the dashed line shows its guaranteed slope e<sup>−δt</sup>.",
+        "E|x<sub>ik</sub> − x<sub>0k</sub>|<sup>2</sup>,  δ = 1/λ<sub>max</sub>(P)"),
+    "effort": (
+        "Control effort",
+        "How hard each agent pushes, along the first recorded path. Theorem 3.2 guarantees a "
+        "bounded input for γ < 3/(2λ<sub>max</sub>(P)).",
+        "|u<sub>i</sub>| = |c<sub>i</sub>Σ<sub>i</sub>Kξ<sub>i</sub>|,  K = −B<sup>T</sup>P,  "
+        "Σ<sub>i</sub> = k<sub>1</sub>(k<sub>2</sub> + σ<sub>i</sub>/c<sub>i</sub>)<sup>μ</sup>"),
+    "comparison": (
+        "γ comparison",
+        "The same scenario run for every γ in the list (the paper's Figures 9–10 compare γ = 0, "
+        "0.5, 1). A larger γ makes the gains grow faster and speeds up convergence; dashed: the "
+        "exponential fit over the last three quarters of the horizon, its rate in the legend.",
+        "E|ϑ(t)|<sup>2</sup> = E Σ<sub>i</sub>|x<sub>i</sub> − x̄|<sup>2</sup>  ≈  "
+        "e<sup>a − rate·t</sup>"),
+    "agents": (
+        "Watch the agents converge",
+        "One sample path replayed: every dot is an agent in its state plane, with a short trail. "
+        "Press play; the dashed cursor in the plots above follows the same time.",
+        "(x<sub>i1</sub>(t), x<sub>i2</sub>(t)),  i = 0 … N−1"),
+}
+
+
+def _explain(key: str, extra=None) -> pn.pane.HTML:
+    title, text, formula = EXPLAIN[key]
+    body = (f'<div class="explain"><h3>{title}</h3><p>{text}</p>'
+            f'<div class="formula">{formula}</div></div>')
+    return pn.pane.HTML(body, sizing_mode="stretch_width", margin=(0, 10),
+                        css_classes=[f"explain-{key}"])
+
+
+def _alert(kind: str, css: str, **kwargs) -> pn.pane.Alert:
+    return pn.pane.Alert("", alert_type=kind, visible=False, css_classes=[css],
+                         sizing_mode="stretch_width", margin=(4, 10), **kwargs)
+
+
+def _set_alert(alert: pn.pane.Alert, text: str) -> None:
+    alert.object = text or ""
+    alert.visible = bool(text)
+
+
+def _safe(method):
+    """Run a callback; show a plain message instead of raising into the server."""
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        try:
+            return method(self, *args, **kwargs)
+        except Exception as exc:  # a callback must never break the session
+            log.warning("dashboard callback %s failed: %s", method.__name__, exc, exc_info=True)
+            try:
+                self.state.run_error = describe_error(exc)[1]
+            except Exception:  # pragma: no cover - the state itself is broken
+                pass
+    return wrapper
+
+
+def _read_css() -> str:
+    try:
+        return (ASSETS / "style.css").read_text()
+    except OSError:
+        return ""
+
+
+def _session_schedule():
+    """``doc.add_next_tick_callback`` for a served session, None elsewhere (direct calls)."""
+    doc = pn.state.curdoc
+    if doc is None or doc.session_context is None:
+        return None
+
+    def schedule(fn):
+        def callback():
+            with set_curdoc(doc), pn.io.hold(doc):
+                fn()
+        doc.add_next_tick_callback(callback)
+
+    return schedule
+
+
+def _initial_view():
+    """(scenario, positions, γ list, message) from the ``?s=`` query of the request."""
+    try:
+        args = pn.state.session_args or {}
+    except Exception:  # not served
+        args = {}
+    raw = args.get(QUERY_KEY) if isinstance(args, dict) else None
+    if not raw:
+        return None, None, None, ""
+    value = raw[0] if isinstance(raw, (list, tuple)) else raw
+    try:
+        scenario, positions, gammas = decode_view(value)
+    except ShareError as exc:
+        return None, None, None, f"The shared link could not be opened: {exc}. Showing the " \
+                                 "default scenario instead."
+    return scenario, positions, gammas, "Scenario restored from the link."
+
+
+class Dashboard:
+    """One session's page: the state, the figures, the widgets and their wiring."""
+
+    def __init__(self, scenario: engine.Scenario | None = None, *, positions=None,
+                 compare_gammas: str | None = None, schedule="auto", served: bool | None = None):
+        self.served = bool(pn.state.curdoc is not None and pn.state.curdoc.session_context
+                           is not None) if served is None else served
+        notice = ""
+        if scenario is None and self.served:
+            scenario, positions, compare_gammas, notice = _initial_view()
+        preset_key = ""
+        if scenario is None:
+            preset_key = "paper_directed"
+            scenario = engine.presets.PRESETS[preset_key].build()
+        if schedule == "auto":
+            schedule = _session_schedule()
+        state_kwargs = {}
+        if compare_gammas is not None:
+            state_kwargs["compare_gammas"] = compare_gammas
+        if positions is not None:
+            state_kwargs["positions"] = np.asarray(positions, dtype=float)
+        self.state = ExplorerState(scenario, schedule=schedule, **state_kwargs)
+        if preset_key:
+            p = engine.presets.PRESETS[preset_key]
+            self.state.param.update(preset_key=p.name, preset_title=p.label,
+                                    preset_description=p.explanation)
+        if notice:
+            self.state.notice = notice
+        self._syncing = False
+        self._url_ready = False
+        self.figs = TimeFigures()
+        self._build_widgets()
+        self._build_layout()
+        self._wire()
+        self._draw_everything()
+        if self.served:
+            pn.state.on_session_destroyed(self._on_destroyed)
+            pn.state.onload(self._on_load)
+
+    # ================================================================ widgets
+    def _build_widgets(self) -> None:
+        s = self.state
+        # ---------------------------------------------------------- presets
+        self.preset_buttons = []
+        for key, preset in engine.presets.PRESETS.items():
+            b = pn.widgets.Button(label=preset.label, description=preset.explanation,
+                                  button_type="primary" if key.startswith("paper") else "light",
+                                  sizing_mode="stretch_width", css_classes=[f"preset-{key}"],
+                                  margin=(3, 5))
+            b.on_click(functools.partial(self._on_preset, key))
+            self.preset_buttons.append(b)
+        self.preset_info = pn.pane.HTML("", css_classes=["preset-info"],
+                                        sizing_mode="stretch_width", margin=(0, 10))
+        # ---------------------------------------------------------- sliders
+        self.sliders: dict[str, pn.widgets.FloatSlider] = {}
+        for name in SLIDER_FIELDS:
+            start, end, step = SLIDER_RANGES[name]
+            value = float(getattr(s, name))
+            w = pn.widgets.FloatSlider(
+                label=s.param[name].label, start=min(start, value), end=max(end, value),
+                step=step, value=value, sizing_mode="stretch_width",
+                css_classes=[f"slider-{name}"], format="0[.]00")
+            w.param.watch(functools.partial(self._on_slider_value, name), "value")
+            w.param.watch(functools.partial(self._on_slider_throttled, name), "value_throttled")
+            self.sliders[name] = w
+        self.live_note = pn.pane.HTML("", css_classes=["live-note"], margin=(0, 10))
+        # ---------------------------------------------------------- advanced
+        p = s.param
+        self.c0_input = pn.widgets.FloatInput.from_param(p.c0, step=0.1, css_classes=["input-c0"])
+        self.T_input = pn.widgets.FloatInput.from_param(p.T, step=1.0, css_classes=["input-T"])
+        self.dt_input = pn.widgets.FloatInput.from_param(p.dt, step=1e-4, format="0.[000000]",
+                                                         css_classes=["input-dt"])
+        self.paths_input = pn.widgets.IntInput.from_param(p.n_paths, step=10,
+                                                          css_classes=["input-paths"])
+        self.seed_input = pn.widgets.IntInput.from_param(p.seed, css_classes=["input-seed"])
+        self.scheme_select = pn.widgets.Select.from_param(p.scheme, css_classes=["input-scheme"])
+        self.protocol_select = pn.widgets.Select.from_param(p.protocol,
+                                                            css_classes=["input-protocol"])
+        self.noise_select = pn.widgets.Select.from_param(p.noise, css_classes=["input-noise"])
+        for w in (self.c0_input, self.T_input, self.dt_input, self.paths_input, self.seed_input,
+                  self.scheme_select, self.protocol_select, self.noise_select):
+            w.sizing_mode = "stretch_width"
+        self.matrix_inputs = {}
+        self.matrix_errors = {}
+        hints = {"A": "A (n×n): rows split by ';'", "B": "B (n×m)",
+                 "C": "C (n×n), noise diffusion"}
+        for name in ("A", "B", "C"):
+            w = pn.widgets.TextInput.from_param(p[f"{name}_text"], label=hints[name],
+                                                sizing_mode="stretch_width",
+                                                css_classes=[f"matrix-{name}"])
+            self.matrix_inputs[name] = w
+            self.matrix_errors[name] = _alert("danger", f"matrix-error-{name}")
+        self.advanced_error = _alert("danger", "advanced-error")
+        self.protocol_help = pn.pane.HTML("", css_classes=["protocol-help"], margin=(0, 10))
+        # ---------------------------------------------------------- share / export
+        self.link_box = pn.widgets.TextInput(label="Link to this view", value="", disabled=False,
+                                             sizing_mode="stretch_width",
+                                             css_classes=["share-link"])
+        self.download_scenario = pn.widgets.FileDownload(
+            callback=self._scenario_file, filename="scenario.json", label="Scenario JSON",
+            button_type="default", sizing_mode="stretch_width", css_classes=["download-scenario"])
+        self.download_csv = pn.widgets.FileDownload(
+            callback=self._results_file, filename="results.csv", label="Results CSV",
+            button_type="default", sizing_mode="stretch_width", css_classes=["download-csv"])
+        self.upload = pn.widgets.FileInput(accept=".json,application/json", multiple=False,
+                                           sizing_mode="stretch_width",
+                                           css_classes=["upload-scenario"])
+        self.upload.param.watch(self._on_upload, "value")
+        self.upload_error = _alert("danger", "upload-error")
+        # ---------------------------------------------------------- run status
+        self.progress = pn.indicators.Progress(value=0, max=100, active=False, width=160,
+                                               height=18, align="center", bar_color="primary",
+                                               css_classes=["run-progress"])
+        self.status = pn.pane.HTML("", css_classes=["run-status"], align="center",
+                                   margin=(0, 10))
+        self.stop_button = pn.widgets.Button(label="Stop", button_type="warning", width=80,
+                                             align="center", css_classes=["stop-button"])
+        self.stop_button.on_click(self._on_stop)
+        self.rerun_button = pn.widgets.Button(label="Run again", button_type="default",
+                                              width=100, align="center",
+                                              css_classes=["rerun-button"])
+        self.rerun_button.on_click(self._on_rerun)
+        self.notice_alert = _alert("info", "notice-alert")
+        self.run_error_alert = _alert("danger", "run-error")
+        self.divergence_alert = _alert("warning", "divergence-alert")
+        self.input_error_alert = _alert("danger", "input-error")
+        # ---------------------------------------------------------- graph
+        self.editor = NetworkEditor(
+            weights=np.asarray(s.weights, dtype=float),
+            positions=(s.positions if s.positions is not None
+                       else circular_positions(len(s.weights))),
+            directed=not np.allclose(s.weights, np.asarray(s.weights).T))
+        self.graph_select = pn.widgets.Select(
+            label="Graph preset", options=list(engine.presets.GRAPHS), width=190,
+            css_classes=["graph-preset"])
+        self.graph_n = pn.widgets.IntInput(label="N agents", value=6, start=3, end=30, width=90,
+                                           css_classes=["graph-n"])
+        self.graph_apply = pn.widgets.Button(label="Use this graph", button_type="primary",
+                                             width=130, align="end",
+                                             css_classes=["graph-apply"])
+        self.graph_apply.on_click(self._on_graph_preset)
+        self.graph_facts = pn.pane.HTML("", css_classes=["graph-facts-pane"],
+                                        sizing_mode="stretch_width", margin=(0, 10))
+        self.graph_error = _alert("danger", "graph-error")
+        self.agent_key = pn.pane.HTML("", css_classes=["agent-key"], sizing_mode="stretch_width",
+                                      margin=(0, 10))
+        # ---------------------------------------------------------- theorems
+        self.theorem_pane = pn.pane.HTML("", css_classes=["theorem-panel"],
+                                         sizing_mode="stretch_width", margin=(0, 10))
+        self.no_theorem_alert = _alert("warning", "no-theorem-alert")
+        # ---------------------------------------------------------- plots
+        self.relative_column = pn.Column(sizing_mode="stretch_width", margin=0)
+        self.errors_caption = pn.pane.HTML("", css_classes=["errors-caption"], margin=(0, 10))
+        self.paths_caption = pn.pane.HTML("", css_classes=["paths-caption"], margin=(0, 10))
+        self.gains_pane = pn.pane.Bokeh(self.figs.gains, sizing_mode="stretch_width")
+        self.errors_pane = pn.pane.Bokeh(self.figs.errors, sizing_mode="stretch_width")
+        self.effort_pane = pn.pane.Bokeh(self.figs.effort, sizing_mode="stretch_width")
+        # ---------------------------------------------------------- comparison
+        self.compare_input = pn.widgets.TextInput.from_param(
+            s.param.compare_gammas, width=200, css_classes=["compare-gammas"])
+        self.compare_toggle = pn.widgets.Checkbox.from_param(
+            s.param.compare_enabled, align="end", css_classes=["compare-enabled"])
+        self.compare_progress = pn.indicators.Progress(value=0, max=100, active=False, width=140,
+                                                       height=16, align="end",
+                                                       css_classes=["compare-progress"])
+        self.compare_table = pn.pane.HTML("", css_classes=["compare-table"],
+                                          sizing_mode="stretch_width", margin=(0, 10))
+        self.compare_error = _alert("danger", "compare-error")
+        self.comparison_pane = pn.pane.Bokeh(self.figs.comparison, sizing_mode="stretch_width")
+        # ---------------------------------------------------------- animation
+        self.player = pn.widgets.Player(start=0, end=1, value=0, interval=40, step=2,
+                                        loop_policy="once", show_loop_controls=False,
+                                        show_value=False, width=420,
+                                        css_classes=["agents-player"])
+        self.player.param.watch(self._on_player, "value")
+        self.player_time = pn.pane.HTML("", css_classes=["player-time"], align="center")
+        self.agents_pane = pn.pane.Bokeh(self.figs.agents, sizing_mode="stretch_width")
+
+    # ================================================================ layout
+    def _build_layout(self) -> None:
+        sidebar = [
+            pn.pane.HTML("<h3>Presets</h3>", margin=(0, 10)),
+            pn.Column(*self.preset_buttons, sizing_mode="stretch_width",
+                      css_classes=["preset-list"]),
+            self.preset_info,
+            pn.pane.HTML("<h3>Protocol</h3>", margin=(0, 10)),
+            *self.sliders.values(),
+            self.live_note,
+            pn.Card(
+                self.protocol_select, self.protocol_help, self.c0_input, self.T_input,
+                self.dt_input, self.paths_input, self.seed_input, self.scheme_select,
+                self.noise_select,
+                pn.pane.HTML("<b>Agent dynamics</b> (entries split by spaces, rows by ';')",
+                             margin=(8, 10, 0, 10)),
+                self.matrix_inputs["A"], self.matrix_errors["A"],
+                self.matrix_inputs["B"], self.matrix_errors["B"],
+                self.matrix_inputs["C"], self.matrix_errors["C"],
+                self.advanced_error,
+                title="Advanced", collapsed=True, sizing_mode="stretch_width",
+                css_classes=["advanced-card"]),
+            pn.Card(
+                self.link_box,
+                pn.Row(self.download_scenario, self.download_csv, sizing_mode="stretch_width"),
+                pn.pane.HTML("<small>Open a scenario file:</small>", margin=(4, 10, 0, 10)),
+                self.upload, self.upload_error,
+                title="Share & export", collapsed=False, sizing_mode="stretch_width",
+                css_classes=["share-card"]),
+        ]
+        status_row = pn.Row(self.progress, self.status, self.stop_button, self.rerun_button,
+                            sizing_mode="stretch_width", css_classes=["status-row"])
+        graph_card = pn.Card(
+            self.editor,
+            pn.Row(self.graph_select, self.graph_n, self.graph_apply),
+            self.graph_facts, self.graph_error,
+            title="Communication graph (edit it: add edge / delete modes)",
+            sizing_mode="stretch_width", css_classes=["graph-card"], collapsible=False,
+            styles={"flex": "1 1 560px"}, min_width=420)
+        theorem_card = pn.Card(
+            self.no_theorem_alert, self.theorem_pane,
+            title="Which theorem applies?", sizing_mode="stretch_width",
+            css_classes=["theorem-card"], collapsible=False,
+            styles={"flex": "1 1 380px"}, min_width=340)
+        top = pn.FlexBox(graph_card, theorem_card, sizing_mode="stretch_width",
+                         flex_wrap="wrap", css_classes=["top-row"])
+
+        def block(key, *content):
+            return pn.Column(_explain(key), *content, sizing_mode="stretch_width",
+                             css_classes=["plot-block", f"block-{key}"],
+                             styles={"flex": "1 1 520px"}, min_width=380)
+
+        plots_box = pn.FlexBox(
+            block("relative", self.agent_key, self.relative_column),
+            block("errors", self.errors_caption, self.errors_pane),
+            block("gains", self.gains_pane),
+            block("effort", self.effort_pane),
+            sizing_mode="stretch_width", flex_wrap="wrap", css_classes=["plots-box"])
+        comparison_card = pn.Card(
+            _explain("comparison"),
+            pn.Row(self.compare_input, self.compare_toggle, self.compare_progress),
+            self.compare_error, self.comparison_pane, self.compare_table,
+            title="γ comparison", sizing_mode="stretch_width", css_classes=["comparison-card"])
+        agents_card = pn.Card(
+            _explain("agents"), pn.Row(self.player, self.player_time), self.agents_pane,
+            title="Watch the agents converge", sizing_mode="stretch_width",
+            css_classes=["agents-card"])
+        self.main = pn.Column(
+            status_row, self.notice_alert, self.run_error_alert, self.divergence_alert,
+            self.input_error_alert, top, plots_box, comparison_card, agents_card,
+            sizing_mode="stretch_width", css_classes=["main-column"])
+        self.template = pn.template.FastListTemplate(
+            title=TITLE, sidebar=sidebar, main=[self.main], sidebar_width=330,
+            theme_toggle=True, accent="#1f77b4", header_background="#1f4e79",
+            raw_css=[_read_css()], main_max_width="", collapsed_sidebar=False)
+
+    # ================================================================ wiring
+    def _wire(self) -> None:
+        s = self.state
+        s.param.watch(self._on_result, ["result"])
+        s.param.watch(self._on_comparison, ["comparison", "comparison_fits"])
+        s.param.watch(self._on_report, ["report", "preview_report"])
+        s.param.watch(self._on_graph, ["graph", "graph_error"])
+        s.param.watch(self._on_errors, ["field_errors"])
+        s.param.watch(self._on_messages, ["run_error", "notice", "upload_error",
+                                          "compare_error", "theorem_error"])
+        s.param.watch(self._on_running, ["running", "progress", "compare_running",
+                                         "compare_progress"])
+        s.param.watch(self._on_scenario, ["scenario"])
+        s.param.watch(self._on_state_weights, ["weights"])
+        s.param.watch(self._on_url_inputs, ["positions", "compare_gammas"])
+        s.param.watch(self._on_preset_info, ["preset_title", "preset_description"])
+        for name in SLIDER_FIELDS:
+            s.param.watch(functools.partial(self._on_state_slider, name), [name])
+        s.param.watch(self._on_protocol, ["protocol"])
+        self.editor.param.watch(self._on_editor_weights, ["weights"])
+        self.editor.param.watch(self._on_editor_positions, ["positions"])
+
+    def _draw_everything(self) -> None:
+        self._on_preset_info()
+        self._on_protocol()
+        self._on_scenario()
+        self._on_graph()
+        self._on_report()
+        self._on_errors()
+        self._on_messages()
+        self._on_running()
+        if self.state.result is not None:
+            self._on_result()
+        if self.state.comparison:
+            self._on_comparison()
+
+    # ================================================================ callbacks: inputs
+    @_safe
+    def _on_slider_value(self, name, event) -> None:
+        if self._syncing:
+            return
+        if self.state.is_small:
+            setattr(self.state, name, float(event.new))
+        else:
+            self.state.preview(**{name: float(event.new)})
+
+    @_safe
+    def _on_slider_throttled(self, name, event) -> None:
+        if self._syncing or event.new is None:
+            return
+        setattr(self.state, name, float(event.new))
+
+    @_safe
+    def _on_state_slider(self, name, event) -> None:
+        w = self.sliders[name]
+        value = float(event.new)
+        if w.value == value:
+            return
+        self._syncing = True
+        try:
+            w.param.update(start=min(w.start, value), end=max(w.end, value), value=value)
+        finally:
+            self._syncing = False
+
+    @_safe
+    def _on_preset(self, key, event=None) -> None:
+        preset = engine.presets.PRESETS[key]
+        scenario = preset.build()
+        gammas = None
+        if key == "paper_gamma_comparison":
+            gammas = ", ".join(f"{g:g}" for g in engine.paper.GAMMA_COMPARISON_VALUES)
+        self.state.notice = ""
+        self.state.load_scenario(scenario, title=preset.label, description=preset.explanation,
+                                 key=key, compare_gammas=gammas)
+
+    @_safe
+    def _on_graph_preset(self, event=None) -> None:
+        name = self.graph_select.value
+        W = np.asarray(engine.presets.GRAPHS[name](int(self.graph_n.value)), dtype=float)
+        self.editor.set_graph(W, positions=circular_positions(len(W)),
+                              directed=not np.allclose(W, W.T))
+
+    @_safe
+    def _on_editor_weights(self, event) -> None:
+        W = np.array(event.new, dtype=float)
+        if self.state.weights is not None and np.array_equal(W, self.state.weights):
+            return
+        self.state.weights = W
+
+    @_safe
+    def _on_editor_positions(self, event) -> None:
+        P = np.array(event.new, dtype=float)
+        cur = self.state.positions
+        if cur is not None and np.shape(cur) == P.shape and np.allclose(cur, P):
+            return
+        self.state.positions = P
+
+    @_safe
+    def _on_state_weights(self, event) -> None:
+        W = np.asarray(event.new, dtype=float)
+        if np.array_equal(W, self.editor.weights):
+            return
+        P = self.state.positions
+        if P is None or len(P) != len(W):
+            P = circular_positions(len(W))
+        self.editor.set_graph(W, positions=P, directed=not np.allclose(W, W.T))
+
+    @_safe
+    def _on_upload(self, event) -> None:
+        if not event.new:
+            return
+        self.state.load_json(event.new)
+
+    @_safe
+    def _on_stop(self, event=None) -> None:
+        self.state.stop()
+
+    @_safe
+    def _on_rerun(self, event=None) -> None:
+        self.state.rerun()
+
+    # ================================================================ callbacks: outputs
+    @_safe
+    def _on_preset_info(self, *events) -> None:
+        s = self.state
+        if s.preset_title:
+            title, text = html.escape(s.preset_title), html.escape(s.preset_description)
+            self.preset_info.object = (f'<div class="preset-current"><b>{title}</b><br>{text}'
+                                       "</div>")
+        else:
+            self.preset_info.object = ""
+
+    @_safe
+    def _on_protocol(self, *events) -> None:
+        proto = engine.PROTOCOLS.get(self.state.protocol)
+        self.protocol_help.object = (f"<small>Σ<sub>i</sub> = {html.escape(proto.sigma_gain)}. "
+                                     f"{html.escape(proto.description)}</small>" if proto else "")
+
+    @_safe
+    def _on_scenario(self, *events) -> None:
+        s = self.state
+        sc = s.scenario
+        if sc is None:
+            return
+        work = sc.n_paths * sc.n_steps
+        if s.is_small:
+            self.live_note.object = ("<small>Small run: the plots follow the sliders while you "
+                                     "drag.</small>")
+        else:
+            self.live_note.object = (f"<small>{sc.n_paths} paths × {sc.n_steps} steps "
+                                     f"({work:.1e}): the theorem panel follows the sliders, the "
+                                     "simulation reruns when you release them.</small>")
+        self._update_url()
+
+    @_safe
+    def _on_url_inputs(self, *events) -> None:
+        self._update_url()
+
+    @_safe
+    def _on_report(self, *events) -> None:
+        s = self.state
+        preview = s.preview_report is not None
+        report = s.preview_report if preview else s.report
+        self.theorem_pane.object = views.theorem_html(
+            report, gamma=s.gamma if not preview else None, preview=preview)
+        if report is not None and not report.applicable:
+            why = ("the SARE has no positive definite solution, so the protocol's gains cannot "
+                   "be designed" if not report.sare_ok else
+                   "some hypothesis fails (see the ✗ below)")
+            _set_alert(self.no_theorem_alert,
+                       f"No theorem of the paper covers this scenario: {why}. The simulation "
+                       "still runs, but consensus is not guaranteed.")
+        elif report is None and s.theorem_error:
+            _set_alert(self.no_theorem_alert, s.theorem_error)
+        else:
+            _set_alert(self.no_theorem_alert, "")
+
+    @_safe
+    def _on_graph(self, *events) -> None:
+        s = self.state
+        g = s.graph
+        self.graph_facts.object = views.graph_html(g, s.graph_error)
+        _set_alert(self.graph_error, s.graph_error)
+        if g is not None:
+            highlight = list(g.leader_set) if g.directed else []
+            if list(self.editor.highlight) != highlight:
+                self.editor.highlight = highlight
+        self.agent_key.object = self._agent_key_html()
+
+    def _agent_key_html(self) -> str:
+        g = self.state.graph
+        if g is None:
+            return ""
+        chips = []
+        for i in range(g.n_agents):
+            chips.append(f'<span class="chip"><span class="dot" style="background:'
+                         f'{plots.agent_color(i)}"></span>{i}</span>')
+        return '<div class="agent-chips">agents: ' + "".join(chips) + "</div>"
+
+    @_safe
+    def _on_errors(self, *events) -> None:
+        errors = dict(self.state.field_errors)
+        for name in ("A", "B", "C"):
+            _set_alert(self.matrix_errors[name], errors.pop(name, ""))
+        others = [f"<b>{FIELD_LABELS.get(k, k)}</b>: {html.escape(v)}" for k, v in errors.items()]
+        _set_alert(self.advanced_error, "<br>".join(others))
+        if self.state.field_errors:
+            names = ", ".join(FIELD_LABELS.get(k, k) for k in self.state.field_errors)
+            _set_alert(self.input_error_alert,
+                       f"Fix the input{'s' if len(self.state.field_errors) > 1 else ''} "
+                       f"marked in the sidebar ({names}); the plots show the last valid run.")
+        else:
+            _set_alert(self.input_error_alert, "")
+
+    @_safe
+    def _on_messages(self, *events) -> None:
+        s = self.state
+        _set_alert(self.run_error_alert, s.run_error)
+        _set_alert(self.notice_alert, s.notice)
+        _set_alert(self.upload_error, s.upload_error)
+        _set_alert(self.compare_error, s.compare_error)
+        if any(e.name == "theorem_error" for e in events):
+            self._on_report()
+
+    @_safe
+    def _on_running(self, *events) -> None:
+        s = self.state
+        self.progress.value = int(round(100 * s.progress))
+        self.progress.active = bool(s.running) and s.progress == 0
+        self.status.object = html.escape(s.status_text())
+        self.stop_button.disabled = not (s.running or s.compare_running)
+        self.compare_progress.value = int(round(100 * s.compare_progress))
+        self.compare_progress.visible = bool(s.compare_running)
+
+    @_safe
+    def _on_result(self, *events) -> None:
+        res = self.state.result
+        if res is None:
+            return
+        figs = self.figs
+        n = res.scenario.n_states
+        if figs.ensure_components(n) or len(self.relative_column) != n:
+            self.relative_column.objects = [pn.pane.Bokeh(f, sizing_mode="stretch_width")
+                                            for f, _s, _c in figs.relative]
+        for k, (_f, src, _c) in enumerate(figs.relative):
+            src.data = plots.relative_state_lines(res, k)
+        figs.gain_band.data = plots.gain_bands(res)
+        figs.gain_mean.data = plots.gain_mean_lines(res)
+        figs.gain_sample.data = plots.gain_sample_lines(res)
+        figs.error_band.data = plots.error_bands(res)
+        figs.error_agents.data = plots.error_agent_lines(res)
+        figs.error_totals.data = plots.error_totals(res)
+        delta = self._guaranteed_delta(res.scenario)
+        figs.error_rate.data = plots.rate_guide(res, delta)
+        figs.effort_lines.data = plots.effort_lines(res)
+        # captions and alerts
+        summary = plots.run_summary(res)
+        state_txt = ("complete" if summary["complete"] else
+                     "stopped" if summary["cancelled"] else "so far")
+        rate_txt = (f" Theorem 3.2 guarantees δ = {delta:.3g}." if delta is not None else
+                    " Theorem 3.2 does not apply here, so no rate is guaranteed.")
+        self.errors_caption.object = (
+            f'<span class="paths-used">Behind these curves: <b>{summary["n_paths_used"]}</b> '
+            f'paths ({state_txt}; {summary["n_diverged"]} diverged).</span>{rate_txt}')
+        _set_alert(self.divergence_alert, self.state.divergence_message())
+        self._on_running()
+        # animation
+        R = len(res.t)
+        at_end = self.player.value >= self.player.end
+        self.player.end = max(1, R - 1)
+        if at_end or self.player.value > self.player.end:
+            self.player.value = self.player.end
+        self._draw_snapshot()
+
+    def _guaranteed_delta(self, scenario) -> float | None:
+        report = self.state.report
+        if report is None or self.state.scenario is None or scenario != self.state.scenario:
+            try:
+                report = engine.check_theorems(scenario)
+            except Exception:
+                return None
+        return report.delta if report.rate_guaranteed else None
+
+    @_safe
+    def _on_comparison(self, *events) -> None:
+        s = self.state
+        results, fits = s.comparison, s.comparison_fits
+        self.figs.comparison_lines.data = plots.comparison_lines(results, fits)
+        self.figs.comparison_fits.data = plots.comparison_fit_lines(results, fits)
+        rows = []
+        for g in sorted(results):
+            res, fit = results[g], fits.get(g)
+            rate = getattr(fit, "rate", math.nan) if fit is not None else math.nan
+            try:
+                rep = engine.check_theorems(res.scenario)
+                guarantee = (f"δ = {rep.delta:.3g} (Thm 3.2)" if rep.rate_guaranteed else
+                             "none")
+            except Exception:
+                guarantee = "—"
+            div = f", {res.n_diverged} diverged" if res.n_diverged else ""
+            rows.append(f"<tr><td>γ = {g:g}</td><td>{rate:.3g}</td><td>{guarantee}</td>"
+                        f"<td>{res.n_paths_used} paths{div}</td></tr>")
+        self.compare_table.object = (
+            '<table class="compare"><tr><th></th><th>fitted rate</th><th>guaranteed</th>'
+            "<th>behind it</th></tr>" + "".join(rows) + "</table>" if rows else "")
+
+    @_safe
+    def _on_player(self, event=None) -> None:
+        self._draw_snapshot()
+
+    def _draw_snapshot(self) -> None:
+        res = self.state.result
+        if res is None:
+            return
+        r = int(self.player.value)
+        points, trails = plots.agent_snapshot(res, r)
+        self.figs.agent_points.data = points
+        self.figs.agent_trails.data = trails
+        R = len(res.t)
+        t = float(res.t[min(r, R - 1)]) if R else 0.0
+        self.player_time.object = f"t = {t:.2f}"
+        show = 0 < r < R - 1
+        for span in self.figs.cursors:
+            span.location = t
+            span.visible = show
+        n = res.scenario.n_states
+        self.figs.agents.xaxis.axis_label = "xᵢ₁" if n >= 2 else "t"
+        self.figs.agents.yaxis.axis_label = "xᵢ₂" if n >= 2 else "xᵢ₁"
+
+    # ================================================================ sharing
+    def view_token(self) -> str | None:
+        s = self.state
+        if s.scenario is None:
+            return None
+        return encode_view(s.scenario, positions=s.positions, compare_gammas=s.compare_gammas)
+
+    def _update_url(self) -> None:
+        token = self.view_token()
+        if token is None:
+            return
+        loc = pn.state.location if self.served else None
+        path = "/app"
+        if loc is not None:
+            path = loc.pathname or path
+        self.link_box.value = f"{path}?{QUERY_KEY}={token}"
+        if loc is not None and self._url_ready:
+            if loc.query_params.get(QUERY_KEY) != token:
+                loc.update_query(**{QUERY_KEY: token})
+
+    def _on_load(self) -> None:
+        try:
+            self._url_ready = True
+            loc = pn.state.location
+            if loc is not None and loc.href:
+                base = loc.href.split("?")[0]
+                token = self.view_token()
+                if token:
+                    self.link_box.value = f"{base}?{QUERY_KEY}={token}"
+            self._update_url()
+        except Exception as exc:
+            log.warning("could not set the URL: %s", exc)
+
+    def _scenario_file(self):
+        s = self.state
+        scenario = s.scenario if s.scenario is not None else s._base
+        return io.StringIO(scenario.to_json(indent=2))
+
+    def _results_file(self):
+        res = self.state.result
+        if res is None:
+            return io.StringIO("# no result yet\n")
+        return io.StringIO(res.to_csv())
+
+    def _on_destroyed(self, session_context=None) -> None:
+        self.state.close()
+
+
+def create_app(scenario: engine.Scenario | None = None, **kwargs):
+    """Build the whole dashboard (a FastListTemplate) for one session, notebook or test.
+
+    ``scenario`` starts from a given ``engine.Scenario``; by default the paper's directed
+    experiment, or the one encoded in the page's ``?s=`` link when served.
+    """
+    pn.extension("tabulator", notifications=False)
+    dashboard = Dashboard(scenario, **kwargs)
+    template = dashboard.template
+    template.dashboard = dashboard  # tests and notebooks reach the state through it
+    return template

@@ -1,0 +1,172 @@
+"""Bokeh figures of the dashboard, each with its named ColumnDataSources.
+
+Built once per session; afterwards only ``source.data`` changes (``app.plots`` computes it).
+Every source has a ``name=`` so browser tests can read
+``Bokeh.documents[0].get_model_by_name(NAME).data``. Many curves share ONE ``multi_line``
+drawn with WebGL.
+"""
+
+from __future__ import annotations
+
+from bokeh.models import (
+    ColumnDataSource,
+    DataRange1d,
+    HoverTool,
+    LabelSet,
+    Span,
+)
+from bokeh.plotting import figure
+
+from . import plots
+
+__all__ = ["TimeFigures", "make_figure"]
+
+TOOLS = "pan,wheel_zoom,box_zoom,reset,save"
+HEIGHT = 270
+
+
+def make_figure(*, y_label: str, x_label: str = "t", y_axis_type: str = "linear",
+                x_range=None, height: int = HEIGHT, name: str | None = None, tools: str = TOOLS):
+    """A responsive WebGL figure with the save tool and the project's defaults."""
+    kwargs = {}
+    if x_range is not None:
+        kwargs["x_range"] = x_range
+    fig = figure(height=height, sizing_mode="stretch_width", output_backend="webgl",
+                 tools=tools, toolbar_location="above", y_axis_type=y_axis_type,
+                 x_axis_label=x_label, y_axis_label=y_label, min_border_left=50,
+                 name=name, **kwargs)
+    fig.toolbar.logo = None
+    fig.axis.axis_label_text_font_style = "normal"
+    fig.title.text_font_size = "12px"
+    return fig
+
+
+def _source(name: str, data: dict) -> ColumnDataSource:
+    return ColumnDataSource(data=data, name=name)
+
+
+def _cursor() -> Span:
+    return Span(location=0.0, dimension="height", line_color="#888888", line_dash="dashed",
+                line_width=1.5, visible=False)
+
+
+class TimeFigures:
+    """All the time-series figures and their sources for one session.
+
+    ``relative_states`` (one figure per state component, built on demand as ``n`` changes),
+    ``gains``, ``errors`` (log), ``effort``, ``comparison`` (log) and the ``agents`` snapshot.
+    """
+
+    def __init__(self):
+        self.x_range = DataRange1d(range_padding=0.0, only_visible=True)
+        self.cursors: list[Span] = []
+        self.relative: list[tuple[object, ColumnDataSource, Span]] = []
+
+        # adaptive gains c_i(t)
+        self.gain_band = _source("gain_band", plots.empty_band())
+        self.gain_mean = _source("gain_mean", plots.empty_lines(("agent",)))
+        self.gain_sample = _source("gain_sample", plots.empty_lines(("agent",)))
+        f = make_figure(y_label="cᵢ(t)", x_range=self.x_range, name="gains_figure")
+        f.patches("xs", "ys", source=self.gain_band, fill_color="color", fill_alpha=0.15,
+                  line_alpha=0.0)
+        mean_r = f.multi_line("xs", "ys", source=self.gain_mean, line_color="color",
+                              line_width=2.5)
+        f.multi_line("xs", "ys", source=self.gain_sample, line_color="color", line_width=1,
+                     line_dash="dashed", line_alpha=0.8)
+        f.add_tools(HoverTool(renderers=[mean_r], tooltips=[("", "@label"), ("t", "$x{0.00}"),
+                                                            ("c", "$y{0.000}")],
+                              line_policy="nearest"))
+        self.gains = f
+        self._add_cursor(f)
+
+        # ensemble m.s. relative errors (log axis)
+        self.error_band = _source("error_band", plots.empty_band())
+        self.error_agents = _source("error_agents", plots.empty_lines(("agent", "component",
+                                                                       "dash")))
+        self.error_totals = _source("error_totals", plots.empty_lines(("component",)))
+        self.error_rate = _source("error_rate", {"x": [], "y": []})
+        f = make_figure(y_label="E|xᵢₖ − x₀ₖ|²", y_axis_type="log", x_range=self.x_range,
+                        name="errors_figure")
+        f.patches("xs", "ys", source=self.error_band, fill_color="color", fill_alpha=0.12,
+                  line_alpha=0.0)
+        f.multi_line("xs", "ys", source=self.error_agents, line_color="color", line_width=1,
+                     line_alpha=0.55, line_dash="dash")
+        tot_r = f.multi_line("xs", "ys", source=self.error_totals, line_color="color",
+                             line_width=3, legend_field="label")
+        f.line("x", "y", source=self.error_rate, line_color="#444444", line_width=2,
+               line_dash="dashed", legend_label="slope e^(−δt) (Theorem 3.2)")
+        f.legend.location = "bottom_left"
+        f.legend.label_text_font_size = "11px"
+        f.legend.background_fill_alpha = 0.6
+        f.add_tools(HoverTool(renderers=[tot_r], tooltips=[("", "@label"), ("t", "$x{0.00}"),
+                                                           ("value", "$y{0.00e}")],
+                              line_policy="nearest"))
+        self.errors = f
+        self._add_cursor(f)
+
+        # control effort |u_i(t)|
+        self.effort_lines = _source("effort_lines", plots.empty_lines(("agent",)))
+        f = make_figure(y_label="|uᵢ(t)|", x_range=self.x_range, name="effort_figure")
+        f.multi_line("xs", "ys", source=self.effort_lines, line_color="color", line_width=1.5)
+        self.effort = f
+        self._add_cursor(f)
+
+        # γ comparison (log axis)
+        self.comparison_lines = _source("comparison_lines",
+                                        plots.empty_lines(("gamma", "rate", "paths")))
+        self.comparison_fits = _source("comparison_fits", plots.empty_lines(("gamma",)))
+        f = make_figure(y_label="E|ϑ(t)|²", y_axis_type="log", name="comparison_figure",
+                        height=320)
+        cmp_r = f.multi_line("xs", "ys", source=self.comparison_lines, line_color="color",
+                             line_width=2.5, legend_field="label")
+        f.multi_line("xs", "ys", source=self.comparison_fits, line_color="color", line_width=1.5,
+                     line_dash="dashed")
+        f.legend.location = "bottom_left"
+        f.legend.background_fill_alpha = 0.6
+        f.add_tools(HoverTool(renderers=[cmp_r], tooltips=[("", "@label"), ("t", "$x{0.00}"),
+                                                           ("E|ϑ|²", "$y{0.00e}")],
+                              line_policy="nearest"))
+        self.comparison = f
+
+        # agents at one instant (the animation)
+        self.agent_points = _source("agent_points", plots.empty_points())
+        self.agent_trails = _source("agent_trails", plots.empty_lines(("agent",)))
+        f = make_figure(y_label="xᵢ₂", x_label="xᵢ₁", name="agents_figure", height=320,
+                        tools="pan,wheel_zoom,reset,save")
+        f.multi_line("xs", "ys", source=self.agent_trails, line_color="color", line_width=2,
+                     line_alpha=0.5)
+        f.scatter("x", "y", source=self.agent_points, fill_color="color", line_color="white",
+                  size=16)
+        f.add_layout(LabelSet(x="x", y="y", text="label", source=self.agent_points,
+                              text_font_size="10px", text_color="white", text_align="center",
+                              text_baseline="middle"))
+        self.agents = f
+
+    def _add_cursor(self, fig) -> None:
+        span = _cursor()
+        fig.add_layout(span)
+        self.cursors.append(span)
+
+    # ------------------------------------------------------------------ relative states
+    def ensure_components(self, n: int) -> bool:
+        """Have one relative-state figure per state component; True if they were rebuilt."""
+        if len(self.relative) == n:
+            return False
+        # keep the existing ones, add or drop at the end
+        while len(self.relative) > n:
+            _fig, _src, span = self.relative.pop()
+            self.cursors.remove(span)
+        while len(self.relative) < n:
+            k = len(self.relative)
+            src = _source(f"relative_states_x{k + 1}",
+                          plots.empty_lines(("agent", "path", "alpha", "dash")))
+            sub = plots._sub(k + 1)
+            fig = make_figure(y_label=f"xᵢ{sub}(t) − x₀{sub}(t)", x_range=self.x_range,
+                              name=f"relative_states_figure_x{k + 1}")
+            fig.multi_line("xs", "ys", source=src, line_color="color", line_alpha="alpha",
+                           line_width=1.5, line_dash="dash")
+            span = _cursor()
+            fig.add_layout(span)
+            self.cursors.append(span)
+            self.relative.append((fig, src, span))
+        return True

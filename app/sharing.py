@@ -1,0 +1,73 @@
+"""A whole view in one URL parameter: compact, versioned, validated on the way back.
+
+``encode_view`` packs the scenario (``Scenario.to_dict()``), the node layout and the γ list into
+JSON, deflates it and writes it as unpadded base64url; ``decode_view`` reverses this and validates
+the scenario with ``Scenario.from_dict``. Pure functions, no Panel.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import json
+import zlib
+
+import numpy as np
+
+import engine
+
+__all__ = ["QUERY_KEY", "ShareError", "decode_view", "encode_view"]
+
+#: The query parameter holding the view: ``...?s=<payload>``.
+QUERY_KEY = "s"
+_VERSION = 1
+
+
+class ShareError(ValueError):
+    """The link's payload cannot be read (truncated, not ours, or an invalid scenario)."""
+
+
+def encode_view(scenario: engine.Scenario, *, positions=None, compare_gammas: str | None = None
+                ) -> str:
+    """Compact base64url text of the scenario (graph included), layout and γ list."""
+    payload: dict = {"v": _VERSION, "scenario": scenario.to_dict()}
+    if positions is not None and len(positions):
+        payload["pos"] = np.round(np.asarray(positions, dtype=float), 3).tolist()
+    if compare_gammas is not None:
+        payload["gammas"] = compare_gammas
+    raw = json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
+    packed = zlib.compress(raw, 9)
+    return base64.urlsafe_b64encode(packed).rstrip(b"=").decode("ascii")
+
+
+def decode_view(text: str | bytes) -> tuple[engine.Scenario, np.ndarray | None, str | None]:
+    """``(scenario, positions or None, γ list text or None)``; raises :class:`ShareError`."""
+    if isinstance(text, bytes):
+        text = text.decode("ascii", errors="replace")
+    text = (text or "").strip()
+    if not text:
+        raise ShareError("the link holds no scenario")
+    try:
+        packed = base64.urlsafe_b64decode(text + "=" * (-len(text) % 4))
+        payload = json.loads(zlib.decompress(packed).decode("utf-8"))
+    except (binascii.Error, zlib.error, UnicodeDecodeError, json.JSONDecodeError, ValueError):
+        raise ShareError("the link is damaged or truncated (copy the whole address)") from None
+    if not isinstance(payload, dict) or payload.get("v") != _VERSION or "scenario" not in payload:
+        raise ShareError("the link was not made by this version of the dashboard")
+    try:
+        scenario = engine.Scenario.from_dict(payload["scenario"])
+    except engine.EngineError as exc:
+        raise ShareError(f"the link's scenario is not valid: {exc}") from None
+    positions = payload.get("pos")
+    if positions is not None:
+        try:
+            positions = np.asarray(positions, dtype=float)
+        except (TypeError, ValueError):
+            positions = None
+        if positions is not None and (positions.ndim != 2 or positions.shape != (
+                scenario.n_agents, 2) or not np.all(np.isfinite(positions))):
+            positions = None
+    gammas = payload.get("gammas")
+    if gammas is not None and not isinstance(gammas, str):
+        gammas = None
+    return scenario, positions, gammas

@@ -1,0 +1,533 @@
+"""`ExplorerState`: everything one browser session knows, in one ``param.Parameterized``.
+
+Inputs are plain parameters (matrix texts, graph weights, sliders, advanced settings); from
+them the state builds a validated ``engine.Scenario``, checks the theorems (cheap, at once),
+and hands the simulation and the γ comparison to two background :class:`~app.runner.Runner`\\ s.
+Outputs (the current ``Result``, the comparison, messages) are parameters too, so every view
+is built from this object and nothing else. No Panel or Bokeh here.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from collections.abc import Callable
+
+import numpy as np
+import param
+
+import engine
+
+from . import plots
+from .runner import Runner, result_cache
+from .textmatrix import MatrixTextError, format_matrix, parse_matrix, resize_matrix
+
+log = logging.getLogger(__name__)
+
+__all__ = ["LIVE_WORK_LIMIT", "ExplorerState", "describe_error"]
+
+#: Runs with paths × steps at most this follow a slider while it is dragged.
+LIVE_WORK_LIMIT = 2e5
+
+#: Parameters that, together with the base scenario, define the scenario.
+SCENARIO_INPUTS = (
+    "A_text", "B_text", "C_text", "weights", "noise_scale", "gamma", "mu", "k1", "k2", "c0",
+    "T", "dt", "n_paths", "seed", "scheme", "protocol", "noise",
+)
+#: The numeric fields copied one to one into the Scenario.
+_DIRECT_FIELDS = ("noise_scale", "gamma", "mu", "k1", "k2", "T", "dt", "n_paths", "seed",
+                  "scheme", "protocol", "noise")
+#: Inputs whose sliders may be dragged (throttled for long runs).
+SLIDER_FIELDS = ("noise_scale", "gamma", "mu", "k1", "k2")
+
+
+def describe_error(exc: BaseException) -> tuple[str | None, str]:
+    """``(field, plain-language message)`` for an exception raised by the engine."""
+    if isinstance(exc, engine.ScenarioError):
+        text = str(exc)
+        prefix = f"`{exc.field}`: "
+        if text.startswith(prefix):
+            text = text[len(prefix):]
+        return exc.field, text
+    if isinstance(exc, engine.SareError):
+        return None, (
+            "The agent dynamics (A, B, noise·C) are not mean-square stabilizable: the SARE "
+            "AᵀP + PA − PBBᵀP + CᵀPC + I = 0 has no positive definite solution, so the "
+            f"protocol's gains K and Γ cannot be designed. ({exc}) Try a weaker noise "
+            "intensity, a more stable A, or a B that actuates the noisy states."
+        )
+    if isinstance(exc, engine.GraphError):
+        return "adjacency", f"The communication graph is not valid: {exc}"
+    if isinstance(exc, engine.EngineError):
+        return None, f"The engine refused this scenario: {exc}"
+    return None, f"The simulation failed unexpectedly ({type(exc).__name__}: {exc})."
+
+
+class ExplorerState(param.Parameterized):
+    """The state of one dashboard session."""
+
+    # ---------------------------------------------------------------- inputs: dynamics
+    A_text = param.String(default="", doc="A (n×n), e.g. '-0.5 0.1; 0 -20'")
+    B_text = param.String(default="", doc="B (n×m)")
+    C_text = param.String(default="", doc="C (n×n), multiplied by the noise intensity")
+    # ---------------------------------------------------------------- inputs: graph
+    weights = param.Array(default=None, doc="W (N×N), W[i, j] > 0: agent i receives from j")
+    positions = param.Array(default=None, allow_None=True, doc="node layout (N×2) or None")
+    # ---------------------------------------------------------------- inputs: sliders
+    noise_scale = param.Number(1.0, bounds=(0.0, 1e6), softbounds=(0.0, 3.0),
+                               label="Noise intensity (× C)")
+    gamma = param.Number(0.0, bounds=(0.0, 50.0), softbounds=(0.0, 3.0), label="γ")
+    mu = param.Number(1.0, bounds=(1.0, 20.0), softbounds=(1.0, 5.0), label="μ")
+    k1 = param.Number(1.0, bounds=(1e-3, None), softbounds=(0.1, 5.0), label="k₁")
+    k2 = param.Number(1.0, bounds=(1e-3, None), softbounds=(0.1, 5.0), label="k₂")
+    # ---------------------------------------------------------------- inputs: advanced
+    c0 = param.Number(1.0, bounds=(1e-6, None), softbounds=(0.1, 10.0), label="c(0)")
+    T = param.Number(10.0, bounds=(0.01, 1000.0), softbounds=(1.0, 30.0), label="T (horizon)")
+    dt = param.Number(1e-3, bounds=(1e-6, 1.0), label="dt")
+    n_paths = param.Integer(100, bounds=(1, 100_000), label="Paths")
+    seed = param.Integer(0, bounds=(0, None), label="Seed")
+    scheme = param.Selector(default=engine.DEFAULT_SCHEME, objects=list(engine.SCHEMES),
+                            label="Scheme")
+    protocol = param.Selector(default="unified", objects=list(engine.PROTOCOLS),
+                              label="Protocol")
+    noise = param.Selector(default="common", objects=["common", "independent"],
+                           label="Noise model")
+    # ---------------------------------------------------------------- inputs: comparison
+    compare_gammas = param.String("0, 0.5, 1", label="γ values to compare")
+    compare_enabled = param.Boolean(True, label="Run the γ comparison")
+
+    # ---------------------------------------------------------------- outputs
+    scenario = param.ClassSelector(class_=engine.Scenario, default=None, allow_None=True)
+    graph = param.Parameter(default=None, doc="engine.GraphAnalysis of `weights`")
+    report = param.Parameter(default=None, doc="engine.TheoremReport of the scenario")
+    preview_report = param.Parameter(default=None, doc="report while a slider is dragged")
+    result = param.Parameter(default=None, doc="the newest (partial) engine.Result")
+    comparison = param.Dict(default={}, doc="γ -> engine.Result of the comparison")
+    comparison_fits = param.Dict(default={}, doc="γ -> engine.RateFit (or None)")
+    field_errors = param.Dict(default={}, doc="input name -> plain-language error")
+    graph_error = param.String("")
+    run_error = param.String("", doc="why the last simulation could not run")
+    compare_error = param.String("")
+    theorem_error = param.String("")
+    notice = param.String("", doc="a one-off information (preset loaded, sizes changed)")
+    upload_error = param.String("")
+    running = param.Boolean(False)
+    progress = param.Number(0.0, bounds=(0.0, 1.0))
+    compare_running = param.Boolean(False)
+    compare_progress = param.Number(0.0, bounds=(0.0, 1.0))
+    preset_key = param.String("")
+    preset_title = param.String("")
+    preset_description = param.String("")
+    generation = param.Integer(0, doc="bumped whenever a new simulation is requested")
+
+    def __init__(self, scenario: engine.Scenario | None = None, *, schedule=None,
+                 autorun: bool = True, **params):
+        super().__init__(**params)
+        self._base: engine.Scenario = scenario if scenario is not None else engine.Scenario()
+        self._loaded_c0: float | None = None
+        self._suspend = 0
+        self._autorun = autorun
+        self._compare_key: str | None = None
+        self._lock = threading.RLock()
+        self.runner = Runner(self._on_main_result, self._on_main_error, self._on_main_done,
+                             schedule=schedule, name="simulation")
+        self.compare_runner = Runner(self._on_compare_result, self._on_compare_error,
+                                     self._on_compare_done, schedule=schedule,
+                                     name="comparison")
+        self._load(self._base)
+        self.param.watch(self._on_inputs, list(SCENARIO_INPUTS))
+        self.param.watch(self._on_compare_inputs, ["compare_gammas", "compare_enabled"])
+        self.refresh(run=autorun)
+
+    # ================================================================ loading scenarios
+    def _load(self, scenario: engine.Scenario, positions=None) -> None:
+        """Set every input from ``scenario`` (one batch, no intermediate rebuilds)."""
+        self._base = scenario
+        c0 = np.asarray(scenario.c0, dtype=float)
+        c0_scalar = float(c0.mean()) if c0.size else 1.0
+        self._loaded_c0 = c0_scalar
+        W = np.asarray(_dense(scenario.adjacency), dtype=float)
+        values = dict(
+            A_text=format_matrix(scenario.A), B_text=format_matrix(scenario.B),
+            C_text=format_matrix(scenario.C), weights=W,
+            positions=None if positions is None else np.asarray(positions, dtype=float),
+            c0=c0_scalar,
+        )
+        for name in _DIRECT_FIELDS:
+            values[name] = getattr(scenario, name)
+        values["n_paths"] = int(values["n_paths"])
+        values["seed"] = int(values["seed"])
+        self._suspend += 1
+        try:
+            self.param.update(**values)
+        finally:
+            self._suspend -= 1
+
+    def load_scenario(self, scenario: engine.Scenario, *, positions=None, title: str = "",
+                      description: str = "", key: str = "", compare_gammas: str | None = None,
+                      run: bool = True) -> None:
+        """Replace the whole scenario (preset, upload, shared link) and rerun."""
+        self._load(scenario, positions)
+        self._suspend += 1
+        try:
+            self.param.update(preset_key=key, preset_title=title,
+                              preset_description=description, field_errors={}, upload_error="",
+                              **({} if compare_gammas is None
+                                 else {"compare_gammas": compare_gammas}))
+        finally:
+            self._suspend -= 1
+        self.refresh(run=run)
+
+    def load_json(self, text: str | bytes) -> bool:
+        """Load a scenario file; a bad file sets ``upload_error`` and changes nothing else."""
+        try:
+            if isinstance(text, bytes):
+                text = text.decode("utf-8")
+            scenario = engine.Scenario.from_json(text)
+        except UnicodeDecodeError:
+            self.upload_error = "That file is not text: upload a scenario .json file."
+            return False
+        except engine.EngineError as exc:
+            field, msg = describe_error(exc)
+            where = f" (field '{field}')" if field and field != "scenario" else ""
+            self.upload_error = f"That file is not a valid scenario{where}: {msg}"
+            return False
+        except Exception as exc:  # malformed beyond what the engine expects
+            self.upload_error = f"That file is not a valid scenario: {exc}"
+            return False
+        self.load_scenario(scenario, title="Uploaded scenario",
+                           description="Loaded from a scenario JSON file.", key="upload")
+        self.notice = "Scenario loaded from the uploaded file."
+        return True
+
+    # ================================================================ building
+    def _parse_matrices(self) -> tuple[dict, dict]:
+        mats, errors = {}, {}
+        for name in ("A", "B", "C"):
+            try:
+                mats[name] = parse_matrix(getattr(self, f"{name}_text"), name)
+            except MatrixTextError as exc:
+                errors[name] = str(exc)
+        if "A" in mats and mats["A"].shape[0] != mats["A"].shape[1]:
+            errors["A"] = f"A: must be square (n×n), found {_shape(mats['A'])}."
+        return mats, errors
+
+    def build_scenario(self) -> engine.Scenario:
+        """The Scenario the inputs describe; raises ``ScenarioError`` (field, message)."""
+        mats, errors = self._parse_matrices()
+        if errors:
+            field = next(iter(errors))
+            raise _InputErrors(errors, field)
+        base = self._base
+        A, B, C = mats["A"], mats["B"], mats["C"]
+        W = np.asarray(self.weights, dtype=float)
+        n, m, N = A.shape[0], B.shape[1], W.shape[0]
+        changes: dict = dict(A=A, B=B, C=C, adjacency=W)
+        for name in _DIRECT_FIELDS:
+            changes[name] = getattr(self, name)
+        # c(0): keep a per-agent vector from the loaded scenario unless the user changed it.
+        c0_base = np.asarray(base.c0, dtype=float)
+        if (self._loaded_c0 is not None and math.isclose(self.c0, self._loaded_c0)
+                and c0_base.shape == (N,)):
+            changes["c0"] = c0_base
+        else:
+            changes["c0"] = float(self.c0)
+        # Fields that depend on the sizes: drop them when the sizes change.
+        if base.x0 is not None and np.shape(base.x0) != (N, n):
+            changes["x0"] = None
+        if base.P is not None and np.shape(base.P) != (n, n):
+            changes["P"] = None
+        if base.K is not None and np.shape(base.K) != (m, n):
+            changes["K"] = None
+        if base.Gamma is not None and np.shape(base.Gamma) != (n, n):
+            changes["Gamma"] = None
+        if base.record_every is not None:
+            steps = max(1, int(round(self.T / self.dt))) if self.dt > 0 else 1
+            if base.record_every > steps:
+                changes["record_every"] = None
+        return base.replace(**changes)
+
+    @property
+    def is_small(self) -> bool:
+        """Whether the run is cheap enough to follow a slider while it is dragged."""
+        sc = self.scenario
+        if sc is None:
+            return True
+        return sc.n_paths * sc.n_steps <= LIVE_WORK_LIMIT
+
+    # ================================================================ reacting to inputs
+    def _resize_for_A(self) -> None:
+        """A changed size: resize B (new rows 1) and C (new entries 0); x0 is redrawn."""
+        try:
+            A = parse_matrix(self.A_text, "A")
+            B = parse_matrix(self.B_text, "B")
+            C = parse_matrix(self.C_text, "C")
+        except MatrixTextError:
+            return
+        n = A.shape[0]
+        if A.shape != (n, n) or (B.shape[0] == n and C.shape == (n, n)):
+            return
+        self._suspend += 1
+        try:
+            self.param.update(B_text=format_matrix(resize_matrix(B, n, B.shape[1], fill=1.0)),
+                              C_text=format_matrix(resize_matrix(C, n, n, fill=0.0)))
+        finally:
+            self._suspend -= 1
+        self.notice = (f"A is now {n}×{n}: B and C were resized to {n} rows (new entries of B "
+                       "are 1, of C 0) and the initial states are drawn at random.")
+
+    def _on_inputs(self, *events) -> None:
+        if self._suspend:
+            return
+        if any(e.name == "A_text" for e in events):
+            self._resize_for_A()
+        self.preview_report = None
+        self.refresh(run=self._autorun)
+
+    def _on_compare_inputs(self, *events) -> None:
+        if self._suspend:
+            return
+        self._run_comparison()
+
+    def refresh(self, run: bool = True) -> None:
+        """Rebuild the scenario, graph read-outs and theorem report; start the runs."""
+        try:
+            self._refresh(run)
+        except Exception as exc:  # never let a callback raise into the server
+            log.exception("refresh failed")
+            self.run_error = describe_error(exc)[1]
+
+    def _refresh(self, run: bool) -> None:
+        # graph read-outs do not need a valid scenario
+        try:
+            self.graph = engine.analyze_graph(np.asarray(self.weights, dtype=float))
+            self.graph_error = ""
+        except engine.EngineError as exc:
+            self.graph = None
+            self.graph_error = describe_error(exc)[1]
+        try:
+            scenario = self.build_scenario()
+        except _InputErrors as exc:
+            self.field_errors = dict(exc.errors)
+            self._invalidate_runs()
+            return
+        except engine.ScenarioError as exc:
+            field, msg = describe_error(exc)
+            self.field_errors = {field: msg}
+            self._invalidate_runs()
+            return
+        self.field_errors = {}
+        self.scenario = scenario
+        self.report = self._check(scenario)
+        if run:
+            self.run()
+
+    def _check(self, scenario):
+        try:
+            report = engine.check_theorems(scenario)
+            self.theorem_error = ""
+            return report
+        except engine.EngineError as exc:
+            self.theorem_error = describe_error(exc)[1]
+        except Exception as exc:
+            log.exception("check_theorems failed")
+            self.theorem_error = describe_error(exc)[1]
+        return None
+
+    def preview(self, **changes) -> None:
+        """Theorem report for the scenario with ``changes`` (a slider being dragged)."""
+        if self.scenario is None:
+            return
+        try:
+            sc = self.scenario.replace(**changes)
+        except engine.ScenarioError:
+            return
+        self.preview_report = self._check(sc)
+
+    def _invalidate_runs(self) -> None:
+        self.runner.invalidate()
+        self.compare_runner.invalidate()
+        self.running = False
+        self.compare_running = False
+
+    # ================================================================ running
+    def run(self) -> None:
+        """(Re)start the simulation of the current scenario and, if needed, the comparison."""
+        scenario = self.scenario
+        if scenario is None:
+            return
+        self.run_error = ""
+        self.running = True
+        self.progress = 0.0
+        self.generation = self.runner.submit(_simulation_job(scenario))
+        self._run_comparison()
+
+    def rerun(self) -> None:
+        """Run again even if nothing changed (button)."""
+        self.refresh(run=True)
+
+    def stop(self) -> None:
+        """Stop both runs after their current batch; keep what was computed."""
+        self.runner.stop()
+        self.compare_runner.stop()
+
+    def _run_comparison(self) -> None:
+        scenario = self.scenario
+        if scenario is None:
+            return
+        if not self.compare_enabled:
+            self.compare_runner.invalidate()
+            self.compare_running = False
+            self._compare_key = None
+            return
+        try:
+            gammas = plots.parse_gamma_list(self.compare_gammas)
+        except ValueError as exc:
+            self.compare_error = str(exc)
+            self.compare_runner.invalidate()
+            self.compare_running = False
+            self._compare_key = None
+            return
+        try:
+            key = scenario.replace(gamma=0.0).to_json() + repr(gammas)
+        except engine.ScenarioError as exc:
+            self.compare_error = describe_error(exc)[1]
+            return
+        if key == self._compare_key:
+            return  # only γ changed: the comparison does not depend on it
+        self._compare_key = key
+        self.compare_error = ""
+        self.compare_running = True
+        self.compare_progress = 0.0
+        self.compare_runner.submit(_comparison_job(scenario, gammas))
+
+    # ================================================================ results (page thread)
+    def _on_main_result(self, result) -> None:
+        self.param.update(result=result, progress=float(min(1.0, result.progress)))
+
+    def _on_main_error(self, exc: BaseException) -> None:
+        field, msg = describe_error(exc)
+        if isinstance(exc, engine.ScenarioError):
+            self.field_errors = {**self.field_errors, field: msg}
+        self.run_error = msg
+
+    def _on_main_done(self, cancelled: bool) -> None:
+        self.running = False
+
+    def _on_compare_result(self, payload) -> None:
+        results, fits, fraction = payload
+        self.param.update(comparison=dict(results), comparison_fits=dict(fits),
+                          compare_progress=float(fraction))
+
+    def _on_compare_error(self, exc: BaseException) -> None:
+        self.compare_error = describe_error(exc)[1]
+
+    def _on_compare_done(self, cancelled: bool) -> None:
+        self.compare_running = False
+        if cancelled:
+            self._compare_key = None  # incomplete: recompute next time
+
+    # ================================================================ derived read-outs
+    @property
+    def busy(self) -> bool:
+        return self.runner.busy or self.compare_runner.busy
+
+    def wait_idle(self, timeout: float = 120.0) -> bool:
+        """Block until both runs have finished and delivered (for tests and notebooks)."""
+        return self.runner.wait_idle(timeout) and self.compare_runner.wait_idle(timeout)
+
+    def divergence_message(self) -> str:
+        res = self.result
+        if res is None or not res.n_diverged:
+            return ""
+        t = res.first_divergence_time
+        when = f", the first at t = {t:.3g}" if t is not None else ""
+        if res.n_paths_used == 0:
+            return (f"All {res.n_diverged} simulated paths diverged{when}: the states blew up, so "
+                    "there is nothing to average. The protocol does not achieve consensus here "
+                    "(or dt is too large for the scheme): lower the noise, or try dt smaller / "
+                    "the 'tamed' or 'implicit' scheme.")
+        return (f"{res.n_diverged} of {res.n_paths_done} paths diverged{when}. They are left out: "
+                f"every statistic is over the remaining {res.n_paths_used} paths.")
+
+    def status_text(self) -> str:
+        res = self.result
+        if self.scenario is None:
+            return "Fix the highlighted inputs to run."
+        total = self.scenario.n_paths
+        if self.running:
+            done = res.n_paths_done if res is not None and res.scenario == self.scenario else 0
+            return f"Running… {done} / {total} paths"
+        if res is None:
+            return "Waiting for the first result…"
+        if res.cancelled:
+            return f"Stopped: {res.n_paths_done} / {res.scenario.n_paths} paths"
+        return f"Done: {res.n_paths_done} paths in {res.elapsed:.2f} s"
+
+    def close(self) -> None:
+        """The session ended: stop and forget the runs."""
+        self.runner.close()
+        self.compare_runner.close()
+
+    def set_schedule(self, schedule: Callable | None) -> None:
+        self.runner.set_schedule(schedule)
+        self.compare_runner.set_schedule(schedule)
+
+
+# ==================================================================== jobs (worker threads)
+def _run_to_end(scenario, cancel, emit=None):
+    key = scenario.to_json()
+    cached = result_cache.get(key)
+    if cached is not None:
+        if emit is not None:
+            emit(cached)
+        return cached
+    last = None
+    for partial in engine.simulate_iter(scenario, cancel=cancel):
+        last = partial
+        if emit is not None:
+            emit(partial)
+    if last is not None and last.complete and not last.cancelled:
+        result_cache.put(key, last)
+    return last
+
+
+def _simulation_job(scenario):
+    def job(cancel, emit):
+        _run_to_end(scenario, cancel, emit)
+    return job
+
+
+def _comparison_job(scenario, gammas):
+    def job(cancel, emit):
+        results, fits = {}, {}
+        for j, g in enumerate(gammas):
+            if cancel.is_set():
+                return
+            res = _run_to_end(scenario.replace(gamma=g), cancel)
+            if res is None or cancel.is_set():
+                return
+            results[g] = res
+            try:
+                fits[g] = engine.fit_rate(res)
+            except Exception:  # too short / all diverged: no fit, curve still shown
+                fits[g] = None
+            emit((dict(results), dict(fits), (j + 1) / len(gammas)))
+    return job
+
+
+class _InputErrors(engine.ScenarioError):
+    """Several matrix texts failed to parse at once."""
+
+    def __init__(self, errors: dict, field: str):
+        self.errors = errors
+        super().__init__(field, errors[field])
+
+
+def _dense(W):
+    return W.toarray() if hasattr(W, "toarray") else np.asarray(W)
+
+
+def _shape(M) -> str:
+    return "×".join(str(k) for k in np.shape(M))
