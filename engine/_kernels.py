@@ -154,7 +154,7 @@ def _solve_dense(M, b, size):
         b[row] = acc / M[row, row]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _drift(x, c, t, A, B, K, P, Gamma, indptr, indices, weights, degree,
            protocol, gamma, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain):
     """Closed-loop drift of one path at time t.
