@@ -67,15 +67,27 @@ def _parse(stdout: str) -> dict[str, float]:
     return out
 
 
-def run(n_paths: int, n_steps: int, dt: float, seed: int = 1) -> dict[str, float]:
+PROTOCOL_CODES = {"unified": 0, "undirected": 1}
+
+
+def run(n_paths: int, n_steps: int, dt: float, seed: int = 1, protocol: str = "unified",
+        gamma: float | None = None) -> dict[str, float]:
     """Run mode: the built-in paper model with the C loop's own normals.
+
+    ``protocol="unified"`` uses the directed preset (``gamma`` default 0), ``"undirected"`` the
+    ring-with-chord graph (``gamma`` default 1).
 
     Returns the key=value lines printed by the binary (``elapsed_s``, ``path_steps_per_s``,
     ``mean_final_xi2``, ``mean_final_log_xi2``, ``mean_final_c``, ``n_nonfinite``).
     """
     binary = build()
+    if protocol not in PROTOCOL_CODES:
+        raise ValueError(f"`protocol` must be one of {sorted(PROTOCOL_CODES)}, found {protocol!r}")
+    if gamma is None:
+        gamma = 1.0 if protocol == "undirected" else 0.0
     proc = subprocess.run([str(binary), "run", str(n_paths), str(n_steps), repr(float(dt)),
-                           str(seed)], capture_output=True, text=True, check=True)
+                           str(seed), protocol, repr(float(gamma))],
+                          capture_output=True, text=True, check=True)
     return _parse(proc.stdout)
 
 
@@ -91,7 +103,8 @@ def write_input(path: Path, model: Model, dW: np.ndarray, dt: float) -> None:
     n_paths, n_steps = dW.shape
     N, n, m = model.n_agents, model.n_states, model.n_inputs
     with open(path, "wb") as f:
-        np.array([N, n, m, n_paths, n_steps], dtype=np.int64).tofile(f)
+        np.array([N, n, m, n_paths, n_steps, PROTOCOL_CODES[model.protocol]],
+                 dtype=np.int64).tofile(f)
         np.array([dt, model.gamma, model.mu, model.k1, model.k2], dtype=np.float64).tofile(f)
         for arr in (model.A, model.B, model.C, model.P, model.K, model.Gamma, model.W,
                     model.x0, model.c0, dW):

@@ -116,10 +116,13 @@ def check_c_statistics(model: Model, *, n_paths: int = 4000, n_steps: int = 1000
                        dt: float = 1e-3, seed: int = 7) -> StatisticsCheck:
     """C run mode (its own xoshiro/Box–Muller normals) vs NumPy (PCG64) on the checksums.
 
+    The C run mode has the paper model built in (preset graph of ``model.protocol``, fixed x0):
+    ``model`` must be :func:`~benchmarks.model.paper_model` or ``undirected_model``.
+
     The C loop reports only means, so the standard error comes from the NumPy sample (the
     two runs have the same number of paths and, under the null, the same variance).
     """
-    out_c = c_loop.run(n_paths, n_steps, dt, seed)
+    out_c = c_loop.run(n_paths, n_steps, dt, seed, protocol=model.protocol, gamma=model.gamma)
     x, c = simulate_numpy(model, n_paths, n_steps, dt, seed=seed)
     obs = path_observables(model, x, c)
     st_np = final_statistics(model, x, c)
@@ -129,3 +132,39 @@ def check_c_statistics(model: Model, *, n_paths: int = 4000, n_steps: int = 1000
           "mean_final_c": obs["mean_c"].std(ddof=1)}
     z = {k: abs(a[k] - b[k]) / (sd[k] * np.sqrt(2.0 / n_paths)) for k in a}
     return StatisticsCheck(f"C run mode vs NumPy, {n_paths} paths x {n_steps} steps", a, b, z)
+
+
+# ----------------------------------------------------------------------------- engine
+
+def engine_scenario_for(model: Model, *, n_paths: int, n_steps: int, dt: float,
+                        scheme: str = "euler", seed: int = 0, **extra):
+    """An ``engine.Scenario`` integrating exactly ``model`` (same W, x0, c0, gains)."""
+    import engine
+
+    kwargs = dict(adjacency=model.W, protocol=model.protocol, gamma=model.gamma, mu=model.mu,
+                  k1=model.k1, k2=model.k2, c0=model.c0, x0=model.x0, A=model.A, B=model.B,
+                  C=model.C, T=n_steps * dt, dt=dt, n_paths=n_paths, seed=seed, scheme=scheme,
+                  noise="common")
+    kwargs.update(extra)
+    return engine.Scenario(**kwargs)
+
+
+def check_engine_trajectories(model: Model, *, n_paths: int = 3, n_steps: int = 1024,
+                              dt: float = 2.0**-10, seed: int = 5) -> TrajectoryCheck:
+    """engine.simulate (scheme "euler") vs the C loop on the engine's own increments.
+
+    ``engine.brownian_increments`` returns the increments the kernel draws for each path; the
+    C loop integrates them in file mode and its final states are compared with the engine's
+    recorded sample paths (``record_every = n_steps``: the last record is the final state).
+    """
+    import engine
+
+    sc = engine_scenario_for(model, n_paths=n_paths, n_steps=n_steps, dt=dt, seed=seed,
+                             record_every=n_steps, n_sample_paths=n_paths)
+    if sc.n_steps != n_steps:
+        raise RuntimeError(f"engine took {sc.n_steps} steps for T = {sc.T}, dt = {dt}")
+    dW = engine.brownian_increments(sc, np.arange(n_paths))[:, :, 0]
+    result = engine.simulate(sc)
+    res_engine = (np.asarray(result.sample_x[:, -1]), np.asarray(result.sample_gain[:, -1]))
+    res_c = c_loop.run_file(model, dW, dt)
+    return TrajectoryCheck(n_paths, n_steps, dt, {"engine vs C": rel_diff(res_engine, res_c)})

@@ -15,8 +15,10 @@ import numpy as np
 A_PAPER = np.array([[-0.5, 0.1], [0.0, -20.0]])
 B_PAPER = np.array([[0.0], [1.0]])
 C_PAPER = np.array([[0.0, 0.0], [0.0, 6.5]])
-#: SARE solution of the example (A'P + PA - PBB'P + C'PC + I = 0, residual about 1e-8).
-P_PAPER = np.array([[0.99998131, 0.00432322], [0.00432322, 2.63048651]])
+#: SARE solution of the example (A'P + PA - PBB'P + C'PC + I = 0), as engine.solve_sare
+#: (Newton) returns it, relative residual 6e-17. The C loop holds the same digits.
+P_PAPER = np.array([[0.999981309787869, 0.004323217798236041],
+                    [0.004323217798236041, 2.6304865139082616]])
 
 #: Fixed initial state (uniform on [-2, 2], rounded to 4 digits); the C loop holds the same.
 X0_PAPER = np.array(
@@ -32,12 +34,14 @@ X0_PAPER = np.array(
 
 
 def directed_weights() -> np.ndarray:
-    """Directed preset: leaders 0->1->2->0 cycle, followers 0->3->4->5 and 2->5.
+    """Directed preset, as ``engine.paper.directed_six``: leaders 0->1->2->0 (a cycle),
+    followers 0->3, 3->4, 1->4, 4->5, 2->5.
 
-    ``W[i, j] = 1`` means agent i receives from agent j.
+    ``W[i, j] = 1`` means agent i receives from agent j. (The benchmark issue listed the same
+    graph without the edge 1->4; the engine's preset is the project's, so it is used here.)
     """
     W = np.zeros((6, 6))
-    for i, j in [(1, 0), (2, 1), (0, 2), (3, 0), (4, 3), (5, 4), (5, 2)]:
+    for i, j in [(1, 0), (2, 1), (0, 2), (3, 0), (4, 3), (4, 1), (5, 4), (5, 2)]:
         W[i, j] = 1.0
     return W
 
@@ -50,23 +54,31 @@ def undirected_weights() -> np.ndarray:
     return W
 
 
-def ring_with_chords_weights(n_agents: int, chord_step: int | None = None) -> np.ndarray:
+def ring_with_chords_weights(n_agents: int, chord_step: int | None = None, *,
+                             sparse: bool = False):
     """Fallback ring-with-chords graph (undirected): ring i ~ i+1 plus chords i ~ i+s.
 
-    Used only when ``engine.graphs`` has no ring-with-chords generator; ``s`` defaults to
-    ``max(2, n_agents // 4)``. Every agent has degree 4 (3 for tiny N), so the cost per
-    agent-step is flat in N for a sparse kernel.
+    Used only when ``engine.graphs`` has no ``ring_with_chords``; ``s`` defaults to
+    ``max(2, n_agents // 4)``. Every agent has degree 4 (fewer for tiny N). With ``sparse`` a
+    ``scipy.sparse.csr_array`` is returned (a dense 10,000-agent W would take 800 MB).
     """
+    import scipy.sparse as sp
+
     if n_agents < 3:
         raise ValueError(f"`n_agents` must be at least 3, found {n_agents}")
     s = chord_step or max(2, n_agents // 4)
-    W = np.zeros((n_agents, n_agents))
     idx = np.arange(n_agents)
+    rows, cols = [], []
     for step in (1, s):
-        W[idx, (idx + step) % n_agents] = 1.0
-        W[(idx + step) % n_agents, idx] = 1.0
-    np.fill_diagonal(W, 0.0)
-    return W
+        rows += [idx, (idx + step) % n_agents]
+        cols += [(idx + step) % n_agents, idx]
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    keep = r != c
+    W = sp.coo_array((np.ones(int(keep.sum())), (r[keep], c[keep])),
+                     shape=(n_agents, n_agents)).tocsr()
+    W.sum_duplicates()
+    W.data[:] = 1.0
+    return W if sparse else W.toarray()
 
 
 def laplacian(W: np.ndarray) -> np.ndarray:
@@ -78,7 +90,11 @@ def laplacian(W: np.ndarray) -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True)
 class Model:
-    """Matrices and protocol parameters of the benchmark ("unified" protocol by default)."""
+    """Matrices and protocol parameters of the benchmark.
+
+    ``protocol`` is ``"unified"`` (Sigma_i = k1 (k2 + sigma_i / c_i)^mu) or ``"undirected"``
+    (Sigma_i = 1); the gains follow c_i' = e^{gamma t} xi_i' Gamma xi_i in both.
+    """
 
     A: np.ndarray
     B: np.ndarray
@@ -91,7 +107,13 @@ class Model:
     mu: float = 1.0
     k1: float = 1.0
     k2: float = 1.0
+    protocol: str = "unified"
     source: str = "built-in constants"
+
+    def __post_init__(self) -> None:
+        if self.protocol not in ("unified", "undirected"):
+            raise ValueError(f"`protocol` must be 'unified' or 'undirected', found "
+                             f"{self.protocol!r}")
 
     @property
     def K(self) -> np.ndarray:
@@ -131,30 +153,47 @@ def _engine_P() -> tuple[np.ndarray | None, str]:
         return None, "P built-in"
 
 
-def _engine_directed_W() -> tuple[np.ndarray | None, str]:
-    """The directed preset from engine.presets if it exists and equals ours."""
-    try:
-        from engine import presets
-    except Exception:
-        return None, "W built-in"
-    for name in ("DIRECTED_W", "DIRECTED_WEIGHTS", "W_DIRECTED", "directed_weights",
-                 "directed_adjacency", "DIRECTED_ADJACENCY", "directed_graph"):
-        obj = getattr(presets, name, None)
-        if obj is None:
-            continue
+def engine_directed_six() -> tuple[np.ndarray | None, str]:
+    """The engine's directed 6-node preset (``engine.presets`` or ``engine.paper``), if any."""
+    import importlib
+
+    for module in ("engine.presets", "engine.paper"):
         try:
-            W = np.asarray(obj() if callable(obj) else obj, dtype=float)
+            mod = importlib.import_module(module)
         except Exception:
             continue
-        if W.shape == (6, 6):
-            if not np.array_equal(W, directed_weights()):
-                return None, f"W built-in (engine.presets.{name} differs!)"
-            return W, f"W from engine.presets.{name}"
-    return None, "W built-in"
+        fn = getattr(mod, "directed_six", None)
+        if callable(fn):
+            return np.asarray(fn(), dtype=float), f"{module}.directed_six"
+    return None, "none"
+
+
+def engine_undirected_six() -> np.ndarray:
+    """The engine's undirected 6-node preset if it exists, else :func:`undirected_weights`."""
+    import importlib
+
+    for module in ("engine.presets", "engine.paper"):
+        try:
+            fn = getattr(importlib.import_module(module), "undirected_six", None)
+        except Exception:
+            continue
+        if callable(fn):
+            return np.asarray(fn(), dtype=float)
+    return undirected_weights()
+
+
+def _engine_directed_W() -> tuple[np.ndarray | None, str]:
+    W, where = engine_directed_six()
+    if W is None:
+        return None, "W built-in"
+    if W.shape != (6, 6) or not np.array_equal(W, directed_weights()):
+        # the C loop's run mode hard-codes directed_weights(): say so loudly
+        return W, f"W from {where} (DIFFERS from the C loop's built-in graph)"
+    return W, f"W from {where} (= built-in)"
 
 
 def paper_model(*, use_engine: bool = True, W: np.ndarray | None = None, gamma: float = 0.0,
-                mu: float = 1.0) -> Model:
+                mu: float = 1.0, protocol: str = "unified") -> Model:
     """The Section 5 model with the directed preset (or ``W``) and x0 = :data:`X0_PAPER`."""
     P, p_src = _engine_P() if use_engine else (None, "P built-in")
     w_src = "W given"
@@ -166,4 +205,11 @@ def paper_model(*, use_engine: bool = True, W: np.ndarray | None = None, gamma: 
     N = W.shape[0]
     x0 = X0_PAPER if N == 6 else np.random.default_rng(0).uniform(-2, 2, (N, 2))
     return Model(A=A_PAPER, B=B_PAPER, C=C_PAPER, P=P, W=np.asarray(W, dtype=float),
-                 x0=x0.copy(), c0=np.ones(N), gamma=gamma, mu=mu, source=f"{p_src}; {w_src}")
+                 x0=x0.copy(), c0=np.ones(N), gamma=gamma, mu=mu, protocol=protocol,
+                 source=f"{p_src}; {w_src}")
+
+
+def undirected_model(*, use_engine: bool = True, gamma: float = 1.0) -> Model:
+    """The Section 5 undirected experiment: ring with chord, protocol "undirected", gamma = 1."""
+    W = engine_undirected_six() if use_engine else undirected_weights()
+    return paper_model(use_engine=use_engine, W=W, gamma=gamma, protocol="undirected")

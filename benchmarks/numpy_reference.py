@@ -81,7 +81,10 @@ def _simulate_block(model: Model, n_paths: int, n_steps: int, dt: float,
         sigma = np.einsum("ik,ik->i", xi, Q[:, :n])
         q = np.einsum("ik,ik->i", xi, Q[:, n:2 * n])
         base = k2 + sigma / c
-        Sig = k1 * base if mu == 1.0 else k1 * base**mu
+        if model.protocol == "undirected":
+            Sig = 1.0
+        else:
+            Sig = k1 * base if mu == 1.0 else k1 * base**mu
         u = (c * Sig)[:, None] * Q[:, 2 * n:]
         drift = x @ AkT + u.reshape(n_paths, N * m) @ BkT
         x = x + drift * dt + (x @ CkT) * dw[:, None]

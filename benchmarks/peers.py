@@ -25,6 +25,7 @@ def sdeint_terms(model: Model):
                              model.L)
     k1, k2, mu, gamma = model.k1, model.k2, model.mu, model.gamma
     Nn = N * n
+    undirected = model.protocol == "undirected"
 
     def f(y, t):
         x = y[:Nn].reshape(N, n)
@@ -32,7 +33,10 @@ def sdeint_terms(model: Model):
         xi = L @ x
         sigma = np.einsum("ik,kl,il->i", xi, P, xi)
         q = np.einsum("ik,kl,il->i", xi, Gam, xi)
-        Sig = k1 * (k2 + sigma / c) if mu == 1.0 else k1 * (k2 + sigma / c) ** mu
+        if undirected:
+            Sig = 1.0
+        else:
+            Sig = k1 * (k2 + sigma / c) if mu == 1.0 else k1 * (k2 + sigma / c) ** mu
         u = (c * Sig)[:, None] * (xi @ K.T)
         dx = x @ A.T + u @ B.T
         egt = 1.0 if gamma == 0.0 else np.exp(gamma * t)
@@ -96,6 +100,7 @@ def make_jax_simulator(model: Model, n_steps: int, dt: float):
     x0, c0 = jnp.asarray(model.x0), jnp.asarray(model.c0)
     k1, k2, mu, gamma = model.k1, model.k2, model.mu, model.gamma
     sqrt_dt = float(np.sqrt(dt))
+    undirected = model.protocol == "undirected"
 
     def step(carry, k):
         x, c, key = carry
@@ -104,7 +109,7 @@ def make_jax_simulator(model: Model, n_steps: int, dt: float):
         xi = L @ x
         sigma = jnp.einsum("ik,kl,il->i", xi, P, xi)
         q = jnp.einsum("ik,kl,il->i", xi, Gam, xi)
-        Sig = k1 * (k2 + sigma / c) ** mu
+        Sig = 1.0 if undirected else k1 * (k2 + sigma / c) ** mu
         u = (c * Sig)[:, None] * (xi @ K.T)
         x_new = x + (x @ A.T + u @ B.T) * dt + (x @ C.T) * dw
         c_new = c + dt * jnp.exp(gamma * k * dt) * q

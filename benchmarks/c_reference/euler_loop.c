@@ -3,10 +3,11 @@
  *
  * Euler–Maruyama for N agents dx_i = (A x_i + B u_i) dt + C x_i dw with ONE scalar Brownian
  * increment per path-step shared by all agents ("common" noise), the "unified" adaptive protocol
+ * (or the "undirected" one, Sigma_i = 1)
  *
  *   xi_i    = sum_j W_ij (x_i - x_j) = (L x)_i,       L = diag(W 1) - W  (dense)
  *   sigma_i = xi_i' P xi_i
- *   Sigma_i = k1 (k2 + sigma_i / c_i)^mu
+ *   Sigma_i = k1 (k2 + sigma_i / c_i)^mu              (undirected: Sigma_i = 1)
  *   u_i     = c_i Sigma_i K xi_i,                     K = -B'P
  *   x_i    <- x_i + (A x_i + B u_i) h + C x_i dW
  *   c_i    <- c_i + h e^{gamma t} xi_i' Gamma xi_i,   Gamma = P B B' P
@@ -17,18 +18,22 @@
  *   cc -O3 -march=native -o euler_loop euler_loop.c -lm
  *
  * Modes
- *   euler_loop run  N_PATHS N_STEPS DT SEED   built-in paper model (Section 5, directed 6-agent
- *                                             graph, mu = 1, gamma = 0, k1 = k2 = 1), own normals;
- *                                             prints key=value lines: elapsed_s, path_steps_per_s
- *                                             and checksums (means over paths of final |xi|^2,
- *                                             log|xi|^2, mean_i c_i).
+ *   euler_loop run  N_PATHS N_STEPS DT SEED [PROTOCOL GAMMA]
+ *                                             built-in paper model (Section 5, 6 agents, fixed
+ *                                             x0, c0 = 1, k1 = k2 = 1, mu = 1); PROTOCOL
+ *                                             "unified" (default; directed graph, GAMMA default 0)
+ *                                             or "undirected" (ring with chord, GAMMA default 1);
+ *                                             own normals. Prints key=value lines: elapsed_s,
+ *                                             path_steps_per_s and checksums (means over paths of
+ *                                             final |xi|^2, log|xi|^2, mean_i c_i).
  *   euler_loop file IN.bin OUT.bin            model, initial state and increments read from IN.bin
  *                                             (layout below); the final (x, c) of every path is
  *                                             written to OUT.bin, for exact comparison with the
  *                                             NumPy and sdeint references on the same increments.
  *   euler_loop rng  N_DRAWS SEED              cost of the normal draws alone (normals/s).
  *
- * IN.bin, native byte order: int64 N, n, m, n_paths, n_steps; float64 dt, gamma, mu, k1, k2;
+ * IN.bin, native byte order: int64 N, n, m, n_paths, n_steps, protocol (0 unified,
+ * 1 undirected); float64 dt, gamma, mu, k1, k2;
  * float64 A[n][n], B[n][m], C[n][n], P[n][n], K[m][n], Gamma[n][n], W[N][N], x0[N][n], c0[N],
  * dW[n_paths][n_steps].  OUT.bin: float64 x[n_paths][N][n] then c[n_paths][N].
  */
@@ -96,8 +101,10 @@ static inline double rng_normal(rng_t *r) {
 
 /* ------------------------------------------------------------------ model */
 
+enum { PROTOCOL_UNIFIED = 0, PROTOCOL_UNDIRECTED = 1 };
+
 typedef struct {
-    int N, n, m;
+    int N, n, m, protocol;
     double gamma, mu, k1, k2;
     double *A, *B, *C, *P, *K, *G; /* row-major; G = Gamma */
     double *L;                     /* N x N Laplacian */
@@ -154,8 +161,13 @@ static inline void em_step(const model_t *M, int n, int m, double *x, double *c,
         const double *xi = w->xi + i * n;
         double sigma = quad(M->P, n, xi);
         double q = quad(M->G, n, xi);
-        double base = M->k2 + sigma / c[i];
-        double Sig = (M->mu == 1.0) ? M->k1 * base : M->k1 * pow(base, M->mu);
+        double Sig;
+        if (M->protocol == PROTOCOL_UNDIRECTED) {
+            Sig = 1.0;
+        } else {
+            double base = M->k2 + sigma / c[i];
+            Sig = (M->mu == 1.0) ? M->k1 * base : M->k1 * pow(base, M->mu);
+        }
         double g = c[i] * Sig;
         for (int r = 0; r < m; ++r) {
             double s = 0.0;
@@ -222,32 +234,46 @@ static void work_alloc(work_t *w, int N, int n, int m) {
 
 /* ------------------------------------------------------------------ run mode */
 
-/* Paper, Section 5; P solves A'P + PA - PBB'P + C'PC + I = 0 (residual ~1e-8). */
+/* Paper, Section 5; P solves A'P + PA - PBB'P + C'PC + I = 0 (engine.solve_sare, Newton,
+ * relative residual 6e-17; the paper's printed P does not solve it). */
 static double PAPER_A[4] = {-0.5, 0.1, 0.0, -20.0};
 static double PAPER_B[2] = {0.0, 1.0};
 static double PAPER_C[4] = {0.0, 0.0, 0.0, 6.5};
-static double PAPER_P[4] = {0.99998131, 0.00432322, 0.00432322, 2.63048651};
-/* Directed preset: leaders 0->1->2->0, followers 0->3->4->5 and 2->5 (W[i][j]: i receives). */
+static double PAPER_P[4] = {0.999981309787869, 0.004323217798236041, 0.004323217798236041,
+                             2.6304865139082616};
+/* Directed preset (engine.paper.directed_six): leaders 0->1->2->0, followers 0->3, 3->4, 1->4,
+ * 4->5, 2->5 (W[i][j] = 1: agent i receives from agent j). */
 static double PAPER_W[36] = {
     0, 0, 1, 0, 0, 0,
     1, 0, 0, 0, 0, 0,
     0, 1, 0, 0, 0, 0,
     1, 0, 0, 0, 0, 0,
-    0, 0, 0, 1, 0, 0,
+    0, 1, 0, 1, 0, 0,
     0, 0, 1, 0, 1, 0,
+};
+/* Undirected preset (engine.paper.undirected_six): ring 0-1-2-3-4-5-0 and the chord 0-3. */
+static double PAPER_W_UNDIRECTED[36] = {
+    0, 1, 0, 1, 0, 1,
+    1, 0, 1, 0, 0, 0,
+    0, 1, 0, 1, 0, 0,
+    1, 0, 1, 0, 1, 0,
+    0, 0, 0, 1, 0, 1,
+    1, 0, 0, 0, 1, 0,
 };
 /* Fixed initial state (uniform on [-2, 2], rounded); benchmarks/model.py holds the same. */
 static double PAPER_X0[12] = {-1.4649, -0.3628, -0.0835, 1.4149, 0.5756, -1.5533,
                               0.1085,  -0.7981, -0.2167, -0.0113, 1.0889, -1.7392};
 
-static int run_mode(long n_paths, long n_steps, double h, uint64_t seed) {
+static int run_mode(long n_paths, long n_steps, double h, uint64_t seed, int protocol,
+                    double gamma) {
     const int N = 6, n = 2, m = 1;
     double K[2], G[4], L[36];
     for (int k = 0; k < n; ++k) K[k] = -PAPER_P[1 * n + k]; /* -B'P with B = e_2 */
     for (int k = 0; k < n; ++k)
         for (int l = 0; l < n; ++l) G[k * n + l] = PAPER_P[k * n + 1] * PAPER_P[1 * n + l];
-    laplacian(N, PAPER_W, L);
-    model_t M = {N, n, m, 0.0, 1.0, 1.0, 1.0, PAPER_A, PAPER_B, PAPER_C, PAPER_P, K, G, L};
+    laplacian(N, protocol == PROTOCOL_UNDIRECTED ? PAPER_W_UNDIRECTED : PAPER_W, L);
+    model_t M = {N, n, m, protocol, gamma, 1.0, 1.0, 1.0,
+                 PAPER_A, PAPER_B, PAPER_C, PAPER_P, K, G, L};
     work_t w;
     work_alloc(&w, N, n, m);
     double x[12], c[6];
@@ -275,8 +301,8 @@ static int run_mode(long n_paths, long n_steps, double h, uint64_t seed) {
     }
     double elapsed = now_s() - t0;
     long good = n_paths - n_bad;
-    printf("n_paths=%ld\nn_steps=%ld\ndt=%.17g\nseed=%llu\n", n_paths, n_steps, h,
-           (unsigned long long)seed);
+    printf("n_paths=%ld\nn_steps=%ld\ndt=%.17g\nseed=%llu\nprotocol=%d\ngamma=%.17g\n",
+           n_paths, n_steps, h, (unsigned long long)seed, protocol, gamma);
     printf("elapsed_s=%.9f\n", elapsed);
     printf("path_steps_per_s=%.6e\n", (double)n_paths * (double)n_steps / elapsed);
     printf("mean_final_xi2=%.17g\n", good ? sum_xi2 / good : NAN);
@@ -307,13 +333,14 @@ static int file_mode(const char *in_path, const char *out_path) {
         perror(in_path);
         return 2;
     }
-    int64_t hdr[5];
+    int64_t hdr[6];
     double par[5];
-    read_exact(f, hdr, sizeof(int64_t), 5, "header");
+    read_exact(f, hdr, sizeof(int64_t), 6, "header");
     read_exact(f, par, sizeof(double), 5, "parameters");
     const int N = (int)hdr[0], n = (int)hdr[1], m = (int)hdr[2];
     const long n_paths = (long)hdr[3], n_steps = (long)hdr[4];
-    if (N < 1 || n < 1 || m < 1 || n_paths < 0 || n_steps < 0) {
+    if (N < 1 || n < 1 || m < 1 || n_paths < 0 || n_steps < 0 ||
+        (hdr[5] != PROTOCOL_UNIFIED && hdr[5] != PROTOCOL_UNDIRECTED)) {
         fprintf(stderr, "euler_loop: bad header\n");
         return 2;
     }
@@ -321,6 +348,7 @@ static int file_mode(const char *in_path, const char *out_path) {
     M.N = N;
     M.n = n;
     M.m = m;
+    M.protocol = (int)hdr[5];
     const double h = par[0];
     M.gamma = par[1];
     M.mu = par[2];
@@ -393,21 +421,32 @@ static int rng_mode(long n_draws, uint64_t seed) {
 }
 
 int main(int argc, char **argv) {
-    if (argc == 6 && strcmp(argv[1], "run") == 0) {
+    if (argc >= 6 && argc <= 8 && strcmp(argv[1], "run") == 0) {
         long n_paths = atol(argv[2]), n_steps = atol(argv[3]);
         double h = strtod(argv[4], NULL);
         uint64_t seed = strtoull(argv[5], NULL, 10);
+        int protocol = PROTOCOL_UNIFIED;
+        if (argc >= 7) {
+            if (strcmp(argv[6], "undirected") == 0) {
+                protocol = PROTOCOL_UNDIRECTED;
+            } else if (strcmp(argv[6], "unified") != 0) {
+                fprintf(stderr, "euler_loop run: PROTOCOL must be unified or undirected\n");
+                return 2;
+            }
+        }
+        double gamma = argc == 8 ? strtod(argv[7], NULL)
+                                 : (protocol == PROTOCOL_UNDIRECTED ? 1.0 : 0.0);
         if (n_paths < 1 || n_steps < 1 || !(h > 0.0)) {
             fprintf(stderr, "euler_loop run: need N_PATHS >= 1, N_STEPS >= 1, DT > 0\n");
             return 2;
         }
-        return run_mode(n_paths, n_steps, h, seed);
+        return run_mode(n_paths, n_steps, h, seed, protocol, gamma);
     }
     if (argc == 4 && strcmp(argv[1], "file") == 0) return file_mode(argv[2], argv[3]);
     if (argc == 4 && strcmp(argv[1], "rng") == 0)
         return rng_mode(atol(argv[2]), strtoull(argv[3], NULL, 10));
     fprintf(stderr,
-            "usage: %s run N_PATHS N_STEPS DT SEED\n"
+            "usage: %s run N_PATHS N_STEPS DT SEED [unified|undirected [GAMMA]]\n"
             "       %s file IN.bin OUT.bin\n"
             "       %s rng N_DRAWS SEED\n",
             argv[0], argv[0], argv[0]);

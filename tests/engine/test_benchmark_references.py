@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from benchmarks import c_loop, crosscheck
-from benchmarks.model import paper_model, undirected_weights
+from benchmarks.model import paper_model, undirected_model, undirected_weights
 from benchmarks.numpy_reference import simulate_numpy
 from benchmarks.peers import simulate_sdeint
 
@@ -61,6 +61,20 @@ def test_references_agree_with_general_parameters(c_binary):
     res_sde = simulate_sdeint(model, 3, 400, DT, dW=dW)
     assert crosscheck.rel_diff(res_c, res_np) < 1e-12
     assert crosscheck.rel_diff(res_c, res_sde) < 1e-12
+
+
+def test_references_agree_on_the_undirected_protocol(c_binary):
+    """Section 5's undirected experiment (Sigma_i = 1, gamma = 1)."""
+    model = undirected_model(use_engine=False)
+    dW = crosscheck.increments(3, 500, DT, seed=11)
+    res_c = c_loop.run_file(model, dW, DT)
+    res_np = simulate_numpy(model, 3, 500, DT, dW=dW)
+    res_sde = simulate_sdeint(model, 3, 500, DT, dW=dW)
+    assert crosscheck.rel_diff(res_c, res_np) < 1e-12
+    assert crosscheck.rel_diff(res_c, res_sde) < 1e-12
+    # the built-in run mode uses the same graph and gamma: its statistics match NumPy's
+    check = crosscheck.check_c_statistics(model, n_paths=1000, n_steps=300, dt=1e-3, seed=4)
+    assert check.passed, check.summary()
 
 
 def test_numpy_blocks_do_not_change_the_trajectory(model):

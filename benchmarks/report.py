@@ -1,0 +1,222 @@
+"""Plain-text tables for the terminal and the Markdown of ``benchmarks/RESULTS.md``."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+
+def _fmt_rate(v: float | None) -> str:
+    return "-" if v is None else f"{v:.3g}"
+
+
+def _fmt_s(v: float | None, unit: str = "s") -> str:
+    if v is None:
+        return "-"
+    if unit == "ms":
+        return f"{1e3 * v:.0f} ms" if v >= 0.01 else f"{1e3 * v:.1f} ms"
+    return f"{v:.3g} s"
+
+
+def _median_rate(r: dict[str, Any]) -> float | None:
+    if r.get("median_s"):
+        return r["paths"] * r["steps"] / r["median_s"]
+    return None
+
+
+def table(headers: list[str], rows: list[list[str]], markdown: bool) -> str:
+    if markdown:
+        lines = ["| " + " | ".join(headers) + " |",
+                 "|" + "|".join("---" for _ in headers) + "|"]
+        lines += ["| " + " | ".join(c.replace("|", "/") for c in r) + " |" for r in rows]
+        return "\n".join(lines)
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h)
+              for i, h in enumerate(headers)]
+    fmt = "  ".join(f"{{:{w}}}" for w in widths)
+    lines = [fmt.format(*headers), fmt.format(*("-" * w for w in widths))]
+    lines += [fmt.format(*r) for r in rows]
+    return "\n".join(lines)
+
+
+PROTOCOL_SHORT = {"unified": "directed unified", "undirected": "undirected g=1"}
+
+
+def throughput_table(section: dict[str, Any], markdown: bool) -> str:
+    headers = ["implementation", "protocol", "scheme", "threads", "paths", "steps",
+               "path-steps/s best", "(median)", "ratio to C", "note"]
+    rows = []
+    for r in section.get("rows", []):
+        rows.append([
+            r["implementation"], PROTOCOL_SHORT.get(r["protocol"], r["protocol"]), r["scheme"],
+            str(r["threads"]), f"{r['paths']:,}" if r["paths"] else "-",
+            f"{r['steps']:,}" if r["steps"] else "-", _fmt_rate(r.get("rate")),
+            _fmt_rate(_median_rate(r)),
+            "-" if r.get("ratio_c") is None else f"{r['ratio_c']:.3g}", r.get("note", ""),
+        ])
+    return table(headers, rows, markdown)
+
+
+def checks_table(checks: list[dict[str, Any]], markdown: bool) -> str:
+    rows = [[c["name"], "PASS" if c["passed"] else "FAIL", c["summary"]] for c in checks]
+    return table(["cross-check", "result", "detail"], rows, markdown)
+
+
+def dashboard_table(section: dict[str, Any], markdown: bool) -> str:
+    rows = []
+    for r in section.get("rows", []):
+        if "error" in r:
+            rows.append([r["case"], "-", "-", "-", "-", "-", r["error"]])
+        else:
+            rows.append([r["case"], r["scheme"], f"{r['paths']:,}", f"{r['steps']:,}",
+                         str(r["threads"]), _fmt_s(r["best_s"], "ms"),
+                         _fmt_s(r["median_s"], "ms")])
+    return table(["engine side: parameter change -> result ready", "scheme", "paths", "steps",
+                  "threads", "best", "median"], rows, markdown)
+
+
+def startup_table(section: dict[str, Any], markdown: bool) -> str:
+    rows = []
+    for r in section.get("rows", []):
+        if "error" in r:
+            rows.append([r["cache"], "-", "-", "-", r["error"]])
+        else:
+            rows.append([r["cache"], _fmt_s(r.get("listening_s")), _fmt_s(r.get("http_200_s")),
+                         _fmt_s(r.get("second_page_s"), "ms"), ""])
+    return table(["numba cache", "port listening", "HTTP 200 on /app", "second page", "note"],
+                 rows, markdown)
+
+
+def scaling_table(section: dict[str, Any], markdown: bool) -> str:
+    rows = []
+    for r in section.get("rows", []):
+        if "error" in r:
+            rows.append([f"{r['agents']:,}", str(r["paths"]), str(r["steps"]), "-", "-", "-",
+                         r["error"]])
+            continue
+        rows.append([f"{r['agents']:,}", str(r["paths"]), f"{r['steps']:,}",
+                     _fmt_s(r["best_s"]), f"{1e6 * r['s_per_path_step']:.3g} us",
+                     f"{1e9 * r['s_per_agent_step']:.3g} ns",
+                     f"{r['diverged']} DIVERGED" if r.get("diverged") else ""])
+    return table(["agents N", "paths", "steps", "best wall", "per path-step", "per agent-step",
+                  "note"], rows, markdown)
+
+
+def memory_table(section: dict[str, Any], markdown: bool) -> str:
+    rows = []
+    for r in section.get("rows", []):
+        if "error" in r:
+            rows.append([f"{r['paths']:,}", str(r["steps"]), "-", "-", "-", "-", r["error"]])
+            continue
+        rows.append([f"{r['paths']:,}", f"{r['steps']:,}", f"{r['peak_rss_mb']:.0f} MB",
+                     f"{r['baseline_rss_mb']:.0f} MB", f"{r['polled_peak_rss_mb']:.0f} MB",
+                     f"{r['wall_s']:.1f} s",
+                     f"{r['n_diverged']} diverged" if r.get("n_diverged") else ""])
+    return table(["paths", "steps", "peak RSS (run)", "baseline RSS", "polled peak (psutil)",
+                  "run time", "note"], rows, markdown)
+
+
+def browser_block(browser: dict[str, Any] | None) -> str:
+    if browser is None:
+        return ("Browser latency: `benchmarks/out/browser_latency.json` not present (written by "
+                "the browser benchmark; shown here when it exists).")
+    if "error" in browser:
+        return f"Browser latency: could not read `{browser['path']}`: {browser['error']}"
+    data = browser["data"]
+    lines = [f"Browser latency (from `{browser['path']}`):", ""]
+    if isinstance(data, dict) and all(not isinstance(v, dict | list) for v in data.values()):
+        lines.append(table(["quantity", "value"], [[str(k), str(v)] for k, v in data.items()],
+                           True))
+    elif isinstance(data, list) and data and all(isinstance(d, dict) for d in data):
+        keys = list(dict.fromkeys(k for d in data for k in d))
+        lines.append(table(keys, [[str(d.get(k, "")) for k in keys] for d in data], True))
+    else:
+        lines += ["```json", json.dumps(data, indent=2)[:4000], "```"]
+    return "\n".join(lines)
+
+
+MACHINE_KEYS = [("cpu_model", "CPU"), ("cores", "cores"), ("logical_cpus", "logical CPUs"),
+                ("hypervisor", "hypervisor"), ("memory_gb", "memory (GiB)"),
+                ("platform", "OS"), ("python", "Python"), ("numpy", "numpy"),
+                ("numba", "numba"), ("scipy", "scipy"), ("sdeint", "sdeint"),
+                ("bokeh", "bokeh"), ("panel", "panel"), ("jax", "jax"),
+                ("numba_threads_max", "numba threads (max)"),
+                ("numba_threading_layer", "numba threading layer"),
+                ("openblas_threads", "OPENBLAS_NUM_THREADS"), ("compiler", "C compiler"),
+                ("c_flags", "C flags"), ("git_commit", "git commit (HEAD)"),
+                ("load_average_start", "load average at start (1/5/15 min)"),
+                ("load_average_end", "load average at end")]
+
+
+def _run_line(sec: dict[str, Any]) -> str:
+    run = sec.get("run", {})
+    return (f"_Run {run.get('date', '?')}, `{run.get('command', '?')}` "
+            f"({'quick' if run.get('quick') else 'full'} sizes)._")
+
+
+def results_markdown(data: dict[str, Any]) -> str:
+    m = data.get("machine", {})
+    secs = data.get("sections", {})
+    out = ["# Benchmark results", "",
+           "Written by `python -m benchmarks` (`make bench`); numbers below are from the runs "
+           "named in each section (a section run alone with `--only` replaces only its own "
+           "part). Regenerate on your machine before comparing.", "",
+           "## Machine", "",
+           table(["", ""], [[label, str(m.get(k, "?"))] for k, label in MACHINE_KEYS], True),
+           ""]
+    if "throughput" in secs:
+        s = secs["throughput"]
+        out += ["## (1) Throughput on the paper example", "", _run_line(s), "",
+                "### Cross-checks (before timing)", "", checks_table(s.get("checks", []), True),
+                "", "### Path-steps per second", "", throughput_table(s, True), ""]
+        out += [f"- {n}" for n in s.get("notes", [])] + [""]
+    if "dashboard" in secs:
+        s = secs["dashboard"]
+        out += ["## (2) Dashboard latency", "", _run_line(s), ""]
+        if s.get("skipped"):
+            out += [f"Skipped: {s['skipped']}.", ""]
+        else:
+            out += [dashboard_table(s, True), ""] + [f"- {n}" for n in s.get("notes", [])]
+            out += [""]
+        out += [browser_block(s.get("browser")), ""]
+    if "startup" in secs:
+        s = secs["startup"]
+        out += ["## (3) Start-up: `panel serve app` to first page", "", _run_line(s), ""]
+        if s.get("skipped"):
+            out += [f"Skipped: {s['skipped']}.", ""]
+        else:
+            out += [startup_table(s, True), ""]
+            for kind, v in s.get("summary", {}).items():
+                out.append(f"- {kind}: HTTP 200 best {v['best_s']:.2f} s, median "
+                           f"{v['median_s']:.2f} s over {v['runs']} run(s)")
+            out += [f"- {n}" for n in s.get("notes", [])] + [""]
+            tails = [r for r in s.get("rows", []) if r.get("server_log_tail")]
+            if tails:
+                out += ["Server log (last lines) of a failed start:", "", "```",
+                        *tails[0]["server_log_tail"], "```", ""]
+    if "scaling" in secs:
+        s = secs["scaling"]
+        out += ["## (4) Scaling in the number of agents", "", _run_line(s), ""]
+        if s.get("skipped"):
+            out += [f"Skipped: {s['skipped']}.", ""]
+        else:
+            out += [scaling_table(s, True), ""]
+            e = s.get("exponent")
+            out.append(f"- Fitted exponent (N = 100 ... 10,000): "
+                       f"{'-' if e is None else f'{e:.2f}'}")
+            big = s.get("big_case") or {}
+            if "best_s" in big:
+                out.append(f"- {big['agents']:,} agents x {big['paths']} paths x "
+                           f"{big['steps']:,} steps ({big['threads']} threads): best "
+                           f"{big['best_s']:.2f} s, median {big['median_s']:.2f} s wall")
+            elif big:
+                out.append(f"- big case: {big.get('error')}")
+            out += [f"- {n}" for n in s.get("notes", [])]
+            out += ["- Plot: `benchmarks/out/scaling.html` (Bokeh, standalone).", ""]
+    if "memory" in secs:
+        s = secs["memory"]
+        out += ["## (5) Memory", "", _run_line(s), ""]
+        if s.get("skipped"):
+            out += [f"Skipped: {s['skipped']}.", ""]
+        else:
+            out += [memory_table(s, True), ""] + [f"- {n}" for n in s.get("notes", [])] + [""]
+    return "\n".join(out).rstrip() + "\n"

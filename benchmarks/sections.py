@@ -1,0 +1,531 @@
+"""The in-process benchmark sections: (1) throughput, (2) dashboard latency, (4) scaling.
+
+Every section returns a plain dict (JSON-ready) with ``rows`` and ``notes``; the harness prints
+and renders them. Engine-dependent parts are written against docs/ARCHITECTURE.md and are
+reported as skipped, with the reason, while the engine lacks what they need.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import itertools
+import json
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import c_loop, crosscheck
+from .model import Model, directed_weights, paper_model, undirected_model
+from .model import ring_with_chords_weights as fallback_ring_with_chords
+from .numpy_reference import simulate_numpy
+from .peers import jax_available, make_jax_simulator, simulate_sdeint
+from .timing import Timing, measure
+
+Log = Callable[[str], None]
+
+DT = 1e-3
+SEED = 1
+#: Records every 20 steps in every engine throughput case (the automatic choice at 10,000
+#: steps), so that cases with fewer steps do not pay for denser recording.
+RECORD_EVERY = 20
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Sizes of one run; :meth:`quick` is the < 1 min smoke configuration."""
+
+    quick: bool = False
+    repeats: int = 3
+    sizes: tuple[tuple[int, int], ...] = ((100, 10_000), (10_000, 500))
+    sdeint_size: tuple[int, int] = (100, 1_000)
+    stats_size: tuple[int, int] = (4_000, 1_000)
+    threads: tuple[int, ...] = (1, 2)
+    dashboard_repeats: int = 5
+    scaling_N: tuple[int, ...] = (10, 100, 1_000, 10_000)
+    scaling_steps: int = 1_000
+    scaling_agent_steps: float = 2.5e7  # paths(N) ~ this / (N * steps), at least 8
+    big_case: tuple[int, int, int] = (1_000, 100, 1_000)  # agents, paths, steps
+    memory_paths: tuple[int, ...] = (100, 100_000)
+    memory_steps: int = 10_000
+    startup_repeats: int = 3
+    startup_cold: bool = True
+
+    @classmethod
+    def quick_config(cls) -> Config:
+        return cls(quick=True, sizes=((100, 500), (1_000, 100)), sdeint_size=(10, 200),
+                   stats_size=(1_000, 200), dashboard_repeats=3, scaling_steps=50,
+                   scaling_agent_steps=2e6, big_case=(1_000, 100, 20), memory_steps=20,
+                   startup_repeats=1, startup_cold=False)
+
+
+# ----------------------------------------------------------------------------- helpers
+
+def engine_status() -> tuple[bool, str]:
+    """Whether ``engine.simulate`` and ``engine.Scenario`` exist (and why not)."""
+    try:
+        import engine
+    except Exception as exc:  # noqa: BLE001 - any import failure means "not ready"
+        return False, f"`import engine` failed: {exc!r}"
+    missing = [name for name in ("simulate", "Scenario") if not hasattr(engine, name)]
+    if missing:
+        return False, f"engine lacks {', '.join('engine.' + m for m in missing)}"
+    return True, "engine.simulate available"
+
+
+@contextlib.contextmanager
+def kernel_timer() -> Iterator[list[float]]:
+    """Accumulate the seconds spent inside ``engine._kernels.simulate_batch`` calls.
+
+    The engine calls the kernel through its module attribute, so wrapping the attribute for the
+    duration of a measurement shows how much of a run is the compiled loop and how much the
+    Python-side batching and statistics.
+    """
+    spent: list[float] = []
+    try:
+        from engine import _kernels
+    except Exception:  # noqa: BLE001
+        yield spent
+        return
+    original = getattr(_kernels, "simulate_batch", None)
+    if original is None:
+        yield spent
+        return
+
+    def timed(*args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return original(*args, **kwargs)
+        finally:
+            spent.append(time.perf_counter() - t0)
+
+    _kernels.simulate_batch = timed
+    try:
+        yield spent
+    finally:
+        _kernels.simulate_batch = original
+
+
+@contextlib.contextmanager
+def numba_threads(n: int) -> Iterator[None]:
+    import numba
+
+    before = numba.get_num_threads()
+    numba.set_num_threads(n)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)
+
+
+def max_threads() -> int:
+    import numba
+
+    return int(numba.config.NUMBA_NUM_THREADS)
+
+
+def row(implementation: str, protocol: str, scheme: str, threads: Any, paths: int, steps: int,
+        timing: Timing | None, note: str = "") -> dict[str, Any]:
+    r: dict[str, Any] = {"implementation": implementation, "protocol": protocol,
+                         "scheme": scheme, "threads": threads, "paths": paths, "steps": steps,
+                         "best_s": None, "median_s": None, "rate": None, "ratio_c": None,
+                         "note": note}
+    if timing is not None:
+        r.update(best_s=timing.best, median_s=timing.median, times=timing.times,
+                 warmup=timing.warmup, rate=paths * steps / timing.best)
+    return r
+
+
+def _error_note(exc: BaseException) -> str:
+    text = f"{type(exc).__name__}: {exc}"
+    return text if len(text) < 200 else text[:197] + "..."
+
+
+PROTOCOL_LABELS = {"unified": "directed, unified mu=1 gamma=0",
+                   "undirected": "undirected, gamma=1"}
+
+
+def models() -> dict[str, Model]:
+    return {"unified": paper_model(), "undirected": undirected_model()}
+
+
+# ----------------------------------------------------------------------------- (1) throughput
+
+def run_checks(cfg: Config, log: Log, engine_ok: bool) -> list[dict[str, Any]]:
+    """Cross-checks before timing: identical increments, then statistics."""
+    out = []
+    for protocol, model in models().items():
+        label = PROTOCOL_LABELS[protocol]
+        chk = crosscheck.check_trajectories(model)
+        out.append({"name": f"C (file mode) vs NumPy vs sdeint, {label}",
+                    "passed": chk.passed, "summary": chk.summary(), "values": chk.max_rel})
+        log(f"  check: {out[-1]['name']}: {chk.summary()}")
+        if engine_ok:
+            try:
+                chk = crosscheck.check_engine_trajectories(model)
+                out.append({"name": f"engine euler vs C on engine.brownian_increments, {label}",
+                            "passed": chk.passed, "summary": chk.summary(),
+                            "values": chk.max_rel})
+            except Exception as exc:  # noqa: BLE001
+                out.append({"name": f"engine euler vs C, {label}", "passed": False,
+                            "summary": f"could not run: {_error_note(exc)}"})
+            log(f"  check: {out[-1]['name']}: {out[-1]['summary']}")
+        P, S = cfg.stats_size
+        st = crosscheck.check_c_statistics(model, n_paths=P, n_steps=S, dt=DT, seed=SEED)
+        out.append({"name": f"C run mode vs NumPy statistics, {label}", "passed": st.passed,
+                    "summary": st.summary()})
+        log(f"  check: {out[-1]['name']}: {st.summary()}")
+    if not np.array_equal(paper_model().W, directed_weights()):
+        out.append({"name": "directed graph", "passed": False,
+                    "summary": "the engine's directed preset differs from the graph built "
+                               "into the C loop's run mode: its timings use a different graph"})
+    return out
+
+
+def _time_c(protocol: str, P: int, S: int, repeats: int) -> Timing:
+    return measure(lambda: c_loop.run(P, S, DT, SEED, protocol=protocol)["elapsed_s"],
+                   repeats=repeats, self_timed=True)
+
+
+def throughput(cfg: Config, log: Log) -> dict[str, Any]:
+    engine_ok, engine_msg = engine_status()
+    notes = [
+        f"dt = {DT:g}; C loop compiled as `{c_loop.compile_command()}`; C time is its own "
+        "integration loop (process start-up excluded).",
+        "NumPy: one process thread (OPENBLAS_NUM_THREADS=1), paths in blocks of 2048.",
+        f"sdeint runs only {cfg.sdeint_size[0]} paths x {cfg.sdeint_size[1]} steps (it calls "
+        "Python drift/diffusion functions every step); its rate is per path-step like the "
+        "others, compared with the C loop at the same size.",
+        f"Engine: engine.simulate wall time with x0 fixed (the C loop's), record_every = "
+        f"{RECORD_EVERY}; warm-up = one run of the same scenario with 16 paths x 100 steps "
+        "(same compiled kernel); 'kernel' = share of the time inside the numba kernel.",
+        "ratio = path-steps/s divided by the C loop's at the same protocol and size (the C "
+        "loop is Euler only: for other schemes the ratio is to C Euler).",
+    ]
+    if not engine_ok:
+        notes.append(f"Engine rows skipped: {engine_msg}.")
+    log("(1) throughput: cross-checks")
+    checks = run_checks(cfg, log, engine_ok)
+    rows: list[dict[str, Any]] = []
+    c_rates: dict[tuple[str, int, int], float] = {}
+    for protocol, model in models().items():
+        sizes = list(cfg.sizes)
+        for P, S in [*sizes, cfg.sdeint_size]:
+            t = _time_c(protocol, P, S, cfg.repeats)
+            r = row("C loop", protocol, "euler", 1, P, S, t)
+            c_rates[(protocol, P, S)] = r["rate"]
+            if (P, S) in sizes or (P, S) == cfg.sdeint_size:
+                rows.append(r)
+            log(f"  C          {protocol:10s} {P:6d} x {S:6d}: {r['rate']:.3e} path-steps/s")
+        for P, S in sizes:
+            t = measure(lambda m=model, P=P, S=S: simulate_numpy(m, P, S, DT, seed=SEED),
+                        repeats=cfg.repeats)
+            rows.append(row("NumPy (vectorised)", protocol, "euler", 1, P, S, t))
+            log(f"  NumPy      {protocol:10s} {P:6d} x {S:6d}: {rows[-1]['rate']:.3e}")
+        P, S = cfg.sdeint_size
+        t = measure(lambda m=model, P=P, S=S: simulate_sdeint(m, P, S, DT, seed=SEED),
+                    repeats=cfg.repeats,
+                    warmup=lambda m=model, S=S: simulate_sdeint(m, 1, S, DT, seed=SEED),
+                    warmup_label="1 path")
+        rows.append(row("sdeint itoEuler", protocol, "euler", 1, P, S, t,
+                        note="per-path Python loop; fewer paths/steps"))
+        log(f"  sdeint     {protocol:10s} {P:6d} x {S:6d}: {rows[-1]['rate']:.3e}")
+        rows += _jax_rows(cfg, model, protocol, log)
+        if engine_ok:
+            rows += _engine_rows(cfg, model, protocol, log)
+    for r in rows:
+        c = c_rates.get((r["protocol"], r["paths"], r["steps"]))
+        if r["rate"] and c:
+            r["ratio_c"] = r["rate"] / c
+    try:
+        normals = c_loop.rng_rate(20_000_000 if not cfg.quick else 2_000_000)
+        notes.append(f"C generator alone (xoshiro256++ + Box-Muller): {normals:.3e} normals/s.")
+    except Exception as exc:  # noqa: BLE001
+        notes.append(f"C generator rate not measured: {_error_note(exc)}")
+    return {"rows": rows, "checks": checks, "notes": notes, "engine": engine_msg}
+
+
+def _jax_rows(cfg: Config, model: Model, protocol: str, log: Log) -> list[dict[str, Any]]:
+    if not jax_available():
+        return [row("JAX (lax.scan + vmap)", protocol, "euler", "-", 0, 0, None,
+                    note="not installed")]
+    out = []
+    for P, S in cfg.sizes:
+        try:
+            run = make_jax_simulator(model, S, DT)
+            t = measure(lambda run=run, P=P: run(SEED, P), repeats=cfg.repeats,
+                        warmup_label="same call (includes jit compile)")
+            out.append(row("JAX (lax.scan + vmap)", protocol, "euler", "XLA default", P, S, t))
+            log(f"  JAX        {protocol:10s} {P:6d} x {S:6d}: {out[-1]['rate']:.3e}")
+        except Exception as exc:  # noqa: BLE001
+            out.append(row("JAX (lax.scan + vmap)", protocol, "euler", "-", P, S, None,
+                           note=_error_note(exc)))
+    return out
+
+
+def _engine_case(model: Model, scheme: str, P: int, S: int, repeats: int,
+                 **extra) -> tuple[Timing, float, int]:
+    """Time engine.simulate; returns (timing, kernel share of the best run, diverged paths)."""
+    import engine
+
+    sc = crosscheck.engine_scenario_for(model, n_paths=P, n_steps=S, dt=DT, scheme=scheme,
+                                        seed=SEED, record_every=RECORD_EVERY, **extra)
+    warm = sc.replace(n_paths=min(P, 16), T=min(S, 100) * DT)
+    shares: list[float] = []
+    diverged = [0]
+
+    def once():
+        with kernel_timer() as spent:
+            t0 = time.perf_counter()
+            result = engine.simulate(sc)
+            wall = time.perf_counter() - t0
+        shares.append(sum(spent) / wall if spent else float("nan"))
+        diverged[0] = max(diverged[0], int(result.n_diverged))
+        return result
+
+    timing = measure(once, repeats=repeats, warmup=lambda: engine.simulate(warm),
+                     warmup_label="16 paths x 100 steps")
+    best = int(np.argmin(timing.times))
+    return timing, shares[best], diverged[0]
+
+
+def _engine_rows(cfg: Config, model: Model, protocol: str, log: Log) -> list[dict[str, Any]]:
+    import engine
+
+    out = []
+    threads = [t for t in cfg.threads if t <= max_threads()]
+    for scheme in engine.SCHEMES:
+        for n_threads in threads:
+            for P, S in cfg.sizes:
+                try:
+                    with numba_threads(n_threads):
+                        t, share, diverged = _engine_case(model, scheme, P, S, cfg.repeats)
+                    note = f"kernel {100 * share:.0f}%"
+                    if diverged:
+                        note += f"; {diverged} paths DIVERGED (stopped early: rate inflated)"
+                    out.append(row("engine", protocol, scheme, n_threads, P, S, t, note))
+                    log(f"  engine     {protocol:10s} {scheme:9s} {n_threads}T {P:6d} x {S:6d}: "
+                        f"{out[-1]['rate']:.3e} ({note})")
+                except Exception as exc:  # noqa: BLE001
+                    out.append(row("engine", protocol, scheme, n_threads, P, S, None,
+                                   note=_error_note(exc)))
+                    log(f"  engine     {protocol} {scheme} {n_threads}T {P} x {S}: "
+                        f"{_error_note(exc)}")
+    return out
+
+
+# ----------------------------------------------------------------------------- (2) dashboard
+
+BROWSER_LATENCY_FILE = "browser_latency.json"
+
+
+def read_browser_latency(out_dir: Path) -> dict[str, Any] | None:
+    """The browser-side numbers another engineer writes to ``out/browser_latency.json``."""
+    path = Path(out_dir) / BROWSER_LATENCY_FILE
+    if not path.exists():
+        return None
+    try:
+        return {"path": str(path), "data": json.loads(path.read_text())}
+    except (OSError, ValueError) as exc:
+        return {"path": str(path), "error": _error_note(exc)}
+
+
+def dashboard(cfg: Config, log: Log, out_dir: Path) -> dict[str, Any]:
+    """Parameter change -> result ready, engine side, for the default scenario (warm)."""
+    browser = read_browser_latency(out_dir)
+    ok, msg = engine_status()
+    if not ok:
+        return {"skipped": msg, "rows": [], "notes": [], "browser": browser}
+    import engine
+
+    base = engine.Scenario()
+    log(f"(2) dashboard latency: default scenario {base!r}")
+    engine.simulate(base)  # warm: compiled kernel, cached SARE
+    k1_values = itertools.cycle([1.05, 1.1, 1.15, 1.2, 1.25, 1.3, 1.35])
+    c_scales = itertools.count(1)
+    rows = []
+
+    def change_k1():
+        return engine.simulate(base.replace(k1=next(k1_values)))
+
+    def change_noise():  # a new C: the SARE is solved again (its cache misses)
+        return engine.simulate(base.replace(C=base.C * (1.0 + 1e-6 * next(c_scales))))
+
+    def first_partial():
+        it = engine.simulate_iter(base.replace(k1=next(k1_values)))
+        first = next(it)
+        it.close()
+        return first
+
+    cases = [
+        ("k1 changed -> simulate() complete", change_k1),
+        ("C changed (SARE re-solved) -> simulate() complete", change_noise),
+        ("k1 changed -> first partial result of simulate_iter()", first_partial),
+    ]
+    if cfg.quick:
+        del cases[1]
+    for label, fn in cases:
+        try:
+            # the default run above is the warm-up of every case (same compiled kernel)
+            t = measure(fn, repeats=cfg.dashboard_repeats, warmup=lambda: None,
+                        warmup_label="one default run before the first case")
+            rows.append({"case": label, "scheme": base.scheme, "paths": base.n_paths,
+                         "steps": base.n_steps, "threads": max_threads(),
+                         "best_s": t.best, "median_s": t.median, "times": t.times})
+            log(f"  {label}: best {1e3 * t.best:.0f} ms, median {1e3 * t.median:.0f} ms")
+        except Exception as exc:  # noqa: BLE001
+            rows.append({"case": label, "error": _error_note(exc)})
+            log(f"  {label}: {_error_note(exc)}")
+    notes = [f"engine.Scenario() defaults: scheme {base.scheme!r}, {base.n_paths} paths x "
+             f"{base.n_steps} steps, {max_threads()} numba threads; warm (kernel compiled, "
+             f"one default run before timing); best/median of "
+             f"{max(3, cfg.dashboard_repeats)}." + (" --quick: the SARE re-solve case is "
+                                                    "skipped." if cfg.quick else ""),
+             "Each repeat changes the parameter again (a fresh validated Scenario), as a "
+             "slider move would."]
+    return {"rows": rows, "notes": notes, "browser": browser}
+
+
+# ----------------------------------------------------------------------------- (4) scaling
+
+def scaling_graph(n_agents: int) -> tuple[Any, str]:
+    try:
+        from engine import graphs
+
+        W = graphs.ring_with_chords(n_agents, sparse=n_agents >= 1000)
+        return W, "engine.graphs.ring_with_chords (mean degree 4, seed 0)"
+    except Exception as exc:  # noqa: BLE001
+        return (fallback_ring_with_chords(n_agents, sparse=n_agents >= 1000),
+                f"own ring + chords (engine.graphs.ring_with_chords unavailable: {exc!r})")
+
+
+def fit_exponent(N: list[int], cost: list[float], low: int = 100,
+                 high: int = 10_000) -> float | None:
+    """Least-squares slope of log cost against log N over low <= N <= high."""
+    pts = [(n, c) for n, c in zip(N, cost, strict=True)
+           if low <= n <= high and c and c > 0]
+    if len(pts) < 2:
+        return None
+    x = np.log([p[0] for p in pts])
+    y = np.log([p[1] for p in pts])
+    return float(np.polyfit(x, y, 1)[0])
+
+
+def scaling(cfg: Config, log: Log) -> dict[str, Any]:
+    ok, msg = engine_status()
+    if not ok:
+        return {"skipped": msg, "rows": [], "notes": []}
+    import engine
+
+    log("(4) scaling in N (engine, scheme euler, 1 thread)")
+    rows = []
+    graph_source = ""
+    for N in cfg.scaling_N:
+        W, graph_source = scaling_graph(N)
+        S = cfg.scaling_steps
+        P = max(8, int(round(cfg.scaling_agent_steps / (N * S) / 8)) * 8)
+        sc = engine.Scenario(adjacency=W, scheme="euler", n_paths=P, T=S * DT, dt=DT,
+                             x0_range=(-0.1, 0.1), record_every=RECORD_EVERY, seed=SEED)
+        warm = sc.replace(n_paths=8, T=min(S, 20) * DT)
+        diverged = [0]
+
+        def once(sc=sc, diverged=diverged):
+            result = engine.simulate(sc)
+            diverged[0] = max(diverged[0], int(result.n_diverged))
+
+        try:
+            with numba_threads(1):
+                t = measure(once, repeats=cfg.repeats, warmup=lambda warm=warm:
+                            engine.simulate(warm), warmup_label="8 paths x 20 steps")
+        except Exception as exc:  # noqa: BLE001
+            rows.append({"agents": N, "paths": P, "steps": S, "error": _error_note(exc)})
+            log(f"  N={N}: {_error_note(exc)}")
+            continue
+        per_path_step = t.best / (P * S)
+        rows.append({"agents": N, "paths": P, "steps": S, "threads": 1, "best_s": t.best,
+                     "median_s": t.median, "s_per_path_step": per_path_step,
+                     "s_per_agent_step": per_path_step / N, "diverged": diverged[0]})
+        log(f"  N={N:6d}: {P} paths x {S} steps, {per_path_step:.3e} s/path-step, "
+            f"{per_path_step / N:.3e} s/agent-step" + (f", {diverged[0]} DIVERGED"
+                                                     if diverged[0] else ""))
+    good = [r for r in rows if "s_per_path_step" in r]
+    exponent = fit_exponent([r["agents"] for r in good], [r["s_per_path_step"] for r in good])
+    big = _big_case(cfg, log)
+    notes = [f"Graph: {graph_source}; x0 uniform on [-0.1, 0.1] (an explicit step stays stable "
+             "for every N), unified protocol mu = 1, dt = 1e-3, record_every = "
+             f"{RECORD_EVERY}, numba threads = 1; paths ~ {cfg.scaling_agent_steps:.1e} "
+             "agent-steps / (N x steps), rounded to blocks of 8.",
+             "Fitted exponent: least-squares slope of log(s per path-step) against log N for "
+             "N = 100 ... 10,000 (1 = linear in N)."]
+    return {"rows": rows, "exponent": exponent, "big_case": big, "notes": notes}
+
+
+def _big_case(cfg: Config, log: Log) -> dict[str, Any]:
+    import engine
+
+    N, P, S = cfg.big_case
+    W, _ = scaling_graph(N)
+    sc = engine.Scenario(adjacency=W, scheme="euler", n_paths=P, T=S * DT, dt=DT,
+                         x0_range=(-0.1, 0.1), record_every=RECORD_EVERY, seed=SEED)
+    try:
+        t = measure(lambda: engine.simulate(sc), repeats=cfg.repeats,
+                    warmup=lambda: engine.simulate(sc.replace(n_paths=8, T=20 * DT)),
+                    warmup_label="8 paths x 20 steps")
+    except Exception as exc:  # noqa: BLE001
+        return {"agents": N, "paths": P, "steps": S, "error": _error_note(exc)}
+    log(f"  {N} agents x {P} paths x {S} steps ({max_threads()} threads): best {t.best:.2f} s")
+    return {"agents": N, "paths": P, "steps": S, "threads": max_threads(), "best_s": t.best,
+            "median_s": t.median}
+
+
+def scaling_plot(result: dict[str, Any], path: Path) -> Path | None:
+    """Bokeh standalone HTML (resources inline: opens offline) of cost against N."""
+    good = [r for r in result.get("rows", []) if "s_per_path_step" in r]
+    if not good:
+        return None
+    from bokeh.embed import file_html
+    from bokeh.layouts import row as bk_row
+    from bokeh.models import ColumnDataSource, HoverTool
+    from bokeh.plotting import figure
+    from bokeh.resources import INLINE
+
+    N = np.array([r["agents"] for r in good], dtype=float)
+    per_path = np.array([r["s_per_path_step"] for r in good])
+    source = ColumnDataSource({"N": N, "per_path_us": 1e6 * per_path,
+                               "per_agent_ns": 1e9 * per_path / N,
+                               "paths": [r["paths"] for r in good],
+                               "steps": [r["steps"] for r in good]})
+    hover = HoverTool(tooltips=[("N", "@N{0,0}"), ("us / path-step", "@per_path_us{0.000}"),
+                                ("ns / agent-step", "@per_agent_ns{0.0}"),
+                                ("paths x steps", "@paths x @steps")])
+    exponent = result.get("exponent")
+    title = "engine cost per path-step vs agents"
+    if exponent is not None:
+        title += f" (fitted exponent {exponent:.2f}, N = 100 ... 10,000)"
+    p1 = figure(title=title, x_axis_type="log", y_axis_type="log", width=560, height=400,
+                x_axis_label="agents N", y_axis_label="microseconds per path-step",
+                tools="pan,wheel_zoom,box_zoom,reset,save")
+    p1.add_tools(hover)
+    p1.line("N", "per_path_us", source=source, line_width=2)
+    p1.scatter("N", "per_path_us", source=source, size=9)
+    if exponent is not None:
+        sel = (N >= 100) & (N <= 10_000)
+        coef = np.polyfit(np.log(N[sel]), np.log(per_path[sel]), 1)
+        xs = np.array([N.min(), N.max()])
+        p1.line(xs, 1e6 * np.exp(np.polyval(coef, np.log(xs))), line_dash="dashed",
+                color="gray", legend_label=f"fit: N^{coef[0]:.2f}")
+        p1.legend.location = "top_left"
+    p2 = figure(title="cost per agent-step", x_axis_type="log", width=560, height=400,
+                x_axis_label="agents N", y_axis_label="nanoseconds per agent-step",
+                tools="pan,wheel_zoom,box_zoom,reset,save")
+    p2.line("N", "per_agent_ns", source=source, line_width=2, color="darkorange")
+    p2.scatter("N", "per_agent_ns", source=source, size=9, color="darkorange")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(file_html(bk_row(p1, p2), INLINE, "benchmarks: scaling"), encoding="utf-8")
+    return path
+
+
+__all__ = ["Config", "dashboard", "engine_status", "scaling", "scaling_plot", "throughput"]
