@@ -18,7 +18,9 @@ from pathlib import Path
 
 import numpy as np
 import panel as pn
+from panel.io.resources import CDN_DIST
 from panel.io.state import set_curdoc
+from panel.theme.fast import Fast
 
 import engine
 
@@ -93,11 +95,36 @@ EXPLAIN = {
 }
 
 
+def _read_css() -> str:
+    try:
+        return (ASSETS / "style.css").read_text()
+    except OSError:
+        return ""
+
+
+#: The project's stylesheet; given to every HTML pane (each renders in its own shadow root).
+CSS = _read_css()
+
+
+def _html(obj: str = "", **kwargs) -> pn.pane.HTML:
+    return pn.pane.HTML(obj, stylesheets=[CSS], **kwargs)
+
+
+class OfflineFast(Fast):
+    """Panel's Fast design without its Google Fonts link: the page must work offline."""
+
+    _resources = {
+        **{k: v for k, v in Fast._resources.items() if k != "font"},
+        "js_modules": {**Fast._resources["js_modules"],
+                       "fast-design": f"{CDN_DIST}bundled/fast/js/fast_design.js"},
+    }
+
+
 def _explain(key: str, extra=None) -> pn.pane.HTML:
     title, text, formula = EXPLAIN[key]
     body = (f'<div class="explain"><h3>{title}</h3><p>{text}</p>'
             f'<div class="formula">{formula}</div></div>')
-    return pn.pane.HTML(body, sizing_mode="stretch_width", margin=(0, 10),
+    return _html(body, sizing_mode="stretch_width", margin=(0, 10),
                         css_classes=[f"explain-{key}"])
 
 
@@ -126,11 +153,6 @@ def _safe(method):
     return wrapper
 
 
-def _read_css() -> str:
-    try:
-        return (ASSETS / "style.css").read_text()
-    except OSError:
-        return ""
 
 
 def _session_schedule():
@@ -212,12 +234,12 @@ class Dashboard:
         self.preset_buttons = []
         for key, preset in engine.presets.PRESETS.items():
             b = pn.widgets.Button(label=preset.label, description=preset.explanation,
-                                  button_type="primary" if key.startswith("paper") else "light",
+                                  color="primary" if key.startswith("paper") else "light",
                                   sizing_mode="stretch_width", css_classes=[f"preset-{key}"],
                                   margin=(3, 5))
             b.on_click(functools.partial(self._on_preset, key))
             self.preset_buttons.append(b)
-        self.preset_info = pn.pane.HTML("", css_classes=["preset-info"],
+        self.preset_info = _html("", css_classes=["preset-info"],
                                         sizing_mode="stretch_width", margin=(0, 10))
         # ---------------------------------------------------------- sliders
         self.sliders: dict[str, pn.widgets.FloatSlider] = {}
@@ -231,7 +253,7 @@ class Dashboard:
             w.param.watch(functools.partial(self._on_slider_value, name), "value")
             w.param.watch(functools.partial(self._on_slider_throttled, name), "value_throttled")
             self.sliders[name] = w
-        self.live_note = pn.pane.HTML("", css_classes=["live-note"], margin=(0, 10))
+        self.live_note = _html("", css_classes=["live-note"], margin=(0, 10))
         # ---------------------------------------------------------- advanced
         p = s.param
         self.c0_input = pn.widgets.FloatInput.from_param(p.c0, step=0.1, css_classes=["input-c0"])
@@ -259,17 +281,17 @@ class Dashboard:
             self.matrix_inputs[name] = w
             self.matrix_errors[name] = _alert("danger", f"matrix-error-{name}")
         self.advanced_error = _alert("danger", "advanced-error")
-        self.protocol_help = pn.pane.HTML("", css_classes=["protocol-help"], margin=(0, 10))
+        self.protocol_help = _html("", css_classes=["protocol-help"], margin=(0, 10))
         # ---------------------------------------------------------- share / export
         self.link_box = pn.widgets.TextInput(label="Link to this view", value="", disabled=False,
                                              sizing_mode="stretch_width",
                                              css_classes=["share-link"])
         self.download_scenario = pn.widgets.FileDownload(
             callback=self._scenario_file, filename="scenario.json", label="Scenario JSON",
-            button_type="default", sizing_mode="stretch_width", css_classes=["download-scenario"])
+            color="default", sizing_mode="stretch_width", css_classes=["download-scenario"])
         self.download_csv = pn.widgets.FileDownload(
             callback=self._results_file, filename="results.csv", label="Results CSV",
-            button_type="default", sizing_mode="stretch_width", css_classes=["download-csv"])
+            color="default", sizing_mode="stretch_width", css_classes=["download-csv"])
         self.upload = pn.widgets.FileInput(accept=".json,application/json", multiple=False,
                                            sizing_mode="stretch_width",
                                            css_classes=["upload-scenario"])
@@ -279,12 +301,12 @@ class Dashboard:
         self.progress = pn.indicators.Progress(value=0, max=100, active=False, width=160,
                                                height=18, align="center", bar_color="primary",
                                                css_classes=["run-progress"])
-        self.status = pn.pane.HTML("", css_classes=["run-status"], align="center",
+        self.status = _html("", css_classes=["run-status"], align="center",
                                    margin=(0, 10))
-        self.stop_button = pn.widgets.Button(label="Stop", button_type="warning", width=80,
+        self.stop_button = pn.widgets.Button(label="Stop", color="warning", width=80,
                                              align="center", css_classes=["stop-button"])
         self.stop_button.on_click(self._on_stop)
-        self.rerun_button = pn.widgets.Button(label="Run again", button_type="default",
+        self.rerun_button = pn.widgets.Button(label="Run again", color="default",
                                               width=100, align="center",
                                               css_classes=["rerun-button"])
         self.rerun_button.on_click(self._on_rerun)
@@ -303,23 +325,23 @@ class Dashboard:
             css_classes=["graph-preset"])
         self.graph_n = pn.widgets.IntInput(label="N agents", value=6, start=3, end=30, width=90,
                                            css_classes=["graph-n"])
-        self.graph_apply = pn.widgets.Button(label="Use this graph", button_type="primary",
+        self.graph_apply = pn.widgets.Button(label="Use this graph", color="primary",
                                              width=130, align="end",
                                              css_classes=["graph-apply"])
         self.graph_apply.on_click(self._on_graph_preset)
-        self.graph_facts = pn.pane.HTML("", css_classes=["graph-facts-pane"],
+        self.graph_facts = _html("", css_classes=["graph-facts-pane"],
                                         sizing_mode="stretch_width", margin=(0, 10))
         self.graph_error = _alert("danger", "graph-error")
-        self.agent_key = pn.pane.HTML("", css_classes=["agent-key"], sizing_mode="stretch_width",
+        self.agent_key = _html("", css_classes=["agent-key"], sizing_mode="stretch_width",
                                       margin=(0, 10))
         # ---------------------------------------------------------- theorems
-        self.theorem_pane = pn.pane.HTML("", css_classes=["theorem-panel"],
+        self.theorem_pane = _html("", css_classes=["theorem-panel"],
                                          sizing_mode="stretch_width", margin=(0, 10))
         self.no_theorem_alert = _alert("warning", "no-theorem-alert")
         # ---------------------------------------------------------- plots
         self.relative_column = pn.Column(sizing_mode="stretch_width", margin=0)
-        self.errors_caption = pn.pane.HTML("", css_classes=["errors-caption"], margin=(0, 10))
-        self.paths_caption = pn.pane.HTML("", css_classes=["paths-caption"], margin=(0, 10))
+        self.errors_caption = _html("", css_classes=["errors-caption"], margin=(0, 10))
+        self.paths_caption = _html("", css_classes=["paths-caption"], margin=(0, 10))
         self.gains_pane = pn.pane.Bokeh(self.figs.gains, sizing_mode="stretch_width")
         self.errors_pane = pn.pane.Bokeh(self.figs.errors, sizing_mode="stretch_width")
         self.effort_pane = pn.pane.Bokeh(self.figs.effort, sizing_mode="stretch_width")
@@ -331,7 +353,7 @@ class Dashboard:
         self.compare_progress = pn.indicators.Progress(value=0, max=100, active=False, width=140,
                                                        height=16, align="end",
                                                        css_classes=["compare-progress"])
-        self.compare_table = pn.pane.HTML("", css_classes=["compare-table"],
+        self.compare_table = _html("", css_classes=["compare-table"],
                                           sizing_mode="stretch_width", margin=(0, 10))
         self.compare_error = _alert("danger", "compare-error")
         self.comparison_pane = pn.pane.Bokeh(self.figs.comparison, sizing_mode="stretch_width")
@@ -341,24 +363,24 @@ class Dashboard:
                                         show_value=False, width=420,
                                         css_classes=["agents-player"])
         self.player.param.watch(self._on_player, "value")
-        self.player_time = pn.pane.HTML("", css_classes=["player-time"], align="center")
+        self.player_time = _html("", css_classes=["player-time"], align="center")
         self.agents_pane = pn.pane.Bokeh(self.figs.agents, sizing_mode="stretch_width")
 
     # ================================================================ layout
     def _build_layout(self) -> None:
         sidebar = [
-            pn.pane.HTML("<h3>Presets</h3>", margin=(0, 10)),
+            _html("<h3>Presets</h3>", margin=(0, 10)),
             pn.Column(*self.preset_buttons, sizing_mode="stretch_width",
                       css_classes=["preset-list"]),
             self.preset_info,
-            pn.pane.HTML("<h3>Protocol</h3>", margin=(0, 10)),
+            _html("<h3>Protocol</h3>", margin=(0, 10)),
             *self.sliders.values(),
             self.live_note,
             pn.Card(
                 self.protocol_select, self.protocol_help, self.c0_input, self.T_input,
                 self.dt_input, self.paths_input, self.seed_input, self.scheme_select,
                 self.noise_select,
-                pn.pane.HTML("<b>Agent dynamics</b> (entries split by spaces, rows by ';')",
+                _html("<b>Agent dynamics</b> (entries split by spaces, rows by ';')",
                              margin=(8, 10, 0, 10)),
                 self.matrix_inputs["A"], self.matrix_errors["A"],
                 self.matrix_inputs["B"], self.matrix_errors["B"],
@@ -369,7 +391,7 @@ class Dashboard:
             pn.Card(
                 self.link_box,
                 pn.Row(self.download_scenario, self.download_csv, sizing_mode="stretch_width"),
-                pn.pane.HTML("<small>Open a scenario file:</small>", margin=(4, 10, 0, 10)),
+                _html("<small>Open a scenario file:</small>", margin=(4, 10, 0, 10)),
                 self.upload, self.upload_error,
                 title="Share & export", collapsed=False, sizing_mode="stretch_width",
                 css_classes=["share-card"]),
@@ -418,7 +440,9 @@ class Dashboard:
         self.template = pn.template.FastListTemplate(
             title=TITLE, sidebar=sidebar, main=[self.main], sidebar_width=330,
             theme_toggle=True, accent="#1f77b4", header_background="#1f4e79",
-            raw_css=[_read_css()], main_max_width="", collapsed_sidebar=False)
+            raw_css=[CSS], main_max_width="", collapsed_sidebar=False, design=OfflineFast,
+            font="system-ui, -apple-system, 'Segoe UI', Roboto, 'Helvetica Neue', Arial, "
+                 "sans-serif")
 
     # ================================================================ wiring
     def _wire(self) -> None:
@@ -793,7 +817,7 @@ class Dashboard:
             return io.StringIO("# no result yet\n")
         return io.StringIO(res.to_csv())
 
-    def _on_destroyed(self, session_context=None) -> None:
+    def _on_destroyed(self, session_context) -> None:
         self.state.close()
 
 

@@ -130,7 +130,7 @@ def graph_html(graph, error: str = "") -> str:
         if not ok:
             roots = getattr(graph, "condensation_roots", ()) or ()
             if roots:
-                txt = ", ".join("{" + ", ".join(str(i + 1) for i in r) + "}" for r in roots)
+                txt = ", ".join("{" + ", ".join(str(i) for i in r) + "}" for r in roots)
                 items.append(f"<li>{len(roots)} groups hear no one outside themselves: {txt} "
                              "— they cannot all agree.</li>")
             items.append(f"<li>{_TICK if graph.connected else _CROSS} weakly connected</li>")
@@ -139,7 +139,7 @@ def graph_html(graph, error: str = "") -> str:
         items.append(f'<li class="spanning-tree">{_TICK if ok else _CROSS} '
                      f'{"connected" if ok else "not connected"}</li>')
     if graph.leader_set:
-        leaders = ", ".join(str(i + 1) for i in graph.leader_set)
+        leaders = ", ".join(str(i) for i in graph.leader_set)
         items.append(f'<li class="leader-set">leader set V<sub>l</sub> = {{{leaders}}} '
                      f"(M = {len(graph.leader_set)})</li>")
     if graph.lambda2 is not None:
