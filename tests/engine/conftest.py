@@ -33,7 +33,8 @@ import scipy.sparse as sp
 
 import engine
 
-#: The kernel declares a path diverged once |x| or |c| reaches this bound (or turns non-finite).
+#: A path is declared diverged once its joint norm sqrt(Σ|x_i|² + Σc_i²) reaches this bound or
+#: turns non-finite (engine._kernels.DIVERGENCE_BOUND).
 DIVERGENCE_BOUND = 1e50
 
 
@@ -155,7 +156,8 @@ def reference_run(scenario: engine.Scenario, dW: np.ndarray, *, record_every: in
                 c_new = c + h * cdot
             else:  # pragma: no cover
                 raise ValueError(scenario.scheme)
-            size = np.maximum(np.abs(x_new).max(axis=(1, 2)), np.abs(c_new).max(axis=1))
+            # the joint norm sqrt(Σ|x_i|² + Σc_i²) of the path, compared with the bound
+            size = np.sqrt((x_new ** 2).sum(axis=(1, 2)) + (c_new ** 2).sum(axis=1))
             broke = alive & ~(size < DIVERGENCE_BOUND)
             diverged[broke] = k + 1
             keep = diverged < 0

@@ -1,0 +1,156 @@
+"""Ensemble statistics: consensus on the paper's presets, Theorem 3.2's bound, rate fits, and
+the quantile bands (exact up to 1000 paths, log-histogram beyond)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import engine
+from engine import presets
+from engine.simulate import EXACT_QUANTILE_MAX_PATHS, HIST_WIDTH
+
+QUANTILE_FIELDS = ("disagreement_quantiles", "component_error_quantiles", "gain_quantiles")
+
+
+@pytest.mark.parametrize("preset", [presets.paper_directed, presets.paper_undirected])
+def test_mean_square_consensus_on_paper_presets(preset):
+    """40 paths, T = 5 (seed 0). In the paper's example B = [0 1]ᵀ and C = diag(0, 6.5): the
+    second component is driven to consensus by the protocol (uncontrolled, 2·(−20) + 6.5² > 0
+    would make it mean-square unstable), and the first, noise-free, follows
+    ẋ_1 = −0.5 x_1 + 0.1 x_2, so E|ϑ|² ends up decaying like e^{−t}: rate 2·0.5 = 1."""
+    scenario = preset(n_paths=40, T=5.0)
+    result = engine.simulate(scenario)
+    assert result.complete and result.n_paths_used == 40 and result.n_diverged == 0
+    dis = result.ms_disagreement
+    assert np.all(np.isfinite(dis))
+    assert dis[-1] < 1e-2 * dis[0]
+    # the controlled, noisy component has collapsed far below the slow one
+    rel = result.ms_relative_error[-1]
+    assert rel[:, 1].max() < 1e-3 * rel[:, 0].max()
+    assert np.all(rel[0] == 0.0)                      # agent 1 against itself
+    # every agent approaches agent 1 (mean over the last tenth vs the first tenth)
+    R = result.t.size
+    early = result.ms_relative_error[: R // 10].mean(axis=0)
+    late = result.ms_relative_error[-R // 10:].mean(axis=0)
+    assert np.all(late[1:] < 0.05 * early[1:])
+    fit = engine.fit_rate(result, t_start=2.5)
+    assert 0.9 <= fit.rate <= 1.1, fit
+    # adaptive gains never decrease (ċ_i = e^{γt} ξ_iᵀΓξ_i ≥ 0, Γ ⪰ 0)
+    assert np.all(np.diff(result.mean_gain, axis=0) >= 0.0)
+    assert np.all(result.mean_gain[0] == scenario.c0)
+
+
+def test_theorem_3_2_bound_holds_in_mean_square():
+    """γ = 0.45 lies in the Theorem 3.2 window [1/λmax(P), 3/(2λmax(P))) ≈ [0.380, 0.570) of
+    the paper's example; then E|ϑ(t)|² ≤ ms_bound(t). All 50 paths are kept as sample paths,
+    so the Monte Carlo standard error comes from the paths themselves (seed 0)."""
+    scenario = presets.paper_undirected(gamma=0.45, n_paths=50, n_sample_paths=50, T=5.0)
+    report = engine.check_theorems(scenario)
+    lo, hi = report.gamma_window
+    assert lo <= 0.45 < hi and report.rate_guaranteed
+    result = engine.simulate(scenario)
+    bound = engine.ms_bound(scenario, result.t)
+    assert bound is not None and bound.shape == result.t.shape
+    theta = result.sample_x - result.sample_x.mean(axis=2, keepdims=True)
+    per_path = (theta ** 2).sum(axis=(2, 3))                    # (50, R)
+    assert np.allclose(per_path.mean(axis=0), result.ms_disagreement, rtol=1e-10, atol=0)
+    se = per_path.std(axis=0, ddof=1) / np.sqrt(50)
+    assert np.all(result.ms_disagreement <= bound + 3.0 * se)
+    # at t = 0 the bound dominates |ϑ(0)|² deterministically, and decays at δ = 1/λmax(P)
+    assert bound[0] >= result.ms_disagreement[0]
+    assert np.allclose(np.log(bound[1:] / bound[0]), -report.delta * result.t[1:], rtol=1e-12)
+    # outside the window (the paper's γ = 1 with the correct P) no bound is claimed
+    assert engine.ms_bound(presets.paper_undirected(), result.t) is None
+
+
+@pytest.mark.parametrize("scheme", ["euler", "implicit"])
+def test_fit_rate_recovers_exponential_closed_form(scheme):
+    """Protocol "none", A = −a I, C = 0: |ϑ(t)|² = |ϑ(0)|² e^{−2at} on every path. The schemes
+    give the discrete rates −2 log(1 − ah)/h (Euler) and 2 log(1 + ah)/h (implicit), both
+    2a + O(h)."""
+    a, h = 1.5, 1e-3
+    x0 = np.random.default_rng(8).uniform(-2, 2, (6, 2))
+    scenario = engine.Scenario(
+        A=-a * np.eye(2), B=np.array([[0.0], [1.0]]), C=np.zeros((2, 2)),
+        adjacency=engine.paper.undirected_six(), protocol="none", x0=x0, T=4.0, dt=h,
+        n_paths=5, scheme=scheme,
+    )
+    result = engine.simulate(scenario)
+    theta0 = x0 - x0.mean(axis=0)
+    discrete = -2 * np.log(1 - a * h) / h if scheme == "euler" else 2 * np.log(1 + a * h) / h
+    assert np.allclose(result.ms_disagreement, (theta0 ** 2).sum() * np.exp(-discrete * result.t),
+                       rtol=1e-10)
+    for quantity in ("ms_disagreement", "median_disagreement"):
+        fit = engine.fit_rate(result, quantity=quantity)
+        assert fit.rate == pytest.approx(discrete, rel=1e-9)
+        assert fit.rate == pytest.approx(2 * a, rel=2e-3)
+        assert fit.intercept == pytest.approx(np.log((theta0 ** 2).sum()), rel=1e-9)
+        assert fit.t_start == pytest.approx(1.0) and fit.t_end == pytest.approx(4.0)
+        assert fit.n_points == np.count_nonzero(result.t >= 1.0)
+    window = engine.fit_rate(result, t_start=0.5, t_end=1.5)
+    assert window.rate == pytest.approx(discrete, rel=1e-9)
+    assert window.n_points == np.count_nonzero((result.t >= 0.5) & (result.t <= 1.5))
+    # values at or below the floor are left out: a floor above everything leaves no fit
+    empty = engine.fit_rate(result, floor=1e30)
+    assert np.isnan(empty.rate) and empty.n_points == 0
+    with pytest.raises(ValueError, match="quantity"):
+        engine.fit_rate(result, quantity="mean")
+
+
+def _noisy_scenario(n_paths: int) -> engine.Scenario:
+    """Paper's directed example (C22 = 6.5), Euler, short run: a wide spread across paths."""
+    return presets.paper_directed(n_paths=n_paths, T=0.1, dt=1e-3, record_every=5,
+                                  scheme="euler", n_sample_paths=0, seed=17)
+
+
+@pytest.mark.parametrize("n_paths", [300, 1200])
+def test_quantile_bands_are_ordered(n_paths):
+    result = engine.simulate(_noisy_scenario(n_paths))
+    for name in QUANTILE_FIELDS:
+        q = getattr(result, name)
+        assert q.shape[0] == 3 and np.all(np.isfinite(q)), name
+        assert np.all(q[0] <= q[1]) and np.all(q[1] <= q[2]), name
+    # the spread is real (not a degenerate band) once the noise (C22 = 6.5) has acted on the
+    # second component
+    q2 = result.component_error_quantiles[:, 1:, 1]
+    assert np.all(q2[2] > 3.0 * q2[0])
+    if n_paths <= EXACT_QUANTILE_MAX_PATHS:
+        # exact quantiles resolve the small spread of the gains too (the 0.1-decade histogram
+        # bins cannot: there q10 = q90 is possible after clamping to the exact min/max)
+        assert np.all(result.gain_quantiles[2, 1:] > result.gain_quantiles[0, 1:])
+
+
+def test_histogram_quantiles_within_one_bin_of_exact(reference):
+    """1200 paths (> EXACT_QUANTILE_MAX_PATHS): quantiles come from log10 histograms of width
+    0.1 decade. They must lie within one bin width of np.quantile of the very same values,
+    recomputed by the NumPy reference on the engine's increments."""
+    n_paths = 1200
+    assert n_paths > EXACT_QUANTILE_MAX_PATHS
+    scenario = _noisy_scenario(n_paths)
+    result = engine.simulate(scenario)
+    assert result.quantile_resolution_decades == HIST_WIDTH == pytest.approx(0.1)
+    ref = reference.run(scenario, engine.brownian_increments(scenario, np.arange(n_paths)))
+    stats = reference.statistics(ref)
+    for name in ("ms_relative_error", "ms_disagreement", "mean_gain"):   # means stay exact
+        assert reference.rel(getattr(result, name), stats[name]) < 1e-10, name
+    for name in QUANTILE_FIELDS:
+        got, want = getattr(result, name), stats[name]
+        assert got.shape == want.shape
+        positive = want > 0
+        assert np.array_equal(got > 0, positive), name
+        gap = np.abs(np.log10(got[positive]) - np.log10(want[positive]))
+        assert gap.max() <= HIST_WIDTH * (1 + 1e-9), (name, gap.max())
+    # at t = 0 all paths agree: the clamp to the exact min/max makes the quantile exact
+    assert np.allclose(result.disagreement_quantiles[:, 0], stats["ms_disagreement"][0],
+                       rtol=1e-12)
+    # with ≤ 1000 paths the same scenario gives np.quantile exactly
+    exact = engine.simulate(scenario.replace(n_paths=EXACT_QUANTILE_MAX_PATHS))
+    assert exact.quantile_resolution_decades == 0.0
+    sub = reference.statistics(
+        type(ref)(t=ref.t, x=ref.x[:EXACT_QUANTILE_MAX_PATHS], c=ref.c[:EXACT_QUANTILE_MAX_PATHS],
+                  sigma_gain=ref.sigma_gain, input_norm=ref.input_norm,
+                  diverged_step=ref.diverged_step[:EXACT_QUANTILE_MAX_PATHS],
+                  final_x=ref.final_x))
+    for name in QUANTILE_FIELDS:
+        assert reference.rel(getattr(exact, name), sub[name]) < 1e-10, name
