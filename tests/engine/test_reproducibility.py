@@ -1,0 +1,156 @@
+"""Path p's trajectory depends only on (seed, p): not on threads, batching or the path count.
+
+All comparisons are bit for bit (``np.array_equal``), including the ensemble statistics, whose
+per-block sums the engine merges in block order.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numba
+import numpy as np
+import pytest
+import scipy.stats
+
+import engine
+from engine import presets
+from engine.simulate import BLOCK_SIZE, EXACT_QUANTILE_MAX_PATHS
+
+ARRAYS = ("t", "sample_x", "sample_gain", "sample_sigma_gain", "sample_input_norm",
+          "sample_diverged", "ms_relative_error", "ms_disagreement", "mean_gain",
+          "disagreement_quantiles", "component_error_quantiles", "gain_quantiles",
+          "diverged_paths")
+
+
+def _assert_identical(a: engine.Result, b: engine.Result, names=ARRAYS):
+    for name in names:
+        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+    assert a.n_paths_used == b.n_paths_used and a.n_diverged == b.n_diverged
+
+
+def _noisy(**changes) -> engine.Scenario:
+    """Paper's directed example with a random x(0) (seed 0), short horizon, strong noise."""
+    return presets.paper_directed(T=0.3, dt=1e-3, record_every=10, **changes)
+
+
+@pytest.fixture
+def restore_threads():
+    before = numba.get_num_threads()
+    yield
+    numba.set_num_threads(before)
+
+
+@pytest.mark.parametrize("n_paths", [37, EXACT_QUANTILE_MAX_PATHS + 200])
+@pytest.mark.parametrize("scheme", ["implicit", "euler"])
+def test_thread_count_does_not_change_anything(n_paths, scheme, restore_threads):
+    """1 vs 2 threads (different batch schedules too), exact and histogram quantiles."""
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.fail("the reproducibility suite needs numba to allow 2 threads")
+    scenario = _noisy(n_paths=n_paths, scheme=scheme, n_sample_paths=5)
+    numba.set_num_threads(1)
+    one = engine.simulate(scenario)
+    numba.set_num_threads(2)
+    two = engine.simulate(scenario)
+    _assert_identical(one, two)
+    assert one.n_paths_used == n_paths
+
+
+def test_path_count_does_not_change_the_first_paths():
+    small = engine.simulate(_noisy(n_paths=5, n_sample_paths=5))
+    large = engine.simulate(_noisy(n_paths=37, n_sample_paths=5))
+    for name in ("sample_x", "sample_gain", "sample_sigma_gain", "sample_input_norm"):
+        assert np.array_equal(getattr(small, name), getattr(large, name)), name
+    assert not np.array_equal(small.ms_disagreement, large.ms_disagreement)   # more paths
+
+
+def test_partial_results_equal_runs_with_fewer_paths():
+    """simulate_iter's partial result after k paths equals a full run with k paths, and the
+    last one equals simulate()."""
+    scenario = _noisy(n_paths=200, n_sample_paths=4)
+    partials = list(engine.simulate_iter(scenario))
+    assert len(partials) >= 2
+    assert partials[-1].complete and not any(p.complete for p in partials[:-1])
+    done = [p.n_paths_done for p in partials]
+    assert done == sorted(done) and done[-1] == 200
+    _assert_identical(partials[-1], engine.simulate(scenario))
+    for part in partials[:-1]:
+        k = part.n_paths_done
+        assert k % BLOCK_SIZE == 0
+        full = engine.simulate(scenario.replace(n_paths=k))
+        _assert_identical(part, full)
+
+
+def test_cancel_keeps_a_consistent_prefix():
+    class CancelAfterFirst:
+        def __init__(self):
+            self.calls = 0
+
+        def is_set(self):
+            self.calls += 1
+            return True
+
+    scenario = _noisy(n_paths=400, n_sample_paths=2)
+    progress = []
+    result = engine.simulate(scenario, cancel=CancelAfterFirst(),
+                             progress=lambda done, total: progress.append((done, total)))
+    assert result.cancelled and not result.complete
+    assert 0 < result.n_paths_done < 400 and progress == [(result.n_paths_done, 400)]
+    _assert_identical(result, engine.simulate(scenario.replace(n_paths=result.n_paths_done)))
+
+
+def test_different_seeds_differ_same_seed_repeats():
+    a = engine.simulate(_noisy(n_paths=16, seed=1))
+    b = engine.simulate(_noisy(n_paths=16, seed=2))
+    again = engine.simulate(_noisy(n_paths=16, seed=1))
+    _assert_identical(a, again)
+    assert not np.array_equal(a.sample_x, b.sample_x)
+    assert not np.array_equal(a.ms_disagreement, b.ms_disagreement)
+    # the seed also keys x(0) when it is drawn
+    assert not np.array_equal(a.sample_x[:, 0], b.sample_x[:, 0])
+
+
+@pytest.mark.parametrize("noise", engine.NOISE_MODELS)
+def test_brownian_increments_of_a_path_do_not_depend_on_the_others(noise):
+    scenario = _noisy(n_paths=50, noise=noise)
+    many = engine.brownian_increments(scenario, np.arange(50))
+    n_noise = 1 if noise == "common" else scenario.n_agents
+    assert many.shape == (50, scenario.n_steps, n_noise)
+    for p in (0, 7, 8, 49):
+        alone = engine.brownian_increments(scenario, [p])
+        assert np.array_equal(alone[0], many[p]), p
+    picked = engine.brownian_increments(scenario, [49, 3, 17])
+    assert np.array_equal(picked, many[[49, 3, 17]])
+    # a path far beyond n_paths is still defined by (seed, p) alone
+    far = engine.brownian_increments(scenario.replace(n_paths=1), [123_456])
+    assert np.array_equal(far, engine.brownian_increments(scenario, [123_456]))
+    # distinct paths get distinct streams
+    assert not np.array_equal(many[0], many[1])
+
+
+def test_brownian_increments_are_standard_normal():
+    """Seed 12345, 400 paths × 500 steps = 2·10⁵ draws of ΔW/√dt: mean, variance, KS test,
+    lag-one autocorrelation within a path and correlation between neighbouring paths."""
+    scenario = engine.Scenario(T=0.5, dt=1e-3, seed=12345, n_paths=400)
+    dW = engine.brownian_increments(scenario, np.arange(400))[:, :, 0]
+    z = dW / np.sqrt(scenario.dt)
+    n = z.size
+    assert abs(z.mean()) < 4.0 / np.sqrt(n)
+    assert abs(z.var() - 1.0) < 4.0 * np.sqrt(2.0 / n)
+    ks = scipy.stats.kstest(z.ravel(), "norm")
+    assert ks.pvalue > 1e-3, ks
+    assert abs(scipy.stats.skew(z.ravel())) < 4.0 * np.sqrt(6.0 / n)
+    assert abs(scipy.stats.kurtosis(z.ravel())) < 4.0 * np.sqrt(24.0 / n)
+    lag1 = np.mean(z[:, 1:] * z[:, :-1])
+    assert abs(lag1) < 4.0 / np.sqrt(z[:, 1:].size)
+    cross = np.mean(z[1:] * z[:-1])
+    assert abs(cross) < 4.0 / np.sqrt(z[1:].size)
+    # the sum over a path is N(0, T) per path
+    ks_T = scipy.stats.kstest(dW.sum(axis=1) / np.sqrt(scenario.T), "norm")
+    assert ks_T.pvalue > 1e-3, ks_T
+
+
+def test_result_is_a_frozen_snapshot():
+    r = engine.simulate(_noisy(n_paths=8))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.n_paths_used = 0
