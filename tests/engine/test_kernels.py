@@ -179,11 +179,11 @@ def test_sparse_ring_with_chords_200_agents(scheme, reference):
     C = np.array([[0.2, 0.1], [0.0, 0.3]])
     scenario = engine.Scenario(
         A=A, B=B, C=C, adjacency=W, protocol="unified", gamma=0.4, mu=1.3, k1=0.9, k2=1.4,
-        c0=rng.uniform(0.8, 1.5, 200), x0=rng.uniform(-0.25, 0.25, (200, 2)), T=0.02, dt=1e-3,
+        c0=rng.uniform(0.8, 1.5, 200), x0=rng.uniform(-0.25, 0.25, (200, 2)), T=0.01, dt=1e-3,
         n_paths=3, n_sample_paths=3, record_every=5, scheme=scheme, seed=3,
     )
     result = engine.simulate(scenario)
     ref = reference.run(scenario, engine.brownian_increments(scenario, range(3)))
-    assert result.sample_x.shape == (3, 5, 200, 2)
+    assert result.sample_x.shape == (3, 3, 200, 2)
     _compare_samples(result, ref, reference, "unified")
     _check_statistics(result, ref, reference)

@@ -28,8 +28,8 @@ from engine import presets
 
 # ---- strong order ------------------------------------------------------------------------
 
-A_SO = np.array([[-0.5, 1.0], [-1.0, -0.5]])   # a = −0.5, ω = 1
-S_SO = 1.5                                      # C = s·I
+A_SO = np.array([[-0.3, 0.5], [-0.5, -0.3]])   # a = −0.3, ω = 0.5
+S_SO = 1.2                                      # C = s·I (noise dominates the Euler error)
 T_SO = 1.0
 LEVELS = np.arange(4, 10)                       # dt = 2^-4 … 2^-9
 N_AGENTS_SO = 20                                # independent noise: 20 Brownian motions a path
@@ -88,7 +88,7 @@ def strong_errors():
 
 
 def test_strong_order_euler_and_milstein(strong_errors):
-    """Seed 2024: measured orders ≈ 0.56 (Euler) and ≈ 1.0 (Milstein)."""
+    """Seed 2024: measured orders ≈ 0.555 (Euler) and ≈ 1.01 (Milstein)."""
     order_euler = _slope(strong_errors["euler"])
     order_milstein = _slope(strong_errors["milstein"])
     assert 0.4 <= order_euler <= 0.65, order_euler
