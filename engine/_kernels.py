@@ -31,7 +31,12 @@ SCHEME_IMPLICIT = 3
 NOISE_COMMON = 0
 NOISE_INDEPENDENT = 1
 
-#: A path whose |x| or c exceeds this (or turns non-finite) is declared diverged.
+#: LLVM fast-math flags that keep NaN/inf semantics (divergence detection relies on them):
+#: fused multiply-add contraction, no signed zeros, reciprocal approximation.
+_FASTMATH = {"contract", "nsz", "arcp"}
+
+#: A path whose joint norm sqrt(Σ|x_i|² + Σc_i²) exceeds this (or turns non-finite) is declared
+#: diverged.
 DIVERGENCE_BOUND = 1e50
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
@@ -39,7 +44,7 @@ _MIX1 = np.uint64(0xBF58476D1CE4E5B9)
 _MIX2 = np.uint64(0x94D049BB133111EB)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
 def _splitmix64(z):
     z = z + _GOLDEN
     r = z
@@ -49,7 +54,7 @@ def _splitmix64(z):
     return z, r
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)
 def seed_path_state(key0, key1, path, state):
     """Fill ``state`` (4 uint64) with the xoshiro256+ state of global path ``path``."""
     z = np.uint64(key0) ^ (np.uint64(path) * _GOLDEN)
@@ -64,12 +69,12 @@ def seed_path_state(key0, key1, path, state):
     state[3] = d | np.uint64(1)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
 def _rotl(x, k):
     return (x << np.uint64(k)) | (x >> np.uint64(64 - k))
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
 def _next_uniform(state):
     """xoshiro256+ step; returns a double in [0, 1)."""
     s0 = state[0]
@@ -91,7 +96,7 @@ def _next_uniform(state):
     return float(result >> np.uint64(11)) * (1.0 / 9007199254740992.0)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
 def _next_normal(state, spare):
     """Standard normal by Box–Muller; ``spare`` (2,) holds [has_spare, value]."""
     if spare[0] != 0.0:
@@ -106,7 +111,7 @@ def _next_normal(state, spare):
     return radius * np.cos(angle)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)
 def brownian_normals(key0, key1, paths, n_steps, n_noise):
     """Standard normals (P, n_steps, n_noise) exactly as the simulation kernel draws them."""
     out = np.empty((paths.shape[0], n_steps, n_noise))
@@ -121,7 +126,7 @@ def brownian_normals(key0, key1, paths, n_steps, n_noise):
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)
 def _solve_dense(M, b, size):
     """Solve M[:size,:size] y = b[:size] in place (partial pivoting); result in b."""
     for col in range(size):
@@ -154,98 +159,134 @@ def _solve_dense(M, b, size):
         b[row] = acc / M[row, row]
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _drift(x, c, t, A, B, K, P, Gamma, indptr, indices, weights, degree,
-           protocol, gamma, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain):
-    """Closed-loop drift of one path at time t.
+#: Paths integrated side by side in one block (the SIMD lanes of the structure-of-arrays
+#: layout). Block b holds global paths [b·LANES, (b+1)·LANES).
+LANES = 16
 
-    Writes ξ (N, n), v = Kξ_i (N, m), f = A x_i + B c_i Σ_i v_i (N, n), ċ (N,), Σ_i (N,) and
-    the scalar gains c_i Σ_i (N,). Returns Σ_i ‖f_i‖² + Σ_i ċ_i² (used by the tamed scheme).
+
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
+def _lane_normals(s0, s1, s2, s3, cos_out, sin_out):
+    """One Box–Muller pair per lane from the lanes' xoshiro256+ states (updated in place)."""
+    for lane in range(LANES):
+        a0 = s0[lane]
+        a1 = s1[lane]
+        a2 = s2[lane]
+        a3 = s3[lane]
+        r1 = a0 + a3
+        t = a1 << np.uint64(17)
+        a2 ^= a0
+        a3 ^= a1
+        a1 ^= a2
+        a0 ^= a3
+        a2 ^= t
+        a3 = _rotl(a3, 45)
+        r2 = a0 + a3
+        t = a1 << np.uint64(17)
+        a2 ^= a0
+        a3 ^= a1
+        a1 ^= a2
+        a0 ^= a3
+        a2 ^= t
+        a3 = _rotl(a3, 45)
+        s0[lane] = a0
+        s1[lane] = a1
+        s2[lane] = a2
+        s3[lane] = a3
+        u1 = 1.0 - float(r1 >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+        u2 = float(r2 >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+        radius = np.sqrt(-2.0 * np.log(u1))
+        angle = 2.0 * np.pi * u2
+        cos_out[lane] = radius * np.cos(angle)
+        sin_out[lane] = radius * np.sin(angle)
+
+
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
+def _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
+           protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain, norm2, sigma, quad):
+    """Closed-loop drift of the LANES paths of a block (arrays (N, ·, LANES)).
+
+    Writes ξ, v = Kξ_i, f = A x_i + B c_iΣ_i v_i, ċ = growth·ξ_iᵀΓξ_i, Σ_i, c_iΣ_i, and the
+    squared norm of the joint drift per lane (used by the tamed scheme) into ``norm2``.
     """
-    n_agents, n = x.shape
+    n_agents, n = x.shape[0], x.shape[1]
     m = B.shape[1]
-    growth = np.exp(gamma * t) if gamma != 0.0 else 1.0
-    norm2 = 0.0
+    for lane in range(LANES):
+        norm2[lane] = 0.0
     for i in range(n_agents):
         for a in range(n):
-            xi[i, a] = degree[i] * x[i, a]
+            d = degree[i]
+            for lane in range(LANES):
+                xi[i, a, lane] = d * x[i, a, lane]
         for nz in range(indptr[i], indptr[i + 1]):
             j = indices[nz]
             w = weights[nz]
             for a in range(n):
-                xi[i, a] -= w * x[j, a]
+                for lane in range(LANES):
+                    xi[i, a, lane] -= w * x[j, a, lane]
     for i in range(n_agents):
-        sigma = 0.0
-        quad = 0.0
+        for lane in range(LANES):
+            sigma[lane] = 0.0
+            quad[lane] = 0.0
         for a in range(n):
-            pa = 0.0
-            ga = 0.0
             for b in range(n):
-                pa += P[a, b] * xi[i, b]
-                ga += Gamma[a, b] * xi[i, b]
-            sigma += xi[i, a] * pa
-            quad += xi[i, a] * ga
+                pab = P[a, b]
+                gab = Gamma[a, b]
+                for lane in range(LANES):
+                    prod = xi[i, a, lane] * xi[i, b, lane]
+                    sigma[lane] += pab * prod
+                    quad[lane] += gab * prod
         if protocol == PROTOCOL_UNIFIED:
-            base = k2 + sigma / c[i]
-            sg = k1 * base if mu == 1.0 else k1 * base ** mu
+            if mu == 1.0:
+                for lane in range(LANES):
+                    sigma_gain[i, lane] = k1 * (k2 + sigma[lane] / c[i, lane])
+            else:
+                for lane in range(LANES):
+                    sigma_gain[i, lane] = k1 * (k2 + sigma[lane] / c[i, lane]) ** mu
         elif protocol == PROTOCOL_REMARK:
-            base = k2 + sigma
-            sg = k1 * base if mu == 1.0 else k1 * base ** mu
+            if mu == 1.0:
+                for lane in range(LANES):
+                    sigma_gain[i, lane] = k1 * (k2 + sigma[lane])
+            else:
+                for lane in range(LANES):
+                    sigma_gain[i, lane] = k1 * (k2 + sigma[lane]) ** mu
         elif protocol == PROTOCOL_UNDIRECTED:
-            sg = 1.0
+            for lane in range(LANES):
+                sigma_gain[i, lane] = 1.0
         else:
-            sg = 0.0
-        sigma_gain[i] = sg
-        g = c[i] * sg
-        gain[i] = g
-        for r in range(m):
-            acc = 0.0
-            for b in range(n):
-                acc += K[r, b] * xi[i, b]
-            v[i, r] = acc
-        for a in range(n):
-            acc = 0.0
-            for b in range(n):
-                acc += A[a, b] * x[i, b]
-            for r in range(m):
-                acc += B[a, r] * g * v[i, r]
-            f[i, a] = acc
-            norm2 += acc * acc
+            for lane in range(LANES):
+                sigma_gain[i, lane] = 0.0
         if protocol == PROTOCOL_NONE:
-            cdot[i] = 0.0
+            for lane in range(LANES):
+                gain[i, lane] = 0.0
+                cdot[i, lane] = 0.0
         else:
-            cdot[i] = growth * quad
-            norm2 += cdot[i] * cdot[i]
-    return norm2
+            for lane in range(LANES):
+                gain[i, lane] = c[i, lane] * sigma_gain[i, lane]
+                cdot[i, lane] = growth * quad[lane]
+                norm2[lane] += cdot[i, lane] * cdot[i, lane]
+        for r in range(m):
+            for lane in range(LANES):
+                v[i, r, lane] = 0.0
+            for b in range(n):
+                krb = K[r, b]
+                for lane in range(LANES):
+                    v[i, r, lane] += krb * xi[i, b, lane]
+        for a in range(n):
+            for lane in range(LANES):
+                f[i, a, lane] = 0.0
+            for b in range(n):
+                aab = A[a, b]
+                for lane in range(LANES):
+                    f[i, a, lane] += aab * x[i, b, lane]
+            for r in range(m):
+                bar = B[a, r]
+                for lane in range(LANES):
+                    f[i, a, lane] += bar * gain[i, lane] * v[i, r, lane]
+            for lane in range(LANES):
+                norm2[lane] += f[i, a, lane] * f[i, a, lane]
 
 
-@njit(cache=True, nogil=True)
-def _record(x, c, rec, rel_buf, c_buf, traces, trace_row, n_band):
-    """Write the recorded statistics of one path at record index ``rec``."""
-    n_agents, n = x.shape
-    total = 0.0
-    for a in range(n):
-        mean = 0.0
-        for i in range(n_agents):
-            mean += x[i, a]
-        mean /= n_agents
-        comp = 0.0
-        for i in range(n_agents):
-            d = x[i, a] - mean
-            total += d * d
-            e = x[i, a] - x[0, a]
-            e2 = e * e
-            rel_buf[rec, i, a] = e2
-            comp += e2
-        traces[trace_row, rec, 1 + a] = comp
-    traces[trace_row, rec, 0] = total
-    for i in range(n_agents):
-        c_buf[rec, i] = c[i]
-    for b in range(n_band):
-        traces[trace_row, rec, 1 + n + b] = c[b]
-
-
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, parallel=True)
 def simulate_batch(
     A, B, C, C2, K, P, Gamma,
     indptr, indices, weights, degree, laplacian_dense,
@@ -254,22 +295,23 @@ def simulate_batch(
     gamma, mu, k1, k2,
     c0, x0, dt, n_steps, record_every,
     key0, key1,
-    first_block, n_blocks, block_size, n_paths_total, n_sample,
+    first_block, n_blocks, n_paths_total, n_sample,
     acc_rel, acc_gain, traces, diverged_step,
     sample_x, sample_gain, sample_sigma_gain, sample_input_norm,
 ):
-    """Integrate the blocks [first_block, first_block + n_blocks) of paths.
+    """Integrate the blocks [first_block, first_block + n_blocks) of LANES paths each.
 
-    Block b holds global paths [b·block_size, (b+1)·block_size) ∩ [0, n_paths_total). Each block
-    accumulates its own sums sequentially, so the totals (summed in block order by the caller)
-    do not depend on the number of threads.
+    The LANES paths of a block are integrated side by side (structure of arrays, the lane index
+    last), each with its own random stream. Each block accumulates its sums over its paths in
+    path order, so the totals (summed in block order by the caller) do not depend on the number
+    of threads.
 
     Outputs (preallocated by the caller):
-      acc_rel (n_blocks, R, N, n)   Σ over non-diverged paths of (x_ik − x_1k)²
-      acc_gain (n_blocks, R, N)     Σ over non-diverged paths of c_i
-      traces (n_blocks·block_size, R, 1 + n + n_band)   per-path |ϑ|², Σ_i (x_ik − x_1k)², c_b
-      diverged_step (n_blocks·block_size,)  −1, or the step at which the path diverged
-      sample_* (S, R, ...)          full records of global paths < n_sample
+      acc_rel (n_blocks, R, N, n)   Σ over non-diverged paths of (x_ik − x_1k)²   (zeroed)
+      acc_gain (n_blocks, R, N)     Σ over non-diverged paths of c_i               (zeroed)
+      traces (n_blocks·LANES, R, 1 + n + n_band)   per path |ϑ|², Σ_i (x_ik − x_1k)², c_b
+      diverged_step (n_blocks·LANES,)  −1 ok, −2 unused slot, else the step of divergence
+      sample_* (S, R, ...)          full records of global paths < n_sample (NaN-filled)
     """
     n_agents, n = x0.shape
     m = B.shape[1]
@@ -280,70 +322,111 @@ def simulate_batch(
     nm = n_agents * m
     for local_block in prange(n_blocks):
         block = first_block + local_block
-        x = np.empty((n_agents, n))
-        c = np.empty(n_agents)
-        xi = np.empty((n_agents, n))
-        v = np.empty((n_agents, m))
-        f = np.empty((n_agents, n))
-        cdot = np.empty(n_agents)
-        sigma_gain = np.empty(n_agents)
-        gain = np.empty(n_agents)
-        dw = np.empty(n_noise)
-        cx = np.empty(n)
+        x = np.empty((n_agents, n, LANES))
+        c = np.empty((n_agents, LANES))
+        xi = np.empty((n_agents, n, LANES))
+        v = np.empty((n_agents, m, LANES))
+        f = np.empty((n_agents, n, LANES))
+        cdot = np.empty((n_agents, LANES))
+        sigma_gain = np.empty((n_agents, LANES))
+        gain = np.empty((n_agents, LANES))
+        norm2 = np.empty(LANES)
+        sigma = np.empty(LANES)
+        quad = np.empty(LANES)
+        scale = np.ones(LANES)
+        dw = np.empty((n_noise, LANES))
+        spare = np.empty(LANES)
+        cx = np.empty((n, LANES))
+        cxx = np.empty((n, LANES))
         rhs = np.empty((n_agents, n))
         y = np.empty((n_agents, m))
         M = np.empty((nm, nm)) if scheme == SCHEME_IMPLICIT else np.empty((1, 1))
         vb = np.empty(nm) if scheme == SCHEME_IMPLICIT else np.empty(1)
-        rel_buf = np.empty((n_records, n_agents, n))
-        c_buf = np.empty((n_records, n_agents))
+        rel_buf = np.empty((n_records, n_agents, n, LANES))
+        c_buf = np.empty((n_records, n_agents, LANES))
+        s0 = np.empty(LANES, dtype=np.uint64)
+        s1 = np.empty(LANES, dtype=np.uint64)
+        s2 = np.empty(LANES, dtype=np.uint64)
+        s3 = np.empty(LANES, dtype=np.uint64)
         state = np.empty(4, dtype=np.uint64)
-        spare = np.zeros(2)
-        for slot in range(block_size):
-            path = block * block_size + slot
-            row = local_block * block_size + slot
-            if path >= n_paths_total:
-                diverged_step[row] = -2  # unused slot
-                continue
+        cos_tmp = np.empty(LANES)
+        done = np.full(LANES, -1, dtype=np.int64)  # −1 running, else step of divergence
+        for lane in range(LANES):
+            path = block * LANES + lane
             seed_path_state(key0, key1, path, state)
-            spare[0] = 0.0
+            s0[lane] = state[0]
+            s1[lane] = state[1]
+            s2[lane] = state[2]
+            s3[lane] = state[3]
             for i in range(n_agents):
-                c[i] = c0[i]
+                c[i, lane] = c0[i]
                 for a in range(n):
-                    x[i, a] = x0[i, a]
-            diverged = -1
-            rec = 0
-            for k in range(n_steps + 1):
-                t = k * dt
-                norm2 = _drift(x, c, t, A, B, K, P, Gamma, indptr, indices, weights, degree,
-                               protocol, gamma, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain)
-                if k % record_every == 0:
-                    _record(x, c, rec, rel_buf, c_buf, traces, row, n_band)
-                    if path < n_sample:
+                    x[i, a, lane] = x0[i, a]
+        have_spare = False
+        rec = 0
+        for k in range(n_steps + 1):
+            growth = np.exp(gamma * k * dt) if gamma != 0.0 else 1.0
+            _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
+                   protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain, norm2, sigma, quad)
+            if k % record_every == 0:
+                for lane in range(LANES):
+                    row = local_block * LANES + lane
+                    path = block * LANES + lane
+                    total = 0.0
+                    for a in range(n):
+                        mean = 0.0
                         for i in range(n_agents):
-                            sample_gain[path, rec, i] = c[i]
-                            sample_sigma_gain[path, rec, i] = sigma_gain[i]
+                            mean += x[i, a, lane]
+                        mean /= n_agents
+                        comp = 0.0
+                        x0a = x[0, a, lane]
+                        for i in range(n_agents):
+                            dev = x[i, a, lane] - mean
+                            total += dev * dev
+                            e = x[i, a, lane] - x0a
+                            rel_buf[rec, i, a, lane] = e * e
+                            comp += e * e
+                        traces[row, rec, 1 + a] = comp
+                    traces[row, rec, 0] = total
+                    for i in range(n_agents):
+                        c_buf[rec, i, lane] = c[i, lane]
+                    for b in range(n_band):
+                        traces[row, rec, 1 + n + b] = c[b, lane]
+                    if path < n_sample and done[lane] < 0:
+                        for i in range(n_agents):
+                            sample_gain[path, rec, i] = c[i, lane]
+                            sample_sigma_gain[path, rec, i] = sigma_gain[i, lane]
                             un = 0.0
                             for r in range(m):
-                                ur = gain[i] * v[i, r]
+                                ur = gain[i, lane] * v[i, r, lane]
                                 un += ur * ur
                             sample_input_norm[path, rec, i] = np.sqrt(un)
                             for a in range(n):
-                                sample_x[path, rec, i, a] = x[i, a]
-                    rec += 1
-                if k == n_steps:
-                    break
-                for j in range(n_noise):
-                    dw[j] = sqrt_dt * _next_normal(state, spare)
-                # ---- one step of the chosen scheme ----
-                biggest = 0.0
-                if scheme == SCHEME_IMPLICIT:
+                                sample_x[path, rec, i, a] = x[i, a, lane]
+                rec += 1
+            if k == n_steps:
+                break
+            # ---- Brownian increments: per path the very sequence of brownian_normals ----
+            for j in range(n_noise):
+                if have_spare:
+                    for lane in range(LANES):
+                        dw[j, lane] = sqrt_dt * spare[lane]
+                    have_spare = False
+                else:
+                    _lane_normals(s0, s1, s2, s3, cos_tmp, spare)
+                    for lane in range(LANES):
+                        dw[j, lane] = sqrt_dt * cos_tmp[lane]
+                    have_spare = True
+            # ---- one step of the chosen scheme ----
+            if scheme == SCHEME_IMPLICIT:
+                for lane in range(LANES):
                     for i in range(n_agents):
-                        d = dw[0] if n_noise == 1 else dw[i]
+                        d = dw[0, lane] if n_noise == 1 else dw[i, lane]
                         for a in range(n):
                             acc = 0.0
                             for b in range(n):
-                                acc += C[a, b] * x[i, b]
-                            rhs[i, a] = x[i, a] + acc * d
+                                acc += C[a, b] * x[i, b, lane]
+                            rhs[i, a] = x[i, a, lane] + acc * d
                         for r in range(m):
                             acc = 0.0
                             for b in range(n):
@@ -357,7 +440,7 @@ def simulate_batch(
                                 acc += laplacian_dense[i, j] * y[j, r]
                             vb[i * m + r] = acc
                             for j in range(n_agents):
-                                lg = dt * laplacian_dense[i, j] * gain[j]
+                                lg = dt * laplacian_dense[i, j] * gain[j, lane]
                                 for s in range(m):
                                     M[i * m + r, j * m + s] = -lg * KFB[r, s]
                             M[i * m + r, i * m + r] += 1.0
@@ -368,49 +451,71 @@ def simulate_batch(
                             for b in range(n):
                                 acc += F[a, b] * rhs[i, b]
                             for r in range(m):
-                                acc += dt * gain[i] * FB[a, r] * vb[i * m + r]
-                            x[i, a] = acc
-                            if not abs(acc) <= biggest:
-                                biggest = abs(acc) if acc == acc else np.inf
-                        c[i] += dt * cdot[i]
-                        if not abs(c[i]) <= biggest:
-                            biggest = abs(c[i]) if c[i] == c[i] else np.inf
-                else:
-                    scale = 1.0
-                    if scheme == SCHEME_TAMED:
-                        scale = 1.0 / (1.0 + dt * np.sqrt(norm2))
-                    for i in range(n_agents):
-                        d = dw[0] if n_noise == 1 else dw[i]
+                                acc += dt * gain[i, lane] * FB[a, r] * vb[i * m + r]
+                            x[i, a, lane] = acc
+                        c[i, lane] += dt * cdot[i, lane]
+            else:
+                if scheme == SCHEME_TAMED:
+                    for lane in range(LANES):
+                        scale[lane] = 1.0 / (1.0 + dt * np.sqrt(norm2[lane]))
+                for i in range(n_agents):
+                    j = 0 if n_noise == 1 else i
+                    for a in range(n):
+                        for lane in range(LANES):
+                            cx[a, lane] = 0.0
+                        for b in range(n):
+                            cab = C[a, b]
+                            for lane in range(LANES):
+                                cx[a, lane] += cab * x[i, b, lane]
+                    if scheme == SCHEME_MILSTEIN:
                         for a in range(n):
-                            acc = 0.0
+                            for lane in range(LANES):
+                                cxx[a, lane] = 0.0
                             for b in range(n):
-                                acc += C[a, b] * x[i, b]
-                            cx[a] = acc
-                        if scheme == SCHEME_MILSTEIN:
-                            corr = 0.5 * (d * d - dt)
-                            for a in range(n):
-                                acc = 0.0
-                                for b in range(n):
-                                    acc += C2[a, b] * x[i, b]
-                                x[i, a] += dt * f[i, a] + cx[a] * d + corr * acc
-                        else:
-                            for a in range(n):
-                                x[i, a] += dt * scale * f[i, a] + cx[a] * d
+                                cab = C2[a, b]
+                                for lane in range(LANES):
+                                    cxx[a, lane] += cab * x[i, b, lane]
                         for a in range(n):
-                            val = abs(x[i, a])
-                            if not val <= biggest:
-                                biggest = val if x[i, a] == x[i, a] else np.inf
-                        c[i] += dt * scale * cdot[i]
-                        if not abs(c[i]) <= biggest:
-                            biggest = abs(c[i]) if c[i] == c[i] else np.inf
-                if not biggest < DIVERGENCE_BOUND:
-                    diverged = k + 1
-                    break
-            diverged_step[row] = diverged
-            if diverged < 0:
+                            for lane in range(LANES):
+                                d = dw[j, lane]
+                                x[i, a, lane] += (dt * f[i, a, lane] + cx[a, lane] * d
+                                                  + 0.5 * (d * d - dt) * cxx[a, lane])
+                    else:
+                        for a in range(n):
+                            for lane in range(LANES):
+                                x[i, a, lane] += (dt * scale[lane] * f[i, a, lane]
+                                                  + cx[a, lane] * dw[j, lane])
+                    for lane in range(LANES):
+                        c[i, lane] += dt * scale[lane] * cdot[i, lane]
+            # ---- divergence: Σ x² + Σ c² not finite or above the bound² (NaN fails `<`) ----
+            for lane in range(LANES):
+                norm2[lane] = 0.0
+            for i in range(n_agents):
+                for lane in range(LANES):
+                    norm2[lane] += c[i, lane] * c[i, lane]
+                for a in range(n):
+                    for lane in range(LANES):
+                        norm2[lane] += x[i, a, lane] * x[i, a, lane]
+            for lane in range(LANES):
+                if done[lane] < 0 and not norm2[lane] < DIVERGENCE_BOUND * DIVERGENCE_BOUND:
+                    done[lane] = k + 1
+            for lane in range(LANES):
+                if done[lane] >= 0:
+                    for i in range(n_agents):
+                        c[i, lane] = 1.0
+                        for a in range(n):
+                            x[i, a, lane] = 0.0
+        for lane in range(LANES):
+            row = local_block * LANES + lane
+            path = block * LANES + lane
+            if path >= n_paths_total:
+                diverged_step[row] = -2
+                continue
+            diverged_step[row] = done[lane]
+            if done[lane] < 0:
                 for r_ in range(n_records):
                     for i in range(n_agents):
-                        acc_gain[local_block, r_, i] += c_buf[r_, i]
+                        acc_gain[local_block, r_, i] += c_buf[r_, i, lane]
                         for a in range(n):
-                            acc_rel[local_block, r_, i, a] += rel_buf[r_, i, a]
+                            acc_rel[local_block, r_, i, a] += rel_buf[r_, i, a, lane]
     return None

@@ -26,11 +26,15 @@ MAX_STATE_DIM = 20
 _INT_LIMIT = 2**63 - 1
 
 
-def _matrix(name: str, value: Any, *, ndim: int = 2) -> np.ndarray:
+def _as_float_array(name: str, value: Any) -> np.ndarray:
     try:
-        arr = np.array(value, dtype=float)
+        return np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
         raise ScenarioError(name, f"must be a numeric array, found {value!r:.80}") from exc
+
+
+def _matrix(name: str, value: Any, *, ndim: int = 2) -> np.ndarray:
+    arr = _as_float_array(name, value)
     if arr.ndim != ndim:
         raise ScenarioError(name, f"must be {ndim}-dimensional, found shape {arr.shape}")
     if arr.size == 0:
@@ -78,7 +82,7 @@ def _choice(name: str, value: Any, options) -> str:
 def _adjacency(value: Any) -> np.ndarray | sp.csr_array:
     """Validate W (dense or scipy sparse): square, finite, ≥ 0, zero diagonal."""
     if sp.issparse(value):
-        W = sp.csr_array(value, dtype=float)
+        W = sp.csr_array(value, dtype=float, copy=True)
         W.sum_duplicates()
         W.eliminate_zeros()
         data = W.data
@@ -91,6 +95,8 @@ def _adjacency(value: Any) -> np.ndarray | sp.csr_array:
         if np.any(W.diagonal() != 0):
             i = int(np.flatnonzero(W.diagonal())[0])
             raise ScenarioError("adjacency", f"W[{i}, {i}] ≠ 0: self loops are not allowed")
+        for part in (W.data, W.indices, W.indptr):
+            part.setflags(write=False)
         return W
     W = _matrix("adjacency", value)
     if W.shape[0] != W.shape[1]:
@@ -196,9 +202,9 @@ class Scenario:
             raise ScenarioError("A", f"must be square, found shape {A.shape}")
         if n > MAX_STATE_DIM:
             raise ScenarioError("A", f"state dimension n must be ≤ {MAX_STATE_DIM}, found {n}")
-        B = np.array(self.B, dtype=float) if not isinstance(self.B, np.ndarray) else self.B
-        if np.ndim(B) == 1:
-            B = np.reshape(B, (-1, 1))
+        B = _as_float_array("B", self.B)
+        if B.ndim == 1:
+            B = B.reshape(-1, 1)
         B = _matrix("B", B)
         if B.shape[0] != n:
             raise ScenarioError("B", f"must have as many rows as A ({n}), found shape "
@@ -232,7 +238,7 @@ class Scenario:
         c0.setflags(write=False)
         set_(self, "c0", c0)
         if self.x0 is not None:
-            x0 = np.array(self.x0, dtype=float)
+            x0 = _as_float_array("x0", self.x0)
             if x0.ndim == 1 and x0.size == N * n:
                 x0 = x0.reshape(N, n)
             x0 = _matrix("x0", x0)

@@ -27,8 +27,9 @@ from .riccati import sare_residual, solve_sare
 from .scenario import Scenario
 from .schemes import SCHEMES
 
-#: Paths per block (the unit of work whose sums are accumulated sequentially).
-BLOCK_SIZE = 8
+#: Paths per block (the unit of work whose sums are accumulated sequentially): the kernel's
+#: structure-of-arrays lanes.
+BLOCK_SIZE = _kernels.LANES
 #: Records aimed at when ``record_every`` is None, and the cap on records × N × n.
 TARGET_RECORDS = 500
 MAX_RECORD_FLOATS = 2_000_000
@@ -136,7 +137,7 @@ def _prepare(scenario: Scenario) -> _Prepared:
     A = np.ascontiguousarray(scenario.A, dtype=float)
     B = np.ascontiguousarray(scenario.B, dtype=float)
     C = np.ascontiguousarray(scenario.noise_matrix, dtype=float)
-    W = sp.csr_array(scenario.adjacency, dtype=float)
+    W = sp.csr_array(scenario.adjacency, dtype=float, copy=True)
     W.sum_duplicates()
     W.sort_indices()
     degree = np.asarray(W.sum(axis=1)).ravel().astype(float)
@@ -270,7 +271,7 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
         traces = np.zeros((size * BLOCK_SIZE, R, q))
         diverged_step = np.empty(size * BLOCK_SIZE, dtype=np.int64)
         _kernels.simulate_batch(
-            *prep.args, block, size, BLOCK_SIZE, scenario.n_paths, S,
+            *prep.args, block, size, scenario.n_paths, S,
             acc_rel, acc_gain, traces, diverged_step,
             sample_x, sample_gain, sample_sigma_gain, sample_input_norm,
         )
