@@ -171,15 +171,26 @@ def _prepare(scenario: Scenario) -> _Prepared:
                      n_band=min(N, MAX_BANDED_AGENTS))
 
 
-def _batch_schedule(n_blocks: int, threads: int, max_batch: int) -> Iterator[int]:
-    """Batch sizes in blocks: start with one block per thread, double up to ``max_batch``."""
-    size = max(1, threads)
-    done = 0
-    while done < n_blocks:
-        take = min(size, n_blocks - done, max_batch)
-        yield take
-        done += take
-        size = min(2 * size, max_batch)
+class _BatchSizer:
+    """Batch sizes in blocks: one block per thread first (a quick coarse ensemble), then sized
+    from the measured speed so a batch takes about ``target_seconds`` (prompt cancellation and
+    regular progress), never more than doubling and never above ``max_batch``."""
+
+    def __init__(self, threads: int, max_batch: int, target_seconds: float = 0.25):
+        self.threads = max(1, threads)
+        self.max_batch = max(1, max_batch)
+        self.target = target_seconds
+        self.size = min(self.threads, self.max_batch)
+
+    def next(self, remaining: int) -> int:
+        return max(1, min(self.size, remaining))
+
+    def observe(self, size: int, seconds: float) -> None:
+        rounds = math.ceil(size / self.threads)
+        per_round = seconds / max(rounds, 1)
+        wanted_rounds = max(1, int(self.target / max(per_round, 1e-6)))
+        wanted = wanted_rounds * self.threads
+        self.size = max(self.threads, min(wanted, 2 * size, self.max_batch))
 
 
 def _quantiles_from_histogram(hist: np.ndarray, n_used: int, low: np.ndarray,
@@ -233,9 +244,10 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
     """Run ``scenario`` and yield a :class:`Result` after every batch of paths.
 
     The first batch has one block of ``BLOCK_SIZE`` paths per thread, so a coarse ensemble
-    appears quickly; later batches double in size. The last result has ``complete=True``. If
-    ``cancel.is_set()`` becomes true, iteration ends after the current batch with a result whose
-    ``cancelled`` is True. ``progress(done_paths, total_paths)`` is called after every batch.
+    appears quickly; later batches are sized to take about a quarter of a second. The last
+    result has ``complete=True``. If ``cancel.is_set()`` becomes true, iteration ends after the
+    current batch with a result whose ``cancelled`` is True. ``progress(done_paths,
+    total_paths)`` is called after every batch.
     """
     start = time.perf_counter()
     prep = _prepare(scenario)
@@ -265,7 +277,10 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
     bin_offsets = (np.arange(R)[:, None] * q + np.arange(q)[None, :]) * N_BINS
 
     block = 0
-    for size in _batch_schedule(n_blocks, threads, max_batch):
+    sizer = _BatchSizer(threads, max_batch)
+    while block < n_blocks:
+        size = sizer.next(n_blocks - block)
+        batch_start = time.perf_counter()
         acc_rel = np.zeros((size, R, N, n))
         acc_gain = np.zeros((size, R, N))
         traces = np.zeros((size * BLOCK_SIZE, R, q))
@@ -275,6 +290,7 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
             acc_rel, acc_gain, traces, diverged_step,
             sample_x, sample_gain, sample_sigma_gain, sample_input_norm,
         )
+        sizer.observe(size, time.perf_counter() - batch_start)
         ran = diverged_step != -2
         ok = diverged_step == -1
         for g in range(size):  # merge in block order: thread-count independent
