@@ -38,11 +38,14 @@ SCHEMES: dict[str, Scheme] = {
 #: Largest N·m for which the implicit scheme's dense per-step solve is allowed.
 IMPLICIT_MAX_SYSTEM = 400
 
-#: The default scheme. The linearly drift-implicit Euler scheme is the one that stays finite and
-#: monotone on the paper's γ-comparison start x(0) = [-10 -20 … 2 2] with μ up to 3 at dt = 1e-3:
-#: there σ_i(0) is of order 10³, so Σ_i = k1(k2 + σ_i/c_i)^μ reaches ~10⁹ and the drift gain
-#: c_i Σ_i λ(L) |BK| far exceeds the explicit stability limit 2/dt; Euler–Maruyama and Milstein
-#: then overflow within a few steps, and tamed Euler survives only by capping the step, which
-#: leaves a spurious oscillation. The implicit scheme solves the stiff linear part exactly for the
-#: frozen gains (see tests/engine/test_schemes.py::test_default_scheme_survives_stiff_start).
+#: The default scheme: linearly drift-implicit Euler. On the paper's γ-comparison start
+#: x(0) = [-10 -20 … 2 2] (directed graph, unified protocol) σ_i(0) is of order 10³, so the gain
+#: c_i Σ_i = c_i k1 (k2 + σ_i/c_i)^μ makes the drift extremely stiff. Measured at dt = 1e-3
+#: (``engine.presets.effect_of_mu``): Euler–Maruyama and Milstein overflow within 2–5 steps for
+#: μ = 1, 2, 3 (Euler still overflows at dt = 2e-6 for μ = 3); tamed Euler stays finite but is
+#: wrong for μ ≥ 2 (the taming divides by the huge ċ_i, so x barely moves and E|ϑ|² sticks near
+#: 206 instead of decaying); the implicit scheme stays finite and its E|ϑ|² agrees with
+#: Euler–Maruyama at dt = 2e-6 to 0.1 % (t = 0.01 … 0.1). Its gains c_i, updated explicitly,
+#: converge at first order in that transient (c_1(0.1) = 2.7 at dt = 1e-3, 1.6 converged).
+#: See tests/engine/test_schemes.py::test_default_scheme_survives_stiff_start.
 DEFAULT_SCHEME = "implicit"
