@@ -342,180 +342,197 @@ def simulate_batch(
         y = np.empty((n_agents, m))
         M = np.empty((nm, nm)) if scheme == SCHEME_IMPLICIT else np.empty((1, 1))
         vb = np.empty(nm) if scheme == SCHEME_IMPLICIT else np.empty(1)
-        rel_buf = np.empty((n_records, n_agents, n, LANES))
-        c_buf = np.empty((n_records, n_agents, LANES))
+        weight = np.ones(LANES)  # 1: lane counts in the block sums, 0: excluded
+        for lane in range(LANES):
+            if block * LANES + lane >= n_paths_total:
+                weight[lane] = 0.0  # unused slot of the last block
         s0 = np.empty(LANES, dtype=np.uint64)
         s1 = np.empty(LANES, dtype=np.uint64)
         s2 = np.empty(LANES, dtype=np.uint64)
         s3 = np.empty(LANES, dtype=np.uint64)
         state = np.empty(4, dtype=np.uint64)
         cos_tmp = np.empty(LANES)
-        done = np.full(LANES, -1, dtype=np.int64)  # −1 running, else step of divergence
-        for lane in range(LANES):
-            path = block * LANES + lane
-            seed_path_state(key0, key1, path, state)
-            s0[lane] = state[0]
-            s1[lane] = state[1]
-            s2[lane] = state[2]
-            s3[lane] = state[3]
-            for i in range(n_agents):
-                c[i, lane] = c0[i]
-                for a in range(n):
-                    x[i, a, lane] = x0[i, a]
-        have_spare = False
-        rec = 0
-        for k in range(n_steps + 1):
-            growth = np.exp(gamma * k * dt) if gamma != 0.0 else 1.0
-            _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
-                   protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain, norm2, sigma, quad)
-            if k % record_every == 0:
-                for lane in range(LANES):
-                    row = local_block * LANES + lane
-                    path = block * LANES + lane
-                    total = 0.0
-                    for a in range(n):
-                        mean = 0.0
-                        for i in range(n_agents):
-                            mean += x[i, a, lane]
-                        mean /= n_agents
-                        comp = 0.0
-                        x0a = x[0, a, lane]
-                        for i in range(n_agents):
-                            dev = x[i, a, lane] - mean
-                            total += dev * dev
-                            e = x[i, a, lane] - x0a
-                            rel_buf[rec, i, a, lane] = e * e
-                            comp += e * e
-                        traces[row, rec, 1 + a] = comp
-                    traces[row, rec, 0] = total
-                    for i in range(n_agents):
-                        c_buf[rec, i, lane] = c[i, lane]
-                    for b in range(n_band):
-                        traces[row, rec, 1 + n + b] = c[b, lane]
-                    if path < n_sample and done[lane] < 0:
-                        for i in range(n_agents):
-                            sample_gain[path, rec, i] = c[i, lane]
-                            sample_sigma_gain[path, rec, i] = sigma_gain[i, lane]
-                            un = 0.0
-                            for r in range(m):
-                                ur = gain[i, lane] * v[i, r, lane]
-                                un += ur * ur
-                            sample_input_norm[path, rec, i] = np.sqrt(un)
-                            for a in range(n):
-                                sample_x[path, rec, i, a] = x[i, a, lane]
-                rec += 1
-            if k == n_steps:
-                break
-            # ---- Brownian increments: per path the very sequence of brownian_normals ----
-            for j in range(n_noise):
-                if have_spare:
-                    for lane in range(LANES):
-                        dw[j, lane] = sqrt_dt * spare[lane]
-                    have_spare = False
-                else:
-                    _lane_normals(s0, s1, s2, s3, cos_tmp, spare)
-                    for lane in range(LANES):
-                        dw[j, lane] = sqrt_dt * cos_tmp[lane]
-                    have_spare = True
-            # ---- one step of the chosen scheme ----
-            if scheme == SCHEME_IMPLICIT:
-                for lane in range(LANES):
-                    for i in range(n_agents):
-                        d = dw[0, lane] if n_noise == 1 else dw[i, lane]
-                        for a in range(n):
-                            acc = 0.0
-                            for b in range(n):
-                                acc += C[a, b] * x[i, b, lane]
-                            rhs[i, a] = x[i, a, lane] + acc * d
-                        for r in range(m):
-                            acc = 0.0
-                            for b in range(n):
-                                acc += KF[r, b] * rhs[i, b]
-                            y[i, r] = acc
-                    # (I − h (L diag(gain)) ⊗ KFB) v = (L ⊗ I) y
-                    for i in range(n_agents):
-                        for r in range(m):
-                            acc = 0.0
-                            for j in range(n_agents):
-                                acc += laplacian_dense[i, j] * y[j, r]
-                            vb[i * m + r] = acc
-                            for j in range(n_agents):
-                                lg = dt * laplacian_dense[i, j] * gain[j, lane]
-                                for s in range(m):
-                                    M[i * m + r, j * m + s] = -lg * KFB[r, s]
-                            M[i * m + r, i * m + r] += 1.0
-                    _solve_dense(M, vb, nm)
-                    for i in range(n_agents):
-                        for a in range(n):
-                            acc = 0.0
-                            for b in range(n):
-                                acc += F[a, b] * rhs[i, b]
-                            for r in range(m):
-                                acc += dt * gain[i, lane] * FB[a, r] * vb[i * m + r]
-                            x[i, a, lane] = acc
-                        c[i, lane] += dt * cdot[i, lane]
-            else:
-                if scheme == SCHEME_TAMED:
-                    for lane in range(LANES):
-                        scale[lane] = 1.0 / (1.0 + dt * np.sqrt(norm2[lane]))
+        # A lane that diverges is excluded from the block sums by integrating the block once
+        # more with its weight set to 0 (paths are deterministic): no per-path buffers.
+        for attempt in range(2):
+            for r_ in range(n_records):
                 for i in range(n_agents):
-                    j = 0 if n_noise == 1 else i
+                    acc_gain[local_block, r_, i] = 0.0
+                    for a in range(n):
+                        acc_rel[local_block, r_, i, a] = 0.0
+            done = np.full(LANES, -1, dtype=np.int64)  # −1 running, else step of divergence
+            for lane in range(LANES):
+                path = block * LANES + lane
+                seed_path_state(key0, key1, path, state)
+                s0[lane] = state[0]
+                s1[lane] = state[1]
+                s2[lane] = state[2]
+                s3[lane] = state[3]
+                for i in range(n_agents):
+                    c[i, lane] = c0[i]
+                    for a in range(n):
+                        x[i, a, lane] = x0[i, a]
+            have_spare = False
+            rec = 0
+            for k in range(n_steps + 1):
+                growth = np.exp(gamma * k * dt) if gamma != 0.0 else 1.0
+                _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
+                       protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain, norm2, sigma, quad)
+                if k % record_every == 0:
+                    for lane in range(LANES):
+                        row = local_block * LANES + lane
+                        path = block * LANES + lane
+                        total = 0.0
+                        for a in range(n):
+                            mean = 0.0
+                            for i in range(n_agents):
+                                mean += x[i, a, lane]
+                            mean /= n_agents
+                            comp = 0.0
+                            x0a = x[0, a, lane]
+                            for i in range(n_agents):
+                                dev = x[i, a, lane] - mean
+                                total += dev * dev
+                                e = x[i, a, lane] - x0a
+                                acc_rel[local_block, rec, i, a] += weight[lane] * (e * e)
+                                comp += e * e
+                            traces[row, rec, 1 + a] = comp
+                        traces[row, rec, 0] = total
+                        for i in range(n_agents):
+                            acc_gain[local_block, rec, i] += weight[lane] * c[i, lane]
+                        for b in range(n_band):
+                            traces[row, rec, 1 + n + b] = c[b, lane]
+                        if path < n_sample and done[lane] < 0:
+                            for i in range(n_agents):
+                                sample_gain[path, rec, i] = c[i, lane]
+                                sample_sigma_gain[path, rec, i] = sigma_gain[i, lane]
+                                un = 0.0
+                                for r in range(m):
+                                    ur = gain[i, lane] * v[i, r, lane]
+                                    un += ur * ur
+                                sample_input_norm[path, rec, i] = np.sqrt(un)
+                                for a in range(n):
+                                    sample_x[path, rec, i, a] = x[i, a, lane]
+                    rec += 1
+                if k == n_steps:
+                    break
+                # ---- Brownian increments: per path the very sequence of brownian_normals ----
+                for j in range(n_noise):
+                    if have_spare:
+                        for lane in range(LANES):
+                            dw[j, lane] = sqrt_dt * spare[lane]
+                        have_spare = False
+                    else:
+                        _lane_normals(s0, s1, s2, s3, cos_tmp, spare)
+                        for lane in range(LANES):
+                            dw[j, lane] = sqrt_dt * cos_tmp[lane]
+                        have_spare = True
+                # ---- one step of the chosen scheme ----
+                if scheme == SCHEME_IMPLICIT:
+                    for lane in range(LANES):
+                        for i in range(n_agents):
+                            d = dw[0, lane] if n_noise == 1 else dw[i, lane]
+                            for a in range(n):
+                                acc = 0.0
+                                for b in range(n):
+                                    acc += C[a, b] * x[i, b, lane]
+                                rhs[i, a] = x[i, a, lane] + acc * d
+                            for r in range(m):
+                                acc = 0.0
+                                for b in range(n):
+                                    acc += KF[r, b] * rhs[i, b]
+                                y[i, r] = acc
+                        # (I − h (L diag(gain)) ⊗ KFB) v = (L ⊗ I) y
+                        for i in range(n_agents):
+                            for r in range(m):
+                                acc = 0.0
+                                for j in range(n_agents):
+                                    acc += laplacian_dense[i, j] * y[j, r]
+                                vb[i * m + r] = acc
+                                for j in range(n_agents):
+                                    lg = dt * laplacian_dense[i, j] * gain[j, lane]
+                                    for s in range(m):
+                                        M[i * m + r, j * m + s] = -lg * KFB[r, s]
+                                M[i * m + r, i * m + r] += 1.0
+                        _solve_dense(M, vb, nm)
+                        for i in range(n_agents):
+                            for a in range(n):
+                                acc = 0.0
+                                for b in range(n):
+                                    acc += F[a, b] * rhs[i, b]
+                                for r in range(m):
+                                    acc += dt * gain[i, lane] * FB[a, r] * vb[i * m + r]
+                                x[i, a, lane] = acc
+                            c[i, lane] += dt * cdot[i, lane]
+                else:
+                    if scheme == SCHEME_TAMED:
+                        for lane in range(LANES):
+                            scale[lane] = 1.0 / (1.0 + dt * np.sqrt(norm2[lane]))
+                    for i in range(n_agents):
+                        j = 0 if n_noise == 1 else i
+                        for a in range(n):
+                            for lane in range(LANES):
+                                cx[a, lane] = 0.0
+                            for b in range(n):
+                                cab = C[a, b]
+                                for lane in range(LANES):
+                                    cx[a, lane] += cab * x[i, b, lane]
+                        if scheme == SCHEME_MILSTEIN:
+                            for a in range(n):
+                                for lane in range(LANES):
+                                    cxx[a, lane] = 0.0
+                                for b in range(n):
+                                    cab = C2[a, b]
+                                    for lane in range(LANES):
+                                        cxx[a, lane] += cab * x[i, b, lane]
+                            for a in range(n):
+                                for lane in range(LANES):
+                                    d = dw[j, lane]
+                                    x[i, a, lane] += (dt * f[i, a, lane] + cx[a, lane] * d
+                                                      + 0.5 * (d * d - dt) * cxx[a, lane])
+                        else:
+                            for a in range(n):
+                                for lane in range(LANES):
+                                    x[i, a, lane] += (dt * scale[lane] * f[i, a, lane]
+                                                      + cx[a, lane] * dw[j, lane])
+                        for lane in range(LANES):
+                            c[i, lane] += dt * scale[lane] * cdot[i, lane]
+                # ---- divergence: Σ x² + Σ c² not finite or above the bound² (NaN fails `<`) ----
+                for lane in range(LANES):
+                    norm2[lane] = 0.0
+                for i in range(n_agents):
+                    for lane in range(LANES):
+                        norm2[lane] += c[i, lane] * c[i, lane]
                     for a in range(n):
                         for lane in range(LANES):
-                            cx[a, lane] = 0.0
-                        for b in range(n):
-                            cab = C[a, b]
-                            for lane in range(LANES):
-                                cx[a, lane] += cab * x[i, b, lane]
-                    if scheme == SCHEME_MILSTEIN:
-                        for a in range(n):
-                            for lane in range(LANES):
-                                cxx[a, lane] = 0.0
-                            for b in range(n):
-                                cab = C2[a, b]
-                                for lane in range(LANES):
-                                    cxx[a, lane] += cab * x[i, b, lane]
-                        for a in range(n):
-                            for lane in range(LANES):
-                                d = dw[j, lane]
-                                x[i, a, lane] += (dt * f[i, a, lane] + cx[a, lane] * d
-                                                  + 0.5 * (d * d - dt) * cxx[a, lane])
-                    else:
-                        for a in range(n):
-                            for lane in range(LANES):
-                                x[i, a, lane] += (dt * scale[lane] * f[i, a, lane]
-                                                  + cx[a, lane] * dw[j, lane])
-                    for lane in range(LANES):
-                        c[i, lane] += dt * scale[lane] * cdot[i, lane]
-            # ---- divergence: Σ x² + Σ c² not finite or above the bound² (NaN fails `<`) ----
-            for lane in range(LANES):
-                norm2[lane] = 0.0
-            for i in range(n_agents):
+                            norm2[lane] += x[i, a, lane] * x[i, a, lane]
                 for lane in range(LANES):
-                    norm2[lane] += c[i, lane] * c[i, lane]
-                for a in range(n):
-                    for lane in range(LANES):
-                        norm2[lane] += x[i, a, lane] * x[i, a, lane]
+                    if done[lane] < 0 and not norm2[lane] < DIVERGENCE_BOUND * DIVERGENCE_BOUND:
+                        done[lane] = k + 1
+                running = 0
+                for lane in range(LANES):
+                    if done[lane] < 0 and block * LANES + lane < n_paths_total:
+                        running += 1
+                if running == 0:
+                    break  # every path of the block diverged: nothing left to integrate
+                for lane in range(LANES):
+                    if done[lane] >= 0:
+                        for i in range(n_agents):
+                            c[i, lane] = 1.0
+                            for a in range(n):
+                                x[i, a, lane] = 0.0
+            fresh = False
             for lane in range(LANES):
-                if done[lane] < 0 and not norm2[lane] < DIVERGENCE_BOUND * DIVERGENCE_BOUND:
-                    done[lane] = k + 1
-            for lane in range(LANES):
-                if done[lane] >= 0:
-                    for i in range(n_agents):
-                        c[i, lane] = 1.0
-                        for a in range(n):
-                            x[i, a, lane] = 0.0
+                path = block * LANES + lane
+                if path >= n_paths_total:
+                    weight[lane] = 0.0
+                elif done[lane] >= 0 and weight[lane] != 0.0:
+                    weight[lane] = 0.0
+                    fresh = True
+            if not fresh or attempt == 1:
+                break
         for lane in range(LANES):
             row = local_block * LANES + lane
             path = block * LANES + lane
-            if path >= n_paths_total:
-                diverged_step[row] = -2
-                continue
-            diverged_step[row] = done[lane]
-            if done[lane] < 0:
-                for r_ in range(n_records):
-                    for i in range(n_agents):
-                        acc_gain[local_block, r_, i] += c_buf[r_, i, lane]
-                        for a in range(n):
-                            acc_rel[local_block, r_, i, a] += rel_buf[r_, i, a, lane]
+            diverged_step[row] = -2 if path >= n_paths_total else done[lane]
     return None
