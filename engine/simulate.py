@@ -32,7 +32,7 @@ from .schemes import SCHEMES
 BLOCK_SIZE = _kernels.LANES
 #: Records aimed at when ``record_every`` is None, and the cap on records × N × n.
 TARGET_RECORDS = 500
-MAX_RECORD_FLOATS = 2_000_000
+MAX_RECORD_FLOATS = 250_000
 #: Quantile histograms: log10 bins of this width over [−40, 40].
 HIST_LOW, HIST_HIGH, HIST_WIDTH = -40.0, 40.0, 0.1
 N_BINS = int(round((HIST_HIGH - HIST_LOW) / HIST_WIDTH))
