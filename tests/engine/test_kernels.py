@@ -29,12 +29,6 @@ A3 = np.array([[-0.4, 1.1, 0.0], [-0.7, 0.2, 0.5], [0.3, -0.2, -1.3]])
 B32 = np.array([[0.0, 1.0], [1.0, 0.3], [0.2, -0.5]])
 C3 = np.array([[0.3, 0.1, 0.0], [-0.2, 0.4, 0.1], [0.0, 0.15, -0.25]])
 
-# BUG (reported): in engine/_kernels.py, the Milstein branch of simulate_batch updates x[i, a]
-# in place inside its loop over a and then evaluates the correction C̃² x_i
-# (``acc += C2[a, b] * x[i, b]``) with the partly updated x_i. That is wrong whenever C̃² has
-# off-diagonal entries (not for the paper's diagonal C). Fix: compute C̃² x_i into a buffer, like
-# ``cx``, before updating x[i, :].
-MILSTEIN_BUG = "bug: Milstein evaluates C̃²x_i on a partly updated x_i (_kernels.py, in-place loop)"
 
 
 def _directed_weights() -> np.ndarray:
@@ -73,14 +67,14 @@ def _compare_samples(result, ref, reference, protocol):
         assert reference.rel(result.sample_input_norm, ref.input_norm) < RTOL
 
 
-CASES = [
-    pytest.param(p, s, nz, marks=[pytest.mark.xfail(strict=True, reason=MILSTEIN_BUG)]
-                 if s == "milstein" else [], id=f"{p}-{s}-{nz}")
-    for p, s, nz in itertools.product(engine.PROTOCOLS, engine.SCHEMES, engine.NOISE_MODELS)
-]
+# Regression (bug found by this suite, fixed in fcfa218): the Milstein branch used to update
+# x[i, a] in place inside its loop over a and then evaluate C̃² x_i on the partly updated x_i,
+# wrong whenever C̃² has off-diagonal entries (C3 here; not the paper's diagonal C).
+CASES = list(itertools.product(engine.PROTOCOLS, engine.SCHEMES, engine.NOISE_MODELS))
 
 
-@pytest.mark.parametrize(("protocol", "scheme", "noise"), CASES)
+@pytest.mark.parametrize(("protocol", "scheme", "noise"), CASES,
+                         ids=["-".join(c) for c in CASES])
 def test_kernel_matches_numpy_step_by_step(protocol, scheme, noise, reference):
     scenario = _generic(protocol=protocol, scheme=scheme, noise=noise)
     result = engine.simulate(scenario)

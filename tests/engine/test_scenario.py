@@ -101,26 +101,17 @@ def test_implicit_with_too_large_system_names_scheme():
     assert info.value.field == "scheme"
 
 
-# BUG (reported): engine/scenario.py converts B (line ≈199, `B = np.array(self.B, dtype=float)`)
-# and x0 (line ≈235, `x0 = np.array(self.x0, dtype=float)`) outside `_matrix`'s try block, so a
-# ragged or non-numeric B or x0 raises a bare ValueError (no `.field`) instead of ScenarioError.
-# Fix: let `_matrix` do the conversion (reshape 1-D B / flat x0 after it), or wrap both
-# conversions in the same try/except that raises ScenarioError("B"/"x0", ...).
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="bug: malformed B / x0 raise bare ValueError, not ScenarioError")
+# Regression (bug found by this suite, fixed in fcfa218): B and x0 used to be converted with
+# np.array(..., dtype=float) outside `_matrix`'s try block, so a ragged or non-numeric B or x0
+# raised a bare ValueError without a field.
 @pytest.mark.parametrize(("changes", "field"), [
     ({"B": [[1.0], [2.0, 3.0]]}, "B"), ({"B": "abc"}, "B"),
     ({"x0": [[1.0, 2.0], [3.0]]}, "x0"), ({"x0": "abc"}, "x0"),
 ])
 def test_malformed_B_and_x0_name_their_field(changes, field):
-    try:
+    with pytest.raises(ScenarioError) as info:
         engine.Scenario(**changes)
-    except ScenarioError as exc:
-        assert exc.field == field
-    except ValueError as exc:
-        raise AssertionError(f"bare {type(exc).__name__} without a field: {exc}") from exc
-    else:
-        raise AssertionError("accepted")
+    assert info.value.field == field
 
 
 def test_malformed_matrices_other_than_B_x0_name_their_field():
@@ -231,15 +222,10 @@ def test_scenario_is_immutable():
     assert t.A[0, 0] == -1.0 and np.all(t.x0 == 1.0)
 
 
-# BUG (reported): engine/scenario.py `_adjacency` (lines ≈81-83) builds
-# `sp.csr_array(value, dtype=float)`, which shares the caller's data array when it is already
-# float CSR, then calls `sum_duplicates()` / `eliminate_zeros()` in place. So (1) building a
-# Scenario rewrites the caller's matrix (explicit zeros are dropped from it), (2) a later
-# change to the caller's matrix changes the "immutable" Scenario, and (3) `s.adjacency.data`
-# is writeable. Fix: `W = sp.csr_array(value, dtype=float, copy=True)` and then
-# `W.data.setflags(write=False)` (likewise for indices/indptr).
-@pytest.mark.xfail(strict=True, reason="bug: sparse adjacency aliases the caller's matrix and "
-                                       "stays writeable")
+# Regression (bug found by this suite, fixed in fcfa218): `_adjacency` used to share the caller's
+# CSR data and call sum_duplicates()/eliminate_zeros() on it in place, so building a Scenario
+# rewrote the caller's matrix, later edits to it changed the Scenario, and the data stayed
+# writeable.
 def test_sparse_adjacency_is_copied_and_read_only():
     W = sp.csr_array(engine.paper.undirected_six())
     W.data[0] = 0.0                                # an explicit zero entry
@@ -249,7 +235,14 @@ def test_sparse_adjacency_is_copied_and_read_only():
     before = s.adjacency.toarray().copy()
     W.data[1] = 7.0
     assert np.array_equal(s.adjacency.toarray(), before), "Scenario follows the caller's edits"
-    assert not s.adjacency.data.flags.writeable
+    for part in (s.adjacency.data, s.adjacency.indices, s.adjacency.indptr):
+        assert not part.flags.writeable
+    with pytest.raises(ValueError):
+        s.adjacency.data[0] = 5.0
+    # the Scenario holds the matrix as it was given: the first stored entry, W[0, 1], is 0
+    expected = engine.paper.undirected_six()
+    expected[0, 1] = 0.0
+    assert np.array_equal(before, expected)
 
 
 # ---- derived quantities --------------------------------------------------------------------
