@@ -3,6 +3,9 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 PORT   ?= 5006
+# The matrices here are tiny: BLAS threads only fight the numba threads for the two cores.
+export OPENBLAS_NUM_THREADS ?= 1
+export OMP_NUM_THREADS ?= 1
 
 .PHONY: install run test test-fast lint bench warm chromium clean reproduce
 
