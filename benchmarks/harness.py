@@ -119,9 +119,10 @@ def main(argv: list[str] | None = None) -> int:
             res = sections.scaling(cfg, _log)
             if res.get("rows"):
                 _log("\n" + report.scaling_table(res, False))
-                e = res.get("exponent")
-                _log(f"fitted exponent (N = 100 ... 10,000): "
-                     f"{'-' if e is None else f'{e:.2f}'}\n")
+                e, ec = res.get("exponent"), res.get("exponent_cpu")
+                _log(f"fitted exponent (N = 100 ... 10,000): wall "
+                     f"{'-' if e is None else f'{e:.2f}'}, CPU "
+                     f"{'-' if ec is None else f'{ec:.2f}'}\n")
                 html = sections.scaling_plot(res, args.out / "scaling.html")
                 if html:
                     _log(f"plot: {html}")

@@ -45,6 +45,13 @@ def load_average() -> str:
         return "?"
 
 
+def _engine_changes() -> str:
+    """Whether engine/ differs from HEAD (the numbers then belong to a working copy)."""
+    out = _run(["git", "status", "--porcelain", "--", "engine"])
+    files = [line.split(maxsplit=1)[-1] for line in out.splitlines() if line.strip()]
+    return "none" if not files else f"{len(files)} file(s): {', '.join(files[:6])}"
+
+
 def machine_info() -> dict[str, Any]:
     cpu = lscpu()
     try:
@@ -85,5 +92,6 @@ def machine_info() -> dict[str, Any]:
         "compiler": (_run([cc, "--version"]).splitlines() or ["?"])[0] if cc else "none",
         "c_flags": " ".join(c_loop.CFLAGS),
         "git_commit": _run(["git", "rev-parse", "--short", "HEAD"]) or "?",
+        "engine_uncommitted": _engine_changes(),
         "load_average_start": load_average(),
     }

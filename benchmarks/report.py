@@ -43,7 +43,8 @@ PROTOCOL_SHORT = {"unified": "directed unified", "undirected": "undirected g=1"}
 
 def throughput_table(section: dict[str, Any], markdown: bool) -> str:
     headers = ["implementation", "protocol", "scheme", "threads", "paths", "steps",
-               "path-steps/s best", "(median)", "ratio to C", "note"]
+               "path-steps/s best", "(median)", "ratio to C", "per CPU-s", "ratio (CPU)",
+               "note"]
     rows = []
     for r in section.get("rows", []):
         rows.append([
@@ -51,7 +52,10 @@ def throughput_table(section: dict[str, Any], markdown: bool) -> str:
             str(r["threads"]), f"{r['paths']:,}" if r["paths"] else "-",
             f"{r['steps']:,}" if r["steps"] else "-", _fmt_rate(r.get("rate")),
             _fmt_rate(_median_rate(r)),
-            "-" if r.get("ratio_c") is None else f"{r['ratio_c']:.3g}", r.get("note", ""),
+            "-" if r.get("ratio_c") is None else f"{r['ratio_c']:.3g}",
+            _fmt_rate(r.get("rate_cpu")),
+            "-" if r.get("ratio_c_cpu") is None else f"{r['ratio_c_cpu']:.3g}",
+            r.get("note", ""),
         ])
     return table(headers, rows, markdown)
 
@@ -91,27 +95,34 @@ def scaling_table(section: dict[str, Any], markdown: bool) -> str:
     for r in section.get("rows", []):
         if "error" in r:
             rows.append([f"{r['agents']:,}", str(r["paths"]), str(r["steps"]), "-", "-", "-",
-                         r["error"]])
+                         "-", "-", r["error"]])
             continue
+        cpu = r.get("cpu_s_per_path_step")
         rows.append([f"{r['agents']:,}", str(r["paths"]), f"{r['steps']:,}",
                      _fmt_s(r["best_s"]), f"{1e6 * r['s_per_path_step']:.3g} us",
                      f"{1e9 * r['s_per_agent_step']:.3g} ns",
+                     "-" if cpu is None else f"{1e9 * cpu / r['agents']:.3g} ns",
+                     "-" if r.get("kernel_share") is None else
+                     f"{100 * r['kernel_share']:.0f}%",
                      f"{r['diverged']} DIVERGED" if r.get("diverged") else ""])
     return table(["agents N", "paths", "steps", "best wall", "per path-step", "per agent-step",
-                  "note"], rows, markdown)
+                  "per agent-step (CPU)", "kernel", "note"], rows, markdown)
 
 
 def memory_table(section: dict[str, Any], markdown: bool) -> str:
     rows = []
     for r in section.get("rows", []):
         if "error" in r:
-            rows.append([f"{r['paths']:,}", str(r["steps"]), "-", "-", "-", "-", r["error"]])
+            rows.append([f"{r['paths']:,}", str(r["steps"]), "-", "-", "-", "-", "-",
+                         r["error"]])
             continue
-        rows.append([f"{r['paths']:,}", f"{r['steps']:,}", f"{r['peak_rss_mb']:.0f} MB",
+        rows.append([f"{r['paths']:,}", f"{r['steps']:,}", str(r.get("n_records", "?")),
+                     f"{r['peak_rss_mb']:.0f} MB",
                      f"{r['baseline_rss_mb']:.0f} MB", f"{r['polled_peak_rss_mb']:.0f} MB",
                      f"{r['wall_s']:.1f} s",
                      f"{r['n_diverged']} diverged" if r.get("n_diverged") else ""])
-    return table(["paths", "steps", "peak RSS (run)", "baseline RSS", "polled peak (psutil)",
+    return table(["paths", "steps", "records", "peak RSS (run)", "baseline RSS",
+                  "polled peak (psutil)",
                   "run time", "note"], rows, markdown)
 
 
@@ -122,15 +133,32 @@ def browser_block(browser: dict[str, Any] | None) -> str:
     if "error" in browser:
         return f"Browser latency: could not read `{browser['path']}`: {browser['error']}"
     data = browser["data"]
-    lines = [f"Browser latency (from `{browser['path']}`):", ""]
-    if isinstance(data, dict) and all(not isinstance(v, dict | list) for v in data.values()):
-        lines.append(table(["quantity", "value"], [[str(k), str(v)] for k, v in data.items()],
-                           True))
+    lines = [f"Browser latency (from `{browser['path']}`, written by the browser benchmark):", ""]
+    if isinstance(data, dict):
+        # scalars as key/value lines, flat dicts (statistics) as table rows, lists counted
+        scalars = [(k, v) for k, v in data.items() if not isinstance(v, dict | list)]
+        stats = {k: v for k, v in data.items() if isinstance(v, dict) and v
+                 and all(isinstance(x, int | float) for x in v.values())}
+        nested = [k for k, v in data.items() if isinstance(v, dict) and k not in stats]
+        lists = [(k, v) for k, v in data.items() if isinstance(v, list)]
+        lines += [f"- {k}: {v}" for k, v in scalars]
+        if stats:
+            cols = list(dict.fromkeys(c for v in stats.values() for c in v))
+            lines += ["", table(["", *cols], [[k, *(str(v.get(c, "")) for c in cols)]
+                                              for k, v in stats.items()], True), ""]
+        for k in nested:
+            v = data[k]
+            text = (", ".join(f"{a}={b}" for a, b in v.items())
+                    if all(not isinstance(x, dict | list) for x in v.values())
+                    else json.dumps(v, ensure_ascii=False)[:300])
+            lines.append(f"- {k}: {text}")
+        for k, v in lists:
+            lines.append(f"- {k}: {len(v)} values")
     elif isinstance(data, list) and data and all(isinstance(d, dict) for d in data):
         keys = list(dict.fromkeys(k for d in data for k in d))
         lines.append(table(keys, [[str(d.get(k, "")) for k in keys] for d in data], True))
     else:
-        lines += ["```json", json.dumps(data, indent=2)[:4000], "```"]
+        lines += ["```json", json.dumps(data, indent=2, ensure_ascii=False)[:4000], "```"]
     return "\n".join(lines)
 
 
@@ -143,14 +171,29 @@ MACHINE_KEYS = [("cpu_model", "CPU"), ("cores", "cores"), ("logical_cpus", "logi
                 ("numba_threading_layer", "numba threading layer"),
                 ("openblas_threads", "OPENBLAS_NUM_THREADS"), ("compiler", "C compiler"),
                 ("c_flags", "C flags"), ("git_commit", "git commit (HEAD)"),
+                ("engine_uncommitted", "uncommitted changes in engine/"),
                 ("load_average_start", "load average at start (1/5/15 min)"),
                 ("load_average_end", "load average at end")]
 
 
-def _run_line(sec: dict[str, Any]) -> str:
+def _load_warning(run: dict[str, Any], cores: Any) -> str:
+    try:
+        load = float(str(run.get("load_average_end", "")).split()[0])
+        n = int(cores)
+    except (ValueError, IndexError, TypeError):
+        return ""
+    if load <= n:
+        return ""
+    return (f" **Shared machine: load average {load:.1f} on {n} cores at the end of this "
+            "section** (other jobs were running): wall-time numbers are pessimistic and noisy; "
+            "the CPU-time columns are the steadier measure of cost.")
+
+
+def _run_line(sec: dict[str, Any], cores: Any = None) -> str:
     run = sec.get("run", {})
     return (f"_Run {run.get('date', '?')}, `{run.get('command', '?')}` "
-            f"({'quick' if run.get('quick') else 'full'} sizes)._")
+            f"({'quick' if run.get('quick') else 'full'} sizes), "
+            f"{run.get('seconds', 0):.0f} s._" + _load_warning(run, cores))
 
 
 def results_markdown(data: dict[str, Any]) -> str:
@@ -165,13 +208,13 @@ def results_markdown(data: dict[str, Any]) -> str:
            ""]
     if "throughput" in secs:
         s = secs["throughput"]
-        out += ["## (1) Throughput on the paper example", "", _run_line(s), "",
+        out += ["## (1) Throughput on the paper example", "", _run_line(s, m.get("cores")), "",
                 "### Cross-checks (before timing)", "", checks_table(s.get("checks", []), True),
                 "", "### Path-steps per second", "", throughput_table(s, True), ""]
         out += [f"- {n}" for n in s.get("notes", [])] + [""]
     if "dashboard" in secs:
         s = secs["dashboard"]
-        out += ["## (2) Dashboard latency", "", _run_line(s), ""]
+        out += ["## (2) Dashboard latency", "", _run_line(s, m.get("cores")), ""]
         if s.get("skipped"):
             out += [f"Skipped: {s['skipped']}.", ""]
         else:
@@ -180,7 +223,8 @@ def results_markdown(data: dict[str, Any]) -> str:
         out += [browser_block(s.get("browser")), ""]
     if "startup" in secs:
         s = secs["startup"]
-        out += ["## (3) Start-up: `panel serve app` to first page", "", _run_line(s), ""]
+        out += ["## (3) Start-up: `panel serve app` to first page", "",
+                _run_line(s, m.get("cores")), ""]
         if s.get("skipped"):
             out += [f"Skipped: {s['skipped']}.", ""]
         else:
@@ -195,14 +239,16 @@ def results_markdown(data: dict[str, Any]) -> str:
                         *tails[0]["server_log_tail"], "```", ""]
     if "scaling" in secs:
         s = secs["scaling"]
-        out += ["## (4) Scaling in the number of agents", "", _run_line(s), ""]
+        out += ["## (4) Scaling in the number of agents", "", _run_line(s, m.get("cores")), ""]
         if s.get("skipped"):
             out += [f"Skipped: {s['skipped']}.", ""]
         else:
             out += [scaling_table(s, True), ""]
             e = s.get("exponent")
-            out.append(f"- Fitted exponent (N = 100 ... 10,000): "
-                       f"{'-' if e is None else f'{e:.2f}'}")
+            ec = s.get("exponent_cpu")
+            out.append(f"- Fitted exponent (N = 100 ... 10,000): wall "
+                       f"{'-' if e is None else f'{e:.2f}'}, CPU "
+                       f"{'-' if ec is None else f'{ec:.2f}'}")
             big = s.get("big_case") or {}
             if "best_s" in big:
                 out.append(f"- {big['agents']:,} agents x {big['paths']} paths x "
@@ -214,7 +260,7 @@ def results_markdown(data: dict[str, Any]) -> str:
             out += ["- Plot: `benchmarks/out/scaling.html` (Bokeh, standalone).", ""]
     if "memory" in secs:
         s = secs["memory"]
-        out += ["## (5) Memory", "", _run_line(s), ""]
+        out += ["## (5) Memory", "", _run_line(s, m.get("cores")), ""]
         if s.get("skipped"):
             out += [f"Skipped: {s['skipped']}.", ""]
         else:

@@ -56,8 +56,8 @@ class Config:
 
     @classmethod
     def quick_config(cls) -> Config:
-        return cls(quick=True, sizes=((100, 500), (1_000, 100)), sdeint_size=(10, 200),
-                   stats_size=(1_000, 200), dashboard_repeats=3, scaling_steps=50,
+        return cls(quick=True, sizes=((100, 200), (1_000, 50)), sdeint_size=(5, 100),
+                   stats_size=(500, 100), dashboard_repeats=3, scaling_steps=50,
                    scaling_agent_steps=2e6, big_case=(1_000, 100, 20), memory_steps=20,
                    startup_repeats=1, startup_cold=False)
 
@@ -132,10 +132,12 @@ def row(implementation: str, protocol: str, scheme: str, threads: Any, paths: in
     r: dict[str, Any] = {"implementation": implementation, "protocol": protocol,
                          "scheme": scheme, "threads": threads, "paths": paths, "steps": steps,
                          "best_s": None, "median_s": None, "rate": None, "ratio_c": None,
-                         "note": note}
+                         "rate_cpu": None, "ratio_c_cpu": None, "note": note}
     if timing is not None:
         r.update(best_s=timing.best, median_s=timing.median, times=timing.times,
-                 warmup=timing.warmup, rate=paths * steps / timing.best)
+                 cpu_times=timing.cpu_times, warmup=timing.warmup,
+                 rate=paths * steps / timing.best,
+                 rate_cpu=paths * steps / timing.best_cpu if timing.best_cpu > 0 else None)
     return r
 
 
@@ -186,8 +188,11 @@ def run_checks(cfg: Config, log: Log, engine_ok: bool) -> list[dict[str, Any]]:
 
 
 def _time_c(protocol: str, P: int, S: int, repeats: int) -> Timing:
-    return measure(lambda: c_loop.run(P, S, DT, SEED, protocol=protocol)["elapsed_s"],
-                   repeats=repeats, self_timed=True)
+    def once():
+        out = c_loop.run(P, S, DT, SEED, protocol=protocol)
+        return out["elapsed_s"], out.get("cpu_s", out["elapsed_s"])
+
+    return measure(once, repeats=repeats, self_timed=True)
 
 
 def throughput(cfg: Config, log: Log) -> dict[str, Any]:
@@ -204,19 +209,22 @@ def throughput(cfg: Config, log: Log) -> dict[str, Any]:
         "(same compiled kernel); 'kernel' = share of the time inside the numba kernel.",
         "ratio = path-steps/s divided by the C loop's at the same protocol and size (the C "
         "loop is Euler only: for other schemes the ratio is to C Euler).",
+        "per CPU-s = path-steps per second of process CPU time (all threads; best repeat): "
+        "steadier than wall time when other jobs share the machine, and for 2 threads it "
+        "shows the parallel overhead (ideal: equal to the 1-thread value).",
     ]
     if not engine_ok:
         notes.append(f"Engine rows skipped: {engine_msg}.")
     log("(1) throughput: cross-checks")
     checks = run_checks(cfg, log, engine_ok)
     rows: list[dict[str, Any]] = []
-    c_rates: dict[tuple[str, int, int], float] = {}
+    c_rates: dict[tuple[str, int, int], tuple[float, float]] = {}
     for protocol, model in models().items():
         sizes = list(cfg.sizes)
         for P, S in [*sizes, cfg.sdeint_size]:
             t = _time_c(protocol, P, S, cfg.repeats)
             r = row("C loop", protocol, "euler", 1, P, S, t)
-            c_rates[(protocol, P, S)] = r["rate"]
+            c_rates[(protocol, P, S)] = (r["rate"], r["rate_cpu"])
             if (P, S) in sizes or (P, S) == cfg.sdeint_size:
                 rows.append(r)
             log(f"  C          {protocol:10s} {P:6d} x {S:6d}: {r['rate']:.3e} path-steps/s")
@@ -239,7 +247,9 @@ def throughput(cfg: Config, log: Log) -> dict[str, Any]:
     for r in rows:
         c = c_rates.get((r["protocol"], r["paths"], r["steps"]))
         if r["rate"] and c:
-            r["ratio_c"] = r["rate"] / c
+            r["ratio_c"] = r["rate"] / c[0]
+            if r["rate_cpu"] and c[1]:
+                r["ratio_c_cpu"] = r["rate_cpu"] / c[1]
     try:
         normals = c_loop.rng_rate(20_000_000 if not cfg.quick else 2_000_000)
         notes.append(f"C generator alone (xoshiro256++ + Box-Muller): {normals:.3e} normals/s.")
@@ -431,9 +441,14 @@ def scaling(cfg: Config, log: Log) -> dict[str, Any]:
                              x0_range=(-0.1, 0.1), record_every=RECORD_EVERY, seed=SEED)
         warm = sc.replace(n_paths=8, T=min(S, 20) * DT)
         diverged = [0]
+        shares: list[float] = []
 
-        def once(sc=sc, diverged=diverged):
-            result = engine.simulate(sc)
+        def once(sc=sc, diverged=diverged, shares=shares):
+            with kernel_timer() as spent:
+                t0 = time.perf_counter()
+                result = engine.simulate(sc)
+                wall = time.perf_counter() - t0
+            shares.append(sum(spent) / wall if spent else float("nan"))
             diverged[0] = max(diverged[0], int(result.n_diverged))
 
         try:
@@ -447,20 +462,26 @@ def scaling(cfg: Config, log: Log) -> dict[str, Any]:
         per_path_step = t.best / (P * S)
         rows.append({"agents": N, "paths": P, "steps": S, "threads": 1, "best_s": t.best,
                      "median_s": t.median, "s_per_path_step": per_path_step,
-                     "s_per_agent_step": per_path_step / N, "diverged": diverged[0]})
+                     "s_per_agent_step": per_path_step / N,
+                     "cpu_s_per_path_step": t.best_cpu / (P * S), "diverged": diverged[0],
+                     "kernel_share": shares[int(np.argmin(t.times))]})
         log(f"  N={N:6d}: {P} paths x {S} steps, {per_path_step:.3e} s/path-step, "
             f"{per_path_step / N:.3e} s/agent-step" + (f", {diverged[0]} DIVERGED"
                                                      if diverged[0] else ""))
     good = [r for r in rows if "s_per_path_step" in r]
     exponent = fit_exponent([r["agents"] for r in good], [r["s_per_path_step"] for r in good])
+    exponent_cpu = fit_exponent([r["agents"] for r in good],
+                                [r["cpu_s_per_path_step"] for r in good])
     big = _big_case(cfg, log)
     notes = [f"Graph: {graph_source}; x0 uniform on [-0.1, 0.1] (an explicit step stays stable "
              "for every N), unified protocol mu = 1, dt = 1e-3, record_every = "
              f"{RECORD_EVERY}, numba threads = 1; paths ~ {cfg.scaling_agent_steps:.1e} "
              "agent-steps / (N x steps), rounded to blocks of 8.",
              "Fitted exponent: least-squares slope of log(s per path-step) against log N for "
-             "N = 100 ... 10,000 (1 = linear in N)."]
-    return {"rows": rows, "exponent": exponent, "big_case": big, "notes": notes}
+             "N = 100 ... 10,000 (1 = linear in N), from wall time and from process CPU "
+             "time (steadier on a shared machine)."]
+    return {"rows": rows, "exponent": exponent, "exponent_cpu": exponent_cpu, "big_case": big,
+            "notes": notes}
 
 
 def _big_case(cfg: Config, log: Log) -> dict[str, Any]:

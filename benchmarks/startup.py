@@ -121,7 +121,9 @@ def startup(repeats: int, cold: bool, log) -> dict[str, Any]:
     if not (REPO / "app").is_dir():
         return {"skipped": "no app/ directory", "rows": []}
     main_py = REPO / "app" / "main.py"
-    notes = [f"`{' '.join(panel_command(0)).replace(' --port 0', ' --port PORT')}` from the "
+    shown = " ".join(panel_command(0)).replace(" --port 0", " --port PORT").replace(
+        "127.0.0.1:0", "127.0.0.1:PORT").replace(str(REPO) + "/", "")
+    notes = [f"`{shown}` from the "
              "repository root, polled with urllib on 127.0.0.1 every "
              f"{1e3 * POLL_S:.0f} ms; times from Popen to the event.",
              "cold: NUMBA_CACHE_DIR = a fresh empty temporary directory (all kernels compile);"
@@ -129,30 +131,31 @@ def startup(repeats: int, cold: bool, log) -> dict[str, Any]:
              "second page: a second GET /app on the running server (a new session)."]
     if not main_py.exists():
         notes.append("app/main.py does not exist (yet): the server may not serve /app.")
-    rows = []
+    rows: list[dict[str, Any]] = []
+
+    def record(kind: str, r: dict[str, Any]) -> None:
+        rows.append({"cache": kind, **r})
+        if "error" in r:
+            log(f"  {kind}: {r['error']}")
+        else:
+            log(f"  {kind}: listening {r.get('listening_s', float('nan')):.2f} s, "
+                f"HTTP 200 {r['http_200_s']:.2f} s, second page "
+                f"{r.get('second_page_s', float('nan')):.2f} s")
+
     warm_dir = Path(tempfile.mkdtemp(prefix="bench_numba_warm_"))
     try:
         log("(3) start-up: panel serve app")
-        runs: list[tuple[str, dict[str, Any]]] = []
         if cold:
             # fills warm_dir; this first run is itself a cold start
-            runs.append(("cold", serve_once(warm_dir)))
+            record("cold", serve_once(warm_dir))
             for _ in range(repeats - 1):
                 cold_dir = Path(tempfile.mkdtemp(prefix="bench_numba_cold_"))
                 try:
-                    runs.append(("cold", serve_once(cold_dir)))
+                    record("cold", serve_once(cold_dir))
                 finally:
                     shutil.rmtree(cold_dir, ignore_errors=True)
         for _ in range(repeats):
-            runs.append(("warm", serve_once(warm_dir if cold else None)))
-        for kind, r in runs:
-            rows.append({"cache": kind, **r})
-            if "error" in r:
-                log(f"  {kind}: {r['error']}")
-            else:
-                log(f"  {kind}: listening {r.get('listening_s', float('nan')):.2f} s, "
-                    f"HTTP 200 {r['http_200_s']:.2f} s, second page "
-                    f"{r.get('second_page_s', float('nan')):.2f} s")
+            record("warm", serve_once(warm_dir if cold else None))
     finally:
         shutil.rmtree(warm_dir, ignore_errors=True)
     if not cold:

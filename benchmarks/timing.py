@@ -13,9 +13,15 @@ MIN_REPEATS = 3
 
 @dataclasses.dataclass
 class Timing:
-    """Wall times (s) of the timed repeats; the warm-up is not included."""
+    """Wall and CPU times (s) of the timed repeats; the warm-up is not included.
+
+    CPU time is that of the whole process (all threads): it does not grow while other jobs
+    hold the CPU, so on a shared machine it is the steadier measure of cost, while wall time
+    is what a user waits.
+    """
 
     times: list[float]
+    cpu_times: list[float]
     warmup: str = "same call"
 
     @property
@@ -26,9 +32,13 @@ class Timing:
     def median(self) -> float:
         return statistics.median(self.times)
 
+    @property
+    def best_cpu(self) -> float:
+        return min(self.cpu_times)
+
     def to_dict(self) -> dict[str, Any]:
-        return {"times": self.times, "best": self.best, "median": self.median,
-                "warmup": self.warmup}
+        return {"times": self.times, "cpu_times": self.cpu_times, "best": self.best,
+                "median": self.median, "warmup": self.warmup}
 
 
 def measure(fn: Callable[[], Any], *, repeats: int = MIN_REPEATS,
@@ -36,15 +46,20 @@ def measure(fn: Callable[[], Any], *, repeats: int = MIN_REPEATS,
             self_timed: bool = False) -> Timing:
     """Run ``warmup`` (default: ``fn``) once, then ``fn`` ``repeats`` times (at least 3).
 
-    With ``self_timed`` the function returns its own elapsed seconds (the C loop prints the time
-    of its integration loop, without process start-up), which are used instead of wall time.
+    With ``self_timed`` the function returns its own ``(wall, cpu)`` seconds (the C loop prints
+    the times of its integration loop, without process start-up), used instead of ours.
     """
     repeats = max(MIN_REPEATS, repeats)
     (warmup or fn)()
-    times = []
+    times, cpu_times = [], []
     for _ in range(repeats):
+        c0 = time.process_time()
         t0 = time.perf_counter()
         out = fn()
         wall = time.perf_counter() - t0
-        times.append(float(out) if self_timed else wall)
-    return Timing(times, warmup_label if warmup is not None else "same call")
+        cpu = time.process_time() - c0
+        if self_timed:
+            wall, cpu = (float(v) for v in out)
+        times.append(wall)
+        cpu_times.append(cpu)
+    return Timing(times, cpu_times, warmup_label if warmup is not None else "same call")

@@ -24,7 +24,7 @@
  *                                             "unified" (default; directed graph, GAMMA default 0)
  *                                             or "undirected" (ring with chord, GAMMA default 1);
  *                                             own normals. Prints key=value lines: elapsed_s,
- *                                             path_steps_per_s and checksums (means over paths of
+ *                                             cpu_s, path_steps_per_s and checksums (means over paths of
  *                                             final |xi|^2, log|xi|^2, mean_i c_i).
  *   euler_loop file IN.bin OUT.bin            model, initial state and increments read from IN.bin
  *                                             (layout below); the final (x, c) of every path is
@@ -117,6 +117,13 @@ typedef struct {
 static double now_s(void) {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* CPU time of this process: unlike wall time, it does not grow while other jobs hold the CPU. */
+static double cpu_s(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
@@ -281,7 +288,7 @@ static int run_mode(long n_paths, long n_steps, double h, uint64_t seed, int pro
     long n_bad = 0;
     rng_t r;
 
-    double t0 = now_s();
+    double t0 = now_s(), c0 = cpu_s();
     for (long p = 0; p < n_paths; ++p) {
         memcpy(x, PAPER_X0, sizeof x);
         for (int i = 0; i < N; ++i) c[i] = 1.0;
@@ -299,11 +306,11 @@ static int run_mode(long n_paths, long n_steps, double h, uint64_t seed, int pro
         sum_log_xi2 += log(xi2 > 0.0 ? xi2 : 1e-300);
         sum_c += cm;
     }
-    double elapsed = now_s() - t0;
+    double elapsed = now_s() - t0, cpu = cpu_s() - c0;
     long good = n_paths - n_bad;
     printf("n_paths=%ld\nn_steps=%ld\ndt=%.17g\nseed=%llu\nprotocol=%d\ngamma=%.17g\n",
            n_paths, n_steps, h, (unsigned long long)seed, protocol, gamma);
-    printf("elapsed_s=%.9f\n", elapsed);
+    printf("elapsed_s=%.9f\ncpu_s=%.9f\n", elapsed, cpu);
     printf("path_steps_per_s=%.6e\n", (double)n_paths * (double)n_steps / elapsed);
     printf("mean_final_xi2=%.17g\n", good ? sum_xi2 / good : NAN);
     printf("mean_final_log_xi2=%.17g\n", good ? sum_log_xi2 / good : NAN);
