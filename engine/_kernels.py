@@ -286,6 +286,67 @@ def _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
                 norm2[lane] += f[i, a, lane] * f[i, a, lane]
 
 
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
+def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, dt,
+                            rhs, y, b, M):
+    """Linearly implicit Euler step for m = 1 and kfb = K F B ≤ 0, all lanes at once.
+
+    Solves (I − h kfb L diag(gain)) v = L (K F r), r_i = x_i + C x_i ΔW, then
+    x_i⁺ = F r_i + h gain_i F B v_i and c_i⁺ = c_i + h ċ_i. The matrix is a nonsingular
+    M-matrix (a Z-matrix whose eigenvalues have real parts ≥ 1, since L diag(gain) is similar to
+    the Laplacian diag(gain) L), so Gaussian elimination without pivoting is stable.
+    """
+    n_agents, n = x.shape[0], x.shape[1]
+    common = dw.shape[0] == 1
+    for i in range(n_agents):
+        j = 0 if common else i
+        for a in range(n):
+            for lane in range(LANES):
+                rhs[i, a, lane] = x[i, a, lane]
+            for bb in range(n):
+                cab = C[a, bb]
+                for lane in range(LANES):
+                    rhs[i, a, lane] += cab * x[i, bb, lane] * dw[j, lane]
+        for lane in range(LANES):
+            y[i, lane] = 0.0
+        for bb in range(n):
+            k = KF[0, bb]
+            for lane in range(LANES):
+                y[i, lane] += k * rhs[i, bb, lane]
+    for i in range(n_agents):
+        for lane in range(LANES):
+            b[i, lane] = 0.0
+        for j in range(n_agents):
+            lij = laplacian[i, j]
+            for lane in range(LANES):
+                b[i, lane] += lij * y[j, lane]
+                M[i, j, lane] = -dt * kfb * lij * gain[j, lane]
+        for lane in range(LANES):
+            M[i, i, lane] += 1.0
+    for col in range(n_agents):
+        for row in range(col + 1, n_agents):
+            for lane in range(LANES):
+                factor = M[row, col, lane] / M[col, col, lane]
+                for k in range(col + 1, n_agents):
+                    M[row, k, lane] -= factor * M[col, k, lane]
+                b[row, lane] -= factor * b[col, lane]
+    for row in range(n_agents - 1, -1, -1):
+        for k in range(row + 1, n_agents):
+            for lane in range(LANES):
+                b[row, lane] -= M[row, k, lane] * b[k, lane]
+        for lane in range(LANES):
+            b[row, lane] /= M[row, row, lane]
+    for i in range(n_agents):
+        for a in range(n):
+            for lane in range(LANES):
+                acc = 0.0
+                for bb in range(n):
+                    acc += F[a, bb] * rhs[i, bb, lane]
+                x[i, a, lane] = acc + dt * gain[i, lane] * FB[a, 0] * b[i, lane]
+        for lane in range(LANES):
+            c[i, lane] += dt * cdot[i, lane]
+
+
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, parallel=True)
 def simulate_batch(
     A, B, C, C2, K, P, Gamma,
@@ -341,6 +402,14 @@ def simulate_batch(
         rhs = np.empty((n_agents, n))
         y = np.empty((n_agents, m))
         M = np.empty((nm, nm)) if scheme == SCHEME_IMPLICIT else np.empty((1, 1))
+        # m = 1 and KFB ≤ 0 (the SARE gains): the implicit matrix I + h|KFB| L diag(gain) is a
+        # nonsingular M-matrix, so elimination needs no pivoting and runs across the lanes.
+        m_matrix = scheme == SCHEME_IMPLICIT and m == 1 and KFB[0, 0] <= 0.0
+        na_m = n_agents if m_matrix else 1
+        rhs3 = np.empty((na_m, n, LANES))
+        y1 = np.empty((na_m, LANES))
+        bv = np.empty((na_m, LANES))
+        Mv = np.empty((na_m, na_m, LANES))
         vb = np.empty(nm) if scheme == SCHEME_IMPLICIT else np.empty(1)
         weight = np.ones(LANES)  # 1: lane counts in the block sums, 0: excluded
         for lane in range(LANES):
@@ -428,7 +497,10 @@ def simulate_batch(
                             dw[j, lane] = sqrt_dt * cos_tmp[lane]
                         have_spare = True
                 # ---- one step of the chosen scheme ----
-                if scheme == SCHEME_IMPLICIT:
+                if scheme == SCHEME_IMPLICIT and m_matrix:
+                    _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, KFB[0, 0],
+                                            laplacian_dense, dt, rhs3, y1, bv, Mv)
+                elif scheme == SCHEME_IMPLICIT:
                     for lane in range(LANES):
                         for i in range(n_agents):
                             d = dw[0, lane] if n_noise == 1 else dw[i, lane]
