@@ -365,6 +365,8 @@ class Dashboard:
         self.player.param.watch(self._on_player, "value")
         self.player_time = _html("", css_classes=["player-time"], align="center")
         self.agents_pane = pn.pane.Bokeh(self.figs.agents, sizing_mode="stretch_width")
+        # carries the run_info source (what the plotted data belongs to) into the document
+        self.figs.agents.renderers[0].tags = [self.figs.run_info]
 
     # ================================================================ layout
     def _build_layout(self) -> None:
@@ -684,6 +686,12 @@ class Dashboard:
         if res is None:
             return
         figs = self.figs
+        sc = res.scenario
+        figs.run_info.data = {
+            "gamma": [sc.gamma], "noise_scale": [sc.noise_scale], "mu": [sc.mu],
+            "n_paths_done": [int(res.n_paths_done)], "n_paths_used": [int(res.n_paths_used)],
+            "n_diverged": [int(res.n_diverged)], "complete": [bool(res.complete)],
+            "generation": [int(self.state.generation)]}
         n = res.scenario.n_states
         if figs.ensure_components(n) or len(self.relative_column) != n:
             self.relative_column.objects = [pn.pane.Bokeh(f, sizing_mode="stretch_width")

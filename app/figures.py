@@ -62,6 +62,12 @@ class TimeFigures:
         self.cursors: list[Span] = []
         self.relative: list[tuple[object, ColumnDataSource, Span]] = []
 
+        # what the plotted data belongs to (set before the plot sources in the same tick)
+        self.run_info = _source("run_info", {"gamma": [], "noise_scale": [], "mu": [],
+                                             "n_paths_done": [], "n_paths_used": [],
+                                             "n_diverged": [], "complete": [],
+                                             "generation": []})
+
         # adaptive gains c_i(t)
         self.gain_band = _source("gain_band", plots.empty_band())
         self.gain_mean = _source("gain_mean", plots.empty_lines(("agent",)))

@@ -1,0 +1,432 @@
+"""The dashboard in headless Chromium: what a lecturer and a researcher actually do with it.
+
+Every test opens a fresh page (a new server session). Plot data is read from the browser's
+Bokeh document (``get_model_by_name(NAME).data``); the server-side ``Dashboard`` of the session
+is only used to wait deterministically. Screenshots go to test-artifacts/ (git-ignored) and the
+README's picture to assets/screenshot.png. The slider→plot latency is measured and written to
+benchmarks/out/browser_latency.json (never asserted).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import socket
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.browser
+
+REPO = Path(__file__).resolve().parents[2]
+ARTIFACTS = REPO / "test-artifacts"
+
+WS_OPEN = "Websocket connection 0 is now open"
+LOAD_TIMEOUT = 120_000  # ms: a fresh CI machine compiles the numba kernels on first use
+
+JS_COLUMN = """([name, col]) => {
+  const doc = Bokeh.documents[0];
+  const m = doc && doc.get_model_by_name(name);
+  if (!m) { return null; }
+  const d = m.data;
+  const v = d instanceof Map ? d.get(col) : d[col];
+  if (v == null) { return null; }
+  return Array.from(v, (e) => (ArrayBuffer.isView(e) || Array.isArray(e))
+                        ? Array.from(e, (x) => (Number.isFinite(x) ? x : null)) : e);
+}"""
+
+# Text of a Panel pane: its content lives in the element's shadow root (minus <style>).
+JS_PANE_TEXT = """(e) => {
+  const root = e.shadowRoot;
+  if (!root) { return e.innerText; }
+  return Array.from(root.children)
+    .filter((c) => !['STYLE', 'LINK'].includes(c.tagName))
+    .map((c) => c.innerText).join('\\n');
+}"""
+
+JS_NODE_XY = """(k) => {
+  const doc = Bokeh.documents[0];
+  const view = Bokeh.index.find_one(doc.get_model_by_name('network_figure'));
+  const d = doc.get_model_by_name('network_nodes').data;
+  const col = (c) => (d instanceof Map ? d.get(c) : d[c]);
+  const box = view.canvas_view.el.getBoundingClientRect();
+  return [box.left + view.frame.x_scale.compute(col('x')[k]),
+          box.top + view.frame.y_scale.compute(col('y')[k])];
+}"""
+
+JS_SCROLL_TO_EDITOR = """() => {
+  const doc = Bokeh.documents[0];
+  Bokeh.index.find_one(doc.get_model_by_name('network_figure')).el
+    .scrollIntoView({block: 'center'});
+}"""
+
+JS_TOOLS_FOR_MODE = """(mode) => {
+  const tb = Bokeh.documents[0].get_model_by_name('network_figure').toolbar;
+  const on = (t) => t != null && t != 'auto' && t.active;
+  return mode == 'move' ? on(tb.active_multi) && !on(tb.active_tap)
+                        : on(tb.active_tap) && !on(tb.active_multi);
+}"""
+
+# Records, in the browser's clock, every key press and, for every change of the plotted gains,
+# the γ and progress of the run the new data belongs to (``run_info`` is updated in the same
+# tick, before the plot sources) and the time of the next repaint.
+JS_INSTALL_LATENCY_PROBE = """() => {
+  window.__probe = {keys: [], changes: []};
+  document.addEventListener('keydown', () => { window.__probe.keys.push(performance.now()); },
+                            true);
+  const doc = Bokeh.documents[0];
+  const src = doc.get_model_by_name('gain_mean');
+  const info = doc.get_model_by_name('run_info');
+  const col = (d, c) => (d instanceof Map ? d.get(c) : d[c]);
+  src.properties.data.change.connect(() => {
+    const t = performance.now();
+    const d = info.data;
+    const rec = {t: t, gamma: col(d, 'gamma')[0], complete: col(d, 'complete')[0],
+                 done: col(d, 'n_paths_done')[0], paint: null};
+    window.__probe.changes.push(rec);
+    requestAnimationFrame(() => { rec.paint = performance.now(); });
+  });
+  return true;
+}"""
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def wait_for_port(port: int, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+            return
+        except OSError:
+            time.sleep(0.1)
+    raise TimeoutError(f"nothing listens on port {port} after {timeout:.0f} s")
+
+
+class App:
+    """One loaded page of the dashboard and its server-side session."""
+
+    def __init__(self, page, dash, console):
+        self.page, self.dash, self.console = page, dash, console
+
+    @property
+    def state(self):
+        return self.dash.state
+
+    def errors(self) -> list[str]:
+        return [f"{kind}: {text}" for kind, text in self.console
+                if kind in ("error", "pageerror")]
+
+    def column(self, name: str, col: str):
+        return self.page.evaluate(JS_COLUMN, [name, col])
+
+    def wait(self, cond, what: str, timeout: float = 60.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            value = cond()
+            if value:
+                return value
+            self.page.wait_for_timeout(50)
+        raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+    def wait_idle(self, timeout: float = 120.0):
+        """The server finished its runs and the browser holds the final result."""
+        self.wait(lambda: not self.state.busy, "the runs to finish", timeout)
+        self.wait(lambda: self.text(".run-status").startswith(("Done", "Stopped")),
+                  "the status line", 30)
+
+    def text(self, css: str, page=None) -> str:
+        """Visible text of the Panel pane with css class ``css``."""
+        loc = (page or self.page).locator(css).first
+        return loc.evaluate(JS_PANE_TEXT) or ""
+
+    def headline(self) -> str:
+        return self.text(".theorem-panel .theorem-headline")
+
+    def shot(self, name: str, locator=None) -> Path:
+        ARTIFACTS.mkdir(exist_ok=True)
+        path = ARTIFACTS / f"{name}.png"
+        target = self.page if locator is None else locator
+        target.screenshot(path=str(path), animations="disabled")
+        return path
+
+    # ---------------------------------------------------------------- the network editor
+    def set_mode(self, mode: str) -> None:
+        self.page.locator(".ne-mode button", has_text=mode).click()
+        self.wait(lambda: self.dash.editor.mode == mode, f"editor mode {mode!r}", 10)
+        self.wait(lambda: self.page.evaluate(JS_TOOLS_FOR_MODE, mode), f"{mode!r} tools", 10)
+
+    def tap_node(self, k: int) -> None:
+        self.page.evaluate(JS_SCROLL_TO_EDITOR)
+        self.page.wait_for_timeout(100)
+        x, y = self.page.evaluate(JS_NODE_XY, k)
+        self.page.mouse.click(x, y)
+
+
+def open_app(page, app_server, query: str = "", wait_result: bool = True) -> App:
+    console: list[tuple[str, str]] = []
+    page.on("console", lambda m: console.append((m.type, m.text)))
+    page.on("pageerror", lambda e: console.append(("pageerror", str(e))))
+    before = len(app_server.sessions)
+    page.goto(app_server.url + query, timeout=LOAD_TIMEOUT)
+    deadline = time.monotonic() + LOAD_TIMEOUT / 1000
+    while not any(WS_OPEN in text for _k, text in console):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"the websocket never opened; console: {console[-5:]}")
+        page.wait_for_timeout(50)
+    while len(app_server.sessions) <= before:
+        page.wait_for_timeout(50)
+    app = App(page, app_server.sessions[before], console)
+    if wait_result:
+        app.wait(lambda: app.column("relative_states_x1", "xs"), "the first plotted result",
+                 LOAD_TIMEOUT / 1000)
+        app.wait_idle()
+    return app
+
+
+# ==================================================================== tests
+def test_page_loads_without_console_errors(page, app_server):
+    app = open_app(page, app_server)
+    assert app.errors() == []
+    assert len(app.column("relative_states_x1", "xs")) == 3 * 6  # 3 sample paths × 6 agents
+    assert len(app.column("gain_mean", "xs")) == 6
+    assert app.column("comparison_lines", "gamma") == [0.0, 0.5, 1.0]
+    assert app.headline().startswith("Applies: Theorem 4.1")
+    page.wait_for_timeout(300)
+    app.shot("dashboard_top")
+    app.shot("dashboard_plots", page.locator(".plots-box"))
+    app.shot("dashboard_theorems", page.locator(".theorem-card"))
+    assert app.errors() == []
+
+
+def test_moving_the_gamma_slider_changes_the_plotted_data(page, app_server):
+    app = open_app(page, app_server)
+    before = app.column("gain_mean", "ys")
+    handle = page.locator(".slider-gamma .noUi-handle")
+    handle.focus()
+    for _ in range(4):
+        handle.press("ArrowRight")
+    app.wait(lambda: abs(app.state.gamma - 0.2) < 1e-9, "state.gamma = 0.2", 20)
+    app.wait(lambda: app.column("gain_mean", "ys") != before, "new gains in the browser", 60)
+    app.wait_idle()
+    assert app.state.result.scenario.gamma == pytest.approx(0.2)
+    assert "γ = 0.2 is outside" in app.text(".theorem-panel")
+    assert app.errors() == []
+
+
+def test_tapping_two_nodes_adds_an_edge_and_the_theorem_flips(page, app_server):
+    app = open_app(page, app_server)
+    page.locator(".preset-no_spanning_tree button").click()
+    app.wait(lambda: app.headline().startswith("No theorem applies"), "no theorem", 20)
+    app.wait(lambda: "no directed spanning tree" in app.text(".graph-facts-pane"),
+             "graph facts", 10)
+    app.wait_idle()
+    app.shot("no_spanning_tree")
+    app.set_mode("add edge")
+    app.tap_node(0)
+    app.wait(lambda: app.dash.editor.selected == 0, "agent 0 selected", 10)
+    app.tap_node(3)
+    app.wait(lambda: app.state.weights[3, 0] > 0, "edge 0 → 3 in the state", 10)
+    app.wait(lambda: app.headline().startswith("Applies: Theorem 4.1"), "Theorem 4.1", 20)
+    assert "has a directed spanning tree" in app.text(".graph-facts-pane")
+    # deleting that edge breaks the spanning tree again
+    app.set_mode("delete")
+    app.tap_node(0)
+    app.wait(lambda: app.dash.editor.selected == 0, "agent 0 selected", 10)
+    app.tap_node(3)
+    app.wait(lambda: app.state.weights[3, 0] == 0, "edge 0 → 3 removed", 10)
+    app.wait(lambda: app.headline().startswith("No theorem applies"), "no theorem again", 20)
+    app.wait_idle()
+    assert app.errors() == []
+
+
+def test_a_preset_loads(page, app_server):
+    app = open_app(page, app_server)
+    page.locator(".preset-paper_undirected button").click()
+    app.wait(lambda: float(page.locator(".slider-gamma .noUi-handle")
+                           .get_attribute("aria-valuetext")) == 1.0, "γ slider at 1", 20)
+    app.wait(lambda: "undirected" in app.text(".graph-facts-pane"),
+             "undirected graph facts", 20)
+    assert "Paper §5: undirected" in app.text(".preset-info")
+    app.wait_idle()
+    assert app.state.result.scenario.protocol == "undirected"
+    assert app.errors() == []
+
+
+def test_comparison_pane_shows_one_curve_per_gamma(page, app_server):
+    app = open_app(page, app_server)
+    box = page.locator(".compare-gammas input")
+    box.fill("0, 1, 2, 3")
+    box.press("Enter")
+    app.wait(lambda: app.column("comparison_lines", "gamma") == [0.0, 1.0, 2.0, 3.0],
+             "four comparison curves", 120)
+    colors = app.column("comparison_lines", "color")
+    assert len(set(colors)) == 4
+    labels = app.column("comparison_lines", "label")
+    assert all("fitted rate" in label for label in labels)
+    app.wait(lambda: not app.state.compare_running, "comparison done", 120)
+    page.locator(".comparison-card").scroll_into_view_if_needed()
+    page.wait_for_timeout(300)
+    app.shot("comparison", page.locator(".comparison-card"))
+    assert app.errors() == []
+
+
+def test_the_url_round_trip_restores_the_scenario(page, app_server, context):
+    app = open_app(page, app_server)
+    page.locator(".preset-effect_of_mu button").click()
+    app.wait(lambda: app.state.preset_key == "effect_of_mu", "preset", 10)
+    handle = page.locator(".slider-noise_scale .noUi-handle")
+    handle.focus()
+    for _ in range(9):  # 1.00 -> 0.55 in steps of 0.05
+        handle.press("ArrowLeft")
+    app.wait(lambda: abs(app.state.noise_scale - 0.55) < 1e-9, "noise intensity 0.55", 20)
+    app.wait_idle()
+    token = app.dash.view_token()
+    app.wait(lambda: token in page.url, "the URL to hold the view", 20)
+    url = page.url
+    expected = app.state.scenario
+    second = context.new_page()
+    other = open_app(second, app_server, query="?" + url.split("?", 1)[1])
+    assert other.state.scenario == expected
+    assert other.state.scenario.mu == 3.0 and other.state.scenario.noise_scale == 0.55
+    assert float(second.locator(".slider-noise_scale .noUi-handle").get_attribute(
+        "aria-valuetext")) == pytest.approx(0.55)
+    assert "restored from the link" in other.text(".notice-alert")
+    assert other.errors() == []
+    second.close()
+
+
+def test_a_bad_matrix_entry_shows_an_inline_error(page, app_server):
+    app = open_app(page, app_server)
+    page.locator(".advanced-card .card-header").click()
+    box = page.locator(".matrix-A input")
+    box.fill("-0.5 0.1; zero -20")
+    box.press("Enter")
+    alert = page.locator(".matrix-error-A")
+    app.wait(lambda: alert.is_visible() and "'zero'" in app.text(".matrix-error-A"),
+             "inline error", 10)
+    assert page.locator(".input-error").is_visible()
+    alert.scroll_into_view_if_needed()
+    app.shot("bad_matrix", page.locator(".advanced-card"))
+    box.fill("-0.5 0.1; 0 -20")
+    box.press("Enter")
+    app.wait(lambda: not alert.is_visible(), "the error to go", 10)
+    assert app.errors() == []
+
+
+def test_dark_theme_and_readme_screenshot(page, app_server):
+    app = open_app(page, app_server)
+    page.wait_for_timeout(500)
+    shot = app.shot("readme_light")
+    (REPO / "assets").mkdir(exist_ok=True)
+    (REPO / "assets" / "screenshot.png").write_bytes(shot.read_bytes())
+    dark = open_app(page.context.new_page(), app_server, query="?theme=dark")
+    dark.page.wait_for_timeout(500)
+    dark.shot("dashboard_dark")
+    assert dark.errors() == []
+    dark.page.close()
+
+
+def test_slider_to_plot_latency_is_measured(page, app_server):
+    """≥ 20 γ changes at default settings: key press → first repaint with the new γ's data."""
+    app = open_app(page, app_server)
+    page.evaluate(JS_INSTALL_LATENCY_PROBE)
+    handle = page.locator(".slider-gamma .noUi-handle")
+    n_changes = 22
+    first, complete = [], []
+    for k in range(1, n_changes + 1):
+        target = round(0.05 * k, 10)
+        handle.focus()
+        handle.press("ArrowRight")  # γ moves to a value never run before (no cache hit)
+
+        def done(target=target):
+            recs = page.evaluate("() => window.__probe.changes")
+            return any(abs(r["gamma"] - target) < 1e-9 and r["complete"] and r["paint"]
+                       for r in recs)
+
+        app.wait(done, f"the complete run for γ = {target:g} on screen", 120)
+        probe = page.evaluate("() => window.__probe")
+        key = probe["keys"][-1]
+        mine = [r for r in probe["changes"] if abs(r["gamma"] - target) < 1e-9 and r["paint"]]
+        first.append(mine[0]["paint"] - key)
+        complete.append(next(r["paint"] for r in mine if r["complete"]) - key)
+        page.evaluate("() => { window.__probe.changes = []; }")
+        app.wait(lambda: not app.state.busy, "idle", 60)
+    sc = app.state.scenario
+
+    def stats(xs):
+        xs = sorted(xs)
+        p95 = xs[min(len(xs) - 1, round(0.95 * (len(xs) - 1)))]
+        return {"median_ms": round(statistics.median(xs), 1), "p95_ms": round(p95, 1),
+                "min_ms": round(xs[0], 1), "max_ms": round(xs[-1], 1)}
+
+    out = {
+        "what": "γ slider key press (value_throttled) → repaint of the adaptive-gain plot with "
+                "data of the new γ, in the browser's clock: the first (partial) result, and the "
+                "complete run",
+        "n_changes": n_changes,
+        "scenario": f"default page: paper §5 directed, {sc.n_paths} paths × {sc.n_steps} steps, "
+                    f"scheme {sc.scheme}; γ from 0.05 to {0.05 * n_changes:.2f}",
+        "first_update": stats(first),
+        "complete_run": stats(complete),
+        "first_update_samples_ms": [round(x, 1) for x in first],
+        "complete_run_samples_ms": [round(x, 1) for x in complete],
+        "command": ".venv/bin/python -m pytest tests/browser/test_dashboard.py -k latency",
+        "browser": "headless Debian chromium, software WebGL",
+        "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0],
+                    "platform": platform.platform()},
+    }
+    target_dir = REPO / "benchmarks" / "out"
+    target_dir.mkdir(parents=True, exist_ok=True)
+    (target_dir / "browser_latency.json").write_text(json.dumps(out, indent=2,
+                                                                 ensure_ascii=False))
+    assert len(first) == n_changes  # measured, never asserted on time
+    assert app.errors() == []
+
+
+def test_panel_serve_command_serves_the_app(browser):
+    """The command users run: `panel serve app` from the repository root."""
+    port = free_port()
+    exe = Path(sys.executable).with_name("panel")
+    cmd = [str(exe), "serve", "app", "--port", str(port), "--address", "127.0.0.1",
+           "--allow-websocket-origin", f"127.0.0.1:{port}", "--static-dirs", "assets=./assets"]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    try:
+        wait_for_port(port, timeout=120)
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        console: list[tuple[str, str]] = []
+        page.on("console", lambda m: console.append((m.type, m.text)))
+        page.on("pageerror", lambda e: console.append(("pageerror", str(e))))
+        page.goto(f"http://127.0.0.1:{port}/app", timeout=LOAD_TIMEOUT)
+        deadline = time.monotonic() + LOAD_TIMEOUT / 1000
+        while True:
+            xs = page.evaluate(JS_COLUMN, ["gain_mean", "xs"]) if any(
+                WS_OPEN in t for _k, t in console) else None
+            if xs:
+                break
+            assert time.monotonic() < deadline, f"no plot data; console: {console[-5:]}"
+            page.wait_for_timeout(100)
+        assert len(xs) == 6
+        assert page.locator(".theorem-panel .theorem-headline").inner_text().strip()
+        assert page.request.get(f"http://127.0.0.1:{port}/assets/style.css").ok
+        errors = [t for k, t in console if k in ("error", "pageerror")]
+        assert errors == []
+        page.close()
+    finally:
+        proc.terminate()
+        try:
+            out, _ = proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+    assert "Traceback" not in out, out[-3000:]
