@@ -27,6 +27,7 @@ import engine
 from . import plots, views
 from .figures import TimeFigures
 from .network_editor import NetworkEditor, circular_positions
+from .presets import load_presets
 from .sharing import QUERY_KEY, ShareError, decode_view, encode_view
 from .state import SLIDER_FIELDS, ExplorerState, describe_error
 
@@ -198,10 +199,11 @@ class Dashboard:
         notice = ""
         if scenario is None and self.served:
             scenario, positions, compare_gammas, notice = _initial_view()
+        self.presets = load_presets()
         preset_key = ""
         if scenario is None:
             preset_key = "paper_directed"
-            scenario = engine.presets.PRESETS[preset_key].build()
+            scenario = self.presets[preset_key].build()
         if schedule == "auto":
             schedule = _session_schedule()
         state_kwargs = {}
@@ -211,8 +213,8 @@ class Dashboard:
             state_kwargs["positions"] = np.asarray(positions, dtype=float)
         self.state = ExplorerState(scenario, schedule=schedule, **state_kwargs)
         if preset_key:
-            p = engine.presets.PRESETS[preset_key]
-            self.state.param.update(preset_key=p.name, preset_title=p.label,
+            p = self.presets[preset_key]
+            self.state.param.update(preset_key=p.key, preset_title=p.label,
                                     preset_description=p.explanation)
         if notice:
             self.state.notice = notice
@@ -232,9 +234,9 @@ class Dashboard:
         s = self.state
         # ---------------------------------------------------------- presets
         self.preset_buttons = []
-        for key, preset in engine.presets.PRESETS.items():
+        for key, preset in self.presets.items():
             b = pn.widgets.Button(label=preset.label, description=preset.explanation,
-                                  color="primary" if key.startswith("paper") else "light",
+                                  color="primary" if key.startswith("paper") else "default",
                                   sizing_mode="stretch_width", css_classes=[f"preset-{key}"],
                                   margin=(3, 5))
             b.on_click(functools.partial(self._on_preset, key))
@@ -512,14 +514,11 @@ class Dashboard:
 
     @_safe
     def _on_preset(self, key, event=None) -> None:
-        preset = engine.presets.PRESETS[key]
+        preset = self.presets[key]
         scenario = preset.build()
-        gammas = None
-        if key == "paper_gamma_comparison":
-            gammas = ", ".join(f"{g:g}" for g in engine.paper.GAMMA_COMPARISON_VALUES)
         self.state.notice = ""
         self.state.load_scenario(scenario, title=preset.label, description=preset.explanation,
-                                 key=key, compare_gammas=gammas)
+                                 key=key, compare_gammas=preset.compare_gammas)
 
     @_safe
     def _on_graph_preset(self, event=None) -> None:

@@ -101,7 +101,7 @@ class TimeFigures:
                              line_width=3, legend_field="label")
         f.line("x", "y", source=self.error_rate, line_color="#444444", line_width=2,
                line_dash="dashed", legend_label="slope e^(−δt) (Theorem 3.2)")
-        f.legend.location = "bottom_left"
+        f.legend.location = "top_right"
         f.legend.label_text_font_size = "11px"
         f.legend.background_fill_alpha = 0.6
         f.add_tools(HoverTool(renderers=[tot_r], tooltips=[("", "@label"), ("t", "$x{0.00}"),
@@ -112,7 +112,8 @@ class TimeFigures:
 
         # control effort |u_i(t)|
         self.effort_lines = _source("effort_lines", plots.empty_lines(("agent",)))
-        f = make_figure(y_label="|uᵢ(t)|", x_range=self.x_range, name="effort_figure")
+        f = make_figure(y_label="|uᵢ(t)|", y_axis_type="log", x_range=self.x_range,
+                        name="effort_figure")
         f.multi_line("xs", "ys", source=self.effort_lines, line_color="color", line_width=1.5)
         self.effort = f
         self._add_cursor(f)

@@ -261,7 +261,7 @@ def rate_guide(result, delta: float | None, n_points: int = 60) -> dict:
 
 # --------------------------------------------------------------------------- control effort
 def effort_lines(result, path: int = 0) -> dict:
-    """|u_i(t)| along one recorded sample path, one line per agent."""
+    """|u_i(t)| along one recorded sample path, one line per agent (log axis: 0 -> gap)."""
     data = empty_lines(("agent",))
     u = np.asarray(result.sample_input_norm, dtype=float)  # (S, R, N)
     if u.ndim != 3 or u.shape[0] <= path:
@@ -269,7 +269,7 @@ def effort_lines(result, path: int = 0) -> dict:
     t = np.asarray(result.t, dtype=float)
     for i in range(u.shape[2]):
         data["xs"].append(t)
-        data["ys"].append(_clean(u[path, :, i]))
+        data["ys"].append(_clean(u[path, :, i], log=True))
         data["color"].append(agent_color(i))
         data["label"].append(f"|u{_sub(i)}|")
         data["agent"].append(i)

@@ -105,7 +105,9 @@ def test_editing_the_graph_flips_the_theorem_panel(dash):
 
 
 def test_presets_load(dash):
-    for key in engine.presets.PRESETS:
+    assert set(engine.presets.PRESETS) < set(dash.presets)  # plus assets/presets/*.json
+    assert "step_too_large" in dash.presets
+    for key in dash.presets:
         dash._on_preset(key)
         assert dash.state.preset_key == key
         assert dash.preset_info.object

@@ -195,6 +195,7 @@ def open_app(page, app_server, query: str = "", wait_result: bool = True) -> App
 
 # ==================================================================== tests
 def test_page_loads_without_console_errors(page, app_server):
+    page.set_viewport_size({"width": 1600, "height": 3000})
     app = open_app(page, app_server)
     assert app.errors() == []
     assert len(app.column("relative_states_x1", "xs")) == 3 * 6  # 3 sample paths × 6 agents
@@ -324,12 +325,15 @@ def test_a_bad_matrix_entry_shows_an_inline_error(page, app_server):
 
 
 def test_dark_theme_and_readme_screenshot(page, app_server):
+    page.set_viewport_size({"width": 1600, "height": 1500})
     app = open_app(page, app_server)
     page.wait_for_timeout(500)
     shot = app.shot("readme_light")
     (REPO / "assets").mkdir(exist_ok=True)
     (REPO / "assets" / "screenshot.png").write_bytes(shot.read_bytes())
-    dark = open_app(page.context.new_page(), app_server, query="?theme=dark")
+    dark_page = page.context.new_page()
+    dark_page.set_viewport_size({"width": 1600, "height": 2600})
+    dark = open_app(dark_page, app_server, query="?theme=dark")
     dark.page.wait_for_timeout(500)
     dark.shot("dashboard_dark")
     assert dark.errors() == []
