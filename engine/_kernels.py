@@ -288,13 +288,14 @@ def _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
 def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, dt,
-                            rhs, y, b, M):
+                            rhs, y, b, M, factor, pivot):
     """Linearly implicit Euler step for m = 1 and kfb = K F B ≤ 0, all lanes at once.
 
     Solves (I − h kfb L diag(gain)) v = L (K F r), r_i = x_i + C x_i ΔW, then
     x_i⁺ = F r_i + h gain_i F B v_i and c_i⁺ = c_i + h ċ_i. The matrix is a nonsingular
     M-matrix (a Z-matrix whose eigenvalues have real parts ≥ 1, since L diag(gain) is similar to
     the Laplacian diag(gain) L), so Gaussian elimination without pivoting is stable.
+    ``factor`` and ``pivot`` are (LANES,) scratch arrays.
     """
     n_agents, n = x.shape[0], x.shape[1]
     common = dw.shape[0] == 1
@@ -324,12 +325,15 @@ def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, 
         for lane in range(LANES):
             M[i, i, lane] += 1.0
     for col in range(n_agents):
+        for lane in range(LANES):
+            pivot[lane] = 1.0 / M[col, col, lane]
         for row in range(col + 1, n_agents):
             for lane in range(LANES):
-                factor = M[row, col, lane] / M[col, col, lane]
-                for k in range(col + 1, n_agents):
-                    M[row, k, lane] -= factor * M[col, k, lane]
-                b[row, lane] -= factor * b[col, lane]
+                factor[lane] = M[row, col, lane] * pivot[lane]
+                b[row, lane] -= factor[lane] * b[col, lane]
+            for k in range(col + 1, n_agents):
+                for lane in range(LANES):
+                    M[row, k, lane] -= factor[lane] * M[col, k, lane]
     for row in range(n_agents - 1, -1, -1):
         for k in range(row + 1, n_agents):
             for lane in range(LANES):
@@ -338,11 +342,13 @@ def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, 
             b[row, lane] /= M[row, row, lane]
     for i in range(n_agents):
         for a in range(n):
+            hfb = dt * FB[a, 0]
             for lane in range(LANES):
-                acc = 0.0
-                for bb in range(n):
-                    acc += F[a, bb] * rhs[i, bb, lane]
-                x[i, a, lane] = acc + dt * gain[i, lane] * FB[a, 0] * b[i, lane]
+                x[i, a, lane] = hfb * gain[i, lane] * b[i, lane]
+            for bb in range(n):
+                fab = F[a, bb]
+                for lane in range(LANES):
+                    x[i, a, lane] += fab * rhs[i, bb, lane]
         for lane in range(LANES):
             c[i, lane] += dt * cdot[i, lane]
 
@@ -499,7 +505,7 @@ def simulate_batch(
                 # ---- one step of the chosen scheme ----
                 if scheme == SCHEME_IMPLICIT and m_matrix:
                     _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, KFB[0, 0],
-                                            laplacian_dense, dt, rhs3, y1, bv, Mv)
+                                            laplacian_dense, dt, rhs3, y1, bv, Mv, sigma, quad)
                 elif scheme == SCHEME_IMPLICIT:
                     for lane in range(LANES):
                         for i in range(n_agents):
