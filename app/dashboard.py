@@ -717,7 +717,10 @@ class Dashboard:
             f'paths ({state_txt}; {summary["n_diverged"]} diverged).</span>{rate_txt}')
         _set_alert(self.divergence_alert, self.state.divergence_message())
         self._on_running()
-        # animation
+        # animation: fixed axes over the whole replayed path
+        x0, x1, y0, y1 = plots.agent_bounds(res)
+        figs.agents.x_range.update(start=x0, end=x1)
+        figs.agents.y_range.update(start=y0, end=y1)
         R = len(res.t)
         at_end = self.player.value >= self.player.end
         self.player.end = max(1, R - 1)

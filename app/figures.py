@@ -13,6 +13,7 @@ from bokeh.models import (
     DataRange1d,
     HoverTool,
     LabelSet,
+    Range1d,
     Span,
 )
 from bokeh.plotting import figure
@@ -139,7 +140,8 @@ class TimeFigures:
         self.agent_points = _source("agent_points", plots.empty_points())
         self.agent_trails = _source("agent_trails", plots.empty_lines(("agent",)))
         f = make_figure(y_label="xᵢ₂", x_label="xᵢ₁", name="agents_figure", height=320,
-                        tools="pan,wheel_zoom,reset,save")
+                        tools="pan,wheel_zoom,reset,save", x_range=Range1d(-1, 1))
+        f.y_range = Range1d(-1, 1)
         f.multi_line("xs", "ys", source=self.agent_trails, line_color="color", line_width=2,
                      line_alpha=0.5)
         f.scatter("x", "y", source=self.agent_points, fill_color="color", line_color="white",

@@ -17,6 +17,7 @@ __all__ = [
     "AGENT_PALETTE",
     "COMPONENT_PALETTE",
     "GAMMA_PALETTE",
+    "agent_bounds",
     "agent_color",
     "agent_snapshot",
     "comparison_fit_lines",
@@ -308,6 +309,32 @@ def agent_snapshot(result, record: int, path: int = 0, trail: int = 40) -> tuple
         trails["label"].append(f"agent {i}")
         trails["agent"].append(i)
     return points, trails
+
+
+def agent_bounds(result, path: int = 0, pad: float = 0.06) -> tuple[float, float, float, float]:
+    """Fixed view (x0, x1, y0, y1) of :func:`agent_snapshot` over the whole recorded path.
+
+    Fixed so that the axes do not jump while the replay runs.
+    """
+    x = np.asarray(result.sample_x, dtype=float)
+    if x.ndim != 4 or x.shape[0] <= path or x.shape[1] == 0:
+        return -1.0, 1.0, -1.0, 1.0
+    n = x.shape[3]
+    if n >= 2:
+        xs, ys = x[path, :, :, 0], x[path, :, :, 1]
+    else:
+        t = np.asarray(result.t, dtype=float)
+        xs, ys = np.broadcast_to(t[:, None], x.shape[1:3]), x[path, :, :, 0]
+
+    def span(v):
+        v = v[np.isfinite(v)]
+        if v.size == 0:
+            return -1.0, 1.0
+        lo, hi = float(v.min()), float(v.max())
+        width = max(hi - lo, 1e-9 + 1e-6 * max(abs(lo), abs(hi)))
+        return lo - pad * width, hi + pad * width
+
+    return (*span(xs), *span(ys))
 
 
 # --------------------------------------------------------------------------- comparison

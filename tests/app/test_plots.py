@@ -72,6 +72,13 @@ def test_effort_and_snapshot(result):
     _lines_ok(trails, N)
 
 
+def test_agent_bounds_cover_the_whole_path(result):
+    x0, x1, y0, y1 = plots.agent_bounds(result)
+    x = result.sample_x[0]
+    assert x0 < x[..., 0].min() and x1 > x[..., 0].max()
+    assert y0 < x[..., 1].min() and y1 > x[..., 1].max()
+
+
 def test_comparison_one_curve_per_gamma_with_fit(result):
     results = {1.0: result, 0.0: result}
     fits = {g: engine.fit_rate(r) for g, r in results.items()}

@@ -324,6 +324,24 @@ def test_a_bad_matrix_entry_shows_an_inline_error(page, app_server):
     assert app.errors() == []
 
 
+def test_play_replays_the_agents_and_moves_the_time_cursor(page, app_server):
+    app = open_app(page, app_server)
+    card = page.locator(".agents-card")
+    card.scroll_into_view_if_needed()
+    page.locator(".agents-player button.first").click()
+    app.wait(lambda: app.dash.player.value == 0, "the player at the start", 10)
+    start = app.column("agent_points", "x")
+    page.locator(".agents-player button.play").click()
+    app.wait(lambda: app.dash.player.value > 20, "the player to advance", 30)
+    page.locator(".agents-player button.pause").click()
+    app.wait(lambda: app.column("agent_points", "x") != start, "agents to move", 10)
+    r = app.dash.player.value
+    assert 0 < r < app.dash.player.end
+    assert "t = " in app.text(".player-time")
+    app.shot("agents_replay", card)
+    assert app.errors() == []
+
+
 def test_dark_theme_and_readme_screenshot(page, app_server):
     page.set_viewport_size({"width": 1600, "height": 1500})
     app = open_app(page, app_server)
