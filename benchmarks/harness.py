@@ -98,7 +98,9 @@ def main(argv: list[str] | None = None) -> int:
     store_path = args.out / "results.json"
     store = _load(store_path)
     store.setdefault("sections", {})
-    run_info = {"date": machine["date"], "command": command, "quick": args.quick}
+    run_info = {"date": machine["date"], "command": command, "quick": args.quick,
+                "git_commit": machine["git_commit"],
+                "engine_uncommitted": machine["engine_uncommitted"]}
     results: dict[str, Any] = {}
     for name in todo:
         t0 = time.perf_counter()

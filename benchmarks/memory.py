@@ -101,14 +101,17 @@ def memory(paths: tuple[int, ...], steps: int, quick: bool, log) -> dict[str, An
                 f"(baseline {r['baseline_rss_mb']:.0f} MB, polled {r['polled_peak_rss_mb']:.0f}"
                 f" MB), run {r['wall_s']:.1f} s")
     notes = [f"engine.Scenario() defaults except n_paths, T = steps x 1e-3 and scheme "
-             f"{SCHEME!r} (memory does not depend on the scheme; Euler is the fastest to run).",
+             f"{SCHEME!r} (the scheme changes only small per-block work arrays; Euler is the "
+             "fastest to run).",
              "peak = VmHWM of the child during engine.simulate only (reset after imports and "
              "a warm-up); baseline = RSS after imports and warm-up; polled = max RSS seen by "
              f"the parent with psutil every {1e3 * POLL_S:.0f} ms over the whole child."]
     if quick:
-        notes.append(f"Scaled down: {steps} steps instead of 10,000. Memory grows with the "
-                     "number of records (about 500 from 500 steps up, one per step below), "
-                     "so fewer than 500 steps under-states the peak.")
+        notes.append(f"Scaled down: {steps} steps instead of 10,000. The peak depends on the "
+                     "step count: the number of records (about 500 from 500 steps up, one per "
+                     "step below) and the engine's batch size, which it picks from measured "
+                     "speed (shorter paths, bigger batches). Only 10,000-step runs measure "
+                     "the case asked for.")
     return {"rows": rows, "notes": notes, "steps": steps}
 
 

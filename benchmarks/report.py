@@ -176,7 +176,7 @@ MACHINE_KEYS = [("cpu_model", "CPU"), ("cores", "cores"), ("logical_cpus", "logi
                 ("load_average_end", "load average at end")]
 
 
-def _load_warning(run: dict[str, Any], cores: Any) -> str:
+def _load_warning(run: dict[str, Any], cores: Any, cpu_columns: bool) -> str:
     try:
         load = float(str(run.get("load_average_end", "")).split()[0])
         n = int(cores)
@@ -185,15 +185,19 @@ def _load_warning(run: dict[str, Any], cores: Any) -> str:
     if load <= n:
         return ""
     return (f" **Shared machine: load average {load:.1f} on {n} cores at the end of this "
-            "section** (other jobs were running): wall-time numbers are pessimistic and noisy; "
-            "the CPU-time columns are the steadier measure of cost.")
+            "section** (other jobs were running): wall-time numbers are pessimistic and noisy"
+            + ("; the CPU-time columns are the steadier measure of cost." if cpu_columns
+               else "."))
 
 
-def _run_line(sec: dict[str, Any], cores: Any = None) -> str:
+def _run_line(sec: dict[str, Any], cores: Any = None, cpu_columns: bool = False) -> str:
     run = sec.get("run", {})
+    code = f", code at {run['git_commit']}" if run.get("git_commit") else ""
+    if run.get("engine_uncommitted") not in (None, "none"):
+        code += f" + uncommitted engine changes ({run['engine_uncommitted']})"
     return (f"_Run {run.get('date', '?')}, `{run.get('command', '?')}` "
             f"({'quick' if run.get('quick') else 'full'} sizes), "
-            f"{run.get('seconds', 0):.0f} s._" + _load_warning(run, cores))
+            f"{run.get('seconds', 0):.0f} s{code}._" + _load_warning(run, cores, cpu_columns))
 
 
 def results_markdown(data: dict[str, Any]) -> str:
@@ -203,12 +207,13 @@ def results_markdown(data: dict[str, Any]) -> str:
            "Written by `python -m benchmarks` (`make bench`); numbers below are from the runs "
            "named in each section (a section run alone with `--only` replaces only its own "
            "part). Regenerate on your machine before comparing.", "",
-           "## Machine", "",
+           "## Machine", "", "(as of the latest run)", "",
            table(["", ""], [[label, str(m.get(k, "?"))] for k, label in MACHINE_KEYS], True),
            ""]
     if "throughput" in secs:
         s = secs["throughput"]
-        out += ["## (1) Throughput on the paper example", "", _run_line(s, m.get("cores")), "",
+        out += ["## (1) Throughput on the paper example", "",
+                _run_line(s, m.get("cores"), cpu_columns=True), "",
                 "### Cross-checks (before timing)", "", checks_table(s.get("checks", []), True),
                 "", "### Path-steps per second", "", throughput_table(s, True), ""]
         out += [f"- {n}" for n in s.get("notes", [])] + [""]
@@ -239,7 +244,8 @@ def results_markdown(data: dict[str, Any]) -> str:
                         *tails[0]["server_log_tail"], "```", ""]
     if "scaling" in secs:
         s = secs["scaling"]
-        out += ["## (4) Scaling in the number of agents", "", _run_line(s, m.get("cores")), ""]
+        out += ["## (4) Scaling in the number of agents", "",
+                _run_line(s, m.get("cores"), cpu_columns=True), ""]
         if s.get("skipped"):
             out += [f"Skipped: {s['skipped']}.", ""]
         else:

@@ -36,7 +36,7 @@ RECORD_EVERY = 20
 
 @dataclasses.dataclass(frozen=True)
 class Config:
-    """Sizes of one run; :meth:`quick` is the < 1 min smoke configuration."""
+    """Sizes of one run; :meth:`quick_config` is the < 1 min smoke configuration."""
 
     quick: bool = False
     repeats: int = 3
@@ -204,6 +204,9 @@ def throughput(cfg: Config, log: Log) -> dict[str, Any]:
         f"sdeint runs only {cfg.sdeint_size[0]} paths x {cfg.sdeint_size[1]} steps (it calls "
         "Python drift/diffusion functions every step); its rate is per path-step like the "
         "others, compared with the C loop at the same size.",
+        "Sizes (paths x steps): " + ", ".join(f"{P:,} x {S:,}" for P, S in cfg.sizes)
+        + "; the large-path case runs fewer steps to keep the suite short (the cost per "
+        "path-step does not depend on the step count at a fixed record density).",
         f"Engine: engine.simulate wall time with x0 fixed (the C loop's), record_every = "
         f"{RECORD_EVERY}; warm-up = one run of the same scenario with 16 paths x 100 steps "
         "(same compiled kernel); 'kernel' = share of the time inside the numba kernel.",
