@@ -15,7 +15,7 @@ Conventions (all float64 unless stated):
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 # Kernel codes (kept in sync with engine.protocols / engine.schemes registries).
 PROTOCOL_UNIFIED = 0
@@ -353,7 +353,7 @@ def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, 
             c[i, lane] += dt * cdot[i, lane]
 
 
-@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, parallel=True)
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)
 def simulate_batch(
     A, B, C, C2, K, P, Gamma,
     indptr, indices, weights, degree, laplacian_dense,
@@ -387,7 +387,7 @@ def simulate_batch(
     n_noise = 1 if noise == NOISE_COMMON else n_agents
     sqrt_dt = np.sqrt(dt)
     nm = n_agents * m
-    for local_block in prange(n_blocks):
+    for local_block in range(n_blocks):
         block = first_block + local_block
         x = np.empty((n_agents, n, LANES))
         c = np.empty((n_agents, LANES))

@@ -3,14 +3,17 @@
 Paths are integrated in fixed blocks of ``BLOCK_SIZE`` paths; block b always holds paths
 [b·BLOCK_SIZE, (b+1)·BLOCK_SIZE). Each block sums its statistics sequentially and blocks are
 merged in index order, so results are bit-identical for any number of threads and any
-batching. Path p's Brownian increments depend only on (seed, p).
+batching. Path p's Brownian increments depend only on (seed, p). Blocks run on a shared pool of
+worker threads (the numba kernel releases the GIL), as many as ``numba.get_num_threads()``.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Protocol as TypingProtocol
@@ -171,6 +174,45 @@ def _prepare(scenario: Scenario) -> _Prepared:
                      n_band=min(N, MAX_BANDED_AGENTS))
 
 
+_POOL: ThreadPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+
+
+def _pool() -> ThreadPoolExecutor:
+    """The engine's worker threads (numba kernels release the GIL), shared by all runs."""
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None:
+            _POOL = ThreadPoolExecutor(max_workers=max(1, numba.config.NUMBA_NUM_THREADS),
+                                       thread_name_prefix="engine-kernel")
+        return _POOL
+
+
+def _run_blocks(args, first_block, size, threads, n_paths, n_sample, acc_rel, acc_gain, traces,
+                diverged_step, samples) -> None:
+    """Integrate ``size`` blocks, split into contiguous chunks over ``threads`` workers.
+
+    Every block writes only its own slices of the outputs, so the split changes nothing in the
+    numbers; it only decides which worker computes which block.
+    """
+    L = BLOCK_SIZE
+    workers = max(1, min(threads, size))
+    edges = [first_block + (size * w) // workers for w in range(workers + 1)]
+
+    def work(lo: int, hi: int) -> None:
+        a, b = lo - first_block, hi - first_block
+        _kernels.simulate_batch(*args, lo, hi - lo, n_paths, n_sample, acc_rel[a:b],
+                                acc_gain[a:b], traces[a * L:b * L], diverged_step[a * L:b * L],
+                                *samples)
+
+    if workers == 1:
+        work(edges[0], edges[1])
+        return
+    futures = [_pool().submit(work, edges[w], edges[w + 1]) for w in range(workers)]
+    for future in futures:
+        future.result()
+
+
 class _BatchSizer:
     """Batch sizes in blocks: one block per thread first (a quick coarse ensemble), then sized
     from the measured speed so a batch takes about ``target_seconds`` (prompt cancellation and
@@ -240,14 +282,17 @@ def _bin_index(values: np.ndarray) -> np.ndarray:
 
 
 def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
-                  progress: Callable[[int, int], None] | None = None) -> Iterator[Result]:
+                  progress: Callable[[int, int], None] | None = None,
+                  partial_quantiles: bool = True) -> Iterator[Result]:
     """Run ``scenario`` and yield a :class:`Result` after every batch of paths.
 
     The first batch has one block of ``BLOCK_SIZE`` paths per thread, so a coarse ensemble
     appears quickly; later batches are sized to take about a quarter of a second. The last
     result has ``complete=True``. If ``cancel.is_set()`` becomes true, iteration ends after the
     current batch with a result whose ``cancelled`` is True. ``progress(done_paths,
-    total_paths)`` is called after every batch.
+    total_paths)`` is called after every batch. With ``partial_quantiles=False`` the quantile
+    bands of partial results are NaN (they cost a few milliseconds per batch); the last result
+    always has them.
     """
     start = time.perf_counter()
     prep = _prepare(scenario)
@@ -285,11 +330,9 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
         acc_gain = np.zeros((size, R, N))
         traces = np.zeros((size * BLOCK_SIZE, R, q))
         diverged_step = np.empty(size * BLOCK_SIZE, dtype=np.int64)
-        _kernels.simulate_batch(
-            *prep.args, block, size, scenario.n_paths, S,
-            acc_rel, acc_gain, traces, diverged_step,
-            sample_x, sample_gain, sample_sigma_gain, sample_input_norm,
-        )
+        _run_blocks(prep.args, block, size, threads, scenario.n_paths, S, acc_rel, acc_gain,
+                    traces, diverged_step, (sample_x, sample_gain, sample_sigma_gain,
+                                            sample_input_norm))
         sizer.observe(size, time.perf_counter() - batch_start)
         ran = diverged_step != -2
         ok = diverged_step == -1
@@ -320,7 +363,10 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
         complete = block >= n_blocks
         if progress is not None:
             progress(n_done, scenario.n_paths)
-        quantiles = _ensemble_quantiles(exact, hist, n_used, trace_low, trace_high)
+        if partial_quantiles or complete or cancelled:
+            quantiles = _ensemble_quantiles(exact, hist, n_used, trace_low, trace_high)
+        else:
+            quantiles = np.full((len(QUANTILE_LEVELS), R, q), np.nan)
         yield _make_result(scenario, prep, t, total_rel, total_gain, total_dis, quantiles,
                            n_done, n_used,
                            diverged_paths, first_divergence, sample_x, sample_gain,
@@ -373,7 +419,8 @@ def simulate(scenario: Scenario, *, progress: Callable[[int, int], None] | None 
         (501, 6, 2)
     """
     last: Result | None = None
-    for partial in simulate_iter(scenario, cancel=cancel, progress=progress):
+    for partial in simulate_iter(scenario, cancel=cancel, progress=progress,
+                                 partial_quantiles=False):
         last = partial
     assert last is not None
     return last
