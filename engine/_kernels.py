@@ -75,12 +75,8 @@ def _rotl(x, k):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
-def _next_uniform(state):
-    """xoshiro256+ step; returns a double in [0, 1)."""
-    s0 = state[0]
-    s1 = state[1]
-    s2 = state[2]
-    s3 = state[3]
+def _xoshiro_step(s0, s1, s2, s3):
+    """One xoshiro256+ step: (double in [0, 1), new state words)."""
     result = s0 + s3
     t = s1 << np.uint64(17)
     s2 ^= s0
@@ -89,11 +85,15 @@ def _next_uniform(state):
     s0 ^= s3
     s2 ^= t
     s3 = _rotl(s3, 45)
-    state[0] = s0
-    state[1] = s1
-    state[2] = s2
-    state[3] = s3
-    return float(result >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+    return float(result >> np.uint64(11)) * (1.0 / 9007199254740992.0), s0, s1, s2, s3
+
+
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
+def _next_uniform(state):
+    """xoshiro256+ step on a state array (4 uint64); returns a double in [0, 1)."""
+    u, state[0], state[1], state[2], state[3] = _xoshiro_step(state[0], state[1], state[2],
+                                                              state[3])
+    return u
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
@@ -168,32 +168,9 @@ LANES = 16
 def _lane_normals(s0, s1, s2, s3, cos_out, sin_out):
     """One Box–Muller pair per lane from the lanes' xoshiro256+ states (updated in place)."""
     for lane in range(LANES):
-        a0 = s0[lane]
-        a1 = s1[lane]
-        a2 = s2[lane]
-        a3 = s3[lane]
-        r1 = a0 + a3
-        t = a1 << np.uint64(17)
-        a2 ^= a0
-        a3 ^= a1
-        a1 ^= a2
-        a0 ^= a3
-        a2 ^= t
-        a3 = _rotl(a3, 45)
-        r2 = a0 + a3
-        t = a1 << np.uint64(17)
-        a2 ^= a0
-        a3 ^= a1
-        a1 ^= a2
-        a0 ^= a3
-        a2 ^= t
-        a3 = _rotl(a3, 45)
-        s0[lane] = a0
-        s1[lane] = a1
-        s2[lane] = a2
-        s3[lane] = a3
-        u1 = 1.0 - float(r1 >> np.uint64(11)) * (1.0 / 9007199254740992.0)
-        u2 = float(r2 >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+        r1, a0, a1, a2, a3 = _xoshiro_step(s0[lane], s1[lane], s2[lane], s3[lane])
+        u2, s0[lane], s1[lane], s2[lane], s3[lane] = _xoshiro_step(a0, a1, a2, a3)
+        u1 = 1.0 - r1
         radius = np.sqrt(-2.0 * np.log(u1))
         angle = 2.0 * np.pi * u2
         cos_out[lane] = radius * np.cos(angle)

@@ -79,6 +79,20 @@ def _choice(name: str, value: Any, options) -> str:
     return str(value)
 
 
+def _symmetric(name: str, value: Any, n: int, definiteness: str, *, strict: bool) -> np.ndarray:
+    """An n×n symmetric matrix, positive definite (``strict``) or semidefinite."""
+    M = _matrix(name, value)
+    if M.shape != (n, n):
+        raise ScenarioError(name, f"must have shape ({n}, {n}), found {M.shape}")
+    if not np.allclose(M, M.T, rtol=1e-10, atol=1e-12):
+        raise ScenarioError(name, "must be symmetric")
+    smallest = np.linalg.eigvalsh(M)[0]
+    if (smallest <= 0) if strict else (smallest < -1e-12 * max(1.0, np.abs(M).max())):
+        raise ScenarioError(name, f"must be {definiteness}; its smallest eigenvalue is "
+                                  f"{smallest:.3g}")
+    return M
+
+
 def _adjacency(value: Any) -> np.ndarray | sp.csr_array:
     """Validate W (dense or scipy sparse): square, finite, ≥ 0, zero diagonal."""
     if sp.issparse(value):
@@ -271,14 +285,7 @@ class Scenario:
         set_(self, "noise_scale", _number("noise_scale", self.noise_scale, low=0.0,
                                           high=1e6))
         if self.P is not None:
-            P = _matrix("P", self.P)
-            if P.shape != (n, n):
-                raise ScenarioError("P", f"must have shape ({n}, {n}), found {P.shape}")
-            if not np.allclose(P, P.T, rtol=1e-10, atol=1e-12):
-                raise ScenarioError("P", "must be symmetric")
-            if np.linalg.eigvalsh(P)[0] <= 0:
-                raise ScenarioError("P", "must be positive definite")
-            set_(self, "P", P)
+            set_(self, "P", _symmetric("P", self.P, n, "positive definite", strict=True))
         if self.K is not None:
             K = _matrix("K", self.K)
             if K.shape != (m, n):
@@ -286,15 +293,9 @@ class Scenario:
                                          f"{K.shape}")
             set_(self, "K", K)
         if self.Gamma is not None:
-            G = _matrix("Gamma", self.Gamma)
-            if G.shape != (n, n):
-                raise ScenarioError("Gamma", f"must have shape ({n}, {n}), found {G.shape}")
-            if not np.allclose(G, G.T, rtol=1e-10, atol=1e-12):
-                raise ScenarioError("Gamma", "must be symmetric")
-            if np.linalg.eigvalsh(G)[0] < -1e-12 * max(1.0, np.abs(G).max()):
-                raise ScenarioError("Gamma", "must be positive semidefinite (else c_i can "
-                                             "decrease through zero)")
-            set_(self, "Gamma", G)
+            set_(self, "Gamma", _symmetric("Gamma", self.Gamma, n, "positive semidefinite "
+                                           "(else c_i can decrease through zero)",
+                                           strict=False))
         set_(self, "n_sample_paths", _integer("n_sample_paths", self.n_sample_paths, low=0,
                                               high=50))
         if self.scheme == "implicit" and N * m > IMPLICIT_MAX_SYSTEM:
