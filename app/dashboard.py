@@ -135,8 +135,8 @@ def _alert(kind: str, css: str, **kwargs) -> pn.pane.Alert:
 
 
 def _set_alert(alert: pn.pane.Alert, text: str) -> None:
-    alert.object = text or ""
-    alert.visible = bool(text)
+    # one update, so the browser re-lays out once (text and visibility together)
+    alert.param.update(object=text or "", visible=bool(text))
 
 
 def _safe(method):
@@ -220,6 +220,7 @@ class Dashboard:
             self.state.notice = notice
         self._syncing = False
         self._url_ready = False
+        self._samples_key = None
         self.figs = TimeFigures()
         self._build_widgets()
         self._build_layout()
@@ -365,7 +366,6 @@ class Dashboard:
                                         show_value=False, width=420,
                                         css_classes=["agents-player"])
         self.player.param.watch(self._on_player, "value")
-        self.player_time = _html("", css_classes=["player-time"], align="center")
         self.agents_pane = pn.pane.Bokeh(self.figs.agents, sizing_mode="stretch_width")
         # carries the run_info source (what the plotted data belongs to) into the document
         self.figs.agents.renderers[0].tags = [self.figs.run_info]
@@ -434,15 +434,19 @@ class Dashboard:
             self.compare_error, self.comparison_pane, self.compare_table,
             title="γ comparison", sizing_mode="stretch_width", css_classes=["comparison-card"])
         agents_card = pn.Card(
-            _explain("agents"), pn.Row(self.player, self.player_time), self.agents_pane,
+            _explain("agents"), self.player, self.agents_pane,
             title="Watch the agents converge", sizing_mode="stretch_width",
             css_classes=["agents-card"])
-        self.main = pn.Column(
+        # Separate roots in the template, not one Column: a change that re-lays out one root
+        # (an HTML pane's new text does) then repaints only that root's plots, not every plot
+        # of the page.
+        self.main_items = [
             status_row, self.notice_alert, self.run_error_alert, self.divergence_alert,
-            self.input_error_alert, top, plots_box, comparison_card, agents_card,
-            sizing_mode="stretch_width", css_classes=["main-column"])
+            self.input_error_alert, top, plots_box, comparison_card, agents_card]
+        self.main = pn.Column(*self.main_items, sizing_mode="stretch_width")  # for notebooks
         self.template = pn.template.FastListTemplate(
-            title=TITLE, sidebar=sidebar, main=[self.main], sidebar_width=330,
+            title=TITLE, sidebar=sidebar, main=self.main_items, sidebar_width=330,
+            main_layout=None,
             theme_toggle=True, accent="#1f77b4", header_background="#1f4e79",
             raw_css=[CSS], main_max_width="", collapsed_sidebar=False, design=OfflineFast,
             font="system-ui, -apple-system, 'Segoe UI', Roboto, 'Helvetica Neue', Arial, "
@@ -453,7 +457,7 @@ class Dashboard:
         s = self.state
         s.param.watch(self._on_result, ["result"])
         s.param.watch(self._on_comparison, ["comparison", "comparison_fits"])
-        s.param.watch(self._on_report, ["report", "preview_report"])
+        s.param.watch(self._on_report, ["report", "preview_report", "preview_values"])
         s.param.watch(self._on_graph, ["graph", "graph_error"])
         s.param.watch(self._on_errors, ["field_errors"])
         s.param.watch(self._on_messages, ["run_error", "notice", "upload_error",
@@ -608,8 +612,10 @@ class Dashboard:
         s = self.state
         preview = s.preview_report is not None
         report = s.preview_report if preview else s.report
-        self.theorem_pane.object = views.theorem_html(
-            report, gamma=s.gamma if not preview else None, preview=preview)
+        gamma = s.preview_values.get("gamma", s.gamma) if preview else s.gamma
+        text = views.theorem_html(report, gamma=gamma)
+        if self.theorem_pane.object != text:
+            self.theorem_pane.object = text
         if report is not None and not report.applicable:
             why = ("the SARE has no positive definite solution, so the protocol's gains cannot "
                    "be designed" if not report.sare_ok else
@@ -671,10 +677,13 @@ class Dashboard:
 
     @_safe
     def _on_running(self, *events) -> None:
+        # Widgets (progress bars, buttons) change every partial result; the HTML status line
+        # only when a run starts or ends: each HTML change re-lays out the whole page.
         s = self.state
         self.progress.value = int(round(100 * s.progress))
         self.progress.active = bool(s.running) and s.progress == 0
-        self.status.object = html.escape(s.status_text())
+        if not s.running or not events or any(e.name == "running" for e in events):
+            self.status.object = html.escape(s.status_text())
         self.stop_button.disabled = not (s.running or s.compare_running)
         self.compare_progress.value = int(round(100 * s.compare_progress))
         self.compare_progress.visible = bool(s.compare_running)
@@ -691,32 +700,47 @@ class Dashboard:
             "n_paths_done": [int(res.n_paths_done)], "n_paths_used": [int(res.n_paths_used)],
             "n_diverged": [int(res.n_diverged)], "complete": [bool(res.complete)],
             "generation": [int(self.state.generation)]}
+        figs.set_time_axis(float(res.t[-1]) if len(res.t) else sc.T)
         n = res.scenario.n_states
-        if figs.ensure_components(n) or len(self.relative_column) != n:
+        rebuilt = figs.ensure_components(n) or len(self.relative_column) != n
+        if rebuilt:
             self.relative_column.objects = [pn.pane.Bokeh(f, sizing_mode="stretch_width")
                                             for f, _s, _c in figs.relative]
-        for k, (_f, src, _c) in enumerate(figs.relative):
-            src.data = plots.relative_state_lines(res, k)
+        # The recorded sample paths are complete in the first partial result of a run and the
+        # same array object in all later ones: redraw them (4 figures) only when they change.
+        S = res.sample_x.shape[0]
+        samples_key = (sc.to_json(), id(res.sample_x), min(int(res.n_paths_done), S))
+        if rebuilt or samples_key != self._samples_key:
+            self._samples_key = samples_key
+            for k, (_f, src, _c) in enumerate(figs.relative):
+                src.data = plots.relative_state_lines(res, k)
+            figs.gain_sample.data = plots.gain_sample_lines(res)
+            figs.effort_lines.data = plots.effort_lines(res)
+            new_samples = True
+        else:
+            new_samples = False
         figs.gain_band.data = plots.gain_bands(res)
         figs.gain_mean.data = plots.gain_mean_lines(res)
-        figs.gain_sample.data = plots.gain_sample_lines(res)
         figs.error_band.data = plots.error_bands(res)
         figs.error_agents.data = plots.error_agent_lines(res)
         figs.error_totals.data = plots.error_totals(res)
         delta = self._guaranteed_delta(res.scenario)
         figs.error_rate.data = plots.rate_guide(res, delta)
-        figs.effort_lines.data = plots.effort_lines(res)
         # captions and alerts
         summary = plots.run_summary(res)
         state_txt = ("complete" if summary["complete"] else
                      "stopped" if summary["cancelled"] else "so far")
         rate_txt = (f" Theorem 3.2 guarantees δ = {delta:.3g}." if delta is not None else
                     " Theorem 3.2 does not apply here, so no rate is guaranteed.")
-        self.errors_caption.object = (
-            f'<span class="paths-used">Behind these curves: <b>{summary["n_paths_used"]}</b> '
-            f'paths ({state_txt}; {summary["n_diverged"]} diverged).</span>{rate_txt}')
+        figs.errors_paths.text = (f'{summary["n_paths_used"]} paths ({state_txt}; '
+                                  f'{summary["n_diverged"]} diverged)')
+        caption = f"The curves average the paths that did not diverge.{rate_txt}"
+        if self.errors_caption.object != caption:
+            self.errors_caption.object = caption
         _set_alert(self.divergence_alert, self.state.divergence_message())
         self._on_running()
+        if not new_samples:
+            return
         # animation: fixed axes over the whole replayed path
         x0, x1, y0, y1 = plots.agent_bounds(res)
         figs.agents.x_range.update(start=x0, end=x1)
@@ -774,7 +798,7 @@ class Dashboard:
         self.figs.agent_trails.data = trails
         R = len(res.t)
         t = float(res.t[min(r, R - 1)]) if R else 0.0
-        self.player_time.object = f"t = {t:.2f}"
+        self.figs.agents_time.text = f"t = {t:.2f}"
         show = 0 < r < R - 1
         for span in self.figs.cursors:
             span.location = t

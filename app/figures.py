@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from bokeh.models import (
     ColumnDataSource,
-    DataRange1d,
     HoverTool,
+    Label,
     LabelSet,
     Range1d,
     Span,
@@ -27,12 +27,18 @@ HEIGHT = 270
 
 
 def make_figure(*, y_label: str, x_label: str = "t", y_axis_type: str = "linear",
-                x_range=None, height: int = HEIGHT, name: str | None = None, tools: str = TOOLS):
-    """A responsive WebGL figure with the save tool and the project's defaults."""
+                x_range=None, height: int = HEIGHT, name: str | None = None, tools: str = TOOLS,
+                webgl: bool = True):
+    """A responsive figure (WebGL by default) with the save tool and the project's defaults.
+
+    WebGL is for the figures that draw many paths; the few-line ones stay on the 2-D canvas,
+    which is cheaper where WebGL is software-rendered (each WebGL repaint is copied back).
+    """
     kwargs = {}
     if x_range is not None:
         kwargs["x_range"] = x_range
-    fig = figure(height=height, sizing_mode="stretch_width", output_backend="webgl",
+    fig = figure(height=height, sizing_mode="stretch_width",
+                 output_backend="webgl" if webgl else "canvas",
                  tools=tools, toolbar_location="above", y_axis_type=y_axis_type,
                  x_axis_label=x_label, y_axis_label=y_label, min_border_left=50,
                  name=name, **kwargs)
@@ -44,6 +50,14 @@ def make_figure(*, y_label: str, x_label: str = "t", y_axis_type: str = "linear"
 
 def _source(name: str, data: dict) -> ColumnDataSource:
     return ColumnDataSource(data=data, name=name)
+
+
+def _corner_label(fig, name: str) -> Label:
+    label = Label(x=8, y=6, x_units="screen", y_units="screen", text="", name=name,
+                  text_font_size="12px", text_color="#555555", background_fill_color="white",
+                  background_fill_alpha=0.6)
+    fig.add_layout(label)
+    return label
 
 
 def _cursor() -> Span:
@@ -59,7 +73,9 @@ class TimeFigures:
     """
 
     def __init__(self):
-        self.x_range = DataRange1d(range_padding=0.0, only_visible=True)
+        # A fixed time axis [0, T] shared by the time plots (set per result): a shared
+        # DataRange1d would repaint every linked figure whenever any of them gets new data.
+        self.x_range = Range1d(0.0, 10.0, reset_start=0.0, reset_end=10.0)
         self.cursors: list[Span] = []
         self.relative: list[tuple[object, ColumnDataSource, Span]] = []
 
@@ -73,7 +89,8 @@ class TimeFigures:
         self.gain_band = _source("gain_band", plots.empty_band())
         self.gain_mean = _source("gain_mean", plots.empty_lines(("agent",)))
         self.gain_sample = _source("gain_sample", plots.empty_lines(("agent",)))
-        f = make_figure(y_label="cᵢ(t)", x_range=self.x_range, name="gains_figure")
+        f = make_figure(y_label="cᵢ(t)", x_range=self.x_range, name="gains_figure",
+                        webgl=False)
         f.patches("xs", "ys", source=self.gain_band, fill_color="color", fill_alpha=0.15,
                   line_alpha=0.0)
         mean_r = f.multi_line("xs", "ys", source=self.gain_mean, line_color="color",
@@ -108,13 +125,16 @@ class TimeFigures:
         f.add_tools(HoverTool(renderers=[tot_r], tooltips=[("", "@label"), ("t", "$x{0.00}"),
                                                            ("value", "$y{0.00e}")],
                               line_policy="nearest"))
+        # How many paths are behind the curves: a label in the plot (changing it repaints
+        # this plot only; changing an HTML pane would re-lay out the whole page).
+        self.errors_paths = _corner_label(f, name="errors_paths_label")
         self.errors = f
         self._add_cursor(f)
 
         # control effort |u_i(t)|
         self.effort_lines = _source("effort_lines", plots.empty_lines(("agent",)))
         f = make_figure(y_label="|uᵢ(t)|", y_axis_type="log", x_range=self.x_range,
-                        name="effort_figure")
+                        name="effort_figure", webgl=False)
         f.multi_line("xs", "ys", source=self.effort_lines, line_color="color", line_width=1.5)
         self.effort = f
         self._add_cursor(f)
@@ -140,7 +160,8 @@ class TimeFigures:
         self.agent_points = _source("agent_points", plots.empty_points())
         self.agent_trails = _source("agent_trails", plots.empty_lines(("agent",)))
         f = make_figure(y_label="xᵢ₂", x_label="xᵢ₁", name="agents_figure", height=320,
-                        tools="pan,wheel_zoom,reset,save", x_range=Range1d(-1, 1))
+                        tools="pan,wheel_zoom,reset,save", x_range=Range1d(-1, 1),
+                        webgl=False)
         f.y_range = Range1d(-1, 1)
         f.multi_line("xs", "ys", source=self.agent_trails, line_color="color", line_width=2,
                      line_alpha=0.5)
@@ -149,7 +170,14 @@ class TimeFigures:
         f.add_layout(LabelSet(x="x", y="y", text="label", source=self.agent_points,
                               text_font_size="10px", text_color="white", text_align="center",
                               text_baseline="middle"))
+        self.agents_time = _corner_label(f, name="agents_time_label")
         self.agents = f
+
+    def set_time_axis(self, t_end: float) -> None:
+        """Show [0, t_end] on every time plot (no change, no repaint)."""
+        t_end = float(t_end) if t_end and t_end > 0 else 1.0
+        if self.x_range.reset_end != t_end:
+            self.x_range.update(start=0.0, end=t_end, reset_start=0.0, reset_end=t_end)
 
     def _add_cursor(self, fig) -> None:
         span = _cursor()

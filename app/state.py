@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -29,6 +30,9 @@ __all__ = ["LIVE_WORK_LIMIT", "ExplorerState", "describe_error"]
 
 #: Runs with paths × steps at most this follow a slider while it is dragged.
 LIVE_WORK_LIMIT = 2e5
+#: Partial results are sent to the page at most this often (s); the first and the last always.
+#: Each delivery repaints several figures, which is what costs time in the browser.
+PARTIAL_INTERVAL = 0.5
 
 #: Parameters that, together with the base scenario, define the scenario.
 SCENARIO_INPUTS = (
@@ -102,6 +106,7 @@ class ExplorerState(param.Parameterized):
     graph = param.Parameter(default=None, doc="engine.GraphAnalysis of `weights`")
     report = param.Parameter(default=None, doc="engine.TheoremReport of the scenario")
     preview_report = param.Parameter(default=None, doc="report while a slider is dragged")
+    preview_values = param.Dict(default={}, doc="the dragged values behind preview_report")
     result = param.Parameter(default=None, doc="the newest (partial) engine.Result")
     comparison = param.Dict(default={}, doc="γ -> engine.Result of the comparison")
     comparison_fits = param.Dict(default={}, doc="γ -> engine.RateFit (or None)")
@@ -282,7 +287,6 @@ class ExplorerState(param.Parameterized):
             return
         if any(e.name == "A_text" for e in events):
             self._resize_for_A()
-        self.preview_report = None
         self.refresh(run=self._autorun)
 
     def _on_compare_inputs(self, *events) -> None:
@@ -309,17 +313,20 @@ class ExplorerState(param.Parameterized):
         try:
             scenario = self.build_scenario()
         except _InputErrors as exc:
-            self.field_errors = dict(exc.errors)
+            self.param.update(field_errors=dict(exc.errors), preview_report=None,
+                              preview_values={})
             self._invalidate_runs()
             return
         except engine.ScenarioError as exc:
             field, msg = describe_error(exc)
-            self.field_errors = {field: msg}
+            self.param.update(field_errors={field: msg}, preview_report=None,
+                              preview_values={})
             self._invalidate_runs()
             return
         self.field_errors = {}
         self.scenario = scenario
-        self.report = self._check(scenario)
+        # one update: the theorem panel redraws once (no flapping back to the old report)
+        self.param.update(report=self._check(scenario), preview_report=None, preview_values={})
         if run:
             self.run()
 
@@ -343,7 +350,7 @@ class ExplorerState(param.Parameterized):
             sc = self.scenario.replace(**changes)
         except engine.ScenarioError:
             return
-        self.preview_report = self._check(sc)
+        self.param.update(preview_report=self._check(sc), preview_values=dict(changes))
 
     def _invalidate_runs(self) -> None:
         self.runner.invalidate()
@@ -476,7 +483,9 @@ class ExplorerState(param.Parameterized):
 
 
 # ==================================================================== jobs (worker threads)
-def _run_to_end(scenario, cancel, emit=None):
+def _run_to_end(scenario, cancel, emit=None, interval: float = PARTIAL_INTERVAL):
+    """Run (or fetch from the cache) one scenario; ``emit`` the first, some partial and the
+    final result (partials no more often than every ``interval`` seconds)."""
     key = scenario.to_json()
     cached = result_cache.get(key)
     if cached is not None:
@@ -484,10 +493,14 @@ def _run_to_end(scenario, cancel, emit=None):
             emit(cached)
         return cached
     last = None
+    last_emit = None
     for partial in engine.simulate_iter(scenario, cancel=cancel):
         last = partial
-        if emit is not None:
+        now = time.monotonic()
+        final = partial.complete or partial.cancelled
+        if emit is not None and (final or last_emit is None or now - last_emit >= interval):
             emit(partial)
+            last_emit = now
     if last is not None and last.complete and not last.cancelled:
         result_cache.put(key, last)
     return last

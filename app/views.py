@@ -51,14 +51,17 @@ def theorem_summary(report) -> tuple[str, list[str]]:
     return "Applies: " + "; ".join(titles), titles
 
 
-def theorem_html(report, *, gamma: float | None = None, preview: bool = False) -> str:
-    """The theorem panel: which theorem applies, every condition ✓/✗ with its value, δ."""
+def theorem_html(report, *, gamma: float | None = None) -> str:
+    """The theorem panel: which theorem applies, every condition ✓/✗ with its value, δ.
+
+    The same inputs give the same text, so a preview while dragging and the report after the
+    release do not redraw the panel twice.
+    """
     headline, titles = theorem_summary(report)
     cls = "applies" if titles else "none-applies"
     parts = [f'<div class="theorem-report {cls}" data-applicable="'
              f'{html.escape(",".join(getattr(report, "applicable", ()) or ()))}">']
-    note = ' <span class="preview">(preview while dragging)</span>' if preview else ""
-    parts.append(f'<div class="theorem-headline">{html.escape(headline)}{note}</div>')
+    parts.append(f'<div class="theorem-headline">{html.escape(headline)}</div>')
     if report is None:
         parts.append("</div>")
         return "".join(parts)

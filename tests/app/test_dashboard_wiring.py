@@ -45,7 +45,7 @@ def test_create_app_returns_a_template_with_named_sources(dash):
     assert {"gain_mean", "gain_band", "gain_sample", "error_totals", "error_agents",
             "error_band", "error_rate", "effort_lines", "comparison_lines", "comparison_fits",
             "agent_points", "agent_trails", "relative_states_x1", "relative_states_x2"} <= names
-    for f in [figs.gains, figs.errors, figs.comparison]:
+    for f in [figs.relative[0][0], figs.errors, figs.comparison]:  # the many-path plots
         assert f.output_backend == "webgl"
         assert any(t.__class__.__name__ == "SaveTool" for t in f.tools)
 
@@ -58,7 +58,7 @@ def test_sources_hold_the_result(dash):
     np.testing.assert_allclose(src.data["ys"][1],
                                res.sample_x[0, :, 1, 0] - res.sample_x[0, :, 0, 0])
     assert len(dash.figs.gain_mean.data["xs"]) == N
-    assert "Behind these curves: <b>8</b>" in dash.errors_caption.object
+    assert dash.figs.errors_paths.text.startswith("8 paths (complete")
 
 
 def test_gamma_change_updates_the_plotted_gains(dash):
@@ -80,7 +80,9 @@ def test_small_runs_follow_the_slider_large_ones_wait_for_release(dash):
     assert not s.is_small
     dash.sliders["k1"].value = 3.0
     assert s.k1 == 2.0 and s.preview_report is not None
-    assert "preview" in dash.theorem_pane.object
+    assert s.preview_values == {"k1": 3.0}
+    dash.sliders["gamma"].value = 0.45
+    assert "γ = 0.45 is inside" in dash.theorem_pane.object  # before any run
     with param.edit_constant(dash.sliders["k1"]):  # what releasing the mouse does
         dash.sliders["k1"].value_throttled = 3.0
     assert s.k1 == 3.0 and s.preview_report is None

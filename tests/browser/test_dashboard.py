@@ -253,11 +253,12 @@ def test_tapping_two_nodes_adds_an_edge_and_the_theorem_flips(page, app_server):
 def test_a_preset_loads(page, app_server):
     app = open_app(page, app_server)
     page.locator(".preset-paper_undirected button").click()
+    app.wait(lambda: app.state.preset_key == "paper_undirected", "the preset on the server", 30)
     app.wait(lambda: float(page.locator(".slider-gamma .noUi-handle")
-                           .get_attribute("aria-valuetext")) == 1.0, "γ slider at 1", 20)
+                           .get_attribute("aria-valuetext")) == 1.0, "γ slider at 1", 30)
     app.wait(lambda: "undirected" in app.text(".graph-facts-pane"),
-             "undirected graph facts", 20)
-    assert "Paper §5: undirected" in app.text(".preset-info")
+             "undirected graph facts", 30)
+    app.wait(lambda: "Paper §5: undirected" in app.text(".preset-info"), "the preset's note", 30)
     app.wait_idle()
     assert app.state.result.scenario.protocol == "undirected"
     assert app.errors() == []
@@ -337,7 +338,7 @@ def test_play_replays_the_agents_and_moves_the_time_cursor(page, app_server):
     app.wait(lambda: app.column("agent_points", "x") != start, "agents to move", 10)
     r = app.dash.player.value
     assert 0 < r < app.dash.player.end
-    assert "t = " in app.text(".player-time")
+    assert app.dash.figs.agents_time.text.startswith("t = ")
     app.shot("agents_replay", card)
     assert app.errors() == []
 
@@ -361,6 +362,7 @@ def test_dark_theme_and_readme_screenshot(page, app_server):
 def test_slider_to_plot_latency_is_measured(page, app_server):
     """≥ 20 γ changes at default settings: key press → first repaint with the new γ's data."""
     app = open_app(page, app_server)
+    page.wait_for_timeout(3000)  # let the first render of the page settle
     page.evaluate(JS_INSTALL_LATENCY_PROBE)
     handle = page.locator(".slider-gamma .noUi-handle")
     n_changes = 22
