@@ -146,7 +146,9 @@ def _safe(method):
         try:
             return method(self, *args, **kwargs)
         except Exception as exc:  # a callback must never break the session
-            log.warning("dashboard callback %s failed: %s", method.__name__, exc, exc_info=True)
+            log.warning("dashboard callback %s failed: %s: %s", method.__name__,
+                        type(exc).__name__, exc)
+            log.debug("details", exc_info=True)
             try:
                 self.state.run_error = describe_error(exc)[1]
             except Exception:  # pragma: no cover - the state itself is broken
@@ -726,6 +728,7 @@ class Dashboard:
         figs.error_totals.data = plots.error_totals(res)
         delta = self._guaranteed_delta(res.scenario)
         figs.error_rate.data = plots.rate_guide(res, delta)
+        figs.error_rate_renderer.visible = delta is not None
         # captions and alerts
         summary = plots.run_summary(res)
         state_txt = ("complete" if summary["complete"] else

@@ -117,8 +117,9 @@ class TimeFigures:
                      line_alpha=0.55, line_dash="dash")
         tot_r = f.multi_line("xs", "ys", source=self.error_totals, line_color="color",
                              line_width=3, legend_field="label")
-        f.line("x", "y", source=self.error_rate, line_color="#444444", line_width=2,
-               line_dash="dashed", legend_label="slope e^(−δt) (Theorem 3.2)")
+        self.error_rate_renderer = f.line(
+            "x", "y", source=self.error_rate, line_color="#777777", line_width=2,
+            line_dash="dashed", legend_label="slope e^(−δt) (Theorem 3.2)", visible=False)
         f.legend.location = "top_right"
         f.legend.label_text_font_size = "11px"
         f.legend.background_fill_alpha = 0.6

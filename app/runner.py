@@ -231,5 +231,7 @@ class Runner:
                         self._on_error(payload)
                     elif kind == "done" and self._on_done is not None:
                         self._on_done(bool(payload))
-                except Exception:  # a drawing bug must not kill the session
-                    log.exception("%s: delivering %s failed", self.name, kind)
+                except Exception as exc:  # a drawing bug must not kill the session
+                    log.warning("%s: delivering %s failed: %s: %s", self.name, kind,
+                                type(exc).__name__, exc)
+                    log.debug("details", exc_info=True)

@@ -299,7 +299,8 @@ class ExplorerState(param.Parameterized):
         try:
             self._refresh(run)
         except Exception as exc:  # never let a callback raise into the server
-            log.exception("refresh failed")
+            log.warning("refresh failed: %s: %s", type(exc).__name__, exc)
+            log.debug("details", exc_info=True)
             self.run_error = describe_error(exc)[1]
 
     def _refresh(self, run: bool) -> None:
@@ -338,7 +339,7 @@ class ExplorerState(param.Parameterized):
         except engine.EngineError as exc:
             self.theorem_error = describe_error(exc)[1]
         except Exception as exc:
-            log.exception("check_theorems failed")
+            log.warning("check_theorems failed: %s: %s", type(exc).__name__, exc)
             self.theorem_error = describe_error(exc)[1]
         return None
 

@@ -344,8 +344,15 @@ def test_play_replays_the_agents_and_moves_the_time_cursor(page, app_server):
 
 
 def test_dark_theme_and_readme_screenshot(page, app_server):
+    """README picture: the paper's undirected graph with γ in Theorem 3.2's window."""
+    import engine
+    from app.sharing import encode_view
+
     page.set_viewport_size({"width": 1600, "height": 1500})
-    app = open_app(page, app_server)
+    token = encode_view(engine.presets.paper_undirected(gamma=0.5))
+    app = open_app(page, app_server, query=f"?s={token}")
+    assert app.headline().startswith("Applies: Theorem 3.2")
+    assert app.column("error_rate", "y")  # the guaranteed rate is drawn
     page.wait_for_timeout(500)
     shot = app.shot("readme_light")
     (REPO / "assets").mkdir(exist_ok=True)
