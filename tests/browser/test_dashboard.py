@@ -325,6 +325,56 @@ def test_a_bad_matrix_entry_shows_an_inline_error(page, app_server):
     assert app.errors() == []
 
 
+def test_stop_keeps_the_partial_result(page, app_server):
+    app = open_app(page, app_server)
+    page.locator(".advanced-card .card-header").click()
+    box = page.locator(".input-paths input")
+    box.fill("20000")
+    box.press("Enter")
+    app.wait(lambda: app.state.running and app.state.scenario.n_paths == 20000, "a long run", 20)
+    app.wait(lambda: app.state.result is not None and app.state.result.scenario.n_paths == 20000,
+             "its first partial result", 60)
+    page.locator(".stop-button button").click()
+    app.wait(lambda: app.text(".run-status").startswith("Stopped"), "the stopped status", 60)
+    res = app.state.result
+    assert res.cancelled and 0 < res.n_paths_done < 20000
+    assert app.column("run_info", "n_paths_done") == [res.n_paths_done]
+    assert app.errors() == []
+
+
+def test_download_and_upload_a_scenario(page, app_server, tmp_path):
+    import engine
+
+    app = open_app(page, app_server)
+    with page.expect_download() as info:
+        page.locator(".download-scenario button, .download-scenario a").first.click()
+    path = tmp_path / "scenario.json"
+    info.value.save_as(path)
+    assert engine.Scenario.from_json(path.read_text()) == app.state.scenario
+    with page.expect_download() as info:
+        page.locator(".download-csv button, .download-csv a").first.click()
+    csv_path = tmp_path / "results.csv"
+    info.value.save_as(csv_path)
+    assert "ms_disagreement" in csv_path.read_text().splitlines()[1]
+    # a bad file: a clear message, nothing else changes
+    before = app.state.scenario
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"gamma": "fast"}')
+    page.locator(".upload-scenario input[type=file]").set_input_files(str(bad))
+    app.wait(lambda: page.locator(".upload-error").is_visible(), "the upload error", 20)
+    assert "not a valid scenario" in app.text(".upload-error")
+    assert app.state.scenario == before
+    # a good file loads
+    good = tmp_path / "good.json"
+    good.write_text(engine.presets.paper_undirected(gamma=0.5, n_paths=20).to_json())
+    page.locator(".upload-scenario input[type=file]").set_input_files(str(good))
+    app.wait(lambda: app.state.scenario.n_paths == 20, "the uploaded scenario", 20)
+    app.wait(lambda: not page.locator(".upload-error").is_visible(), "the error to go", 20)
+    app.wait_idle()
+    assert app.headline().startswith("Applies: Theorem 3.2")
+    assert app.errors() == []
+
+
 def test_play_replays_the_agents_and_moves_the_time_cursor(page, app_server):
     app = open_app(page, app_server)
     card = page.locator(".agents-card")
