@@ -83,11 +83,15 @@ EXPLAIN = {
         "Σ<sub>i</sub> = k<sub>1</sub>(k<sub>2</sub> + σ<sub>i</sub>/c<sub>i</sub>)<sup>μ</sup>"),
     "comparison": (
         "γ comparison",
-        "The same scenario run for every γ in the list (the paper's Figures 9–10 compare γ = 0, "
-        "0.5, 1). A larger γ makes the gains grow faster and speeds up convergence; dashed: the "
-        "exponential fit over the last three quarters of the horizon, its rate in the legend.",
+        "The same scenario run for every γ in the list; the paper (Figures 9–10, γ = 0, 0.5, 1) "
+        "reports faster convergence for larger γ, which makes the gains grow faster. Check it "
+        "here: where the decay is set by a mode the input barely reaches (in the paper's example "
+        "x<sub>1</sub>, A<sub>11</sub> = −0.5, so E|ϑ|<sup>2</sup> ~ e<sup>−t</sup>), every γ "
+        "gives the same rate. Dashed: the exponential fit of E|ϑ|<sup>2</sup> over the last "
+        "three quarters of the horizon, its rate in the legend.",
         "E|ϑ(t)|<sup>2</sup> = E Σ<sub>i</sub>|x<sub>i</sub> − x̄|<sup>2</sup>  ≈  "
-        "e<sup>a − rate·t</sup>"),
+        "e<sup>a − rate·t</sup>,  or per component Σ<sub>i</sub>E|x<sub>ik</sub> − "
+        "x<sub>0k</sub>|<sup>2</sup>"),
     "agents": (
         "Watch the agents converge",
         "One sample path replayed: every dot is an agent in its state plane, with a short trail. "
@@ -358,6 +362,10 @@ class Dashboard:
         self.compare_progress = pn.indicators.Progress(value=0, max=100, active=False, width=140,
                                                        height=16, align="end",
                                                        css_classes=["compare-progress"])
+        self.compare_quantity = pn.widgets.RadioButtonGroup(
+            options=["E|ϑ|²", "x₁", "x₂"], value="E|ϑ|²", align="end",
+            css_classes=["compare-quantity"])
+        self.compare_quantity.param.watch(self._on_comparison, "value")
         self.compare_table = _html("", css_classes=["compare-table"],
                                           sizing_mode="stretch_width", margin=(0, 10))
         self.compare_error = _alert("danger", "compare-error")
@@ -432,7 +440,8 @@ class Dashboard:
             sizing_mode="stretch_width", flex_wrap="wrap", css_classes=["plots-box"])
         comparison_card = pn.Card(
             _explain("comparison"),
-            pn.Row(self.compare_input, self.compare_toggle, self.compare_progress),
+            pn.Row(self.compare_input, self.compare_quantity, self.compare_toggle,
+                   self.compare_progress),
             self.compare_error, self.comparison_pane, self.compare_table,
             title="γ comparison", sizing_mode="stretch_width", css_classes=["comparison-card"])
         agents_card = pn.Card(
@@ -768,8 +777,21 @@ class Dashboard:
     def _on_comparison(self, *events) -> None:
         s = self.state
         results, fits = s.comparison, s.comparison_fits
-        self.figs.comparison_lines.data = plots.comparison_lines(results, fits)
-        self.figs.comparison_fits.data = plots.comparison_fit_lines(results, fits)
+        labels = list(self.compare_quantity.options)
+        n = next(iter(results.values())).scenario.n_states if results else 2
+        wanted = ["E|ϑ|²"] + [f"x{plots._sub(k + 1)}" for k in range(n)]
+        if labels != wanted:
+            self.compare_quantity.options = wanted
+            if self.compare_quantity.value not in wanted:
+                self.compare_quantity.value = "E|ϑ|²"
+        choice = self.compare_quantity.value
+        component = None if choice == "E|ϑ|²" else wanted.index(choice) - 1
+        self.figs.comparison_lines.data = plots.comparison_lines(results, fits, component)
+        self.figs.comparison_fits.data = (plots.comparison_fit_lines(results, fits)
+                                          if component is None else plots.empty_lines(("gamma",)))
+        self.figs.comparison.yaxis.axis_label = (
+            "E|ϑ(t)|²" if component is None else
+            f"Σᵢ E|xᵢ{plots._sub(component + 1)} − x₀{plots._sub(component + 1)}|²")
         rows = []
         for g in sorted(results):
             res, fit = results[g], fits.get(g)
@@ -781,7 +803,7 @@ class Dashboard:
             except Exception:
                 guarantee = "—"
             div = f", {res.n_diverged} diverged" if res.n_diverged else ""
-            rows.append(f"<tr><td>γ = {g:g}</td><td>{rate:.3g}</td><td>{guarantee}</td>"
+            rows.append(f"<tr><td>γ = {g:g}</td><td>{rate:.3f}</td><td>{guarantee}</td>"
                         f"<td>{res.n_paths_used} paths{div}</td></tr>")
         self.compare_table.object = (
             '<table class="compare"><tr><th></th><th>fitted rate</th><th>guaranteed</th>'

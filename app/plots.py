@@ -338,17 +338,24 @@ def agent_bounds(result, path: int = 0, pad: float = 0.06) -> tuple[float, float
 
 
 # --------------------------------------------------------------------------- comparison
-def comparison_quantity(result) -> np.ndarray:
-    """E|ϑ(t)|² (R,), the m.s. disagreement: the curve compared across γ values.
+def comparison_quantity(result, component: int | None = None) -> np.ndarray:
+    """The curve compared across γ values, shape (R,).
 
-    It is the quantity ``engine.fit_rate`` fits by default, so the fitted lines lie on it.
+    ``component=None``: E|ϑ(t)|², the m.s. disagreement, which ``engine.fit_rate`` fits (so
+    the fitted lines lie on it). ``component=k``: Σ_i E|x_ik − x_0k|², the paper's Figures
+    9 (k = 0) and 10 (k = 1).
     """
-    return np.asarray(result.ms_disagreement, dtype=float)
+    if component is None:
+        return np.asarray(result.ms_disagreement, dtype=float)
+    e = np.asarray(result.ms_relative_error, dtype=float)
+    if e.ndim != 3 or component >= e.shape[2]:
+        return np.full(len(result.t), np.nan)
+    return e[:, :, component].sum(axis=1)
 
 
-def comparison_lines(results: Mapping[float, object], fits: Mapping[float, object] | None = None
-                     ) -> dict:
-    """One curve per γ (sorted), colour per γ, the fitted rate in the legend label."""
+def comparison_lines(results: Mapping[float, object], fits: Mapping[float, object] | None = None,
+                     component: int | None = None) -> dict:
+    """One curve per γ (sorted), colour per γ, the fitted rate of E|ϑ|² in the legend."""
     data = empty_lines(("gamma", "rate", "paths"))
     fits = fits or {}
     for j, g in enumerate(sorted(results)):
@@ -356,9 +363,10 @@ def comparison_lines(results: Mapping[float, object], fits: Mapping[float, objec
         t = np.asarray(res.t, dtype=float)
         fit = fits.get(g)
         rate = getattr(fit, "rate", None) if fit is not None else None
-        rate_txt = f", fitted rate {rate:.3g}" if rate is not None and math.isfinite(rate) else ""
+        rate_txt = (f", fitted rate {rate:.3f}" if rate is not None and math.isfinite(rate)
+                    else "")
         data["xs"].append(t)
-        data["ys"].append(_clean(comparison_quantity(res), log=True))
+        data["ys"].append(_clean(comparison_quantity(res, component), log=True))
         data["color"].append(GAMMA_PALETTE[j % len(GAMMA_PALETTE)])
         data["label"].append(f"γ = {g:g}{rate_txt}")
         data["gamma"].append(float(g))

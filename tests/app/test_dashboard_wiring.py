@@ -124,6 +124,13 @@ def test_comparison_has_one_curve_per_gamma(dash):
     d = dash.figs.comparison_lines.data
     assert d["gamma"] == [0.0, 0.5, 1.0]
     assert "fitted rate" in dash.compare_table.object or "<td>" in dash.compare_table.object
+    dash.compare_quantity.value = "x₂"
+    comp = dash.figs.comparison_lines.data
+    res = dash.state.comparison[0.5]
+    np.testing.assert_allclose(comp["ys"][1], res.ms_relative_error[:, :, 1].sum(axis=1))
+    assert dash.figs.comparison_fits.data["xs"] == []
+    dash.compare_quantity.value = "E|ϑ|²"
+    assert len(dash.figs.comparison_fits.data["xs"]) == 3
     dash.state.compare_gammas = "0, 2"
     assert dash.state.wait_idle(60)
     assert dash.figs.comparison_lines.data["gamma"] == [0.0, 2.0]
