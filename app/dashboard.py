@@ -644,12 +644,17 @@ class Dashboard:
         s = self.state
         g = s.graph
         self.graph_facts.object = views.graph_html(g, s.graph_error)
-        _set_alert(self.graph_error, s.graph_error)
+        _set_alert(self.graph_error, self._graph_alert_text())
         if g is not None:
             highlight = list(g.leader_set) if g.directed else []
             if list(self.editor.highlight) != highlight:
                 self.editor.highlight = highlight
         self.agent_key.object = self._agent_key_html()
+
+    def _graph_alert_text(self) -> str:
+        s = self.state
+        msg = s.field_errors.get("adjacency", "")
+        return s.graph_error or (f"The graph cannot be simulated: {msg}" if msg else "")
 
     def _agent_key_html(self) -> str:
         g = self.state.graph
@@ -666,13 +671,15 @@ class Dashboard:
         errors = dict(self.state.field_errors)
         for name in ("A", "B", "C"):
             _set_alert(self.matrix_errors[name], errors.pop(name, ""))
+        errors.pop("adjacency", None)
+        _set_alert(self.graph_error, self._graph_alert_text())
         others = [f"<b>{FIELD_LABELS.get(k, k)}</b>: {html.escape(v)}" for k, v in errors.items()]
         _set_alert(self.advanced_error, "<br>".join(others))
         if self.state.field_errors:
             names = ", ".join(FIELD_LABELS.get(k, k) for k in self.state.field_errors)
             _set_alert(self.input_error_alert,
                        f"Fix the input{'s' if len(self.state.field_errors) > 1 else ''} "
-                       f"marked in the sidebar ({names}); the plots show the last valid run.")
+                       f"marked in red ({names}); the plots show the last valid run.")
         else:
             _set_alert(self.input_error_alert, "")
 

@@ -198,3 +198,13 @@ def test_player_moves_the_snapshot(dash):
     np.testing.assert_allclose(dash.figs.agent_points.data["x"],
                                dash.state.result.sample_x[0, 5, :, 0])
     assert all(s.visible for s in dash.figs.cursors)
+
+
+def test_an_empty_graph_is_reported_at_the_graph(dash):
+    dash.editor.set_graph(np.zeros((0, 0)))
+    assert dash.graph_error.visible and "graph" in dash.graph_error.object
+    assert dash.input_error_alert.visible
+    dash._on_preset("paper_directed")
+    assert not dash.graph_error.visible
+    dash.state.stop()
+    assert dash.state.wait_idle(120)
