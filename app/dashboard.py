@@ -418,12 +418,12 @@ class Dashboard:
             self.graph_facts, self.graph_error,
             title="Communication graph (edit it: add edge / delete modes)",
             sizing_mode="stretch_width", css_classes=["graph-card"], collapsible=False,
-            styles={"flex": "1 1 560px"}, min_width=420)
+            styles={"flex": "1 1 500px"}, min_width=420)
         theorem_card = pn.Card(
             self.no_theorem_alert, self.theorem_pane,
             title="Which theorem applies?", sizing_mode="stretch_width",
             css_classes=["theorem-card"], collapsible=False,
-            styles={"flex": "1 1 380px"}, min_width=340)
+            styles={"flex": "1 1 360px"}, min_width=320)
         top = pn.FlexBox(graph_card, theorem_card, sizing_mode="stretch_width",
                          flex_wrap="wrap", css_classes=["top-row"])
 
@@ -456,7 +456,7 @@ class Dashboard:
             self.input_error_alert, top, plots_box, comparison_card, agents_card]
         self.main = pn.Column(*self.main_items, sizing_mode="stretch_width")  # for notebooks
         self.template = pn.template.FastListTemplate(
-            title=TITLE, sidebar=sidebar, main=self.main_items, sidebar_width=330,
+            title=TITLE, sidebar=sidebar, main=self.main_items, sidebar_width=300,
             main_layout=None,
             theme_toggle=True, accent="#1f77b4", header_background="#1f4e79",
             raw_css=[CSS], main_max_width="", collapsed_sidebar=False, design=OfflineFast,
