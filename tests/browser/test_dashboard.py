@@ -405,8 +405,10 @@ def test_dark_theme_and_readme_screenshot(page, app_server):
     assert app.column("error_rate", "y")  # the guaranteed rate is drawn
     page.wait_for_timeout(500)
     shot = app.shot("readme_light")
-    (REPO / "assets").mkdir(exist_ok=True)
-    (REPO / "assets" / "screenshot.png").write_bytes(shot.read_bytes())
+    if os.environ.get("UPDATE_SCREENSHOT") or not (REPO / "assets" / "screenshot.png").exists():
+        # `UPDATE_SCREENSHOT=1 pytest tests/browser -k readme` refreshes the README's picture
+        (REPO / "assets").mkdir(exist_ok=True)
+        (REPO / "assets" / "screenshot.png").write_bytes(shot.read_bytes())
     dark_page = page.context.new_page()
     dark_page.set_viewport_size({"width": 1600, "height": 2600})
     dark = open_app(dark_page, app_server, query="?theme=dark")
