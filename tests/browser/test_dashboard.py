@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import os
 import platform
-import socket
 import statistics
 import subprocess
 import sys
@@ -20,6 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
+from _support import JS_TOOLS_FOR_MODE, free_port, wait_for_port
 
 pytestmark = pytest.mark.browser
 
@@ -65,12 +65,6 @@ JS_SCROLL_TO_EDITOR = """() => {
     .scrollIntoView({block: 'center'});
 }"""
 
-JS_TOOLS_FOR_MODE = """(mode) => {
-  const tb = Bokeh.documents[0].get_model_by_name('network_figure').toolbar;
-  const on = (t) => t != null && t != 'auto' && t.active;
-  return mode == 'move' ? on(tb.active_multi) && !on(tb.active_tap)
-                        : on(tb.active_tap) && !on(tb.active_multi);
-}"""
 
 # Records, in the browser's clock, every key press and, for every change of the plotted gains,
 # the γ and progress of the run the new data belongs to (``run_info`` is updated in the same
@@ -95,21 +89,6 @@ JS_INSTALL_LATENCY_PROBE = """() => {
 }"""
 
 
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def wait_for_port(port: int, timeout: float = 60.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
-            return
-        except OSError:
-            time.sleep(0.1)
-    raise TimeoutError(f"nothing listens on port {port} after {timeout:.0f} s")
 
 
 class App:

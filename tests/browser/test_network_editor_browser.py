@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import panel as pn
 import pytest
+from _support import JS_TOOLS_FOR_MODE
 
 from app.network_editor import NetworkEditor
 
@@ -148,12 +149,6 @@ JS_SOURCE_DATA = """(name) => {
   return out;
 }"""
 
-JS_TOOLS_FOR_MODE = """(mode) => {
-  const tb = Bokeh.documents[0].get_model_by_name('network_figure').toolbar;
-  const on = (t) => t != null && t != 'auto' && t.active;
-  return mode == 'move' ? on(tb.active_multi) && !on(tb.active_tap)
-                        : on(tb.active_tap) && !on(tb.active_multi);
-}"""
 
 JS_READY = """() => {
   if (!(window.Bokeh && Bokeh.documents.length)) { return false; }

@@ -1,0 +1,33 @@
+"""Helpers shared by the browser tests: free ports, waiting for a server, Bokeh probes."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+#: True when the network editor's tools for ``mode`` are active in the browser.
+JS_TOOLS_FOR_MODE = """(mode) => {
+  const tb = Bokeh.documents[0].get_model_by_name('network_figure').toolbar;
+  const on = (t) => t != null && t != 'auto' && t.active;
+  return mode == 'move' ? on(tb.active_multi) && !on(tb.active_tap)
+                        : on(tb.active_tap) && !on(tb.active_multi);
+}"""
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def wait_for_port(port: int, timeout: float = 60.0) -> None:
+    """Block until something accepts connections on 127.0.0.1:``port``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+            return
+        except OSError:
+            time.sleep(0.1)
+    raise TimeoutError(f"nothing listens on port {port} after {timeout:.0f} s")
