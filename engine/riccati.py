@@ -420,7 +420,9 @@ def _continuation(A: Matrix, B: Matrix, C: Matrix, tol: float, max_iter: int) ->
     try:
         P = _care(A, B, np.eye(n))
     except (np.linalg.LinAlgError, ValueError) as exc:
-        raise SareError(f"the deterministic Riccati equation (C = 0) failed: {exc}") from None
+        raise SareError("the deterministic Riccati equation (C = 0) failed although (A, B) "
+                        "passed the stabilizability test, so it is too ill-conditioned "
+                        f"for SciPy's CARE solver: {exc}") from None
     norm0 = max(1.0, float(np.linalg.norm(P)))
     s = 0.0
     s_max = _noise_margin(A - B @ (B.T @ P), C)
@@ -512,7 +514,9 @@ def _fixed_point(A: Matrix, B: Matrix, C: Matrix, tol: float, max_iter: int) -> 
     try:
         P = _care(A, B, eye)
     except (np.linalg.LinAlgError, ValueError) as exc:
-        raise SareError(f"the deterministic Riccati equation (C = 0) failed: {exc}") from None
+        raise SareError("the deterministic Riccati equation (C = 0) failed although (A, B) "
+                        "passed the stabilizability test, so it is too ill-conditioned "
+                        f"for SciPy's CARE solver: {exc}") from None
     norm0 = max(1.0, float(np.linalg.norm(P)))
     delta_old = math.inf
     rate = math.nan

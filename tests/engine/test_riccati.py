@@ -414,8 +414,10 @@ def test_random_systems_methods_consistent(system):
             assert relative_difference(fixed.P, newton.P) <= tolerance
         else:
             # The fixed point (SciPy's CARE at every step) may refuse an ill-conditioned
-            # equation honestly, never a well-conditioned one.
-            assert tolerance > 1e-7, str(fixed)
+            # equation honestly, never a well-conditioned one. Ill-conditioned: a large
+            # closed-loop condition number, or a huge P (tiny B against an unstable A, where
+            # P ~ 1/b² and every CARE step loses digits).
+            assert tolerance > 1e-7 or np.linalg.norm(newton.P) > 1e6, str(fixed)
             assert "residual" in str(fixed) or "max_iter" in str(fixed), str(fixed)
     elif "not mean-square stabilizable" in str(newton) or "not stabilizable" in str(newton):
         assert not isinstance(fixed, SareSolution)
