@@ -13,6 +13,17 @@ JS_TOOLS_FOR_MODE = """(mode) => {
                         : on(tb.active_tap) && !on(tb.active_multi);
 }"""
 
+#: Page pixel position of node k of the network editor.
+JS_NODE_XY = """(k) => {
+  const doc = Bokeh.documents[0];
+  const view = Bokeh.index.find_one(doc.get_model_by_name('network_figure'));
+  const d = doc.get_model_by_name('network_nodes').data;
+  const col = (c) => (d instanceof Map ? d.get(c) : d[c]);
+  const box = view.canvas_view.el.getBoundingClientRect();
+  return [box.left + view.frame.x_scale.compute(col('x')[k]),
+          box.top + view.frame.y_scale.compute(col('y')[k])];
+}"""
+
 
 def free_port() -> int:
     """A TCP port on 127.0.0.1 that nothing listens on right now."""

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
-from _support import JS_TOOLS_FOR_MODE, free_port, wait_for_port
+from _support import JS_NODE_XY, JS_TOOLS_FOR_MODE, free_port, wait_for_port
 
 pytestmark = pytest.mark.browser
 
@@ -49,15 +49,6 @@ JS_PANE_TEXT = """(e) => {
     .map((c) => c.innerText).join('\\n');
 }"""
 
-JS_NODE_XY = """(k) => {
-  const doc = Bokeh.documents[0];
-  const view = Bokeh.index.find_one(doc.get_model_by_name('network_figure'));
-  const d = doc.get_model_by_name('network_nodes').data;
-  const col = (c) => (d instanceof Map ? d.get(c) : d[c]);
-  const box = view.canvas_view.el.getBoundingClientRect();
-  return [box.left + view.frame.x_scale.compute(col('x')[k]),
-          box.top + view.frame.y_scale.compute(col('y')[k])];
-}"""
 
 JS_SCROLL_TO_EDITOR = """() => {
   const doc = Bokeh.documents[0];

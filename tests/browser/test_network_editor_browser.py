@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import panel as pn
 import pytest
-from _support import JS_TOOLS_FOR_MODE
+from _support import JS_NODE_XY, JS_TOOLS_FOR_MODE
 
 from app.network_editor import NetworkEditor
 
@@ -128,15 +128,6 @@ class Session:
                              animations="disabled")
 
 
-JS_NODE_XY = """(k) => {
-  const doc = Bokeh.documents[0];
-  const view = Bokeh.index.find_one(doc.get_model_by_name('network_figure'));
-  const d = doc.get_model_by_name('network_nodes').data;
-  const col = (c) => (d instanceof Map ? d.get(c) : d[c]);
-  const box = view.canvas_view.el.getBoundingClientRect();
-  return [box.left + view.frame.x_scale.compute(col('x')[k]),
-          box.top + view.frame.y_scale.compute(col('y')[k])];
-}"""
 
 JS_SOURCE_DATA = """(name) => {
   const d = Bokeh.documents[0].get_model_by_name(name).data;
