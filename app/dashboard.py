@@ -225,6 +225,10 @@ class Dashboard:
         if notice:
             self.state.notice = notice
         self._syncing = False
+        # Set while a slider's own event writes the state, so the state is not echoed back
+        # into the widget: a coalesced message can carry a newer ``value`` and an older
+        # ``value_throttled``, and echoing the older one would undo the user's last move.
+        self._from_slider = False
         self._url_ready = False
         self._samples_key = None
         self.figs = TimeFigures()
@@ -504,22 +508,30 @@ class Dashboard:
     def _on_slider_value(self, name, event) -> None:
         if self._syncing:
             return
-        if self.state.is_small:
-            setattr(self.state, name, float(event.new))
-        else:
-            self.state.preview(**{name: float(event.new)})
+        self._from_slider = True
+        try:
+            if self.state.is_small:
+                setattr(self.state, name, float(event.new))
+            else:
+                self.state.preview(**{name: float(event.new)})
+        finally:
+            self._from_slider = False
 
     @_safe
     def _on_slider_throttled(self, name, event) -> None:
         if self._syncing or event.new is None:
             return
-        setattr(self.state, name, float(event.new))
+        self._from_slider = True
+        try:
+            setattr(self.state, name, float(event.new))
+        finally:
+            self._from_slider = False
 
     @_safe
     def _on_state_slider(self, name, event) -> None:
         w = self.sliders[name]
         value = float(event.new)
-        if w.value == value:
+        if w.value == value or self._from_slider:
             return
         self._syncing = True
         try:

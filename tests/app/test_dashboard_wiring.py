@@ -90,6 +90,24 @@ def test_small_runs_follow_the_slider_large_ones_wait_for_release(dash):
     assert s.wait_idle(120)
 
 
+def test_a_coalesced_slider_message_does_not_undo_the_users_last_move(dash):
+    # Fast key presses reach the server as one message holding the newest ``value`` and an
+    # older ``value_throttled`` (seen in CI: {'value': 0.7, 'value_throttled': 0.75}).
+    # The state takes the throttled value, but must not push it back into the slider.
+    s = dash.state
+    w = dash.sliders["noise_scale"]
+    with param.edit_constant(w):
+        w.param.update(value=0.7, value_throttled=0.75)
+    assert w.value == 0.7
+    assert s.noise_scale == 0.75
+    with param.edit_constant(w):
+        w.param.update(value=0.55, value_throttled=0.55)
+    assert w.value == 0.55 and s.noise_scale == 0.55
+    s.noise_scale = 0.8  # a change from elsewhere (preset, upload, link) still moves it
+    assert w.value == 0.8
+    assert s.wait_idle(60)
+
+
 def test_editing_the_graph_flips_the_theorem_panel(dash):
     dash._on_preset("no_spanning_tree")
     assert dash.state.wait_idle(120)
