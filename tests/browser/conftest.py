@@ -25,12 +25,12 @@ REPO = Path(__file__).resolve().parents[2]
 ARTIFACTS = REPO / "test-artifacts"
 
 
-
-
 @pytest.fixture(scope="session")
 def browser_type_launch_args(browser_type_launch_args):  # pytest-playwright hook
     if not CHROMIUM.exists():
-        pytest.skip("needs Debian's /usr/bin/chromium (make chromium)")
+        # A failure, not a skip: the browser tests are part of the suite CI must pass.
+        pytest.fail("the browser tests need Debian's /usr/bin/chromium: run `make chromium` "
+                    "(or `make test`, which installs it)", pytrace=False)
     return {**browser_type_launch_args, "executable_path": str(CHROMIUM),
             "args": CHROMIUM_FLAGS}
 
