@@ -160,14 +160,20 @@ def _solve_dense(M, b, size):
 
 
 #: Paths integrated side by side in one block (the SIMD lanes of the structure-of-arrays
-#: layout). Block b holds global paths [b·LANES, (b+1)·LANES).
-LANES = 16
+#: layout) are a run-time argument, ``lanes``: block b holds global paths
+#: [b·lanes, (b+1)·lanes). It must stay a run-time value: with a compile-time trip count LLVM
+#: unrolls the lane loops fully before its loop vectoriser runs and then cannot prove the
+#: arrays distinct, so the code stays scalar (measured: 16 constant lanes 11.2e6 path-steps/s,
+#: 16 run-time lanes 14.6e6, 64 run-time lanes 22e6 on the paper's example). Multiples of 16
+#: (4 AVX2 registers × the vectoriser's interleave of 4) leave no scalar remainder.
+LANE_MULTIPLE = 16
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
 def _lane_normals(s0, s1, s2, s3, cos_out, sin_out):
     """One Box–Muller pair per lane from the lanes' xoshiro256+ states (updated in place)."""
-    for lane in range(LANES):
+    lanes = s0.shape[0]
+    for lane in range(lanes):
         r1, a0, a1, a2, a3 = _xoshiro_step(s0[lane], s1[lane], s2[lane], s3[lane])
         u2, s0[lane], s1[lane], s2[lane], s3[lane] = _xoshiro_step(a0, a1, a2, a3)
         u1 = 1.0 - r1
@@ -180,86 +186,86 @@ def _lane_normals(s0, s1, s2, s3, cos_out, sin_out):
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
 def _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
            protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain, norm2, sigma, quad):
-    """Closed-loop drift of the LANES paths of a block (arrays (N, ·, LANES)).
+    """Closed-loop drift of the paths of a block (arrays (N, ·, lanes)).
 
     Writes ξ, v = Kξ_i, f = A x_i + B c_iΣ_i v_i, ċ = growth·ξ_iᵀΓξ_i, Σ_i, c_iΣ_i, and the
     squared norm of the joint drift per lane (used by the tamed scheme) into ``norm2``.
     """
-    n_agents, n = x.shape[0], x.shape[1]
+    n_agents, n, lanes = x.shape
     m = B.shape[1]
-    for lane in range(LANES):
+    for lane in range(lanes):
         norm2[lane] = 0.0
     for i in range(n_agents):
         for a in range(n):
             d = degree[i]
-            for lane in range(LANES):
+            for lane in range(lanes):
                 xi[i, a, lane] = d * x[i, a, lane]
         for nz in range(indptr[i], indptr[i + 1]):
             j = indices[nz]
             w = weights[nz]
             for a in range(n):
-                for lane in range(LANES):
+                for lane in range(lanes):
                     xi[i, a, lane] -= w * x[j, a, lane]
     for i in range(n_agents):
-        for lane in range(LANES):
+        for lane in range(lanes):
             sigma[lane] = 0.0
             quad[lane] = 0.0
         for a in range(n):
             for b in range(n):
                 pab = P[a, b]
                 gab = Gamma[a, b]
-                for lane in range(LANES):
+                for lane in range(lanes):
                     prod = xi[i, a, lane] * xi[i, b, lane]
                     sigma[lane] += pab * prod
                     quad[lane] += gab * prod
         if protocol == PROTOCOL_UNIFIED:
             if mu == 1.0:
-                for lane in range(LANES):
+                for lane in range(lanes):
                     sigma_gain[i, lane] = k1 * (k2 + sigma[lane] / c[i, lane])
             else:
-                for lane in range(LANES):
+                for lane in range(lanes):
                     sigma_gain[i, lane] = k1 * (k2 + sigma[lane] / c[i, lane]) ** mu
         elif protocol == PROTOCOL_REMARK:
             if mu == 1.0:
-                for lane in range(LANES):
+                for lane in range(lanes):
                     sigma_gain[i, lane] = k1 * (k2 + sigma[lane])
             else:
-                for lane in range(LANES):
+                for lane in range(lanes):
                     sigma_gain[i, lane] = k1 * (k2 + sigma[lane]) ** mu
         elif protocol == PROTOCOL_UNDIRECTED:
-            for lane in range(LANES):
+            for lane in range(lanes):
                 sigma_gain[i, lane] = 1.0
         else:
-            for lane in range(LANES):
+            for lane in range(lanes):
                 sigma_gain[i, lane] = 0.0
         if protocol == PROTOCOL_NONE:
-            for lane in range(LANES):
+            for lane in range(lanes):
                 gain[i, lane] = 0.0
                 cdot[i, lane] = 0.0
         else:
-            for lane in range(LANES):
+            for lane in range(lanes):
                 gain[i, lane] = c[i, lane] * sigma_gain[i, lane]
                 cdot[i, lane] = growth * quad[lane]
                 norm2[lane] += cdot[i, lane] * cdot[i, lane]
         for r in range(m):
-            for lane in range(LANES):
+            for lane in range(lanes):
                 v[i, r, lane] = 0.0
             for b in range(n):
                 krb = K[r, b]
-                for lane in range(LANES):
+                for lane in range(lanes):
                     v[i, r, lane] += krb * xi[i, b, lane]
         for a in range(n):
-            for lane in range(LANES):
+            for lane in range(lanes):
                 f[i, a, lane] = 0.0
             for b in range(n):
                 aab = A[a, b]
-                for lane in range(LANES):
+                for lane in range(lanes):
                     f[i, a, lane] += aab * x[i, b, lane]
             for r in range(m):
                 bar = B[a, r]
-                for lane in range(LANES):
+                for lane in range(lanes):
                     f[i, a, lane] += bar * gain[i, lane] * v[i, r, lane]
-            for lane in range(LANES):
+            for lane in range(lanes):
                 norm2[lane] += f[i, a, lane] * f[i, a, lane]
 
 
@@ -272,61 +278,61 @@ def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, 
     x_i⁺ = F r_i + h gain_i F B v_i and c_i⁺ = c_i + h ċ_i. The matrix is a nonsingular
     M-matrix (a Z-matrix whose eigenvalues have real parts ≥ 1, since L diag(gain) is similar to
     the Laplacian diag(gain) L), so Gaussian elimination without pivoting is stable.
-    ``factor`` and ``pivot`` are (LANES,) scratch arrays.
+    ``factor`` and ``pivot`` are (lanes,) scratch arrays.
     """
-    n_agents, n = x.shape[0], x.shape[1]
+    n_agents, n, lanes = x.shape
     common = dw.shape[0] == 1
     for i in range(n_agents):
         j = 0 if common else i
         for a in range(n):
-            for lane in range(LANES):
+            for lane in range(lanes):
                 rhs[i, a, lane] = x[i, a, lane]
             for bb in range(n):
                 cab = C[a, bb]
-                for lane in range(LANES):
+                for lane in range(lanes):
                     rhs[i, a, lane] += cab * x[i, bb, lane] * dw[j, lane]
-        for lane in range(LANES):
+        for lane in range(lanes):
             y[i, lane] = 0.0
         for bb in range(n):
             k = KF[0, bb]
-            for lane in range(LANES):
+            for lane in range(lanes):
                 y[i, lane] += k * rhs[i, bb, lane]
     for i in range(n_agents):
-        for lane in range(LANES):
+        for lane in range(lanes):
             b[i, lane] = 0.0
         for j in range(n_agents):
             lij = laplacian[i, j]
-            for lane in range(LANES):
+            for lane in range(lanes):
                 b[i, lane] += lij * y[j, lane]
                 M[i, j, lane] = -dt * kfb * lij * gain[j, lane]
-        for lane in range(LANES):
+        for lane in range(lanes):
             M[i, i, lane] += 1.0
     for col in range(n_agents):
-        for lane in range(LANES):
+        for lane in range(lanes):
             pivot[lane] = 1.0 / M[col, col, lane]
         for row in range(col + 1, n_agents):
-            for lane in range(LANES):
+            for lane in range(lanes):
                 factor[lane] = M[row, col, lane] * pivot[lane]
                 b[row, lane] -= factor[lane] * b[col, lane]
             for k in range(col + 1, n_agents):
-                for lane in range(LANES):
+                for lane in range(lanes):
                     M[row, k, lane] -= factor[lane] * M[col, k, lane]
     for row in range(n_agents - 1, -1, -1):
         for k in range(row + 1, n_agents):
-            for lane in range(LANES):
+            for lane in range(lanes):
                 b[row, lane] -= M[row, k, lane] * b[k, lane]
-        for lane in range(LANES):
+        for lane in range(lanes):
             b[row, lane] /= M[row, row, lane]
     for i in range(n_agents):
         for a in range(n):
             hfb = dt * FB[a, 0]
-            for lane in range(LANES):
+            for lane in range(lanes):
                 x[i, a, lane] = hfb * gain[i, lane] * b[i, lane]
             for bb in range(n):
                 fab = F[a, bb]
-                for lane in range(LANES):
+                for lane in range(lanes):
                     x[i, a, lane] += fab * rhs[i, bb, lane]
-        for lane in range(LANES):
+        for lane in range(lanes):
             c[i, lane] += dt * cdot[i, lane]
 
 
@@ -339,13 +345,13 @@ def simulate_batch(
     gamma, mu, k1, k2,
     c0, x0, dt, n_steps, record_every,
     key0, key1,
-    first_block, n_blocks, n_paths_total, n_sample,
+    first_block, n_blocks, lanes, n_paths_total, n_sample,
     acc_rel, acc_gain, traces, diverged_step,
     sample_x, sample_gain, sample_sigma_gain, sample_input_norm,
 ):
-    """Integrate the blocks [first_block, first_block + n_blocks) of LANES paths each.
+    """Integrate the blocks [first_block, first_block + n_blocks) of ``lanes`` paths each.
 
-    The LANES paths of a block are integrated side by side (structure of arrays, the lane index
+    The ``lanes`` paths of a block are integrated side by side (structure of arrays, the lane index
     last), each with its own random stream. Each block accumulates its sums over its paths in
     path order, so the totals (summed in block order by the caller) do not depend on the number
     of threads.
@@ -353,8 +359,9 @@ def simulate_batch(
     Outputs (preallocated by the caller):
       acc_rel (n_blocks, R, N, n)   Σ over non-diverged paths of (x_ik − x_1k)²   (zeroed)
       acc_gain (n_blocks, R, N)     Σ over non-diverged paths of c_i               (zeroed)
-      traces (n_blocks·LANES, R, 1 + n + n_band)   per path |ϑ|², Σ_i (x_ik − x_1k)², c_b
-      diverged_step (n_blocks·LANES,)  −1 ok, −2 unused slot, else the step of divergence
+      traces (n_blocks·lanes, R, 1 + n + n_band)   per path |ϑ|², Σ_i (x_ik − x_1k)², c_b
+      diverged_step (n_blocks·lanes,)  −1 ok, −2 unused slot, else the first step k whose
+                                    state broke the bound (exact)
       sample_* (S, R, ...)          full records of global paths < n_sample (NaN-filled)
     """
     n_agents, n = x0.shape
@@ -366,22 +373,22 @@ def simulate_batch(
     nm = n_agents * m
     for local_block in range(n_blocks):
         block = first_block + local_block
-        x = np.empty((n_agents, n, LANES))
-        c = np.empty((n_agents, LANES))
-        xi = np.empty((n_agents, n, LANES))
-        v = np.empty((n_agents, m, LANES))
-        f = np.empty((n_agents, n, LANES))
-        cdot = np.empty((n_agents, LANES))
-        sigma_gain = np.empty((n_agents, LANES))
-        gain = np.empty((n_agents, LANES))
-        norm2 = np.empty(LANES)
-        sigma = np.empty(LANES)
-        quad = np.empty(LANES)
-        scale = np.ones(LANES)
-        dw = np.empty((n_noise, LANES))
-        spare = np.empty(LANES)
-        cx = np.empty((n, LANES))
-        cxx = np.empty((n, LANES))
+        x = np.empty((n_agents, n, lanes))
+        c = np.empty((n_agents, lanes))
+        xi = np.empty((n_agents, n, lanes))
+        v = np.empty((n_agents, m, lanes))
+        f = np.empty((n_agents, n, lanes))
+        cdot = np.empty((n_agents, lanes))
+        sigma_gain = np.empty((n_agents, lanes))
+        gain = np.empty((n_agents, lanes))
+        norm2 = np.empty(lanes)
+        sigma = np.empty(lanes)
+        quad = np.empty(lanes)
+        scale = np.ones(lanes)
+        dw = np.empty((n_noise, lanes))
+        spare = np.empty(lanes)
+        cx = np.empty((n, lanes))
+        cxx = np.empty((n, lanes))
         rhs = np.empty((n_agents, n))
         y = np.empty((n_agents, m))
         M = np.empty((nm, nm)) if scheme == SCHEME_IMPLICIT else np.empty((1, 1))
@@ -389,32 +396,44 @@ def simulate_batch(
         # nonsingular M-matrix, so elimination needs no pivoting and runs across the lanes.
         m_matrix = scheme == SCHEME_IMPLICIT and m == 1 and KFB[0, 0] <= 0.0
         na_m = n_agents if m_matrix else 1
-        rhs3 = np.empty((na_m, n, LANES))
-        y1 = np.empty((na_m, LANES))
-        bv = np.empty((na_m, LANES))
-        Mv = np.empty((na_m, na_m, LANES))
+        rhs3 = np.empty((na_m, n, lanes))
+        y1 = np.empty((na_m, lanes))
+        bv = np.empty((na_m, lanes))
+        Mv = np.empty((na_m, na_m, lanes))
         vb = np.empty(nm) if scheme == SCHEME_IMPLICIT else np.empty(1)
-        weight = np.ones(LANES)  # 1: lane counts in the block sums, 0: excluded
-        for lane in range(LANES):
-            if block * LANES + lane >= n_paths_total:
+        weight = np.ones(lanes)  # 1: lane counts in the block sums, 0: excluded
+        for lane in range(lanes):
+            if block * lanes + lane >= n_paths_total:
                 weight[lane] = 0.0  # unused slot of the last block
-        s0 = np.empty(LANES, dtype=np.uint64)
-        s1 = np.empty(LANES, dtype=np.uint64)
-        s2 = np.empty(LANES, dtype=np.uint64)
-        s3 = np.empty(LANES, dtype=np.uint64)
+        s0 = np.empty(lanes, dtype=np.uint64)
+        s1 = np.empty(lanes, dtype=np.uint64)
+        s2 = np.empty(lanes, dtype=np.uint64)
+        s3 = np.empty(lanes, dtype=np.uint64)
         state = np.empty(4, dtype=np.uint64)
-        cos_tmp = np.empty(LANES)
+        cos_tmp = np.empty(lanes)
         # A lane that diverges is excluded from the block sums by integrating the block once
         # more with its weight set to 0 (paths are deterministic): no per-path buffers.
+        # The first pass tests for divergence only before each record (every state that
+        # enters a statistic or a sample is tested); the second pass, run only when a lane
+        # diverged, tests every step, so ``diverged_step`` is the exact step.
         for attempt in range(2):
+            check_every = record_every if attempt == 0 else 1
             for r_ in range(n_records):
                 for i in range(n_agents):
                     acc_gain[local_block, r_, i] = 0.0
                     for a in range(n):
                         acc_rel[local_block, r_, i, a] = 0.0
-            done = np.full(LANES, -1, dtype=np.int64)  # −1 running, else step of divergence
-            for lane in range(LANES):
-                path = block * LANES + lane
+            if attempt == 1:
+                for lane in range(lanes):
+                    path = block * lanes + lane
+                    if path < n_sample:
+                        sample_x[path] = np.nan
+                        sample_gain[path] = np.nan
+                        sample_sigma_gain[path] = np.nan
+                        sample_input_norm[path] = np.nan
+            done = np.full(lanes, -1, dtype=np.int64)  # −1 running, else step of divergence
+            for lane in range(lanes):
+                path = block * lanes + lane
                 seed_path_state(key0, key1, path, state)
                 s0[lane] = state[0]
                 s1[lane] = state[1]
@@ -431,9 +450,9 @@ def simulate_batch(
                 _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
                        protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain, norm2, sigma, quad)
                 if k % record_every == 0:
-                    for lane in range(LANES):
-                        row = local_block * LANES + lane
-                        path = block * LANES + lane
+                    for lane in range(lanes):
+                        row = local_block * lanes + lane
+                        path = block * lanes + lane
                         total = 0.0
                         for a in range(n):
                             mean = 0.0
@@ -471,12 +490,12 @@ def simulate_batch(
                 # ---- Brownian increments: per path the very sequence of brownian_normals ----
                 for j in range(n_noise):
                     if have_spare:
-                        for lane in range(LANES):
+                        for lane in range(lanes):
                             dw[j, lane] = sqrt_dt * spare[lane]
                         have_spare = False
                     else:
                         _lane_normals(s0, s1, s2, s3, cos_tmp, spare)
-                        for lane in range(LANES):
+                        for lane in range(lanes):
                             dw[j, lane] = sqrt_dt * cos_tmp[lane]
                         have_spare = True
                 # ---- one step of the chosen scheme ----
@@ -484,7 +503,7 @@ def simulate_batch(
                     _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, KFB[0, 0],
                                             laplacian_dense, dt, rhs3, y1, bv, Mv, sigma, quad)
                 elif scheme == SCHEME_IMPLICIT:
-                    for lane in range(LANES):
+                    for lane in range(lanes):
                         for i in range(n_agents):
                             d = dw[0, lane] if n_noise == 1 else dw[i, lane]
                             for a in range(n):
@@ -521,64 +540,66 @@ def simulate_batch(
                             c[i, lane] += dt * cdot[i, lane]
                 else:
                     if scheme == SCHEME_TAMED:
-                        for lane in range(LANES):
+                        for lane in range(lanes):
                             scale[lane] = 1.0 / (1.0 + dt * np.sqrt(norm2[lane]))
                     for i in range(n_agents):
                         j = 0 if n_noise == 1 else i
                         for a in range(n):
-                            for lane in range(LANES):
+                            for lane in range(lanes):
                                 cx[a, lane] = 0.0
                             for b in range(n):
                                 cab = C[a, b]
-                                for lane in range(LANES):
+                                for lane in range(lanes):
                                     cx[a, lane] += cab * x[i, b, lane]
                         if scheme == SCHEME_MILSTEIN:
                             for a in range(n):
-                                for lane in range(LANES):
+                                for lane in range(lanes):
                                     cxx[a, lane] = 0.0
                                 for b in range(n):
                                     cab = C2[a, b]
-                                    for lane in range(LANES):
+                                    for lane in range(lanes):
                                         cxx[a, lane] += cab * x[i, b, lane]
                             for a in range(n):
-                                for lane in range(LANES):
+                                for lane in range(lanes):
                                     d = dw[j, lane]
                                     x[i, a, lane] += (dt * f[i, a, lane] + cx[a, lane] * d
                                                       + 0.5 * (d * d - dt) * cxx[a, lane])
                         else:
                             for a in range(n):
-                                for lane in range(LANES):
+                                for lane in range(lanes):
                                     x[i, a, lane] += (dt * scale[lane] * f[i, a, lane]
                                                       + cx[a, lane] * dw[j, lane])
-                        for lane in range(LANES):
+                        for lane in range(lanes):
                             c[i, lane] += dt * scale[lane] * cdot[i, lane]
                 # ---- divergence: Σ x² + Σ c² not finite or above the bound² (NaN fails `<`) ----
-                for lane in range(LANES):
+                if (k + 1) % check_every != 0 and k + 1 != n_steps:
+                    continue
+                for lane in range(lanes):
                     norm2[lane] = 0.0
                 for i in range(n_agents):
-                    for lane in range(LANES):
+                    for lane in range(lanes):
                         norm2[lane] += c[i, lane] * c[i, lane]
                     for a in range(n):
-                        for lane in range(LANES):
+                        for lane in range(lanes):
                             norm2[lane] += x[i, a, lane] * x[i, a, lane]
-                for lane in range(LANES):
+                for lane in range(lanes):
                     if done[lane] < 0 and not norm2[lane] < DIVERGENCE_BOUND * DIVERGENCE_BOUND:
                         done[lane] = k + 1
                 running = 0
-                for lane in range(LANES):
-                    if done[lane] < 0 and block * LANES + lane < n_paths_total:
+                for lane in range(lanes):
+                    if done[lane] < 0 and block * lanes + lane < n_paths_total:
                         running += 1
                 if running == 0:
                     break  # every path of the block diverged: nothing left to integrate
-                for lane in range(LANES):
+                for lane in range(lanes):
                     if done[lane] >= 0:
                         for i in range(n_agents):
                             c[i, lane] = 1.0
                             for a in range(n):
                                 x[i, a, lane] = 0.0
             fresh = False
-            for lane in range(LANES):
-                path = block * LANES + lane
+            for lane in range(lanes):
+                path = block * lanes + lane
                 if path >= n_paths_total:
                     weight[lane] = 0.0
                 elif done[lane] >= 0 and weight[lane] != 0.0:
@@ -586,8 +607,8 @@ def simulate_batch(
                     fresh = True
             if not fresh or attempt == 1:
                 break
-        for lane in range(LANES):
-            row = local_block * LANES + lane
-            path = block * LANES + lane
+        for lane in range(lanes):
+            row = local_block * lanes + lane
+            path = block * lanes + lane
             diverged_step[row] = -2 if path >= n_paths_total else done[lane]
     return None

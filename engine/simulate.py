@@ -1,10 +1,11 @@
 """The engine's entry points: :func:`simulate` and its incremental form :func:`simulate_iter`.
 
-Paths are integrated in fixed blocks of ``BLOCK_SIZE`` paths; block b always holds paths
-[b·BLOCK_SIZE, (b+1)·BLOCK_SIZE). Each block sums its statistics sequentially and blocks are
-merged in index order, so results are bit-identical for any number of threads and any
-batching. Path p's Brownian increments depend only on (seed, p). Blocks run on a shared pool of
-worker threads (the numba kernel releases the GIL), as many as ``numba.get_num_threads()``.
+Paths are integrated in blocks of ``lanes`` paths (:func:`block_lanes`, a function of the
+scenario alone); block b always holds paths [b·lanes, (b+1)·lanes). Each block sums its
+statistics sequentially and blocks are merged in index order, so results are bit-identical for
+any number of threads and any batching. Path p's Brownian increments depend only on (seed, p).
+Blocks run on a shared pool of worker threads (the numba kernel releases the GIL), as many as
+``numba.get_num_threads()``.
 """
 
 from __future__ import annotations
@@ -30,9 +31,13 @@ from .riccati import sare_residual, solve_sare
 from .scenario import Scenario
 from .schemes import SCHEMES
 
-#: Paths per block (the unit of work whose sums are accumulated sequentially): the kernel's
-#: structure-of-arrays lanes.
-BLOCK_SIZE = _kernels.LANES
+#: Block sizes tried by :func:`block_lanes` (multiples of the kernel's LANE_MULTIPLE) and their
+#: measured relative speed per path-step on the paper's example (1 thread, Euler): wider
+#: blocks amortise the per-loop overhead of the vectorised lane loops.
+LANE_CHOICES = {64: 1.0, 48: 0.93, 32: 0.86, 16: 0.65}
+#: Working set of one block kept within this many bytes (a core's L2 cache on these machines
+#: is 2 MiB), so large graphs get narrow blocks.
+BLOCK_CACHE_BYTES = 1 << 20
 #: Records aimed at when ``record_every`` is None, and the cap on records × N × n.
 TARGET_RECORDS = 500
 MAX_RECORD_FLOATS = 250_000
@@ -92,6 +97,31 @@ def protocol_gains(scenario: Scenario) -> ProtocolGains:
     return ProtocolGains(P=P, K=K, Gamma=Gamma, sare_residual=residual, from_sare=from_sare)
 
 
+def block_lanes(scenario: Scenario) -> int:
+    """Paths per block (the kernel's structure-of-arrays lanes) for ``scenario``.
+
+    A function of the scenario only, never of the thread count, so the block sums — and so
+    every number of a result — are the same on any number of threads. Chooses from
+    :data:`LANE_CHOICES` the width that finishes the padded paths soonest on two workers,
+    among the widths whose working set (about ``3n + m + 4`` doubles per agent and lane, plus
+    the implicit scheme's N×N elimination table) fits :data:`BLOCK_CACHE_BYTES`.
+    """
+    N, n, m = scenario.n_agents, scenario.n_states, scenario.n_inputs
+    per_lane = 8 * N * (3 * n + m + 4)
+    if scenario.scheme == "implicit" and m == 1:
+        per_lane += 8 * N * (N + n + 2)
+    fits = [L for L in LANE_CHOICES if L * per_lane <= BLOCK_CACHE_BYTES]
+    if not fits:
+        return min(LANE_CHOICES)
+    P = scenario.n_paths
+
+    def finish(L: int) -> float:
+        rounds = math.ceil(math.ceil(P / L) / 2)
+        return rounds * L / LANE_CHOICES[L]
+
+    return min(fits, key=lambda L: (finish(L), -L))
+
+
 def recording_step(scenario: Scenario) -> int:
     """Steps between records: ``record_every`` or an automatic choice (≈ 500 records)."""
     if scenario.record_every is not None:
@@ -129,6 +159,7 @@ class _Prepared:
     """Kernel-ready arrays of one scenario."""
 
     args: tuple
+    lanes: int
     gains: ProtocolGains
     n_records: int
     record_every: int
@@ -170,7 +201,8 @@ def _prepare(scenario: Scenario) -> _Prepared:
         np.ascontiguousarray(scenario.initial_state(), dtype=float),
         float(dt), int(scenario.n_steps), int(record_every), key0, key1,
     )
-    return _Prepared(args=args, gains=gains, n_records=n_records, record_every=record_every,
+    return _Prepared(args=args, lanes=block_lanes(scenario), gains=gains, n_records=n_records,
+                     record_every=record_every,
                      n_band=min(N, MAX_BANDED_AGENTS))
 
 
@@ -188,20 +220,20 @@ def _pool() -> ThreadPoolExecutor:
         return _POOL
 
 
-def _run_blocks(args, first_block, size, threads, n_paths, n_sample, acc_rel, acc_gain, traces,
-                diverged_step, samples) -> None:
+def _run_blocks(args, lanes, first_block, size, threads, n_paths, n_sample, acc_rel, acc_gain,
+                traces, diverged_step, samples) -> None:
     """Integrate ``size`` blocks, split into contiguous chunks over ``threads`` workers.
 
     Every block writes only its own slices of the outputs, so the split changes nothing in the
     numbers; it only decides which worker computes which block.
     """
-    L = BLOCK_SIZE
+    L = lanes
     workers = max(1, min(threads, size))
     edges = [first_block + (size * w) // workers for w in range(workers + 1)]
 
     def work(lo: int, hi: int) -> None:
         a, b = lo - first_block, hi - first_block
-        _kernels.simulate_batch(*args, lo, hi - lo, n_paths, n_sample, acc_rel[a:b],
+        _kernels.simulate_batch(*args, lo, hi - lo, L, n_paths, n_sample, acc_rel[a:b],
                                 acc_gain[a:b], traces[a * L:b * L], diverged_step[a * L:b * L],
                                 *samples)
 
@@ -286,7 +318,7 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
                   partial_quantiles: bool = True) -> Iterator[Result]:
     """Run ``scenario`` and yield a :class:`Result` after every batch of paths.
 
-    The first batch has one block of ``BLOCK_SIZE`` paths per thread, so a coarse ensemble
+    The first batch has one block of :func:`block_lanes` paths per thread, so a coarse ensemble
     appears quickly; later batches are sized to take about a quarter of a second. The last
     result has ``complete=True``. If ``cancel.is_set()`` becomes true, iteration ends after the
     current batch with a result whose ``cancelled`` is True. ``progress(done_paths,
@@ -315,8 +347,9 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
     first_divergence: float | None = None
     n_done = n_used = 0
     t = np.arange(R) * prep.record_every * scenario.dt
-    n_blocks = math.ceil(scenario.n_paths / BLOCK_SIZE)
-    floats_per_block = R * N * (n + 1) + BLOCK_SIZE * R * q
+    L = prep.lanes
+    n_blocks = math.ceil(scenario.n_paths / L)
+    floats_per_block = R * N * (n + 1) + L * R * q
     max_batch = max(1, min(256, int(3e7 // floats_per_block)))
     threads = numba.get_num_threads()
     bin_offsets = (np.arange(R)[:, None] * q + np.arange(q)[None, :]) * N_BINS
@@ -328,9 +361,9 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
         batch_start = time.perf_counter()
         acc_rel = np.zeros((size, R, N, n))
         acc_gain = np.zeros((size, R, N))
-        traces = np.zeros((size * BLOCK_SIZE, R, q))
-        diverged_step = np.empty(size * BLOCK_SIZE, dtype=np.int64)
-        _run_blocks(prep.args, block, size, threads, scenario.n_paths, S, acc_rel, acc_gain,
+        traces = np.zeros((size * L, R, q))
+        diverged_step = np.empty(size * L, dtype=np.int64)
+        _run_blocks(prep.args, L, block, size, threads, scenario.n_paths, S, acc_rel, acc_gain,
                     traces, diverged_step, (sample_x, sample_gain, sample_sigma_gain,
                                             sample_input_norm))
         sizer.observe(size, time.perf_counter() - batch_start)
@@ -339,11 +372,11 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
         for g in range(size):  # merge in block order: thread-count independent
             total_rel += acc_rel[g]
             total_gain += acc_gain[g]
-            rows = slice(g * BLOCK_SIZE, (g + 1) * BLOCK_SIZE)
+            rows = slice(g * L, (g + 1) * L)
             total_dis += traces[rows, :, 0][ok[rows]].sum(axis=0)
         bad = np.flatnonzero(ran & ~ok)
         if bad.size:
-            diverged_paths.append(block * BLOCK_SIZE + bad)
+            diverged_paths.append(block * L + bad)
             t_bad = float(diverged_step[bad].min() * scenario.dt)
             first_divergence = t_bad if first_divergence is None else min(first_divergence,
                                                                            t_bad)

@@ -1,12 +1,15 @@
-"""Path p's trajectory depends only on (seed, p): not on threads, batching or the path count.
+"""Path p's trajectory depends only on (seed, p): not on threads, batching, the path count or
+the block width.
 
-All comparisons are bit for bit (``np.array_equal``), including the ensemble statistics, whose
-per-block sums the engine merges in block order.
+Comparisons are bit for bit (``np.array_equal``), including the ensemble statistics, whose
+per-block sums the engine merges in block order; only between runs with different block widths
+(:func:`engine.simulate.block_lanes`) do the sums differ, by their rounding.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import importlib
 
 import numba
 import numpy as np
@@ -15,7 +18,10 @@ import scipy.stats
 
 import engine
 from engine import presets
-from engine.simulate import BLOCK_SIZE, EXACT_QUANTILE_MAX_PATHS
+from engine.simulate import EXACT_QUANTILE_MAX_PATHS, LANE_CHOICES, block_lanes
+
+#: The module (``engine.simulate`` is also the name of the function).
+simulate_module = importlib.import_module("engine.simulate")
 
 ARRAYS = ("t", "sample_x", "sample_gain", "sample_sigma_gain", "sample_input_norm",
           "sample_diverged", "ms_relative_error", "ms_disagreement", "mean_gain",
@@ -74,11 +80,57 @@ def test_partial_results_equal_runs_with_fewer_paths():
     done = [p.n_paths_done for p in partials]
     assert done == sorted(done) and done[-1] == 200
     _assert_identical(partials[-1], engine.simulate(scenario))
+    lanes = block_lanes(scenario)
     for part in partials[:-1]:
         k = part.n_paths_done
-        assert k % BLOCK_SIZE == 0
-        full = engine.simulate(scenario.replace(n_paths=k))
-        _assert_identical(part, full)
+        assert k % lanes == 0
+        fewer = scenario.replace(n_paths=k)
+        full = engine.simulate(fewer)
+        if block_lanes(fewer) == lanes:
+            _assert_identical(part, full)
+        else:  # other block width: same paths, sums in another grouping
+            _assert_same_up_to_summation(part, full)
+
+
+SAMPLES = ("t", "sample_x", "sample_gain", "sample_sigma_gain", "sample_input_norm",
+           "sample_diverged", "diverged_paths")
+
+
+def _assert_same_up_to_summation(a: engine.Result, b: engine.Result):
+    _assert_identical(a, b, names=SAMPLES)
+    for name in ("ms_relative_error", "ms_disagreement", "mean_gain",
+                 "disagreement_quantiles", "component_error_quantiles", "gain_quantiles"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-12, atol=0,
+                                   err_msg=name)
+
+
+@pytest.mark.parametrize("scheme", ["euler", "milstein", "tamed", "implicit"])
+def test_block_width_changes_only_the_rounding_of_the_sums(scheme, monkeypatch):
+    """Every path is computed the same in a block of 16 or of 64 lanes (the vectorised lane
+    loops do per lane exactly the scalar arithmetic); the block sums regroup."""
+    scenario = _noisy(n_paths=70, scheme=scheme, n_sample_paths=6)
+    results = {}
+    for lanes in (16, 64):
+        monkeypatch.setattr(simulate_module, "block_lanes", lambda s, lanes=lanes: lanes)
+        results[lanes] = engine.simulate(scenario)
+    _assert_same_up_to_summation(results[16], results[64])
+    assert results[16].n_paths_used == 70
+
+
+def test_block_width_follows_the_scenario():
+    """Multiples of 16, wide blocks for many paths on small graphs, narrow ones for small runs
+    and large graphs (the block's working set stays within BLOCK_CACHE_BYTES)."""
+    assert set(LANE_CHOICES) <= {16, 32, 48, 64}
+    paper = presets.paper_directed()
+    assert block_lanes(paper.replace(n_paths=10_000)) == 64
+    assert block_lanes(paper.replace(n_paths=100)) == 64
+    assert block_lanes(paper.replace(n_paths=10)) == 16
+    big = engine.Scenario(adjacency=presets.GRAPHS["ring"](2000), n_paths=1000, scheme="euler")
+    assert block_lanes(big) == 16
+    for n_paths in (1, 17, 33, 100, 129, 1000, 5000):
+        L = block_lanes(paper.replace(n_paths=n_paths))
+        per_lane = 8 * 6 * (3 * 2 + 1 + 4 + 6 + 2 + 2)  # with the implicit elimination table
+        assert L in LANE_CHOICES and L * per_lane <= simulate_module.BLOCK_CACHE_BYTES
 
 
 def test_cancel_keeps_a_consistent_prefix():
