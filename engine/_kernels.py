@@ -612,3 +612,39 @@ def simulate_batch(
             path = block * lanes + lane
             diverged_step[row] = -2 if path >= n_paths_total else done[lane]
     return None
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def accumulate_log_histogram(traces, ok, first_record, last_record, hist, low, high,
+                             log_low, bin_width):
+    """Add the rows ``ok`` of ``traces`` (P, R, q) to log10 histograms, records [first, last).
+
+    Value v goes to bin floor((log10 v − log_low) / bin_width) of ``hist`` (R, q, bins),
+    clipped to the range; v ≤ 0 and NaN go to bin 0, +inf to the last bin. ``low``/``high``
+    (R, q) track the exact minimum and maximum. Distinct record ranges touch distinct parts of
+    the outputs, so ranges can be filled by different threads; counts do not depend on order.
+    """
+    n_bins = hist.shape[2]
+    q = traces.shape[2]
+    for row in range(traces.shape[0]):
+        if not ok[row]:
+            continue
+        for r in range(first_record, last_record):
+            for j in range(q):
+                v = traces[row, r, j]
+                if v < low[r, j]:
+                    low[r, j] = v
+                if v > high[r, j]:
+                    high[r, j] = v
+                if v > 0.0:
+                    position = (np.log10(v) - log_low) / bin_width
+                    if position >= n_bins - 1:
+                        index = n_bins - 1
+                    elif position > 0.0:
+                        index = int(np.floor(position))
+                    else:
+                        index = 0
+                else:
+                    index = 0
+                hist[r, j, index] += 1
+    return None

@@ -305,12 +305,22 @@ def _ensemble_quantiles(exact: list[np.ndarray] | None, hist: np.ndarray, n_used
     return _quantiles_from_histogram(hist, n_used, low, high)
 
 
-def _bin_index(values: np.ndarray) -> np.ndarray:
-    with np.errstate(divide="ignore", invalid="ignore"):
-        logs = np.log10(values)
-    idx = np.floor((logs - HIST_LOW) / HIST_WIDTH)
-    idx = np.nan_to_num(idx, nan=0.0, neginf=0.0, posinf=N_BINS - 1)
-    return np.clip(idx, 0, N_BINS - 1).astype(np.int64)
+def _histogram_batch(traces, ok, hist, low, high, threads) -> None:
+    """Add a batch's non-diverged traces to the log10 histograms, records split over threads."""
+    R = traces.shape[1]
+    workers = max(1, min(threads, R))
+    edges = [(R * w) // workers for w in range(workers + 1)]
+
+    def work(first: int, last: int) -> None:
+        _kernels.accumulate_log_histogram(traces, ok, first, last, hist, low, high,
+                                          HIST_LOW, HIST_WIDTH)
+
+    if workers == 1:
+        work(0, R)
+        return
+    futures = [_pool().submit(work, edges[w], edges[w + 1]) for w in range(workers)]
+    for future in futures:
+        future.result()
 
 
 def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
@@ -352,7 +362,6 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
     floats_per_block = R * N * (n + 1) + L * R * q
     max_batch = max(1, min(256, int(3e7 // floats_per_block)))
     threads = numba.get_num_threads()
-    bin_offsets = (np.arange(R)[:, None] * q + np.arange(q)[None, :]) * N_BINS
 
     block = 0
     sizer = _BatchSizer(threads, max_batch)
@@ -381,14 +390,10 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
             first_divergence = t_bad if first_divergence is None else min(first_divergence,
                                                                            t_bad)
         if ok.any():
-            good = traces[ok]
             if exact is not None:
-                exact.append(good.copy())
+                exact.append(traces[ok])
             else:
-                flat = (_bin_index(good) + bin_offsets[None]).ravel()
-                hist += np.bincount(flat, minlength=hist.size).reshape(hist.shape)
-                np.minimum(trace_low, good.min(axis=0), out=trace_low)
-                np.maximum(trace_high, good.max(axis=0), out=trace_high)
+                _histogram_batch(traces, ok, hist, trace_low, trace_high, threads)
         n_done += int(ran.sum())
         n_used += int(ok.sum())
         block += size
