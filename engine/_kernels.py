@@ -6,7 +6,8 @@ Conventions (all float64 unless stated):
 * ``x`` (N, n) agent states, ``c`` (N,) adaptive gains.
 * The graph is given in CSR form of the weight matrix W (``indptr``, ``indices``, ``weights``)
   with row sums ``degree``; ξ_i = degree_i x_i − Σ_j W_ij x_j. The implicit scheme also takes
-  the dense Laplacian ``laplacian_dense`` (N, N).
+  the dense Laplacian ``laplacian_dense`` (N, N) and ``lu_pattern``, the entries its
+  elimination can make nonzero.
 * Random numbers: every path p owns a xoshiro256+ stream seeded from (key, p) by SplitMix64,
   and Box–Muller normals using both outputs. Path p therefore draws the same increments
   whatever the thread count, the batching or the total number of paths.
@@ -270,15 +271,18 @@ def _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
-def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, dt,
-                            rhs, y, b, M, factor, pivot):
+def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, lu_pattern,
+                            dt, rhs, y, b, M, factor, pivot):
     """Linearly implicit Euler step for m = 1 and kfb = K F B ≤ 0, all lanes at once.
 
     Solves (I − h kfb L diag(gain)) v = L (K F r), r_i = x_i + C x_i ΔW, then
     x_i⁺ = F r_i + h gain_i F B v_i and c_i⁺ = c_i + h ċ_i. The matrix is a nonsingular
     M-matrix (a Z-matrix whose eigenvalues have real parts ≥ 1, since L diag(gain) is similar to
     the Laplacian diag(gain) L), so Gaussian elimination without pivoting is stable.
-    ``factor`` and ``pivot`` are (lanes,) scratch arrays.
+    ``factor`` and ``pivot`` are (lanes,) scratch arrays. ``lu_pattern`` (N, N) marks the
+    entries of L together with the fill-in of its elimination
+    (``engine.simulate.lu_fill_pattern``); the others stay zero throughout and are skipped,
+    which changes no finite result.
     """
     n_agents, n, lanes = x.shape
     common = dw.shape[0] == 1
@@ -301,6 +305,8 @@ def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, 
         for lane in range(lanes):
             b[i, lane] = 0.0
         for j in range(n_agents):
+            if not lu_pattern[i, j]:
+                continue
             lij = laplacian[i, j]
             for lane in range(lanes):
                 b[i, lane] += lij * y[j, lane]
@@ -311,14 +317,20 @@ def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, 
         for lane in range(lanes):
             pivot[lane] = 1.0 / M[col, col, lane]
         for row in range(col + 1, n_agents):
+            if not lu_pattern[row, col]:
+                continue
             for lane in range(lanes):
                 factor[lane] = M[row, col, lane] * pivot[lane]
                 b[row, lane] -= factor[lane] * b[col, lane]
             for k in range(col + 1, n_agents):
+                if not lu_pattern[col, k]:
+                    continue
                 for lane in range(lanes):
                     M[row, k, lane] -= factor[lane] * M[col, k, lane]
     for row in range(n_agents - 1, -1, -1):
         for k in range(row + 1, n_agents):
+            if not lu_pattern[row, k]:
+                continue
             for lane in range(lanes):
                 b[row, lane] -= M[row, k, lane] * b[k, lane]
         for lane in range(lanes):
@@ -339,7 +351,7 @@ def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)
 def simulate_batch(
     A, B, C, C2, K, P, Gamma,
-    indptr, indices, weights, degree, laplacian_dense,
+    indptr, indices, weights, degree, laplacian_dense, lu_pattern,
     F, FB, KF, KFB,
     protocol, scheme, noise,
     gamma, mu, k1, k2,
@@ -501,7 +513,8 @@ def simulate_batch(
                 # ---- one step of the chosen scheme ----
                 if scheme == SCHEME_IMPLICIT and m_matrix:
                     _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, KFB[0, 0],
-                                            laplacian_dense, dt, rhs3, y1, bv, Mv, sigma, quad)
+                                            laplacian_dense, lu_pattern, dt, rhs3, y1, bv, Mv,
+                                            sigma, quad)
                 elif scheme == SCHEME_IMPLICIT:
                     for lane in range(lanes):
                         for i in range(n_agents):

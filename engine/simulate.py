@@ -122,6 +122,18 @@ def block_lanes(scenario: Scenario) -> int:
     return min(fits, key=lambda L: (finish(L), -L))
 
 
+def lu_fill_pattern(laplacian: np.ndarray) -> np.ndarray:
+    """Entries (N, N) that Gaussian elimination without pivoting of I + D·L can make nonzero:
+    the pattern of L and the diagonal, closed under fill-in (row ← row − factor · pivot row).
+    """
+    pattern = (np.asarray(laplacian) != 0.0) | np.eye(len(laplacian), dtype=bool)
+    for col in range(len(pattern)):
+        rows = np.flatnonzero(pattern[col + 1:, col]) + col + 1
+        if rows.size:
+            pattern[np.ix_(rows, np.arange(col + 1, len(pattern)))] |= pattern[col, col + 1:]
+    return pattern
+
+
 def recording_step(scenario: Scenario) -> int:
     """Steps between records: ``record_every`` or an automatic choice (≈ 500 records)."""
     if scenario.record_every is not None:
@@ -193,7 +205,7 @@ def _prepare(scenario: Scenario) -> _Prepared:
         A, B, C, C @ C, np.ascontiguousarray(gains.K, dtype=float),
         np.ascontiguousarray(gains.P, dtype=float), np.ascontiguousarray(gains.Gamma, dtype=float),
         W.indptr.astype(np.int64), W.indices.astype(np.int64), W.data.astype(float), degree,
-        np.ascontiguousarray(laplacian), F, FB, KF, KFB,
+        np.ascontiguousarray(laplacian), lu_fill_pattern(laplacian), F, FB, KF, KFB,
         PROTOCOLS[scenario.protocol].code, SCHEMES[scenario.scheme].code,
         0 if scenario.noise == "common" else 1,
         float(scenario.gamma), float(scenario.mu), float(scenario.k1), float(scenario.k2),

@@ -53,3 +53,51 @@ def test_stiff_start_large_network_stays_finite_and_decays():
     r = engine.simulate(s)
     assert r.n_diverged == 0
     assert r.ms_disagreement[-1] < 0.5 * r.ms_disagreement[0]
+
+
+def _random_digraph(N, density, seed):
+    rng = np.random.default_rng(seed)
+    W = np.where(rng.random((N, N)) < density, rng.uniform(0.2, 2.0, (N, N)), 0.0)
+    np.fill_diagonal(W, 0.0)
+    for i in range(1, N):  # a spanning tree rooted at 0, in a random order
+        W[i, rng.integers(0, i)] = 1.0
+    perm = rng.permutation(N)
+    return W[np.ix_(perm, perm)]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_fill_pattern_holds_every_nonzero_of_the_elimination(seed):
+    """The skipped entries of the lane-parallel elimination really stay zero: eliminate
+    I + D·L in NumPy (no pivoting, random positive D) and look where the factors are nonzero."""
+    from engine.simulate import lu_fill_pattern
+
+    rng = np.random.default_rng(100 + seed)
+    N = int(rng.integers(2, 14))
+    W = _random_digraph(N, float(rng.uniform(0.05, 0.4)), seed)
+    L = np.diag(W.sum(axis=1)) - W
+    pattern = lu_fill_pattern(L)
+    assert np.all(pattern[L != 0]) and np.all(np.diag(pattern))
+    M = np.eye(N) + 0.3 * L * rng.uniform(0.5, 3.0, N)[None, :]
+    touched = M != 0
+    for col in range(N):
+        for row in range(col + 1, N):
+            factor = M[row, col] / M[col, col]
+            M[row, col:] -= factor * M[col, col:]
+            touched[row, col + 1:] |= M[row, col + 1:] != 0
+    assert not np.any(touched & ~pattern)
+    # and the pattern is not the trivially safe full matrix on a sparse graph
+    if N >= 8 and (L != 0).mean() < 0.2:
+        assert not pattern.all()
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_m_matrix_elimination_on_random_sparse_graphs(seed, reference):
+    """Graphs with much fill-in (random order of a spanning tree plus chords), N = 9."""
+    W = _random_digraph(9, 0.12, seed)
+    rng = np.random.default_rng(seed)
+    scenario = _scenario(adjacency=W, x0=rng.uniform(-2, 2, (9, 2)),
+                         c0=rng.uniform(0.5, 2.0, 9))
+    result = engine.simulate(scenario)
+    ref = reference.run(scenario, engine.brownian_increments(scenario, range(5)))
+    assert reference.rel(result.sample_x, ref.x) < RTOL
+    assert reference.rel(result.sample_gain, ref.c) < RTOL
