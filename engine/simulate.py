@@ -31,10 +31,12 @@ from .riccati import sare_residual, solve_sare
 from .scenario import Scenario
 from .schemes import SCHEMES
 
-#: Block sizes tried by :func:`block_lanes` (multiples of the kernel's LANE_MULTIPLE) and their
-#: measured relative speed per path-step on the paper's example (1 thread, Euler): wider
-#: blocks amortise the per-loop overhead of the vectorised lane loops.
-LANE_CHOICES = {64: 1.0, 48: 0.93, 32: 0.86, 16: 0.65}
+#: Block sizes tried by :func:`block_lanes` (multiples of the AVX2 width, 4) and their measured
+#: speed per path-step relative to 64 lanes (paper example, 1 thread, Euler; implicit is alike):
+#: wider blocks amortise the per-loop overhead of the vectorised lane loops, multiples of 8 or
+#: 16 leave no scalar remainder, and beyond 64 the gain is under 2 %.
+LANE_CHOICES = {64: 1.0, 60: 0.95, 56: 0.96, 52: 0.92, 48: 0.94, 44: 0.88, 40: 0.89, 36: 0.83,
+                32: 0.86, 28: 0.73, 24: 0.73, 20: 0.62, 16: 0.64}
 #: Working set of one block kept within this many bytes (a core's L2 cache on these machines
 #: is 2 MiB), so large graphs get narrow blocks.
 BLOCK_CACHE_BYTES = 1 << 20

@@ -118,12 +118,13 @@ def test_block_width_changes_only_the_rounding_of_the_sums(scheme, monkeypatch):
 
 
 def test_block_width_follows_the_scenario():
-    """Multiples of 16, wide blocks for many paths on small graphs, narrow ones for small runs
+    """Multiples of 4, wide blocks for many paths on small graphs, narrow ones for small runs
     and large graphs (the block's working set stays within BLOCK_CACHE_BYTES)."""
-    assert set(LANE_CHOICES) <= {16, 32, 48, 64}
+    assert all(L % 4 == 0 and 16 <= L <= 64 for L in LANE_CHOICES)
     paper = presets.paper_directed()
     assert block_lanes(paper.replace(n_paths=10_000)) == 64
-    assert block_lanes(paper.replace(n_paths=100)) == 64
+    assert block_lanes(paper.replace(n_paths=100)) == 52  # two blocks, 4 padded paths
+    assert block_lanes(paper.replace(n_paths=128)) == 64
     assert block_lanes(paper.replace(n_paths=10)) == 16
     big = engine.Scenario(adjacency=presets.GRAPHS["ring"](2000), n_paths=1000, scheme="euler")
     assert block_lanes(big) == 16
