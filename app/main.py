@@ -5,4 +5,8 @@ import panel as pn
 from app.dashboard import create_app
 
 if pn.state.served:
-    create_app().servable(title="Adaptive consensus explorer")
+    # The template adds its parts as ~26 document roots; Bokeh recomputes the document's model
+    # graph after each one unless the model set is frozen. One recompute instead of 26 takes
+    # ~0.6 s off every page load (benchmarks/RESULTS.md, section 3).
+    with pn.state.curdoc.models.freeze():
+        create_app().servable(title="Adaptive consensus explorer")

@@ -134,6 +134,7 @@ class ExplorerState(param.Parameterized):
         self._suspend = 0
         self._autorun = autorun
         self._compare_key: str | None = None
+        self._graph_memo: tuple[tuple, object] | None = None
         self._lock = threading.RLock()
         self.runner = Runner(self._on_main_result, self._on_main_error, self._on_main_done,
                              schedule=schedule, name="simulation")
@@ -306,7 +307,7 @@ class ExplorerState(param.Parameterized):
     def _refresh(self, run: bool) -> None:
         # graph read-outs do not need a valid scenario
         try:
-            self.graph = engine.analyze_graph(np.asarray(self.weights, dtype=float))
+            self.graph = self._analyze(self.weights)
             self.graph_error = ""
         except engine.EngineError as exc:
             self.graph = None
@@ -331,9 +332,21 @@ class ExplorerState(param.Parameterized):
         if run:
             self.run()
 
+    def _analyze(self, weights):
+        """``engine.analyze_graph``, remembered for the last graph: a slider move (γ, μ, noise)
+        leaves the graph alone and should not pay for its eigenvalues again."""
+        W = np.asarray(_dense(weights), dtype=float)
+        key = (W.shape, W.tobytes())
+        memo = self._graph_memo
+        if memo is not None and memo[0] == key:
+            return memo[1]
+        graph = engine.analyze_graph(W)
+        self._graph_memo = (key, graph)
+        return graph
+
     def _check(self, scenario):
         try:
-            report = engine.check_theorems(scenario)
+            report = engine.check_theorems(scenario, graph=self._analyze(scenario.adjacency))
             self.theorem_error = ""
             return report
         except engine.EngineError as exc:
