@@ -47,7 +47,7 @@ class Config:
     dashboard_repeats: int = 5
     scaling_N: tuple[int, ...] = (10, 100, 1_000, 10_000)
     scaling_steps: int = 1_000
-    scaling_agent_steps: float = 2.5e7  # paths(N) ~ this / (N * steps), at least 8
+    scaling_agent_steps: float = 2.5e7  # paths(N) ~ this / (N * steps), at least 64
     big_case: tuple[int, int, int] = (1_000, 100, 1_000)  # agents, paths, steps
     memory_paths: tuple[int, ...] = (100, 100_000)
     memory_steps: int = 10_000
@@ -439,7 +439,7 @@ def scaling(cfg: Config, log: Log) -> dict[str, Any]:
     for N in cfg.scaling_N:
         W, graph_source = scaling_graph(N)
         S = cfg.scaling_steps
-        P = max(8, int(round(cfg.scaling_agent_steps / (N * S) / 8)) * 8)
+        P = max(64, int(round(cfg.scaling_agent_steps / (N * S) / 16)) * 16)
         sc = engine.Scenario(adjacency=W, scheme="euler", n_paths=P, T=S * DT, dt=DT,
                              x0_range=(-0.1, 0.1), record_every=RECORD_EVERY, seed=SEED)
         warm = sc.replace(n_paths=8, T=min(S, 20) * DT)
@@ -479,7 +479,10 @@ def scaling(cfg: Config, log: Log) -> dict[str, Any]:
     notes = [f"Graph: {graph_source}; x0 uniform on [-0.1, 0.1] (an explicit step stays stable "
              "for every N), unified protocol mu = 1, dt = 1e-3, record_every = "
              f"{RECORD_EVERY}, numba threads = 1; paths ~ {cfg.scaling_agent_steps:.1e} "
-             "agent-steps / (N x steps), rounded to blocks of 8.",
+             "agent-steps / (N x steps), rounded to multiples of 16 and at least 64 (the "
+             "engine integrates paths in blocks of 16 to 64 lanes; fewer paths than that cost "
+             "as much as a full block: 16 paths at N = 10,000 run at about 15 ns per "
+             "agent-step instead of 11).",
              "Fitted exponent: least-squares slope of log(s per path-step) against log N for "
              "N = 100 ... 10,000 (1 = linear in N), from wall time and from process CPU "
              "time (steadier on a shared machine)."]

@@ -37,9 +37,12 @@ from .schemes import SCHEMES
 #: 16 leave no scalar remainder, and beyond 64 the gain is under 2 %.
 LANE_CHOICES = {64: 1.0, 60: 0.95, 56: 0.96, 52: 0.92, 48: 0.94, 44: 0.88, 40: 0.89, 36: 0.83,
                 32: 0.86, 28: 0.73, 24: 0.73, 20: 0.62, 16: 0.64}
-#: Working set of one block kept within this many bytes (a core's L2 cache on these machines
-#: is 2 MiB), so large graphs get narrow blocks.
-BLOCK_CACHE_BYTES = 1 << 20
+#: Working arrays of one block kept within this many bytes. Not a cache bound: the lane loops
+#: stream through memory well, and wide blocks stay faster per agent-step far beyond L2
+#: (measured, N = 10,000 ring with chords, Euler: 16 lanes 15 ns, 32 lanes 11 ns, 64 lanes
+#: 12 ns per agent-step); it keeps a block of a large graph (or the implicit scheme's N×N
+#: table) from taking hundreds of MB per worker thread.
+BLOCK_MEMORY_BYTES = 32 << 20
 #: Records aimed at when ``record_every`` is None, and the cap on records × N × n.
 TARGET_RECORDS = 500
 MAX_RECORD_FLOATS = 250_000
@@ -106,13 +109,13 @@ def block_lanes(scenario: Scenario) -> int:
     every number of a result — are the same on any number of threads. Chooses from
     :data:`LANE_CHOICES` the width that finishes the padded paths soonest on two workers,
     among the widths whose working set (about ``3n + m + 4`` doubles per agent and lane, plus
-    the implicit scheme's N×N elimination table) fits :data:`BLOCK_CACHE_BYTES`.
+    the implicit scheme's N×N elimination table) fits :data:`BLOCK_MEMORY_BYTES`.
     """
     N, n, m = scenario.n_agents, scenario.n_states, scenario.n_inputs
     per_lane = 8 * N * (3 * n + m + 4)
     if scenario.scheme == "implicit" and m == 1:
         per_lane += 8 * N * (N + n + 2)
-    fits = [L for L in LANE_CHOICES if L * per_lane <= BLOCK_CACHE_BYTES]
+    fits = [L for L in LANE_CHOICES if L * per_lane <= BLOCK_MEMORY_BYTES]
     if not fits:
         return min(LANE_CHOICES)
     P = scenario.n_paths

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import math
 
 import numba
 import numpy as np
@@ -119,19 +120,23 @@ def test_block_width_changes_only_the_rounding_of_the_sums(scheme, monkeypatch):
 
 def test_block_width_follows_the_scenario():
     """Multiples of 4, wide blocks for many paths on small graphs, narrow ones for small runs
-    and large graphs (the block's working set stays within BLOCK_CACHE_BYTES)."""
+    and large graphs (the block's working arrays stay within BLOCK_MEMORY_BYTES)."""
     assert all(L % 4 == 0 and 16 <= L <= 64 for L in LANE_CHOICES)
     paper = presets.paper_directed()
     assert block_lanes(paper.replace(n_paths=10_000)) == 64
     assert block_lanes(paper.replace(n_paths=100)) == 52  # two blocks, 4 padded paths
     assert block_lanes(paper.replace(n_paths=128)) == 64
     assert block_lanes(paper.replace(n_paths=10)) == 16
-    big = engine.Scenario(adjacency=presets.GRAPHS["ring"](2000), n_paths=1000, scheme="euler")
-    assert block_lanes(big) == 16
+    big = engine.Scenario(adjacency=engine.graphs.ring_with_chords(10_000, sparse=True),
+                          n_paths=1000, scheme="euler")
+    per_lane = 8 * 10_000 * (3 * 2 + 1 + 4)
+    assert 16 < block_lanes(big) <= simulate_module.BLOCK_MEMORY_BYTES // per_lane < 64
+    huge = big.replace(adjacency=engine.graphs.ring_with_chords(100_000, sparse=True),
+                       x0=None, c0=1.0)
+    assert block_lanes(huge) == 16  # nothing fits: the narrowest block
     for n_paths in (1, 17, 33, 100, 129, 1000, 5000):
         L = block_lanes(paper.replace(n_paths=n_paths))
-        per_lane = 8 * 6 * (3 * 2 + 1 + 4 + 6 + 2 + 2)  # with the implicit elimination table
-        assert L in LANE_CHOICES and L * per_lane <= simulate_module.BLOCK_CACHE_BYTES
+        assert L in LANE_CHOICES and n_paths <= 4 * L * math.ceil(n_paths / (4 * L))
 
 
 def test_cancel_keeps_a_consistent_prefix():
