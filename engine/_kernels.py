@@ -15,6 +15,8 @@ Conventions (all float64 unless stated):
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -629,35 +631,47 @@ def simulate_batch(
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def accumulate_log_histogram(traces, ok, first_record, last_record, hist, low, high,
-                             log_low, bin_width):
-    """Add the rows ``ok`` of ``traces`` (P, R, q) to log10 histograms, records [first, last).
+                             octave_first_bin, octave_edges, first_exponent):
+    """Add the rows ``ok`` of ``traces`` (P, R, q) to log histograms, records [first, last).
 
-    Value v goes to bin floor((log10 v − log_low) / bin_width) of ``hist`` (R, q, bins),
-    clipped to the range; v ≤ 0 and NaN go to bin 0, +inf to the last bin. ``low``/``high``
-    (R, q) track the exact minimum and maximum. Distinct record ranges touch distinct parts of
-    the outputs, so ranges can be filled by different threads; counts do not depend on order.
+    Bin k of ``hist`` (R, q, bins) holds edge_k ≤ v < edge_(k+1) for increasing edges. The
+    bin is found without a logarithm: v = m·2^e (``frexp``, m in [0.5, 1)); octave
+    e − ``first_exponent`` starts in bin ``octave_first_bin`` and ``octave_edges`` (octaves, 4)
+    lists the edges inside it (+inf padded). Values ≤ 0 and NaN go to bin 0, values beyond the
+    table to the first or last bin. ``low``/``high`` (R, q) track the exact minimum and maximum.
+    Distinct record ranges touch distinct parts of the outputs, so ranges can be filled by
+    different threads; counts do not depend on order.
     """
     n_bins = hist.shape[2]
+    n_octaves, width = octave_edges.shape
     q = traces.shape[2]
-    for row in range(traces.shape[0]):
-        if not ok[row]:
-            continue
-        for r in range(first_record, last_record):
+    for r in range(first_record, last_record):  # record outermost: hist[r] stays in cache
+        for row in range(traces.shape[0]):
+            if not ok[row]:
+                continue
             for j in range(q):
                 v = traces[row, r, j]
                 if v < low[r, j]:
                     low[r, j] = v
                 if v > high[r, j]:
                     high[r, j] = v
+                index = 0
                 if v > 0.0:
-                    position = (np.log10(v) - log_low) / bin_width
-                    if position >= n_bins - 1:
+                    if v == np.inf:
                         index = n_bins - 1
-                    elif position > 0.0:
-                        index = int(np.floor(position))
                     else:
-                        index = 0
-                else:
-                    index = 0
+                        _mantissa, exponent = math.frexp(v)
+                        octave = exponent - first_exponent
+                        if octave < 0:
+                            index = 0
+                        elif octave >= n_octaves:
+                            index = n_bins - 1
+                        else:
+                            index = octave_first_bin[octave]
+                            for k in range(width):
+                                if v >= octave_edges[octave, k]:
+                                    index += 1
+                            if index > n_bins - 1:
+                                index = n_bins - 1
                 hist[r, j, index] += 1
     return None

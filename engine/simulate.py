@@ -322,6 +322,23 @@ def _ensemble_quantiles(exact: list[np.ndarray] | None, hist: np.ndarray, n_used
     return _quantiles_from_histogram(hist, n_used, low, high)
 
 
+def _octave_table(first_exponent: int = -140, last_exponent: int = 140):
+    """Bin edges 10^(HIST_LOW + k·HIST_WIDTH) by binary octave, for the kernel's log-free
+    binning: octave e covers [2^(e−1), 2^e), the frexp exponent e of its values."""
+    edges = 10.0 ** (HIST_LOW + np.arange(1, N_BINS) * HIST_WIDTH)
+    exponents = np.arange(first_exponent, last_exponent + 1)
+    starts = np.ldexp(1.0, exponents - 1)
+    first_bin = np.searchsorted(edges, starts, side="right").astype(np.int64)
+    table = np.full((len(exponents), 4), np.inf)
+    for o, (lo, hi) in enumerate(zip(starts, 2.0 * starts, strict=True)):
+        inside = edges[(edges > lo) & (edges < hi)]
+        table[o, :len(inside)] = inside
+    return first_bin, table, first_exponent
+
+
+_OCTAVES = _octave_table()
+
+
 def _histogram_batch(traces, ok, hist, low, high, threads) -> None:
     """Add a batch's non-diverged traces to the log10 histograms, records split over threads."""
     R = traces.shape[1]
@@ -330,7 +347,7 @@ def _histogram_batch(traces, ok, hist, low, high, threads) -> None:
 
     def work(first: int, last: int) -> None:
         _kernels.accumulate_log_histogram(traces, ok, first, last, hist, low, high,
-                                          HIST_LOW, HIST_WIDTH)
+                                          *_OCTAVES)
 
     if workers == 1:
         work(0, R)

@@ -154,3 +154,28 @@ def test_histogram_quantiles_within_one_bin_of_exact(reference):
                   final_x=ref.final_x))
     for name in QUANTILE_FIELDS:
         assert reference.rel(getattr(exact, name), sub[name]) < 1e-10, name
+
+
+def test_log_free_binning_equals_floor_of_log10():
+    """The histogram kernel finds bins from frexp and a table of edges per octave; on 2·10⁵
+    values spread over 90 decades (plus 0, negatives, NaN, inf and values beyond the range)
+    it puts every value where floor((log10 v − low) / width), clipped, puts it. Seed 0."""
+    import importlib
+
+    from engine import _kernels
+
+    sim = importlib.import_module("engine.simulate")
+    rng = np.random.default_rng(0)
+    v = np.concatenate([10.0 ** rng.uniform(-45, 45, 200_000),
+                        [0.0, -1.0, np.nan, np.inf, 1e-40, 1e40, 1.0, 1e-300, 1e300]])
+    traces = v.reshape(-1, 1, 1).copy()
+    hist = np.zeros((1, 1, sim.N_BINS), np.int64)
+    low, high = np.full((1, 1), np.inf), np.full((1, 1), -np.inf)
+    _kernels.accumulate_log_histogram(traces, np.ones(len(v), bool), 0, 1, hist, low, high,
+                                      *sim._OCTAVES)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        index = np.floor((np.log10(v) - sim.HIST_LOW) / sim.HIST_WIDTH)
+    index = np.nan_to_num(index, nan=0.0, neginf=0.0, posinf=sim.N_BINS - 1)
+    expected = np.bincount(np.clip(index, 0, sim.N_BINS - 1).astype(int), minlength=sim.N_BINS)
+    assert np.array_equal(hist[0, 0], expected)
+    assert low[0, 0] == -1.0 and high[0, 0] == np.inf
