@@ -312,13 +312,24 @@ def _quantiles_from_histogram(hist: np.ndarray, n_used: int, low: np.ndarray,
 
 
 def _ensemble_quantiles(exact: list[np.ndarray] | None, hist: np.ndarray, n_used: int,
-                        low: np.ndarray, high: np.ndarray) -> np.ndarray:
-    """Quantiles (3, R, q): exact from the kept traces, else from the histograms."""
+                        low: np.ndarray, high: np.ndarray, threads: int = 1) -> np.ndarray:
+    """Quantiles (3, R, q): exact from the kept traces, else from the histograms.
+
+    Exact quantiles are computed for ranges of records on the worker threads (NumPy's
+    partition releases the GIL): the same numbers as one ``np.quantile`` call.
+    """
     if exact is not None:
         if n_used == 0:
             return np.full((len(QUANTILE_LEVELS),) + hist.shape[:2], np.nan)
-        values = np.concatenate(exact, axis=0)
-        return np.quantile(values, QUANTILE_LEVELS, axis=0)
+        values = exact[0] if len(exact) == 1 else np.concatenate(exact, axis=0)
+        R = values.shape[1]
+        workers = max(1, min(threads, R // 50))
+        if workers == 1:
+            return np.quantile(values, QUANTILE_LEVELS, axis=0)
+        edges = [(R * w) // workers for w in range(workers + 1)]
+        parts = [_pool().submit(np.quantile, values[:, edges[w]:edges[w + 1]], QUANTILE_LEVELS,
+                                axis=0) for w in range(workers)]
+        return np.concatenate([part.result() for part in parts], axis=1)
     return _quantiles_from_histogram(hist, n_used, low, high)
 
 
@@ -436,7 +447,8 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
         if progress is not None:
             progress(n_done, scenario.n_paths)
         if partial_quantiles or complete or cancelled:
-            quantiles = _ensemble_quantiles(exact, hist, n_used, trace_low, trace_high)
+            quantiles = _ensemble_quantiles(exact, hist, n_used, trace_low, trace_high,
+                                            threads)
         else:
             quantiles = np.full((len(QUANTILE_LEVELS), R, q), np.nan)
         yield _make_result(scenario, prep, t, total_rel, total_gain, total_dis, quantiles,

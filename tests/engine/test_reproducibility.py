@@ -157,6 +157,18 @@ def test_cancel_keeps_a_consistent_prefix():
     _assert_identical(result, engine.simulate(scenario.replace(n_paths=result.n_paths_done)))
 
 
+def test_exact_quantiles_split_over_threads_equal_one_call(restore_threads):
+    """301 records: with 2 threads the exact quantiles are computed in record ranges on the
+    workers; they equal np.quantile over all paths at once (and the 1-thread run)."""
+    scenario = _noisy(n_paths=37, n_sample_paths=2).replace(record_every=1)
+    numba.set_num_threads(2)
+    two = engine.simulate(scenario)
+    numba.set_num_threads(1)
+    one = engine.simulate(scenario)
+    _assert_identical(one, two)
+    assert two.disagreement_quantiles.shape[1] == 301
+
+
 def test_different_seeds_differ_same_seed_repeats():
     a = engine.simulate(_noisy(n_paths=16, seed=1))
     b = engine.simulate(_noisy(n_paths=16, seed=2))
