@@ -91,6 +91,23 @@ def run(n_paths: int, n_steps: int, dt: float, seed: int = 1, protocol: str = "u
     return _parse(proc.stdout)
 
 
+def parallel_ceiling(n_paths: int, n_steps: int, dt: float, repeats: int = 3) -> dict[str, float]:
+    """What two cores give two independent copies of the C loop: best-of-``repeats`` elapsed
+    time alone and with a second copy started at the same moment. ``ceiling`` = 2·alone/pair is
+    the speed-up a perfectly parallel two-thread program could reach on this machine."""
+    binary = build()
+    cmd = [str(binary), "run", str(n_paths), str(n_steps), repr(float(dt)), "1"]
+    alone, pair = [], []
+    for _ in range(repeats):
+        alone.append(_parse(subprocess.run(cmd, capture_output=True, text=True,
+                                           check=True).stdout)["elapsed_s"])
+        procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True) for _ in range(2)]
+        outs = [p.communicate()[0] for p in procs]
+        pair.append(max(_parse(o)["elapsed_s"] for o in outs))
+    best_alone, best_pair = min(alone), min(pair)
+    return {"alone_s": best_alone, "pair_s": best_pair, "ceiling": 2.0 * best_alone / best_pair}
+
+
 def rng_rate(n_draws: int = 10_000_000, seed: int = 1) -> float:
     """Normals per second of the C loop's xoshiro256++ / Box–Muller generator alone."""
     proc = subprocess.run([str(build()), "rng", str(n_draws), str(seed)],

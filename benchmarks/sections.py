@@ -254,6 +254,16 @@ def throughput(cfg: Config, log: Log) -> dict[str, Any]:
             if r["rate_cpu"] and c[1]:
                 r["ratio_c_cpu"] = r["rate_cpu"] / c[1]
     try:
+        ceiling = c_loop.parallel_ceiling(2000, 2000 if not cfg.quick else 200, DT)
+        notes.append(
+            "Two-core ceiling of this machine: two copies of the C loop started together take "
+            f"{ceiling['pair_s']:.3f} s against {ceiling['alone_s']:.3f} s for one alone, so "
+            f"a perfectly parallel 2-thread program can reach {ceiling['ceiling']:.2f}x its "
+            "1-thread speed here (the engine's 2-thread rows are bounded by this).")
+        log(f"  two-core ceiling (2 C loops at once): {ceiling['ceiling']:.2f}x")
+    except Exception as exc:  # noqa: BLE001
+        notes.append(f"Two-core ceiling not measured: {_error_note(exc)}")
+    try:
         normals = c_loop.rng_rate(20_000_000 if not cfg.quick else 2_000_000)
         notes.append(f"C generator alone (xoshiro256++ + Box-Muller): {normals:.3e} normals/s.")
     except Exception as exc:  # noqa: BLE001
