@@ -52,6 +52,11 @@ N_BINS = int(round((HIST_HIGH - HIST_LOW) / HIST_WIDTH))
 #: Up to this many paths, quantiles are exact (per-path traces kept); beyond, they
 #: come from the log10 histograms (resolution HIST_WIDTH decades) clamped to the exact min/max.
 EXACT_QUANTILE_MAX_PATHS = 1000
+#: Doubles in one batch's buffers (32 MB): with the histograms, what memory a run needs
+#: beyond its results, whatever the number of paths.
+BATCH_MAX_FLOATS = 4_000_000
+#: Records per chunk when quantiles are read off the histograms (bounds the temporaries).
+HIST_CHUNK_RECORDS = 32
 #: Agents whose gain quantiles are kept.
 MAX_BANDED_AGENTS = 8
 
@@ -295,19 +300,24 @@ def _quantiles_from_histogram(hist: np.ndarray, n_used: int, low: np.ndarray,
     out = np.full((len(QUANTILE_LEVELS), R, q), np.nan)
     if n_used == 0:
         return out
-    occupied = np.flatnonzero(hist.reshape(-1, N_BINS).any(axis=0))
-    lo, hi = int(occupied[0]), int(occupied[-1]) + 1
-    counts = hist[:, :, lo:hi]
-    cum = np.cumsum(counts, axis=2)
-    for level_index, level in enumerate(QUANTILE_LEVELS):
-        target = level * n_used
-        idx = np.argmax(cum >= target, axis=2)
-        before = np.take_along_axis(cum, idx[..., None], axis=2)[..., 0] - \
-            np.take_along_axis(counts, idx[..., None], axis=2)[..., 0]
-        inside = np.take_along_axis(counts, idx[..., None], axis=2)[..., 0]
-        frac = np.clip((target - before) / np.maximum(inside, 1), 0.0, 1.0)
-        out[level_index] = np.clip(10.0 ** (HIST_LOW + (lo + idx + frac) * HIST_WIDTH),
-                                   low, high)
+    # records in chunks: the cumulative counts of all records at once would double the
+    # histograms' memory at the end of a large run
+    for first in range(0, R, HIST_CHUNK_RECORDS):
+        rec = slice(first, min(R, first + HIST_CHUNK_RECORDS))
+        chunk = hist[rec]
+        occupied = np.flatnonzero(chunk.reshape(-1, N_BINS).any(axis=0))
+        lo, hi = int(occupied[0]), int(occupied[-1]) + 1
+        counts = chunk[:, :, lo:hi]
+        cum = np.cumsum(counts, axis=2)
+        for level_index, level in enumerate(QUANTILE_LEVELS):
+            target = level * n_used
+            idx = np.argmax(cum >= target, axis=2)
+            before = np.take_along_axis(cum, idx[..., None], axis=2)[..., 0] - \
+                np.take_along_axis(counts, idx[..., None], axis=2)[..., 0]
+            inside = np.take_along_axis(counts, idx[..., None], axis=2)[..., 0]
+            frac = np.clip((target - before) / np.maximum(inside, 1), 0.0, 1.0)
+            out[level_index, rec] = np.clip(10.0 ** (HIST_LOW + (lo + idx + frac) * HIST_WIDTH),
+                                            low[rec], high[rec])
     return out
 
 
@@ -391,7 +401,7 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
     total_dis = np.zeros(R)
     keep_exact = scenario.n_paths <= EXACT_QUANTILE_MAX_PATHS
     exact: list[np.ndarray] | None = [] if keep_exact else None
-    hist = np.zeros((R, q, 1 if keep_exact else N_BINS), dtype=np.int64)
+    hist = np.zeros((R, q, 1 if keep_exact else N_BINS), dtype=np.int32)  # ≤ 1e7 paths
     trace_low = np.full((R, q), np.inf)
     trace_high = np.full((R, q), -np.inf)
     sample_x = np.full((S, R, N, n), np.nan)
@@ -405,8 +415,9 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
     L = prep.lanes
     n_blocks = math.ceil(scenario.n_paths / L)
     floats_per_block = R * N * (n + 1) + L * R * q
-    max_batch = max(1, min(256, int(3e7 // floats_per_block)))
+    # a batch's buffers (mostly the per-path traces) stay below BATCH_MAX_FLOATS doubles
     threads = numba.get_num_threads()
+    max_batch = max(threads, min(256, int(BATCH_MAX_FLOATS // floats_per_block)))
 
     block = 0
     sizer = _BatchSizer(threads, max_batch)
@@ -451,6 +462,7 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
                                             threads)
         else:
             quantiles = np.full((len(QUANTILE_LEVELS), R, q), np.nan)
+        del acc_rel, acc_gain, traces, diverged_step  # before the next batch allocates its own
         yield _make_result(scenario, prep, t, total_rel, total_gain, total_dis, quantiles,
                            n_done, n_used,
                            diverged_paths, first_divergence, sample_x, sample_gain,

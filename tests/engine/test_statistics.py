@@ -169,7 +169,7 @@ def test_log_free_binning_equals_floor_of_log10():
     v = np.concatenate([10.0 ** rng.uniform(-45, 45, 200_000),
                         [0.0, -1.0, np.nan, np.inf, 1e-40, 1e40, 1.0, 1e-300, 1e300]])
     traces = v.reshape(-1, 1, 1).copy()
-    hist = np.zeros((1, 1, sim.N_BINS), np.int64)
+    hist = np.zeros((1, 1, sim.N_BINS), np.int32)
     low, high = np.full((1, 1), np.inf), np.full((1, 1), -np.inf)
     _kernels.accumulate_log_histogram(traces, np.ones(len(v), bool), 0, 1, hist, low, high,
                                       *sim._OCTAVES)
