@@ -47,7 +47,7 @@ class Config:
     dashboard_repeats: int = 5
     scaling_N: tuple[int, ...] = (10, 100, 1_000, 10_000)
     scaling_steps: int = 1_000
-    scaling_agent_steps: float = 2.5e7  # paths(N) ~ this / (N * steps), at least 64
+    scaling_paths: int = 64  # the same at every N: like-for-like blocks (2 x 32 lanes)
     big_case: tuple[int, int, int] = (1_000, 100, 1_000)  # agents, paths, steps
     memory_paths: tuple[int, ...] = (100, 100_000)
     memory_steps: int = 10_000
@@ -58,7 +58,7 @@ class Config:
     def quick_config(cls) -> Config:
         return cls(quick=True, sizes=((100, 200), (1_000, 50)), sdeint_size=(5, 100),
                    stats_size=(500, 100), dashboard_repeats=3, scaling_steps=50,
-                   scaling_agent_steps=2e6, big_case=(1_000, 100, 20), memory_steps=20,
+                   scaling_paths=32, big_case=(1_000, 100, 20), memory_steps=20,
                    startup_repeats=1, startup_cold=False)
 
 
@@ -449,7 +449,7 @@ def scaling(cfg: Config, log: Log) -> dict[str, Any]:
     for N in cfg.scaling_N:
         W, graph_source = scaling_graph(N)
         S = cfg.scaling_steps
-        P = max(64, int(round(cfg.scaling_agent_steps / (N * S) / 16)) * 16)
+        P = cfg.scaling_paths
         sc = engine.Scenario(adjacency=W, scheme="euler", n_paths=P, T=S * DT, dt=DT,
                              x0_range=(-0.1, 0.1), record_every=RECORD_EVERY, seed=SEED)
         warm = sc.replace(n_paths=8, T=min(S, 20) * DT)
@@ -488,11 +488,12 @@ def scaling(cfg: Config, log: Log) -> dict[str, Any]:
     big = _big_case(cfg, log)
     notes = [f"Graph: {graph_source}; x0 uniform on [-0.1, 0.1] (an explicit step stays stable "
              "for every N), unified protocol mu = 1, dt = 1e-3, record_every = "
-             f"{RECORD_EVERY}, numba threads = 1; paths ~ {cfg.scaling_agent_steps:.1e} "
-             "agent-steps / (N x steps), rounded to multiples of 16 and at least 64 (the "
-             "engine integrates paths in blocks of 16 to 64 lanes; fewer paths than that cost "
-             "as much as a full block: 16 paths at N = 10,000 run at about 15 ns per "
-             "agent-step instead of 11).",
+             f"{RECORD_EVERY}, numba threads = 1; {cfg.scaling_paths} paths at every N, so "
+             "every N runs the same blocks (engine.simulate.block_lanes: 2 x 32 lanes for 64 "
+             "paths) and the exponent compares like with like. With more paths small graphs "
+             "get wider blocks and run faster per agent-step (N = 100: about 7 ns with 256 "
+             "paths against 9 ns with 64), which raised the exponent fitted in earlier runs "
+             "(1.13 with 256 paths at N = 100 and 64 at N = 10,000).",
              "Fitted exponent: least-squares slope of log(s per path-step) against log N for "
              "N = 100 ... 10,000 (1 = linear in N), from wall time and from process CPU "
              "time (steadier on a shared machine)."]
