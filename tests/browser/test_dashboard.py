@@ -341,7 +341,9 @@ def test_download_and_upload_a_scenario(page, app_server, tmp_path):
     app.wait(lambda: app.state.scenario.n_paths == 20, "the uploaded scenario", 20)
     app.wait(lambda: not page.locator(".upload-error").is_visible(), "the error to go", 20)
     app.wait_idle()
-    assert app.headline().startswith("Applies: Theorem 3.2")
+    # the server has the new report; the page shows it once the websocket push is rendered
+    assert "Theorem 3.2" in app.dash.theorem_pane.object
+    app.wait(lambda: app.headline().startswith("Applies: Theorem 3.2"), "Theorem 3.2 shown", 20)
     assert app.errors() == []
 
 
