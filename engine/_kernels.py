@@ -256,7 +256,7 @@ def _solve_dense(M, b, size):
 #: arrays distinct, so the code stays scalar (measured: 16 constant lanes 11.2e6 path-steps/s,
 #: 16 run-time lanes 14.6e6, 64 run-time lanes 22e6 on the paper's example). Multiples of 16
 #: (4 AVX2 registers × the vectoriser's interleave of 4) leave no scalar remainder;
-#: ``engine.simulate.block_lanes`` picks the width.
+#: ``engine.simulate.block_lanes`` picks the width (multiples of 4, from a measured speed table).
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")

@@ -242,6 +242,20 @@ def _pool() -> ThreadPoolExecutor:
         return _POOL
 
 
+def _split_over_workers(start: int, stop: int, threads: int, work, min_share: int = 1) -> list:
+    """Run ``work(lo, hi)`` on contiguous ranges covering [start, stop), one per worker (at most
+    ``threads``, each range at least ``min_share`` long), on the engine's pool; the calling
+    thread does the work itself when one worker suffices. Returns the results in range order.
+    """
+    count = stop - start
+    workers = max(1, min(threads, count // max(1, min_share)))
+    if workers == 1:
+        return [work(start, stop)]
+    edges = [start + (count * w) // workers for w in range(workers + 1)]
+    futures = [_pool().submit(work, edges[w], edges[w + 1]) for w in range(workers)]
+    return [future.result() for future in futures]
+
+
 def _run_blocks(args, lanes, first_block, size, threads, n_paths, n_sample, acc_rel, acc_gain,
                 traces, diverged_step, samples) -> None:
     """Integrate ``size`` blocks, split into contiguous chunks over ``threads`` workers.
@@ -250,8 +264,6 @@ def _run_blocks(args, lanes, first_block, size, threads, n_paths, n_sample, acc_
     numbers; it only decides which worker computes which block.
     """
     L = lanes
-    workers = max(1, min(threads, size))
-    edges = [first_block + (size * w) // workers for w in range(workers + 1)]
 
     def work(lo: int, hi: int) -> None:
         a, b = lo - first_block, hi - first_block
@@ -259,12 +271,7 @@ def _run_blocks(args, lanes, first_block, size, threads, n_paths, n_sample, acc_
                                 acc_gain[a:b], traces[a * L:b * L], diverged_step[a * L:b * L],
                                 *samples)
 
-    if workers == 1:
-        work(edges[0], edges[1])
-        return
-    futures = [_pool().submit(work, edges[w], edges[w + 1]) for w in range(workers)]
-    for future in futures:
-        future.result()
+    _split_over_workers(first_block, first_block + size, threads, work)
 
 
 class _BatchSizer:
@@ -332,14 +339,10 @@ def _ensemble_quantiles(exact: list[np.ndarray] | None, hist: np.ndarray, n_used
         if n_used == 0:
             return np.full((len(QUANTILE_LEVELS),) + hist.shape[:2], np.nan)
         values = exact[0] if len(exact) == 1 else np.concatenate(exact, axis=0)
-        R = values.shape[1]
-        workers = max(1, min(threads, R // 50))
-        if workers == 1:
-            return np.quantile(values, QUANTILE_LEVELS, axis=0)
-        edges = [(R * w) // workers for w in range(workers + 1)]
-        parts = [_pool().submit(np.quantile, values[:, edges[w]:edges[w + 1]], QUANTILE_LEVELS,
-                                axis=0) for w in range(workers)]
-        return np.concatenate([part.result() for part in parts], axis=1)
+        parts = _split_over_workers(
+            0, values.shape[1], threads, min_share=50,
+            work=lambda lo, hi: np.quantile(values[:, lo:hi], QUANTILE_LEVELS, axis=0))
+        return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
     return _quantiles_from_histogram(hist, n_used, low, high)
 
 
@@ -362,20 +365,11 @@ _OCTAVES = _octave_table()
 
 def _histogram_batch(traces, ok, hist, low, high, threads) -> None:
     """Add a batch's non-diverged traces to the log10 histograms, records split over threads."""
-    R = traces.shape[1]
-    workers = max(1, min(threads, R))
-    edges = [(R * w) // workers for w in range(workers + 1)]
-
     def work(first: int, last: int) -> None:
         _kernels.accumulate_log_histogram(traces, ok, first, last, hist, low, high,
                                           *_OCTAVES)
 
-    if workers == 1:
-        work(0, R)
-        return
-    futures = [_pool().submit(work, edges[w], edges[w + 1]) for w in range(workers)]
-    for future in futures:
-        future.result()
+    _split_over_workers(0, traces.shape[1], threads, work)
 
 
 def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
