@@ -292,11 +292,18 @@ def _jax_rows(cfg: Config, model: Model, protocol: str, log: Log) -> list[dict[s
 def _engine_case(model: Model, scheme: str, P: int, S: int, repeats: int,
                  **extra) -> tuple[Timing, float, int]:
     """Time engine.simulate; returns (timing, kernel share of the best run, diverged paths)."""
-    import engine
 
     sc = crosscheck.engine_scenario_for(model, n_paths=P, n_steps=S, dt=DT, scheme=scheme,
                                         seed=SEED, record_every=RECORD_EVERY, **extra)
-    warm = sc.replace(n_paths=min(P, 16), T=min(S, 100) * DT)
+    return _time_engine(sc, sc.replace(n_paths=min(P, 16), T=min(S, 100) * DT),
+                        "16 paths x 100 steps", repeats)
+
+
+def _time_engine(sc, warm, warm_label: str, repeats: int) -> tuple[Timing, float, int]:
+    """Time engine.simulate(sc) after one run of ``warm``; returns (timing, kernel share of
+    the best run, most diverged paths in any run)."""
+    import engine
+
     shares: list[float] = []
     diverged = [0]
 
@@ -310,9 +317,8 @@ def _engine_case(model: Model, scheme: str, P: int, S: int, repeats: int,
         return result
 
     timing = measure(once, repeats=repeats, warmup=lambda: engine.simulate(warm),
-                     warmup_label="16 paths x 100 steps")
-    best = int(np.argmin(timing.times))
-    return timing, shares[best], diverged[0]
+                     warmup_label=warm_label)
+    return timing, shares[int(np.argmin(timing.times))], diverged[0]
 
 
 def _engine_rows(cfg: Config, model: Model, protocol: str, log: Log) -> list[dict[str, Any]]:
@@ -452,22 +458,10 @@ def scaling(cfg: Config, log: Log) -> dict[str, Any]:
         P = cfg.scaling_paths
         sc = engine.Scenario(adjacency=W, scheme="euler", n_paths=P, T=S * DT, dt=DT,
                              x0_range=(-0.1, 0.1), record_every=RECORD_EVERY, seed=SEED)
-        warm = sc.replace(n_paths=8, T=min(S, 20) * DT)
-        diverged = [0]
-        shares: list[float] = []
-
-        def once(sc=sc, diverged=diverged, shares=shares):
-            with kernel_timer() as spent:
-                t0 = time.perf_counter()
-                result = engine.simulate(sc)
-                wall = time.perf_counter() - t0
-            shares.append(sum(spent) / wall if spent else float("nan"))
-            diverged[0] = max(diverged[0], int(result.n_diverged))
-
         try:
             with numba_threads(1):
-                t = measure(once, repeats=cfg.repeats, warmup=lambda warm=warm:
-                            engine.simulate(warm), warmup_label="8 paths x 20 steps")
+                t, share, diverged = _time_engine(sc, sc.replace(n_paths=8, T=min(S, 20) * DT),
+                                                  "8 paths x 20 steps", cfg.repeats)
         except Exception as exc:  # noqa: BLE001
             rows.append({"agents": N, "paths": P, "steps": S, "error": _error_note(exc)})
             log(f"  N={N}: {_error_note(exc)}")
@@ -476,11 +470,11 @@ def scaling(cfg: Config, log: Log) -> dict[str, Any]:
         rows.append({"agents": N, "paths": P, "steps": S, "threads": 1, "best_s": t.best,
                      "median_s": t.median, "s_per_path_step": per_path_step,
                      "s_per_agent_step": per_path_step / N,
-                     "cpu_s_per_path_step": t.best_cpu / (P * S), "diverged": diverged[0],
-                     "kernel_share": shares[int(np.argmin(t.times))]})
+                     "cpu_s_per_path_step": t.best_cpu / (P * S), "diverged": diverged,
+                     "kernel_share": share})
         log(f"  N={N:6d}: {P} paths x {S} steps, {per_path_step:.3e} s/path-step, "
-            f"{per_path_step / N:.3e} s/agent-step" + (f", {diverged[0]} DIVERGED"
-                                                     if diverged[0] else ""))
+            f"{per_path_step / N:.3e} s/agent-step" + (f", {diverged} DIVERGED"
+                                                     if diverged else ""))
     good = [r for r in rows if "s_per_path_step" in r]
     exponent = fit_exponent([r["agents"] for r in good], [r["s_per_path_step"] for r in good])
     exponent_cpu = fit_exponent([r["agents"] for r in good],
