@@ -20,6 +20,7 @@ from hypothesis.extra import numpy as hnp
 from scipy.integrate import solve_ivp
 
 from engine.errors import EngineError, SareError
+from engine.paper import PAPER_A, PAPER_B, PAPER_C, PRINTED_GAMMA, PRINTED_K, PRINTED_P
 from engine.riccati import (
     SARE_METHODS,
     SareSolution,
@@ -29,14 +30,6 @@ from engine.riccati import (
 )
 
 METHODS = ("newton", "fixed_point")
-
-# Section 5 of the paper.
-PAPER_A = np.array([[-0.5, 0.1], [0.0, -20.0]])
-PAPER_B = np.array([[0.0], [1.0]])
-PAPER_C = np.array([[0.0, 0.0], [0.0, 6.5]])
-PRINTED_P = np.array([[1.0, 0.0047], [0.0047, 0.9046]])
-PRINTED_K = np.array([[-0.0047, -0.9046]])
-PRINTED_GAMMA = np.array([[0.0, 0.0042], [0.0042, 0.8182]])
 
 
 # ---------------------------------------------------------------------------------------------
