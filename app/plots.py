@@ -166,20 +166,26 @@ def gain_bands(result) -> dict:
     return data
 
 
-def gain_sample_lines(result, path: int = 0) -> dict:
-    """c_i(t) along one recorded sample path, one line per agent."""
+def _sample_agent_lines(t, values, path: int, label, log: bool = False) -> dict:
+    """One line per agent of ``values`` (S, R, N) along recorded sample path ``path``."""
     data = empty_lines(("agent",))
-    g = np.asarray(result.sample_gain, dtype=float)  # (S, R, N)
-    if g.ndim != 3 or g.shape[0] <= path:
+    v = np.asarray(values, dtype=float)
+    if v.ndim != 3 or v.shape[0] <= path:
         return data
-    t = np.asarray(result.t, dtype=float)
-    for i in range(g.shape[2]):
+    t = np.asarray(t, dtype=float)
+    for i in range(v.shape[2]):
         data["xs"].append(t)
-        data["ys"].append(_clean(g[path, :, i]))
+        data["ys"].append(_clean(v[path, :, i], log=log))
         data["color"].append(agent_color(i))
-        data["label"].append(f"agent {i} (one path)")
+        data["label"].append(label(i))
         data["agent"].append(i)
     return data
+
+
+def gain_sample_lines(result, path: int = 0) -> dict:
+    """c_i(t) along one recorded sample path, one line per agent."""
+    return _sample_agent_lines(result.t, result.sample_gain, path,
+                               lambda i: f"agent {i} (one path)")
 
 
 # --------------------------------------------------------------------------- m.s. errors
@@ -263,18 +269,8 @@ def rate_guide(result, delta: float | None, n_points: int = 60) -> dict:
 # --------------------------------------------------------------------------- control effort
 def effort_lines(result, path: int = 0) -> dict:
     """|u_i(t)| along one recorded sample path, one line per agent (log axis: 0 -> gap)."""
-    data = empty_lines(("agent",))
-    u = np.asarray(result.sample_input_norm, dtype=float)  # (S, R, N)
-    if u.ndim != 3 or u.shape[0] <= path:
-        return data
-    t = np.asarray(result.t, dtype=float)
-    for i in range(u.shape[2]):
-        data["xs"].append(t)
-        data["ys"].append(_clean(u[path, :, i], log=True))
-        data["color"].append(agent_color(i))
-        data["label"].append(f"|u{_sub(i)}|")
-        data["agent"].append(i)
-    return data
+    return _sample_agent_lines(result.t, result.sample_input_norm, path,
+                               lambda i: f"|u{_sub(i)}|", log=True)
 
 
 # --------------------------------------------------------------------------- animation
