@@ -10,14 +10,22 @@ Public API (see docs/ARCHITECTURE.md)::
 """
 
 from . import graphs, paper, presets
-from .errors import EngineError, GraphError, SareError, ScenarioError
+from ._gains import protocol_gains
+from .errors import BudgetError, EngineError, GraphError, SareError, ScenarioError
 from .graphs import GraphAnalysis, analyze_graph, laplacian
 from .protocols import PROTOCOLS, ProtocolGains
 from .result import QUANTILE_LEVELS, Result
 from .riccati import SareSolution, is_mean_square_stable, sare_residual, solve_sare
 from .scenario import NOISE_MODELS, Scenario
 from .schemes import DEFAULT_SCHEME, SCHEMES
-from .simulate import brownian_increments, protocol_gains, simulate, simulate_iter
+from .simulate import (
+    CancelToken,
+    brownian_increments,
+    check_budget,
+    simulate,
+    simulate_iter,
+    work,
+)
 from .theory import (
     Condition,
     RateFit,
@@ -47,6 +55,8 @@ __all__ = [
     "PROTOCOLS",
     "QUANTILE_LEVELS",
     "SCHEMES",
+    "BudgetError",
+    "CancelToken",
     "EngineError",
     "GraphError",
     "ProtocolGains",
@@ -56,10 +66,12 @@ __all__ = [
     "Scenario",
     "ScenarioError",
     "brownian_increments",
+    "check_budget",
     "is_mean_square_stable",
     "protocol_gains",
     "sare_residual",
     "simulate",
     "simulate_iter",
     "solve_sare",
+    "work",
 ]

@@ -447,8 +447,8 @@ def simulate_batch(
     c0, x0, dt, n_steps, record_every,
     key0, key1,
     first_block, n_blocks, lanes, n_paths_total, n_sample,
-    acc_rel, acc_gain, traces, diverged_step,
-    sample_x, sample_gain, sample_sigma_gain, sample_input_norm,
+    acc_rel, acc_gain, traces, diverged_step, max_input,
+    sample_x, sample_gain, sample_sigma_gain, sample_input_norm, cancel,
 ):
     """Integrate the blocks [first_block, first_block + n_blocks) of ``lanes`` paths each.
 
@@ -461,9 +461,14 @@ def simulate_batch(
       acc_rel (n_blocks, R, N, n)   Σ over non-diverged paths of (x_ik − x_1k)²   (zeroed)
       acc_gain (n_blocks, R, N)     Σ over non-diverged paths of c_i               (zeroed)
       traces (n_blocks·lanes, R, 1 + n + n_band)   per path |ϑ|², Σ_i (x_ik − x_1k)², c_b
-      diverged_step (n_blocks·lanes,)  −1 ok, −2 unused slot, else the first step k whose
-                                    state broke the bound (exact)
+      diverged_step (n_blocks·lanes,)  −1 ok, −2 unused slot, −3 cancelled before the block
+                                    finished, else the first step k whose state broke the
+                                    bound (exact)
+      max_input (n_blocks·lanes,)   per path the largest |u_i| over agents and records
       sample_* (S, R, ...)          full records of global paths < n_sample (NaN-filled)
+
+    ``cancel`` (1,) uint8 is read every step: once another thread sets it non-zero, the block
+    in progress and the rest are marked −3 and the call returns (a bounded wait for any size).
     """
     n_agents, n = x0.shape
     m = B.shape[1]
@@ -472,8 +477,14 @@ def simulate_batch(
     n_noise = 1 if noise == NOISE_COMMON else n_agents
     sqrt_dt = np.sqrt(dt)
     nm = n_agents * m
+    stopped = False
     for local_block in range(n_blocks):
         block = first_block + local_block
+        if stopped or cancel[0] != 0:
+            stopped = True
+            for lane in range(lanes):
+                diverged_step[local_block * lanes + lane] = -3
+            continue
         x = np.empty((n_agents, n, lanes))
         c = np.empty((n_agents, lanes))
         xi = np.empty((n_agents, n, lanes))
@@ -546,7 +557,12 @@ def simulate_batch(
                         x[i, a, lane] = x0[i, a]
             have_spare = False
             rec = 0
+            for lane in range(lanes):
+                max_input[local_block * lanes + lane] = 0.0
             for k in range(n_steps + 1):
+                if cancel[0] != 0:
+                    stopped = True
+                    break
                 growth = np.exp(gamma * k * dt) if gamma != 0.0 else 1.0
                 _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
                        protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain, norm2, sigma, quad)
@@ -574,6 +590,16 @@ def simulate_batch(
                             acc_gain[local_block, rec, i] += weight[lane] * c[i, lane]
                         for b in range(n_band):
                             traces[row, rec, 1 + n + b] = c[b, lane]
+                        if done[lane] < 0:
+                            top = max_input[row]
+                            for i in range(n_agents):
+                                un = 0.0
+                                for r in range(m):
+                                    ur = gain[i, lane] * v[i, r, lane]
+                                    un += ur * ur
+                                if un > top:
+                                    top = un
+                            max_input[row] = top
                         if path < n_sample and done[lane] < 0:
                             for i in range(n_agents):
                                 sample_gain[path, rec, i] = c[i, lane]
@@ -699,6 +725,8 @@ def simulate_batch(
                             c[i, lane] = 1.0
                             for a in range(n):
                                 x[i, a, lane] = 0.0
+            if stopped:
+                break
             fresh = False
             for lane in range(lanes):
                 path = block * lanes + lane
@@ -712,7 +740,11 @@ def simulate_batch(
         for lane in range(lanes):
             row = local_block * lanes + lane
             path = block * lanes + lane
-            diverged_step[row] = -2 if path >= n_paths_total else done[lane]
+            max_input[row] = np.sqrt(max_input[row])
+            if stopped:
+                diverged_step[row] = -3
+            else:
+                diverged_step[row] = -2 if path >= n_paths_total else done[lane]
     return None
 
 

@@ -34,3 +34,16 @@ class SareError(EngineError):
 
 class GraphError(EngineError):
     """The weight matrix or graph given as the communication topology is invalid."""
+
+
+class BudgetError(EngineError):
+    """A run needs more work than the budget it was given allows.
+
+    ``work`` is what the run needs and ``budget`` what is allowed, both in agent-path-steps
+    (agents × paths × steps); the message says what would fit.
+    """
+
+    def __init__(self, work: float, budget: float, message: str):
+        self.work = work
+        self.budget = budget
+        super().__init__(message)

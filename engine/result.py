@@ -34,6 +34,8 @@ class Result:
     disagreement_quantiles : (3, R)  10/50/90 % quantiles of |ϑ|² over paths.
     component_error_quantiles : (3, R, n)  quantiles of Σ_i (x_ik − x_1k)².
     gain_quantiles : (3, R, Nb)  quantiles of c_i.
+    final_disagreement : (P,)  |ϑ(T)|² of every path (NaN for diverged or not yet run paths).
+    max_input_norm : (P,)  per path the largest |u_i| over agents and records (NaN likewise).
     """
 
     scenario: Scenario
@@ -59,6 +61,8 @@ class Result:
     complete: bool
     cancelled: bool
     elapsed: float
+    final_disagreement: np.ndarray
+    max_input_norm: np.ndarray
     quantile_levels: tuple[float, float, float] = QUANTILE_LEVELS
     quantile_resolution_decades: float = 0.1
 
@@ -88,7 +92,7 @@ class Result:
     _ARRAYS = ("t", "sample_path_index", "sample_x", "sample_gain", "sample_sigma_gain",
                "sample_input_norm", "sample_diverged", "ms_relative_error", "ms_disagreement",
                "mean_gain", "disagreement_quantiles", "component_error_quantiles",
-               "gain_quantiles", "diverged_paths")
+               "gain_quantiles", "diverged_paths", "final_disagreement", "max_input_norm")
 
     def to_npz(self, path: str | Path) -> Path:
         """Write every array, the scenario JSON and the gains to a compressed ``.npz``."""

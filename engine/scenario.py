@@ -23,6 +23,8 @@ from .schemes import DEFAULT_SCHEME, IMPLICIT_MAX_SYSTEM, SCHEMES
 
 NOISE_MODELS = ("common", "independent")
 MAX_STATE_DIM = 20
+#: Longest scenario JSON accepted (a dense 1,000-agent graph is about 4 MB of text).
+MAX_JSON_CHARS = 20_000_000
 _INT_LIMIT = 2**63 - 1
 
 
@@ -386,18 +388,54 @@ class Scenario:
     @classmethod
     def from_json(cls, text: str | bytes) -> Scenario:
         """Parse JSON text (as written by :meth:`to_json`) into a validated Scenario."""
+        if len(text) > MAX_JSON_CHARS:
+            raise ScenarioError("scenario", f"is {len(text):,} characters long, above the limit "
+                                            f"of {MAX_JSON_CHARS:,}")
         try:
             data = json.loads(text)
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise ScenarioError("scenario", f"is not valid JSON: {exc}") from exc
-        return cls.from_dict(data)
+        except RecursionError as exc:
+            raise ScenarioError("scenario", "is nested too deeply to be a scenario") from exc
+        except ValueError as exc:  # e.g. an integer of more than 4,300 digits
+            raise ScenarioError("scenario", f"is not valid JSON: {exc}") from exc
+        try:
+            return cls.from_dict(data)
+        except RecursionError as exc:
+            raise ScenarioError("scenario", "is nested too deeply to be a scenario") from exc
+
+    @property
+    def key(self) -> tuple:
+        """The scenario's value as a hashable tuple (scalars and the bytes of its read-only
+        arrays), computed once: equal keys mean the same run, so caches are keyed on it."""
+        cached = self.__dict__.get("_key")
+        if cached is None:
+            parts: list[Any] = []
+            for f in dataclasses.fields(self):
+                value = getattr(self, f.name)
+                if sp.issparse(value):
+                    csr = sp.csr_array(value, copy=True)
+                    csr.sort_indices()
+                    value = ("csr", csr.shape, csr.indptr.astype(np.int64).tobytes(),
+                             csr.indices.astype(np.int64).tobytes(), csr.data.tobytes())
+                elif isinstance(value, np.ndarray):
+                    value = (value.shape, value.tobytes())
+                parts.append(value)
+            cached = tuple(parts)
+            object.__setattr__(self, "_key", cached)
+        return cached
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Scenario):
             return NotImplemented
-        return self.to_dict() == other.to_dict()
+        return self is other or self.key == other.key
 
-    __hash__ = object.__hash__
+    def __hash__(self) -> int:
+        cached = self.__dict__.get("_hash")
+        if cached is None:
+            cached = hash(self.key)
+            object.__setattr__(self, "_hash", cached)
+        return cached
 
     def __repr__(self) -> str:
         return (f"Scenario(N={self.n_agents}, n={self.n_states}, m={self.n_inputs}, "

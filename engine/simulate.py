@@ -11,12 +11,12 @@ Blocks run on a shared pool of worker threads (the numba kernel releases the GIL
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from functools import lru_cache
 from typing import Protocol as TypingProtocol
 
 import numba
@@ -24,10 +24,10 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import _kernels
-from .errors import SareError
-from .protocols import PROTOCOLS, ProtocolGains, default_gains
+from ._gains import protocol_gains
+from .errors import BudgetError
+from .protocols import PROTOCOLS, ProtocolGains
 from .result import QUANTILE_LEVELS, Result
-from .riccati import sare_residual, solve_sare
 from .scenario import Scenario
 from .schemes import SCHEMES
 
@@ -61,50 +61,75 @@ HIST_CHUNK_RECORDS = 32
 MAX_BANDED_AGENTS = 8
 
 
+#: OS niceness of the background pool's threads: large runs yield the cores to interactive ones.
+BACKGROUND_NICENESS = 10
+PRIORITIES = ("normal", "background")
+
+
 class CancelFlag(TypingProtocol):
     """Anything with ``is_set()``, e.g. :class:`threading.Event`."""
 
     def is_set(self) -> bool: ...
 
 
-@lru_cache(maxsize=64)
-def _cached_sare(A: bytes, B: bytes, C: bytes, n: int, m: int):
-    A_ = np.frombuffer(A).reshape(n, n)
-    B_ = np.frombuffer(B).reshape(n, m)
-    C_ = np.frombuffer(C).reshape(n, n)
-    return solve_sare(A_, B_, C_)
+class CancelToken:
+    """A cancel flag that the kernels read while they integrate (not only between batches).
 
-
-def protocol_gains(scenario: Scenario) -> ProtocolGains:
-    """P, K = −BᵀP and Γ = PBBᵀP of a scenario (user overrides take precedence).
-
-    P solves the SARE AᵀP + PA − PBBᵀP + C̃ᵀPC̃ + I = 0 with C̃ = noise_scale · C. Raises
-    :class:`SareError` when it has no stabilizing solution, except for protocol ``"none"``,
-    which needs no gains (P = I, K = 0, Γ = 0 are then used for the read-outs).
+    ``set()`` stops a run within one time step of the kernel, whatever its size. A plain
+    :class:`threading.Event` passed as ``cancel`` works too, but is polled every
+    :data:`POLL_SECONDS` by a helper thread while the run lasts.
     """
-    A, B, C = scenario.A, scenario.B, scenario.noise_matrix
-    n, m = scenario.n_states, scenario.n_inputs
-    if scenario.P is not None:
-        P = np.array(scenario.P)
-        residual: float | None = sare_residual(A, B, C, P)
-        from_sare = False
-    else:
-        try:
-            solution = _cached_sare(np.ascontiguousarray(A, float).tobytes(),
-                                    np.ascontiguousarray(B, float).tobytes(),
-                                    np.ascontiguousarray(C, float).tobytes(), n, m)
-        except SareError:
-            if scenario.protocol != "none":
-                raise
-            return ProtocolGains(P=np.eye(n), K=np.zeros((m, n)), Gamma=np.zeros((n, n)),
-                                 sare_residual=None, from_sare=False)
-        P, residual, from_sare = solution.P, solution.residual, True
-    K, Gamma = default_gains(B, P)
-    if scenario.K is not None:
-        K = np.array(scenario.K)
-    if scenario.Gamma is not None:
-        Gamma = np.array(scenario.Gamma)
-    return ProtocolGains(P=P, K=K, Gamma=Gamma, sare_residual=residual, from_sare=from_sare)
+
+    def __init__(self) -> None:
+        self.flag = np.zeros(1, dtype=np.uint8)
+        self._event = threading.Event()
+
+    def set(self) -> None:
+        self.flag[0] = 1
+        self._event.set()
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return self._event.wait(timeout)
+
+
+POLL_SECONDS = 0.02
+
+
+def work(scenario: Scenario) -> int:
+    """The work of a run in agent-path-steps: ``n_agents × n_paths × n_steps``."""
+    return scenario.n_agents * scenario.n_paths * scenario.n_steps
+
+
+def check_budget(scenario: Scenario, max_work: float | None) -> None:
+    """Raise :class:`BudgetError` when ``scenario`` needs more than ``max_work`` agent-path-steps.
+
+    The message says how much the run needs and which single change would make it fit
+    (fewer paths, a shorter horizon or a larger step).
+    """
+    if max_work is None:
+        return
+    needed = work(scenario)
+    if needed <= max_work:
+        return
+    ratio = max_work / needed
+    paths = int(scenario.n_paths * ratio)
+    horizon = scenario.T * ratio
+    step = scenario.dt / ratio
+    hints = []
+    if paths >= 1:
+        hints.append(f"at most {paths:,} paths")
+    if horizon >= scenario.dt:
+        hints.append(f"a horizon T of at most {horizon:.3g}")
+    if step <= scenario.T:
+        hints.append(f"a time step dt of at least {step:.3g}")
+    fit = ("; it would fit with " + ", or ".join(hints)) if hints else ""
+    raise BudgetError(needed, max_work,
+                      f"this run needs {needed:.3g} agent-path-steps ({scenario.n_agents} agents "
+                      f"× {scenario.n_paths:,} paths × {scenario.n_steps:,} steps), above the "
+                      f"limit of {max_work:.3g}{fit}")
 
 
 def block_lanes(scenario: Scenario) -> int:
@@ -228,36 +253,48 @@ def _prepare(scenario: Scenario) -> _Prepared:
                      n_band=min(N, MAX_BANDED_AGENTS))
 
 
-_POOL: ThreadPoolExecutor | None = None
+_POOLS: dict[str, ThreadPoolExecutor] = {}
 _POOL_LOCK = threading.Lock()
 
 
-def _pool() -> ThreadPoolExecutor:
-    """The engine's worker threads (numba kernels release the GIL), shared by all runs."""
-    global _POOL
+def _lower_priority() -> None:
+    # per-thread niceness (Linux): the OS scheduler then gives interactive runs the cores first
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), BACKGROUND_NICENESS)
+    except (AttributeError, OSError):  # not Linux, or not permitted: plain sharing then
+        pass
+
+
+def _pool(priority: str = "normal") -> ThreadPoolExecutor:
+    """The engine's worker threads (numba kernels release the GIL), shared by all runs of one
+    priority; the ``"background"`` pool's threads run at a lower OS priority."""
     with _POOL_LOCK:
-        if _POOL is None:
-            _POOL = ThreadPoolExecutor(max_workers=max(1, numba.config.NUMBA_NUM_THREADS),
-                                       thread_name_prefix="engine-kernel")
-        return _POOL
+        if priority not in _POOLS:
+            _POOLS[priority] = ThreadPoolExecutor(
+                max_workers=max(1, numba.config.NUMBA_NUM_THREADS),
+                thread_name_prefix=f"engine-{priority}",
+                initializer=_lower_priority if priority == "background" else None)
+        return _POOLS[priority]
 
 
-def _split_over_workers(start: int, stop: int, threads: int, work, min_share: int = 1) -> list:
+def _split_over_workers(start: int, stop: int, threads: int, work, min_share: int = 1,
+                        priority: str = "normal") -> list:
     """Run ``work(lo, hi)`` on contiguous ranges covering [start, stop), one per worker (at most
     ``threads``, each range at least ``min_share`` long), on the engine's pool; the calling
-    thread does the work itself when one worker suffices. Returns the results in range order.
+    thread does the work itself when one worker suffices at normal priority. Returns the
+    results in range order.
     """
     count = stop - start
     workers = max(1, min(threads, count // max(1, min_share)))
-    if workers == 1:
+    if workers == 1 and priority == "normal":
         return [work(start, stop)]
     edges = [start + (count * w) // workers for w in range(workers + 1)]
-    futures = [_pool().submit(work, edges[w], edges[w + 1]) for w in range(workers)]
+    futures = [_pool(priority).submit(work, edges[w], edges[w + 1]) for w in range(workers)]
     return [future.result() for future in futures]
 
 
 def _run_blocks(args, lanes, first_block, size, threads, n_paths, n_sample, acc_rel, acc_gain,
-                traces, diverged_step, samples) -> None:
+                traces, diverged_step, max_input, samples, flag, priority) -> None:
     """Integrate ``size`` blocks, split into contiguous chunks over ``threads`` workers.
 
     Every block writes only its own slices of the outputs, so the split changes nothing in the
@@ -265,13 +302,13 @@ def _run_blocks(args, lanes, first_block, size, threads, n_paths, n_sample, acc_
     """
     L = lanes
 
-    def work(lo: int, hi: int) -> None:
+    def run(lo: int, hi: int) -> None:
         a, b = lo - first_block, hi - first_block
         _kernels.simulate_batch(*args, lo, hi - lo, L, n_paths, n_sample, acc_rel[a:b],
                                 acc_gain[a:b], traces[a * L:b * L], diverged_step[a * L:b * L],
-                                *samples)
+                                max_input[a * L:b * L], *samples, flag)
 
-    _split_over_workers(first_block, first_block + size, threads, work)
+    _split_over_workers(first_block, first_block + size, threads, run, priority=priority)
 
 
 class _BatchSizer:
@@ -372,19 +409,61 @@ def _histogram_batch(traces, ok, hist, low, high, threads) -> None:
     _split_over_workers(0, traces.shape[1], threads, work)
 
 
+class _KernelFlag:
+    """The (1,) uint8 array the kernels read, fed from any :class:`CancelFlag`."""
+
+    def __init__(self, cancel: CancelFlag | None):
+        self._stop = threading.Event()
+        if isinstance(cancel, CancelToken):
+            self.array = cancel.flag
+            return
+        self.array = np.zeros(1, dtype=np.uint8)
+        if cancel is not None:
+            threading.Thread(target=self._poll, args=(cancel,), daemon=True,
+                             name="engine-cancel-poll").start()
+
+    def _poll(self, cancel: CancelFlag) -> None:
+        while not self._stop.wait(POLL_SECONDS):
+            if cancel.is_set():
+                self.array[0] = 1
+                return
+
+    def close(self) -> None:
+        self._stop.set()
+
+
 def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
                   progress: Callable[[int, int], None] | None = None,
-                  partial_quantiles: bool = True) -> Iterator[Result]:
+                  partial_quantiles: bool = True, max_work: float | None = None,
+                  priority: str = "normal") -> Iterator[Result]:
     """Run ``scenario`` and yield a :class:`Result` after every batch of paths.
 
     The first batch has one block of :func:`block_lanes` paths per thread, so a coarse ensemble
     appears quickly; later batches are sized to take about a quarter of a second. The last
-    result has ``complete=True``. If ``cancel.is_set()`` becomes true, iteration ends after the
-    current batch with a result whose ``cancelled`` is True. ``progress(done_paths,
-    total_paths)`` is called after every batch. With ``partial_quantiles=False`` the quantile
-    bands of partial results are NaN (they cost a few milliseconds per batch); the last result
-    always has them.
+    result has ``complete=True``. If ``cancel.is_set()`` becomes true, the kernels stop within
+    one time step (a :class:`CancelToken` is read directly, any other flag is polled every
+    20 ms) and iteration ends with a result whose ``cancelled`` is True, holding the blocks of
+    paths that were finished. ``progress(done_paths, total_paths)`` is called after every
+    batch. With ``partial_quantiles=False`` the quantile bands of partial results are NaN (they
+    cost a few milliseconds per batch); the last result always has them.
+
+    ``max_work`` (agent-path-steps, see :func:`work`) refuses a larger run up front with a
+    :class:`~engine.errors.BudgetError`. ``priority="background"`` runs the kernels on threads
+    of lower OS priority, so that a concurrent ``"normal"`` run gets the cores first.
     """
+    if priority not in PRIORITIES:
+        raise ValueError(f"`priority` must be one of {PRIORITIES}, found {priority!r}")
+    check_budget(scenario, max_work)
+    flag = _KernelFlag(cancel)
+    try:
+        yield from _simulate_iter(scenario, cancel, progress, partial_quantiles, flag.array,
+                                  priority)
+    finally:
+        flag.close()
+
+
+def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
+                   priority) -> Iterator[Result]:
     start = time.perf_counter()
     prep = _prepare(scenario)
     N, n = scenario.n_agents, scenario.n_states
@@ -402,6 +481,8 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
     sample_gain = np.full((S, R, N), np.nan)
     sample_sigma_gain = np.full((S, R, N), np.nan)
     sample_input_norm = np.full((S, R, N), np.nan)
+    final_disagreement = np.full(scenario.n_paths, np.nan)
+    max_input_norm = np.full(scenario.n_paths, np.nan)
     diverged_paths: list[np.ndarray] = []
     first_divergence: float | None = None
     n_done = n_used = 0
@@ -422,17 +503,32 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
         acc_gain = np.zeros((size, R, N))
         traces = np.zeros((size * L, R, q))
         diverged_step = np.empty(size * L, dtype=np.int64)
+        max_input = np.empty(size * L)
         _run_blocks(prep.args, L, block, size, threads, scenario.n_paths, S, acc_rel, acc_gain,
-                    traces, diverged_step, (sample_x, sample_gain, sample_sigma_gain,
-                                            sample_input_norm))
+                    traces, diverged_step, max_input, (sample_x, sample_gain, sample_sigma_gain,
+                                                       sample_input_norm), flag, priority)
         sizer.observe(size, time.perf_counter() - batch_start)
-        ran = diverged_step != -2
+        stopped = diverged_step == -3
+        if stopped.any():  # cancelled inside the kernel: keep only the blocks that finished
+            size = int(np.argmax(stopped)) // L
+            diverged_step = diverged_step[:size * L]
+            traces = traces[:size * L]
+            max_input = max_input[:size * L]
+            first_lost = (block + size) * L
+            sample_x[first_lost:] = np.nan
+            sample_gain[first_lost:] = np.nan
+            sample_sigma_gain[first_lost:] = np.nan
+            sample_input_norm[first_lost:] = np.nan
+        ran = diverged_step >= -1
         ok = diverged_step == -1
         for g in range(size):  # merge in block order: thread-count independent
             total_rel += acc_rel[g]
             total_gain += acc_gain[g]
             rows = slice(g * L, (g + 1) * L)
             total_dis += traces[rows, :, 0][ok[rows]].sum(axis=0)
+        paths = slice(block * L, block * L + int(ran.sum()))
+        final_disagreement[paths] = np.where(ok[ran], traces[ran, -1, 0], np.nan)
+        max_input_norm[paths] = np.where(ok[ran], max_input[ran], np.nan)
         bad = np.flatnonzero(ran & ~ok)
         if bad.size:
             diverged_paths.append(block * L + bad)
@@ -447,7 +543,8 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
         n_done += int(ran.sum())
         n_used += int(ok.sum())
         block += size
-        cancelled = cancel is not None and cancel.is_set() and block < n_blocks
+        cancelled = block < n_blocks and (bool(stopped.any()) or
+                                          (cancel is not None and cancel.is_set()))
         complete = block >= n_blocks
         if progress is not None:
             progress(n_done, scenario.n_paths)
@@ -456,12 +553,12 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
                                             threads)
         else:
             quantiles = np.full((len(QUANTILE_LEVELS), R, q), np.nan)
-        del acc_rel, acc_gain, traces, diverged_step  # before the next batch allocates its own
+        del acc_rel, acc_gain, traces, diverged_step, max_input  # before the next batch's
         yield _make_result(scenario, prep, t, total_rel, total_gain, total_dis, quantiles,
                            n_done, n_used,
                            diverged_paths, first_divergence, sample_x, sample_gain,
                            sample_sigma_gain, sample_input_norm, complete, cancelled,
-                           time.perf_counter() - start)
+                           time.perf_counter() - start, final_disagreement, max_input_norm)
         if cancelled:
             return
 
@@ -469,7 +566,8 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
 def _make_result(scenario, prep, t, total_rel, total_gain, total_disagreement, quantiles,
                  n_done, n_used,
                  diverged_paths, first_divergence, sample_x, sample_gain, sample_sigma_gain,
-                 sample_input_norm, complete, cancelled, elapsed) -> Result:
+                 sample_input_norm, complete, cancelled, elapsed, final_disagreement,
+                 max_input_norm) -> Result:
     n = scenario.n_states
     with np.errstate(invalid="ignore", divide="ignore"):
         scale = 1.0 / n_used if n_used else np.nan
@@ -492,16 +590,19 @@ def _make_result(scenario, prep, t, total_rel, total_gain, total_disagreement, q
         n_paths_done=n_done, n_paths_used=n_used, n_diverged=int(diverged.size),
         diverged_paths=diverged, first_divergence_time=first_divergence,
         complete=complete, cancelled=cancelled, elapsed=elapsed,
+        final_disagreement=final_disagreement.copy(), max_input_norm=max_input_norm.copy(),
         quantile_resolution_decades=0.0 if scenario.n_paths <= EXACT_QUANTILE_MAX_PATHS
         else HIST_WIDTH,
     )
 
 
 def simulate(scenario: Scenario, *, progress: Callable[[int, int], None] | None = None,
-             cancel: CancelFlag | None = None) -> Result:
+             cancel: CancelFlag | None = None, max_work: float | None = None,
+             priority: str = "normal") -> Result:
     """Run ``scenario`` to the end (or until ``cancel`` is set) and return the last Result.
 
-    Equivalent to exhausting :func:`simulate_iter`. Example::
+    Equivalent to exhausting :func:`simulate_iter` (same ``max_work`` and ``priority``).
+    Example::
 
         >>> import engine
         >>> result = engine.simulate(engine.Scenario(n_paths=20, T=1.0))
@@ -510,7 +611,8 @@ def simulate(scenario: Scenario, *, progress: Callable[[int, int], None] | None 
     """
     last: Result | None = None
     for partial in simulate_iter(scenario, cancel=cancel, progress=progress,
-                                 partial_quantiles=False):
+                                 partial_quantiles=False, max_work=max_work,
+                                 priority=priority):
         last = partial
     assert last is not None
     return last

@@ -13,11 +13,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._gains import protocol_gains
 from .errors import SareError
 from .graphs import GraphAnalysis, analyze_graph
 from .result import Result
 from .scenario import Scenario
-from .simulate import protocol_gains
 
 
 @dataclass(frozen=True)
