@@ -272,7 +272,8 @@ def _validate(W: Any) -> tuple[Matrix, list[Any] | None]:
             raise GraphError(f"W is empty (shape {W.shape}): a topology needs at least one agent")
         if np.iscomplexobj(W.data):
             raise GraphError("W must be real; found complex entries")
-        A = sp.csr_array(W, dtype=float)
+        # a copy: sum_duplicates/eliminate_zeros work in place, and a Scenario's W is read-only
+        A = sp.csr_array(W, dtype=float, copy=True)
         A.sum_duplicates()
         coo = A.tocoo()
         _check_values(coo.row, coo.col, coo.data, labels)
@@ -606,9 +607,10 @@ def _blocks(
     r = _left_null_vector(L11) if directed else np.full(M, 1.0 / M)
     lambda2_leader: float | None = None
     if M > 1:
-        if not directed and lambda2 is not None:
+        if not directed:
             # undirected and connected: L11 = L, R = I/N, so R L11 + L11^T R = (2/N) L
-            lambda2_leader = 2.0 * lambda2 / M
+            # (when λ2(L) did not converge, the same solve on (2/N) L would not either)
+            lambda2_leader = None if lambda2 is None else 2.0 * lambda2 / M
         else:
             R = sp.diags_array(r) if sp.issparse(L11) else np.diag(r)
             Q = R @ L11

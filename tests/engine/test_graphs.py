@@ -401,6 +401,23 @@ def test_sparse_input_equals_dense():
     assert_array_equal(laplacian_csr(sp.coo_array(W)).toarray(), laplacian(W))
 
 
+def test_read_only_sparse_input_is_analysed_and_never_modified():
+    # a Scenario freezes the CSR arrays of its adjacency; _validate must work on a copy
+    W = sp.csr_array((np.array([1.0, 0.0, 2.0, 3.0]), (np.array([1, 1, 2, 2]),
+                                                       np.array([0, 2, 1, 1]))), shape=(3, 3))
+    data, indices, indptr = W.data.copy(), W.indices.copy(), W.indptr.copy()
+    for part in (W.data, W.indices, W.indptr):
+        part.setflags(write=False)
+    g = analyze_graph(W)
+    # duplicates summed (W[2, 1] = 2 + 3) and the explicit zero W[1, 2] dropped
+    assert_array_equal(g.weights, [[0, 0, 0], [1, 0, 0], [0, 5, 0]])
+    assert g.leader_set == (0,) and g.follower_set == (1, 2)
+    assert_array_equal(laplacian_csr(W).toarray(), laplacian(W.toarray()))
+    assert_array_equal(W.data, data)
+    assert_array_equal(W.indices, indices)
+    assert_array_equal(W.indptr, indptr)
+
+
 def test_large_graph_path_matches_dense(monkeypatch):
     # the same directed graph analysed with dense LAPACK and with the sparse iterative path
     rng = np.random.default_rng(7)
