@@ -31,8 +31,12 @@ chromium:
 warm: install
 	$(PY) -m engine warm
 
+# Local only by default: README "Serving it to others" shows how to open it to a network.
+ADDRESS ?= 127.0.0.1
 run: warm
-	$(VENV)/bin/panel serve app --port $(PORT) --static-dirs assets=./assets
+	$(VENV)/bin/panel serve app --address $(ADDRESS) --port $(PORT) \
+	  --allow-websocket-origin=127.0.0.1:$(PORT) --allow-websocket-origin=localhost:$(PORT) \
+	  --static-dirs assets=./assets
 
 lint: install
 	$(VENV)/bin/ruff check .

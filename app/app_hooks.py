@@ -9,7 +9,11 @@ log = logging.getLogger(__name__)
 
 
 def on_server_loaded(server_context) -> None:
-    """Compile (or load from the numba cache) the engine's kernels before the first page."""
+    """Install the security headers and the websocket Origin rule, then compile (or load
+    from the numba cache) the engine's kernels before the first page."""
+    from app.serving import install
+
+    install()
     try:
         import engine
 

@@ -28,8 +28,10 @@ from . import plots, views
 from .figures import TimeFigures
 from .network_editor import NetworkEditor, circular_positions
 from .presets import load_presets
+from .serving import LIMITS
 from .sharing import QUERY_KEY, ShareError, decode_view, encode_view
-from .state import SLIDER_FIELDS, ExplorerState, describe_error
+from .state import SLIDER_FIELDS, ExplorerState, check_loadable, describe_error
+from .text import as_markdown
 
 log = logging.getLogger(__name__)
 
@@ -139,8 +141,9 @@ def _alert(kind: str, css: str, **kwargs) -> pn.pane.Alert:
 
 
 def _set_alert(alert: pn.pane.Alert, text: str) -> None:
+    """Show plain ``text`` (escaped: it may quote user input) or hide the alert when empty."""
     # one update, so the browser re-lays out once (text and visibility together)
-    alert.param.update(object=text or "", visible=bool(text))
+    alert.param.update(object=as_markdown(text) if text else "", visible=bool(text))
 
 
 def _safe(method):
@@ -189,9 +192,11 @@ def _initial_view():
     value = raw[0] if isinstance(raw, (list, tuple)) else raw
     try:
         scenario, positions, gammas = decode_view(value)
-    except ShareError as exc:
-        return None, None, None, f"The shared link could not be opened: {exc}. Showing the " \
-                                 "default scenario instead."
+        check_loadable(scenario)
+    except (ShareError, engine.EngineError) as exc:
+        reason = describe_error(exc)[1] if isinstance(exc, engine.EngineError) else str(exc)
+        return None, None, None, (f"The shared link could not be opened: {reason} Showing the "
+                                  "default scenario instead.")
     return scenario, positions, gammas, "Scenario restored from the link."
 
 
@@ -305,9 +310,13 @@ class Dashboard:
         self.download_csv = pn.widgets.FileDownload(
             callback=self._results_file, filename="results.csv", label="Results CSV",
             color="default", sizing_mode="stretch_width", css_classes=["download-csv"])
-        self.upload = pn.widgets.FileInput(accept=".json,application/json", multiple=False,
-                                           sizing_mode="stretch_width",
-                                           css_classes=["upload-scenario"])
+        # chunked upload with a size cap checked in the browser (and again on the server):
+        # a plain FileInput sends the file in one websocket message, and one over Bokeh's
+        # message limit closes the connection without a word
+        self.upload = pn.widgets.FileDropper(
+            accepted_filetypes=[".json", "application/json"], multiple=False,
+            max_file_size=f"{int(LIMITS.upload_mb * 1000)}KB", chunk_size=1_000_000,
+            sizing_mode="stretch_width", css_classes=["upload-scenario"])
         self.upload.param.watch(self._on_upload, "value")
         self.upload_error = _alert("danger", "upload-error")
         # ---------------------------------------------------------- run status
@@ -581,9 +590,10 @@ class Dashboard:
 
     @_safe
     def _on_upload(self, event) -> None:
-        if not event.new:
+        files = event.new or {}
+        if not files:
             return
-        self.state.load_json(event.new)
+        self.state.load_json(next(iter(files.values())))
 
     @_safe
     def _on_stop(self, event=None) -> None:
@@ -685,8 +695,8 @@ class Dashboard:
             _set_alert(self.matrix_errors[name], errors.pop(name, ""))
         errors.pop("adjacency", None)
         _set_alert(self.graph_error, self._graph_alert_text())
-        others = [f"<b>{FIELD_LABELS.get(k, k)}</b>: {html.escape(v)}" for k, v in errors.items()]
-        _set_alert(self.advanced_error, "<br>".join(others))
+        others = [f"{FIELD_LABELS.get(k, k)}: {v}" for k, v in errors.items()]
+        _set_alert(self.advanced_error, "\n".join(others))
         if self.state.field_errors:
             names = ", ".join(FIELD_LABELS.get(k, k) for k in self.state.field_errors)
             _set_alert(self.input_error_alert,

@@ -36,6 +36,8 @@ from bokeh.models import (
 )
 from bokeh.plotting import figure
 
+from .text import as_markdown
+
 __all__ = ["NetworkEditor", "circular_positions", "edge_list", "edge_geometry"]
 
 MODES = ("move", "add edge", "delete")
@@ -538,8 +540,8 @@ class NetworkEditor(pn.viewable.Viewer):
                                         css_classes=["ne-figure"])
         self._caption = pn.pane.Markdown(DIRECTED_CAPTION, css_classes=["ne-caption"],
                                          margin=(0, 10), styles={"font-size": "0.85em"})
-        self._message_pane = pn.pane.Markdown(self.param.message, css_classes=["ne-message"],
-                                              margin=(0, 10))
+        self._message_pane = pn.pane.Markdown(pn.bind(as_markdown, self.param.message),
+                                              css_classes=["ne-message"], margin=(0, 10))
         self._layout = pn.Column(
             pn.FlexBox(self._mode_widget, self._directed_widget, self._add_button,
                        self._delete_button, self._layout_widget, self._relayout_button,

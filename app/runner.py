@@ -19,6 +19,12 @@ from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
+import numpy as np
+
+import engine
+
+from .serving import LIMITS
+
 log = logging.getLogger(__name__)
 
 __all__ = ["ResultCache", "Runner", "executor", "result_cache"]
@@ -28,49 +34,98 @@ _EXECUTOR_LOCK = threading.Lock()
 
 
 def executor() -> ThreadPoolExecutor:
-    """The process-wide pool every session's runs share (created on first use)."""
+    """The process-wide pool every session's runs share (created on first use).
+
+    Sized so that no session's job waits for another session's: the threads mostly wait on
+    the engine's kernel pools, where the CPU work is shared out.
+    """
     global _EXECUTOR
     with _EXECUTOR_LOCK:
         if _EXECUTOR is None:
-            _EXECUTOR = ThreadPoolExecutor(max_workers=4, thread_name_prefix="consensus-run")
+            _EXECUTOR = ThreadPoolExecutor(max_workers=2 * LIMITS.max_sessions + 4,
+                                           thread_name_prefix="consensus-run")
             atexit.register(_EXECUTOR.shutdown, wait=False, cancel_futures=True)
         return _EXECUTOR
 
 
-class ResultCache:
-    """A small thread-safe LRU of complete results keyed by ``Scenario.to_json()``.
+def result_nbytes(result) -> int:
+    """Bytes held by the arrays of an ``engine.Result`` (its scenario and gains are small)."""
+    return sum(v.nbytes for v in vars(result).values() if isinstance(v, np.ndarray))
 
-    Presets, the URL round trip and "back to the previous value" then draw instantly.
+
+class ResultCache:
+    """A thread-safe LRU of complete results keyed by the ``Scenario`` (its value hash).
+
+    Presets, the URL round trip and "back to the previous value" then draw instantly. Bounded
+    in bytes (``max_bytes``, oldest dropped first; a result above a quarter of it is not kept),
+    and each entry remembers the sessions that use it: :meth:`release` (a session closed)
+    drops the entries no open session uses any more.
     """
 
-    def __init__(self, max_items: int = 48):
-        self.max_items = max_items
-        self._items: OrderedDict[str, object] = OrderedDict()
+    def __init__(self, max_bytes: float = 256e6):
+        self.max_bytes = int(max_bytes)
+        self._items: OrderedDict[object, tuple[object, int, set]] = OrderedDict()
+        self._bytes = 0
         self._lock = threading.Lock()
 
-    def get(self, key: str):
+    @property
+    def nbytes(self) -> int:
         with self._lock:
-            value = self._items.get(key)
-            if value is not None:
-                self._items.move_to_end(key)
-            return value
+            return self._bytes
 
-    def put(self, key: str, value) -> None:
+    def __len__(self) -> int:
         with self._lock:
-            self._items[key] = value
+            return len(self._items)
+
+    def get(self, key, owner=None):
+        with self._lock:
+            item = self._items.get(key)
+            if item is None:
+                return None
             self._items.move_to_end(key)
-            while len(self._items) > self.max_items:
-                self._items.popitem(last=False)
+            if owner is not None:
+                item[2].add(owner)
+            return item[0]
+
+    def put(self, key, value, owner=None) -> bool:
+        """Keep ``value``; returns False when it is too large to be kept."""
+        size = result_nbytes(value)
+        if size > self.max_bytes // 4:
+            return False
+        with self._lock:
+            old = self._items.pop(key, None)
+            owners = old[2] if old is not None else set()
+            if old is not None:
+                self._bytes -= old[1]
+            if owner is not None:
+                owners.add(owner)
+            self._items[key] = (value, size, owners)
+            self._bytes += size
+            while self._bytes > self.max_bytes and self._items:
+                _key, (_v, dropped, _o) = self._items.popitem(last=False)
+                self._bytes -= dropped
+            return True
+
+    def release(self, owner) -> None:
+        """``owner`` (a session) is gone: drop what no other session uses."""
+        with self._lock:
+            for key in list(self._items):
+                value, size, owners = self._items[key]
+                owners.discard(owner)
+                if not owners:
+                    del self._items[key]
+                    self._bytes -= size
 
     def clear(self) -> None:
         with self._lock:
             self._items.clear()
+            self._bytes = 0
 
 
-result_cache = ResultCache()
+result_cache = ResultCache(LIMITS.cache_mb * 1e6)
 
 Emit = Callable[[object], None]
-Job = Callable[[threading.Event, Emit], None]
+Job = Callable[[engine.CancelToken, Emit], None]
 
 
 class Runner:
@@ -98,7 +153,7 @@ class Runner:
         self._lock = threading.RLock()
         self._idle = threading.Condition(self._lock)
         self.generation = 0
-        self._cancel: threading.Event | None = None
+        self._cancel: engine.CancelToken | None = None
         self._running = 0  # jobs whose thread has not finished yet
         self._queue: list[tuple[int, str, object]] = []
         self._flush_scheduled = False
@@ -123,7 +178,7 @@ class Runner:
                 self._cancel.set()
             self.generation += 1
             gen = self.generation
-            cancel = threading.Event()
+            cancel = engine.CancelToken()  # read by the kernels: stops a run within a step
             self._cancel = cancel
             self._running += 1
         try:
@@ -135,7 +190,7 @@ class Runner:
         return gen
 
     def cancel(self) -> None:
-        """Stop the run in progress (it ends after its current batch) and drop its output."""
+        """Stop the run in progress (within one time step of the kernels) and drop its output."""
         with self._lock:
             if self._cancel is not None:
                 self._cancel.set()
@@ -169,7 +224,7 @@ class Runner:
         return True
 
     # ------------------------------------------------------------------ worker side
-    def _run(self, gen: int, cancel: threading.Event, job: Job) -> None:
+    def _run(self, gen: int, cancel: engine.CancelToken, job: Job) -> None:
         def emit(payload) -> None:
             if not cancel.is_set() or gen == self.generation:
                 self._enqueue(gen, "result", payload)

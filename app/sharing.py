@@ -21,6 +21,10 @@ __all__ = ["QUERY_KEY", "ShareError", "decode_view", "encode_view"]
 #: The query parameter holding the view: ``...?s=<payload>``.
 QUERY_KEY = "s"
 _VERSION = 1
+#: Longest link payload read, and the most its JSON may inflate to (a deflate "bomb" of a few
+#: kB could otherwise expand to gigabytes on the server).
+MAX_LINK_CHARS = 400_000
+MAX_LINK_JSON_BYTES = 8_000_000
 
 
 class ShareError(ValueError):
@@ -47,17 +51,30 @@ def decode_view(text: str | bytes) -> tuple[engine.Scenario, np.ndarray | None, 
     text = (text or "").strip()
     if not text:
         raise ShareError("the link holds no scenario")
+    if len(text) > MAX_LINK_CHARS:
+        raise ShareError(f"the link is too long ({len(text):,} characters; at most "
+                         f"{MAX_LINK_CHARS:,} are read)")
+    damaged = "the link is damaged or truncated (copy the whole address)"
     try:
         packed = base64.urlsafe_b64decode(text + "=" * (-len(text) % 4))
-        payload = json.loads(zlib.decompress(packed).decode("utf-8"))
-    except (binascii.Error, zlib.error, UnicodeDecodeError, json.JSONDecodeError, ValueError):
-        raise ShareError("the link is damaged or truncated (copy the whole address)") from None
+        inflater = zlib.decompressobj()
+        raw = inflater.decompress(packed, MAX_LINK_JSON_BYTES)
+    except (binascii.Error, zlib.error, ValueError):
+        raise ShareError(damaged) from None
+    if inflater.unconsumed_tail:
+        raise ShareError(f"the link's scenario is larger than {MAX_LINK_JSON_BYTES:,} bytes")
+    try:
+        payload = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        raise ShareError(damaged) from None  # JSONDecodeError and huge integers are ValueErrors
     if not isinstance(payload, dict) or payload.get("v") != _VERSION or "scenario" not in payload:
         raise ShareError("the link was not made by this version of the dashboard")
     try:
         scenario = engine.Scenario.from_dict(payload["scenario"])
     except engine.EngineError as exc:
         raise ShareError(f"the link's scenario is not valid: {exc}") from None
+    except (RecursionError, TypeError, ValueError, OverflowError):
+        raise ShareError(damaged) from None
     positions = payload.get("pos")
     if positions is not None:
         try:

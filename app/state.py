@@ -22,11 +22,12 @@ import engine
 
 from . import plots
 from .runner import Runner, result_cache
+from .serving import LIMITS, Limits
 from .textmatrix import MatrixTextError, format_matrix, parse_matrix, resize_matrix
 
 log = logging.getLogger(__name__)
 
-__all__ = ["LIVE_WORK_LIMIT", "ExplorerState", "describe_error"]
+__all__ = ["LIVE_WORK_LIMIT", "ExplorerState", "check_caps", "describe_error"]
 
 #: Runs with paths × steps at most this follow a slider while it is dragged.
 LIVE_WORK_LIMIT = 2e5
@@ -44,6 +45,33 @@ _DIRECT_FIELDS = ("noise_scale", "gamma", "mu", "k1", "k2", "T", "dt", "n_paths"
                   "scheme", "protocol", "noise")
 #: Inputs whose sliders may be dragged (throttled for long runs).
 SLIDER_FIELDS = ("noise_scale", "gamma", "mu", "k1", "k2")
+#: Runs above this many agent-path-steps (about 0.4 s here) run on the engine's
+#: background-priority threads, so other sessions' small runs are answered first.
+INTERACTIVE_WORK = 5e7
+
+
+class RunTimeLimit(engine.EngineError):
+    """A run was stopped by the server's time limit."""
+
+
+def check_caps(scenario: engine.Scenario, limits: Limits = LIMITS) -> None:
+    """Raise ``ScenarioError`` (naming the field) for what this server does not take: more
+    agents or sample paths than the operator allows. The engine's API has no such caps."""
+    if scenario.n_agents > limits.max_agents:
+        raise engine.ScenarioError(
+            "adjacency", f"has {scenario.n_agents:,} agents; this server takes graphs of at most "
+                         f"{limits.max_agents:,} agents (the engine's Python API and command line "
+                         "have no such limit)")
+    if scenario.n_sample_paths > limits.max_sample_paths:
+        raise engine.ScenarioError(
+            "n_sample_paths", f"asks for {scenario.n_sample_paths:,} full sample paths; this "
+                              f"server keeps at most {limits.max_sample_paths}")
+
+
+def check_loadable(scenario: engine.Scenario, limits: Limits = LIMITS) -> None:
+    """What a link or an upload must pass to be loaded at all (whole, or not at all)."""
+    check_caps(scenario, limits)
+    engine.check_budget(scenario, limits.max_run_work)
 
 
 def describe_error(exc: BaseException) -> tuple[str | None, str]:
@@ -63,6 +91,11 @@ def describe_error(exc: BaseException) -> tuple[str | None, str]:
         )
     if isinstance(exc, engine.GraphError):
         return "adjacency", f"The communication graph is not valid: {exc}"
+    if isinstance(exc, engine.BudgetError):
+        return None, (f"Too large for this server: {exc}. The limit per run is set by the "
+                      "server's operator (CONSENSUS_MAX_RUN_WORK).")
+    if isinstance(exc, RunTimeLimit):
+        return None, str(exc)
     if isinstance(exc, engine.EngineError):
         return None, f"The engine refused this scenario: {exc}"
     return None, f"The simulation failed unexpectedly ({type(exc).__name__}: {exc})."
@@ -79,18 +112,19 @@ class ExplorerState(param.Parameterized):
     weights = param.Array(default=None, doc="W (N×N), W[i, j] > 0: agent i receives from j")
     positions = param.Array(default=None, allow_None=True, doc="node layout (N×2) or None")
     # ---------------------------------------------------------------- inputs: sliders
-    noise_scale = param.Number(1.0, bounds=(0.0, 1e6), softbounds=(0.0, 3.0),
-                               label="Noise intensity (× C)")
-    gamma = param.Number(0.0, bounds=(0.0, 50.0), softbounds=(0.0, 3.0), label="γ")
-    mu = param.Number(1.0, bounds=(1.0, 20.0), softbounds=(1.0, 5.0), label="μ")
-    k1 = param.Number(1.0, bounds=(1e-3, None), softbounds=(0.1, 5.0), label="k₁")
-    k2 = param.Number(1.0, bounds=(1e-3, None), softbounds=(0.1, 5.0), label="k₂")
+    # No bounds on the numbers: the engine's validation is the one rule for every input path
+    # (widget, link, upload), and its message, with the allowed range, is shown by the field.
+    noise_scale = param.Number(1.0, softbounds=(0.0, 3.0), label="Noise intensity (× C)")
+    gamma = param.Number(0.0, softbounds=(0.0, 3.0), label="γ")
+    mu = param.Number(1.0, softbounds=(1.0, 5.0), label="μ")
+    k1 = param.Number(1.0, softbounds=(0.1, 5.0), label="k₁")
+    k2 = param.Number(1.0, softbounds=(0.1, 5.0), label="k₂")
     # ---------------------------------------------------------------- inputs: advanced
-    c0 = param.Number(1.0, bounds=(1e-6, None), softbounds=(0.1, 10.0), label="c(0)")
-    T = param.Number(10.0, bounds=(0.01, 1000.0), softbounds=(1.0, 30.0), label="T (horizon)")
-    dt = param.Number(1e-3, bounds=(1e-6, 1.0), label="dt")
-    n_paths = param.Integer(100, bounds=(1, 100_000), label="Paths")
-    seed = param.Integer(0, bounds=(0, None), label="Seed")
+    c0 = param.Number(1.0, softbounds=(0.1, 10.0), label="c(0)")
+    T = param.Number(10.0, softbounds=(1.0, 30.0), label="T (horizon)")
+    dt = param.Number(1e-3, label="dt")
+    n_paths = param.Integer(100, label="Paths")
+    seed = param.Integer(0, label="Seed")
     scheme = param.Selector(default=engine.DEFAULT_SCHEME, objects=list(engine.SCHEMES),
                             label="Scheme")
     protocol = param.Selector(default="unified", objects=list(engine.PROTOCOLS),
@@ -136,6 +170,7 @@ class ExplorerState(param.Parameterized):
         self._compare_key: str | None = None
         self._graph_memo: tuple[tuple, object] | None = None
         self._lock = threading.RLock()
+        self.work_used = 0.0  # agent-path-steps this session has asked for (session budget)
         self.runner = Runner(self._on_main_result, self._on_main_error, self._on_main_done,
                              schedule=schedule, name="simulation")
         self.compare_runner = Runner(self._on_compare_result, self._on_compare_error,
@@ -173,7 +208,10 @@ class ExplorerState(param.Parameterized):
     def load_scenario(self, scenario: engine.Scenario, *, positions=None, title: str = "",
                       description: str = "", key: str = "", compare_gammas: str | None = None,
                       run: bool = True) -> None:
-        """Replace the whole scenario (preset, upload, shared link) and rerun."""
+        """Replace the whole scenario (preset, upload, shared link) and rerun.
+
+        Raises ``EngineError`` (and changes nothing) when the server does not take it."""
+        check_loadable(scenario)
         self._load(scenario, positions)
         self._suspend += 1
         try:
@@ -190,7 +228,12 @@ class ExplorerState(param.Parameterized):
         try:
             if isinstance(text, bytes):
                 text = text.decode("utf-8")
+            if len(text) > LIMITS.upload_mb * 1e6:
+                self.upload_error = (f"That file is {len(text) / 1e6:.1f} MB; this server takes "
+                                     f"scenario files of at most {LIMITS.upload_mb:g} MB.")
+                return False
             scenario = engine.Scenario.from_json(text)
+            check_loadable(scenario)
         except UnicodeDecodeError:
             self.upload_error = "That file is not text: upload a scenario .json file."
             return False
@@ -252,7 +295,9 @@ class ExplorerState(param.Parameterized):
             steps = max(1, int(round(self.T / self.dt))) if self.dt > 0 else 1
             if base.record_every > steps:
                 changes["record_every"] = None
-        return base.replace(**changes)
+        scenario = base.replace(**changes)
+        check_caps(scenario)
+        return scenario
 
     @property
     def is_small(self) -> bool:
@@ -378,11 +423,30 @@ class ExplorerState(param.Parameterized):
         scenario = self.scenario
         if scenario is None:
             return
+        refusal = self._refusal(scenario)
+        if refusal:
+            self.runner.invalidate()
+            self.param.update(run_error=refusal, running=False)
+            return
         self.run_error = ""
         self.running = True
         self.progress = 0.0
-        self.generation = self.runner.submit(_simulation_job(scenario))
+        self.work_used += engine.work(scenario)
+        self.generation = self.runner.submit(_simulation_job(scenario, id(self)))
         self._run_comparison()
+
+    def _refusal(self, scenario, count: int = 1) -> str:
+        """Why ``count`` runs of ``scenario`` cannot start (the operator's budgets), or ""."""
+        try:
+            engine.check_budget(scenario, LIMITS.max_run_work)
+        except engine.BudgetError as exc:
+            return describe_error(exc)[1] + " The plots show the previous run."
+        needed = count * engine.work(scenario)
+        if self.work_used + needed > LIMITS.max_session_work:
+            return (f"Not run: this page has used {self.work_used:.3g} of the "
+                    f"{LIMITS.max_session_work:.3g} agent-path-steps one page may ask of this "
+                    "server (CONSENSUS_MAX_SESSION_WORK). Reload the page to start afresh.")
+        return ""
 
     def rerun(self) -> None:
         """Run again even if nothing changed (button)."""
@@ -404,6 +468,9 @@ class ExplorerState(param.Parameterized):
             return
         try:
             gammas = plots.parse_gamma_list(self.compare_gammas)
+            if len(gammas) > LIMITS.max_gammas:
+                raise ValueError(f"{len(gammas)} γ values given; this server compares at most "
+                                 f"{LIMITS.max_gammas} at once")
         except ValueError as exc:
             self.compare_error = str(exc)
             self.compare_runner.invalidate()
@@ -417,11 +484,18 @@ class ExplorerState(param.Parameterized):
             return
         if key == self._compare_key:
             return  # only γ changed: the comparison does not depend on it
+        refusal = self._refusal(scenario, len(gammas))
+        if refusal:
+            self.compare_runner.invalidate()
+            self.param.update(compare_error=refusal, compare_running=False)
+            self._compare_key = None
+            return
+        self.work_used += len(gammas) * engine.work(scenario)
         self._compare_key = key
         self.compare_error = ""
         self.compare_running = True
         self.compare_progress = 0.0
-        self.compare_runner.submit(_comparison_job(scenario, gammas))
+        self.compare_runner.submit(_comparison_job(scenario, gammas, id(self)))
 
     # ================================================================ results (page thread)
     def _on_main_result(self, result) -> None:
@@ -487,9 +561,10 @@ class ExplorerState(param.Parameterized):
         return f"Done: {res.n_paths_done} paths in {res.elapsed:.2f} s"
 
     def close(self) -> None:
-        """The session ended: stop and forget the runs."""
+        """The session ended: stop and forget the runs, release its cached results."""
         self.runner.close()
         self.compare_runner.close()
+        result_cache.release(id(self))
 
     def set_schedule(self, schedule: Callable | None) -> None:
         self.runner.set_schedule(schedule)
@@ -497,42 +572,65 @@ class ExplorerState(param.Parameterized):
 
 
 # ==================================================================== jobs (worker threads)
-def _run_to_end(scenario, cancel, emit=None, interval: float = PARTIAL_INTERVAL):
+def _run_to_end(scenario, cancel, emit=None, owner=None, interval: float = PARTIAL_INTERVAL):
     """Run (or fetch from the cache) one scenario; ``emit`` the first, some partial and the
-    final result (partials no more often than every ``interval`` seconds)."""
-    key = scenario.to_json()
-    cached = result_cache.get(key)
+    final result (partials no more often than every ``interval`` seconds).
+
+    Large runs take the engine's background-priority threads; a run still going after the
+    server's time limit is stopped (its last partial result is emitted) with ``RunTimeLimit``.
+    """
+    cached = result_cache.get(scenario, owner)
     if cached is not None:
         if emit is not None:
             emit(cached)
         return cached
     last = None
     last_emit = None
-    for partial in engine.simulate_iter(scenario, cancel=cancel):
-        last = partial
-        now = time.monotonic()
-        final = partial.complete or partial.cancelled
-        if emit is not None and (final or last_emit is None or now - last_emit >= interval):
-            emit(partial)
-            last_emit = now
+    timed_out = threading.Event()
+
+    def time_up() -> None:
+        timed_out.set()
+        cancel.set()
+
+    timer = threading.Timer(LIMITS.max_run_seconds, time_up)
+    timer.daemon = True
+    timer.start()
+    priority = "background" if engine.work(scenario) > INTERACTIVE_WORK else "normal"
+    try:
+        for partial in engine.simulate_iter(scenario, cancel=cancel, priority=priority,
+                                            max_work=LIMITS.max_run_work):
+            last = partial
+            now = time.monotonic()
+            final = partial.complete or partial.cancelled
+            if emit is not None and (final or last_emit is None or now - last_emit >= interval):
+                emit(partial)
+                last_emit = now
+    finally:
+        timer.cancel()
+    if timed_out.is_set():
+        done = last.n_paths_done if last is not None else 0
+        raise RunTimeLimit(f"Stopped after {LIMITS.max_run_seconds:g} s, this server's time "
+                           f"limit per run (CONSENSUS_MAX_RUN_SECONDS): {done:,} of "
+                           f"{scenario.n_paths:,} paths were finished. Use fewer paths or a "
+                           "shorter horizon.")
     if last is not None and last.complete and not last.cancelled:
-        result_cache.put(key, last)
+        result_cache.put(scenario, last, owner)
     return last
 
 
-def _simulation_job(scenario):
+def _simulation_job(scenario, owner=None):
     def job(cancel, emit):
-        _run_to_end(scenario, cancel, emit)
+        _run_to_end(scenario, cancel, emit, owner)
     return job
 
 
-def _comparison_job(scenario, gammas):
+def _comparison_job(scenario, gammas, owner=None):
     def job(cancel, emit):
         results, fits = {}, {}
         for j, g in enumerate(gammas):
             if cancel.is_set():
                 return
-            res = _run_to_end(scenario.replace(gamma=g), cancel)
+            res = _run_to_end(scenario.replace(gamma=g), cancel, owner=owner)
             if res is None or cancel.is_set():
                 return
             results[g] = res

@@ -1,7 +1,9 @@
 """create_app() without a browser: the page's sources follow the state, edits flip theorems."""
 
+import html
 import io
 import json
+import re
 
 import numpy as np
 import param
@@ -10,6 +12,11 @@ import pytest
 import engine
 from app.dashboard import create_app
 from app.sharing import decode_view
+
+
+def shown(alert) -> str:
+    """The text an alert displays (its object is escaped Markdown)."""
+    return html.unescape(re.sub(r"\\(.)", r"\1", alert.object)).replace("<br>", "\n")
 
 
 def small(**changes):
@@ -159,7 +166,7 @@ def test_comparison_has_one_curve_per_gamma(dash):
 def test_bad_matrix_shows_an_inline_error_and_recovers(dash):
     dash.matrix_inputs["A"].value = "1 2; x 4"
     assert dash.matrix_errors["A"].visible
-    assert "'x'" in dash.matrix_errors["A"].object
+    assert "'x'" in shown(dash.matrix_errors["A"])
     assert dash.input_error_alert.visible
     dash.matrix_inputs["A"].value = "-0.5 0.1; 0 -20"
     assert not dash.matrix_errors["A"].visible
@@ -191,9 +198,9 @@ def test_share_token_and_downloads(dash):
 
 def test_upload_widget(dash):
     before = dash.state.scenario
-    dash.upload.value = b"not a scenario"
+    dash.upload.value = {"bad.json": b"not a scenario"}
     assert dash.upload_error.visible and dash.state.scenario == before
-    dash.upload.value = json.dumps(small(gamma=0.2).to_dict()).encode()
+    dash.upload.value = {"good.json": json.dumps(small(gamma=0.2).to_dict()).encode()}
     assert dash.state.scenario.gamma == 0.2 and not dash.upload_error.visible
     assert dash.state.wait_idle(60)
     assert isinstance(dash._results_file(), io.StringIO)

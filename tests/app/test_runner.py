@@ -7,6 +7,8 @@ numbers are exercised for real in test_state.py and test_dashboard.py.
 import threading
 import time
 
+import numpy as np
+
 from app.runner import ResultCache, Runner
 
 
@@ -129,10 +131,32 @@ def test_closed_runner_never_calls_back():
     assert sink.results == []
 
 
-def test_cache_is_lru():
-    cache = ResultCache(max_items=2)
-    cache.put("a", 1)
-    cache.put("b", 2)
-    assert cache.get("a") == 1
-    cache.put("c", 3)
-    assert cache.get("b") is None and cache.get("a") == 1 and cache.get("c") == 3
+class _Sized:
+    """Stands for a Result: the cache counts the bytes of its array attributes."""
+
+    def __init__(self, nbytes: int):
+        self.data = np.zeros(nbytes // 8)
+
+
+def test_cache_is_lru_and_bounded_in_bytes():
+    cache = ResultCache(max_bytes=10_000)
+    for key in "abcd":
+        cache.put(key, _Sized(2400))
+    assert len(cache) == 4 and cache.nbytes == 9600
+    assert cache.get("a") is not None            # a is now the most recent
+    cache.put("e", _Sized(2400))                 # 12,000 > 10,000: the least recent (b) goes
+    assert cache.get("b") is None and cache.get("a") is not None
+    assert cache.nbytes == 9600
+    assert not cache.put("huge", _Sized(4000))   # above a quarter of the cap: not kept
+    assert cache.get("huge") is None and cache.nbytes <= cache.max_bytes
+
+
+def test_cache_entries_go_when_no_session_uses_them():
+    cache = ResultCache(max_bytes=1e6)
+    cache.put("shared", _Sized(800), owner="session-1")
+    cache.get("shared", owner="session-2")
+    cache.put("mine", _Sized(800), owner="session-1")
+    cache.release("session-1")
+    assert cache.get("mine") is None and cache.get("shared") is not None
+    cache.release("session-2")
+    assert len(cache) == 0 and cache.nbytes == 0
