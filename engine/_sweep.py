@@ -1,0 +1,738 @@
+"""Parameter sweeps: a grid of scenarios run as one Dask task per cell, results in a zarr store.
+
+:func:`sweep` takes a base :class:`~engine.Scenario` and ``axes`` (Scenario field → values),
+builds and validates every cell's scenario up front, runs the cells on a Dask distributed
+cluster (an in-process :class:`distributed.LocalCluster` of worker processes by default) and
+returns an :class:`xarray.Dataset` with one dimension per axis plus ``seed``.
+
+Cell k's numbers are those of ``engine.simulate(cell_scenario)`` bit for bit, whatever the number
+of workers or the order they finish in: a task receives only the cell's scenario JSON, and the
+engine's paths depend on (seed, path index) alone. With ``store=`` every finished cell is written
+to a zarr store as it arrives (values first, then its ``done`` flag), so an interrupted sweep
+resumes from the store without recomputing a finished cell.
+
+distributed, xarray and zarr are imported lazily: ``import engine`` stays fast.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+import os
+import time
+import uuid
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import EngineError, ScenarioError
+from .scenario import Scenario
+
+#: Store format written in the zarr group's attributes (bumped when the layout changes).
+STORE_FORMAT = "engine.sweep/1"
+#: Theorem keys of :func:`engine.check_theorems`, in the order of the store's bitmask.
+THEOREM_KEYS = ("theorem_1", "theorem_4_1", "remark", "theorem_3_1", "theorem_3_2")
+#: Scenario fields that hold arrays or pairs, so they cannot be a sweep axis.
+NON_SCALAR_FIELDS = ("A", "B", "C", "adjacency", "x0", "x0_range", "K", "Gamma", "P")
+#: The graph-family axis: N agents of the generator named by ``graph`` (engine.presets.GRAPHS).
+GRAPH_AXIS = "n_agents"
+#: Default tolerance on |ϑ(T)|² for ``consensus_fraction``.
+DEFAULT_TOLERANCE = 1e-6
+#: Upper bound on ``seeds`` and on the number of cells (each cell is one Dask task).
+MAX_SEEDS = 100_000
+MAX_CELLS = 1_000_000
+#: Cells per zarr chunk at most (a chunk is rewritten whenever one of its cells finishes).
+CHUNK_CELLS = 256
+#: Environment of LocalCluster workers: one numba (and BLAS) thread per worker process, so
+#: workers × threads stays at the core count.
+WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+              "MKL_NUM_THREADS": "1"}
+
+
+# ---- metrics --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Metric:
+    """One per-cell quantity of a sweep: its name, meaning, and whether it needs a run."""
+
+    name: str
+    description: str
+    needs_run: bool = True
+
+
+METRICS: dict[str, Metric] = {m.name: m for m in (
+    Metric("rate", "fitted decay rate of E|ϑ|² (engine.fit_rate(result).rate)"),
+    Metric("ms_ratio", "E|ϑ(T)|² / E|ϑ(0)|² (ms_disagreement[-1] / ms_disagreement[0])"),
+    Metric("consensus_fraction", "fraction of paths with |ϑ(T)|² < tolerance (diverged paths "
+                                 "count as not reaching it)"),
+    Metric("final_gain", "mean over agents of E c_i(T) (mean_gain[-1].mean())"),
+    Metric("max_input", "largest |u_i| over agents, recorded times and non-diverged paths"),
+    Metric("diverged_fraction", "n_diverged / n_paths_done"),
+    Metric("theorem", "theorems of the paper whose every condition holds ('+'-joined keys, "
+                      "'none')", needs_run=False),
+    Metric("delta", "guaranteed m.s. rate δ = 1/λmax(P) where Theorem 3.2 applies, else NaN",
+           needs_run=False),
+)}
+
+
+def _theorem_code(applicable: Sequence[str]) -> int:
+    code = 0
+    for key in applicable:
+        code |= 1 << THEOREM_KEYS.index(key)
+    return code
+
+
+def _theorem_names(code: int) -> str:
+    if code < 0:
+        return ""  # cell not computed (yet)
+    names = [key for bit, key in enumerate(THEOREM_KEYS) if code >> bit & 1]
+    return "+".join(names) if names else "none"
+
+
+def cell_metrics(result, report, metrics: Sequence[str], tolerance: float) -> dict[str, float]:
+    """The sweep's metrics of one run.
+
+    Parameters
+    ----------
+    result : engine.Result or None
+        ``engine.simulate(cell)``; None when no requested metric needs a run.
+    report : engine.TheoremReport
+        ``engine.check_theorems(cell)``.
+    metrics : sequence of str
+        Names from :data:`METRICS`.
+    tolerance : float
+        Threshold on |ϑ(T)|² for ``consensus_fraction``.
+
+    Returns
+    -------
+    dict
+        name → float (``theorem`` as an integer bitmask over :data:`THEOREM_KEYS`).
+    """
+    out: dict[str, float] = {}
+    for name in metrics:
+        if name == "rate":
+            from .theory import fit_rate
+
+            out[name] = float(fit_rate(result).rate)
+        elif name == "ms_ratio":
+            with np.errstate(divide="ignore", invalid="ignore"):
+                out[name] = float(np.float64(result.ms_disagreement[-1])
+                                  / np.float64(result.ms_disagreement[0]))
+        elif name == "consensus_fraction":
+            final = np.asarray(result.final_disagreement)
+            # NaN (diverged) compares False: a diverged path did not reach consensus
+            out[name] = float(np.count_nonzero(final < tolerance) / final.size)
+        elif name == "final_gain":
+            out[name] = float(result.mean_gain[-1].mean())
+        elif name == "max_input":
+            peaks = np.asarray(result.max_input_norm)
+            finite = peaks[~np.isnan(peaks)]
+            out[name] = float(finite.max()) if finite.size else math.nan
+        elif name == "diverged_fraction":
+            out[name] = result.n_diverged / result.n_paths_done
+        elif name == "theorem":
+            out[name] = _theorem_code(report.applicable)
+        elif name == "delta":
+            guaranteed = report.rate_guaranteed and report.delta is not None
+            out[name] = float(report.delta) if guaranteed else math.nan
+        else:  # pragma: no cover - names are validated by SweepSpec
+            raise KeyError(name)
+    return out
+
+
+def _run_cell(cell_json: str, metrics: tuple[str, ...], tolerance: float) -> dict[str, float]:
+    """Dask task: simulate one cell (given as Scenario JSON) and return its metric dict."""
+    from .simulate import simulate
+    from .theory import check_theorems
+
+    scenario = Scenario.from_json(cell_json)
+    needs_run = any(METRICS[name].needs_run for name in metrics)
+    result = simulate(scenario) if needs_run else None
+    return cell_metrics(result, check_theorems(scenario), metrics, tolerance)
+
+
+# ---- the spec -------------------------------------------------------------------------------
+def derive_seeds(base_seed: int, count: int) -> tuple[int, ...]:
+    """``count`` distinct seeds from ``SeedSequence(base_seed).spawn(...)``.
+
+    Child j gives ``generate_state(1, uint32)[0] >> 1`` (31 bits: they fit NetCDF-3's int32);
+    a value equal to an earlier one (probability ~count²/2³²) is skipped for the next child,
+    so the seeds of ``count`` are always a prefix of those of ``count + 1``.
+    """
+    root = np.random.SeedSequence(base_seed)
+    seeds: list[int] = []
+    while len(seeds) < count:
+        for child in root.spawn(count - len(seeds)):
+            value = int(child.generate_state(1, np.uint32)[0] >> 1)
+            if value not in seeds:
+                seeds.append(value)
+    return tuple(seeds[:count])
+
+
+def _scalar(axis: str, value: Any) -> int | float | str:
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise ScenarioError(axis, f"axis values must be numbers or strings, found {value!r:.80}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ScenarioError(axis, f"axis values must be finite, found {value}")
+    return value
+
+
+def _axis_values(axis: str, values: Any) -> tuple:
+    if isinstance(values, (str, bytes, Mapping)) or not isinstance(values, (Sequence,
+                                                                             np.ndarray)):
+        raise ScenarioError(axis, f"must be a list of values, found {values!r:.80}")
+    out = tuple(_scalar(axis, v) for v in values)
+    if not out:
+        raise ScenarioError(axis, "must have at least one value, found an empty list")
+    kinds = {isinstance(v, str) for v in out}
+    if len(kinds) > 1:
+        raise ScenarioError(axis, "values must be all numbers or all strings")
+    seen: set = set()
+    for v in out:
+        if v in seen:
+            raise ScenarioError(axis, f"value {v!r} appears twice (coordinates must be unique)")
+        seen.add(v)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class SweepSpec:
+    """A validated sweep: base scenario, axes, seeds, metrics; every cell built.
+
+    Build with :meth:`build` (keyword arguments of :func:`sweep`) or :meth:`from_dict` (the CLI's
+    JSON). Dimensions are the axes in the given order, then ``seed``; cell k is the k-th entry
+    of the grid in C order.
+    """
+
+    scenario: Scenario
+    axes: dict[str, tuple]
+    seeds: int
+    metrics: tuple[str, ...]
+    graph: str | None
+    tolerance: float
+    seed_values: tuple[int, ...]
+    cells: tuple[Scenario, ...]
+
+    @property
+    def dims(self) -> tuple[str, ...]:
+        """Dimension names: the axes, then ``seed``."""
+        return (*self.axes, "seed")
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Grid shape, one entry per dimension."""
+        return (*(len(v) for v in self.axes.values()), self.seeds)
+
+    @property
+    def n_cells(self) -> int:
+        return len(self.cells)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready spec (the CLI's file format); :meth:`from_dict` reads it back."""
+        return {"scenario": self.scenario.to_dict(), "axes": {k: list(v) for k, v in
+                                                              self.axes.items()},
+                "seeds": self.seeds, "metrics": list(self.metrics), "graph": self.graph,
+                "tolerance": self.tolerance}
+
+    def tag(self) -> str:
+        """Short hash of the spec (names the Dask keys of its cells)."""
+        text = json.dumps(self.to_dict(), sort_keys=True)
+        return hashlib.sha1(text.encode()).hexdigest()[:12]
+
+    @classmethod
+    def from_dict(cls, data: Any) -> SweepSpec:
+        """Validate the CLI's spec object ``{"scenario", "axes", "seeds", "metrics", "graph",
+        "tolerance"}`` (only ``axes`` is required); errors name the field."""
+        if not isinstance(data, dict):
+            raise ScenarioError("spec", f"must be a JSON object, found {type(data).__name__}")
+        known = ("scenario", "axes", "seeds", "metrics", "graph", "tolerance")
+        for key in data:
+            if key not in known:
+                raise ScenarioError(str(key), f"is not a key of a sweep spec (expected "
+                                              f"{', '.join(known)})")
+        if "axes" not in data:
+            raise ScenarioError("axes", "is missing from the spec")
+        try:
+            scenario = Scenario.from_dict(data.get("scenario", {}))
+        except ScenarioError as exc:
+            if exc.field == "scenario":
+                raise
+            raise ScenarioError(f"scenario.{exc.field}", _message(exc)) from exc
+        return cls.build(scenario, data["axes"], seeds=data.get("seeds", 1),
+                         metrics=data.get("metrics"), graph=data.get("graph"),
+                         tolerance=data.get("tolerance", DEFAULT_TOLERANCE))
+
+    @classmethod
+    def build(cls, scenario: Scenario, axes: Mapping[str, Sequence], *, seeds: int = 1,
+              metrics: Sequence[str] | None = None, graph: str | None = None,
+              tolerance: float = DEFAULT_TOLERANCE) -> SweepSpec:
+        """Validate everything, in a fixed order, and build every cell's Scenario."""
+        if not isinstance(scenario, Scenario):
+            raise ScenarioError("scenario", f"must be an engine.Scenario, found "
+                                            f"{type(scenario).__name__}")
+        if not isinstance(axes, Mapping):
+            raise ScenarioError("axes", f"must map Scenario field names to lists of values, "
+                                        f"found {type(axes).__name__}")
+        fields = [f.name for f in dataclasses.fields(Scenario)]
+        sweepable = [f for f in fields if f not in NON_SCALAR_FIELDS and f != "seed"]
+        clean: dict[str, tuple] = {}
+        for axis, values in axes.items():
+            if axis == "seed":
+                raise ScenarioError("seed", "cannot be an axis: use `seeds` (seeds derived from "
+                                            "the scenario's seed form the `seed` dimension)")
+            if axis in NON_SCALAR_FIELDS:
+                raise ScenarioError(axis, f"holds an array, so it cannot be a sweep axis; "
+                                          f"sweep the graph family with `{GRAPH_AXIS}` and "
+                                          f"`graph`")
+            if axis not in sweepable and axis != GRAPH_AXIS:
+                raise ScenarioError(axis, f"is not a sweepable Scenario field (expected one of "
+                                          f"{', '.join(sweepable)}, or {GRAPH_AXIS})")
+            clean[axis] = _axis_values(axis, values)
+        if graph is not None:
+            from .presets import GRAPHS
+
+            if graph not in GRAPHS:
+                raise ScenarioError("graph", f"must be one of {', '.join(map(repr, GRAPHS))}; "
+                                             f"found {graph!r:.80}")
+            if GRAPH_AXIS not in clean:
+                raise ScenarioError("graph", f"names the generator of the `{GRAPH_AXIS}` axis, "
+                                             f"but the axes have no `{GRAPH_AXIS}`")
+        elif GRAPH_AXIS in clean:
+            raise ScenarioError(GRAPH_AXIS, "needs `graph`, the name of a generator in "
+                                            "engine.presets.GRAPHS (e.g. 'ring')")
+        if GRAPH_AXIS in clean:
+            for n in clean[GRAPH_AXIS]:
+                if not isinstance(n, int) or n < 2:
+                    raise ScenarioError(GRAPH_AXIS, f"values must be integers ≥ 2, found {n!r}")
+        if isinstance(seeds, bool) or not isinstance(seeds, (int, np.integer)) or not (
+                1 <= seeds <= MAX_SEEDS):
+            raise ScenarioError("seeds", f"must be an integer between 1 and {MAX_SEEDS}, "
+                                         f"found {seeds!r:.80}")
+        seeds = int(seeds)
+        if metrics is None:
+            names = tuple(METRICS)
+        else:
+            if isinstance(metrics, str) or not isinstance(metrics, Sequence):
+                raise ScenarioError("metrics", f"must be a list of metric names, found "
+                                               f"{metrics!r:.80}")
+            names = tuple(metrics)
+            if not names:
+                raise ScenarioError("metrics", "must name at least one metric")
+            for name in names:
+                if name not in METRICS:
+                    raise ScenarioError("metrics", f"unknown metric {name!r:.80}; expected "
+                                                   f"some of {', '.join(METRICS)}")
+            if len(set(names)) != len(names):
+                raise ScenarioError("metrics", "names a metric twice")
+        if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float)) or not (
+                math.isfinite(tolerance) and tolerance > 0):
+            raise ScenarioError("tolerance", f"must be a finite number > 0, found "
+                                             f"{tolerance!r:.80}")
+        n_cells = math.prod(len(v) for v in clean.values()) * seeds
+        if n_cells > MAX_CELLS:
+            raise ScenarioError("axes", f"the grid has {n_cells} cells; at most {MAX_CELLS} "
+                                        f"are allowed (one Dask task each)")
+        seed_values = derive_seeds(scenario.seed, seeds)
+        cells = _build_cells(scenario, clean, graph, seed_values)
+        return cls(scenario=scenario, axes=clean, seeds=seeds, metrics=names, graph=graph,
+                   tolerance=float(tolerance), seed_values=seed_values, cells=cells)
+
+
+def _message(exc: ScenarioError) -> str:
+    """The message of a ScenarioError without its "`field`: " prefix."""
+    text = str(exc)
+    prefix = f"`{exc.field}`: "
+    return text[len(prefix):] if text.startswith(prefix) else text
+
+
+def _changes(base: dict, point: Mapping[str, Any], graph: str | None) -> dict:
+    data = dict(base)
+    for axis, value in point.items():
+        if axis == GRAPH_AXIS:
+            from .presets import GRAPHS
+
+            W = np.asarray(GRAPHS[graph](value), dtype=float)
+            if W.shape != (value, value):
+                raise ScenarioError(GRAPH_AXIS, f"graph {graph!r} has a fixed size "
+                                                f"{W.shape[0]}, found n_agents = {value}")
+            data["adjacency"] = W.tolist()
+        else:
+            data[axis] = value
+    return data
+
+
+def _try_cell(base: dict, point: Mapping[str, Any], graph: str | None) -> Scenario:
+    from .errors import SareError
+    from .simulate import protocol_gains
+
+    scenario = Scenario.from_dict(_changes(base, point, graph))
+    try:
+        protocol_gains(scenario)
+    except SareError as exc:
+        # a cell the simulator would refuse: found now, before any work is sent
+        raise ScenarioError("scenario", f"the SARE has no solution: {exc}") from exc
+    return scenario
+
+
+def _build_cells(base: Scenario, axes: dict[str, tuple], graph: str | None,
+                 seed_values: tuple[int, ...]) -> tuple[Scenario, ...]:
+    """Every cell's Scenario in C order; a refused cell raises ScenarioError naming the axis
+    (the one whose value alone is refused, else the first) and the value."""
+    data = base.to_dict()
+    cells = []
+    names = list(axes)
+    for combo in itertools.product(*axes.values()):
+        point = dict(zip(names, combo, strict=True))
+        try:
+            cell = _try_cell(data, point, graph)
+        except (ScenarioError, EngineError) as exc:
+            raise _blame(data, point, graph, exc) from exc
+        for seed in seed_values:
+            cells.append(cell.replace(seed=seed))
+    return tuple(cells)
+
+
+def _blame(data: dict, point: dict, graph: str | None, exc: Exception) -> ScenarioError:
+    inner = f"`{exc.field}`: {_message(exc)}" if isinstance(exc, ScenarioError) else str(exc)
+    culprit = next(iter(point))
+    if isinstance(exc, ScenarioError) and exc.field in point:
+        culprit = exc.field
+    else:
+        for axis, value in point.items():
+            try:
+                _try_cell(data, {axis: value}, graph)
+            except (ScenarioError, EngineError):
+                culprit = axis
+                break
+    where = ", ".join(f"{k} = {v!r}" for k, v in point.items())
+    return ScenarioError(culprit, f"value {point[culprit]!r} is refused (cell {where}): {inner}")
+
+
+# ---- the zarr store -------------------------------------------------------------------------
+def _chunks(shape: tuple[int, ...]) -> tuple[int, ...]:
+    """Chunk shape holding at most CHUNK_CELLS cells: whole trailing dimensions, then a slab."""
+    chunks = [1] * len(shape)
+    size = 1
+    for i in range(len(shape) - 1, -1, -1):
+        if size * shape[i] <= CHUNK_CELLS:
+            chunks[i] = shape[i]
+            size *= shape[i]
+        else:
+            chunks[i] = max(1, CHUNK_CELLS // size)
+            break
+    return tuple(chunks)
+
+
+def _spec_differences(stored: dict, wanted: dict) -> list[str]:
+    out = []
+    for key in sorted(set(stored) | set(wanted)):
+        a, b = stored.get(key), wanted.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += [f"{key}.{k}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+        elif a != b:
+            out.append(key)
+    return out
+
+
+class _Store:
+    """The sweep's zarr v3 group: one array per metric over the grid, plus ``done``.
+
+    Layout: group attributes ``format`` and ``spec`` (the JSON spec); arrays named after the
+    metrics (float64, NaN until computed; ``theorem`` int16 bitmask, −1 until computed) and
+    ``done`` (bool), each with ``dimension_names`` = the spec's dims. A batch of finished cells
+    is written values first, ``done`` last, each chunk atomically (zarr's LocalStore writes a
+    temporary file and renames it), so a kill at any moment loses no finished cell.
+    """
+
+    def __init__(self, path: Path, spec: SweepSpec, values: dict[str, np.ndarray],
+                 done: np.ndarray):
+        import zarr
+
+        self.path = path
+        self.group = zarr.open_group(str(path), mode="r+")
+        self.values = values
+        self.done = done
+        self.chunks = _chunks(spec.shape)
+
+    @staticmethod
+    def _empty(spec: SweepSpec) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        values = {name: np.full(spec.shape, -1 if name == "theorem" else np.nan,
+                                dtype=np.int16 if name == "theorem" else np.float64)
+                  for name in spec.metrics}
+        return values, np.zeros(spec.shape, dtype=bool)
+
+    @classmethod
+    def open(cls, path: str | os.PathLike, spec: SweepSpec) -> _Store:
+        """Create the store at ``path``, or reopen it if it holds the same spec."""
+        import zarr
+
+        path = Path(path)
+        wanted = json.loads(json.dumps(spec.to_dict()))
+        if path.exists():
+            try:
+                group = zarr.open_group(str(path), mode="r")
+                stored = json.loads(group.attrs["spec"])
+                fmt = group.attrs.get("format")
+            except Exception as exc:
+                raise ScenarioError("store", f"{str(path)!r} exists but is not a sweep store "
+                                             f"({type(exc).__name__}: {exc})") from exc
+            if fmt != STORE_FORMAT:
+                raise ScenarioError("store", f"{str(path)!r} has format {fmt!r}, expected "
+                                             f"{STORE_FORMAT!r}")
+            if stored != wanted:
+                diff = ", ".join(_spec_differences(stored, wanted)) or "?"
+                raise ScenarioError("store", f"{str(path)!r} holds a sweep with a different "
+                                             f"spec (differs in: {diff}); resume it with the "
+                                             f"same spec or choose another store")
+            values = {name: np.asarray(group[name][...]) for name in spec.metrics}
+            done = np.asarray(group["done"][...])
+            return cls(path, spec, values, done)
+        # built under a temporary name and renamed: a store that exists is always complete
+        tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.partial")
+        group = zarr.open_group(str(tmp), mode="w", zarr_format=3)
+        chunks = _chunks(spec.shape)
+        values, done = cls._empty(spec)
+        for name, arr in values.items():
+            group.create_array(name, shape=spec.shape, chunks=chunks, dtype=arr.dtype,
+                               fill_value=arr.flat[0], dimension_names=spec.dims,
+                               attributes={"description": METRICS[name].description})
+        group.create_array("done", shape=spec.shape, chunks=chunks, dtype=bool,
+                           fill_value=False, dimension_names=spec.dims)
+        group.attrs.update({"format": STORE_FORMAT, "spec": json.dumps(wanted),
+                            "seed_values": list(spec.seed_values)})
+        path.parent.mkdir(parents=True, exist_ok=True)
+        os.rename(tmp, path)
+        return cls(path, spec, values, done)
+
+    def write(self, indices: Sequence[int]) -> None:
+        """Write the chunks holding the flat cell ``indices`` (values, then ``done``)."""
+        regions = {tuple(i // c for i, c in zip(np.unravel_index(k, self.done.shape),
+                                                 self.chunks, strict=True)) for k in indices}
+        slices = [tuple(slice(b * c, (b + 1) * c) for b, c in zip(block, self.chunks,
+                                                                   strict=True))
+                  for block in sorted(regions)]
+        for name, arr in self.values.items():
+            target = self.group[name]
+            for region in slices:
+                target[region] = arr[region]
+        target = self.group["done"]
+        for region in slices:
+            target[region] = self.done[region]
+
+
+def open_store(path: str | os.PathLike):
+    """Read a sweep store (complete or partial) as an :class:`xarray.Dataset`.
+
+    Cells not computed yet hold NaN (``theorem``: ``""``) and ``done`` False.
+    """
+    import zarr
+
+    group = zarr.open_group(str(path), mode="r")
+    if group.attrs.get("format") != STORE_FORMAT:
+        raise ScenarioError("store", f"{str(path)!r} is not a sweep store")
+    spec = SweepSpec.from_dict(json.loads(group.attrs["spec"]))
+    values = {name: np.asarray(group[name][...]) for name in spec.metrics}
+    return _dataset(spec, values, np.asarray(group["done"][...]))
+
+
+def _dataset(spec: SweepSpec, values: dict[str, np.ndarray], done: np.ndarray,
+             elapsed: float | None = None):
+    import xarray as xr
+
+    coords: dict[str, Any] = {axis: np.asarray(v) for axis, v in spec.axes.items()}
+    coords["seed"] = np.asarray(spec.seed_values, dtype=np.int64)
+    data_vars: dict[str, Any] = {}
+    for name in spec.metrics:
+        arr = values[name]
+        if name == "theorem":
+            arr = np.vectorize(_theorem_names, otypes=[object])(arr).astype(str)
+        data_vars[name] = (spec.dims, arr, {"description": METRICS[name].description})
+    data_vars["done"] = (spec.dims, done.copy(), {"description": "cell computed"})
+    attrs = {"spec": json.dumps(spec.to_dict()), "graph": spec.graph or "",
+             "tolerance": spec.tolerance, "n_cells": spec.n_cells,
+             "n_done": int(done.sum()), "complete": int(done.all())}
+    if elapsed is not None:
+        attrs["elapsed"] = elapsed
+    return xr.Dataset(data_vars, coords=coords, attrs=attrs)
+
+
+# ---- running --------------------------------------------------------------------------------
+def worker_count() -> int:
+    """Cores this process may use (the LocalCluster's number of worker processes)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def local_cluster(n_workers: int | None = None):
+    """A LocalCluster of ``n_workers`` worker processes (default: one per core), one thread
+    and one numba thread each."""
+    from distributed import LocalCluster
+
+    return LocalCluster(n_workers=n_workers or worker_count(), threads_per_worker=1,
+                        processes=True, env=dict(WORKER_ENV), dashboard_address=None,
+                        # no dashboard; its HTTP server (health checks) on a free port
+                        scheduler_kwargs={"dashboard_address": ":0"})
+
+
+@contextlib.contextmanager
+def _connect(client, n_cells: int):
+    """Yield a distributed Client: ``client`` itself, one to an address, or a LocalCluster's."""
+    import dask
+    from distributed import Client
+
+    if isinstance(client, Client):
+        yield client
+        return
+    address = client if isinstance(client, str) else dask.config.get("scheduler-address",
+                                                                      None)
+    if client is not None and not isinstance(client, str):
+        raise ScenarioError("client", f"must be None, a scheduler address or a "
+                                      f"distributed.Client, found {type(client).__name__}")
+    if address:
+        try:
+            own = Client(address, timeout="10s")
+        except (OSError, TimeoutError) as exc:
+            raise ScenarioError("client", f"cannot reach the Dask scheduler at {address!r}: "
+                                          f"{exc}") from exc
+        with own:
+            yield own
+        return
+    with local_cluster(min(worker_count(), max(1, n_cells))) as cluster, Client(cluster) as own:
+        yield own
+
+
+def run_sweep(spec: SweepSpec, *, client=None, store: str | os.PathLike | None = None,
+              progress: Callable[[int, int], None] | None = None, cancel=None):
+    """Run a validated :class:`SweepSpec` (see :func:`sweep`) and return its Dataset."""
+    start = time.perf_counter()
+    if store is not None:
+        book = _Store.open(store, spec)
+        values, done = book.values, book.done
+    else:
+        book = None
+        values, done = _Store._empty(spec)
+    flat_done = done.reshape(-1)
+    todo = [k for k in range(spec.n_cells) if not flat_done[k]]
+    if progress is not None:
+        progress(spec.n_cells - len(todo), spec.n_cells)
+    if todo and not (cancel is not None and cancel.is_set()):
+        with _connect(client, len(todo)) as dask_client:
+            _execute(dask_client, spec, todo, values, done, book, progress, cancel)
+    return _dataset(spec, values, done, elapsed=time.perf_counter() - start)
+
+
+def _execute(client, spec, todo, values, done, book, progress, cancel) -> None:
+    from distributed import as_completed
+
+    tag = spec.tag()
+    by_key = {}
+    futures = []
+    for k in todo:
+        future = client.submit(_run_cell, spec.cells[k].to_json(), spec.metrics, spec.tolerance,
+                               key=f"engine-sweep-{tag}-{k}", pure=False)
+        by_key[future.key] = k
+        futures.append(future)
+    flat_done = done.reshape(-1)
+    flat_values = {name: arr.reshape(-1) for name, arr in values.items()}
+    pending = as_completed(futures, with_results=True, raise_errors=False)
+    del futures  # as_completed holds them; a cell's future is dropped once it is stored
+    wait = 0.001
+    try:
+        while not pending.is_empty():
+            if cancel is not None and cancel.is_set():
+                break
+            batch = pending.next_batch(block=False)
+            if not batch:
+                # polled (not a blocking next()) so that `cancel` is seen while cells run
+                time.sleep(wait)
+                wait = min(2 * wait, 0.02)
+                continue
+            wait = 0.001
+            finished = []
+            for future, outcome in batch:
+                k = by_key[future.key]
+                if future.status != "finished":
+                    future.result()  # re-raises the cell's exception with its traceback
+                    raise EngineError(f"sweep cell {k} ended with status {future.status!r}")
+                for name, value in outcome.items():
+                    flat_values[name][k] = value
+                flat_done[k] = True
+                finished.append(k)
+            if book is not None:
+                book.write(finished)
+            if progress is not None:
+                progress(int(flat_done.sum()), spec.n_cells)
+    finally:
+        with pending.lock:
+            unfinished = list(pending.futures)
+        if unfinished:
+            client.cancel(unfinished)
+        pending.clear()
+
+
+def sweep(scenario: Scenario, axes: Mapping[str, Sequence], *, seeds: int = 1,
+          metrics: Sequence[str] | None = None, graph: str | None = None,
+          tolerance: float = DEFAULT_TOLERANCE, client=None,
+          store: str | os.PathLike | None = None,
+          progress: Callable[[int, int], None] | None = None, cancel=None):
+    """Run a grid of scenarios on Dask distributed and return their metrics.
+
+    Parameters
+    ----------
+    scenario : engine.Scenario
+        The base scenario; every cell is ``scenario`` with the axis values (and a seed) set.
+    axes : mapping of str to list
+        Scenario field → values, e.g. ``{"gamma": [0, 1, 2], "noise_scale": [0.5, 1.0]}``.
+        Any scalar field (``gamma``, ``mu``, ``k1``, ``k2``, ``c0``, ``noise_scale``, ``T``,
+        ``dt``, ``n_paths``, ``scheme``, ``protocol``, ``noise``, ...) except ``seed``; plus
+        ``"n_agents"``, the graph family axis, whose cells use ``graph``'s generator.
+    seeds : int
+        Seeds per grid point: ``derive_seeds(scenario.seed, seeds)`` (SeedSequence spawn).
+    metrics : list of str or None
+        Names from :data:`METRICS` (None: all).
+    graph : str or None
+        Name in ``engine.presets.GRAPHS`` (e.g. ``"ring"``); required with an ``n_agents``
+        axis, refused without one.
+    tolerance : float
+        ``consensus_fraction`` counts paths with |ϑ(T)|² < ``tolerance``.
+    client : None, str or distributed.Client
+        None: ``DASK_SCHEDULER_ADDRESS`` (Dask's ``scheduler-address`` config) if set, else an
+        in-process LocalCluster of one worker process per core (one thread, one numba thread
+        each), closed at the end. A str is a scheduler address (``"tcp://host:8786"``).
+    store : path or None
+        A zarr store (directory). Finished cells are written as they arrive; if the store
+        exists with the same spec, its finished cells are kept and only the others are run;
+        a different spec raises :class:`~engine.ScenarioError` (field ``"store"``).
+    progress : callable or None
+        ``progress(done_cells, total_cells)`` after every batch of finished cells.
+    cancel : object with ``is_set()`` or None
+        When set, unfinished cells are cancelled and the partial Dataset is returned.
+
+    Returns
+    -------
+    xarray.Dataset
+        Dimensions: the axes in order, then ``seed`` (coordinate: the seeds used). Variables
+        (shape = the grid): the metrics (float64; ``theorem`` str) and ``done`` (bool).
+        Attributes: ``spec`` (JSON), ``graph``, ``tolerance``, ``n_cells``, ``n_done``,
+        ``complete`` (0/1), ``elapsed`` (s).
+
+    Raises
+    ------
+    engine.ScenarioError
+        Before any work, for an unknown or non-scalar axis, an empty or non-scalar value list,
+        a cell the Scenario (or the SARE) refuses — naming the axis and value —, a bad
+        ``seeds``, ``metrics``, ``graph`` or ``tolerance``, or a store of another spec.
+    """
+    spec = SweepSpec.build(scenario, axes, seeds=seeds, metrics=metrics, graph=graph,
+                           tolerance=tolerance)
+    return run_sweep(spec, client=client, store=store, progress=progress, cancel=cancel)
