@@ -47,7 +47,7 @@ GRAPH_AXIS = "n_agents"
 DEFAULT_TOLERANCE = 1e-6
 #: Upper bound on ``seeds`` and on the number of cells (each cell is one Dask task).
 MAX_SEEDS = 100_000
-MAX_CELLS = 1_000_000
+MAX_CELLS = 200_000
 #: Cells per zarr chunk at most (a chunk is rewritten whenever one of its cells finishes).
 CHUNK_CELLS = 256
 #: Environment of LocalCluster workers: one numba (and BLAS) thread per worker process, so
@@ -635,13 +635,11 @@ def _execute(client, spec, todo, values, done, book, progress, cancel) -> None:
     from distributed import as_completed
 
     tag = spec.tag()
-    by_key = {}
-    futures = []
-    for k in todo:
-        future = client.submit(_run_cell, spec.cells[k].to_json(), spec.metrics, spec.tolerance,
-                               key=f"engine-sweep-{tag}-{k}", pure=False)
-        by_key[future.key] = k
-        futures.append(future)
+    keys = [f"engine-sweep-{tag}-{k}" for k in todo]
+    by_key = dict(zip(keys, todo, strict=True))
+    # one task per cell; it receives the cell's Scenario JSON (a few kB), returns a small dict
+    futures = client.map(_run_cell, [spec.cells[k].to_json() for k in todo],
+                         metrics=spec.metrics, tolerance=spec.tolerance, key=keys, pure=False)
     flat_done = done.reshape(-1)
     flat_values = {name: arr.reshape(-1) for name, arr in values.items()}
     pending = as_completed(futures, with_results=True, raise_errors=False)
