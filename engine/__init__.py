@@ -9,6 +9,7 @@ Public API (see docs/ARCHITECTURE.md)::
     report = engine.check_theorems(scenario)
 """
 
+from . import _numba_cache  # noqa: F401  # isort: skip  (first: numba needs a cache dir)
 from . import graphs, paper, presets
 from ._gains import protocol_gains
 from .errors import BudgetError, EngineError, GraphError, SareError, ScenarioError

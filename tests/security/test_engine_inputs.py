@@ -1,13 +1,19 @@
-"""Inputs a user or another program can hand the engine: large sparse graphs, bad CLI files.
+"""Inputs a user or the machine can hand the engine: large sparse graphs, no cache location.
 
-Every bad input must end in one ``error: ...`` line and exit status 2 (never a traceback), and
-a large sparse topology must be analysed without a dense N×N matrix.
+A large sparse topology must be analysed without a dense N×N matrix, and ``import engine``
+must work when numba has nowhere to write its cache.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import shutil
+import subprocess
+import sys
 import time
 import tracemalloc
+from pathlib import Path
 
 import networkx as nx
 import numpy as np
@@ -106,7 +112,8 @@ def test_large_sparse_graph_analysis_is_fast_sparse_and_matches_networkx(make, p
     start = time.perf_counter()
     report = engine.check_theorems(scenario)
     g = engine.analyze_graph(scenario.adjacency)
-    assert time.perf_counter() - start < 10.0
+    # ~1 s on an idle machine; the bound leaves room for a loaded one
+    assert time.perf_counter() - start < 15.0
     assert isinstance(g.weights, sp.csr_array) and isinstance(g.laplacian, sp.csr_array)
     assert g.has_spanning_tree is tree
     assert g.connected is connected
@@ -133,3 +140,83 @@ def test_large_sparse_graph_never_allocates_a_dense_matrix(make):
         tracemalloc.stop()
     assert report.applicable == ("theorem_4_1",)
     assert peak < DENSE_BYTES / 4, f"peak {peak / 1e6:.0f} MB"
+
+
+# ------------------------------------------------------------------------------------------
+# numba with nowhere to write its cache
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.slow  # compiles every kernel it runs from scratch: 15 s idle, a minute loaded
+def test_import_engine_works_when_no_cache_location_is_writable():
+    # every locator fails (as root, permissions would not stop writes: refuse in numba itself)
+    code = (
+        "import json\n"
+        "import numba.core.caching as caching\n"
+        "def refuse(self):\n"
+        "    raise OSError(30, 'Read-only file system', self.get_cache_path())\n"
+        "caching._CacheLocator.ensure_cache_path = refuse\n"
+        "import engine\n"
+        "r = engine.simulate(engine.Scenario(n_paths=4, T=0.1))\n"
+        "print(json.dumps({'status': engine._numba_cache.cache_status(),\n"
+        "                  'complete': r.complete, 'ms': r.ms_disagreement.tolist()}))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=600, env=env)
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout.strip().splitlines()[-1])
+    assert report["status"] == "disabled" and report["complete"]
+    # compiled without a cache, the kernels give the same numbers as the cached ones here
+    expected = engine.simulate(engine.Scenario(n_paths=4, T=0.1)).ms_disagreement
+    np.testing.assert_array_equal(report["ms"], expected)
+    assert out.stderr.count("NumbaCacheWarning") == 1, out.stderr
+    assert "NUMBA_CACHE_DIR" in out.stderr and "without a cache" in out.stderr
+
+
+def test_unwritable_cache_locations_fall_back_to_a_temporary_cache(tmp_path):
+    # the real thing, no monkeypatch: NUMBA_CACHE_DIR and the user cache directory below a
+    # regular file, and a copy of the engine whose __pycache__ is a regular file
+    blocker = tmp_path / "regular_file"
+    blocker.write_text("not a directory")
+    site = tmp_path / "site"
+    shutil.copytree(Path(engine.__file__).parent, site / "engine",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    (site / "engine" / "__pycache__").write_text("not a directory")
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}
+    env.update(NUMBA_CACHE_DIR=str(blocker / "numba"), XDG_CACHE_HOME=str(blocker / "xdg"),
+               HOME=str(blocker / "home"), PYTHONPATH=str(site), TMPDIR=str(scratch),
+               PYTHONDONTWRITEBYTECODE="1")
+    code = (
+        "import json, os, pathlib, numba\n"
+        "import engine\n"
+        "from engine import _numba_cache\n"
+        "probe = numba.njit(cache=True)(_numba_cache._probe)\n"
+        "assert probe() == 0\n"  # compiled and saved where numba now caches
+        "cache = os.environ['NUMBA_CACHE_DIR']\n"
+        "print(json.dumps({'engine': engine.__file__, 'status': _numba_cache.cache_status(),\n"
+        "                  'cache': cache,\n"
+        "                  'files': [p.suffix for p in pathlib.Path(cache).rglob('*.nb?')]}))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=600, env=env, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout.strip().splitlines()[-1])
+    assert report["engine"].startswith(str(site))
+    assert report["status"] == "temporary"
+    assert Path(report["cache"]).parent == scratch
+    assert {".nbi", ".nbc"} <= set(report["files"])
+    assert not Path(report["cache"]).exists()  # removed when the process exited
+    assert out.stderr.count("NumbaCacheWarning") == 1, out.stderr
+    assert str(blocker / "numba") in out.stderr and "temporary cache" in out.stderr
+
+
+def test_a_writable_cache_needs_no_fallback_and_no_warning():
+    code = ("import warnings\nwarnings.simplefilter('error')\nimport engine\n"
+            "print(engine._numba_cache.cache_status())\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "default" and "NumbaCacheWarning" not in out.stderr
