@@ -51,8 +51,10 @@ test-fast: install
 bench: install
 	$(PY) -m benchmarks
 
+# The engine writes the data (npz, summary.json); app.report draws the figures from it.
 reproduce: install
 	$(PY) -m engine reproduce --out reproduce-out
+	$(PY) -m app.report reproduce-out
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache build *.egg-info

@@ -1,11 +1,15 @@
-"""Standalone Bokeh HTML figures of the paper's Section 5 (used by ``python -m engine reproduce``).
+"""Standalone Bokeh HTML figures of the paper's Section 5.
 
-This module lives in ``app/`` because the engine never imports plotting libraries; it needs
+``python -m engine reproduce --out DIR`` writes the experiments' data; ``python -m app.report
+DIR [--out FIG_DIR]`` reads it and writes the figures (``make reproduce`` runs both). This module
+lives in ``app/`` because the engine never imports plotting libraries (nor ``app``); it needs
 Bokeh only (not Panel).
 """
 
 from __future__ import annotations
 
+import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,8 +20,8 @@ from bokeh.palettes import Category10_10
 from bokeh.plotting import figure
 from bokeh.resources import INLINE
 
-from engine import analyze_graph
-from engine.reproduce import Experiments
+from engine import EngineError, analyze_graph
+from engine.reproduce import Experiments, load_experiments
 
 COLORS = Category10_10
 
@@ -153,3 +157,28 @@ def write_figures(experiments: Experiments, out_dir: str | Path) -> list[Path]:
         path.write_text(file_html(layout, INLINE, title=name.removesuffix(".html")))
         written.append(path)
     return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m app.report DIR``: figures from the data of ``python -m engine reproduce``."""
+    parser = argparse.ArgumentParser(
+        prog="python -m app.report",
+        description="Draw the Section 5 figures (standalone HTML) from the data written by "
+                    "`python -m engine reproduce --out DIR`.")
+    parser.add_argument("data_dir", help="directory written by `python -m engine reproduce`")
+    parser.add_argument("--out", help="directory for the HTML figures (default: data_dir)")
+    args = parser.parse_args(argv)
+    try:
+        experiments = load_experiments(args.data_dir)
+        written = write_figures(experiments, args.out or args.data_dir)
+    except (EngineError, OSError) as exc:
+        print(f"error: {exc} (write the data first: python -m engine reproduce --out "
+              f"{args.data_dir})", file=sys.stderr)
+        return 2
+    for path in written:
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

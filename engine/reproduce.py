@@ -3,16 +3,21 @@
 :func:`run_experiments` returns the three experiments' results and :func:`summarize` the
 numbers a reader checks against the paper: P, K, Γ, the SARE residuals of our P and of the
 printed one, final mean gains, m.s. errors at t = 1, 5, 10, fitted rates and theorem checks.
+:func:`save_experiments` writes the results to a directory and :func:`load_experiments` reads
+them back, so ``python -m app.report DIR`` can draw the figures without re-simulating.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from . import paper, presets
+from .errors import EngineError
 from .result import Result
 from .riccati import sare_residual
 from .scenario import Scenario
@@ -117,3 +122,61 @@ def summarize(experiments: Experiments) -> dict[str, object]:
         "gamma_comparison": {f"{g:g}": _describe(r)
                              for g, r in experiments.gamma_comparison.items()},
     }
+
+
+INDEX_FILE = "experiments.json"
+"""Name of the index that :func:`save_experiments` writes beside the result archives."""
+
+
+def save_experiments(experiments: Experiments, out_dir: str | Path) -> list[Path]:
+    """Write every experiment's :class:`Result` as ``.npz`` plus the index ``experiments.json``.
+
+    Files: ``directed.npz``, ``undirected.npz``, ``gamma_comparison_{k}.npz`` (k = 0, 1, … in
+    the order of ``experiments.gamma_comparison``). Returns the paths written, index last.
+    """
+    out = Path(out_dir)
+    files = {"directed": "directed.npz", "undirected": "undirected.npz",
+             "gamma_comparison": [f"gamma_comparison_{k}.npz"
+                                  for k in range(len(experiments.gamma_comparison))]}
+    written = [experiments.directed.to_npz(out / files["directed"]),
+               experiments.undirected.to_npz(out / files["undirected"])]
+    for name, result in zip(files["gamma_comparison"], experiments.gamma_comparison.values(),
+                            strict=True):
+        written.append(result.to_npz(out / name))
+    index = out / INDEX_FILE
+    index.write_text(json.dumps(files, indent=2))
+    return [*written, index]
+
+
+def load_experiments(data_dir: str | Path) -> Experiments:
+    """Read a directory written by :func:`save_experiments`.
+
+    Raises
+    ------
+    OSError
+        A file cannot be read.
+    EngineError
+        The index or an archive is not what :func:`save_experiments` writes.
+    """
+    root = Path(data_dir)
+    index = root / INDEX_FILE
+    try:
+        files = json.loads(index.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise EngineError(f"{index}: is not an experiments index ({exc})") from exc
+    names = files.get("gamma_comparison") if isinstance(files, dict) else None
+    if (not isinstance(names, list) or not all(isinstance(n, str) for n in names)
+            or not all(isinstance(files.get(k), str) for k in ("directed", "undirected"))):
+        raise EngineError(f"{index}: must map 'directed' and 'undirected' to file names and "
+                          f"'gamma_comparison' to a list of file names")
+
+    def read(name: str) -> Result:
+        if Path(name).name != name:  # names only: the index must not point outside root
+            raise EngineError(f"{index}: {name!r} is not a plain file name")
+        return Result.from_npz(root / name)
+
+    comparison = {}
+    for name in names:
+        result = read(name)
+        comparison[result.scenario.gamma] = result  # γ is part of the stored scenario
+    return Experiments(read(files["directed"]), read(files["undirected"]), comparison)

@@ -16,7 +16,7 @@ import engine
 ENGINE_DIR = Path(engine.__file__).parent
 
 
-def test_engine_source_never_imports_plotting_libraries():
+def test_engine_source_never_imports_plotting_libraries_or_the_app():
     for path in ENGINE_DIR.glob("*.py"):
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):
@@ -26,21 +26,23 @@ def test_engine_source_never_imports_plotting_libraries():
             elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
                 names = [node.module]
             for name in names:
-                assert name.split(".")[0] not in {"panel", "bokeh", "holoviews"}, (path, name)
+                # app imports engine: an engine -> app import would be a cycle
+                assert name.split(".")[0] not in {"panel", "bokeh", "holoviews", "app"}, (
+                    path, name)
 
 
-def test_engine_imports_and_runs_with_panel_and_bokeh_blocked():
+def test_engine_imports_and_runs_with_panel_bokeh_and_app_blocked():
     code = (
         "import sys\n"
         "class Block:\n"
         "    def find_spec(self, name, path=None, target=None):\n"
-        "        if name.split('.')[0] in ('panel', 'bokeh'):\n"
+        "        if name.split('.')[0] in ('panel', 'bokeh', 'app'):\n"
         "            raise ImportError('blocked ' + name)\n"
         "sys.meta_path.insert(0, Block())\n"
         "import engine\n"
         "r = engine.simulate(engine.Scenario(n_paths=2, T=0.01))\n"
         "assert r.complete\n"
-        "assert not any(m.split('.')[0] in ('panel', 'bokeh') for m in sys.modules)\n"
+        "assert not any(m.split('.')[0] in ('panel', 'bokeh', 'app') for m in sys.modules)\n"
         "print('ok')\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

@@ -1,7 +1,9 @@
-"""Inputs a user or the machine can hand the engine: large sparse graphs, no cache location.
+"""Inputs a user, a program or the machine hands the engine: large sparse graphs, bad CLI
+files, arguments and output paths, no writable numba cache.
 
-A large sparse topology must be analysed without a dense N×N matrix, and ``import engine``
-must work when numba has nowhere to write its cache.
+A large sparse topology must be analysed without a dense N×N matrix; every bad CLI input must
+end in one ``error: ...`` line and exit status 2 (never a traceback), before any simulation;
+``import engine`` must work when numba has nowhere to write its cache.
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ import pytest
 import scipy.sparse as sp
 
 import engine
+import engine.cli
+import engine.reproduce
 from engine.graphs import DENSE_LIMIT
 
 N_LARGE = 5000
@@ -140,6 +144,172 @@ def test_large_sparse_graph_never_allocates_a_dense_matrix(make):
         tracemalloc.stop()
     assert report.applicable == ("theorem_4_1",)
     assert peak < DENSE_BYTES / 4, f"peak {peak / 1e6:.0f} MB"
+
+
+# ------------------------------------------------------------------------------------------
+# Command line: bad input files and arguments
+# ------------------------------------------------------------------------------------------
+
+BAD_FILES = {
+    # name: (file bytes, what the one-line message must say besides the file name)
+    "non_utf8": (b'\xff\xfe{"T": 1.0}', "not UTF-8"),
+    "invalid_json": (b'{"T": 1.0,', "not valid JSON"),
+    "deep_nesting": (b"[" * 100_000 + b"]" * 100_000, "nested too deeply"),
+    "huge_integer": (b'{"n_paths": ' + b"9" * 5000 + b"}", "digits"),
+    "integer_too_large_for_a_float": (b'{"T": ' + b"9" * 4000 + b"}", "too large"),
+    "unknown_key": (b'{"bogus_field": 1}', "`bogus_field`: is not a field"),
+    "out_of_range": (b'{"dt": -0.5}', "`dt`: must be > 0"),
+    "not_an_object": (b"[1, 2, 3]", "must be a JSON object"),
+    "wrong_shape": (b'{"A": [[1, 2, 3]]}', "`A`"),
+}
+
+
+def run_cli(*args, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "engine", *args], capture_output=True,
+                          text=True, timeout=300, cwd=cwd)
+
+
+def assert_one_error_line(stderr: str, *needles: str) -> str:
+    lines = stderr.splitlines()
+    assert len(lines) == 1, stderr
+    assert lines[0].startswith("error: ") and "Traceback" not in stderr
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
+    return lines[0]
+
+
+@pytest.fixture
+def no_simulation(monkeypatch):
+    """Fail the test if the CLI starts a simulation (bad input must be refused first)."""
+    def refuse(*args, **kwargs):
+        raise AssertionError("the CLI simulated before refusing its input")
+    monkeypatch.setattr(sys.modules["engine.simulate"], "simulate", refuse)
+    monkeypatch.setattr(sys.modules["engine.reproduce"], "simulate", refuse)
+
+
+# in a fresh interpreter: its own recursion limit, integer-digit limit and exit path
+@pytest.mark.parametrize("case", ["non_utf8", "deep_nesting", "huge_integer", "out_of_range"])
+def test_bad_scenario_file_is_one_error_line_in_a_real_process(tmp_path, case):
+    content, needle = BAD_FILES[case]
+    path = tmp_path / f"{case}.json"
+    path.write_bytes(content)
+    out = run_cli("check", str(path))
+    assert out.returncode == 2 and out.stdout == ""
+    assert_one_error_line(out.stderr, str(path), needle)
+
+
+@pytest.mark.parametrize("command", ["run", "check"])
+@pytest.mark.parametrize("case", sorted(BAD_FILES) + ["missing_file", "directory", "dev_zero"])
+def test_bad_scenario_file_every_command(tmp_path, capsys, no_simulation, command, case):
+    if case == "missing_file":
+        path, needle = tmp_path / "missing.json", "No such file"
+    elif case == "directory":
+        path, needle = tmp_path, "Is a directory"
+    elif case == "dev_zero":
+        path, needle = Path("/dev/zero"), "larger than"  # endless: the read must be bounded
+    else:
+        content, needle = BAD_FILES[case]
+        path = tmp_path / "scenario.json"
+        path.write_bytes(content)
+    extra = ["--out", str(tmp_path / "r.npz")] if command == "run" else []
+    assert engine.cli.main([command, str(path), *extra]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert_one_error_line(captured.err, str(path), needle)
+    assert not (tmp_path / "r.npz").exists()
+
+
+@pytest.mark.parametrize("argv, needles", [
+    ([], ["required: command"]),
+    (["simulate"], ["invalid choice: 'simulate'"]),
+    (["run"], ["python -m engine run", "required: scenario, --out"]),
+    (["check", "a.json", "b.json"], ["unrecognized arguments: b.json"]),
+    (["warm", "--fast"], ["unrecognized arguments: --fast"]),
+    (["reproduce"], ["required: --out"]),
+    (["reproduce", "--out", "d", "--paths", "many"], ["--paths", "invalid int value"]),
+    (["reproduce", "--out", "d", "--paths", "9" * 5000], ["--paths", "…"]),
+    (["reproduce", "--out", "d", "--paths", "0"], ["--paths", "`n_paths`"]),
+    (["reproduce", "--out", "d", "--T", "nan"], ["--T", "finite"]),
+    (["reproduce", "--out", "d", "--seed", "-1"], ["--seed", "`seed`"]),
+])
+def test_bad_arguments_are_one_error_line(tmp_path, monkeypatch, capsys, no_simulation, argv,
+                                          needles):
+    monkeypatch.chdir(tmp_path)
+    assert engine.cli.main(argv) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    line = assert_one_error_line(captured.err, *needles)
+    assert len(line) <= 610  # a 5,000-digit argument is not echoed whole
+    assert not (tmp_path / "d").exists()  # refused before the output directory is made
+
+
+def test_bad_arguments_in_a_real_process_exit_2_without_usage_block():
+    out = run_cli("run")
+    assert out.returncode == 2 and out.stdout == ""
+    assert_one_error_line(out.stderr, "--out")
+
+
+# ------------------------------------------------------------------------------------------
+# Command line: output paths are checked before simulating
+# ------------------------------------------------------------------------------------------
+
+
+def unwritable_paths(tmp_path: Path) -> dict[str, tuple[Path, str]]:
+    """Paths root cannot write either (chmod does not stop root), with the expected reason."""
+    regular = tmp_path / "regular_file"
+    regular.write_text("x")
+    directory = tmp_path / "a_directory"
+    directory.mkdir()
+    return {
+        "parent_is_a_file": (regular / "out.npz", "is not a directory"),
+        "is_a_directory": (directory, "is a directory"),
+        "parent_missing": (tmp_path / "missing" / "out.npz", "does not exist"),
+        "under_proc": (Path("/proc/engine-test-output.npz"), "cannot be written"),
+    }
+
+
+@pytest.mark.parametrize("option", ["--out", "--csv"])
+@pytest.mark.parametrize("case", ["parent_is_a_file", "is_a_directory", "parent_missing",
+                                  "under_proc"])
+def test_run_refuses_an_unwritable_output_before_simulating(tmp_path, capsys, no_simulation,
+                                                             option, case):
+    scenario = tmp_path / "s.json"
+    scenario.write_text(engine.Scenario(n_paths=4, T=0.05).to_json())
+    bad, reason = unwritable_paths(tmp_path)[case]
+    good = {"--out": tmp_path / "ok.npz", "--csv": tmp_path / "ok.csv"}
+    paths = {**good, option: bad}
+    argv = ["run", str(scenario), "--out", str(paths["--out"]), "--csv", str(paths["--csv"])]
+    assert engine.cli.main(argv) == 2  # no_simulation: failing here would mean it simulated
+    captured = capsys.readouterr()
+    assert_one_error_line(captured.err, f"{option} {bad}", reason)
+    assert not good["--out"].exists() and not good["--csv"].exists()
+
+
+def test_run_refuses_out_and_csv_naming_the_same_file(tmp_path, capsys, no_simulation):
+    scenario = tmp_path / "s.json"
+    scenario.write_text(engine.Scenario(n_paths=4, T=0.05).to_json())
+    same = str(tmp_path / "r.out")
+    assert engine.cli.main(["run", str(scenario), "--out", same, "--csv", same]) == 2
+    assert_one_error_line(capsys.readouterr().err, "same file")
+
+
+def test_unwritable_output_in_a_real_process_fails_fast(tmp_path):
+    # the scenario would take minutes: the refusal must come before it starts
+    scenario = tmp_path / "s.json"
+    scenario.write_text(engine.Scenario(n_paths=100_000, T=100.0).to_json())
+    start = time.perf_counter()
+    out = run_cli("run", str(scenario), "--out", str(tmp_path))
+    assert time.perf_counter() - start < 30
+    assert out.returncode == 2
+    assert_one_error_line(out.stderr, f"--out {tmp_path}", "is a directory")
+
+
+@pytest.mark.parametrize("case", ["parent_is_a_file", "under_proc"])
+def test_reproduce_refuses_an_unwritable_directory_before_simulating(tmp_path, capsys,
+                                                                     no_simulation, case):
+    bad, _ = unwritable_paths(tmp_path)[case]
+    assert engine.cli.main(["reproduce", "--out", str(bad), "--paths", "2"]) == 2
+    assert_one_error_line(capsys.readouterr().err, f"--out {bad}")
 
 
 # ------------------------------------------------------------------------------------------
