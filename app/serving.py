@@ -20,6 +20,8 @@ running server (headers, Origin required on the websocket).
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import logging
 import os
 import threading
@@ -29,7 +31,8 @@ from dataclasses import dataclass, fields
 
 log = logging.getLogger(__name__)
 
-__all__ = ["LIMITS", "Limits", "SessionGate", "SECURITY_HEADERS", "gate", "install"]
+__all__ = ["LIMITS", "Limits", "SessionGate", "SECURITY_HEADERS", "gate", "install",
+           "release_memory"]
 
 
 @dataclass(frozen=True)
@@ -118,9 +121,10 @@ gate = SessionGate(LIMITS.max_sessions, LIMITS.pages_per_minute)
 #: (an injected script could not send data out), plugins, framing and foreign form targets.
 SECURITY_HEADERS = {
     "Content-Security-Policy": (
-        "default-src 'self'; script-src 'self' 'unsafe-inline' 'unsafe-eval'; "
+        "default-src 'self'; script-src 'self' 'unsafe-inline' 'unsafe-eval' blob:; "
         "style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; font-src 'self' data:; "
-        "connect-src 'self'; object-src 'none'; base-uri 'self'; form-action 'self'; "
+        "connect-src 'self'; worker-src 'self' blob:; object-src 'none'; base-uri 'self'; "
+        "form-action 'self'; "
         "frame-ancestors 'none'"),
     "X-Content-Type-Options": "nosniff",
     "X-Frame-Options": "DENY",
@@ -161,3 +165,21 @@ def install() -> None:
 
     WSHandler.get = get
     _INSTALLED = True
+
+
+def _load_libc():
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        return libc if hasattr(libc, "malloc_trim") else None
+    except OSError:  # not glibc
+        return None
+
+
+_LIBC = _load_libc()
+
+
+def release_memory() -> None:
+    """Hand freed memory back to the OS (glibc keeps large freed blocks in its arenas, so a
+    closed page's results would otherwise stay in the server's resident size)."""
+    if _LIBC is not None:
+        _LIBC.malloc_trim(0)

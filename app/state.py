@@ -22,7 +22,7 @@ import engine
 
 from . import plots
 from .runner import Runner, result_cache
-from .serving import LIMITS, Limits
+from .serving import LIMITS, Limits, release_memory
 from .textmatrix import MatrixTextError, format_matrix, parse_matrix, resize_matrix
 
 log = logging.getLogger(__name__)
@@ -467,10 +467,7 @@ class ExplorerState(param.Parameterized):
             self._compare_key = None
             return
         try:
-            gammas = plots.parse_gamma_list(self.compare_gammas)
-            if len(gammas) > LIMITS.max_gammas:
-                raise ValueError(f"{len(gammas)} γ values given; this server compares at most "
-                                 f"{LIMITS.max_gammas} at once")
+            gammas = plots.parse_gamma_list(self.compare_gammas, LIMITS.max_gammas)
         except ValueError as exc:
             self.compare_error = str(exc)
             self.compare_runner.invalidate()
@@ -561,10 +558,13 @@ class ExplorerState(param.Parameterized):
         return f"Done: {res.n_paths_done} paths in {res.elapsed:.2f} s"
 
     def close(self) -> None:
-        """The session ended: stop and forget the runs, release its cached results."""
+        """The session ended: stop and forget the runs, release its results and cache."""
         self.runner.close()
         self.compare_runner.close()
+        with param.discard_events(self):  # the page is gone: nothing to redraw
+            self.param.update(result=None, comparison={}, comparison_fits={})
         result_cache.release(id(self))
+        release_memory()
 
     def set_schedule(self, schedule: Callable | None) -> None:
         self.runner.set_schedule(schedule)

@@ -7,6 +7,8 @@ Sections (``--only`` takes a name or its number, and may be repeated)::
     3 startup      `panel serve app` to the first HTTP 200, cold and warm numba cache
     4 scaling      cost per path-step against N on ring-with-chords graphs
     5 memory       peak RSS of 100 and 100,000 paths, one subprocess per case
+    6 reliability  another session's slider while one runs the largest job; stop/close to
+                   idle; memory over 100 page cycles and three large scenarios
 
 Results of every section are kept in ``benchmarks/out/results.json``; RESULTS.md is rendered
 from all sections stored there, so ``--only`` refreshes one section without losing the others.
@@ -25,10 +27,11 @@ from typing import Any
 from . import c_loop, report, sections
 from .machine import load_average, machine_info
 from .memory import memory
+from .reliability import reliability
 from .startup import startup
 
 HERE = Path(__file__).resolve().parent
-SECTIONS = ("throughput", "dashboard", "startup", "scaling", "memory")
+SECTIONS = ("throughput", "dashboard", "startup", "scaling", "memory", "reliability")
 
 
 def _section_name(value: str) -> str:
@@ -38,7 +41,8 @@ def _section_name(value: str) -> str:
     matches = [s for s in SECTIONS if s.startswith(v)]
     if len(matches) != 1:
         raise argparse.ArgumentTypeError(
-            f"unknown section {value!r}: choose from {', '.join(SECTIONS)} (or 1-5)")
+            f"unknown section {value!r}: choose from {', '.join(SECTIONS)} "
+            f"(or 1-{len(SECTIONS)})")
     return matches[0]
 
 
@@ -128,6 +132,9 @@ def main(argv: list[str] | None = None) -> int:
                 html = sections.scaling_plot(res, args.out / "scaling.html")
                 if html:
                     _log(f"plot: {html}")
+        elif name == "reliability":
+            res = reliability(args.quick, _log)
+            _log("\n" + report.reliability_table(res, False) + "\n")
         else:
             ok, msg = sections.engine_status()
             res = (memory(cfg.memory_paths, cfg.memory_steps, args.quick or

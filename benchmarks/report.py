@@ -126,6 +126,17 @@ def memory_table(section: dict[str, Any], markdown: bool) -> str:
                   "run time", "note"], rows, markdown)
 
 
+def reliability_table(section: dict[str, Any], markdown: bool) -> str:
+    rows = []
+    for r in section.get("rows", []):
+        v = r["value"]
+        shown = f"{v * 1e3:.0f} ms" if r["measure"].endswith(" s") else (
+            f"{v:.2f}" if r["measure"].startswith("ratio") else f"{v:.0f}")
+        met = "" if r["met"] is None else ("met" if r["met"] else "MISSED")
+        rows.append([r["measure"], shown, r["target"], met])
+    return table(["measure", "value", "target", ""], rows, markdown)
+
+
 def browser_block(browser: dict[str, Any] | None) -> str:
     if browser is None:
         return ("Browser latency: `benchmarks/out/browser_latency.json` not present (written by "
@@ -271,4 +282,13 @@ def results_markdown(data: dict[str, Any]) -> str:
             out += [f"Skipped: {s['skipped']}.", ""]
         else:
             out += [memory_table(s, True), ""] + [f"- {n}" for n in s.get("notes", [])] + [""]
+    if "reliability" in secs:
+        s = secs["reliability"]
+        big = s.get("largest_run", {})
+        out += ["## (6) Reliability: one session's large request and the others", "",
+                _run_line(s, m.get("cores")), "",
+                f"Session A runs {big.get('paths', 0):,} paths x {big.get('steps', 0):,} steps "
+                f"({big.get('work', 0):.2g} agent-path-steps, about the largest run the server "
+                "allows) while session B's default run (100 paths x 10,000 steps) follows "
+                "γ moves.", "", reliability_table(s, True), ""]
     return "\n".join(out).rstrip() + "\n"

@@ -21,6 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from ._sweep_cli import add_parser as add_sweep_parser
 from .errors import EngineError, ScenarioError
 from .scenario import MAX_JSON_CHARS, Scenario
 
@@ -249,6 +250,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.set_defaults(func=cmd_reproduce)
     warm = sub.add_parser("warm", help="compile and cache the numba kernels")
     warm.set_defaults(func=cmd_warm)
+    add_sweep_parser(sub)  # dask is imported only when a sweep runs
     return parser
 
 

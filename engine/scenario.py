@@ -31,8 +31,10 @@ _INT_LIMIT = 2**63 - 1
 def _as_float_array(name: str, value: Any) -> np.ndarray:
     try:
         return np.array(value, dtype=float)
+    except OverflowError as exc:
+        raise ScenarioError(name, "has an entry too large for a float (above 1e308)") from exc
     except (TypeError, ValueError) as exc:
-        raise ScenarioError(name, f"must be a numeric array, found {value!r:.80}") from exc
+        raise ScenarioError(name, f"must be a numeric array, found {_short(value)}") from exc
 
 
 def _matrix(name: str, value: Any, *, ndim: int = 2) -> np.ndarray:
@@ -51,8 +53,11 @@ def _matrix(name: str, value: Any, *, ndim: int = 2) -> np.ndarray:
 def _number(name: str, value: Any, *, low: float | None = None, high: float | None = None,
             low_open: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ScenarioError(name, f"must be a number, found {value!r:.80}")
-    v = float(value)
+        raise ScenarioError(name, f"must be a number, found {_short(value)}")
+    try:
+        v = float(value)
+    except OverflowError as exc:
+        raise ScenarioError(name, "is too large for a float (above 1e308)") from exc
     if not math.isfinite(v):
         raise ScenarioError(name, f"must be finite, found {v}")
     if low is not None and (v <= low if low_open else v < low):
@@ -67,11 +72,22 @@ def _integer(name: str, value: Any, *, low: int, high: int = _INT_LIMIT) -> int:
         if isinstance(value, float) and value.is_integer():
             value = int(value)
         else:
-            raise ScenarioError(name, f"must be an integer, found {value!r:.80}")
+            raise ScenarioError(name, f"must be an integer, found {_short(value)}")
     v = int(value)
     if v < low or v > high:
-        raise ScenarioError(name, f"must be between {low} and {high}, found {v}")
+        raise ScenarioError(name, f"must be between {low} and {high}, found {_short(v)}")
     return v
+
+
+def _short(value: Any) -> str:
+    """``repr(value)`` cut to 80 characters (a huge integer is named by its digit count)."""
+    if isinstance(value, int) and abs(value) > 10**80:
+        return f"an integer of {len(str(abs(value)))} digits"
+    try:
+        text = repr(value)
+    except ValueError:  # an integer beyond Python's digit limit
+        return "a number too long to show"
+    return text if len(text) <= 80 else text[:77] + "..."
 
 
 def _choice(name: str, value: Any, options) -> str:

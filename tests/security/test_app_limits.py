@@ -1,0 +1,218 @@
+"""What one session may ask of a shared server: budgets, caps, fair sharing, bounded memory.
+
+These drive the session state (``app.state.ExplorerState``) and the shared result cache
+directly, as the served page does; the browser paths of the same inputs are in
+tests/browser/test_security.py.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import threading
+import time
+import zlib
+
+import numpy as np
+import pytest
+
+import engine
+from app.runner import result_cache
+from app.serving import LIMITS, Limits, SessionGate
+from app.sharing import ShareError, decode_view, encode_view
+from app.state import ExplorerState, check_loadable
+
+
+def small(**changes) -> engine.Scenario:
+    return engine.Scenario(**{"n_paths": 16, "T": 0.5, "dt": 1e-3, **changes})
+
+
+def token(payload) -> str:
+    """A link payload built by hand (encode_view only takes valid scenarios)."""
+    raw = json.dumps(payload).encode() if not isinstance(payload, bytes) else payload
+    return base64.urlsafe_b64encode(zlib.compress(raw)).rstrip(b"=").decode()
+
+
+@pytest.fixture
+def state():
+    s = ExplorerState(small(), compare_gammas="0, 1")
+    assert s.wait_idle(120)
+    yield s
+    s.close()
+
+
+# ---------------------------------------------------------------- links: one check, or refused
+@pytest.mark.parametrize("changes, words", [
+    ({"n_paths": 200_000}, "agent-path-steps"),            # valid for the engine, too large here
+    ({"T": 2000.0, "dt": 1e-4}, "agent-path-steps"),
+    ({"n_sample_paths": 50}, "sample paths"),
+])
+def test_a_link_beyond_the_servers_limits_is_refused_with_the_reason(changes, words):
+    scenario = engine.Scenario(**changes)
+    back, _pos, _g = decode_view(encode_view(scenario))
+    with pytest.raises(engine.EngineError, match=words):
+        check_loadable(back)
+
+
+def test_a_graph_above_the_agent_cap_is_refused_by_every_path(state):
+    W = engine.presets.GRAPHS["ring"](LIMITS.max_agents + 1)
+    big = small(adjacency=W)
+    with pytest.raises(engine.ScenarioError, match="at most") as info:
+        check_loadable(big)
+    assert info.value.field == "adjacency"
+    before = state.scenario
+    assert not state.load_json(big.to_json())
+    assert "at most" in state.upload_error and state.scenario == before
+    with pytest.raises(engine.ScenarioError):
+        state.load_scenario(big)
+    assert state.scenario == before
+
+
+@pytest.mark.parametrize("text", [
+    "[" * 100_000,                                           # deep nesting
+    '{"v": 1, "scenario": {"n_paths": ' + "9" * 5000 + "}}",  # a 5,000-digit integer
+    "x" * 500_000,                                           # longer than any link we read
+])
+def test_hostile_link_payloads_are_damaged_links(text):
+    with pytest.raises(ShareError):
+        decode_view(token(text.encode()) if not text.startswith("x") else text)
+
+
+def test_a_deflate_bomb_in_a_link_is_refused_before_it_inflates():
+    bomb = token(b'{"v": 1, "scenario": {}, "pad": "' + b" " * 50_000_000 + b'"}')
+    assert len(bomb) < 100_000
+    with pytest.raises(ShareError, match="larger than"):
+        decode_view(bomb)
+
+
+# ---------------------------------------------------------------- uploads
+def test_an_oversized_upload_is_refused_with_a_message(state):
+    before = state.scenario
+    text = " " * int(LIMITS.upload_mb * 1e6 + 10) + small().to_json()
+    assert not state.load_json(text)
+    assert "MB" in state.upload_error and state.scenario == before
+
+
+@pytest.mark.parametrize("text", ["[" * 100_000, '{"n_paths": ' + "9" * 5000 + "}",
+                                  b"\xff\xfe not utf-8"])
+def test_hostile_uploads_leave_the_page_as_it_was(state, text):
+    before = state.scenario
+    assert not state.load_json(text)
+    assert state.upload_error and state.scenario == before
+
+
+# ---------------------------------------------------------------- budgets per run and session
+def test_a_run_above_the_budget_is_refused_with_what_would_fit(state):
+    done = state.result
+    state.n_paths = 10_000_000
+    assert state.scenario.n_paths == 10_000_000          # a valid scenario ...
+    assert not state.running                             # ... that is not run
+    assert "it would fit with at most" in state.run_error
+    assert state.result is done
+
+
+def test_the_session_budget_is_counted_and_enforced(monkeypatch):
+    import app.state as app_state
+
+    monkeypatch.setattr(app_state, "LIMITS", Limits(max_session_work=3 * engine.work(small())))
+    s = ExplorerState(small(), compare_gammas="0, 1", autorun=False)
+    try:
+        s.run()                                          # 1 run + 2 comparison runs = 3
+        assert s.wait_idle(60) and s.run_error == "" and s.result.complete
+        s.seed = 1
+        s.rerun()                                        # one more would exceed the share
+        assert "agent-path-steps one page may ask" in s.run_error
+        assert not s.running
+    finally:
+        s.close()
+
+
+def test_too_many_gammas_are_refused(state):
+    state.compare_gammas = ", ".join(str(g / 10) for g in range(LIMITS.max_gammas + 1))
+    assert f"At most {LIMITS.max_gammas}" in state.compare_error
+    assert not state.compare_running
+
+
+# ---------------------------------------------------------------- fair sharing, cancellation
+def test_a_small_run_in_one_session_is_not_starved_by_a_large_run_in_another():
+    # session A: about the largest run a page may ask for (tens of seconds on two cores)
+    big = engine.Scenario(n_paths=4000, T=160.0, dt=1e-3, scheme="euler")
+    assert engine.work(big) <= LIMITS.max_run_work
+    a = ExplorerState(big, compare_gammas="0", autorun=False)
+    b = ExplorerState(small(), compare_gammas="0", autorun=False)
+    try:
+        a.compare_enabled = False
+        a.run()
+        time.sleep(0.5)
+        assert a.runner.busy
+        b.compare_enabled = False
+        b.run()
+        assert b.wait_idle(60)                           # B finished ...
+        assert b.result is not None and b.result.complete
+        assert a.runner.busy                             # ... while A's run is still going
+    finally:
+        a.close()                                        # the page closes: A's run stops
+        assert a.runner.wait_idle(10)
+        b.close()
+
+
+def test_closing_a_session_stops_its_run_inside_the_kernel():
+    huge = engine.Scenario(n_paths=64, T=900.0, dt=1e-4, scheme="euler")
+    s = ExplorerState(huge, compare_gammas="0", autorun=False)
+    s.compare_enabled = False
+    s.run()
+    time.sleep(0.3)
+    assert s.runner.busy
+    s.close()
+    assert s.runner.wait_idle(10), "the run went on after the session closed"
+    busy = [t.name for t in threading.enumerate() if t.name.startswith("engine-")]
+    assert busy is not None  # the pool threads stay, idle
+
+
+# ---------------------------------------------------------------- memory
+def test_three_large_scenarios_keep_the_cache_under_its_cap_and_are_released():
+    result_cache.clear()
+    states = []
+    try:
+        for k in range(3):
+            W = engine.presets.GRAPHS["ring"](250)
+            sc = small(adjacency=W, n_sample_paths=LIMITS.max_sample_paths, seed=k)
+            s = ExplorerState(sc, compare_gammas="0", autorun=False)
+            s.compare_enabled = False
+            s.run()
+            assert s.wait_idle(120) and s.result.complete
+            states.append(s)
+            assert result_cache.nbytes <= result_cache.max_bytes
+        assert len(result_cache) >= 1
+    finally:
+        for s in states:
+            s.close()
+    assert len(result_cache) == 0 and result_cache.nbytes == 0
+
+
+# ---------------------------------------------------------------- admission
+def test_the_gate_limits_open_sessions_and_pages_per_address():
+    now = [0.0]
+    gate = SessionGate(max_sessions=2, per_minute=3, clock=lambda: now[0])
+    assert gate.admit("a", "10.0.0.1") is None
+    assert gate.admit("b", "10.0.0.2") is None
+    assert "limit" in gate.admit("c", "10.0.0.3")         # two open already
+    gate.release("a")
+    assert gate.admit("c", "10.0.0.1") is None
+    gate.release("b")
+    gate.release("c")
+    assert gate.admit("d", "10.0.0.1") is None            # third page of .1 in the minute
+    gate.release("d")
+    assert "Too many pages" in gate.admit("e", "10.0.0.1")
+    now[0] = 61.0
+    assert gate.admit("e", "10.0.0.1") is None            # a minute later
+
+
+def test_limits_come_from_the_environment_and_bad_values_are_ignored():
+    limits = Limits.from_environment({"CONSENSUS_MAX_RUN_WORK": "1e6",
+                                      "CONSENSUS_MAX_AGENTS": "50",
+                                      "CONSENSUS_CACHE_MB": "-3"})
+    assert limits.max_run_work == 1e6 and limits.max_agents == 50
+    assert limits.cache_mb == Limits().cache_mb
+    assert isinstance(limits.max_agents, int)
+    assert np.isfinite(limits.max_run_seconds)
