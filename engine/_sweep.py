@@ -442,32 +442,33 @@ def _spec_differences(stored: dict, wanted: dict) -> list[str]:
     return out
 
 
-class _Store:
-    """The sweep's zarr v3 group: one array per metric over the grid, plus ``done``.
+def _empty_table(spec: SweepSpec) -> np.ndarray:
+    """The grid's table, shape (*spec.shape, 1 + len(metrics)): column 0 is ``done`` (1.0 once
+    the cell is computed, else 0), then one column per metric (NaN until computed)."""
+    table = np.full((*spec.shape, 1 + len(spec.metrics)), np.nan)
+    table[..., 0] = 0.0
+    return table
 
-    Layout: group attributes ``format`` and ``spec`` (the JSON spec); arrays named after the
-    metrics (float64, NaN until computed; ``theorem`` int16 bitmask, −1 until computed) and
-    ``done`` (bool), each with ``dimension_names`` = the spec's dims. A batch of finished cells
-    is written values first, ``done`` last, each chunk atomically (zarr's LocalStore writes a
-    temporary file and renames it), so a kill at any moment loses no finished cell.
+
+class _Store:
+    """The sweep's zarr v3 group: the grid's table as one array, ``table``.
+
+    Layout: group attributes ``format``, ``spec`` (the JSON spec), ``columns`` (``done``, then
+    the metrics; ``theorem`` as its bitmask over :data:`THEOREM_KEYS`) and ``seed_values``; the
+    array ``table`` (float64, shape (*grid, columns), ``dimension_names`` = the spec's dims then
+    ``column``), chunked over the grid with every column of a cell in the same chunk. A cell's
+    numbers and its ``done`` flag are thus written together, and zarr's LocalStore writes each
+    chunk to a temporary file that it renames: a kill at any moment loses no finished cell, and
+    a cell is either absent or whole.
     """
 
-    def __init__(self, path: Path, spec: SweepSpec, values: dict[str, np.ndarray],
-                 done: np.ndarray):
+    def __init__(self, path: Path, spec: SweepSpec, table: np.ndarray):
         import zarr
 
         self.path = path
-        self.group = zarr.open_group(str(path), mode="r+")
-        self.values = values
-        self.done = done
+        self.array = zarr.open_group(str(path), mode="r+")["table"]
+        self.table = table
         self.chunks = _chunks(spec.shape)
-
-    @staticmethod
-    def _empty(spec: SweepSpec) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        values = {name: np.full(spec.shape, -1 if name == "theorem" else np.nan,
-                                dtype=np.int16 if name == "theorem" else np.float64)
-                  for name in spec.metrics}
-        return values, np.zeros(spec.shape, dtype=bool)
 
     @classmethod
     def open(cls, path: str | os.PathLike, spec: SweepSpec) -> _Store:
@@ -479,8 +480,8 @@ class _Store:
         if path.exists():
             try:
                 group = zarr.open_group(str(path), mode="r")
-                stored = json.loads(group.attrs["spec"])
                 fmt = group.attrs.get("format")
+                stored = json.loads(group.attrs["spec"])
             except Exception as exc:
                 raise ScenarioError("store", f"{str(path)!r} exists but is not a sweep store "
                                              f"({type(exc).__name__}: {exc})") from exc
@@ -492,40 +493,32 @@ class _Store:
                 raise ScenarioError("store", f"{str(path)!r} holds a sweep with a different "
                                              f"spec (differs in: {diff}); resume it with the "
                                              f"same spec or choose another store")
-            values = {name: np.asarray(group[name][...]) for name in spec.metrics}
-            done = np.asarray(group["done"][...])
-            return cls(path, spec, values, done)
+            # C-contiguous, so run_sweep's per-cell rows are a view of it
+            return cls(path, spec, np.ascontiguousarray(group["table"][...]))
         # built under a temporary name and renamed: a store that exists is always complete
         tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.partial")
         group = zarr.open_group(str(tmp), mode="w", zarr_format=3)
-        chunks = _chunks(spec.shape)
-        values, done = cls._empty(spec)
-        for name, arr in values.items():
-            group.create_array(name, shape=spec.shape, chunks=chunks, dtype=arr.dtype,
-                               fill_value=arr.flat[0], dimension_names=spec.dims,
-                               attributes={"description": METRICS[name].description})
-        group.create_array("done", shape=spec.shape, chunks=chunks, dtype=bool,
-                           fill_value=False, dimension_names=spec.dims)
+        table = _empty_table(spec)
+        group.create_array("table", shape=table.shape, dtype=np.float64, fill_value=np.nan,
+                           chunks=(*_chunks(spec.shape), table.shape[-1]),
+                           dimension_names=(*spec.dims, "column"))
+        group["table"][...] = table
         group.attrs.update({"format": STORE_FORMAT, "spec": json.dumps(wanted),
+                            "columns": ["done", *spec.metrics],
                             "seed_values": list(spec.seed_values)})
         path.parent.mkdir(parents=True, exist_ok=True)
         os.rename(tmp, path)
-        return cls(path, spec, values, done)
+        return cls(path, spec, table)
 
     def write(self, indices: Sequence[int]) -> None:
-        """Write the chunks holding the flat cell ``indices`` (values, then ``done``)."""
-        regions = {tuple(i // c for i, c in zip(np.unravel_index(k, self.done.shape),
-                                                 self.chunks, strict=True)) for k in indices}
-        slices = [tuple(slice(b * c, (b + 1) * c) for b, c in zip(block, self.chunks,
-                                                                   strict=True))
-                  for block in sorted(regions)]
-        for name, arr in self.values.items():
-            target = self.group[name]
-            for region in slices:
-                target[region] = arr[region]
-        target = self.group["done"]
-        for region in slices:
-            target[region] = self.done[region]
+        """Write the chunks holding the flat cell ``indices`` (each chunk whole, from memory)."""
+        shape = self.table.shape[:-1]
+        blocks = {tuple(i // c for i, c in zip(np.unravel_index(k, shape), self.chunks,
+                                                strict=True)) for k in indices}
+        for block in sorted(blocks):
+            region = tuple(slice(b * c, (b + 1) * c) for b, c in zip(block, self.chunks,
+                                                                      strict=True))
+            self.array[region] = self.table[region]
 
 
 def open_store(path: str | os.PathLike):
@@ -539,23 +532,24 @@ def open_store(path: str | os.PathLike):
     if group.attrs.get("format") != STORE_FORMAT:
         raise ScenarioError("store", f"{str(path)!r} is not a sweep store")
     spec = SweepSpec.from_dict(json.loads(group.attrs["spec"]))
-    values = {name: np.asarray(group[name][...]) for name in spec.metrics}
-    return _dataset(spec, values, np.asarray(group["done"][...]))
+    return _dataset(spec, np.asarray(group["table"][...]))
 
 
-def _dataset(spec: SweepSpec, values: dict[str, np.ndarray], done: np.ndarray,
-             elapsed: float | None = None):
+def _dataset(spec: SweepSpec, table: np.ndarray, elapsed: float | None = None):
+    """The Dataset of a table (see :func:`_empty_table`)."""
     import xarray as xr
 
     coords: dict[str, Any] = {axis: np.asarray(v) for axis, v in spec.axes.items()}
     coords["seed"] = np.asarray(spec.seed_values, dtype=np.int64)
+    done = table[..., 0] == 1.0
     data_vars: dict[str, Any] = {}
-    for name in spec.metrics:
-        arr = values[name]
+    for column, name in enumerate(spec.metrics, start=1):
+        arr = table[..., column].copy()
         if name == "theorem":
-            arr = np.vectorize(_theorem_names, otypes=[object])(arr).astype(str)
+            codes = np.where(np.isnan(arr), -1, arr).astype(np.int64)
+            arr = np.vectorize(_theorem_names, otypes=[object])(codes).astype(str)
         data_vars[name] = (spec.dims, arr, {"description": METRICS[name].description})
-    data_vars["done"] = (spec.dims, done.copy(), {"description": "cell computed"})
+    data_vars["done"] = (spec.dims, done, {"description": "cell computed"})
     attrs = {"spec": json.dumps(spec.to_dict()), "graph": spec.graph or "",
              "tolerance": spec.tolerance, "n_cells": spec.n_cells,
              "n_done": int(done.sum()), "complete": int(done.all())}
@@ -615,23 +609,19 @@ def run_sweep(spec: SweepSpec, *, client=None, store: str | os.PathLike | None =
               progress: Callable[[int, int], None] | None = None, cancel=None):
     """Run a validated :class:`SweepSpec` (see :func:`sweep`) and return its Dataset."""
     start = time.perf_counter()
-    if store is not None:
-        book = _Store.open(store, spec)
-        values, done = book.values, book.done
-    else:
-        book = None
-        values, done = _Store._empty(spec)
-    flat_done = done.reshape(-1)
-    todo = [k for k in range(spec.n_cells) if not flat_done[k]]
+    book = _Store.open(store, spec) if store is not None else None
+    table = book.table if book is not None else _empty_table(spec)
+    rows = table.reshape(spec.n_cells, -1)  # a view (table is C-contiguous): row k is cell k
+    todo = [k for k in range(spec.n_cells) if rows[k, 0] != 1.0]
     if progress is not None:
         progress(spec.n_cells - len(todo), spec.n_cells)
     if todo and not (cancel is not None and cancel.is_set()):
         with _connect(client, len(todo)) as dask_client:
-            _execute(dask_client, spec, todo, values, done, book, progress, cancel)
-    return _dataset(spec, values, done, elapsed=time.perf_counter() - start)
+            _execute(dask_client, spec, todo, rows, book, progress, cancel)
+    return _dataset(spec, table, elapsed=time.perf_counter() - start)
 
 
-def _execute(client, spec, todo, values, done, book, progress, cancel) -> None:
+def _execute(client, spec, todo, rows, book, progress, cancel) -> None:
     from distributed import as_completed
 
     tag = spec.tag()
@@ -640,10 +630,9 @@ def _execute(client, spec, todo, values, done, book, progress, cancel) -> None:
     # one task per cell; it receives the cell's Scenario JSON (a few kB), returns a small dict
     futures = client.map(_run_cell, [spec.cells[k].to_json() for k in todo],
                          metrics=spec.metrics, tolerance=spec.tolerance, key=keys, pure=False)
-    flat_done = done.reshape(-1)
-    flat_values = {name: arr.reshape(-1) for name, arr in values.items()}
     pending = as_completed(futures, with_results=True, raise_errors=False)
     del futures  # as_completed holds them; a cell's future is dropped once it is stored
+    n_done = spec.n_cells - len(todo)
     wait = 0.001
     try:
         while not pending.is_empty():
@@ -656,20 +645,24 @@ def _execute(client, spec, todo, values, done, book, progress, cancel) -> None:
                 wait = min(2 * wait, 0.02)
                 continue
             wait = 0.001
-            finished = []
+            finished, failed = [], []
             for future, outcome in batch:
-                k = by_key[future.key]
                 if future.status != "finished":
-                    future.result()  # re-raises the cell's exception with its traceback
-                    raise EngineError(f"sweep cell {k} ended with status {future.status!r}")
-                for name, value in outcome.items():
-                    flat_values[name][k] = value
-                flat_done[k] = True
+                    failed.append(future)
+                    continue
+                k = by_key[future.key]
+                rows[k, 1:] = [outcome[name] for name in spec.metrics]
+                rows[k, 0] = 1.0
                 finished.append(k)
-            if book is not None:
-                book.write(finished)
+            n_done += len(finished)
+            if book is not None and finished:
+                book.write(finished)  # before any error below: the batch's good cells stay
+            if failed:
+                failed[0].result()  # re-raises the cell's exception with its traceback
+                raise EngineError(f"sweep cell {by_key[failed[0].key]} ended with status "
+                                  f"{failed[0].status!r}")
             if progress is not None:
-                progress(int(flat_done.sum()), spec.n_cells)
+                progress(n_done, spec.n_cells)
     finally:
         with pending.lock:
             unfinished = list(pending.futures)

@@ -26,7 +26,7 @@ import engine
 from engine import _sweep, _sweep_cli
 from engine._sweep import sweep
 
-BASE = engine.Scenario(T=0.5, n_paths=8)
+BASE = engine.Scenario(T=0.5, n_paths=8, scheme="euler")
 TOL = 1e-6
 ALL_METRICS = ("rate", "ms_ratio", "consensus_fraction", "final_gain", "max_input",
                "diverged_fraction", "theorem", "delta")
@@ -99,7 +99,7 @@ def test_workers_run_one_numba_thread(client):
 
 
 def test_cells_bit_identical_to_simulate(client):
-    base = BASE.replace(scheme="euler")
+    base = BASE
     axes = {"gamma": [0.0, 1.5], "dt": [1e-3, 0.01]}  # dt = 0.01: some Euler paths diverge
     ds = sweep(base, axes, seeds=2, client=client)
     seeds = seeds_of(base.seed, 2)
@@ -121,16 +121,16 @@ def test_cells_bit_identical_to_simulate(client):
 def test_numbers_independent_of_workers_and_order(client):
     from distributed import Client
 
-    axes = {"gamma": [0.0, 0.5, 1.0], "noise_scale": [0.5, 1.0]}
+    axes = {"gamma": [0.0, 0.5, 1.0], "scheme": ["euler", "implicit"]}
     two = sweep(BASE, axes, seeds=2, client=client)
     # reversed value lists: the same cells are submitted, and finish, in another order
     flipped = sweep(BASE, {k: v[::-1] for k, v in axes.items()}, seeds=2, client=client)
     with _sweep.local_cluster(1) as cluster, Client(cluster) as single:
         one = sweep(BASE, axes, seeds=2, client=single)
-    assert_same_numbers(flipped.sel(gamma=two.gamma, noise_scale=two.noise_scale), two)
+    assert_same_numbers(flipped.sel(gamma=two.gamma, scheme=two.scheme), two)
     assert_same_numbers(one, two)
-    cell = BASE.replace(gamma=1.0, noise_scale=0.5, seed=seeds_of(BASE.seed, 2)[1])
-    assert_cell(two, {"gamma": 1.0, "noise_scale": 0.5, "seed": cell.seed}, reference(cell))
+    cell = BASE.replace(gamma=1.0, scheme="implicit", seed=seeds_of(BASE.seed, 2)[1])
+    assert_cell(two, {"gamma": 1.0, "scheme": "implicit", "seed": cell.seed}, reference(cell))
 
 
 def test_graph_family_axis(client):
@@ -199,11 +199,13 @@ def test_resume_after_partial_run_recomputes_nothing(client, tmp_path):
                         full.where(partial["done"]).drop_vars("theorem"))
     # mark every stored cell: a resumed sweep that recomputed one would overwrite its mark
     group = zarr.open_group(str(store), mode="r+")
-    stored = np.asarray(group["done"][...])
+    table = np.asarray(group["table"][...])  # (*grid, column): done, then the metrics
+    column = list(group.attrs["columns"]).index("rate")
+    stored = table[..., 0] == 1.0
     assert stored.sum() == done_before
     marks = np.where(stored, 1e6 + np.arange(stored.size).reshape(stored.shape), np.nan)
-    rate = np.asarray(group["rate"][...])
-    group["rate"][...] = np.where(stored, marks, rate)
+    table[..., column] = np.where(stored, marks, table[..., column])
+    group["table"][...] = table
 
     calls = []
     resumed = sweep(BASE, axes, store=store, progress=lambda d, t: calls.append(d), **kwargs)
@@ -283,7 +285,9 @@ def test_client_killed_mid_sweep_then_resume(client, tmp_path):
 
     again = _cli(str(spec_file), "--out", str(out))  # without --resume: refused
     assert again.wait(60) == 2 and "--resume" in again.stderr.read()
-    resumed = _cli(str(spec_file), "--out", str(out), "--resume")
+    # resumed on the test's cluster: --scheduler, and no second cluster start-up to wait for
+    resumed = _cli(str(spec_file), "--out", str(out), "--resume", "--scheduler",
+                   client.scheduler.address)
     stdout, stderr = resumed.communicate(timeout=120)
     assert resumed.returncode == 0, stderr
     assert f"{done_before} from the store" in stdout
