@@ -33,9 +33,10 @@ warm: install
 
 # Local only by default: README "Serving it to others" shows how to open it to a network.
 ADDRESS ?= 127.0.0.1
+ORIGINS ?= 127.0.0.1:$(PORT) localhost:$(PORT)
 run: warm
 	$(VENV)/bin/panel serve app --address $(ADDRESS) --port $(PORT) \
-	  --allow-websocket-origin=127.0.0.1:$(PORT) --allow-websocket-origin=localhost:$(PORT) \
+	  $(foreach origin,$(ORIGINS),--allow-websocket-origin=$(origin)) \
 	  --static-dirs assets=./assets
 
 lint: install
