@@ -8,8 +8,8 @@ returns an :class:`xarray.Dataset` with one dimension per axis plus ``seed``.
 Cell k's numbers are those of ``engine.simulate(cell_scenario)`` bit for bit, whatever the number
 of workers or the order they finish in: a task receives only the cell's scenario JSON, and the
 engine's paths depend on (seed, path index) alone. With ``store=`` every finished cell is written
-to a zarr store as it arrives (values first, then its ``done`` flag), so an interrupted sweep
-resumes from the store without recomputing a finished cell.
+to a zarr store as it arrives (its numbers and its ``done`` flag in one atomic chunk write), so
+an interrupted sweep resumes from the store without recomputing a finished cell.
 
 distributed, xarray and zarr are imported lazily: ``import engine`` stays fast.
 """
@@ -471,8 +471,8 @@ class _Store:
         self.chunks = _chunks(spec.shape)
 
     @classmethod
-    def open(cls, path: str | os.PathLike, spec: SweepSpec) -> _Store:
-        """Create the store at ``path``, or reopen it if it holds the same spec."""
+    def open(cls, path: str | os.PathLike, spec: SweepSpec) -> _Store | None:
+        """Reopen the store at ``path`` if it holds the same spec; None if there is none."""
         import zarr
 
         path = Path(path)
@@ -495,6 +495,15 @@ class _Store:
                                              f"same spec or choose another store")
             # C-contiguous, so run_sweep's per-cell rows are a view of it
             return cls(path, spec, np.ascontiguousarray(group["table"][...]))
+        return None
+
+    @classmethod
+    def create(cls, path: str | os.PathLike, spec: SweepSpec) -> _Store:
+        """Create an empty store at ``path`` (which must not exist)."""
+        import zarr
+
+        path = Path(path)
+        wanted = json.loads(json.dumps(spec.to_dict()))
         # built under a temporary name and renamed: a store that exists is always complete
         tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.partial")
         group = zarr.open_group(str(tmp), mode="w", zarr_format=3)
@@ -594,7 +603,7 @@ def _connect(client, n_cells: int):
                                       f"distributed.Client, found {type(client).__name__}")
     if address:
         try:
-            own = Client(address, timeout="10s")
+            own = Client(address)  # waits distributed.comm.timeouts.connect (Dask config)
         except (OSError, TimeoutError) as exc:
             raise ScenarioError("client", f"cannot reach the Dask scheduler at {address!r}: "
                                           f"{exc}") from exc
@@ -609,15 +618,22 @@ def run_sweep(spec: SweepSpec, *, client=None, store: str | os.PathLike | None =
               progress: Callable[[int, int], None] | None = None, cancel=None):
     """Run a validated :class:`SweepSpec` (see :func:`sweep`) and return its Dataset."""
     start = time.perf_counter()
-    book = _Store.open(store, spec) if store is not None else None
+    book = _Store.open(store, spec) if store is not None else None  # refuses another spec
     table = book.table if book is not None else _empty_table(spec)
-    rows = table.reshape(spec.n_cells, -1)  # a view (table is C-contiguous): row k is cell k
-    todo = [k for k in range(spec.n_cells) if rows[k, 0] != 1.0]
+    todo = [k for k, row in enumerate(table.reshape(spec.n_cells, -1)) if row[0] != 1.0]
     if progress is not None:
         progress(spec.n_cells - len(todo), spec.n_cells)
     if todo and not (cancel is not None and cancel.is_set()):
         with _connect(client, len(todo)) as dask_client:
+            if store is not None and book is None:
+                # created once a cluster is there: a failed connection leaves no store behind
+                book = _Store.create(store, spec)
+                table = book.table
+            # a view (table is C-contiguous): row k is cell k
+            rows = table.reshape(spec.n_cells, -1)
             _execute(dask_client, spec, todo, rows, book, progress, cancel)
+    elif store is not None and book is None:
+        book = _Store.create(store, spec)
     return _dataset(spec, table, elapsed=time.perf_counter() - start)
 
 

@@ -140,7 +140,7 @@ def _export(ds, out: Path) -> list[Path]:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """Run the sweep of ``args.spec`` into ``args.out`` (see the module docstring)."""
-    from ._sweep import run_sweep
+    from ._sweep import _message, run_sweep
 
     spec = _load_spec(args.spec)
     out = Path(args.out)
@@ -155,6 +155,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     try:
         ds = run_sweep(spec, client=args.scheduler, store=store, progress=progress)
+    except ScenarioError as exc:
+        if exc.field != "client":
+            raise
+        raise ScenarioError("--scheduler", _message(exc)) from exc
     except KeyboardInterrupt:
         print(f"\ninterrupted: finished cells are in {store}; run again with --resume",
               file=sys.stderr)

@@ -385,6 +385,19 @@ def test_cli_unreadable_and_invalid_json(tmp_path, capsys):
     assert "not valid JSON" in capsys.readouterr().err
 
 
+def test_unreachable_scheduler_is_one_error_and_leaves_no_store(tmp_path, capsys):
+    import dask
+
+    path = tmp_path / "spec.json"
+    path.write_text(json.dumps({"scenario": BASE.to_dict(), "axes": {"gamma": [0.0]}}))
+    out = tmp_path / "out"
+    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
+        code = _sweep_cli.main([str(path), "--out", str(out), "--scheduler", "tcp://127.0.0.1:9"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("error: `--scheduler`: ") and err.count("\n") == 1, err
+    assert not (out / "sweep.zarr").exists()
+
+
 def test_cli_progress_lines_without_tty():
     class Stream:
         def __init__(self):
