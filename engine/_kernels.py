@@ -445,9 +445,9 @@ def simulate_batch(
     protocol, scheme, noise,
     gamma, mu, k1, k2,
     c0, x0, dt, n_steps, record_every,
-    key0, key1,
+    key0, key1, substeps,
     first_block, n_blocks, lanes, n_paths_total, n_sample,
-    acc_rel, acc_gain, traces, diverged_step, max_input,
+    acc_rel, acc_gain, acc_gain_m2, traces, diverged_step, max_input,
     sample_x, sample_gain, sample_sigma_gain, sample_input_norm, cancel,
 ):
     """Integrate the blocks [first_block, first_block + n_blocks) of ``lanes`` paths each.
@@ -460,6 +460,11 @@ def simulate_batch(
     Outputs (preallocated by the caller):
       acc_rel (n_blocks, R, N, n)   Σ over non-diverged paths of (x_ik − x_1k)²   (zeroed)
       acc_gain (n_blocks, R, N)     Σ over non-diverged paths of c_i               (zeroed)
+      acc_gain_m2 (n_blocks, R, N)  Σ over the same paths of (c_i − c̄_i)², c̄_i the block's
+                                    mean: centred within the block (two passes over its
+                                    lanes at each record), so the caller merges blocks with
+                                    Chan's update and the variance never suffers the
+                                    cancellation of Σc² − (Σc)²/n                  (zeroed)
       traces (n_blocks·lanes, R, 1 + n + n_band)   per path |ϑ|², Σ_i (x_ik − x_1k)², c_b
       diverged_step (n_blocks·lanes,)  −1 ok, −2 unused slot, −3 cancelled before the block
                                     finished, else the first step k whose state broke the
@@ -469,13 +474,19 @@ def simulate_batch(
 
     ``cancel`` (1,) uint8 is read every step: once another thread sets it non-zero, the block
     in progress and the rest are marked −3 and the call returns (a bounded wait for any size).
+
+    ``substeps`` (≥ 1): every step draws ``substeps`` normals z_1 … z_s per noise channel from
+    the path's stream and uses ΔW = √(dt/s) (z_1 + … + z_s), so a run at dt with s = 2 sees
+    exactly the pairwise sums of the increments of the run at dt/2 with s = 1 (the time-step
+    check of ``engine._checks``). With s = 1, ΔW = √dt z, the increments of
+    ``brownian_normals``.
     """
     n_agents, n = x0.shape
     m = B.shape[1]
     n_records = acc_rel.shape[1]
     n_band = traces.shape[2] - 1 - n
     n_noise = 1 if noise == NOISE_COMMON else n_agents
-    sqrt_dt = np.sqrt(dt)
+    sqrt_dt = np.sqrt(dt / substeps)
     nm = n_agents * m
     stopped = False
     for local_block in range(n_blocks):
@@ -533,6 +544,7 @@ def simulate_batch(
             for r_ in range(n_records):
                 for i in range(n_agents):
                     acc_gain[local_block, r_, i] = 0.0
+                    acc_gain_m2[local_block, r_, i] = 0.0
                     for a in range(n):
                         acc_rel[local_block, r_, i, a] = 0.0
             if attempt == 1:
@@ -611,6 +623,21 @@ def simulate_batch(
                                 sample_input_norm[path, rec, i] = np.sqrt(un)
                                 for a in range(n):
                                     sample_x[path, rec, i, a] = x[i, a, lane]
+                    # centred sum of squares of the gains over the block's counted lanes
+                    count = 0.0
+                    for lane in range(lanes):
+                        count += weight[lane]
+                    if count > 0.0:
+                        for i in range(n_agents):
+                            mean = 0.0
+                            for lane in range(lanes):
+                                mean += weight[lane] * c[i, lane]
+                            mean /= count
+                            m2 = 0.0
+                            for lane in range(lanes):
+                                dev = c[i, lane] - mean
+                                m2 += weight[lane] * (dev * dev)
+                            acc_gain_m2[local_block, rec, i] = m2
                     rec += 1
                 if k == n_steps:
                     break
@@ -625,6 +652,17 @@ def simulate_batch(
                         for lane in range(lanes):
                             dw[j, lane] = sqrt_dt * cos_tmp[lane]
                         have_spare = True
+                for _sub in range(1, substeps):  # the fine run's later sub-steps, summed
+                    for j in range(n_noise):
+                        if have_spare:
+                            for lane in range(lanes):
+                                dw[j, lane] += sqrt_dt * spare[lane]
+                            have_spare = False
+                        else:
+                            _lane_normals(s0, s1, s2, s3, cos_tmp, spare)
+                            for lane in range(lanes):
+                                dw[j, lane] += sqrt_dt * cos_tmp[lane]
+                            have_spare = True
                 # ---- one step of the chosen scheme ----
                 if scheme == SCHEME_IMPLICIT and m_matrix:
                     _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, KFB[0, 0],

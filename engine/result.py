@@ -38,6 +38,29 @@ class Result:
     gain_quantiles : (3, R, Nb)  quantiles of c_i.
     final_disagreement : (P,)  |ϑ(T)|² of every path (NaN for diverged or not yet run paths).
     max_input_norm : (P,)  per path the largest |u_i| over agents and records (NaN likewise).
+
+    How far to trust the means (``docs/TRUST.md``; None on results read by :meth:`from_npz`):
+
+    ms_disagreement_ci : (2, R)  95 % interval (lower row first) for E |ϑ|².
+    component_error_ci : (2, R, n)  95 % interval for Σ_i E (x_ik − x_1k)²
+        (:attr:`ms_component_error`).
+    mean_gain_ci : (2, R, N)  95 % interval for E c_i.
+        All three are t_{n−1} · s/√n around the plotted mean, s the sample standard deviation
+        over the paths used (lower bounds of the squared errors clipped at 0). They assume a
+        finite variance: where ``*_heavy_tailed`` is True they are not to be trusted.
+    disagreement_tail_index : (R,), component_tail_index : (R, n)  Hill's estimate α̂ of the
+        tail index of |ϑ|² and of Σ_i (x_ik − x_1k)² over paths (P(v > x) ~ x^−α), from the
+        ``tail_k`` largest paths (k = ⌊√n⌋ clipped to [10, 100]); ∞ when the top values are
+        equal, NaN with fewer than k + 1 paths.
+    disagreement_top_share : (R,), component_top_share : (R, n)  share of the sum over paths
+        (so of the mean) held by the single largest path.
+    disagreement_heavy_tailed : (R,), component_heavy_tailed : (R, n)  α̂ < 2 / (1 + 1.645/√k):
+        the data reject a finite variance (α ≥ 2) at the one-sided 5 % level, so the mean is
+        set by a few paths and its interval is meaningless.
+    tail_k : int  k of the Hill estimates.
+    ms_disagreement_by_group : (G, R), n_paths_by_group : (G,)  E |ϑ|² over the paths
+        p ≡ g (mod G), G = 20, and their counts: the jackknife of :func:`engine.fit_rate`.
+    ci_level : float  0.95.
     """
 
     scenario: Scenario
@@ -67,6 +90,19 @@ class Result:
     max_input_norm: np.ndarray
     quantile_levels: tuple[float, float, float] = QUANTILE_LEVELS
     quantile_resolution_decades: float = 0.1
+    ms_disagreement_ci: np.ndarray | None = None
+    component_error_ci: np.ndarray | None = None
+    mean_gain_ci: np.ndarray | None = None
+    disagreement_tail_index: np.ndarray | None = None
+    component_tail_index: np.ndarray | None = None
+    disagreement_top_share: np.ndarray | None = None
+    component_top_share: np.ndarray | None = None
+    disagreement_heavy_tailed: np.ndarray | None = None
+    component_heavy_tailed: np.ndarray | None = None
+    tail_k: int | None = None
+    ms_disagreement_by_group: np.ndarray | None = None
+    n_paths_by_group: np.ndarray | None = None
+    ci_level: float = 0.95
 
     # ---- conveniences --------------------------------------------------------------------
     @property
@@ -78,6 +114,11 @@ class Result:
     def progress(self) -> float:
         """Fraction of the requested paths done."""
         return self.n_paths_done / self.scenario.n_paths
+
+    @property
+    def ms_component_error(self) -> np.ndarray:
+        """(R, n) Σ_i E (x_ik − x_1k)², the curve behind :attr:`component_error_ci`."""
+        return self.ms_relative_error.sum(axis=1)
 
     def summary(self) -> str:
         """One plain-language line about the run."""

@@ -23,7 +23,7 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
-from . import _kernels
+from . import _kernels, _stats
 from ._gains import protocol_gains
 from .errors import BudgetError
 from .protocols import PROTOCOLS, ProtocolGains
@@ -213,7 +213,9 @@ class _Prepared:
     n_band: int
 
 
-def _prepare(scenario: Scenario) -> _Prepared:
+def _prepare(scenario: Scenario, substeps: int = 1) -> _Prepared:
+    """Kernel arguments of ``scenario``; ``substeps`` > 1 sums that many normals per step
+    (ΔW of the run at dt/substeps summed, see :func:`engine._kernels.simulate_batch`)."""
     gains = protocol_gains(scenario)
     A = np.ascontiguousarray(scenario.A, dtype=float)
     B = np.ascontiguousarray(scenario.B, dtype=float)
@@ -246,7 +248,7 @@ def _prepare(scenario: Scenario) -> _Prepared:
         float(scenario.gamma), float(scenario.mu), float(scenario.k1), float(scenario.k2),
         np.ascontiguousarray(scenario.c0, dtype=float),
         np.ascontiguousarray(scenario.initial_state(), dtype=float),
-        float(dt), int(scenario.n_steps), int(record_every), key0, key1,
+        float(dt), int(scenario.n_steps), int(record_every), key0, key1, int(substeps),
     )
     return _Prepared(args=args, lanes=block_lanes(scenario), gains=gains, n_records=n_records,
                      record_every=record_every,
@@ -294,7 +296,7 @@ def _split_over_workers(start: int, stop: int, threads: int, work, min_share: in
 
 
 def _run_blocks(args, lanes, first_block, size, threads, n_paths, n_sample, acc_rel, acc_gain,
-                traces, diverged_step, max_input, samples, flag, priority) -> None:
+                acc_gain_m2, traces, diverged_step, max_input, samples, flag, priority) -> None:
     """Integrate ``size`` blocks, split into contiguous chunks over ``threads`` workers.
 
     Every block writes only its own slices of the outputs, so the split changes nothing in the
@@ -305,8 +307,9 @@ def _run_blocks(args, lanes, first_block, size, threads, n_paths, n_sample, acc_
     def run(lo: int, hi: int) -> None:
         a, b = lo - first_block, hi - first_block
         _kernels.simulate_batch(*args, lo, hi - lo, L, n_paths, n_sample, acc_rel[a:b],
-                                acc_gain[a:b], traces[a * L:b * L], diverged_step[a * L:b * L],
-                                max_input[a * L:b * L], *samples, flag)
+                                acc_gain[a:b], acc_gain_m2[a:b], traces[a * L:b * L],
+                                diverged_step[a * L:b * L], max_input[a * L:b * L], *samples,
+                                flag)
 
     _split_over_workers(first_block, first_block + size, threads, run, priority=priority)
 
@@ -463,15 +466,26 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
 
 
 def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
-                   priority) -> Iterator[Result]:
+                   priority, substeps: int = 1,
+                   n_sample: int | None = None) -> Iterator[Result]:
+    """The run behind :func:`simulate_iter`. Private knobs of the time-step check
+    (``engine._checks``): ``substeps`` (Brownian increments of a run at dt/substeps, summed)
+    and ``n_sample`` (sample paths kept, beyond the scenario's limit of 50)."""
     start = time.perf_counter()
-    prep = _prepare(scenario)
+    prep = _prepare(scenario, substeps)
     N, n = scenario.n_agents, scenario.n_states
-    R, S = prep.n_records, min(scenario.n_sample_paths, scenario.n_paths)
+    R = prep.n_records
+    S = min(scenario.n_sample_paths if n_sample is None else n_sample, scenario.n_paths)
     q = 1 + n + prep.n_band
     total_rel = np.zeros((R, N, n))
     total_gain = np.zeros((R, N))
     total_dis = np.zeros(R)
+    # per-path |ϑ|² and Σ_i (x_ik − x_1k)²: moments for the intervals, largest values for the
+    # tail diagnostics, |ϑ|² by path group for the jackknife of fitted rates
+    moments = _stats.RunningMoments((R, 1 + n))
+    gain_moments = _stats.RunningMoments((R, N))
+    top = _stats.TopValues(_stats.tail_k_store(scenario.n_paths), (R, 1 + n))
+    groups = _stats.GroupSums((R,))
     keep_exact = scenario.n_paths <= EXACT_QUANTILE_MAX_PATHS
     exact: list[np.ndarray] | None = [] if keep_exact else None
     hist = np.zeros((R, q, 1 if keep_exact else N_BINS), dtype=np.int32)  # ≤ 1e7 paths
@@ -501,12 +515,14 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
         batch_start = time.perf_counter()
         acc_rel = np.zeros((size, R, N, n))
         acc_gain = np.zeros((size, R, N))
+        acc_gain_m2 = np.zeros((size, R, N))
         traces = np.zeros((size * L, R, q))
         diverged_step = np.empty(size * L, dtype=np.int64)
         max_input = np.empty(size * L)
         _run_blocks(prep.args, L, block, size, threads, scenario.n_paths, S, acc_rel, acc_gain,
-                    traces, diverged_step, max_input, (sample_x, sample_gain, sample_sigma_gain,
-                                                       sample_input_norm), flag, priority)
+                    acc_gain_m2, traces, diverged_step, max_input,
+                    (sample_x, sample_gain, sample_sigma_gain, sample_input_norm), flag,
+                    priority)
         sizer.observe(size, time.perf_counter() - batch_start)
         stopped = diverged_step == -3
         if stopped.any():  # cancelled inside the kernel: keep only the blocks that finished
@@ -526,6 +542,14 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
             total_gain += acc_gain[g]
             rows = slice(g * L, (g + 1) * L)
             total_dis += traces[rows, :, 0][ok[rows]].sum(axis=0)
+        ok_blocks = ok.reshape(size, L)
+        moments.merge_blocks(traces[:, :, :1 + n].reshape(size, L, R, 1 + n), ok_blocks)
+        for g, count in enumerate(ok_blocks.sum(axis=1)):
+            if count:
+                gain_moments.merge(int(count), acc_gain[g] / count, acc_gain_m2[g])
+        ok_rows = np.flatnonzero(ok)
+        top.add(traces[ok_rows, :, :1 + n])
+        groups.add(block * L + ok_rows, traces[ok_rows, :, 0])
         paths = slice(block * L, block * L + int(ran.sum()))
         final_disagreement[paths] = np.where(ok[ran], traces[ran, -1, 0], np.nan)
         max_input_norm[paths] = np.where(ok[ran], max_input[ran], np.nan)
@@ -553,21 +577,51 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
                                             threads)
         else:
             quantiles = np.full((len(QUANTILE_LEVELS), R, q), np.nan)
-        del acc_rel, acc_gain, traces, diverged_step, max_input  # before the next batch's
+        del acc_rel, acc_gain, acc_gain_m2, traces, diverged_step, max_input  # before the next
         yield _make_result(scenario, prep, t, total_rel, total_gain, total_dis, quantiles,
                            n_done, n_used,
                            diverged_paths, first_divergence, sample_x, sample_gain,
                            sample_sigma_gain, sample_input_norm, complete, cancelled,
-                           time.perf_counter() - start, final_disagreement, max_input_norm)
+                           time.perf_counter() - start, final_disagreement, max_input_norm,
+                           _trust_fields(scenario, total_rel, total_gain, total_dis, n_used,
+                                         moments, gain_moments, top, groups))
         if cancelled:
             return
+
+
+def _trust_fields(scenario, total_rel, total_gain, total_dis, n_used, moments, gain_moments,
+                  top, groups) -> dict:
+    """Intervals, tail diagnostics and path-group means of a (partial) result."""
+    scale = 1.0 / n_used if n_used else np.nan
+    spread = moments.half_width()
+    component_sum = total_rel.sum(axis=1)
+    k = _stats.tail_k(n_used, scenario.n_paths)
+    top_values = top.sorted()
+    if n_used >= k + 1:
+        alpha = _stats.hill_tail_index(top_values, k)
+    else:
+        alpha = np.full(top_values.shape[1:], np.nan)
+    sums = np.column_stack([total_dis, component_sum])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = np.where(sums > 0.0, top_values[0] / sums, np.nan)
+    heavy = alpha < _stats.heavy_tail_threshold(k)  # NaN compares False
+    return dict(
+        ms_disagreement_ci=_stats.interval(total_dis * scale, spread[:, 0], True),
+        component_error_ci=_stats.interval(component_sum * scale, spread[:, 1:], True),
+        mean_gain_ci=_stats.interval(total_gain * scale, gain_moments.half_width(), False),
+        disagreement_tail_index=alpha[:, 0].copy(), component_tail_index=alpha[:, 1:].copy(),
+        disagreement_top_share=share[:, 0].copy(), component_top_share=share[:, 1:].copy(),
+        disagreement_heavy_tailed=heavy[:, 0].copy(), component_heavy_tailed=heavy[:, 1:].copy(),
+        tail_k=int(k), ms_disagreement_by_group=groups.means(),
+        n_paths_by_group=groups.counts.copy(), ci_level=_stats.CI_LEVEL,
+    )
 
 
 def _make_result(scenario, prep, t, total_rel, total_gain, total_disagreement, quantiles,
                  n_done, n_used,
                  diverged_paths, first_divergence, sample_x, sample_gain, sample_sigma_gain,
                  sample_input_norm, complete, cancelled, elapsed, final_disagreement,
-                 max_input_norm) -> Result:
+                 max_input_norm, trust: dict) -> Result:
     n = scenario.n_states
     with np.errstate(invalid="ignore", divide="ignore"):
         scale = 1.0 / n_used if n_used else np.nan
@@ -593,6 +647,7 @@ def _make_result(scenario, prep, t, total_rel, total_gain, total_disagreement, q
         final_disagreement=final_disagreement.copy(), max_input_norm=max_input_norm.copy(),
         quantile_resolution_decades=0.0 if scenario.n_paths <= EXACT_QUANTILE_MAX_PATHS
         else HIST_WIDTH,
+        **trust,
     )
 
 

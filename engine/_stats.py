@@ -1,0 +1,159 @@
+"""Online ensemble statistics beyond the means: intervals, heavy-tail diagnostics, path groups.
+
+Everything here is merged batch by batch (block by block where the result depends on the order)
+in path order, so it is the same for any thread count or batching, and its memory does not
+grow with the number of paths. Used by :mod:`engine.simulate`; see ``docs/TRUST.md``.
+
+* :class:`RunningMoments` — count, mean and centred sum of squares per record, blocks merged
+  with the update of Chan, Golub & LeVeque ("Algorithms for computing the sample variance",
+  The American Statistician 37(3), 1983): no cancellation of Σv² − (Σv)²/n.
+* :class:`TopValues` — the largest ``k + 1`` values per record and quantity, for Hill's tail
+  index and the share of the largest path.
+* :class:`GroupSums` — sums over the paths p ≡ g (mod :data:`N_GROUPS`), for the jackknife
+  interval of a fitted rate (``engine.theory.fit_rate``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.stats
+
+#: Confidence level of every interval of a :class:`~engine.Result`.
+CI_LEVEL = 0.95
+#: Hill's estimator uses the k = ⌊√n⌋ largest of n paths, clipped to this range.
+TAIL_K_MIN, TAIL_K_MAX = 10, 100
+#: One-sided level of the heavy-tail test (α < 2 rejected at this level): z = 1.645.
+TAIL_TEST_Z = float(scipy.stats.norm.ppf(0.95))
+#: Paths are split into this many groups (path p in group p mod N_GROUPS) for jackknife intervals.
+N_GROUPS = 20
+
+
+def tail_k_store(n_paths: int) -> int:
+    """Values kept per record and quantity: k + 1 for the largest k used with ``n_paths``."""
+    return min(TAIL_K_MAX, max(TAIL_K_MIN, math.isqrt(n_paths))) + 1
+
+
+def tail_k(n_used: int, n_paths: int) -> int:
+    """k of Hill's estimator for ``n_used`` paths: ⌊√n_used⌋ clipped to [10, 100] and to what
+    is stored for a run of ``n_paths`` (partial results use fewer)."""
+    return min(tail_k_store(n_paths) - 1, max(TAIL_K_MIN, math.isqrt(max(n_used, 0))))
+
+
+def t_quantile(n: int | np.ndarray, level: float = CI_LEVEL) -> np.ndarray:
+    """Two-sided Student-t quantile with n − 1 degrees of freedom (NaN for n < 2)."""
+    n = np.asarray(n, dtype=float)
+    with np.errstate(invalid="ignore"):
+        return np.where(n >= 2, scipy.stats.t.ppf(0.5 + level / 2, np.maximum(n - 1, 1)),
+                        np.nan)
+
+
+class RunningMoments:
+    """Count, mean and centred sum of squares (M2) of per-path values, shape ``shape``."""
+
+    def __init__(self, shape: tuple[int, ...]):
+        self.count = 0
+        self.mean = np.zeros(shape)
+        self.m2 = np.zeros(shape)
+
+    def merge(self, count: int, mean: np.ndarray, m2: np.ndarray) -> None:
+        """Add a group of ``count`` values with mean ``mean`` and centred sum of squares ``m2``."""
+        if count == 0:
+            return
+        total = self.count + count
+        delta = mean - self.mean
+        self.mean = self.mean + delta * (count / total)
+        self.m2 = self.m2 + m2 + delta * delta * (self.count * count / total)
+        self.count = total
+
+    def merge_blocks(self, values: np.ndarray, ok: np.ndarray) -> None:
+        """Merge blocks in order: ``values`` (blocks, lanes, ...) with rows ``ok`` (blocks, lanes)
+        counted; each block's mean and M2 are computed in two passes."""
+        counts = ok.sum(axis=1)
+        mask = ok.reshape(ok.shape + (1,) * (values.ndim - 2))
+        masked = np.where(mask, values, 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            means = masked.sum(axis=1) / counts.reshape((-1,) + (1,) * (values.ndim - 2))
+        dev = np.where(mask, values - means[:, None], 0.0)
+        m2s = (dev * dev).sum(axis=1)
+        for g, count in enumerate(counts):
+            self.merge(int(count), means[g], m2s[g])
+
+    def half_width(self, level: float = CI_LEVEL) -> np.ndarray:
+        """Half-width t_{n−1} · s/√n of the normal-theory interval for the mean (NaN, n < 2)."""
+        if self.count < 2:
+            return np.full(self.mean.shape, np.nan)
+        variance = np.maximum(self.m2, 0.0) / (self.count - 1)
+        return t_quantile(self.count, level) * np.sqrt(variance / self.count)
+
+
+def interval(centre: np.ndarray, half_width: np.ndarray, nonnegative: bool) -> np.ndarray:
+    """(2, ...) lower and upper bounds; a mean of non-negative values has its lower bound ≥ 0."""
+    low = centre - half_width
+    if nonnegative:
+        low = np.maximum(low, 0.0)
+    return np.stack([low, centre + half_width])
+
+
+class TopValues:
+    """The ``k_store`` largest values per entry of ``shape`` seen so far (−inf until filled)."""
+
+    def __init__(self, k_store: int, shape: tuple[int, ...]):
+        self.values = np.full((k_store,) + shape, -np.inf)
+
+    def add(self, rows: np.ndarray) -> None:
+        """Merge ``rows`` (P, *shape): the result is a set, the same in any order."""
+        if rows.shape[0] == 0:
+            return
+        k = self.values.shape[0]
+        both = np.concatenate([self.values, rows], axis=0)
+        self.values = np.partition(both, both.shape[0] - k, axis=0)[-k:]
+
+    def sorted(self) -> np.ndarray:
+        """The kept values, largest first."""
+        return -np.sort(-self.values, axis=0)
+
+
+def hill_tail_index(top: np.ndarray, k: int) -> np.ndarray:
+    """Hill's estimate α̂ = 1 / ((1/k) Σ_{j≤k} ln(X_(j)/X_(k+1))) from ``top`` (≥ k+1, ...),
+    sorted largest first (Hill, Ann. Statist. 3(5), 1975).
+
+    ∞ where the top k + 1 values are equal (no tail), 0 where X_(k+1) = 0 < X_(1) (fewer than
+    k + 1 paths carry the whole sum), NaN where fewer than k + 1 values are known or all are 0.
+    """
+    upper, threshold = top[:k], top[k]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        logs = np.log(upper / threshold)
+        mean_log = logs.mean(axis=0)
+        alpha = 1.0 / mean_log
+    unknown = ~np.isfinite(threshold) | (top[0] <= 0.0) | ~np.isfinite(top[0])
+    return np.where(unknown, np.nan, alpha)
+
+
+def heavy_tail_threshold(k: int) -> float:
+    """α̂ below 2 / (1 + z/√k) rejects α ≥ 2 (finite variance) at the one-sided 5 % level.
+
+    Hill's estimator is asymptotically normal with √k (1/α̂ − 1/α) → N(0, 1/α²) (de Haan &
+    Ferreira, Extreme Value Theory: An Introduction, Springer 2006, §3.2), so under α = 2,
+    1/α̂ > ½ (1 + z/√k) with probability 5 %.
+    """
+    return 2.0 / (1.0 + TAIL_TEST_Z / math.sqrt(k))
+
+
+class GroupSums:
+    """Sums of per-path values over the paths of each of :data:`N_GROUPS` groups."""
+
+    def __init__(self, shape: tuple[int, ...], n_groups: int = N_GROUPS):
+        self.sums = np.zeros((n_groups,) + shape)
+        self.counts = np.zeros(n_groups, dtype=np.int64)
+
+    def add(self, paths: np.ndarray, values: np.ndarray) -> None:
+        """Add ``values`` (P, *shape) of the global ``paths`` (P,), in path order."""
+        groups = paths % self.sums.shape[0]
+        np.add.at(self.sums, groups, values)
+        np.add.at(self.counts, groups, 1)
+
+    def means(self) -> np.ndarray:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return self.sums / self.counts.reshape((-1,) + (1,) * (self.sums.ndim - 1))

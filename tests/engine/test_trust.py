@@ -1,0 +1,190 @@
+"""How far the numbers can be trusted: intervals, heavy tails, exact moments, the step check.
+
+References are independent of the engine's online statistics: plain NumPy over the kept sample
+paths (same paths, same increments), closed forms, the moment equation integrated by
+``solve_ivp``, and coverage over many seeds.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+
+import numba
+import numpy as np
+import pytest
+import scipy.stats
+
+import engine
+from engine import _stats, presets
+
+simulate_module = importlib.import_module("engine.simulate")
+
+TRUST_ARRAYS = ("ms_disagreement_ci", "component_error_ci", "mean_gain_ci",
+                "disagreement_tail_index", "component_tail_index", "disagreement_top_share",
+                "component_top_share", "disagreement_heavy_tailed", "component_heavy_tailed",
+                "ms_disagreement_by_group", "n_paths_by_group")
+
+
+def _numpy_interval(values: np.ndarray, nonnegative: bool) -> np.ndarray:
+    """(2, ...) t-interval over axis 0 of per-path values, written from the textbook formula."""
+    n = values.shape[0]
+    mean = values.mean(axis=0)
+    half = scipy.stats.t.ppf(0.975, n - 1) * values.std(axis=0, ddof=1) / math.sqrt(n)
+    low = np.maximum(mean - half, 0.0) if nonnegative else mean - half
+    return np.stack([low, mean + half])
+
+
+# ---- intervals against NumPy on the same paths ---------------------------------------------
+
+
+@pytest.mark.parametrize(("scheme", "noise"), [("euler", "common"), ("implicit", "independent")])
+def test_intervals_equal_numpy_over_the_sample_paths(scheme, noise):
+    """All 50 paths kept as sample paths (two or more blocks, merged by Chan's update): the
+    intervals must equal the t-interval computed by NumPy from those paths' states."""
+    scenario = presets.paper_directed(T=0.3, record_every=10, n_paths=50, n_sample_paths=50,
+                                      scheme=scheme, noise=noise, seed=3)
+    assert math.ceil(50 / simulate_module.block_lanes(scenario)) >= 2
+    result = engine.simulate(scenario)
+    assert result.n_paths_used == 50
+    x = result.sample_x                                            # (P, R, N, n)
+    theta2 = ((x - x.mean(axis=2, keepdims=True)) ** 2).sum(axis=(2, 3))
+    component = ((x - x[:, :, :1, :]) ** 2).sum(axis=2)          # (P, R, n)
+    expected = {"ms_disagreement_ci": _numpy_interval(theta2, True),
+                "component_error_ci": _numpy_interval(component, True),
+                "mean_gain_ci": _numpy_interval(result.sample_gain, False)}
+    for name, reference in expected.items():
+        got = getattr(result, name)
+        assert got.shape == reference.shape, name
+        scale = np.abs(reference).max(axis=0, keepdims=True) + 1e-300
+        assert np.allclose(got / scale, reference / scale, rtol=0, atol=1e-12), name
+    # the centre is the plotted curve: [max(m − h, 0), m + h]
+    half = result.ms_disagreement_ci[1] - result.ms_disagreement
+    assert np.all(half[1:] > 0)
+    assert np.allclose(result.ms_disagreement_ci[0],
+                       np.maximum(result.ms_disagreement - half, 0.0), rtol=1e-14, atol=0)
+    assert np.all(result.mean_gain_ci[0] <= result.mean_gain)
+    assert np.all(result.mean_gain <= result.mean_gain_ci[1])
+    assert np.all(result.mean_gain_ci[1, 1:] > result.mean_gain_ci[0, 1:])   # gains do spread
+
+
+def test_constant_values_have_intervals_of_rounding_width():
+    """Protocol 'none': c_i ≡ c_i(0) = 0.3 on every path, and at t = 0 every path has the same
+    |ϑ|². Block-centred sums of squares leave a width at the rounding of the mean (≤ 1e-13
+    relative); the formula Σv² − (Σv)²/n would leave about √ε ≈ 1e-8 of the value."""
+    scenario = presets.paper_directed(protocol="none", T=0.2, record_every=10, n_paths=70,
+                                      c0=0.3, seed=2)
+    result = engine.simulate(scenario)
+    assert np.all(np.abs(result.mean_gain_ci - 0.3) <= 1e-13 * 0.3)
+    width0 = np.diff(result.ms_disagreement_ci[:, 0])[0]
+    assert 0.0 <= width0 <= 1e-13 * result.ms_disagreement[0]
+    assert np.all(np.diff(result.ms_disagreement_ci[:, 1:], axis=0) > 1e-6)
+
+
+@pytest.fixture
+def restore_threads():
+    before = numba.get_num_threads()
+    yield
+    numba.set_num_threads(before)
+
+
+@pytest.mark.parametrize("n_paths", [37, simulate_module.EXACT_QUANTILE_MAX_PATHS + 200])
+def test_new_statistics_do_not_depend_on_the_thread_count(n_paths, restore_threads):
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.fail("the reproducibility suite needs numba to allow 2 threads")
+    scenario = presets.paper_directed(T=0.3, dt=1e-3, record_every=10, n_paths=n_paths,
+                                      scheme="euler")
+    numba.set_num_threads(1)
+    one = engine.simulate(scenario)
+    numba.set_num_threads(2)
+    two = engine.simulate(scenario)
+    for name in TRUST_ARRAYS:
+        assert np.array_equal(getattr(one, name), getattr(two, name), equal_nan=True), name
+    assert one.tail_k == two.tail_k
+
+
+def test_partial_results_carry_the_statistics_of_a_run_with_fewer_paths():
+    scenario = presets.paper_directed(T=0.3, record_every=10, n_paths=300, scheme="euler")
+    partials = list(engine.simulate_iter(scenario))
+    assert len(partials) >= 2
+    first = partials[0]
+    alone = engine.simulate(scenario.replace(n_paths=first.n_paths_used))
+    for name in TRUST_ARRAYS:
+        if name == "n_paths_by_group":
+            continue
+        a, b = getattr(first, name), getattr(alone, name)
+        assert np.allclose(a, b, rtol=1e-12, atol=0, equal_nan=True), name
+    assert first.tail_k == alone.tail_k
+    assert np.array_equal(first.n_paths_by_group, alone.n_paths_by_group)
+
+
+# ---- heavy tails ---------------------------------------------------------------------------
+
+
+def test_hill_estimates_of_pareto_samples_and_the_running_top_values():
+    """Exact Pareto samples (P(V > v) = v^−α): Hill's estimate over the top 100 of 10,000 is
+    within 3 standard errors (α/√k) of α; the batch-merged top values equal a full sort."""
+    rng = np.random.default_rng(11)
+    for alpha in (0.8, 1.5, 4.0):
+        v = rng.pareto(alpha, size=(10_000, 1)) + 1.0
+        top = _stats.TopValues(101, (1,))
+        for chunk in np.array_split(v, 7):
+            top.add(chunk)
+        assert np.array_equal(top.sorted()[:, 0], np.sort(v[:, 0])[::-1][:101])
+        estimate = _stats.hill_tail_index(top.sorted(), 100)[0]
+        assert abs(estimate - alpha) < 3 * alpha / 10, (alpha, estimate)
+    equal = np.full((11, 1), 2.5)
+    assert _stats.hill_tail_index(equal, 10)[0] == np.inf
+    assert _stats.heavy_tail_threshold(100) == pytest.approx(2 / (1 + 1.6448536 / 10))
+
+
+def _at(result: engine.Result, t: float) -> int:
+    return int(np.argmin(np.abs(result.t - t)))
+
+
+#: Seed 7 is the case of the issue; the others show it is not one seed's accident.
+HEAVY_SEEDS = (7, 0, 1, 2, 4, 5)
+
+
+@pytest.mark.parametrize("seed", HEAVY_SEEDS)
+def test_the_second_component_of_the_paper_example_is_flagged(seed):
+    """2·(−20) + 6.5² > 0: the second component is m.s. unstable alone while almost every path
+    decays, so Σ_i (x_i2 − x_12)² is heavy-tailed (a Kesten-type power tail: E|x_2|^m grows
+    for m > 1 − 2a/c² ≈ 1.95, i.e. α ≈ 0.97 for its square). Measured for seed 7 at t = 0.5
+    (2,000 paths, Euler): mean 4.2e-5, median 8.2e-7, 90 % quantile 6.2e-6, α̂ = 0.97, the
+    largest path holds 90 % of the sum."""
+    scenario = presets.paper_directed(T=2.0, scheme="euler", n_paths=2000, seed=seed)
+    result = engine.simulate(scenario)
+    assert result.tail_k == 44
+    r = _at(result, 0.5)
+    window = (result.t >= 0.4) & (result.t <= 0.6)
+    later = result.t >= 0.25
+    flags = result.component_heavy_tailed[:, 1]
+    if seed == 7:
+        assert flags[r]
+        assert result.ms_component_error[r, 1] > 20 * result.component_error_quantiles[1, r, 1]
+        assert result.component_tail_index[r, 1] < 1.2
+        assert result.component_top_share[r, 1] > 0.5
+    assert flags[window].mean() >= 0.8
+    assert flags[later].mean() >= 0.9
+    # the first component (no noise of its own) and |ϑ|² (dominated by it) are not flagged
+    assert not result.component_heavy_tailed[:, 0].any()
+    assert not result.disagreement_heavy_tailed.any()
+
+
+@pytest.mark.parametrize("n_paths", [2000, 100])
+def test_the_light_tailed_example_is_never_flagged(n_paths):
+    """noise_scale = 0.1: 2·(−20) + 0.65² < 0, the tail index of the square is ~48; mean,
+    median and quantiles agree. No record of any quantity may be flagged, over seven seeds,
+    with 2,000 paths and with the dashboard's 100 (where Hill's estimate of an
+    exponential-type tail is biased towards ln(n/k) ≈ 2.3: the one-sided test absorbs it)."""
+    for seed in HEAVY_SEEDS + (3,):
+        scenario = presets.paper_directed(T=2.0, scheme="euler", n_paths=n_paths, seed=seed,
+                                          noise_scale=0.1)
+        result = engine.simulate(scenario)
+        r = _at(result, 0.5)
+        mean, median = result.ms_component_error[r, 1], result.component_error_quantiles[1, r, 1]
+        assert abs(mean / median - 1) < 0.1, (seed, mean, median)
+        assert not result.component_heavy_tailed.any(), seed
+        assert not result.disagreement_heavy_tailed.any(), seed
+        assert np.nanmin(result.component_tail_index[:, 1]) > 1.5
