@@ -12,6 +12,7 @@ Public API (see docs/ARCHITECTURE.md)::
 from . import _numba_cache  # noqa: F401  # isort: skip  (first: numba needs a cache dir)
 from . import graphs, paper, presets
 from ._gains import protocol_gains
+from ._moments import exact_second_moment
 from .errors import BudgetError, EngineError, GraphError, SareError, ScenarioError
 from .graphs import GraphAnalysis, analyze_graph, laplacian
 from .protocols import PROTOCOLS, ProtocolGains
@@ -67,6 +68,7 @@ __all__ = [
     "Scenario",
     "ScenarioError",
     "brownian_increments",
+    "exact_second_moment",
     "check_budget",
     "is_mean_square_stable",
     "protocol_gains",

@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.stats
 
 from ._gains import protocol_gains
 from .errors import SareError
@@ -242,6 +243,9 @@ class RateFit:
     """Least-squares fit log y(t) ≈ intercept − rate·t over [t_start, t_end].
 
     ``rate`` > 0 means exponential decay, comparable with δ = 1/λmax(P) for m.s. errors.
+    ``rate_low``, ``rate_high``: its 95 % interval (``ci``), a delete-one-group jackknife over
+    ``n_groups`` independent groups of paths (see :func:`fit_rate`); NaN where it does not exist
+    (the median curve, fewer than two groups of paths, a leave-one-out curve not positive).
     """
 
     rate: float
@@ -250,16 +254,69 @@ class RateFit:
     t_end: float
     quantity: str
     n_points: int
+    rate_low: float = float("nan")
+    rate_high: float = float("nan")
+    n_groups: int = 0
+
+    @property
+    def ci(self) -> tuple[float, float]:
+        """(rate_low, rate_high)."""
+        return self.rate_low, self.rate_high
+
+
+def _log_slope(t: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    slope, intercept = np.polyfit(t, np.log(y), 1)
+    return float(slope), float(intercept)
+
+
+def _jackknife_rate(result: Result, mask: np.ndarray, level: float) -> tuple[float, float, int]:
+    """Jackknife half-width of the fitted rate of E|ϑ|² and the number of groups used.
+
+    Group g holds the paths p ≡ g (mod G) (``Result.ms_disagreement_by_group``): the groups are
+    independent and alike, so the rates of the leave-one-group-out curves r_(−g) give the
+    variance (G − 1)/G · Σ (r_(−g) − r̄)² (Shao & Tu, The Jackknife and Bootstrap, Springer
+    1995, ch. 2; consistent for smooth functions of means), and the interval uses the Student
+    t quantile with G − 1 degrees of freedom.
+    """
+    means, counts = result.ms_disagreement_by_group, result.n_paths_by_group
+    if means is None or counts is None:
+        return float("nan"), float("nan"), 0
+    used = np.flatnonzero(counts > 0)
+    if used.size < 2:
+        return float("nan"), float("nan"), int(used.size)
+    sums = means[used] * counts[used, None]
+    total, n_total = sums.sum(axis=0), counts[used].sum()
+    t = result.t[mask]
+    rates = np.empty(used.size)
+    for j in range(used.size):
+        rest = (total - sums[j]) / (n_total - counts[used[j]])
+        y = rest[mask]
+        if not np.all(np.isfinite(y) & (y > 0.0)):
+            return float("nan"), float("nan"), int(used.size)
+        rates[j] = -_log_slope(t, y)[0]
+    g = used.size
+    variance = (g - 1) / g * float(np.sum((rates - rates.mean()) ** 2))
+    half = float(scipy.stats.t.ppf(0.5 + level / 2, g - 1)) * np.sqrt(variance)
+    return half, half, g
 
 
 def fit_rate(result: Result, *, quantity: str = "ms_disagreement",
              t_start: float | None = None, t_end: float | None = None,
-             floor: float = 1e-280) -> RateFit:
+             floor: float = 1e-280, level: float = 0.95) -> RateFit:
     """Empirical exponential decay rate of an ensemble error curve of ``result``.
 
     ``quantity``: ``"ms_disagreement"`` (E|ϑ|², default) or ``"median_disagreement"`` (the
     50 % quantile of |ϑ|², robust to rare large paths). The default window is the last three
     quarters of the horizon; points at or below ``floor`` or non-finite are left out.
+
+    The interval (``level``, 95 %) of the E|ϑ|² rate is a jackknife over 20 groups of paths,
+    not the regression's standard error: every point of the curve is a mean over the same
+    paths, so the residuals of the fit are strongly correlated in time and the textbook
+    standard error (which assumes independent residuals) is wrong, typically far too small.
+    Leaving out one independent group of paths at a time and refitting carries that
+    correlation into the spread of the refitted rates. It assumes the mean curve itself is
+    reliable: where ``result.disagreement_heavy_tailed`` is set it is not. The median curve
+    has no interval (NaN): its groups' quantiles are not kept.
     """
     if quantity == "ms_disagreement":
         y = result.ms_disagreement
@@ -274,5 +331,12 @@ def fit_rate(result: Result, *, quantity: str = "ms_disagreement",
     mask = (t >= t0) & (t <= t1) & np.isfinite(y) & (y > floor)
     if mask.sum() < 2:
         return RateFit(float("nan"), float("nan"), t0, t1, quantity, int(mask.sum()))
-    slope, intercept = np.polyfit(t[mask], np.log(y[mask]), 1)
-    return RateFit(float(-slope), float(intercept), t0, t1, quantity, int(mask.sum()))
+    slope, intercept = _log_slope(t[mask], y[mask])
+    rate = -slope
+    if quantity == "ms_disagreement":
+        below, above, groups = _jackknife_rate(result, mask, level)
+    else:
+        below = above = float("nan")
+        groups = 0
+    return RateFit(rate, intercept, t0, t1, quantity, int(mask.sum()),
+                   rate - below, rate + above, groups)

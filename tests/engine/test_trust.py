@@ -14,6 +14,7 @@ import numba
 import numpy as np
 import pytest
 import scipy.stats
+from scipy.integrate import solve_ivp
 
 import engine
 from engine import _stats, presets
@@ -188,3 +189,173 @@ def test_the_light_tailed_example_is_never_flagged(n_paths):
         assert not result.component_heavy_tailed.any(), seed
         assert not result.disagreement_heavy_tailed.any(), seed
         assert np.nanmin(result.component_tail_index[:, 1]) > 1.5
+
+
+# ---- exact second moments ------------------------------------------------------------------
+
+A_M = np.array([[-1.0, 2.0], [-0.5, -0.3]])
+C_M = np.array([[0.5, 0.3], [-0.2, 0.4]])     # does not commute with A_M
+X0_M = np.array([[0.2, -0.1], [1.0, 0.5], [-0.6, 1.2], [0.9, -0.8]])
+
+
+def _frozen_gains(**changes) -> engine.Scenario:
+    """Undirected protocol with Γ = 0 (c_i ≡ c_i(0), Σ_i = 1): a linear closed loop with
+    control (K from the SARE), on a ring of 4 agents."""
+    base = engine.Scenario(A=A_M, B=np.array([[1.0], [0.0]]), C=C_M,
+                           adjacency=engine.graphs.ring_graph(4), protocol="undirected",
+                           Gamma=np.zeros((2, 2)), c0=[1.0, 0.5, 2.0, 1.5], x0=X0_M, T=0.5,
+                           dt=1e-3, n_paths=100, record_every=50, scheme="euler",
+                           n_sample_paths=0)
+    return base.replace(**changes)
+
+
+def _moment_ode_reference(scenario: engine.Scenario, t: np.ndarray, reference) -> np.ndarray:
+    """M(t) (R, Nn, Nn) by solve_ivp of dM/dt = 𝒜M + M𝒜ᵀ + Σ_l 𝒞_l M 𝒞_lᵀ, with 𝒜 read off the
+    NumPy reference closed loop (conftest) applied to unit states, and 𝒞_l written from the
+    SDE: agent i's noise C̃ x_i dw (common w) or dw_i (one per agent)."""
+    N, n = scenario.n_agents, scenario.n_states
+    gains = engine.protocol_gains(scenario)
+    basis = np.eye(N * n).reshape(N * n, N, n)
+    c = np.broadcast_to(np.asarray(scenario.c0, float), (N * n, N)).copy()
+    f, *_ = reference.closed_loop(basis, c, 0.0, A=scenario.A, B=scenario.B, K=gains.K,
+                                  P=gains.P, Gamma=gains.Gamma, W=scenario.adjacency,
+                                  protocol=scenario.protocol, gamma=0.0, mu=1.0, k1=1.0, k2=1.0)
+    drift = f.reshape(N * n, N * n).T                        # column j = f(e_j)
+    Ct = scenario.noise_matrix
+    if scenario.noise == "common":
+        noises = [np.kron(np.eye(N), Ct)]
+    else:
+        noises = [np.kron(np.diag(np.eye(N)[i]), Ct) for i in range(N)]
+
+    def rhs(_t, m):
+        M = m.reshape(N * n, N * n)
+        out = drift @ M + M @ drift.T
+        for G in noises:
+            out += G @ M @ G.T
+        return out.ravel()
+
+    x0 = scenario.initial_state().ravel()
+    sol = solve_ivp(rhs, (0.0, float(np.max(t))), np.outer(x0, x0).ravel(), t_eval=t,
+                    method="DOP853", rtol=1e-11, atol=1e-14)
+    return sol.y.T.reshape(-1, N * n, N * n)
+
+
+def test_exact_moment_of_scalar_geometric_brownian_motion():
+    """n = 1, protocol 'none', one w: ϑ_i = x_i − x̄ solves dϑ = aϑ dt + cϑ dw, so
+    E|ϑ(t)|² = |ϑ(0)|² e^{(2a + c²) t} and Σ_i E(x_i − x_1)² = Σ_i (x_i − x_1)²(0) e^{(2a+c²)t}."""
+    a, c = -1.0, 0.7
+    x0 = np.array([[1.0], [0.2], [-0.7]])
+    scenario = engine.Scenario(A=[[a]], B=[[1.0]], C=[[c]], adjacency=engine.graphs.ring_graph(3),
+                               protocol="none", x0=x0, T=1.0, dt=1e-3)
+    t = np.array([0.7, 0.0, 0.1, 1.3])
+    growth = np.exp((2 * a + c * c) * t)
+    theta0 = ((x0 - x0.mean()) ** 2).sum()
+    assert np.allclose(engine.exact_second_moment(scenario, t), theta0 * growth, rtol=1e-12)
+    comp = engine.exact_second_moment(scenario, t, quantity="component_error")
+    assert np.allclose(comp[:, 0], ((x0 - x0[0]) ** 2).sum() * growth, rtol=1e-12)
+
+
+@pytest.mark.parametrize("noise", ["common", "independent"])
+def test_exact_moment_equals_the_moment_ode_of_the_reference_closed_loop(noise, reference):
+    scenario = _frozen_gains(noise=noise)
+    t = np.array([0.0, 0.05, 0.2, 0.5])
+    M = _moment_ode_reference(scenario, t, reference).reshape(-1, 4, 2, 4, 2)
+    N = scenario.n_agents
+    theta2 = (np.einsum("riaia->r", M) - np.einsum("riaja->r", M) / N)
+    relative = np.empty((t.size, N, 2))
+    for i in range(N):
+        diag = np.einsum("raa->ra", M[:, i, :, i, :])
+        first = np.einsum("raa->ra", M[:, 0, :, 0, :])
+        relative[:, i] = diag + first - 2 * np.einsum("raa->ra", M[:, i, :, 0, :])
+    assert np.allclose(engine.exact_second_moment(scenario, t), theta2, rtol=1e-8)
+    got = engine.exact_second_moment(scenario, t, quantity="relative_error")
+    assert np.allclose(got, relative, rtol=1e-8, atol=1e-12)
+    assert np.allclose(engine.exact_second_moment(scenario, t, quantity="component_error"),
+                       relative.sum(axis=1), rtol=1e-8)
+    # the control matters: without it the moments differ
+    free = engine.exact_second_moment(scenario.replace(protocol="none"), t)
+    assert abs(free[-1] / theta2[-1] - 1) > 0.1
+
+
+def test_exact_moment_refuses_nonlinear_closed_loops():
+    with pytest.raises(engine.EngineError, match="linear closed loop"):
+        engine.exact_second_moment(presets.paper_directed(), [0.1])
+    with pytest.raises(engine.EngineError, match="Gamma"):
+        engine.exact_second_moment(presets.paper_undirected(), [0.1])
+
+
+@pytest.mark.parametrize("noise", ["common", "independent"])
+def test_intervals_cover_the_exact_second_moment(noise):
+    """The 95 % interval of E|ϑ|² at t = 0.1, 0.25, 0.5 covers the exact value (moment ODE) in
+    90–99 % of 300 independent seeds (100 paths each; measured 94.7/96.3/95.3 % common,
+    96.3/94.0/94.3 % independent). Euler's weak bias at dt = 1e-3 is ~1e-3 of the value, far
+    inside the half-widths of 5–13 %."""
+    scenario = _frozen_gains(noise=noise)
+    exact = None
+    covered = []
+    for seed in range(300):
+        result = engine.simulate(scenario.replace(seed=seed))
+        if exact is None:
+            rows = [_at(result, t) for t in (0.1, 0.25, 0.5)]
+            exact = engine.exact_second_moment(scenario, result.t[rows])
+        low, high = result.ms_disagreement_ci[:, rows]
+        covered.append((low <= exact) & (exact <= high))
+        assert not result.disagreement_heavy_tailed[rows].any()
+    coverage = np.mean(covered, axis=0)
+    assert np.all((coverage >= 0.90) & (coverage <= 0.99)), coverage
+
+
+# ---- the fitted rate's interval ------------------------------------------------------------
+
+
+def _gbm(c: float, **changes) -> engine.Scenario:
+    base = engine.Scenario(A=[[-1.0]], B=[[1.0]], C=[[c]], adjacency=engine.graphs.ring_graph(3),
+                           protocol="none", x0=[[1.0], [0.2], [-0.7]], T=2.0, dt=1e-3,
+                           n_paths=100, record_every=50, scheme="euler", n_sample_paths=0)
+    return base.replace(**changes)
+
+
+def _euler_rate(a: float, c: float, h: float) -> float:
+    """Euler on dϑ = aϑ dt + cϑ dw: E|ϑ_k|² = |ϑ_0|² ((1 + ah)² + c²h)^k exactly, so the
+    scheme's E|ϑ|² decays at exactly −ln((1 + ah)² + c²h)/h."""
+    return -math.log((1 + a * h) ** 2 + c * c * h) / h
+
+
+def test_rate_interval_covers_the_exact_rate():
+    """Scalar GBM, Euler: the fitted rate of E|ϑ|² (window [0.5, 2]) against the scheme's exact
+    rate. The jackknife interval covers it in 90–99 % of 200 seeds (measured 95.5 %); the
+    regression's own standard error, which ignores that every point averages the same paths,
+    covers it in only about a quarter of them (measured 25.5 %), so it must not be used."""
+    exact = _euler_rate(-1.0, 0.3, 1e-3)
+    covered, naive = [], []
+    for seed in range(200):
+        result = engine.simulate(_gbm(0.3, seed=seed))
+        fit = engine.fit_rate(result)
+        assert fit.n_groups == 20 and fit.ci == (fit.rate_low, fit.rate_high)
+        covered.append(fit.rate_low <= exact <= fit.rate_high)
+        mask = result.t >= fit.t_start
+        t, y = result.t[mask], np.log(result.ms_disagreement[mask])
+        slope, intercept = np.polyfit(t, y, 1)
+        assert -slope == pytest.approx(fit.rate, rel=1e-12)
+        se = np.sqrt(np.var(y - slope * t - intercept, ddof=2) / ((t - t.mean()) ** 2).sum())
+        naive.append(abs(-slope - exact) <= scipy.stats.t.ppf(0.975, t.size - 2) * se)
+    assert 0.90 <= np.mean(covered) <= 0.99, np.mean(covered)
+    assert np.mean(naive) < 0.5
+
+
+def test_rate_interval_of_a_heavy_tailed_curve_comes_with_the_flag():
+    """c = 1: |ϑ|² is lognormal with log-spread 2c√t = 2.8 at t = 2; 100 paths miss the rare
+    large paths that carry the mean, so the fitted rate is biased and its interval covers the
+    exact rate in far fewer than 95 % of seeds (measured 68 %) — and most of the fit window is
+    flagged heavy-tailed (measured 77 %). The median curve's fit has no interval."""
+    exact = _euler_rate(-1.0, 1.0, 1e-3)
+    covered, flagged = [], []
+    for seed in range(100):
+        result = engine.simulate(_gbm(1.0, seed=seed))
+        fit = engine.fit_rate(result)
+        covered.append(fit.rate_low <= exact <= fit.rate_high)
+        flagged.append(result.disagreement_heavy_tailed[result.t >= fit.t_start].mean())
+    assert np.mean(covered) < 0.85
+    assert np.mean(flagged) > 0.5
+    median_fit = engine.fit_rate(result, quantity="median_disagreement")
+    assert math.isnan(median_fit.rate_low) and math.isfinite(median_fit.rate)
