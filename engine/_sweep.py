@@ -23,6 +23,7 @@ import itertools
 import json
 import math
 import os
+import signal
 import time
 import uuid
 from collections.abc import Callable, Mapping, Sequence
@@ -576,6 +577,15 @@ def worker_count() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def dask_setup(worker) -> None:
+    """Preload hook of LocalCluster workers: Ctrl-C reaches the whole process group, and the
+    client, not the worker, handles it (it stops the sweep and closes the cluster)."""
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the process's main thread: keep the default
+        pass
+
+
 def local_cluster(n_workers: int | None = None):
     """A LocalCluster of ``n_workers`` worker processes (default: one per core), one thread
     and one numba thread each."""
@@ -583,6 +593,7 @@ def local_cluster(n_workers: int | None = None):
 
     return LocalCluster(n_workers=n_workers or worker_count(), threads_per_worker=1,
                         processes=True, env=dict(WORKER_ENV), dashboard_address=None,
+                        preload=[__name__],
                         # no dashboard; its HTTP server (health checks) on a free port
                         scheduler_kwargs={"dashboard_address": ":0"})
 
