@@ -11,6 +11,7 @@ Public API (see docs/ARCHITECTURE.md)::
 
 from . import _numba_cache  # noqa: F401  # isort: skip  (first: numba needs a cache dir)
 from . import graphs, paper, presets
+from ._checks import StepCheck, check_step
 from ._gains import protocol_gains
 from ._moments import exact_second_moment
 from .errors import BudgetError, EngineError, GraphError, SareError, ScenarioError
@@ -67,7 +68,9 @@ __all__ = [
     "SareSolution",
     "Scenario",
     "ScenarioError",
+    "StepCheck",
     "brownian_increments",
+    "check_step",
     "exact_second_moment",
     "check_budget",
     "is_mean_square_stable",

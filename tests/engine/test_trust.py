@@ -359,3 +359,90 @@ def test_rate_interval_of_a_heavy_tailed_curve_comes_with_the_flag():
     assert np.mean(flagged) > 0.5
     median_fit = engine.fit_rate(result, quantity="median_disagreement")
     assert math.isnan(median_fit.rate_low) and math.isfinite(median_fit.rate)
+
+
+# ---- the time-step check -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("scheme", "noise"), [("euler", "common"), ("milstein", "independent"),
+                                               ("implicit", "common")])
+def test_coarse_run_uses_the_pairwise_sums_of_the_fine_increments(scheme, noise, reference):
+    """The run at dt with substeps = 2 equals the NumPy reference at dt driven by the pairwise
+    sums of the increments that engine.brownian_increments gives the run at dt/2."""
+    from engine import _checks
+
+    coarse = presets.paper_directed(T=0.05, dt=1e-3, record_every=5, n_paths=6, scheme=scheme,
+                                    noise=noise, seed=4)
+    fine = coarse.replace(dt=5e-4, record_every=10)
+    dW_fine = engine.brownian_increments(fine, np.arange(6))
+    dW = dW_fine[:, 0::2] + dW_fine[:, 1::2]
+    ref = reference.run(coarse, dW)
+    got = _checks._run(coarse, 2, 6)
+    assert np.allclose(got.sample_x, ref.x, rtol=1e-10, atol=1e-12)
+    assert np.allclose(got.sample_gain, ref.c, rtol=1e-10)
+    # …and not the increments of the plain run at dt
+    plain = reference.run(coarse, engine.brownian_increments(coarse, np.arange(6)))
+    assert not np.allclose(got.sample_x, plain.x, rtol=1e-3)
+    # the fine run is the ordinary one
+    assert np.array_equal(_checks._run(fine, 1, 6).sample_x,
+                          engine.simulate(fine.replace(n_sample_paths=6)).sample_x)
+
+
+@pytest.mark.parametrize(("scheme", "order", "low", "high"),
+                         [("euler", 0.5, 0.4, 0.65), ("milstein", 1.0, 0.85, 1.15)])
+def test_step_difference_shrinks_at_the_strong_order(scheme, order, low, high):
+    """Scalar GBM dx = −x dt + x dw (known solution x0·exp(−1.5t + w)): the RMS difference at
+    T between dt and dt/2 on the same Brownian paths scales like dt^p (measured slopes 0.52
+    Euler, 1.00 Milstein over dt = 0.02 … 0.00125, 256 paths). For Euler its size is known
+    too: the coarse step misses ½c²x(ΔW² − h) per step; the two half steps' terms differ by
+    c² x δW₁δW₂, so the relative RMS difference is ≈ (c²/2)·√(T·dt) = 0.5·√dt."""
+    base = engine.Scenario(A=[[-1.0]], B=[[1.0]], C=[[1.0]], adjacency=engine.graphs.ring_graph(3),
+                           protocol="none", x0=[[1.0], [-0.5], [0.3]], T=1.0, dt=0.02,
+                           scheme=scheme, seed=5)
+    steps = [0.02, 0.01, 0.005, 0.0025, 0.00125]
+    checks = [engine.check_step(base.replace(dt=dt), n_paths=256) for dt in steps]
+    assert all(c.t[-1] == pytest.approx(1.0) for c in checks)
+    differences = [c.state_difference[-1] for c in checks]
+    slope = np.polyfit(np.log(steps), np.log(differences), 1)[0]
+    assert low <= slope <= high, slope
+    if scheme == "euler":
+        relative = np.array([c.state_difference[-1] / c.state_scale[-1] for c in checks])
+        assert np.all(np.abs(relative / (0.5 * np.sqrt(steps)) - 1) < 0.3), relative
+    assert checks[-1].ok and checks[-1].message.startswith("dt looks fine")
+
+
+def test_the_time_step_too_large_preset_is_told_so():
+    """assets/presets/step_too_large.json: explicit Euler at dt = 0.01 on the paper example,
+    whose adaptive gains make the drift stiff: 27 of 64 paths overflow at dt, none at dt/2
+    (measured), and the survivors differ by 43 %. The check must say dt is too large and
+    suggest the implicit scheme."""
+    import json
+    from pathlib import Path
+
+    spec = json.loads((Path(__file__).parents[2] / "assets/presets/step_too_large.json")
+                      .read_text())
+    scenario = getattr(presets, spec["base"])(**spec["changes"])
+    check = engine.check_step(scenario, n_paths=64)
+    assert not check.ok
+    assert check.message.startswith("dt is too large (")
+    assert "\n" not in check.message
+    assert check.n_diverged_coarse > check.n_diverged_fine
+    assert check.suggested_scheme == "implicit" and "implicit" in check.message
+    assert check.suggested_dt is not None and check.suggested_dt <= scenario.dt / 2
+    assert check.difference > check.rtol
+
+
+def test_the_default_scenario_passes_the_step_check():
+    check = engine.check_step(engine.Scenario(), n_paths=32)
+    assert check.ok, check.message
+    assert check.message.startswith("dt looks fine")
+    assert check.suggested_dt is None and check.suggested_scheme is None
+    assert 0 < check.difference <= 0.05
+    assert check.n_diverged_coarse == check.n_diverged_fine == 0
+
+
+def test_check_step_refuses_bad_arguments():
+    with pytest.raises(engine.EngineError, match="n_paths"):
+        engine.check_step(engine.Scenario(), n_paths=1)
+    with pytest.raises(engine.EngineError, match="rtol"):
+        engine.check_step(engine.Scenario(), rtol=0.0)
