@@ -147,11 +147,27 @@ def cell_metrics(result, report, metrics: Sequence[str], tolerance: float) -> di
     return out
 
 
+def _limit_numba_threads() -> int:
+    """Apply the worker's ``NUMBA_NUM_THREADS`` to the calling (task) thread; return the count.
+
+    A Nanny sets its ``env`` after spawning the worker, and spawn first re-imports the parent's
+    ``__main__`` (``python -m engine ...`` imports numba), so numba may have read its thread
+    count before the variable was set. numba's thread count is per calling thread.
+    """
+    import numba
+
+    wanted = os.environ.get("NUMBA_NUM_THREADS", "")
+    if wanted.isdigit() and 1 <= int(wanted) < numba.get_num_threads():
+        numba.set_num_threads(int(wanted))
+    return numba.get_num_threads()
+
+
 def _run_cell(cell_json: str, metrics: tuple[str, ...], tolerance: float) -> dict[str, float]:
     """Dask task: simulate one cell (given as Scenario JSON) and return its metric dict."""
     from .simulate import simulate
     from .theory import check_theorems
 
+    _limit_numba_threads()
     scenario = Scenario.from_json(cell_json)
     needs_run = any(METRICS[name].needs_run for name in metrics)
     result = simulate(scenario) if needs_run else None

@@ -98,6 +98,27 @@ def test_workers_run_one_numba_thread(client):
     assert os.getpid() not in pids.values() and len(set(pids.values())) == 2
 
 
+def test_tasks_run_one_numba_thread_when_main_imports_numba(tmp_path):
+    # as under `python -m engine sweep`: the spawned worker re-imports a __main__ that imports
+    # numba before the Nanny has set NUMBA_NUM_THREADS=1
+    script = tmp_path / "main.py"
+    script.write_text(
+        "import engine, numba\n"
+        "from distributed import Client\n"
+        "from engine import _sweep\n"
+        "if __name__ == '__main__':\n"
+        "    with _sweep.local_cluster(1) as cluster, Client(cluster) as client:\n"
+        "        default = client.submit(numba.get_num_threads, pure=False).result()\n"
+        "        task = client.submit(_sweep._limit_numba_threads, pure=False).result()\n"
+        "        print(default, task)\n")
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_NUM_THREADS"}
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          timeout=120, env=env, cwd=REPO)
+    assert done.returncode == 0, done.stderr
+    default, task = (int(v) for v in done.stdout.split())
+    assert default == min(os.cpu_count(), psutil.cpu_count()) and task == 1
+
+
 def test_cells_bit_identical_to_simulate(client):
     base = BASE
     axes = {"gamma": [0.0, 1.5], "dt": [1e-3, 0.01]}  # dt = 0.01: some Euler paths diverge
