@@ -45,6 +45,7 @@ def sweep_benchmark(quick: bool) -> dict[str, Any]:
     from engine._sweep import SweepSpec, _run_cell, local_cluster, run_sweep
 
     repeats = 1 if quick else 3
+    load_before = os.getloadavg()[0]
     # default cells (quick: a fifth of the horizon) over a gamma × noise grid
     base = engine.Scenario() if not quick else engine.Scenario(T=2.0)
     axes = ({"gamma": [0.0, 0.5, 1.0, 1.5], "noise_scale": [0.5, 0.75, 1.0, 1.25]}
@@ -117,10 +118,12 @@ def sweep_benchmark(quick: bool) -> dict[str, Any]:
         f"the in-process run time of such a task ({trivial_cell * 1e3:.2f} ms: simulate, "
         f"theorem check, metrics); default cell "
         f"{default_cell * 1e3:.1f} ms on 1 thread.",
-        f"Machine: {os.cpu_count()} cores; workers run 1 thread and 1 numba thread each.",
+        f"Machine: {os.cpu_count()} cores; workers run 1 thread and 1 numba thread each; "
+        f"1-min load average {load_before:.2f} before, {os.getloadavg()[0]:.2f} after (other "
+        f"jobs on the cores slow the sweeps and the loop alike, but not equally).",
     ]
-    return {"quick": quick, "rows": rows, "overhead": overhead, "targets": targets,
-            "notes": notes}
+    return {"quick": quick, "load_average": [load_before, os.getloadavg()[0]], "rows": rows,
+            "overhead": overhead, "targets": targets, "notes": notes}
 
 
 def format_report(result: dict[str, Any]) -> str:

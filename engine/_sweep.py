@@ -51,10 +51,11 @@ MAX_SEEDS = 100_000
 MAX_CELLS = 200_000
 #: Cells per zarr chunk at most (a chunk is rewritten whenever one of its cells finishes).
 CHUNK_CELLS = 256
-#: Environment of LocalCluster workers: one numba (and BLAS) thread per worker process, so
-#: workers × threads stays at the core count.
-WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
-              "MKL_NUM_THREADS": "1"}
+#: Numba threads per task on LocalCluster workers (one worker process per core, one thread
+#: each: workers × threads = cores). Read by the task, which sets it for its own thread; a
+#: ``NUMBA_NUM_THREADS`` set by the Nanny would come too late (see :func:`_limit_numba_threads`).
+THREADS_ENV = "ENGINE_SWEEP_NUMBA_THREADS"
+WORKER_ENV = {THREADS_ENV: "1"}
 
 
 # ---- metrics --------------------------------------------------------------------------------
@@ -148,15 +149,19 @@ def cell_metrics(result, report, metrics: Sequence[str], tolerance: float) -> di
 
 
 def _limit_numba_threads() -> int:
-    """Apply the worker's ``NUMBA_NUM_THREADS`` to the calling (task) thread; return the count.
+    """Set the calling (task) thread's numba thread count to ``$ENGINE_SWEEP_NUMBA_THREADS``
+    (LocalCluster workers: 1); return the count the engine will use.
 
-    A Nanny sets its ``env`` after spawning the worker, and spawn first re-imports the parent's
-    ``__main__`` (``python -m engine ...`` imports numba), so numba may have read its thread
-    count before the variable was set. numba's thread count is per calling thread.
+    Not ``NUMBA_NUM_THREADS``: a Nanny sets its ``env`` only after spawning the worker, and
+    spawn first re-imports the parent's ``__main__`` (``python -m engine ...`` imports numba).
+    numba would then have read its thread count before the variable was set, and would refuse
+    the changed variable at its next compilation ("Cannot set NUMBA_NUM_THREADS to a different
+    value once the threads have been launched"). ``numba.set_num_threads`` is per thread and
+    leaves numba's configuration alone.
     """
     import numba
 
-    wanted = os.environ.get("NUMBA_NUM_THREADS", "")
+    wanted = os.environ.get(THREADS_ENV, "")
     if wanted.isdigit() and 1 <= int(wanted) < numba.get_num_threads():
         numba.set_num_threads(int(wanted))
     return numba.get_num_threads()

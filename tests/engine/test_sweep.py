@@ -89,34 +89,36 @@ def assert_same_numbers(a: xr.Dataset, b: xr.Dataset) -> None:
 
 
 # ---- numbers ---------------------------------------------------------------------------------
-def test_workers_run_one_numba_thread(client):
-    import numba
-
-    threads = client.run(numba.get_num_threads)
-    assert len(threads) == 2 and set(threads.values()) == {1}
+def test_tasks_run_one_numba_thread(client):
+    per_worker = {}
+    for worker in client.scheduler_info()["workers"]:
+        per_worker[worker] = client.submit(_sweep._limit_numba_threads, workers=[worker],
+                                           pure=False).result()
+    assert len(per_worker) == 2 and set(per_worker.values()) == {1}
     pids = client.run(os.getpid)
     assert os.getpid() not in pids.values() and len(set(pids.values())) == 2
 
 
-def test_tasks_run_one_numba_thread_when_main_imports_numba(tmp_path):
+def test_one_numba_thread_when_main_imports_numba(tmp_path):
     # as under `python -m engine sweep`: the spawned worker re-imports a __main__ that imports
-    # numba before the Nanny has set NUMBA_NUM_THREADS=1
+    # numba before the Nanny applies its environment; the task must still run one numba thread,
+    # and numba must still accept a compilation (which re-reads its environment) afterwards
     script = tmp_path / "main.py"
     script.write_text(
         "import engine, numba\n"
         "from distributed import Client\n"
         "from engine import _sweep\n"
+        "def task():\n"
+        "    threads = _sweep._limit_numba_threads()\n"
+        "    numba.config.reload_config()\n"
+        "    return threads\n"
         "if __name__ == '__main__':\n"
         "    with _sweep.local_cluster(1) as cluster, Client(cluster) as client:\n"
-        "        default = client.submit(numba.get_num_threads, pure=False).result()\n"
-        "        task = client.submit(_sweep._limit_numba_threads, pure=False).result()\n"
-        "        print(default, task)\n")
-    env = {k: v for k, v in os.environ.items() if k != "NUMBA_NUM_THREADS"}
+        "        print(client.submit(task, pure=False).result())\n")
     done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
-                          timeout=120, env=env, cwd=REPO)
+                          timeout=120, cwd=REPO)
     assert done.returncode == 0, done.stderr
-    default, task = (int(v) for v in done.stdout.split())
-    assert default == min(os.cpu_count(), psutil.cpu_count()) and task == 1
+    assert int(done.stdout) == 1
 
 
 def test_cells_bit_identical_to_simulate(client):
