@@ -832,3 +832,75 @@ def accumulate_log_histogram(traces, ok, first_record, last_record, hist, low, h
                                 index = n_bins - 1
                 hist[r, j, index] += 1
     return None
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def block_moments(traces, ok, lanes, n_cols, counts, means, m2s):
+    """Per block b (rows [b·lanes, (b+1)·lanes) of ``traces`` (P, R, q)): the number of rows
+    ``ok``, and the mean and centred sum of squares (two passes) of their columns j < n_cols,
+    into ``counts`` (B,), ``means`` and ``m2s`` (B, R, n_cols); NaN means for empty blocks."""
+    n_blocks = counts.shape[0]
+    n_records = traces.shape[1]
+    for b in range(n_blocks):
+        first = b * lanes
+        count = 0
+        for lane in range(lanes):
+            if ok[first + lane]:
+                count += 1
+        counts[b] = count
+        # row-major passes over the block's rows (contiguous records), not lane-innermost
+        for r in range(n_records):
+            for j in range(n_cols):
+                means[b, r, j] = 0.0
+                m2s[b, r, j] = 0.0
+        for lane in range(lanes):
+            if ok[first + lane]:
+                for r in range(n_records):
+                    for j in range(n_cols):
+                        means[b, r, j] += traces[first + lane, r, j]
+        for r in range(n_records):
+            for j in range(n_cols):
+                means[b, r, j] = means[b, r, j] / count if count > 0 else np.nan
+        for lane in range(lanes):
+            if ok[first + lane]:
+                for r in range(n_records):
+                    for j in range(n_cols):
+                        dev = traces[first + lane, r, j] - means[b, r, j]
+                        m2s[b, r, j] += dev * dev
+    return None
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def accumulate_groups(traces, rows, paths, column, sums, counts):
+    """Add ``traces[rows[i], :, column]`` to ``sums[paths[i] % G]`` (G, R) and count it, in the
+    order of ``rows``: the sums of a group do not depend on how the rows were batched."""
+    n_groups = sums.shape[0]
+    n_records = traces.shape[1]
+    for i in range(rows.shape[0]):
+        g = paths[i] % n_groups
+        counts[g] += 1
+        row = rows[i]
+        for r in range(n_records):
+            sums[g, r] += traces[row, r, column]
+    return None
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def merge_top_values(traces, rows, top):
+    """Keep in ``top`` (R, q, k), sorted ascending along its last axis, the k largest of its
+    values and of ``traces[rows, r, j]`` (j < q) for every record r. The result is a set of
+    values: the same for any order or batching of the rows. NaN never enters."""
+    n_records, q, k = top.shape
+    for i in range(rows.shape[0]):
+        row = rows[i]
+        for r in range(n_records):
+            for j in range(q):
+                v = traces[row, r, j]
+                if not v > top[r, j, 0]:
+                    continue
+                slot = 0  # drop the smallest, slide the larger ones down until v fits
+                while slot + 1 < k and top[r, j, slot + 1] < v:
+                    top[r, j, slot] = top[r, j, slot + 1]
+                    slot += 1
+                top[r, j, slot] = v
+    return None

@@ -15,10 +15,13 @@ grow with the number of paths. Used by :mod:`engine.simulate`; see ``docs/TRUST.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
 import scipy.stats
+
+from . import _kernels
 
 #: Confidence level of every interval of a :class:`~engine.Result`.
 CI_LEVEL = 0.95
@@ -41,12 +44,12 @@ def tail_k(n_used: int, n_paths: int) -> int:
     return min(tail_k_store(n_paths) - 1, max(TAIL_K_MIN, math.isqrt(max(n_used, 0))))
 
 
-def t_quantile(n: int | np.ndarray, level: float = CI_LEVEL) -> np.ndarray:
+@functools.lru_cache(maxsize=256)
+def t_quantile(n: int, level: float = CI_LEVEL) -> float:
     """Two-sided Student-t quantile with n − 1 degrees of freedom (NaN for n < 2)."""
-    n = np.asarray(n, dtype=float)
-    with np.errstate(invalid="ignore"):
-        return np.where(n >= 2, scipy.stats.t.ppf(0.5 + level / 2, np.maximum(n - 1, 1)),
-                        np.nan)
+    if n < 2:
+        return float("nan")
+    return float(scipy.stats.t.ppf(0.5 + level / 2, n - 1))
 
 
 class RunningMoments:
@@ -67,25 +70,24 @@ class RunningMoments:
         self.m2 = self.m2 + m2 + delta * delta * (self.count * count / total)
         self.count = total
 
-    def merge_blocks(self, values: np.ndarray, ok: np.ndarray) -> None:
-        """Merge blocks in order: ``values`` (blocks, lanes, ...) with rows ``ok`` (blocks, lanes)
-        counted; each block's mean and M2 are computed in two passes."""
-        counts = ok.sum(axis=1)
-        mask = ok.reshape(ok.shape + (1,) * (values.ndim - 2))
-        masked = np.where(mask, values, 0.0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            means = masked.sum(axis=1) / counts.reshape((-1,) + (1,) * (values.ndim - 2))
-        dev = np.where(mask, values - means[:, None], 0.0)
-        m2s = (dev * dev).sum(axis=1)
-        for g, count in enumerate(counts):
-            self.merge(int(count), means[g], m2s[g])
+    def merge_blocks(self, traces: np.ndarray, ok: np.ndarray, lanes: int) -> None:
+        """Merge, in block order, the blocks of ``lanes`` rows of ``traces`` (P, R, q) counting
+        the rows ``ok`` (P,), columns j < shape[-1]; each block's mean and M2 in two passes."""
+        n_blocks = ok.shape[0] // lanes
+        R, q = self.mean.shape
+        counts = np.empty(n_blocks, dtype=np.int64)
+        means = np.empty((n_blocks, R, q))
+        m2s = np.empty((n_blocks, R, q))
+        _kernels.block_moments(traces, ok, lanes, q, counts, means, m2s)
+        for g in range(n_blocks):
+            self.merge(int(counts[g]), means[g], m2s[g])
 
     def half_width(self, level: float = CI_LEVEL) -> np.ndarray:
         """Half-width t_{n−1} · s/√n of the normal-theory interval for the mean (NaN, n < 2)."""
         if self.count < 2:
             return np.full(self.mean.shape, np.nan)
         variance = np.maximum(self.m2, 0.0) / (self.count - 1)
-        return t_quantile(self.count, level) * np.sqrt(variance / self.count)
+        return t_quantile(int(self.count), level) * np.sqrt(variance / self.count)
 
 
 def interval(centre: np.ndarray, half_width: np.ndarray, nonnegative: bool) -> np.ndarray:
@@ -97,22 +99,20 @@ def interval(centre: np.ndarray, half_width: np.ndarray, nonnegative: bool) -> n
 
 
 class TopValues:
-    """The ``k_store`` largest values per entry of ``shape`` seen so far (−inf until filled)."""
+    """The ``k_store`` largest values per entry of (R, q) seen so far (−inf until filled), kept
+    as (R, q, k_store) sorted ascending (``engine._kernels.merge_top_values``)."""
 
-    def __init__(self, k_store: int, shape: tuple[int, ...]):
-        self.values = np.full((k_store,) + shape, -np.inf)
+    def __init__(self, k_store: int, shape: tuple[int, int]):
+        self.values = np.full(shape + (k_store,), -np.inf)
 
-    def add(self, rows: np.ndarray) -> None:
-        """Merge ``rows`` (P, *shape): the result is a set, the same in any order."""
-        if rows.shape[0] == 0:
-            return
-        k = self.values.shape[0]
-        both = np.concatenate([self.values, rows], axis=0)
-        self.values = np.partition(both, both.shape[0] - k, axis=0)[-k:]
+    def add(self, traces: np.ndarray, rows: np.ndarray) -> None:
+        """Merge ``traces[rows, :, :q]`` ((P, R, ≥ q) per-path values): a set, the same in any
+        order."""
+        _kernels.merge_top_values(traces, rows, self.values)
 
     def sorted(self) -> np.ndarray:
-        """The kept values, largest first."""
-        return -np.sort(-self.values, axis=0)
+        """The kept values (k_store, R, q), largest first."""
+        return np.moveaxis(self.values[..., ::-1], -1, 0)
 
 
 def hill_tail_index(top: np.ndarray, k: int) -> np.ndarray:
@@ -142,17 +142,15 @@ def heavy_tail_threshold(k: int) -> float:
 
 
 class GroupSums:
-    """Sums of per-path values over the paths of each of :data:`N_GROUPS` groups."""
+    """Sums of per-path values (R,) over the paths of each of :data:`N_GROUPS` groups."""
 
-    def __init__(self, shape: tuple[int, ...], n_groups: int = N_GROUPS):
-        self.sums = np.zeros((n_groups,) + shape)
+    def __init__(self, n_records: int, n_groups: int = N_GROUPS):
+        self.sums = np.zeros((n_groups, n_records))
         self.counts = np.zeros(n_groups, dtype=np.int64)
 
-    def add(self, paths: np.ndarray, values: np.ndarray) -> None:
-        """Add ``values`` (P, *shape) of the global ``paths`` (P,), in path order."""
-        groups = paths % self.sums.shape[0]
-        np.add.at(self.sums, groups, values)
-        np.add.at(self.counts, groups, 1)
+    def add(self, traces: np.ndarray, rows: np.ndarray, paths: np.ndarray, column: int) -> None:
+        """Add ``traces[rows, :, column]`` (the global ``paths``), row after row."""
+        _kernels.accumulate_groups(traces, rows, paths, column, self.sums, self.counts)
 
     def means(self) -> np.ndarray:
         with np.errstate(invalid="ignore", divide="ignore"):

@@ -485,7 +485,7 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
     moments = _stats.RunningMoments((R, 1 + n))
     gain_moments = _stats.RunningMoments((R, N))
     top = _stats.TopValues(_stats.tail_k_store(scenario.n_paths), (R, 1 + n))
-    groups = _stats.GroupSums((R,))
+    groups = _stats.GroupSums(R)
     keep_exact = scenario.n_paths <= EXACT_QUANTILE_MAX_PATHS
     exact: list[np.ndarray] | None = [] if keep_exact else None
     hist = np.zeros((R, q, 1 if keep_exact else N_BINS), dtype=np.int32)  # ≤ 1e7 paths
@@ -542,14 +542,13 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
             total_gain += acc_gain[g]
             rows = slice(g * L, (g + 1) * L)
             total_dis += traces[rows, :, 0][ok[rows]].sum(axis=0)
-        ok_blocks = ok.reshape(size, L)
-        moments.merge_blocks(traces[:, :, :1 + n].reshape(size, L, R, 1 + n), ok_blocks)
-        for g, count in enumerate(ok_blocks.sum(axis=1)):
+        moments.merge_blocks(traces, ok, L)
+        for g, count in enumerate(ok.reshape(size, L).sum(axis=1)):
             if count:
                 gain_moments.merge(int(count), acc_gain[g] / count, acc_gain_m2[g])
         ok_rows = np.flatnonzero(ok)
-        top.add(traces[ok_rows, :, :1 + n])
-        groups.add(block * L + ok_rows, traces[ok_rows, :, 0])
+        top.add(traces, ok_rows)
+        groups.add(traces, ok_rows, block * L + ok_rows, 0)
         paths = slice(block * L, block * L + int(ran.sum()))
         final_disagreement[paths] = np.where(ok[ran], traces[ran, -1, 0], np.nan)
         max_input_norm[paths] = np.where(ok[ran], max_input[ran], np.nan)
