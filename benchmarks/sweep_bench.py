@@ -25,14 +25,27 @@ SPEEDUP_TARGET = 1.8
 OVERHEAD_TARGET = 0.05
 
 
-def _best(fn, repeats: int) -> float:
-    """Best wall time (s) of ``repeats`` calls of ``fn``."""
-    times = []
+def _cpu(pids: list[int]) -> float:
+    """CPU seconds (user + system) used so far by this process and the processes ``pids``."""
+    import psutil
+
+    total = time.process_time()
+    for pid in pids:
+        times = psutil.Process(pid).cpu_times()
+        total += times.user + times.system
+    return total
+
+
+def _best(fn, repeats: int, pids: list[int] = ()) -> tuple[float, float]:
+    """(wall, CPU) seconds of the fastest of ``repeats`` calls of ``fn``; CPU counts this
+    process and the worker processes ``pids`` (steady when other jobs share the cores)."""
+    runs = []
     for _ in range(repeats):
+        c0 = _cpu(list(pids))
         t0 = time.perf_counter()
         fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
+        runs.append((time.perf_counter() - t0, _cpu(list(pids)) - c0))
+    return min(runs)
 
 
 def sweep_benchmark(quick: bool) -> dict[str, Any]:
@@ -59,47 +72,57 @@ def sweep_benchmark(quick: bool) -> dict[str, Any]:
     default_threads = numba.get_num_threads()
     numba.set_num_threads(1)
     try:
-        default_cell = _best(lambda: engine.simulate(engine.Scenario()), repeats)
-        loop_1 = _best(lambda: [engine.simulate(c) for c in spec.cells], repeats)
+        default_cell, default_cpu = _best(lambda: engine.simulate(engine.Scenario()), repeats)
+        loop_1, loop_1_cpu = _best(lambda: [engine.simulate(c) for c in spec.cells], repeats)
         # a trivial task's own work (Scenario from JSON, simulate, theorem check, metrics)
         task = (trivial.cells[0].to_json(), trivial.metrics, trivial.tolerance)
-        trivial_cell = _best(lambda: _run_cell(*task), 20)
+        trivial_cell, trivial_cpu = _best(lambda: _run_cell(*task), 20)
     finally:
         numba.set_num_threads(default_threads)
-    loop_n = _best(lambda: [engine.simulate(c) for c in spec.cells], repeats)
+    loop_n, loop_n_cpu = _best(lambda: [engine.simulate(c) for c in spec.cells], repeats)
+
+    def row(case, workers, wall, cpu, **extra):
+        return {"case": case, "workers": workers, "cells": n, "seconds": wall,
+                "cells_per_s": n / wall, "speedup": loop_1 / wall, "cpu_per_cell_s": cpu / n,
+                **extra}
 
     rows: list[dict[str, Any]] = [
-        {"case": "plain loop over engine.simulate, 1 numba thread", "workers": 1,
-         "cells": n, "seconds": loop_1, "cells_per_s": n / loop_1, "speedup": 1.0},
-        {"case": f"plain loop over engine.simulate, {default_threads} numba threads "
-                 "(engine default)", "workers": 1, "cells": n, "seconds": loop_n,
-         "cells_per_s": n / loop_n, "speedup": loop_1 / loop_n},
+        row("plain loop over engine.simulate, 1 numba thread", 1, loop_1, loop_1_cpu),
+        row(f"plain loop over engine.simulate, {default_threads} numba threads (default)", 1,
+            loop_n, loop_n_cpu),
     ]
-    overhead: dict[str, Any] = {"default_cell_s": default_cell, "trivial_cell_s": trivial_cell,
-                                "tasks": trivial.n_cells}
+    overhead: dict[str, Any] = {"default_cell_s": default_cell, "default_cell_cpu_s":
+                                default_cpu, "trivial_task_s": trivial_cell,
+                                "trivial_task_cpu_s": trivial_cpu, "tasks": trivial.n_cells}
     with tempfile.TemporaryDirectory() as tmp:
         stores = iter(Path(tmp) / f"s{i}.zarr" for i in range(1000))
         for workers in (1, 2):
             t0 = time.perf_counter()
             with local_cluster(workers) as cluster, Client(cluster) as client:
                 started = time.perf_counter() - t0
-                client.run(lambda: engine.simulate(base.replace(n_paths=2, T=0.01)) and None)
-                run_sweep(SweepSpec.build(base.replace(T=0.01), {"gamma": [0.0, 1.0]}),
+                pids = list(client.run(os.getpid).values())
+                # warm: numba kernels loaded in every worker before timing
+                run_sweep(SweepSpec.build(base.replace(T=0.01), {"gamma": [0.0, 1.0, 2.0]}),
                           client=client)
-                wall = _best(lambda c=client: run_sweep(spec, client=c, store=next(stores)),
-                             repeats)
-                rows.append({"case": f"sweep on {workers} worker process(es)",
-                             "workers": workers, "cells": n, "seconds": wall,
-                             "cells_per_s": n / wall, "speedup": loop_1 / wall,
-                             "cluster_start_s": started})
-                tiny = _best(lambda c=client: run_sweep(trivial, client=c,
-                                                        store=next(stores)), repeats)
-                per_task = tiny / trivial.n_cells
-                overhead[f"per_task_s_{workers}w"] = per_task
-                # wall per task on one worker, less the task's own work
-                if workers == 1:
-                    overhead["per_task_s"] = max(per_task - trivial_cell, 0.0)
+                wall, cpu = _best(lambda c=client: run_sweep(spec, client=c,
+                                                             store=next(stores)), repeats, pids)
+                rows.append(row(f"sweep on {workers} worker process(es)", workers, wall, cpu,
+                                cluster_start_s=started))
+                # one task per trivial cell: the scheduling cost every task pays
+                tiny, tiny_cpu = _best(lambda c=client: run_sweep(
+                    trivial, client=c, store=next(stores), max_task_cells=1), repeats, pids)
+                overhead[f"wall_per_task_s_{workers}w"] = tiny / trivial.n_cells
+                overhead[f"cpu_per_task_s_{workers}w"] = tiny_cpu / trivial.n_cells
+                # the same cells batched as the sweep does by default (up to 64 per task)
+                batched, _ = _best(lambda c=client: run_sweep(trivial, client=c,
+                                                              store=next(stores)), repeats)
+                overhead[f"wall_per_batched_cell_s_{workers}w"] = batched / trivial.n_cells
+    # per task, less the task's own work: wall on one worker (what a sweep of many short cells
+    # waits), and CPU of the client and workers together (what it costs the machine)
+    overhead["per_task_s"] = max(overhead["wall_per_task_s_1w"] - trivial_cell, 0.0)
+    overhead["per_task_cpu_s"] = max(overhead["cpu_per_task_s_1w"] - trivial_cpu, 0.0)
     overhead["fraction_of_default_cell"] = overhead["per_task_s"] / default_cell
+    overhead["cpu_fraction_of_default_cell"] = overhead["per_task_cpu_s"] / default_cpu
     speedup = rows[-1]["speedup"]
     targets = [
         {"name": "2 workers vs plain loop (1 thread)", "value": speedup,
@@ -113,11 +136,12 @@ def sweep_benchmark(quick: bool) -> dict[str, Any]:
         f"{n} cells ({' x '.join(f'{k} {len(v)}' for k, v in axes.items())}) of {cell}, "
         f"scheme {base.scheme!r}; best of {repeats}.",
         "Sweeps include the per-cell theorem check and metrics and the zarr writes; the plain "
-        "loop only calls engine.simulate.",
-        f"Overhead: {trivial.n_cells} one-step one-path cells on 1 worker, wall per task less "
-        f"the in-process run time of such a task ({trivial_cell * 1e3:.2f} ms: simulate, "
-        f"theorem check, metrics); default cell "
-        f"{default_cell * 1e3:.1f} ms on 1 thread.",
+        "loop only calls engine.simulate. CPU counts the client process (scheduler, client, "
+        "zarr) and the workers.",
+        f"Overhead: {trivial.n_cells} one-step one-path cells on 1 worker, one task each, "
+        f"per task less the in-process cost of such a cell ({trivial_cell * 1e3:.2f} ms wall, "
+        f"{trivial_cpu * 1e3:.2f} ms CPU: simulate, theorem check, metrics); default cell "
+        f"{default_cell * 1e3:.1f} ms wall, {default_cpu * 1e3:.1f} ms CPU on 1 thread.",
         f"Machine: {os.cpu_count()} cores; workers run 1 thread and 1 numba thread each; "
         f"1-min load average {load_before:.2f} before, {os.getloadavg()[0]:.2f} after (other "
         f"jobs on the cores slow the sweeps and the loop alike, but not equally).",
@@ -128,15 +152,20 @@ def sweep_benchmark(quick: bool) -> dict[str, Any]:
 
 def format_report(result: dict[str, Any]) -> str:
     """Plain-text table of :func:`sweep_benchmark`'s result."""
-    lines = [f"{'case':<62}{'cells/s':>10}{'seconds':>10}{'speed-up':>10}"]
+    lines = [f"{'case':<60}{'cells/s':>9}{'seconds':>9}{'speed-up':>10}{'CPU/cell':>10}"]
     for r in result["rows"]:
-        lines.append(f"{r['case']:<62}{r['cells_per_s']:>10.2f}{r['seconds']:>10.3f}"
-                     f"{r['speedup']:>9.2f}x")
+        lines.append(f"{r['case']:<60}{r['cells_per_s']:>9.2f}{r['seconds']:>9.3f}"
+                     f"{r['speedup']:>9.2f}x{r['cpu_per_cell_s'] * 1e3:>8.1f}ms")
     o = result["overhead"]
-    lines.append(f"overhead per task: {o['per_task_s'] * 1e3:.2f} ms on 1 worker "
-                 f"(wall per trivial task: 1 worker {o['per_task_s_1w'] * 1e3:.2f} ms, "
-                 f"2 workers {o['per_task_s_2w'] * 1e3:.2f} ms); default cell "
-                 f"{o['default_cell_s'] * 1e3:.1f} ms")
+    lines.append(f"overhead per task on 1 worker: {o['per_task_s'] * 1e3:.2f} ms wall, "
+                 f"{o['per_task_cpu_s'] * 1e3:.2f} ms CPU (wall per trivial task: 1 worker "
+                 f"{o['wall_per_task_s_1w'] * 1e3:.2f} ms, 2 workers "
+                 f"{o['wall_per_task_s_2w'] * 1e3:.2f} ms; batched 64 per task: "
+                 f"{o['wall_per_batched_cell_s_1w'] * 1e3:.2f} and "
+                 f"{o['wall_per_batched_cell_s_2w'] * 1e3:.2f} ms per cell); default cell "
+                 f"{o['default_cell_s'] * 1e3:.1f} ms wall, {o['default_cell_cpu_s'] * 1e3:.1f}"
+                 f" ms CPU; CPU overhead / default cell "
+                 f"{o['cpu_fraction_of_default_cell']:.1%}")
     for t in result["targets"]:
         value = f"{t['value']:.1%}" if "overhead" in t["name"] else f"{t['value']:.2f}x"
         lines.append(f"target {t['name']}: {value} (target {t['target']}) "

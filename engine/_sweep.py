@@ -49,6 +49,13 @@ DEFAULT_TOLERANCE = 1e-6
 #: Upper bound on ``seeds`` and on the number of cells (each cell is one Dask task).
 MAX_SEEDS = 100_000
 MAX_CELLS = 200_000
+#: Work of a task, in agent-path-steps, below which small cells are batched into one task:
+#: a default cell's (6 agents × 100 paths × 10,000 steps), so that Dask's few milliseconds per
+#: task stay a few per cent of a task.
+TASK_WORK = 6_000_000
+#: At most this many cells per task, and at least this many tasks per worker.
+MAX_TASK_CELLS = 64
+TASKS_PER_WORKER = 4
 #: Cells per zarr chunk at most (a chunk is rewritten whenever one of its cells finishes).
 CHUNK_CELLS = 256
 #: Numba threads per task on LocalCluster workers (one worker process per core, one thread
@@ -168,7 +175,7 @@ def _limit_numba_threads() -> int:
 
 
 def _run_cell(cell_json: str, metrics: tuple[str, ...], tolerance: float) -> dict[str, float]:
-    """Dask task: simulate one cell (given as Scenario JSON) and return its metric dict."""
+    """Simulate one cell (given as Scenario JSON) and return its metric dict."""
     from .simulate import simulate
     from .theory import check_theorems
 
@@ -177,6 +184,45 @@ def _run_cell(cell_json: str, metrics: tuple[str, ...], tolerance: float) -> dic
     needs_run = any(METRICS[name].needs_run for name in metrics)
     result = simulate(scenario) if needs_run else None
     return cell_metrics(result, check_theorems(scenario), metrics, tolerance)
+
+
+def _run_cells(cells_json: tuple[str, ...], metrics: tuple[str, ...],
+               tolerance: float) -> list[dict[str, float]]:
+    """Dask task: :func:`_run_cell` on each cell of a batch (one cell, or several small ones)."""
+    return [_run_cell(cell, metrics, tolerance) for cell in cells_json]
+
+
+def plan_tasks(cells: Sequence[Scenario], todo: Sequence[int], n_workers: int,
+               max_cells: int = MAX_TASK_CELLS) -> list[list[int]]:
+    """Group the cells ``todo`` (in order) into tasks.
+
+    A cell of at least :data:`TASK_WORK` agent-path-steps (a default cell's work) is a task of
+    its own; smaller consecutive cells share a task until their work reaches it, at most
+    ``max_cells`` cells, and never so many that there are fewer than
+    ``TASKS_PER_WORKER × n_workers`` tasks (the workers must stay balanced to the end).
+    Batching only changes which process runs a cell, never its numbers.
+    """
+    cap = max(1, min(max_cells, len(todo) // max(1, TASKS_PER_WORKER * n_workers)))
+    tasks: list[list[int]] = []
+    current: list[int] = []
+    work = 0
+    for k in todo:
+        cell = cells[k]
+        cost = cell.n_agents * cell.n_paths * cell.n_steps
+        if cost >= TASK_WORK:
+            if current:
+                tasks.append(current)
+                current, work = [], 0
+            tasks.append([k])
+            continue
+        current.append(k)
+        work += cost
+        if work >= TASK_WORK or len(current) >= cap:
+            tasks.append(current)
+            current, work = [], 0
+    if current:
+        tasks.append(current)
+    return tasks
 
 
 # ---- the spec -------------------------------------------------------------------------------
@@ -647,8 +693,13 @@ def _connect(client, n_cells: int):
 
 
 def run_sweep(spec: SweepSpec, *, client=None, store: str | os.PathLike | None = None,
-              progress: Callable[[int, int], None] | None = None, cancel=None):
-    """Run a validated :class:`SweepSpec` (see :func:`sweep`) and return its Dataset."""
+              progress: Callable[[int, int], None] | None = None, cancel=None,
+              max_task_cells: int = MAX_TASK_CELLS):
+    """Run a validated :class:`SweepSpec` (see :func:`sweep`) and return its Dataset.
+
+    ``max_task_cells`` bounds the small cells batched into one Dask task (see
+    :func:`plan_tasks`; 1 gives one task per cell).
+    """
     start = time.perf_counter()
     book = _Store.open(store, spec) if store is not None else None  # refuses another spec
     table = book.table if book is not None else _empty_table(spec)
@@ -663,23 +714,26 @@ def run_sweep(spec: SweepSpec, *, client=None, store: str | os.PathLike | None =
                 table = book.table
             # a view (table is C-contiguous): row k is cell k
             rows = table.reshape(spec.n_cells, -1)
-            _execute(dask_client, spec, todo, rows, book, progress, cancel)
+            _execute(dask_client, spec, todo, rows, book, progress, cancel, max_task_cells)
     elif store is not None and book is None:
         book = _Store.create(store, spec)
     return _dataset(spec, table, elapsed=time.perf_counter() - start)
 
 
-def _execute(client, spec, todo, rows, book, progress, cancel) -> None:
+def _execute(client, spec, todo, rows, book, progress, cancel, max_task_cells) -> None:
     from distributed import as_completed
 
     tag = spec.tag()
-    keys = [f"engine-sweep-{tag}-{k}" for k in todo]
-    by_key = dict(zip(keys, todo, strict=True))
-    # one task per cell; it receives the cell's Scenario JSON (a few kB), returns a small dict
-    futures = client.map(_run_cell, [spec.cells[k].to_json() for k in todo],
+    n_workers = max(1, sum(client.nthreads().values()))  # task slots of the cluster
+    tasks = plan_tasks(spec.cells, todo, n_workers, max_task_cells)
+    keys = [f"engine-sweep-{tag}-{task[0]}-{len(task)}" for task in tasks]
+    by_key = dict(zip(keys, tasks, strict=True))
+    # a task receives its cells' Scenario JSON (a few kB each) and returns small metric dicts
+    futures = client.map(_run_cells, [tuple(spec.cells[k].to_json() for k in task)
+                                      for task in tasks],
                          metrics=spec.metrics, tolerance=spec.tolerance, key=keys, pure=False)
-    pending = as_completed(futures, with_results=True, raise_errors=False)
-    del futures  # as_completed holds them; a cell's future is dropped once it is stored
+    pending = as_completed(futures)
+    del futures  # as_completed holds them; a task's future is dropped once it is stored
     n_done = spec.n_cells - len(todo)
     wait = 0.001
     try:
@@ -693,21 +747,21 @@ def _execute(client, spec, todo, rows, book, progress, cancel) -> None:
                 wait = min(2 * wait, 0.02)
                 continue
             wait = 0.001
-            finished, failed = [], []
-            for future, outcome in batch:
-                if future.status != "finished":
-                    failed.append(future)
-                    continue
-                k = by_key[future.key]
-                rows[k, 1:] = [outcome[name] for name in spec.metrics]
-                rows[k, 0] = 1.0
-                finished.append(k)
+            done_now = [f for f in batch if f.status == "finished"]
+            failed = [f for f in batch if f.status != "finished"]
+            finished = []
+            # one request for the whole batch's results, not one per task
+            for future, outcomes in zip(done_now, client.gather(done_now), strict=True):
+                for k, outcome in zip(by_key[future.key], outcomes, strict=True):
+                    rows[k, 1:] = [outcome[name] for name in spec.metrics]
+                    rows[k, 0] = 1.0
+                    finished.append(k)
             n_done += len(finished)
             if book is not None and finished:
                 book.write(finished)  # before any error below: the batch's good cells stay
             if failed:
                 failed[0].result()  # re-raises the cell's exception with its traceback
-                raise EngineError(f"sweep cell {by_key[failed[0].key]} ended with status "
+                raise EngineError(f"sweep task {failed[0].key} ended with status "
                                   f"{failed[0].status!r}")
             if progress is not None:
                 progress(n_done, spec.n_cells)

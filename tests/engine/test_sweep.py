@@ -91,7 +91,7 @@ def assert_same_numbers(a: xr.Dataset, b: xr.Dataset) -> None:
 # ---- numbers ---------------------------------------------------------------------------------
 def test_tasks_run_one_numba_thread(client):
     per_worker = {}
-    for worker in client.scheduler_info()["workers"]:
+    for worker in client.nthreads():
         per_worker[worker] = client.submit(_sweep._limit_numba_threads, workers=[worker],
                                            pure=False).result()
     assert len(per_worker) == 2 and set(per_worker.values()) == {1}
@@ -167,6 +167,21 @@ def test_graph_family_axis(client):
                                           "adjacency": engine.presets.ring_graph(n)})
         expected = {k: v for k, v in reference(cell).items() if k in ds}
         assert_cell(ds, {"n_agents": n, "seed": seed}, expected)
+
+
+def test_plan_tasks_batches_small_cells_only():
+    default = engine.Scenario()  # 6 agents x 100 paths x 10,000 steps: a task of its own
+    small = BASE                 # 6 x 8 x 500
+    cells = [default] * 3 + [small] * 1000 + [default]
+    todo = list(range(len(cells)))
+    tasks = _sweep.plan_tasks(cells, todo, n_workers=2)
+    assert [k for task in tasks for k in task] == todo  # every cell once, in order
+    assert tasks[:3] == [[0], [1], [2]] and tasks[-1] == [1003]
+    sizes = [len(task) for task in tasks[3:-1]]
+    assert max(sizes) == _sweep.MAX_TASK_CELLS and sum(sizes) == 1000
+    # few cells: at least TASKS_PER_WORKER tasks per worker, to keep the workers busy
+    assert len(_sweep.plan_tasks([small] * 16, list(range(16)), n_workers=2)) == 8
+    assert _sweep.plan_tasks([small] * 5, [1, 3], n_workers=1, max_cells=1) == [[1], [3]]
 
 
 def test_seeds_extend_as_a_prefix():
