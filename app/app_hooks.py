@@ -25,3 +25,19 @@ def on_server_loaded(server_context) -> None:
         log.info("engine warmed in %.1f s", time.perf_counter() - start)
     except Exception as exc:  # a failed warm-up must not stop the server
         log.warning("engine warm-up failed: %s", exc)
+
+
+def on_session_created(session_context) -> None:
+    """Admit the page or record why not (at most so many open, so many per address a minute);
+    ``app/main.py`` then builds the dashboard or a one-line refusal."""
+    from app.serving import gate
+
+    request = session_context.request
+    gate.session_created(session_context.id, request.remote_ip if request is not None else None)
+
+
+def on_session_destroyed(session_context) -> None:
+    """The page is gone: its place is free again."""
+    from app.serving import gate
+
+    gate.release(session_context.id)

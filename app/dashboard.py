@@ -317,6 +317,7 @@ class Dashboard:
             accepted_filetypes=[".json", "application/json"], multiple=False,
             max_file_size=f"{int(LIMITS.upload_mb * 1000)}KB", chunk_size=1_000_000,
             sizing_mode="stretch_width", css_classes=["upload-scenario"])
+        self._uploaded: dict = {}
         self.upload.param.watch(self._on_upload, "value")
         self.upload_error = _alert("danger", "upload-error")
         # ---------------------------------------------------------- run status
@@ -590,10 +591,13 @@ class Dashboard:
 
     @_safe
     def _on_upload(self, event) -> None:
+        # the drop zone changes its value dict in place (earlier files stay in it, a removed
+        # file triggers too): load what arrived since the last call
         files = event.new or {}
-        if not files:
-            return
-        self.state.load_json(next(iter(files.values())))
+        fresh = [v for k, v in files.items() if self._uploaded.get(k) is not v]
+        self._uploaded = dict(files)
+        if fresh:
+            self.state.load_json(fresh[-1])
 
     @_safe
     def _on_stop(self, event=None) -> None:

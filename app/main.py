@@ -7,14 +7,12 @@ from app.serving import gate
 from app.text import as_html
 
 if pn.state.served:
-    context = pn.state.curdoc.session_context
-    request = context.request if context is not None else None
-    refusal = gate.admit(context.id, request.remote_ip if request is not None else None)
+    # app_hooks.on_session_created decided whether this page is admitted
+    refusal = gate.refusal(pn.state.curdoc.session_context.id)
     if refusal:
         pn.pane.HTML(f'<p class="refused">{as_html(refusal)}</p>').servable(
             title="Adaptive consensus explorer: busy")
     else:
-        pn.state.on_session_destroyed(lambda ctx: gate.release(ctx.id))
         # The template adds its parts as ~26 document roots; Bokeh recomputes the document's
         # model graph after each one unless the model set is frozen. One recompute instead of
         # 26 takes ~0.6 s off every page load (benchmarks/RESULTS.md, section 3).

@@ -85,28 +85,47 @@ class SessionGate:
         self._clock = clock
         self._open: set[str] = set()
         self._recent: dict[str, deque] = defaultdict(deque)
+        self._refused: dict[str, str] = {}
         self._lock = threading.Lock()
+
+    def session_created(self, session_id: str, address: str | None) -> None:
+        """Bokeh's ``on_session_created`` hook: decide once per session (see :meth:`refusal`)."""
+        reason = self.admit(session_id, address)
+        if reason:
+            with self._lock:
+                self._refused[session_id] = reason
+
+    def refusal(self, session_id: str) -> str | None:
+        """Why the page of ``session_id`` was turned away, or None."""
+        with self._lock:
+            return self._refused.get(session_id)
 
     def admit(self, session_id: str, address: str | None) -> str | None:
         """Register a new session; returns None when admitted, else the reason it is not."""
         now = self._clock()
         with self._lock:
             recent = self._recent[address or "?"]
-            while recent and now - recent[0] > 60.0:
+            while recent and now - recent[0][0] > 60.0:
                 recent.popleft()
+            if any(seen == session_id for _t, seen in recent):
+                # Bokeh re-creates a session discarded before its websocket connected (same id)
+                self._open.add(session_id)
+                return None
             if len(recent) >= self.per_minute:
                 return (f"Too many pages opened from your address in the last minute (limit "
                         f"{self.per_minute}). Wait a minute and reload.")
             if len(self._open) >= self.max_sessions:
-                return (f"The server already serves {self.max_sessions} pages, its limit. "
-                        "Close another tab or try again in a few minutes.")
-            recent.append(now)
+                return (f"The server already serves its limit of {self.max_sessions} open "
+                        "pages. Close another tab or try again in a few minutes.")
+            recent.append((now, session_id))
             self._open.add(session_id)
+            log.info("page %s admitted for %s (%d open)", session_id, address, len(self._open))
             return None
 
     def release(self, session_id: str) -> None:
         with self._lock:
             self._open.discard(session_id)
+            self._refused.pop(session_id, None)
 
     @property
     def open_sessions(self) -> int:

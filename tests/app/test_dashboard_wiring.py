@@ -198,9 +198,11 @@ def test_share_token_and_downloads(dash):
 
 def test_upload_widget(dash):
     before = dash.state.scenario
-    dash.upload.value = {"bad.json": b"not a scenario"}
+    files = {"bad.json": b"not a scenario"}
+    dash.upload.value = files
     assert dash.upload_error.visible and dash.state.scenario == before
-    dash.upload.value = {"good.json": json.dumps(small(gamma=0.2).to_dict()).encode()}
+    files["good.json"] = json.dumps(small(gamma=0.2).to_dict()).encode()  # as the widget does
+    dash.upload.param.trigger("value")
     assert dash.state.scenario.gamma == 0.2 and not dash.upload_error.visible
     assert dash.state.wait_idle(60)
     assert isinstance(dash._results_file(), io.StringIO)

@@ -206,6 +206,9 @@ def test_the_gate_limits_open_sessions_and_pages_per_address():
     assert "Too many pages" in gate.admit("e", "10.0.0.1")
     now[0] = 61.0
     assert gate.admit("e", "10.0.0.1") is None            # a minute later
+    gate.release("e")
+    assert gate.admit("e", "10.0.0.1") is None            # the same page again: not counted
+    assert gate.open_sessions == 1
 
 
 def test_limits_come_from_the_environment_and_bad_values_are_ignored():
