@@ -1,4 +1,5 @@
-"""Parameter sweeps: a grid of scenarios run as one Dask task per cell, results in a zarr store.
+"""Parameter sweeps: a grid of scenarios run as Dask tasks (one per cell, small cells batched),
+results in a zarr store.
 
 :func:`sweep` takes a base :class:`~engine.Scenario` and ``axes`` (Scenario field → values),
 builds and validates every cell's scenario up front, runs the cells on a Dask distributed
@@ -46,7 +47,7 @@ NON_SCALAR_FIELDS = ("A", "B", "C", "adjacency", "x0", "x0_range", "K", "Gamma",
 GRAPH_AXIS = "n_agents"
 #: Default tolerance on |ϑ(T)|² for ``consensus_fraction``.
 DEFAULT_TOLERANCE = 1e-6
-#: Upper bound on ``seeds`` and on the number of cells (each cell is one Dask task).
+#: Upper bound on ``seeds`` and on the number of cells.
 MAX_SEEDS = 100_000
 MAX_CELLS = 200_000
 #: Work of a task, in agent-path-steps, below which small cells are batched into one task:
@@ -407,7 +408,7 @@ class SweepSpec:
         n_cells = math.prod(len(v) for v in clean.values()) * seeds
         if n_cells > MAX_CELLS:
             raise ScenarioError("axes", f"the grid has {n_cells} cells; at most {MAX_CELLS} "
-                                        f"are allowed (one Dask task each)")
+                                        f"are allowed")
         seed_values = derive_seeds(scenario.seed, seeds)
         cells = _build_cells(scenario, clean, graph, seed_values)
         return cls(scenario=scenario, axes=clean, seeds=seeds, metrics=names, graph=graph,
