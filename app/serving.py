@@ -6,7 +6,7 @@ changes it (README, "Serving it to others")::
     CONSENSUS_MAX_RUN_WORK      agent-path-steps of one run                 (default 4e9)
     CONSENSUS_MAX_SESSION_WORK  agent-path-steps one session may spend      (default 1e11)
     CONSENSUS_MAX_RUN_SECONDS   wall time after which a run is stopped      (default 90)
-    CONSENSUS_MAX_AGENTS        agents of a graph the page accepts          (default 300)
+    CONSENSUS_MAX_AGENTS        agents of a graph the page accepts          (default 200)
     CONSENSUS_MAX_SAMPLE_PATHS  full sample paths a run may keep            (default 10)
     CONSENSUS_MAX_GAMMAS        γ values in one comparison                  (default 8)
     CONSENSUS_CACHE_MB          bytes of finished results kept for reuse    (default 256)
@@ -42,7 +42,7 @@ class Limits:
     max_run_work: float = 4e9
     max_session_work: float = 1e11
     max_run_seconds: float = 90.0
-    max_agents: int = 300
+    max_agents: int = 200
     max_sample_paths: int = 10
     max_gammas: int = 8
     cache_mb: float = 256.0

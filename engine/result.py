@@ -136,6 +136,13 @@ class Result:
                "sample_input_norm", "sample_diverged", "ms_relative_error", "ms_disagreement",
                "mean_gain", "disagreement_quantiles", "component_error_quantiles",
                "gain_quantiles", "diverged_paths", "final_disagreement", "max_input_norm")
+    #: Arrays written when present and read when found (files from before they existed lack
+    #: them; the result then has None there).
+    _OPTIONAL_ARRAYS = ("ms_disagreement_ci", "component_error_ci", "mean_gain_ci",
+                        "disagreement_tail_index", "component_tail_index",
+                        "disagreement_top_share", "component_top_share",
+                        "disagreement_heavy_tailed", "component_heavy_tailed",
+                        "ms_disagreement_by_group", "n_paths_by_group")
 
     def to_npz(self, path: str | Path) -> Path:
         """Write every array, the scenario JSON and the gains to a compressed ``.npz`` archive.
@@ -149,10 +156,13 @@ class Result:
         meta["quantile_levels"] = list(self.quantile_levels)
         meta["sare_residual"] = self.gains.sare_residual
         meta["gains_from_sare"] = self.gains.from_sare
+        meta["tail_k"] = self.tail_k
+        optional = {name: getattr(self, name) for name in self._OPTIONAL_ARRAYS
+                    if getattr(self, name) is not None}
         # an open file: np.savez_compressed appends ".npz" to a name that lacks it
         with open(path, "wb") as file:
             np.savez_compressed(
-                file, **{name: getattr(self, name) for name in self._ARRAYS},
+                file, **{name: getattr(self, name) for name in self._ARRAYS}, **optional,
                 P=self.gains.P, K=self.gains.K, Gamma=self.gains.Gamma,
                 scenario_json=np.array(self.scenario.to_json()),
                 meta_json=np.array(json.dumps(meta)),
@@ -185,6 +195,8 @@ class Result:
                                       sare_residual=meta.pop("sare_residual"),
                                       from_sare=meta.pop("gains_from_sare"))
                 arrays = {name: data[name] for name in cls._ARRAYS}
+                arrays.update({name: data[name] for name in cls._OPTIONAL_ARRAYS
+                               if name in data.files})
                 scenario = Scenario.from_json(str(data["scenario_json"]))
         except (zipfile.BadZipFile, json.JSONDecodeError, KeyError, TypeError) as exc:
             raise EngineError(f"{path}: is not a readable result archive ({exc})") from exc

@@ -63,6 +63,8 @@ MAX_BANDED_AGENTS = 8
 
 #: OS niceness of the background pool's threads: large runs yield the cores to interactive ones.
 BACKGROUND_NICENESS = 10
+#: Large runs that progress side by side on the background pool (more wait for a thread).
+BACKGROUND_RUNS = 4
 PRIORITIES = ("normal", "background")
 
 
@@ -272,8 +274,11 @@ def _pool(priority: str = "normal") -> ThreadPoolExecutor:
     priority; the ``"background"`` pool's threads run at a lower OS priority."""
     with _POOL_LOCK:
         if priority not in _POOLS:
+            threads = max(1, numba.config.NUMBA_NUM_THREADS)
+            # background: room for several large runs at once, so one run's long blocks do
+            # not queue another's; the OS shares the cores among them
             _POOLS[priority] = ThreadPoolExecutor(
-                max_workers=max(1, numba.config.NUMBA_NUM_THREADS),
+                max_workers=threads if priority == "normal" else BACKGROUND_RUNS * threads,
                 thread_name_prefix=f"engine-{priority}",
                 initializer=_lower_priority if priority == "background" else None)
         return _POOLS[priority]

@@ -100,8 +100,10 @@ def small_result():
 def test_npz_round_trip_preserves_every_array(tmp_path, small_result):
     path = small_result.to_npz(tmp_path / "r.npz")
     back = engine.Result.from_npz(path)
-    for name in engine.Result._ARRAYS:
+    for name in engine.Result._ARRAYS + engine.Result._OPTIONAL_ARRAYS:
+        assert getattr(small_result, name) is not None, name
         np.testing.assert_array_equal(getattr(back, name), getattr(small_result, name))
+    assert back.tail_k == small_result.tail_k
     assert back.scenario == small_result.scenario
     np.testing.assert_array_equal(back.gains.P, small_result.gains.P)
     assert back.n_paths_used == small_result.n_paths_used == 12
