@@ -14,6 +14,7 @@ from . import graphs, paper, presets
 from ._checks import StepCheck, check_step
 from ._gains import protocol_gains
 from ._moments import exact_second_moment
+from ._sweep import sweep
 from .errors import BudgetError, EngineError, GraphError, SareError, ScenarioError
 from .graphs import GraphAnalysis, analyze_graph, laplacian
 from .protocols import PROTOCOLS, ProtocolGains
@@ -79,5 +80,6 @@ __all__ = [
     "simulate",
     "simulate_iter",
     "solve_sare",
+    "sweep",
     "work",
 ]
