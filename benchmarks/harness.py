@@ -9,6 +9,7 @@ Sections (``--only`` takes a name or its number, and may be repeated)::
     5 memory       peak RSS of 100 and 100,000 paths, one subprocess per case
     6 reliability  another session's slider while one runs the largest job; stop/close to
                    idle; memory over 100 page cycles and three large scenarios
+    7 sweep        engine.sweep on 1 and 2 Dask workers against a plain simulate loop
 
 Results of every section are kept in ``benchmarks/out/results.json``; RESULTS.md is rendered
 from all sections stored there, so ``--only`` refreshes one section without losing the others.
@@ -28,10 +29,13 @@ from . import c_loop, report, sections
 from .machine import load_average, machine_info
 from .memory import memory
 from .reliability import reliability
+from .sweep_bench import format_report as sweep_report
+from .sweep_bench import sweep_benchmark
 from .startup import startup
 
 HERE = Path(__file__).resolve().parent
-SECTIONS = ("throughput", "dashboard", "startup", "scaling", "memory", "reliability")
+SECTIONS = ("throughput", "dashboard", "startup", "scaling", "memory", "reliability",
+            "sweep")
 
 
 def _section_name(value: str) -> str:
@@ -135,6 +139,9 @@ def main(argv: list[str] | None = None) -> int:
         elif name == "reliability":
             res = reliability(args.quick, _log)
             _log("\n" + report.reliability_table(res, False) + "\n")
+        elif name == "sweep":
+            res = sweep_benchmark(args.quick)
+            _log("\n" + sweep_report(res) + "\n")
         else:
             ok, msg = sections.engine_status()
             res = (memory(cfg.memory_paths, cfg.memory_steps, args.quick or

@@ -291,4 +291,10 @@ def results_markdown(data: dict[str, Any]) -> str:
                 f"({big.get('work', 0):.2g} agent-path-steps, about the largest run the server "
                 "allows) while session B's default run (100 paths x 10,000 steps) follows "
                 "γ moves.", "", reliability_table(s, True), ""]
+    if "sweep" in secs:
+        from .sweep_bench import format_report
+
+        s = secs["sweep"]
+        out += ["## (7) Sweeps on Dask distributed", "", _run_line(s, m.get("cores")), "",
+                "```", format_report(s), "```", ""]
     return "\n".join(out).rstrip() + "\n"
