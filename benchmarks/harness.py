@@ -29,9 +29,9 @@ from . import c_loop, report, sections
 from .machine import load_average, machine_info
 from .memory import memory
 from .reliability import reliability
+from .startup import startup
 from .sweep_bench import format_report as sweep_report
 from .sweep_bench import sweep_benchmark
-from .startup import startup
 
 HERE = Path(__file__).resolve().parent
 SECTIONS = ("throughput", "dashboard", "startup", "scaling", "memory", "reliability",
