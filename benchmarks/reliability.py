@@ -6,7 +6,8 @@ Measured on the sessions' own state objects in this process (as the served app r
   idle and while session A runs about the largest run the server allows;
 * time from Stop, and from closing A's page, until the process is idle again (CPU time);
 * resident memory across 100 page cycles (dashboard built, run, closed), and after three
-  large scenarios (250 agents, the most sample paths allowed), with the result cache's bytes.
+  large scenarios (as many agents as the page takes, up to 250, and the most sample paths),
+  with the result cache's bytes.
 """
 
 from __future__ import annotations
@@ -116,13 +117,15 @@ def reliability(quick: bool, log: Callable[[str], None]) -> dict[str, Any]:
     rss1 = process.memory_info().rss
     states, peak_cache = [], 0
     for k in range(3):
-        W = engine.presets.GRAPHS["ring"](250)
+        W = engine.presets.GRAPHS["ring"](min(250, LIMITS.max_agents))
         sc = engine.Scenario(adjacency=W, n_paths=50, T=2.0, seed=k,
                              n_sample_paths=LIMITS.max_sample_paths)
         s = ExplorerState(sc, compare_gammas="0", autorun=False)
         s.compare_enabled = False
         s.run()
         s.wait_idle(300)
+        if s.result is None or not s.result.complete:
+            raise RuntimeError(f"the large scenario did not run: {s.run_error or s.field_errors}")
         states.append(s)
         peak_cache = max(peak_cache, result_cache.nbytes)
     for s in states:

@@ -166,7 +166,15 @@ def served():
         except subprocess.TimeoutExpired:
             proc.kill()
             out, _ = proc.communicate()
-    assert "Traceback" not in out, out[-3000:]
+    assert not our_tracebacks(out), out[-3000:]
+
+
+def our_tracebacks(log: str) -> list[str]:
+    """Tracebacks in a server log, less Tornado's note that a page closed while a message was
+    on its way to it (WebSocketClosedError: upstream, harmless, not ours)."""
+    blocks = log.split("Traceback (most recent call last):")[1:]
+    return [b for b in blocks if "WebSocketClosedError" not in b
+            and "StreamClosedError" not in b]
 
 
 def _handshake(port: int, origin: str | None) -> str:

@@ -175,7 +175,7 @@ def test_three_large_scenarios_keep_the_cache_under_its_cap_and_are_released():
     states = []
     try:
         for k in range(3):
-            W = engine.presets.GRAPHS["ring"](250)
+            W = engine.presets.GRAPHS["ring"](min(250, LIMITS.max_agents))
             sc = small(adjacency=W, n_sample_paths=LIMITS.max_sample_paths, seed=k)
             s = ExplorerState(sc, compare_gammas="0", autorun=False)
             s.compare_enabled = False
