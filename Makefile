@@ -49,7 +49,13 @@ test: install chromium
 test-fast: install
 	$(PY) -m pytest -m "not browser and not slow"
 
+# The bench extras (sdeint, psutil, jax: the JAX peer is measured) and gcc for the SIMD C
+# reference (glibc's libmvec comes with libc6-dev); apt only when gcc is missing and we are root.
 bench: install
+	$(PY) -m pip install --quiet -e '.[test,bench,jax]'
+	@command -v gcc >/dev/null || { if [ "$$(id -u)" = "0" ]; then \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq gcc libc6-dev >/dev/null; \
+	  else echo "gcc is missing: run 'sudo apt-get install -y gcc libc6-dev'"; exit 1; fi; }
 	$(PY) -m benchmarks
 
 # The engine writes the data (npz, summary.json); app.report draws the figures from it.

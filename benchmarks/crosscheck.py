@@ -1,8 +1,10 @@
 """Cross-checks of the references before anything is timed.
 
-The C loop (file mode), the NumPy reference and sdeint integrate the same increments; their
-final states must agree to about machine precision (the only differences are the order of
-floating-point sums inside the small products).
+The C loop (file mode), the SIMD C loop (file mode), the NumPy reference, sdeint and the JAX
+peer integrate the same increments; their final states must agree to about machine precision
+(the only differences are the order of floating-point sums inside the small products, and
+contractions under -ffast-math / XLA). Then the references that draw their own normals (both C
+loops' run modes, JAX) are compared with NumPy on the statistics.
 """
 
 from __future__ import annotations
@@ -11,10 +13,10 @@ import dataclasses
 
 import numpy as np
 
-from . import c_loop
+from . import c_loop, simd_loop
 from .model import Model
 from .numpy_reference import final_statistics, simulate_numpy
-from .peers import simulate_sdeint
+from .peers import jax_available, make_jax_simulator, simulate_jax_dw, simulate_sdeint
 
 #: Relative agreement required of trajectories on identical increments.
 TRAJECTORY_RTOL = 1e-12
@@ -60,12 +62,21 @@ def increments(n_paths: int, n_steps: int, dt: float, seed: int) -> np.ndarray:
 
 def check_trajectories(model: Model, *, n_paths: int = 8, n_steps: int = 1024,
                        dt: float = 2.0**-10, seed: int = 12345,
-                       with_sdeint: bool = True) -> TrajectoryCheck:
-    """C (file mode) vs NumPy vs sdeint on the same increments."""
+                       with_sdeint: bool = True, with_simd: bool = True,
+                       with_jax: bool | None = None) -> TrajectoryCheck:
+    """C (file mode) vs NumPy vs sdeint, and the SIMD C loop and JAX (when installed) vs C,
+    on the same increments. The default 8 paths fill a SIMD block only half: the unused lanes
+    run too and must not leak into the used ones."""
     dW = increments(n_paths, n_steps, dt, seed)
     res_c = c_loop.run_file(model, dW, dt)
     res_np = simulate_numpy(model, n_paths, n_steps, dt, dW=dW)
     diffs = {"C vs NumPy": rel_diff(res_c, res_np)}
+    if with_simd:
+        diffs["SIMD C vs C"] = rel_diff(simd_loop.run_file(model, dW, dt), res_c)
+    if with_jax is None:
+        with_jax = jax_available()
+    if with_jax:
+        diffs["JAX vs C"] = rel_diff(simulate_jax_dw(model, dW, dt), res_c)
     if with_sdeint:
         res_sde = simulate_sdeint(model, n_paths, n_steps, dt, dW=dW)
         diffs["C vs sdeint"] = rel_diff(res_c, res_sde)
@@ -113,8 +124,9 @@ def compare_samples(label: str, a: dict[str, np.ndarray], b: dict[str, np.ndarra
 
 
 def check_c_statistics(model: Model, *, n_paths: int = 4000, n_steps: int = 1000,
-                       dt: float = 1e-3, seed: int = 7) -> StatisticsCheck:
-    """C run mode (its own xoshiro/Box–Muller normals) vs NumPy (PCG64) on the checksums.
+                       dt: float = 1e-3, seed: int = 7, simd: bool = False) -> StatisticsCheck:
+    """C run mode (its own xoshiro/Box–Muller normals) vs NumPy (PCG64) on the checksums;
+    ``simd=True``: the SIMD C loop's run mode (the same streams, libmvec's log/cos/sin).
 
     The C run mode has the paper model built in (preset graph of ``model.protocol``, fixed x0):
     ``model`` must be :func:`~benchmarks.model.paper_model` or ``undirected_model``.
@@ -122,7 +134,8 @@ def check_c_statistics(model: Model, *, n_paths: int = 4000, n_steps: int = 1000
     The C loop reports only means, so the standard error comes from the NumPy sample (the
     two runs have the same number of paths and, under the null, the same variance).
     """
-    out_c = c_loop.run(n_paths, n_steps, dt, seed, protocol=model.protocol, gamma=model.gamma)
+    runner = simd_loop.run if simd else c_loop.run
+    out_c = runner(n_paths, n_steps, dt, seed, protocol=model.protocol, gamma=model.gamma)
     x, c = simulate_numpy(model, n_paths, n_steps, dt, seed=seed)
     obs = path_observables(model, x, c)
     st_np = final_statistics(model, x, c)
@@ -131,7 +144,18 @@ def check_c_statistics(model: Model, *, n_paths: int = 4000, n_steps: int = 1000
     sd = {"mean_final_log_xi2": obs["log_xi2"].std(ddof=1),
           "mean_final_c": obs["mean_c"].std(ddof=1)}
     z = {k: abs(a[k] - b[k]) / (sd[k] * np.sqrt(2.0 / n_paths)) for k in a}
-    return StatisticsCheck(f"C run mode vs NumPy, {n_paths} paths x {n_steps} steps", a, b, z)
+    name = "SIMD C" if simd else "C"
+    return StatisticsCheck(f"{name} run mode vs NumPy, {n_paths} paths x {n_steps} steps",
+                           a, b, z)
+
+
+def check_jax_statistics(model: Model, *, n_paths: int = 4000, n_steps: int = 1000,
+                         dt: float = 1e-3, seed: int = 7) -> StatisticsCheck:
+    """The JAX peer with its own normals (the timed code path) vs NumPy, per-path samples."""
+    x_j, c_j = make_jax_simulator(model, n_steps, dt)(seed, n_paths)
+    x, c = simulate_numpy(model, n_paths, n_steps, dt, seed=seed)
+    return compare_samples(f"JAX (own normals) vs NumPy, {n_paths} paths x {n_steps} steps",
+                           path_observables(model, x_j, c_j), path_observables(model, x, c))
 
 
 # ----------------------------------------------------------------------------- engine

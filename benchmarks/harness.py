@@ -2,7 +2,8 @@
 
 Sections (``--only`` takes a name or its number, and may be repeated)::
 
-    1 throughput   C loop, NumPy, sdeint, JAX and the engine on the paper example
+    1 throughput   C loop, SIMD C loop, NumPy, sdeint, JAX and the engine on the paper
+                   example; cost of statistics, 2 threads vs 1 and the targets
     2 dashboard    parameter change -> result ready (engine side; browser part read from file)
     3 startup      `panel serve app` to the first HTTP 200, cold and warm numba cache
     4 scaling      cost per path-step against N on ring-with-chords graphs
@@ -25,7 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from . import c_loop, report, sections
+from . import c_loop, report, sections, simd_loop
 from .machine import load_average, machine_info
 from .memory import memory
 from .reliability import reliability
@@ -96,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         binary = c_loop.build()
         _log(f"C loop: {c_loop.compile_command()} -> {binary}")
+        binary = simd_loop.build()
+        _log(f"SIMD C loop: {simd_loop.compile_command()} -> {binary}")
     except c_loop.CBuildError as exc:
         _log(f"C loop could not be built: {exc}")
         return 2
@@ -116,6 +119,8 @@ def main(argv: list[str] | None = None) -> int:
             res = sections.throughput(cfg, _log)
             _log("\n" + report.checks_table(res["checks"], False) + "\n")
             _log(report.throughput_table(res, False) + "\n")
+            if res.get("targets"):
+                _log(report.targets_table(res, False) + "\n")
         elif name == "dashboard":
             res = sections.dashboard(cfg, _log, args.out)
             if not res.get("skipped"):

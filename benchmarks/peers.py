@@ -85,27 +85,19 @@ def jax_available() -> bool:
     return importlib.util.find_spec("jax") is not None
 
 
-def make_jax_simulator(model: Model, n_steps: int, dt: float):
-    """A jitted ``run(key, n_paths) -> (x, c)`` (lax.scan over steps, vmap over paths), float64.
-
-    Raises ImportError when JAX is not installed. The increments are drawn inside the scan
-    (``jax.random.normal`` per path-step with a split key per path).
-    """
+def _jax_euler_step(model: Model, dt: float):
+    """``step(x, c, k, dw) -> (x, c)``: one Euler step of one path, in jax.numpy."""
     import jax
-    import jax.numpy as jnp
 
     jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
     A, B, C, P, K, Gam, L = (jnp.asarray(a) for a in (model.A, model.B, model.C, model.P,
                                                       model.K, model.Gamma, model.L))
-    x0, c0 = jnp.asarray(model.x0), jnp.asarray(model.c0)
     k1, k2, mu, gamma = model.k1, model.k2, model.mu, model.gamma
-    sqrt_dt = float(np.sqrt(dt))
     undirected = model.protocol == "undirected"
 
-    def step(carry, k):
-        x, c, key = carry
-        key, sub = jax.random.split(key)
-        dw = sqrt_dt * jax.random.normal(sub, dtype=jnp.float64)
+    def step(x, c, k, dw):
         xi = L @ x
         sigma = jnp.einsum("ik,kl,il->i", xi, P, xi)
         q = jnp.einsum("ik,kl,il->i", xi, Gam, xi)
@@ -113,6 +105,53 @@ def make_jax_simulator(model: Model, n_steps: int, dt: float):
         u = (c * Sig)[:, None] * (xi @ K.T)
         x_new = x + (x @ A.T + u @ B.T) * dt + (x @ C.T) * dw
         c_new = c + dt * jnp.exp(gamma * k * dt) * q
+        return x_new, c_new
+
+    return step
+
+
+def simulate_jax_dw(model: Model, dW: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The JAX peer's step (vmap over paths, lax.scan over steps) on given increments ``dW``
+    (n_paths, n_steps); returns the final ``x`` (P, N, n) and ``c`` (P, N)."""
+    import jax
+    import jax.numpy as jnp
+
+    step = _jax_euler_step(model, dt)
+    x0, c0 = jnp.asarray(model.x0), jnp.asarray(model.c0)
+
+    def one_path(dw_path):
+        def body(carry, kdw):
+            x, c = step(*carry, kdw[0], kdw[1])
+            return (x, c), None
+
+        ks = jnp.arange(dw_path.shape[0], dtype=jnp.float64)
+        (x, c), _ = jax.lax.scan(body, (x0, c0), jnp.stack([ks, dw_path], axis=1))
+        return x, c
+
+    x, c = jax.jit(jax.vmap(one_path))(jnp.asarray(dW, dtype=jnp.float64))
+    return np.asarray(x), np.asarray(c)
+
+
+def make_jax_simulator(model: Model, n_steps: int, dt: float):
+    """A jitted ``run(key, n_paths) -> (x, c)`` (lax.scan over steps, vmap over paths), float64.
+
+    Raises ImportError when JAX is not installed. The increments are drawn inside the scan
+    (``jax.random.normal`` per path-step with a split key per path).
+    """
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    x0, c0 = jnp.asarray(model.x0), jnp.asarray(model.c0)
+    sqrt_dt = float(np.sqrt(dt))
+    euler = _jax_euler_step(model, dt)
+
+    def step(carry, k):
+        x, c, key = carry
+        key, sub = jax.random.split(key)
+        dw = sqrt_dt * jax.random.normal(sub, dtype=jnp.float64)
+        x_new, c_new = euler(x, c, k, dw)
         return (x_new, c_new, key), None
 
     def one_path(key):
@@ -128,3 +167,43 @@ def make_jax_simulator(model: Model, n_steps: int, dt: float):
         return np.asarray(x), np.asarray(c)
 
     return run
+
+
+_JAX_WORKER = """
+import json, os, sys, time
+os.sched_setaffinity(0, [int(c) for c in sys.argv[7].split(",")])  # before XLA starts threads
+from benchmarks.model import paper_model, undirected_model
+from benchmarks.peers import make_jax_simulator
+protocol, P, S, dt, seed, repeats = sys.argv[1], *map(int, sys.argv[2:4]), float(sys.argv[4]), \\
+    *map(int, sys.argv[5:7])
+model = paper_model() if protocol == "unified" else undirected_model()
+run = make_jax_simulator(model, S, dt)
+run(seed, P)  # jit compile + first run
+times, cpu = [], []
+for _ in range(repeats):
+    c0, t0 = time.process_time(), time.perf_counter()
+    run(seed, P)
+    times.append(time.perf_counter() - t0)
+    cpu.append(time.process_time() - c0)
+print(json.dumps({"times": times, "cpu_times": cpu}))
+"""
+
+
+def time_jax_on_cores(protocol: str, n_paths: int, n_steps: int, dt: float, seed: int,
+                      repeats: int, cores: int = 1) -> dict[str, list[float]]:
+    """Time the JAX peer in a subprocess pinned to ``cores`` CPUs (``sched_setaffinity``
+    before JAX is imported, so every XLA thread inherits it): JAX on the same core count as an
+    engine run with that many numba threads. Returns ``{"times": [...], "cpu_times": [...]}``."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    cpus = sorted(os.sched_getaffinity(0))[:cores]
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    proc = subprocess.run(
+        [sys.executable, "-c", _JAX_WORKER, protocol, str(n_paths), str(n_steps), repr(dt),
+         str(seed), str(repeats), ",".join(map(str, cpus))],
+        capture_output=True, text=True, env=env, check=True)
+    return json.loads(proc.stdout.strip().splitlines()[-1])

@@ -43,8 +43,8 @@ PROTOCOL_SHORT = {"unified": "directed unified", "undirected": "undirected g=1"}
 
 def throughput_table(section: dict[str, Any], markdown: bool) -> str:
     headers = ["implementation", "protocol", "scheme", "threads", "paths", "steps",
-               "path-steps/s best", "(median)", "ratio to C", "per CPU-s", "ratio (CPU)",
-               "note"]
+               "path-steps/s best", "(median)", "ratio to C", "ratio to SIMD C", "per CPU-s",
+               "ratio to SIMD C (CPU)", "note"]
     rows = []
     for r in section.get("rows", []):
         rows.append([
@@ -53,11 +53,19 @@ def throughput_table(section: dict[str, Any], markdown: bool) -> str:
             f"{r['steps']:,}" if r["steps"] else "-", _fmt_rate(r.get("rate")),
             _fmt_rate(_median_rate(r)),
             "-" if r.get("ratio_c") is None else f"{r['ratio_c']:.3g}",
+            "-" if r.get("ratio_simd") is None else f"{r['ratio_simd']:.3g}",
             _fmt_rate(r.get("rate_cpu")),
-            "-" if r.get("ratio_c_cpu") is None else f"{r['ratio_c_cpu']:.3g}",
+            "-" if r.get("ratio_simd_cpu") is None else f"{r['ratio_simd_cpu']:.3g}",
             r.get("note", ""),
         ])
     return table(headers, rows, markdown)
+
+
+def targets_table(section: dict[str, Any], markdown: bool) -> str:
+    rows = [[t["name"], "-" if t.get("value") is None else f"{t['value']:.2f}x", t["target"],
+             {True: "holds", False: "MISSED", None: "not measured"}[t.get("holds")],
+             t.get("detail", "")] for t in section.get("targets", [])]
+    return table(["measurement", "value", "target", "", "detail"], rows, markdown)
 
 
 def checks_table(checks: list[dict[str, Any]], markdown: bool) -> str:
@@ -228,6 +236,16 @@ def results_markdown(data: dict[str, Any]) -> str:
                 "### Cross-checks (before timing)", "", checks_table(s.get("checks", []), True),
                 "", "### Path-steps per second", "", throughput_table(s, True), ""]
         out += [f"- {n}" for n in s.get("notes", [])] + [""]
+        if s.get("targets"):
+            out += ["### Targets (issue \"Performance, second round\")", "",
+                    "Paper example, directed, unified mu = 1, Euler unless named, dt = 1e-3; "
+                    "ratios of best wall times of engine.simulate (best of "
+                    f"{s.get('repeats', 3)}+ repeats after a warm-up). 'default recording' = "
+                    "record_every None (about 500 records: every step at 500 steps, every "
+                    "20th at 10,000); '2 records' = record_every = n_steps.", "",
+                    targets_table(s, True), ""]
+            out += [f"- {n}" for n in s.get("target_notes", [])]
+            out += [""] if s.get("target_notes") else []
     if "dashboard" in secs:
         s = secs["dashboard"]
         out += ["## (2) Dashboard latency", "", _run_line(s, m.get("cores")), ""]

@@ -18,11 +18,11 @@ from typing import Any
 
 import numpy as np
 
-from . import c_loop, crosscheck
+from . import c_loop, crosscheck, simd_loop
 from .model import Model, directed_weights, paper_model, undirected_model
 from .model import ring_with_chords_weights as fallback_ring_with_chords
 from .numpy_reference import simulate_numpy
-from .peers import jax_available, make_jax_simulator, simulate_sdeint
+from .peers import jax_available, make_jax_simulator, simulate_sdeint, time_jax_on_cores
 from .timing import Timing, measure
 
 Log = Callable[[str], None]
@@ -44,6 +44,11 @@ class Config:
     sdeint_size: tuple[int, int] = (100, 1_000)
     stats_size: tuple[int, int] = (4_000, 1_000)
     threads: tuple[int, ...] = (1, 2)
+    #: Cost of statistics: default recording against 2 records at these paths x steps.
+    recording_paths: tuple[int, ...] = (100, 1_000, 10_000)
+    recording_steps: tuple[int, ...] = (500, 10_000)
+    #: 2 threads against 1 (default recording) at these path counts (and recording_steps).
+    thread_paths: tuple[int, ...] = (1_000, 10_000)
     dashboard_repeats: int = 5
     scaling_N: tuple[int, ...] = (10, 100, 1_000, 10_000)
     scaling_steps: int = 1_000
@@ -57,6 +62,8 @@ class Config:
     @classmethod
     def quick_config(cls) -> Config:
         return cls(quick=True, sizes=((100, 200), (1_000, 50)), sdeint_size=(5, 100),
+                   recording_paths=(100, 1_000), recording_steps=(50, 200),
+                   thread_paths=(1_000,),
                    stats_size=(500, 100), dashboard_repeats=3, scaling_steps=50,
                    scaling_paths=32, big_case=(1_000, 100, 20), memory_steps=20,
                    startup_repeats=1, startup_cold=False)
@@ -180,6 +187,23 @@ def run_checks(cfg: Config, log: Log, engine_ok: bool) -> list[dict[str, Any]]:
         out.append({"name": f"C run mode vs NumPy statistics, {label}", "passed": st.passed,
                     "summary": st.summary()})
         log(f"  check: {out[-1]['name']}: {st.summary()}")
+        st = crosscheck.check_c_statistics(model, n_paths=P, n_steps=S, dt=DT, seed=SEED,
+                                           simd=True)
+        out.append({"name": f"SIMD C run mode vs NumPy statistics, {label}",
+                    "passed": st.passed, "summary": st.summary()})
+        log(f"  check: {out[-1]['name']}: {st.summary()}")
+        out.append(_simd_vs_c_run(model, P, S, label))
+        log(f"  check: {out[-1]['name']}: {out[-1]['summary']}")
+        if jax_available():
+            try:
+                st = crosscheck.check_jax_statistics(model, n_paths=P, n_steps=S, dt=DT,
+                                                     seed=SEED)
+                out.append({"name": f"JAX (own normals) vs NumPy statistics, {label}",
+                            "passed": st.passed, "summary": st.summary()})
+            except Exception as exc:  # noqa: BLE001
+                out.append({"name": f"JAX statistics, {label}", "passed": False,
+                            "summary": f"could not run: {_error_note(exc)}"})
+            log(f"  check: {out[-1]['name']}: {out[-1]['summary']}")
     if not np.array_equal(paper_model().W, directed_weights()):
         out.append({"name": "directed graph", "passed": False,
                     "summary": "the engine's directed preset differs from the graph built "
@@ -187,9 +211,28 @@ def run_checks(cfg: Config, log: Log, engine_ok: bool) -> list[dict[str, Any]]:
     return out
 
 
-def _time_c(protocol: str, P: int, S: int, repeats: int) -> Timing:
+#: Relative agreement of the two C loops' run-mode checksums (the same xoshiro streams per
+#: path; libmvec's log/cos/sin and -ffast-math contractions differ from libm by a few ulp).
+SIMD_RUN_RTOL = 1e-9
+
+
+def _simd_vs_c_run(model: Model, P: int, S: int, label: str) -> dict[str, Any]:
+    a = c_loop.run(P, S, DT, SEED, protocol=model.protocol, gamma=model.gamma)
+    b = simd_loop.run(P, S, DT, SEED, protocol=model.protocol, gamma=model.gamma)
+    keys = ("mean_final_xi2", "mean_final_log_xi2", "mean_final_c")
+    rel = {k: abs(a[k] - b[k]) / max(abs(a[k]), 1e-300) for k in keys}
+    passed = all(np.isfinite(v) and v <= SIMD_RUN_RTOL for v in rel.values())
+    parts = ", ".join(f"{k}: {a[k]:.10g} vs {b[k]:.10g} (rel {rel[k]:.1e})" for k in keys)
+    return {"name": f"SIMD C vs C run mode (same streams per path), {label}", "passed": passed,
+            "summary": f"{'PASS' if passed else 'FAIL'} ({P} paths x {S} steps, rel tol "
+                       f"{SIMD_RUN_RTOL:g}: {parts})", "values": rel}
+
+
+def _time_c(protocol: str, P: int, S: int, repeats: int, simd: bool = False) -> Timing:
+    runner = simd_loop.run if simd else c_loop.run
+
     def once():
-        out = c_loop.run(P, S, DT, SEED, protocol=protocol)
+        out = runner(P, S, DT, SEED, protocol=protocol)
         return out["elapsed_s"], out.get("cpu_s", out["elapsed_s"])
 
     return measure(once, repeats=repeats, self_timed=True)
@@ -210,8 +253,15 @@ def throughput(cfg: Config, log: Log) -> dict[str, Any]:
         f"Engine: engine.simulate wall time with x0 fixed (the C loop's), record_every = "
         f"{RECORD_EVERY}; warm-up = one run of the same scenario with 16 paths x 100 steps "
         "(same compiled kernel); 'kernel' = share of the time inside the numba kernel.",
-        "ratio = path-steps/s divided by the C loop's at the same protocol and size (the C "
-        "loop is Euler only: for other schemes the ratio is to C Euler).",
+        f"SIMD C: `{simd_loop.compile_command()}`; 16 paths in lockstep, structure of arrays, "
+        "lane loops innermost, glibc's libmvec log/cos/sin; the same xoshiro256++ stream per "
+        "path as the plain C loop. " + _vec_note(),
+        "ratio to C / ratio to SIMD C = path-steps/s divided by the plain / SIMD C loop's at "
+        "the same protocol and size (both are Euler only: for other schemes the ratio is to "
+        "C Euler). The headline ratio is engine (1 thread) / SIMD C.",
+        "JAX: 'XLA default' runs in this process (XLA may use both cores); '1 core' runs in a "
+        "subprocess pinned to one CPU (sched_setaffinity before JAX starts), the same core "
+        "count as the engine's 1-thread rows. JIT compile excluded (first call = warm-up).",
         "per CPU-s = path-steps per second of process CPU time (all threads; best repeat): "
         "steadier than wall time when other jobs share the machine, and for 2 threads it "
         "shows the parallel overhead (ideal: equal to the 1-thread value).",
@@ -222,15 +272,21 @@ def throughput(cfg: Config, log: Log) -> dict[str, Any]:
     checks = run_checks(cfg, log, engine_ok)
     rows: list[dict[str, Any]] = []
     c_rates: dict[tuple[str, int, int], tuple[float, float]] = {}
+    simd_rates: dict[tuple[str, int, int], tuple[float, float]] = {}
     for protocol, model in models().items():
         sizes = list(cfg.sizes)
         for P, S in [*sizes, cfg.sdeint_size]:
             t = _time_c(protocol, P, S, cfg.repeats)
             r = row("C loop", protocol, "euler", 1, P, S, t)
             c_rates[(protocol, P, S)] = (r["rate"], r["rate_cpu"])
-            if (P, S) in sizes or (P, S) == cfg.sdeint_size:
-                rows.append(r)
+            rows.append(r)
             log(f"  C          {protocol:10s} {P:6d} x {S:6d}: {r['rate']:.3e} path-steps/s")
+        for P, S in sizes:
+            t = _time_c(protocol, P, S, cfg.repeats, simd=True)
+            r = row("SIMD C (16 lanes, libmvec)", protocol, "euler", 1, P, S, t)
+            simd_rates[(protocol, P, S)] = (r["rate"], r["rate_cpu"])
+            rows.append(r)
+            log(f"  SIMD C     {protocol:10s} {P:6d} x {S:6d}: {r['rate']:.3e} path-steps/s")
         for P, S in sizes:
             t = measure(lambda m=model, P=P, S=S: simulate_numpy(m, P, S, DT, seed=SEED),
                         repeats=cfg.repeats)
@@ -253,8 +309,15 @@ def throughput(cfg: Config, log: Log) -> dict[str, Any]:
             r["ratio_c"] = r["rate"] / c[0]
             if r["rate_cpu"] and c[1]:
                 r["ratio_c_cpu"] = r["rate_cpu"] / c[1]
+        v = simd_rates.get((r["protocol"], r["paths"], r["steps"]))
+        if r["rate"] and v:
+            r["ratio_simd"] = r["rate"] / v[0]
+            if r["rate_cpu"] and v[1]:
+                r["ratio_simd_cpu"] = r["rate_cpu"] / v[1]
+    ceiling_value = None
     try:
         ceiling = c_loop.parallel_ceiling(2000, 2000 if not cfg.quick else 200, DT)
+        ceiling_value = ceiling["ceiling"]
         notes.append(
             "Two-core ceiling of this machine: two copies of the C loop started together take "
             f"{ceiling['pair_s']:.3f} s against {ceiling['alone_s']:.3f} s for one alone, so "
@@ -268,7 +331,12 @@ def throughput(cfg: Config, log: Log) -> dict[str, Any]:
         notes.append(f"C generator alone (xoshiro256++ + Box-Muller): {normals:.3e} normals/s.")
     except Exception as exc:  # noqa: BLE001
         notes.append(f"C generator rate not measured: {_error_note(exc)}")
-    return {"rows": rows, "checks": checks, "notes": notes, "engine": engine_msg}
+    targets: list[dict[str, Any]] = []
+    if engine_ok:
+        log("(1) throughput: cost of statistics, threads, targets")
+        targets = _targets(cfg, rows, ceiling_value, log)
+    return {"rows": rows, "checks": checks, "notes": notes, "engine": engine_msg,
+            "targets": targets}
 
 
 def _jax_rows(cfg: Config, model: Model, protocol: str, log: Log) -> list[dict[str, Any]]:
@@ -286,6 +354,130 @@ def _jax_rows(cfg: Config, model: Model, protocol: str, log: Log) -> list[dict[s
         except Exception as exc:  # noqa: BLE001
             out.append(row("JAX (lax.scan + vmap)", protocol, "euler", "-", P, S, None,
                            note=_error_note(exc)))
+        try:
+            res = time_jax_on_cores(protocol, P, S, DT, SEED, cfg.repeats, cores=1)
+            t = Timing(res["times"], res["cpu_times"], "same call (includes jit compile)")
+            out.append(row("JAX (lax.scan + vmap)", protocol, "euler", "1 core", P, S, t,
+                           note="subprocess pinned to 1 CPU"))
+            log(f"  JAX 1 core {protocol:10s} {P:6d} x {S:6d}: {out[-1]['rate']:.3e}")
+        except Exception as exc:  # noqa: BLE001
+            out.append(row("JAX (lax.scan + vmap)", protocol, "euler", "1 core", P, S, None,
+                           note=_error_note(exc)))
+    return out
+
+
+def _vec_note() -> str:
+    try:
+        v = simd_loop.vectorisation()
+    except Exception as exc:  # noqa: BLE001
+        return f"(vectorisation report unavailable: {_error_note(exc)})"
+    return (f"gcc -fopt-info-vec: {v['vectorised_loops']} loops vectorised "
+            f"({'/'.join(v['vector_bytes'])}-byte vectors); libmvec functions called: "
+            f"{', '.join(v['libmvec']) or 'NONE (not vectorised)'}.")
+
+
+def _recording_case(model: Model, P: int, S: int, record_every: int | None, threads: int,
+                    repeats: int) -> tuple[Timing, int]:
+    sc = crosscheck.engine_scenario_for(model, n_paths=P, n_steps=S, dt=DT, seed=SEED,
+                                        record_every=record_every)
+    warm = sc.replace(n_paths=min(P, 16), T=min(S, 100) * DT, record_every=None)
+    from engine.simulate import recording_step
+
+    with numba_threads(threads):
+        t, _, _ = _time_engine(sc, warm, "16 paths x 100 steps", repeats)
+    return t, S // recording_step(sc) + 1
+
+
+def _find(rows: list[dict[str, Any]], **match) -> dict[str, Any] | None:
+    for r in rows:
+        if all(r.get(k) == v for k, v in match.items()) and r.get("rate"):
+            return r
+    return None
+
+
+def _target(name: str, value: float | None, target: str, ok: bool | None,
+            detail: str) -> dict[str, Any]:
+    return {"name": name, "value": value, "target": target,
+            "holds": None if value is None else bool(ok), "detail": detail}
+
+
+def _targets(cfg: Config, rows: list[dict[str, Any]], ceiling: float | None,
+             log: Log) -> list[dict[str, Any]]:
+    """The issue's targets (paper example, directed, unified mu = 1, Euler unless named):
+    cost of statistics (default recording vs 2 records), 2 threads vs 1, engine vs SIMD C and
+    JAX, and the schemes against Euler. Ratios of best wall times (the CPU-time ratio beside
+    it in the detail)."""
+    model = paper_model()
+    out: list[dict[str, Any]] = []
+    one: dict[tuple[int, int], Timing] = {}
+    for S in cfg.recording_steps:
+        for P in cfg.recording_paths:
+            try:
+                t_def, n_rec = _recording_case(model, P, S, None, 1, cfg.repeats)
+                t_two, _ = _recording_case(model, P, S, S, 1, cfg.repeats)
+            except Exception as exc:  # noqa: BLE001
+                out.append(_target(f"recording cost, {P:,} paths x {S:,} steps", None,
+                                   "<= 1.3x", None, _error_note(exc)))
+                continue
+            one[(P, S)] = t_def
+            ratio = t_def.best / t_two.best
+            out.append(_target(
+                f"recording cost, {P:,} paths x {S:,} steps, 1 thread", ratio, "<= 1.3x",
+                ratio <= 1.3,
+                f"default recording ({n_rec} records) {P * S / t_def.best:.3g} path-steps/s "
+                f"vs 2 records {P * S / t_two.best:.3g}; CPU ratio "
+                f"{t_def.best_cpu / t_two.best_cpu:.2f}x"))
+            log(f"  {out[-1]['name']}: {ratio:.2f}x ({out[-1]['detail']})")
+    if max_threads() >= 2:
+        for S in cfg.recording_steps:
+            for P in cfg.thread_paths:
+                try:
+                    t1 = one.get((P, S)) or _recording_case(model, P, S, None, 1,
+                                                            cfg.repeats)[0]
+                    t2, _ = _recording_case(model, P, S, None, 2, cfg.repeats)
+                except Exception as exc:  # noqa: BLE001
+                    out.append(_target(f"2 threads vs 1, {P:,} paths x {S:,} steps", None,
+                                       ">= 1.8x", None, _error_note(exc)))
+                    continue
+                speedup = t1.best / t2.best
+                out.append(_target(
+                    f"2 threads vs 1, {P:,} paths x {S:,} steps, default recording", speedup,
+                    ">= 1.8x", speedup >= 1.8,
+                    f"1 thread {P * S / t1.best:.3g}, 2 threads {P * S / t2.best:.3g} "
+                    f"path-steps/s; CPU-s per run 1T {t1.best_cpu:.3g}, 2T {t2.best_cpu:.3g}"
+                    + (f"; machine's two-core ceiling {ceiling:.2f}x" if ceiling else "")))
+                log(f"  {out[-1]['name']}: {speedup:.2f}x")
+    for P, S in cfg.sizes:
+        eng = _find(rows, implementation="engine", protocol="unified", scheme="euler",
+                    threads=1, paths=P, steps=S)
+        simd = _find(rows, implementation="SIMD C (16 lanes, libmvec)", protocol="unified",
+                     paths=P, steps=S)
+        if eng and simd:
+            ratio = eng["rate"] / simd["rate"]
+            out.append(_target(
+                f"engine Euler / SIMD C, {P:,} paths x {S:,} steps, 1 thread", ratio,
+                ">= 0.6x" + ("" if P >= 10_000 else " (target set at 10,000 paths)"),
+                ratio >= 0.6,
+                f"engine {eng['rate']:.3g} (record_every {RECORD_EVERY}) vs SIMD C "
+                f"{simd['rate']:.3g} path-steps/s; CPU ratio "
+                f"{(eng['rate_cpu'] or 0) / (simd['rate_cpu'] or 1):.2f}x"))
+        jax1 = _find(rows, implementation="JAX (lax.scan + vmap)", protocol="unified",
+                     threads="1 core", paths=P, steps=S)
+        if eng and jax1:
+            ratio = eng["rate"] / jax1["rate"]
+            out.append(_target(f"engine / JAX, {P:,} paths x {S:,} steps, 1 core", ratio,
+                               ">= 3x", ratio >= 3.0,
+                               f"engine {eng['rate']:.3g} vs JAX {jax1['rate']:.3g} "
+                               "path-steps/s"))
+        for scheme, bound in (("milstein", 1.2), ("tamed", 1.2), ("implicit", 2.0)):
+            other = _find(rows, implementation="engine", protocol="unified", scheme=scheme,
+                          threads=1, paths=P, steps=S)
+            if eng and other:
+                ratio = eng["rate"] / other["rate"]
+                out.append(_target(f"{scheme} time / Euler time, {P:,} paths x {S:,} steps",
+                                   ratio, f"<= {bound:g}x", ratio <= bound,
+                                   f"{scheme} {other['rate']:.3g} vs Euler {eng['rate']:.3g} "
+                                   "path-steps/s, 1 thread"))
     return out
 
 

@@ -1,7 +1,8 @@
 """The benchmark references agree with each other (no timings are asserted here).
 
-The C loop (file mode), the vectorised NumPy reference and sdeint integrate the same Brownian
-increments of the paper's Section 5 example; their final states must agree to ~1e-12. The NumPy
+The C loop (file mode), the SIMD C loop (file mode), the vectorised NumPy reference, sdeint and
+the JAX peer (when installed) integrate the same Brownian increments of the paper's Section 5
+example; their final states must agree to ~1e-12. The NumPy
 reference's statistics must match an independent run (other seed, other generator: the C loop's
 own xoshiro256++ / Box–Muller normals) within Monte Carlo error.
 """
@@ -11,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from benchmarks import c_loop, crosscheck
+from benchmarks import c_loop, crosscheck, simd_loop
 from benchmarks.model import paper_model, undirected_model, undirected_weights
 from benchmarks.numpy_reference import simulate_numpy
 from benchmarks.peers import simulate_sdeint
@@ -28,6 +29,14 @@ def c_binary():
         return c_loop.build()
     except c_loop.CBuildError as exc:
         pytest.skip(f"C reference not buildable: {exc}")
+
+
+@pytest.fixture(scope="module")
+def simd_binary():
+    try:
+        return simd_loop.build()
+    except c_loop.CBuildError as exc:
+        pytest.skip(f"SIMD C reference not buildable: {exc}")
 
 
 DT = 2.0**-10  # a power of two, so sdeint's step (tspan[-1] - tspan[0]) / n is exactly DT
@@ -85,8 +94,46 @@ def test_numpy_blocks_do_not_change_the_trajectory(model):
 
 
 def test_harness_crosscheck_passes(model, c_binary):
-    check = crosscheck.check_trajectories(model, n_paths=4, n_steps=256)
+    check = crosscheck.check_trajectories(model, n_paths=4, n_steps=256, with_simd=False,
+                                          with_jax=False)
     assert check.passed, check.summary()
+
+
+@pytest.mark.parametrize("n_paths", [1, 16, 21])
+def test_simd_loop_same_trajectory_as_c(model, c_binary, simd_binary, n_paths):
+    """Full, partial (21 = 16 + 5) and single-lane blocks: unused lanes do not leak."""
+    dW = crosscheck.increments(n_paths, 300, DT, seed=31)
+    assert crosscheck.rel_diff(simd_loop.run_file(model, dW, DT),
+                               c_loop.run_file(model, dW, DT)) < 1e-12
+
+
+def test_simd_loop_general_parameters_and_undirected(c_binary, simd_binary):
+    for model in (paper_model(use_engine=False, W=undirected_weights(), gamma=0.5, mu=0.5),
+                  undirected_model(use_engine=False)):
+        dW = crosscheck.increments(5, 400, DT, seed=99)
+        assert crosscheck.rel_diff(simd_loop.run_file(model, dW, DT),
+                                   c_loop.run_file(model, dW, DT)) < 1e-12
+
+
+def test_simd_run_mode_matches_c_run_mode_and_numpy(model, c_binary, simd_binary):
+    """The same xoshiro256++ streams per path as the C loop: the checksums agree closely;
+    and NumPy's statistics agree within Monte Carlo error."""
+    a = c_loop.run(37, 200, 1e-3, 5)
+    b = simd_loop.run(37, 200, 1e-3, 5)
+    for key in ("mean_final_xi2", "mean_final_log_xi2", "mean_final_c"):
+        assert b[key] == pytest.approx(a[key], rel=1e-9)
+    check = crosscheck.check_c_statistics(model, n_paths=2000, n_steps=400, dt=1e-3, seed=3,
+                                          simd=True)
+    assert check.passed, check.summary()
+
+
+def test_jax_peer_same_trajectory_as_c(model, c_binary):
+    pytest.importorskip("jax")
+    from benchmarks.peers import simulate_jax_dw
+
+    dW = crosscheck.increments(3, 200, DT, seed=8)
+    assert crosscheck.rel_diff(simulate_jax_dw(model, dW, DT),
+                               c_loop.run_file(model, dW, DT)) < 1e-12
 
 
 def test_numpy_statistics_match_independent_run(model):
