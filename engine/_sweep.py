@@ -654,16 +654,26 @@ def dask_setup(worker) -> None:
         pass
 
 
+#: Dask settings of the LocalCluster: its diagnostics poll less often (event-loop tick every
+#: 20 ms, system and memory monitors every 0.5 s and 0.1 s by default), which halves the CPU
+#: an idle cluster takes (measured ~14 % -> ~7 % of a core for 2 workers), CPU the cells use.
+QUIET_CLUSTER = {"distributed.admin.tick.interval": "1s",
+                 "distributed.admin.system-monitor.interval": "2s",
+                 "distributed.worker.memory.monitor-interval": "1s"}
+
+
 def local_cluster(n_workers: int | None = None):
     """A LocalCluster of ``n_workers`` worker processes (default: one per core), one thread
     and one numba thread each."""
+    import dask
     from distributed import LocalCluster
 
-    return LocalCluster(n_workers=n_workers or worker_count(), threads_per_worker=1,
-                        processes=True, env=dict(WORKER_ENV), dashboard_address=None,
-                        preload=[__name__],
-                        # no dashboard; its HTTP server (health checks) on a free port
-                        scheduler_kwargs={"dashboard_address": ":0"})
+    with dask.config.set(QUIET_CLUSTER):  # read when the scheduler and nannies are created
+        return LocalCluster(n_workers=n_workers or worker_count(), threads_per_worker=1,
+                            processes=True, env=dict(WORKER_ENV), dashboard_address=None,
+                            preload=[__name__],
+                            # no dashboard; its HTTP server (health checks) on a free port
+                            scheduler_kwargs={"dashboard_address": ":0"})
 
 
 @contextlib.contextmanager
