@@ -116,6 +116,65 @@ def kernel_timer() -> Iterator[list[float]]:
         _kernels.simulate_batch = original
 
 
+#: The engine's compiled passes, timed separately by :func:`stage_timer` (the engine calls
+#: each through its ``engine._kernels`` module attribute).
+STAGES = {"simulate_batch": "kernel (steps + in-kernel recording)",
+          "accumulate_log_histogram": "quantile histograms",
+          "merge_top_values": "top values (tail index)",
+          "block_moments": "moments (intervals)",
+          "accumulate_groups": "path-group sums"}
+
+
+@contextlib.contextmanager
+def stage_timer() -> Iterator[dict[str, float]]:
+    """Seconds spent in each of the :data:`STAGES` functions while the block runs (summed over
+    calls and worker threads, so with 2 threads the sum can exceed the wall time)."""
+    from engine import _kernels
+
+    spent = dict.fromkeys(STAGES, 0.0)
+    originals = {name: getattr(_kernels, name) for name in STAGES}
+
+    def wrap(name, fn):
+        def timed(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[name] += time.perf_counter() - t0
+        return timed
+
+    for name, fn in originals.items():
+        setattr(_kernels, name, wrap(name, fn))
+    try:
+        yield spent
+    finally:
+        for name, fn in originals.items():
+            setattr(_kernels, name, fn)
+
+
+def breakdown(sc) -> dict[str, float]:
+    """Shares of one (warm) engine.simulate(sc) run's wall time by stage; 'rest' = Python-side
+    merging, exact quantiles (np.quantile, <= 1,000 paths) and the result."""
+    import engine
+
+    with stage_timer() as spent:
+        t0 = time.perf_counter()
+        engine.simulate(sc)
+        wall = time.perf_counter() - t0
+    out = {name: spent[name] / wall for name in STAGES}
+    out["rest"] = max(0.0, 1.0 - sum(out.values()))
+    out["wall_s"] = wall
+    return out
+
+
+def _breakdown_text(b: dict[str, float]) -> str:
+    short = {"simulate_batch": "kernel", "accumulate_log_histogram": "histograms",
+             "merge_top_values": "top values", "block_moments": "moments",
+             "accumulate_groups": "groups", "rest": "rest"}
+    return ", ".join(f"{label} {100 * b[k]:.0f}%" for k, label in short.items()
+                     if b.get(k, 0.0) >= 0.005)
+
+
 @contextlib.contextmanager
 def numba_threads(n: int) -> Iterator[None]:
     import numba
@@ -336,7 +395,8 @@ def throughput(cfg: Config, log: Log) -> dict[str, Any]:
         log("(1) throughput: cost of statistics, threads, targets")
         targets = _targets(cfg, rows, ceiling_value, log)
     return {"rows": rows, "checks": checks, "notes": notes, "engine": engine_msg,
-            "targets": targets}
+            "targets": targets, "repeats": cfg.repeats,
+            "target_notes": blocker_notes(targets, ceiling_value)}
 
 
 def _jax_rows(cfg: Config, model: Model, protocol: str, log: Log) -> list[dict[str, Any]]:
@@ -377,7 +437,8 @@ def _vec_note() -> str:
 
 
 def _recording_case(model: Model, P: int, S: int, record_every: int | None, threads: int,
-                    repeats: int) -> tuple[Timing, int]:
+                    repeats: int, with_breakdown: bool = False
+                    ) -> tuple[Timing, int, dict[str, float] | None]:
     sc = crosscheck.engine_scenario_for(model, n_paths=P, n_steps=S, dt=DT, seed=SEED,
                                         record_every=record_every)
     warm = sc.replace(n_paths=min(P, 16), T=min(S, 100) * DT, record_every=None)
@@ -385,7 +446,76 @@ def _recording_case(model: Model, P: int, S: int, record_every: int | None, thre
 
     with numba_threads(threads):
         t, _, _ = _time_engine(sc, warm, "16 paths x 100 steps", repeats)
-    return t, S // recording_step(sc) + 1
+        parts = breakdown(sc) if with_breakdown else None
+    return t, S // recording_step(sc) + 1, parts
+
+
+def blocker_notes(targets: list[dict[str, Any]], ceiling: float | None) -> list[str]:
+    """What blocks each missed target, from the measurements themselves."""
+    notes = []
+    rec = [t for t in targets if t["name"].startswith("recording cost") and "default_s" in t]
+    missed = [t for t in rec if t["holds"] is False]
+    if missed:
+        worst = max(missed, key=lambda t: t["value"])
+        P, S, R = worst["paths"], worst["steps"], worst["records"]
+        step_ns = 1e9 * worst["two_s"] / (P * S)
+        record_ns = 1e9 * (worst["default_s"] - worst["two_s"]) / (P * max(R - 2, 1))
+        b, b2 = worst["breakdown"], worst["breakdown_two"]
+        kernel_rec = (b["simulate_batch"] * b["wall_s"] - b2["simulate_batch"] * b2["wall_s"])
+        notes.append(
+            f"Recording cost (missed at {', '.join(t['name'].split(', ')[1] for t in missed)}): "
+            f"the default keeps about 500 records whatever the step count, so at {S:,} steps "
+            f"it records every {'' if S // max(R - 1, 1) <= 1 else f'{S // (R - 1)}th '}step. "
+            "A record costs "
+            f"{record_ns:.0f} ns per path (9 per-path values: |theta|^2, the n components, "
+            f"the banded gains, each then binned into the quantile histograms, merged into "
+            f"the top values and the moments) against {step_ns:.0f} ns for an Euler step "
+            f"({P:,} paths x {S:,} steps). Of the extra {worst['default_s'] - worst['two_s']:.2f}"
+            f" s, {kernel_rec:.2f} s are the kernel's own record loop and the rest the "
+            f"separate passes ({_breakdown_text(b)}). Reaching 1.3x at one record per step "
+            f"would need a record below {0.3 * step_ns:.0f} ns per path: a kernel that "
+            "bins and merges its own records lane-wise (no per-path trace array) or fewer "
+            "records at short horizons; the cheap changes tried (contiguous np.quantile "
+            "input) gave nothing measurable.")
+    all_thr = [t for t in targets if t["name"].startswith("2 threads")]
+    thr = [t for t in all_thr if t["holds"] is False]
+    if thr:
+        values = ", ".join(f"{t['value']:.2f}x" for t in thr)
+        notes.append(
+            f"2 threads >= 1.8x: missed at {len(thr)} of {len(all_thr)} sizes "
+            f"({values}); the machine's own two-core "
+            f"ceiling in this run (two copies of the C loop at once) was "
+            f"{'-' if ceiling is None else f'{ceiling:.2f}x'}"
+            + (", so another job held the second core and no 2-thread program could reach "
+               "1.8x here. Re-measure on an idle machine (ceiling near 2) before reading "
+               "these rows." if ceiling is not None and ceiling < 1.8 else
+               ": the machine allowed it, so the engine's own serial parts (the statistics "
+               "passes between batches, see the recording rows' breakdown) are the "
+               "blocker."))
+    simd = [t for t in targets if t["name"].startswith("engine Euler / SIMD C")
+            and t["holds"] is False]
+    two = {(t["paths"], t["steps"]): t for t in rec}
+    for t in simd:
+        sizes = t["name"].split(", ")[1]
+        P, S = (int(v.replace(",", "")) for v in sizes.replace(" paths", "").replace(
+            " steps", "").split(" x "))
+        r2 = two.get((P, S))
+        extra = ""
+        if r2:
+            kernel_rate = P * S / (r2["two_s"] * r2["breakdown_two"]["simulate_batch"])
+            simd_rate = t.get("simd_rate")
+            share = f" = {kernel_rate / simd_rate:.2f}x SIMD C" if simd_rate else ""
+            kernel_short = simd_rate is not None and kernel_rate / simd_rate < 0.6
+            extra = (f"; the engine's kernel alone (2 records, Python passes excluded) runs "
+                     f"{kernel_rate:.3g} path-steps/s{share}: "
+                     + ("the compiled step alone is below the target (numba/LLVM with "
+                        "series ln/cos/sin against gcc -O3 -ffast-math with libmvec); "
+                        f"recording every {RECORD_EVERY} steps and the passes after the "
+                        "kernel add the rest" if kernel_short else
+                        "the kernel meets the target; recording every "
+                        f"{RECORD_EVERY} steps and the passes after the kernel are the gap"))
+        notes.append(f"Euler >= 0.6x SIMD C at {sizes}: {t['value']:.2f}x{extra}.")
+    return notes
 
 
 def _find(rows: list[dict[str, Any]], **match) -> dict[str, Any] | None:
@@ -413,8 +543,10 @@ def _targets(cfg: Config, rows: list[dict[str, Any]], ceiling: float | None,
     for S in cfg.recording_steps:
         for P in cfg.recording_paths:
             try:
-                t_def, n_rec = _recording_case(model, P, S, None, 1, cfg.repeats)
-                t_two, _ = _recording_case(model, P, S, S, 1, cfg.repeats)
+                t_def, n_rec, parts = _recording_case(model, P, S, None, 1, cfg.repeats,
+                                                      with_breakdown=True)
+                t_two, _, parts_two = _recording_case(model, P, S, S, 1, cfg.repeats,
+                                                      with_breakdown=True)
             except Exception as exc:  # noqa: BLE001
                 out.append(_target(f"recording cost, {P:,} paths x {S:,} steps", None,
                                    "<= 1.3x", None, _error_note(exc)))
@@ -426,7 +558,10 @@ def _targets(cfg: Config, rows: list[dict[str, Any]], ceiling: float | None,
                 ratio <= 1.3,
                 f"default recording ({n_rec} records) {P * S / t_def.best:.3g} path-steps/s "
                 f"vs 2 records {P * S / t_two.best:.3g}; CPU ratio "
-                f"{t_def.best_cpu / t_two.best_cpu:.2f}x"))
+                f"{t_def.best_cpu / t_two.best_cpu:.2f}x; time of a default run: "
+                f"{_breakdown_text(parts)}; of a 2-record run: {_breakdown_text(parts_two)}"))
+            out[-1].update(breakdown=parts, breakdown_two=parts_two, paths=P, steps=S,
+                           records=n_rec, default_s=t_def.best, two_s=t_two.best)
             log(f"  {out[-1]['name']}: {ratio:.2f}x ({out[-1]['detail']})")
     if max_threads() >= 2:
         for S in cfg.recording_steps:
@@ -434,7 +569,7 @@ def _targets(cfg: Config, rows: list[dict[str, Any]], ceiling: float | None,
                 try:
                     t1 = one.get((P, S)) or _recording_case(model, P, S, None, 1,
                                                             cfg.repeats)[0]
-                    t2, _ = _recording_case(model, P, S, None, 2, cfg.repeats)
+                    t2, _, _ = _recording_case(model, P, S, None, 2, cfg.repeats)
                 except Exception as exc:  # noqa: BLE001
                     out.append(_target(f"2 threads vs 1, {P:,} paths x {S:,} steps", None,
                                        ">= 1.8x", None, _error_note(exc)))
@@ -461,6 +596,7 @@ def _targets(cfg: Config, rows: list[dict[str, Any]], ceiling: float | None,
                 f"engine {eng['rate']:.3g} (record_every {RECORD_EVERY}) vs SIMD C "
                 f"{simd['rate']:.3g} path-steps/s; CPU ratio "
                 f"{(eng['rate_cpu'] or 0) / (simd['rate_cpu'] or 1):.2f}x"))
+            out[-1]["simd_rate"] = simd["rate"]
         jax1 = _find(rows, implementation="JAX (lax.scan + vmap)", protocol="unified",
                      threads="1 core", paths=P, steps=S)
         if eng and jax1:
