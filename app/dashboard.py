@@ -13,7 +13,6 @@ import functools
 import html
 import io
 import logging
-import math
 from pathlib import Path
 
 import numpy as np
@@ -25,12 +24,12 @@ from panel.theme.fast import Fast
 import engine
 
 from . import plots, views
-from .figures import TimeFigures
+from .figures import TimeFigures, set_renderer_visible
 from .network_editor import NetworkEditor, circular_positions
 from .presets import load_presets
 from .serving import LIMITS
 from .sharing import QUERY_KEY, ShareError, decode_view, encode_view
-from .state import SLIDER_FIELDS, ExplorerState, check_loadable, describe_error
+from .state import CHECK_PATHS, SLIDER_FIELDS, ExplorerState, check_loadable, describe_error
 from .text import as_markdown
 
 log = logging.getLogger(__name__)
@@ -67,15 +66,19 @@ EXPLAIN = {
     "gains": (
         "Adaptive gains",
         "Each agent tunes its own coupling gain from what it sees of its neighbours; no one needs "
-        "global information. Thick: mean over paths; shaded: 10–90 % of paths; dashed: one path.",
+        "global information. Thick: mean over paths; shaded: 10–90 % of paths; hatched: the "
+        "95 % interval of the mean; dashed: one path.",
         "ċ<sub>i</sub> = e<sup>γt</sup> ξ<sub>i</sub><sup>T</sup>Γξ<sub>i</sub>,  "
         "ξ<sub>i</sub> = Σ<sub>j</sub> w<sub>ij</sub>(x<sub>i</sub> − x<sub>j</sub>),  "
         "Γ = PBB<sup>T</sup>P"),
     "errors": (
         "Mean-square relative errors",
         "The ensemble average over the paths that did not diverge, on a log axis (the paper's "
-        "m.s. plots). Thin: each agent; thick: summed over agents; shaded: 10–90 % of paths. "
-        "Where Theorem 3.2 applies, the dashed line shows its guaranteed slope e<sup>−δt</sup>.",
+        "m.s. plots). Thin: each agent; thick: summed over agents; shaded: 10–90 % of paths; "
+        "hatched: the 95 % interval of the mean. Amber strips mark where a mean is set by a few "
+        "paths (a heavy tail): read the median there. Where Theorem 3.2 applies, the dashed line "
+        "shows its guaranteed slope e<sup>−δt</sup>; where the closed loop is linear, the dotted "
+        "line is the exact curve.",
         "E|x<sub>ik</sub> − x<sub>0k</sub>|<sup>2</sup>,  δ = 1/λ<sub>max</sub>(P)"),
     "effort": (
         "Control effort",
@@ -90,7 +93,8 @@ EXPLAIN = {
         "here: where the decay is set by a mode the input barely reaches (in the paper's example "
         "x<sub>1</sub>, A<sub>11</sub> = −0.5, so E|ϑ|<sup>2</sup> ~ e<sup>−t</sup>), every γ "
         "gives the same rate. Dashed: the exponential fit of E|ϑ|<sup>2</sup> over the last "
-        "three quarters of the horizon, its rate in the legend.",
+        "three quarters of the horizon, its rate in the legend and, with its 95 % interval "
+        "(a jackknife over 20 groups of paths), in the table.",
         "E|ϑ(t)|<sup>2</sup> = E Σ<sub>i</sub>|x<sub>i</sub> − x̄|<sup>2</sup>  ≈  "
         "e<sup>a − rate·t</sup>,  or per component Σ<sub>i</sub>E|x<sub>ik</sub> − "
         "x<sub>0k</sub>|<sup>2</sup>"),
@@ -140,10 +144,14 @@ def _alert(kind: str, css: str, **kwargs) -> pn.pane.Alert:
                          sizing_mode="stretch_width", margin=(4, 10), **kwargs)
 
 
-def _set_alert(alert: pn.pane.Alert, text: str) -> None:
-    """Show plain ``text`` (escaped: it may quote user input) or hide the alert when empty."""
+def _set_alert(alert: pn.pane.Alert, text: str, kind: str | None = None) -> None:
+    """Show plain ``text`` (escaped: it may quote user input) or hide the alert when empty;
+    ``kind`` changes its type ("info", "success", "warning", "danger")."""
     # one update, so the browser re-lays out once (text and visibility together)
-    alert.param.update(object=as_markdown(text) if text else "", visible=bool(text))
+    changes = {"object": as_markdown(text) if text else "", "visible": bool(text)}
+    if kind is not None:
+        changes["alert_type"] = kind
+    alert.param.update(**changes)
 
 
 def _safe(method):
@@ -236,6 +244,7 @@ class Dashboard:
         self._from_slider = False
         self._url_ready = False
         self._samples_key = None
+        self._rate_txt = ""
         self.figs = TimeFigures()
         self._build_widgets()
         self._build_layout()
@@ -333,6 +342,24 @@ class Dashboard:
                                               width=100, align="center",
                                               css_classes=["rerun-button"])
         self.rerun_button.on_click(self._on_rerun)
+        # the dt check (engine.check_step, in the state's background runner) and its advice
+        self.check_button = pn.widgets.Button(
+            label="Check dt", color="default", width=110, align="center",
+            description=f"Re-run {CHECK_PATHS} paths at dt and at dt/2 on the same Brownian "
+                        "paths and compare", css_classes=["check-dt-button"])
+        self.check_button.on_click(self._on_check_click)
+        self.check_spinner = pn.indicators.LoadingSpinner(
+            value=False, visible=False, size=22, align="center", color="primary",
+            css_classes=["check-dt-spinner"])
+        self.apply_scheme_button = pn.widgets.Button(
+            label="", color="primary", visible=False, align="center",
+            css_classes=["apply-scheme-button"])
+        self.apply_scheme_button.on_click(functools.partial(self._on_apply, "scheme"))
+        self.apply_dt_button = pn.widgets.Button(
+            label="", color="primary", visible=False, align="center",
+            css_classes=["apply-dt-button"])
+        self.apply_dt_button.on_click(functools.partial(self._on_apply, "dt"))
+        self.check_alert = _alert("info", "check-dt-alert")
         self.notice_alert = _alert("info", "notice-alert")
         self.run_error_alert = _alert("danger", "run-error")
         self.divergence_alert = _alert("warning", "divergence-alert")
@@ -367,6 +394,18 @@ class Dashboard:
         self.paths_caption = _html("", css_classes=["paths-caption"], margin=(0, 10))
         self.gains_pane = pn.pane.Bokeh(self.figs.gains, sizing_mode="stretch_width")
         self.errors_pane = pn.pane.Bokeh(self.figs.errors, sizing_mode="stretch_width")
+        # how far to trust the means (docs/TRUST.md)
+        self.errors_ci_toggle = pn.widgets.Checkbox(label="95 % interval", value=True,
+                                                    css_classes=["errors-ci-toggle"],
+                                                    align="center")
+        self.gains_ci_toggle = pn.widgets.Checkbox(label="95 % interval", value=True,
+                                                   css_classes=["gains-ci-toggle"],
+                                                   align="center")
+        self.median_toggle = pn.widgets.Toggle(label="Median as the main curve", value=False,
+                                               color="default", width=200,
+                                               align="center", css_classes=["median-toggle"])
+        self.heavy_alert = _alert("warning", "heavy-tail-note")
+        self._exact_key = None
         self.effort_pane = pn.pane.Bokeh(self.figs.effort, sizing_mode="stretch_width")
         # ---------------------------------------------------------- comparison
         self.compare_input = pn.widgets.TextInput.from_param(
@@ -425,7 +464,9 @@ class Dashboard:
                 css_classes=["share-card"]),
         ]
         status_row = pn.Row(self.progress, self.status, self.stop_button, self.rerun_button,
-                            sizing_mode="stretch_width", css_classes=["status-row"])
+                            self.check_button, self.check_spinner, self.apply_scheme_button,
+                            self.apply_dt_button, sizing_mode="stretch_width",
+                            css_classes=["status-row"])
         graph_card = pn.Card(
             self.editor,
             pn.Row(self.graph_select, self.graph_n, self.graph_apply),
@@ -448,8 +489,10 @@ class Dashboard:
 
         plots_box = pn.FlexBox(
             block("relative", self.agent_key, self.relative_column),
-            block("errors", self.errors_caption, self.errors_pane),
-            block("gains", self.gains_pane),
+            block("errors", self.errors_caption, self.heavy_alert,
+                  pn.Row(self.errors_ci_toggle, self.median_toggle, margin=(0, 10)),
+                  self.errors_pane),
+            block("gains", pn.Row(self.gains_ci_toggle, margin=(0, 10)), self.gains_pane),
             block("effort", self.effort_pane),
             sizing_mode="stretch_width", flex_wrap="wrap", css_classes=["plots-box"])
         comparison_card = pn.Card(
@@ -466,7 +509,8 @@ class Dashboard:
         # (an HTML pane's new text does) then repaints only that root's plots, not every plot
         # of the page.
         self.main_items = [
-            status_row, self.notice_alert, self.run_error_alert, self.divergence_alert,
+            status_row, self.check_alert, self.notice_alert, self.run_error_alert,
+            self.divergence_alert,
             self.input_error_alert, top, plots_box, comparison_card, agents_card]
         self.main = pn.Column(*self.main_items, sizing_mode="stretch_width")  # for notebooks
         self.template = pn.template.FastListTemplate(
@@ -496,6 +540,11 @@ class Dashboard:
         for name in SLIDER_FIELDS:
             s.param.watch(functools.partial(self._on_state_slider, name), [name])
         s.param.watch(self._on_protocol, ["protocol"])
+        s.param.watch(self._on_check, ["step_check", "check_running", "check_error"])
+        s.param.watch(self._on_exact, ["exact_curves"])
+        self.median_toggle.param.watch(self._on_error_view, ["value"])
+        self.errors_ci_toggle.param.watch(self._on_ci_toggle, ["value"])
+        self.gains_ci_toggle.param.watch(self._on_ci_toggle, ["value"])
         self.editor.param.watch(self._on_editor_weights, ["weights"])
         self.editor.param.watch(self._on_editor_positions, ["positions"])
 
@@ -508,6 +557,8 @@ class Dashboard:
         self._on_errors()
         self._on_messages()
         self._on_running()
+        self._on_check()
+        self._on_ci_toggle()
         if self.state.result is not None:
             self._on_result()
         if self.state.comparison:
@@ -764,13 +815,19 @@ class Dashboard:
         else:
             new_samples = False
         figs.gain_band.data = plots.gain_bands(res)
+        figs.gain_ci.data = plots.gain_ci_bands(res)
         figs.gain_mean.data = plots.gain_mean_lines(res)
         figs.error_band.data = plots.error_bands(res)
         figs.error_agents.data = plots.error_agent_lines(res)
-        figs.error_totals.data = plots.error_totals(res)
+        self._draw_error_curves(res)
+        findings = plots.heavy_tails(res)
+        figs.error_ci.data = plots.error_ci_bands(res, findings)
+        figs.error_heavy.data = plots.heavy_stretches(res, findings)
+        self._show_heavy_note(res, findings)
+        self._draw_exact(res)
         delta = self._guaranteed_delta(res.scenario)
         figs.error_rate.data = plots.rate_guide(res, delta)
-        figs.error_rate_renderer.visible = delta is not None
+        set_renderer_visible(figs.errors, figs.error_rate_renderer, delta is not None)
         # captions and alerts
         summary = plots.run_summary(res)
         state_txt = ("complete" if summary["complete"] else
@@ -779,9 +836,8 @@ class Dashboard:
                     " Theorem 3.2 does not apply here, so no rate is guaranteed.")
         figs.errors_paths.text = (f'{summary["n_paths_used"]} paths ({state_txt}; '
                                   f'{summary["n_diverged"]} diverged)')
-        caption = f"The curves average the paths that did not diverge.{rate_txt}"
-        if self.errors_caption.object != caption:
-            self.errors_caption.object = caption
+        self._rate_txt = rate_txt
+        self._set_errors_caption()
         _set_alert(self.divergence_alert, self.state.divergence_message())
         self._on_running()
         if not new_samples:
@@ -796,6 +852,92 @@ class Dashboard:
         if at_end or self.player.value > self.player.end:
             self.player.value = self.player.end
         self._draw_snapshot()
+
+    def _set_errors_caption(self) -> None:
+        exact = (" Dotted: the exact curves of this linear closed loop (no simulation)."
+                 if self._exact_key is not None else "")
+        caption = (f"The curves average the paths that did not diverge."
+                   f"{self._rate_txt}{exact}")
+        if self.errors_caption.object != caption:
+            self.errors_caption.object = caption
+
+    def _draw_error_curves(self, res) -> None:
+        """The thick curves (means, or medians with the switch on) and the thin means."""
+        median = bool(self.median_toggle.value)
+        self.figs.error_totals.data = plots.error_main_lines(res, median=median)
+        self.figs.error_means.data = (plots.error_mean_lines(res) if median else
+                                      plots.empty_lines(("component",)))
+
+    def _show_heavy_note(self, res, findings) -> None:
+        # The note is an HTML pane: each change re-lays out the plots around it, so during a
+        # run it is shown once and then only replaced by the final result's.
+        text = plots.heavy_tail_note(findings)
+        if res.complete or res.cancelled or (text and not self.heavy_alert.visible):
+            _set_alert(self.heavy_alert, text)
+        self.median_toggle.color = "warning" if findings else "default"
+
+    def _draw_exact(self, res=None) -> None:
+        res = self.state.result if res is None else res
+        exact = self.state.exact_curves
+        key = (id(exact) if res is not None and exact is not None
+               and exact["scenario"] == res.scenario else None)
+        if key == self._exact_key:
+            return
+        self._exact_key = key
+        self.figs.error_exact.data = (
+            plots.exact_error_lines(exact["t"], exact["component_error"]) if key is not None
+            else plots.empty_lines(("component",)))
+        self._set_errors_caption()
+
+    @_safe
+    def _on_exact(self, *events) -> None:
+        self._draw_exact()
+
+    @_safe
+    def _on_error_view(self, *events) -> None:
+        if self.state.result is not None:
+            self._draw_error_curves(self.state.result)
+
+    @_safe
+    def _on_ci_toggle(self, *events) -> None:
+        figs = self.figs
+        set_renderer_visible(figs.errors, figs.error_ci_renderer,
+                             bool(self.errors_ci_toggle.value))
+        set_renderer_visible(figs.gains, figs.gain_ci_renderer, bool(self.gains_ci_toggle.value))
+
+    @_safe
+    def _on_check(self, *events) -> None:
+        s = self.state
+        running = bool(s.check_running)
+        self.check_button.param.update(disabled=running,
+                                       label="Checking dt…" if running else "Check dt")
+        self.check_spinner.param.update(value=running, visible=running)
+        check = s.step_check
+        if s.check_error:
+            _set_alert(self.check_alert, s.check_error, "danger")
+        elif check is not None:
+            _set_alert(self.check_alert, f"Step check ({check.scheme} scheme): {check.message}.",
+                       "success" if check.ok else "warning")
+        elif running and s.scenario is not None:
+            _set_alert(self.check_alert,
+                       f"Checking dt = {s.scenario.dt:g}: re-running {CHECK_PATHS} paths at dt "
+                       "and at dt/2 on the same Brownian paths…", "info")
+        else:
+            _set_alert(self.check_alert, "")
+        scheme = check.suggested_scheme if check is not None else None
+        dt = check.suggested_dt if check is not None else None
+        self.apply_scheme_button.param.update(
+            visible=bool(scheme), label=f"Use scheme '{scheme}'" if scheme else "")
+        self.apply_dt_button.param.update(
+            visible=bool(dt), label=f"Use dt = {dt:.1g}" if dt else "")
+
+    @_safe
+    def _on_check_click(self, event=None) -> None:
+        self.state.check_dt()
+
+    @_safe
+    def _on_apply(self, what, event=None) -> None:
+        self.state.apply_step_suggestion(what)
 
     def _guaranteed_delta(self, scenario) -> float | None:
         report = self.state.report
@@ -828,7 +970,12 @@ class Dashboard:
         rows = []
         for g in sorted(results):
             res, fit = results[g], fits.get(g)
-            rate = getattr(fit, "rate", math.nan) if fit is not None else math.nan
+            rate = plots.rate_text(fit)
+            heavy = plots.fit_heavy_fraction(res, fit)
+            if heavy >= plots.HEAVY_MIN_FRACTION:
+                rate += (f' <span class="heavy-mark" title="E|ϑ|² is heavy-tailed on '
+                         f'{100 * heavy:.0f} % of the fit window: the rate is biased and its '
+                         'interval too narrow">heavy tail</span>')
             try:
                 rep = engine.check_theorems(res.scenario)
                 guarantee = (f"δ = {rep.delta:.3g} (Thm 3.2)" if rep.rate_guaranteed else
@@ -836,10 +983,11 @@ class Dashboard:
             except Exception:
                 guarantee = "—"
             div = f", {res.n_diverged} diverged" if res.n_diverged else ""
-            rows.append(f"<tr><td>γ = {g:g}</td><td>{rate:.3f}</td><td>{guarantee}</td>"
+            rows.append(f"<tr><td>γ = {g:g}</td><td>{rate}</td><td>{guarantee}</td>"
                         f"<td>{res.n_paths_used} paths{div}</td></tr>")
         self.compare_table.object = (
-            '<table class="compare"><tr><th></th><th>fitted rate</th><th>guaranteed</th>'
+            '<table class="compare"><tr><th></th><th>fitted rate [95 % interval]</th>'
+            "<th>guaranteed</th>"
             "<th>behind it</th></tr>" + "".join(rows) + "</table>" if rows else "")
 
     @_safe

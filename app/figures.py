@@ -8,11 +8,13 @@ drawn with WebGL.
 
 from __future__ import annotations
 
+from bokeh.core.properties import field
 from bokeh.models import (
     ColumnDataSource,
     HoverTool,
     Label,
     LabelSet,
+    LegendItem,
     Range1d,
     Span,
 )
@@ -20,7 +22,7 @@ from bokeh.plotting import figure
 
 from . import plots
 
-__all__ = ["TimeFigures", "make_figure"]
+__all__ = ["TimeFigures", "make_figure", "set_renderer_visible"]
 
 TOOLS = "pan,wheel_zoom,box_zoom,reset,save"
 HEIGHT = 270
@@ -60,6 +62,32 @@ def _corner_label(fig, name: str) -> Label:
     return label
 
 
+def _ci_patches(fig, source: ColumnDataSource):
+    """The 95 % intervals of the means: hatched and outlined, unlike the quantile bands."""
+    return fig.patches("xs", "ys", source=source, fill_color="color", fill_alpha=0.22,
+                       hatch_pattern="/", hatch_color="color", hatch_alpha=0.55,
+                       hatch_scale=8, line_color="color", line_alpha=0.7, line_width=0.8,
+                       legend_label=plots.CI_LABEL)
+
+
+def _legend_below(fig) -> None:
+    """The figure's legend under the plot, two entries a row."""
+    legend = fig.legend[0]
+    legend.update(location="center", orientation="horizontal", ncols=2, border_line_alpha=0.0,
+                  label_height=14, glyph_height=14, margin=2, padding=4, spacing=0,
+                  label_text_font_size="11px", background_fill_alpha=0.6)
+    fig.add_layout(legend, "below")
+
+
+def set_renderer_visible(fig, renderer, visible: bool) -> None:
+    """Show or hide ``renderer`` and its legend entry (a hidden renderer's entry stays drawn)."""
+    renderer.visible = visible
+    for legend in fig.legend:
+        for item in legend.items:
+            if renderer in item.renderers:
+                item.visible = visible
+
+
 def _cursor() -> Span:
     return Span(location=0.0, dimension="height", line_color="#888888", line_dash="dashed",
                 line_width=1.5, visible=False)
@@ -90,9 +118,11 @@ class TimeFigures:
         self.gain_mean = _source("gain_mean", plots.empty_lines(("agent",)))
         self.gain_sample = _source("gain_sample", plots.empty_lines(("agent",)))
         f = make_figure(y_label="cᵢ(t)", x_range=self.x_range, name="gains_figure",
-                        webgl=False)
+                        webgl=False, height=HEIGHT + 24)
+        self.gain_ci = _source("gain_ci", plots.empty_band())
         f.patches("xs", "ys", source=self.gain_band, fill_color="color", fill_alpha=0.15,
-                  line_alpha=0.0)
+                  line_alpha=0.0, legend_label="10–90 % of paths")
+        self.gain_ci_renderer = _ci_patches(f, self.gain_ci)
         mean_r = f.multi_line("xs", "ys", source=self.gain_mean, line_color="color",
                               line_width=2.5)
         f.multi_line("xs", "ys", source=self.gain_sample, line_color="color", line_width=1,
@@ -100,29 +130,52 @@ class TimeFigures:
         f.add_tools(HoverTool(renderers=[mean_r], tooltips=[("", "@label"), ("t", "$x{0.00}"),
                                                             ("c", "$y{0.000}")],
                               line_policy="nearest"))
+        _legend_below(f)
         self.gains = f
         self._add_cursor(f)
 
         # ensemble m.s. relative errors (log axis)
         self.error_band = _source("error_band", plots.empty_band())
+        self.error_ci = _source("error_ci", plots.empty_band())
         self.error_agents = _source("error_agents", plots.empty_lines(("agent", "component",
                                                                        "dash")))
+        # the thick curves: the means, or the medians when the median switch is on
         self.error_totals = _source("error_totals", plots.empty_lines(("component",)))
+        # the means drawn thin beside the medians (empty while the means are the thick curves)
+        self.error_means = _source("error_means", plots.empty_lines(("component",)))
+        self.error_exact = _source("error_exact", plots.empty_lines(("component",)))
+        self.error_heavy = _source("error_heavy", {"x0": [], "x1": [], "color": [],
+                                                   "label": [], "component": []})
         self.error_rate = _source("error_rate", {"x": [], "y": []})
         f = make_figure(y_label="E|xᵢₖ − x₀ₖ|²", y_axis_type="log", x_range=self.x_range,
-                        name="errors_figure")
+                        name="errors_figure", height=HEIGHT + 80)
+        # where a mean is set by a few paths: light strips behind everything (a strip spans
+        # the plot's height and does not take part in the y range)
+        heavy_r = f.vstrip(x0="x0", x1="x1", source=self.error_heavy, fill_color="#f2b134",
+                           fill_alpha=0.14, line_alpha=0.0)
         f.patches("xs", "ys", source=self.error_band, fill_color="color", fill_alpha=0.12,
-                  line_alpha=0.0)
+                  line_alpha=0.0, legend_label="10–90 % of paths")
+        self.error_ci_renderer = _ci_patches(f, self.error_ci)
         f.multi_line("xs", "ys", source=self.error_agents, line_color="color", line_width=1,
                      line_alpha=0.55, line_dash="dash")
+        means_r = f.multi_line("xs", "ys", source=self.error_means, line_color="color",
+                               line_width=1.5, line_dash="dashed")
         tot_r = f.multi_line("xs", "ys", source=self.error_totals, line_color="color",
                              line_width=3, legend_field="label")
+        exact_r = f.multi_line("xs", "ys", source=self.error_exact, line_color="color",
+                               line_width=2.5, line_dash="dotted")
         self.error_rate_renderer = f.line(
             "x", "y", source=self.error_rate, line_color="#777777", line_width=2,
             line_dash="dashed", legend_label="slope e^(−δt) (Theorem 3.2)", visible=False)
-        f.legend.location = "top_right"
-        f.legend.label_text_font_size = "11px"
-        f.legend.background_fill_alpha = 0.6
+        # one legend item per source (legend_field would put every renderer with a "label"
+        # column into one item, which Bokeh refuses for different sources)
+        for renderer in (means_r, exact_r, heavy_r):
+            f.legend[0].items.append(LegendItem(label=field("label"), renderers=[renderer]))
+        # An interval of a mean of squares may reach 0 (-∞ on this axis, drawn at LOG_FLOOR):
+        # the y range follows the curves, and the band runs off the bottom there.
+        f.y_range.renderers = [r for r in f.renderers if r not in (self.error_ci_renderer,
+                                                                   heavy_r)]
+        _legend_below(f)  # many entries: below the plot, not over the curves
         f.add_tools(HoverTool(renderers=[tot_r], tooltips=[("", "@label"), ("t", "$x{0.00}"),
                                                            ("value", "$y{0.00e}")],
                               line_policy="nearest"))

@@ -439,32 +439,56 @@ CI_LABEL = "95 % interval of the mean"
 HEAVY_MIN_FRACTION = 0.2
 
 
-def _ci_patches(t, ci, columns, color, label, log: bool) -> dict:
-    """One closed patch per column of a (2, R, k) interval array (lower row first)."""
+def _ci_patches(t, ci, columns, color, label, log: bool, hide=None) -> dict:
+    """One closed patch per column of a (2, R, k) interval array (lower row first); with
+    ``hide`` (column -> boolean mask over records), one patch per stretch left visible."""
     data = empty_band()
     for j in columns:
-        patch = _band_patch(t, ci[0, :, j], ci[1, :, j], log=log)
-        if patch is None:
-            continue
-        data["xs"].append(patch[0])
-        data["ys"].append(patch[1])
-        data["color"].append(color(j))
-        data["label"].append(label(j))
+        mask = None if hide is None else hide.get(j)
+        if mask is None or not mask.any():
+            pieces = [slice(None)]
+        else:
+            keep = np.flatnonzero(~mask)
+            if keep.size == 0:
+                continue
+            cuts = np.flatnonzero(np.diff(keep) > 1)
+            starts = np.concatenate([[keep[0]], keep[cuts + 1]])
+            ends = np.concatenate([keep[cuts], [keep[-1]]])
+            pieces = [slice(a, b + 1) for a, b in zip(starts, ends, strict=True)]
+        for piece in pieces:
+            patch = _band_patch(t[piece], ci[0, piece, j], ci[1, piece, j], log=log)
+            if patch is None:
+                continue
+            data["xs"].append(patch[0])
+            data["ys"].append(patch[1])
+            data["color"].append(color(j))
+            data["label"].append(label(j))
     return data
 
 
-def error_ci_bands(result) -> dict:
+def error_ci_bands(result, findings: Sequence | None = None) -> dict:
     """95 % interval of Σ_i E(x_ik − x_1k)² (``Result.component_error_ci``), one patch per k.
 
-    Empty when the result has no intervals (read from an older file).
+    With ``findings`` (:func:`heavy_tails`), a heavy-tailed component's interval is left out
+    over its flagged stretches (:func:`heavy_stretches`): it means nothing there, and on a
+    log axis its lower end keeps dropping to 0. Empty when the result has no intervals (read
+    from an older file).
     """
     ci = getattr(result, "component_error_ci", None)
     if ci is None or np.ndim(ci) != 3 or np.shape(ci)[0] != 2:
         return empty_band()
     ci = np.asarray(ci, dtype=float)
-    return _ci_patches(np.asarray(result.t, dtype=float), ci, range(ci.shape[2]),
+    t = np.asarray(result.t, dtype=float)
+    hide = None
+    if findings:
+        strips = heavy_stretches(result, findings)
+        hide = {}
+        for x0, x1, k in zip(strips["x0"], strips["x1"], strips["component"], strict=True):
+            inside = (t >= x0) & (t <= x1)
+            hide[k - 1] = hide.get(k - 1, np.zeros(len(t), dtype=bool)) | inside
+    return _ci_patches(t, ci, range(ci.shape[2]),
                        lambda k: COMPONENT_PALETTE[k % len(COMPONENT_PALETTE)],
-                       lambda k: CI_LABEL, log=True)
+                       lambda k: CI_LABEL, log=True, hide=hide)
 
 
 def gain_ci_bands(result, max_agents: int = 8) -> dict:
@@ -602,6 +626,8 @@ def heavy_tails(result, min_fraction: float = HEAVY_MIN_FRACTION) -> list[HeavyT
 
 
 def _percent(x: float) -> str:
+    if 0.995 <= x < 1.0:
+        return "over 99 %"  # not "100 %": other paths hold something
     return f"{100 * x:.0f} %"
 
 
@@ -629,7 +655,7 @@ def heavy_stretches(result, findings: Sequence[HeavyTail], merge_gap: int | None
     Runs of flagged records separated by at most ``merge_gap`` unflagged ones (default
     max(2, R/50)) are merged: the flag is noisy near its threshold.
     """
-    data = {"x0": [], "x1": [], "color": [], "label": []}
+    data = {"x0": [], "x1": [], "color": [], "label": [], "component": []}
     t = np.asarray(result.t, dtype=float)
     R = len(t)
     gap = max(2, R // 50) if merge_gap is None else int(merge_gap)
@@ -648,6 +674,7 @@ def heavy_stretches(result, findings: Sequence[HeavyTail], merge_gap: int | None
             data["x1"].append(float(t[b] + t[b + 1]) / 2 if b + 1 < R else float(t[b]))
             data["color"].append(COMPONENT_PALETTE[k % len(COMPONENT_PALETTE)])
             data["label"].append("heavy tail: mean set by a few paths")
+            data["component"].append(k + 1)
     return data
 
 

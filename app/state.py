@@ -2,7 +2,8 @@
 
 Inputs are plain parameters (matrix texts, graph weights, sliders, advanced settings); from
 them the state builds a validated ``engine.Scenario``, checks the theorems (cheap, at once),
-and hands the simulation and the γ comparison to two background :class:`~app.runner.Runner`\\ s.
+and hands the simulation and the γ comparison to two background :class:`~app.runner.Runner`\\ s
+(the dt check and the exact curves of linear closed loops have one each).
 Outputs (the current ``Result``, the comparison, messages) are parameters too, so every view
 is built from this object and nothing else. No Panel or Bokeh here.
 """
@@ -27,7 +28,8 @@ from .textmatrix import MatrixTextError, format_matrix, parse_matrix, resize_mat
 
 log = logging.getLogger(__name__)
 
-__all__ = ["LIVE_WORK_LIMIT", "ExplorerState", "check_caps", "describe_error"]
+__all__ = ["CHECK_PATHS", "EXACT_MAX_STATES", "LIVE_WORK_LIMIT", "ExplorerState", "check_caps",
+           "check_work", "describe_error", "exact_applies"]
 
 #: Runs with paths × steps at most this follow a slider while it is dragged.
 LIVE_WORK_LIMIT = 2e5
@@ -48,6 +50,28 @@ SLIDER_FIELDS = ("noise_scale", "gamma", "mu", "k1", "k2")
 #: Runs above this many agent-path-steps (about 0.4 s here) run on the engine's
 #: background-priority threads, so other sessions' small runs are answered first.
 INTERACTIVE_WORK = 5e7
+
+
+#: Paths the dt check re-runs (``engine.check_step``'s default, as measured in docs/TRUST.md).
+CHECK_PATHS = 64
+#: Exact curves are computed for stacked states of at most this size (N·n): vec E[XXᵀ] has
+#: (N·n)² entries; 60 takes about 0.2 s on 201 times, off the event loop.
+EXACT_MAX_STATES = 60
+#: Times at which the exact curves are evaluated (they are smooth).
+EXACT_POINTS = 201
+
+
+def check_work(scenario: engine.Scenario, n_paths: int = CHECK_PATHS) -> int:
+    """Agent-path-steps of ``engine.check_step``: the paths at dt and twice as many steps at
+    dt/2, so three runs of ``n_paths`` paths."""
+    return 3 * scenario.n_agents * n_paths * scenario.n_steps
+
+
+def exact_applies(scenario: engine.Scenario | None) -> bool:
+    """Whether the page asks ``engine.exact_second_moment`` for this scenario (a linear closed
+    loop is possible and the stacked state is small); the engine decides the rest (Γ = 0)."""
+    return (scenario is not None and scenario.protocol in ("none", "undirected")
+            and scenario.n_agents * scenario.n_states <= EXACT_MAX_STATES)
 
 
 class RunTimeLimit(engine.EngineError):
@@ -159,6 +183,12 @@ class ExplorerState(param.Parameterized):
     preset_title = param.String("")
     preset_description = param.String("")
     generation = param.Integer(0, doc="bumped whenever a new simulation is requested")
+    # ---------------------------------------------------------------- outputs: trust
+    step_check = param.Parameter(default=None, doc="engine.StepCheck of the current scenario")
+    check_running = param.Boolean(False, doc="the dt check runs")
+    check_error = param.String("", doc="why the dt check could not run")
+    exact_curves = param.Parameter(default=None, doc="dict(scenario, t, component_error) of "
+                                                     "engine.exact_second_moment, or None")
 
     def __init__(self, scenario: engine.Scenario | None = None, *, schedule=None,
                  autorun: bool = True, **params):
@@ -176,6 +206,13 @@ class ExplorerState(param.Parameterized):
         self.compare_runner = Runner(self._on_compare_result, self._on_compare_error,
                                      self._on_compare_done, schedule=schedule,
                                      name="comparison")
+        self.check_runner = Runner(self._on_check_result, self._on_check_error,
+                                   self._on_check_done, schedule=schedule, name="check_step")
+        self.exact_runner = Runner(self._on_exact_result, self._on_exact_error,
+                                   schedule=schedule, name="exact")
+        self._check_for: engine.Scenario | None = None  # the scenario the dt check belongs to
+        self._exact_for: engine.Scenario | None = None
+        self.param.watch(self._on_scenario_trust, ["scenario"])
         self._load(self._base)
         self.param.watch(self._on_inputs, list(SCENARIO_INPUTS))
         self.param.watch(self._on_compare_inputs, ["compare_gammas", "compare_enabled"])
@@ -520,14 +557,102 @@ class ExplorerState(param.Parameterized):
         if cancelled:
             self._compare_key = None  # incomplete: recompute next time
 
+    # ================================================================ trust: dt check, exact
+    def check_dt(self) -> None:
+        """Start ``engine.check_step`` on the current scenario in the background."""
+        scenario = self.scenario
+        if scenario is None:
+            self.check_error = "Fix the highlighted inputs first: there is no scenario to check."
+            return
+        refusal = self._check_refusal(scenario)
+        if refusal:
+            self.check_runner.invalidate()
+            self.param.update(check_error=refusal, step_check=None, check_running=False)
+            return
+        self.work_used += check_work(scenario)
+        self._check_for = scenario
+        self.param.update(check_error="", step_check=None, check_running=True)
+        self.check_runner.submit(_check_job(scenario))
+
+    def _check_refusal(self, scenario) -> str:
+        """Why the dt check cannot run under this server's budgets, or ""."""
+        needed = check_work(scenario)
+        if needed > LIMITS.max_run_work:
+            return (f"The dt check re-runs {CHECK_PATHS} paths at dt and at dt/2 "
+                    f"({needed:.3g} agent-path-steps), above this server's limit per run of "
+                    f"{LIMITS.max_run_work:.3g} (CONSENSUS_MAX_RUN_WORK): check a shorter "
+                    "horizon T or a larger dt.")
+        if self.work_used + needed > LIMITS.max_session_work:
+            return (f"Not checked: this page has used {self.work_used:.3g} of the "
+                    f"{LIMITS.max_session_work:.3g} agent-path-steps one page may ask of this "
+                    "server (CONSENSUS_MAX_SESSION_WORK). Reload the page to start afresh.")
+        return ""
+
+    def apply_step_suggestion(self, what: str) -> None:
+        """Take the dt check's suggestion: ``what`` is ``"dt"`` or ``"scheme"``."""
+        check = self.step_check
+        if check is None:
+            return
+        if what == "scheme" and check.suggested_scheme:
+            self.scheme = check.suggested_scheme
+            self.notice = (f"Scheme set to '{check.suggested_scheme}' as the dt check "
+                           "suggested; press “Check dt” to check again.")
+        elif what == "dt" and check.suggested_dt:
+            dt = float(f"{check.suggested_dt:.1g}")
+            self.dt = dt
+            self.notice = (f"dt set to {dt:g} as the dt check suggested; press “Check dt” to "
+                           "check again.")
+
+    def _on_scenario_trust(self, event) -> None:
+        scenario = event.new
+        if scenario != self._check_for:  # the check (done or running) is of another scenario
+            self._check_for = None
+            self.check_runner.invalidate()
+            if self.step_check is not None or self.check_running or self.check_error:
+                self.param.update(step_check=None, check_running=False, check_error="")
+        self._start_exact(scenario)
+
+    def _start_exact(self, scenario) -> None:
+        if scenario is not None and scenario == self._exact_for:
+            return
+        self._exact_for = scenario
+        if not exact_applies(scenario):
+            self.exact_runner.invalidate()
+            if self.exact_curves is not None:
+                self.exact_curves = None
+            return
+        self.exact_runner.submit(_exact_job(scenario))
+
+    def _on_check_result(self, payload) -> None:
+        scenario, check = payload
+        if scenario == self.scenario:
+            self.step_check = check
+
+    def _on_check_error(self, exc: BaseException) -> None:
+        self.check_error = "The dt check failed: " + describe_error(exc)[1]
+
+    def _on_check_done(self, cancelled: bool) -> None:
+        self.check_running = False
+
+    def _on_exact_result(self, payload) -> None:
+        self.exact_curves = payload
+
+    def _on_exact_error(self, exc: BaseException) -> None:
+        # not a linear closed loop after all (Γ ≠ 0): no exact curve, nothing to report
+        log.debug("no exact curve: %s", exc)
+        self.exact_curves = None
+
     # ================================================================ derived read-outs
     @property
     def busy(self) -> bool:
-        return self.runner.busy or self.compare_runner.busy
+        return (self.runner.busy or self.compare_runner.busy or self.check_runner.busy
+                or self.exact_runner.busy)
 
     def wait_idle(self, timeout: float = 120.0) -> bool:
-        """Block until both runs have finished and delivered (for tests and notebooks)."""
-        return self.runner.wait_idle(timeout) and self.compare_runner.wait_idle(timeout)
+        """Block until every run has finished and delivered (for tests and notebooks)."""
+        return (self.runner.wait_idle(timeout) and self.compare_runner.wait_idle(timeout)
+                and self.check_runner.wait_idle(timeout)
+                and self.exact_runner.wait_idle(timeout))
 
     def divergence_message(self) -> str:
         res = self.result
@@ -561,6 +686,8 @@ class ExplorerState(param.Parameterized):
         """The session ended: stop and forget the runs, release its results and cache."""
         self.runner.close()
         self.compare_runner.close()
+        self.check_runner.close()
+        self.exact_runner.close()
         with param.discard_events(self):  # the page is gone: nothing to redraw
             self.param.update(result=None, comparison={}, comparison_fits={})
         result_cache.release(id(self))
@@ -569,6 +696,8 @@ class ExplorerState(param.Parameterized):
     def set_schedule(self, schedule: Callable | None) -> None:
         self.runner.set_schedule(schedule)
         self.compare_runner.set_schedule(schedule)
+        self.check_runner.set_schedule(schedule)
+        self.exact_runner.set_schedule(schedule)
 
 
 # ==================================================================== jobs (worker threads)
@@ -639,6 +768,26 @@ def _comparison_job(scenario, gammas, owner=None):
             except Exception:  # too short / all diverged: no fit, curve still shown
                 fits[g] = None
             emit((dict(results), dict(fits), (j + 1) / len(gammas)))
+    return job
+
+
+def _check_job(scenario):
+    def job(cancel, emit):
+        if cancel.is_set():
+            return
+        # not cancellable inside; small (CHECK_PATHS paths), and a stale result is dropped
+        emit((scenario, engine.check_step(scenario, n_paths=CHECK_PATHS)))
+    return job
+
+
+def _exact_job(scenario):
+    def job(cancel, emit):
+        if cancel.is_set():
+            return
+        horizon = scenario.n_steps * scenario.dt
+        t = np.linspace(0.0, horizon, EXACT_POINTS)
+        values = engine.exact_second_moment(scenario, t, quantity="component_error")
+        emit({"scenario": scenario, "t": t, "component_error": values})
     return job
 
 
