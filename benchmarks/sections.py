@@ -518,6 +518,14 @@ def blocker_notes(targets: list[dict[str, Any]], ceiling: float | None) -> list[
     return notes
 
 
+def _cpu_ratio(a: dict[str, Any], b: dict[str, Any]) -> str:
+    """rate_cpu(a) / rate_cpu(b), i.e. CPU time of b over CPU time of a (steadier than wall
+    time when other jobs share the machine)."""
+    if a.get("rate_cpu") and b.get("rate_cpu"):
+        return f"{a['rate_cpu'] / b['rate_cpu']:.2f}x"
+    return "-"
+
+
 def _find(rows: list[dict[str, Any]], **match) -> dict[str, Any] | None:
     for r in rows:
         if all(r.get(k) == v for k, v in match.items()) and r.get("rate"):
@@ -604,7 +612,7 @@ def _targets(cfg: Config, rows: list[dict[str, Any]], ceiling: float | None,
             out.append(_target(f"engine / JAX, {P:,} paths x {S:,} steps, 1 core", ratio,
                                ">= 3x", ratio >= 3.0,
                                f"engine {eng['rate']:.3g} vs JAX {jax1['rate']:.3g} "
-                               "path-steps/s"))
+                               f"path-steps/s; CPU-time ratio {_cpu_ratio(eng, jax1)}"))
         for scheme, bound in (("milstein", 1.2), ("tamed", 1.2), ("implicit", 2.0)):
             other = _find(rows, implementation="engine", protocol="unified", scheme=scheme,
                           threads=1, paths=P, steps=S)
@@ -613,7 +621,8 @@ def _targets(cfg: Config, rows: list[dict[str, Any]], ceiling: float | None,
                 out.append(_target(f"{scheme} time / Euler time, {P:,} paths x {S:,} steps",
                                    ratio, f"<= {bound:g}x", ratio <= bound,
                                    f"{scheme} {other['rate']:.3g} vs Euler {eng['rate']:.3g} "
-                                   "path-steps/s, 1 thread"))
+                                   "path-steps/s, 1 thread; CPU-time ratio "
+                                   f"{_cpu_ratio(eng, other)}"))
     return out
 
 
