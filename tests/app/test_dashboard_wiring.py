@@ -235,3 +235,13 @@ def test_an_empty_graph_is_reported_at_the_graph(dash):
     assert not dash.graph_error.visible
     dash.state.stop()
     assert dash.state.wait_idle(120)
+
+
+def test_trust_sources_are_named_and_the_trust_widgets_exist(dash):
+    figs = dash.figs
+    names = _names(figs.errors) | _names(figs.gains)
+    assert {"error_ci", "error_means", "error_exact", "error_heavy", "gain_ci"} <= names
+    assert dash.errors_ci_toggle.value and dash.gains_ci_toggle.value
+    assert not dash.median_toggle.value
+    assert dash.check_button.label == "Check dt" and not dash.check_alert.visible
+    assert "fitted rate [95 % interval]" in dash.compare_table.object
