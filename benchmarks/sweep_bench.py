@@ -13,6 +13,7 @@ Run alone: ``python -m benchmarks.sweep_bench [--quick]``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -70,16 +71,68 @@ def sweep_benchmark(quick: bool) -> dict[str, Any]:
     engine.simulate(base.replace(n_paths=2, T=0.01))  # numba kernels loaded from the cache
 
     default_threads = numba.get_num_threads()
-    numba.set_num_threads(1)
-    try:
-        default_cell, default_cpu = _best(lambda: engine.simulate(engine.Scenario()), repeats)
-        loop_1, loop_1_cpu = _best(lambda: [engine.simulate(c) for c in spec.cells], repeats)
-        # a trivial task's own work (Scenario from JSON, simulate, theorem check, metrics)
-        task = (trivial.cells[0].to_json(), trivial.metrics, trivial.tolerance)
-        trivial_cell, trivial_cpu = _best(lambda: _run_cell(*task), 20)
-    finally:
-        numba.set_num_threads(default_threads)
-    loop_n, loop_n_cpu = _best(lambda: [engine.simulate(c) for c in spec.cells], repeats)
+
+    def one_thread(fn):
+        def run():
+            numba.set_num_threads(1)
+            try:
+                return fn()
+            finally:
+                numba.set_num_threads(default_threads)
+        return run
+
+    default_cell, default_cpu = _best(one_thread(lambda: engine.simulate(engine.Scenario())),
+                                      repeats)
+    # a trivial task's own work (Scenario from JSON, simulate, theorem check, metrics)
+    task = (trivial.cells[0].to_json(), trivial.metrics, trivial.tolerance)
+    trivial_cell, trivial_cpu = _best(one_thread(lambda: _run_cell(*task)), 20)
+
+    def loop():
+        return [engine.simulate(c) for c in spec.cells]
+
+    overhead: dict[str, Any] = {"default_cell_s": default_cell, "default_cell_cpu_s":
+                                default_cpu, "trivial_task_s": trivial_cell,
+                                "trivial_task_cpu_s": trivial_cpu, "tasks": trivial.n_cells}
+    cases = ("loop 1", f"loop {default_threads}", "sweep 1", "sweep 2")
+    best: dict[str, tuple[float, float]] = {}
+    started: dict[int, float] = {}
+    with contextlib.ExitStack() as stack, tempfile.TemporaryDirectory() as tmp:
+        stores = iter(Path(tmp) / f"s{i}.zarr" for i in range(1000))
+        clients, pids = {}, {}
+        for workers in (1, 2):
+            t0 = time.perf_counter()
+            cluster = stack.enter_context(local_cluster(workers))
+            clients[workers] = stack.enter_context(Client(cluster))
+            started[workers] = time.perf_counter() - t0
+            pids[workers] = list(clients[workers].run(os.getpid).values())
+            # warm: numba kernels loaded in every worker before timing
+            run_sweep(SweepSpec.build(base.replace(T=0.01), {"gamma": [0.0, 1.0, 2.0]}),
+                      client=clients[workers])
+        runs = {"loop 1": (one_thread(loop), []), f"loop {default_threads}": (loop, [])}
+        for workers in (1, 2):
+            runs[f"sweep {workers}"] = (
+                lambda c=clients[workers]: run_sweep(spec, client=c, store=next(stores)),
+                pids[workers])
+        # rounds of every case in turn, so that a change of the machine's load hits them alike
+        for _ in range(repeats):
+            for case in cases:
+                fn, case_pids = runs[case]
+                timing = _best(fn, 1, case_pids)
+                best[case] = min(best.get(case, timing), timing)
+        for workers in (1, 2):
+            client = clients[workers]
+            # one task per trivial cell: the scheduling cost every task pays
+            tiny, tiny_cpu = _best(lambda c=client: run_sweep(
+                trivial, client=c, store=next(stores), max_task_cells=1), repeats,
+                pids[workers])
+            overhead[f"wall_per_task_s_{workers}w"] = tiny / trivial.n_cells
+            overhead[f"cpu_per_task_s_{workers}w"] = tiny_cpu / trivial.n_cells
+            # the same cells batched as the sweep does by default (up to 64 per task)
+            batched, _ = _best(lambda c=client: run_sweep(trivial, client=c,
+                                                          store=next(stores)), repeats)
+            overhead[f"wall_per_batched_cell_s_{workers}w"] = batched / trivial.n_cells
+    loop_1 = best["loop 1"][0]
+    loop_n = best[f"loop {default_threads}"][0]
 
     def row(case, workers, wall, cpu, **extra):
         return {"case": case, "workers": workers, "cells": n, "seconds": wall,
@@ -87,36 +140,11 @@ def sweep_benchmark(quick: bool) -> dict[str, Any]:
                 **extra}
 
     rows: list[dict[str, Any]] = [
-        row("plain loop over engine.simulate, 1 numba thread", 1, loop_1, loop_1_cpu),
+        row("plain loop over engine.simulate, 1 numba thread", 1, *best["loop 1"]),
         row(f"plain loop over engine.simulate, {default_threads} numba threads (default)", 1,
-            loop_n, loop_n_cpu),
-    ]
-    overhead: dict[str, Any] = {"default_cell_s": default_cell, "default_cell_cpu_s":
-                                default_cpu, "trivial_task_s": trivial_cell,
-                                "trivial_task_cpu_s": trivial_cpu, "tasks": trivial.n_cells}
-    with tempfile.TemporaryDirectory() as tmp:
-        stores = iter(Path(tmp) / f"s{i}.zarr" for i in range(1000))
-        for workers in (1, 2):
-            t0 = time.perf_counter()
-            with local_cluster(workers) as cluster, Client(cluster) as client:
-                started = time.perf_counter() - t0
-                pids = list(client.run(os.getpid).values())
-                # warm: numba kernels loaded in every worker before timing
-                run_sweep(SweepSpec.build(base.replace(T=0.01), {"gamma": [0.0, 1.0, 2.0]}),
-                          client=client)
-                wall, cpu = _best(lambda c=client: run_sweep(spec, client=c,
-                                                             store=next(stores)), repeats, pids)
-                rows.append(row(f"sweep on {workers} worker process(es)", workers, wall, cpu,
-                                cluster_start_s=started))
-                # one task per trivial cell: the scheduling cost every task pays
-                tiny, tiny_cpu = _best(lambda c=client: run_sweep(
-                    trivial, client=c, store=next(stores), max_task_cells=1), repeats, pids)
-                overhead[f"wall_per_task_s_{workers}w"] = tiny / trivial.n_cells
-                overhead[f"cpu_per_task_s_{workers}w"] = tiny_cpu / trivial.n_cells
-                # the same cells batched as the sweep does by default (up to 64 per task)
-                batched, _ = _best(lambda c=client: run_sweep(trivial, client=c,
-                                                              store=next(stores)), repeats)
-                overhead[f"wall_per_batched_cell_s_{workers}w"] = batched / trivial.n_cells
+            *best[f"loop {default_threads}"]),
+    ] + [row(f"sweep on {w} worker process(es)", w, *best[f"sweep {w}"],
+             cluster_start_s=started[w]) for w in (1, 2)]
     # per task, less the task's own work: wall on one worker (what a sweep of many short cells
     # waits), and CPU of the client and workers together (what it costs the machine)
     overhead["per_task_s"] = max(overhead["wall_per_task_s_1w"] - trivial_cell, 0.0)
@@ -134,7 +162,8 @@ def sweep_benchmark(quick: bool) -> dict[str, Any]:
     cell = f"{base.n_paths} paths x {base.n_steps} steps, N = {base.n_agents}"
     notes = [
         f"{n} cells ({' x '.join(f'{k} {len(v)}' for k, v in axes.items())}) of {cell}, "
-        f"scheme {base.scheme!r}; best of {repeats}.",
+        f"scheme {base.scheme!r}; best of {repeats} rounds, each round timing every case in "
+        f"turn.",
         "Sweeps include the per-cell theorem check and metrics and the zarr writes; the plain "
         "loop only calls engine.simulate. CPU counts the client process (scheduler, client, "
         "zarr) and the workers.",
@@ -142,6 +171,10 @@ def sweep_benchmark(quick: bool) -> dict[str, Any]:
         f"per task less the in-process cost of such a cell ({trivial_cell * 1e3:.2f} ms wall, "
         f"{trivial_cpu * 1e3:.2f} ms CPU: simulate, theorem check, metrics); default cell "
         f"{default_cell * 1e3:.1f} ms wall, {default_cpu * 1e3:.1f} ms CPU on 1 thread.",
+        f"Ceiling at the time of the run: the engine's own {default_threads}-thread loop "
+        f"(each default cell is two blocks of paths, split over the threads) reached "
+        f"{loop_1 / loop_n:.2f}x the 1-thread loop; a multi-process speed-up cannot exceed "
+        f"what the cores give it.",
         f"Machine: {os.cpu_count()} cores; workers run 1 thread and 1 numba thread each; "
         f"1-min load average {load_before:.2f} before, {os.getloadavg()[0]:.2f} after (other "
         f"jobs on the cores slow the sweeps and the loop alike, but not equally).",
