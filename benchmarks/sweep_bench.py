@@ -183,22 +183,28 @@ def sweep_benchmark(quick: bool) -> dict[str, Any]:
             "overhead": overhead, "targets": targets, "notes": notes}
 
 
+def _ms(value: float | None) -> str:
+    return "n/a" if value is None else f"{value * 1e3:.2f} ms"
+
+
 def format_report(result: dict[str, Any]) -> str:
-    """Plain-text table of :func:`sweep_benchmark`'s result."""
+    """Plain-text table of :func:`sweep_benchmark`'s result (older stored results, without
+    some fields, print "n/a" there)."""
     lines = [f"{'case':<60}{'cells/s':>9}{'seconds':>9}{'speed-up':>10}{'CPU/cell':>10}"]
     for r in result["rows"]:
+        cpu = r.get("cpu_per_cell_s")
         lines.append(f"{r['case']:<60}{r['cells_per_s']:>9.2f}{r['seconds']:>9.3f}"
-                     f"{r['speedup']:>9.2f}x{r['cpu_per_cell_s'] * 1e3:>8.1f}ms")
+                     f"{r['speedup']:>9.2f}x{'n/a' if cpu is None else f'{cpu * 1e3:.1f}ms':>10}")
     o = result["overhead"]
-    lines.append(f"overhead per task on 1 worker: {o['per_task_s'] * 1e3:.2f} ms wall, "
-                 f"{o['per_task_cpu_s'] * 1e3:.2f} ms CPU (wall per trivial task: 1 worker "
-                 f"{o['wall_per_task_s_1w'] * 1e3:.2f} ms, 2 workers "
-                 f"{o['wall_per_task_s_2w'] * 1e3:.2f} ms; batched 64 per task: "
-                 f"{o['wall_per_batched_cell_s_1w'] * 1e3:.2f} and "
-                 f"{o['wall_per_batched_cell_s_2w'] * 1e3:.2f} ms per cell); default cell "
-                 f"{o['default_cell_s'] * 1e3:.1f} ms wall, {o['default_cell_cpu_s'] * 1e3:.1f}"
-                 f" ms CPU; CPU overhead / default cell "
-                 f"{o['cpu_fraction_of_default_cell']:.1%}")
+    frac = o.get("cpu_fraction_of_default_cell")
+    lines.append(f"overhead per task on 1 worker: {_ms(o.get('per_task_s'))} wall, "
+                 f"{_ms(o.get('per_task_cpu_s'))} CPU (wall per trivial task: 1 worker "
+                 f"{_ms(o.get('wall_per_task_s_1w'))}, 2 workers "
+                 f"{_ms(o.get('wall_per_task_s_2w'))}; batched up to 64 per task: "
+                 f"{_ms(o.get('wall_per_batched_cell_s_1w'))} and "
+                 f"{_ms(o.get('wall_per_batched_cell_s_2w'))} per cell); default cell "
+                 f"{_ms(o.get('default_cell_s'))} wall, {_ms(o.get('default_cell_cpu_s'))} CPU; "
+                 f"CPU overhead / default cell {'n/a' if frac is None else f'{frac:.1%}'}")
     for t in result["targets"]:
         value = f"{t['value']:.1%}" if "overhead" in t["name"] else f"{t['value']:.2f}x"
         lines.append(f"target {t['name']}: {value} (target {t['target']}) "
