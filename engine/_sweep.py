@@ -7,10 +7,11 @@ cluster (an in-process :class:`distributed.LocalCluster` of worker processes by 
 returns an :class:`xarray.Dataset` with one dimension per axis plus ``seed``.
 
 Cell k's numbers are those of ``engine.simulate(cell_scenario)`` bit for bit, whatever the number
-of workers or the order they finish in: a task receives only the cell's scenario JSON, and the
-engine's paths depend on (seed, path index) alone. With ``store=`` every finished cell is written
-to a zarr store as it arrives (its numbers and its ``done`` flag in one atomic chunk write), so
-an interrupted sweep resumes from the store without recomputing a finished cell.
+of workers, the batching of cells into tasks or the order they finish in: a task receives only
+its cells' scenario JSON, and the engine's paths depend on (seed, path index) alone. With
+``store=`` every finished cell is written to a zarr store as it arrives (its numbers and its
+``done`` flag in one atomic chunk write), so an interrupted sweep resumes from the store without
+recomputing a finished cell.
 
 distributed, xarray and zarr are imported lazily: ``import engine`` stays fast.
 """
@@ -790,6 +791,17 @@ def sweep(scenario: Scenario, axes: Mapping[str, Sequence], *, seeds: int = 1,
           store: str | os.PathLike | None = None,
           progress: Callable[[int, int], None] | None = None, cancel=None):
     """Run a grid of scenarios on Dask distributed and return their metrics.
+
+    Every cell's Scenario is built and validated first; then the cells run as Dask tasks (one
+    per cell, small cells batched, see :func:`plan_tasks`), each receiving its cells' Scenario
+    JSON and returning one small metric dict per cell. Cell k's numbers equal those of
+    ``engine.simulate(cell_k)`` bit for bit.
+
+    Example::
+
+        >>> ds = sweep(engine.Scenario(T=5.0), {"gamma": [0.0, 1.0], "noise_scale": [0.5, 1.5]},
+        ...            seeds=4, store="gamma-noise.zarr")          # doctest: +SKIP
+        >>> ds["consensus_fraction"].mean("seed")                 # doctest: +SKIP
 
     Parameters
     ----------
