@@ -296,7 +296,7 @@ def _cli(*args: str, **kwargs) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
 
 
-def test_client_killed_mid_sweep_then_resume(client, tmp_path):
+def test_client_killed_mid_sweep_then_resume(client, tmp_path, capsys):
     spec = {"scenario": BASE.replace(dt=2e-5).to_dict(),
             "axes": {"gamma": [0.0, 0.5, 1.0], "k2": [0.5, 1.0, 2.0, 4.0]}, "seeds": 2}
     spec_file = tmp_path / "spec.json"
@@ -321,8 +321,9 @@ def test_client_killed_mid_sweep_then_resume(client, tmp_path):
     done_before = int(partial["done"].sum())
     assert 0 < done_before < partial.attrs["n_cells"], line
 
-    again = _cli(str(spec_file), "--out", str(out))  # without --resume: refused
-    assert again.wait(60) == 2 and "--resume" in again.stderr.read()
+    # without --resume: refused (in-process, it fails before any cluster is started)
+    assert _sweep_cli.main([str(spec_file), "--out", str(out)]) == 2
+    assert "--resume" in capsys.readouterr().err
     # resumed on the test's cluster: --scheduler, and no second cluster start-up to wait for
     resumed = _cli(str(spec_file), "--out", str(out), "--resume", "--scheduler",
                    client.scheduler.address)
