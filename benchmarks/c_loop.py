@@ -133,10 +133,16 @@ def run_file(model: Model, dW: np.ndarray, dt: float) -> tuple[np.ndarray, np.nd
 
     Returns the final ``x`` (n_paths, N, n) and ``c`` (n_paths, N).
     """
-    binary = build()
+    return run_binary_file(build(), model, dW, dt)
+
+
+def run_binary_file(binary: Path, model: Model, dW: np.ndarray,
+                    dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """File mode of a reference binary (``binary file IN OUT``, the format of
+    :func:`write_input`): the final ``x`` (n_paths, N, n) and ``c`` (n_paths, N)."""
     n_paths = dW.shape[0]
     N, n = model.n_agents, model.n_states
-    with tempfile.TemporaryDirectory(prefix="euler_loop_") as tmp:
+    with tempfile.TemporaryDirectory(prefix=f"{binary.name}_") as tmp:
         src, dst = Path(tmp) / "in.bin", Path(tmp) / "out.bin"
         write_input(src, model, np.asarray(dW, dtype=np.float64), dt)
         subprocess.run([str(binary), "file", str(src), str(dst)], capture_output=True,
@@ -144,5 +150,6 @@ def run_file(model: Model, dW: np.ndarray, dt: float) -> tuple[np.ndarray, np.nd
         raw = np.fromfile(dst, dtype=np.float64)
     nx = n_paths * N * n
     if raw.size != nx + n_paths * N:
-        raise RuntimeError(f"euler_loop wrote {raw.size} values, expected {nx + n_paths * N}")
+        raise RuntimeError(f"{binary.name} wrote {raw.size} values, expected "
+                           f"{nx + n_paths * N}")
     return raw[:nx].reshape(n_paths, N, n), raw[nx:].reshape(n_paths, N)

@@ -14,7 +14,6 @@ import os
 import re
 import shutil
 import subprocess
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -91,16 +90,4 @@ def run(n_paths: int, n_steps: int, dt: float, seed: int = 1, protocol: str = "u
 def run_file(model: Model, dW: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """File mode on the given increments ``dW`` (n_paths, n_steps); returns the final ``x``
     (n_paths, N, n) and ``c`` (n_paths, N)."""
-    binary = build()
-    n_paths = dW.shape[0]
-    N, n = model.n_agents, model.n_states
-    with tempfile.TemporaryDirectory(prefix="simd_loop_") as tmp:
-        src, dst = Path(tmp) / "in.bin", Path(tmp) / "out.bin"
-        c_loop.write_input(src, model, np.asarray(dW, dtype=np.float64), dt)
-        subprocess.run([str(binary), "file", str(src), str(dst)], capture_output=True,
-                       text=True, check=True)
-        raw = np.fromfile(dst, dtype=np.float64)
-    nx = n_paths * N * n
-    if raw.size != nx + n_paths * N:
-        raise RuntimeError(f"simd_loop wrote {raw.size} values, expected {nx + n_paths * N}")
-    return raw[:nx].reshape(n_paths, N, n), raw[nx:].reshape(n_paths, N)
+    return c_loop.run_binary_file(build(), model, dW, dt)
