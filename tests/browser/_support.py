@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import socket
+import subprocess
 import time
 
 #: True when the network editor's tools for ``mode`` are active in the browser.
@@ -42,3 +43,22 @@ def wait_for_port(port: int, timeout: float = 60.0) -> None:
         except OSError:
             time.sleep(0.1)
     raise TimeoutError(f"nothing listens on port {port} after {timeout:.0f} s")
+
+
+def stop_server(proc: subprocess.Popen) -> str:
+    """Terminate a server started with stdout piped (killed if it does not stop); its log."""
+    proc.terminate()
+    try:
+        out, _ = proc.communicate(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+    return out
+
+
+def our_tracebacks(log: str) -> list[str]:
+    """Tracebacks in a server log, less Tornado's note that a page closed while a message was
+    on its way to it (WebSocketClosedError: upstream, harmless, not ours)."""
+    blocks = log.split("Traceback (most recent call last):")[1:]
+    return [b for b in blocks if "WebSocketClosedError" not in b
+            and "StreamClosedError" not in b]

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
-from _support import JS_NODE_XY, JS_TOOLS_FOR_MODE, free_port, wait_for_port
+from _support import JS_NODE_XY, JS_TOOLS_FOR_MODE, free_port, stop_server, wait_for_port
 
 pytestmark = pytest.mark.browser
 
@@ -478,10 +478,5 @@ def test_panel_serve_command_serves_the_app(browser):
         assert errors == []
         page.close()
     finally:
-        proc.terminate()
-        try:
-            out, _ = proc.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out, _ = proc.communicate()
+        out = stop_server(proc)
     assert "Traceback" not in out, out[-3000:]

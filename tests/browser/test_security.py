@@ -20,7 +20,7 @@ import zlib
 from pathlib import Path
 
 import pytest
-from _support import free_port, wait_for_port
+from _support import free_port, our_tracebacks, stop_server, wait_for_port
 from test_dashboard import LOAD_TIMEOUT, WS_OPEN, open_app
 
 import engine
@@ -160,21 +160,8 @@ def served():
         wait_for_port(port, timeout=120)
         yield port
     finally:
-        proc.terminate()
-        try:
-            out, _ = proc.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out, _ = proc.communicate()
+        out = stop_server(proc)
     assert not our_tracebacks(out), out[-3000:]
-
-
-def our_tracebacks(log: str) -> list[str]:
-    """Tracebacks in a server log, less Tornado's note that a page closed while a message was
-    on its way to it (WebSocketClosedError: upstream, harmless, not ours)."""
-    blocks = log.split("Traceback (most recent call last):")[1:]
-    return [b for b in blocks if "WebSocketClosedError" not in b
-            and "StreamClosedError" not in b]
 
 
 def _handshake(port: int, origin: str | None) -> str:
