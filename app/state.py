@@ -490,7 +490,7 @@ class ExplorerState(param.Parameterized):
         self.refresh(run=True)
 
     def stop(self) -> None:
-        """Stop both runs after their current batch; keep what was computed."""
+        """Stop both runs (within a time step of the kernels); keep the paths already finished."""
         self.runner.stop()
         self.compare_runner.stop()
 
