@@ -15,7 +15,7 @@ $(PY):
 
 # Re-install when pyproject.toml changes.
 $(VENV)/.installed: pyproject.toml | $(PY)
-	$(PY) -m pip install --quiet -e '.[test,bench]'
+	$(PY) -m pip install --quiet -e '.[test,bench,jax]'
 	touch $@
 
 install: $(VENV)/.installed
@@ -52,7 +52,6 @@ test-fast: install
 # The bench extras (sdeint, psutil, jax: the JAX peer is measured) and gcc for the SIMD C
 # reference (glibc's libmvec comes with libc6-dev); apt only when gcc is missing and we are root.
 bench: install
-	$(PY) -m pip install --quiet -e '.[test,bench,jax]'
 	@command -v gcc >/dev/null || { if [ "$$(id -u)" = "0" ]; then \
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq gcc libc6-dev >/dev/null; \
 	  else echo "gcc is missing: run 'sudo apt-get install -y gcc libc6-dev'"; exit 1; fi; }

@@ -128,7 +128,7 @@ def test_simd_run_mode_matches_c_run_mode_and_numpy(model, c_binary, simd_binary
 
 
 def test_jax_peer_same_trajectory_as_c(model, c_binary):
-    pytest.importorskip("jax")
+    # jax is installed by `make install` (the jax extra): a missing jax fails here, no skip
     from benchmarks.peers import simulate_jax_dw
 
     dW = crosscheck.increments(3, 200, DT, seed=8)
