@@ -80,7 +80,13 @@ def run(n_paths: int, n_steps: int, dt: float, seed: int = 1, protocol: str = "u
     Returns the key=value lines printed by the binary (``elapsed_s``, ``path_steps_per_s``,
     ``mean_final_xi2``, ``mean_final_log_xi2``, ``mean_final_c``, ``n_nonfinite``).
     """
-    binary = build()
+    return run_binary(build(), n_paths, n_steps, dt, seed, protocol, gamma)
+
+
+def run_binary(binary: Path, n_paths: int, n_steps: int, dt: float, seed: int = 1,
+               protocol: str = "unified", gamma: float | None = None) -> dict[str, float]:
+    """Run mode of a reference binary (``binary run P S dt seed protocol gamma``): its
+    key=value lines (see :func:`run`)."""
     if protocol not in PROTOCOL_CODES:
         raise ValueError(f"`protocol` must be one of {sorted(PROTOCOL_CODES)}, found {protocol!r}")
     if gamma is None:

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from . import c_loop
-from .c_loop import CBuildError, _parse
+from .c_loop import CBuildError
 from .model import Model
 
 HERE = Path(__file__).resolve().parent
@@ -75,16 +75,7 @@ def run(n_paths: int, n_steps: int, dt: float, seed: int = 1, protocol: str = "u
         gamma: float | None = None) -> dict[str, float]:
     """Run mode: the built-in paper model with the loop's own normals (the same xoshiro256++
     streams per path as the plain C loop). Returns the binary's key=value lines."""
-    binary = build()
-    if protocol not in c_loop.PROTOCOL_CODES:
-        raise ValueError(f"`protocol` must be one of {sorted(c_loop.PROTOCOL_CODES)}, "
-                         f"found {protocol!r}")
-    if gamma is None:
-        gamma = 1.0 if protocol == "undirected" else 0.0
-    proc = subprocess.run([str(binary), "run", str(n_paths), str(n_steps), repr(float(dt)),
-                           str(seed), protocol, repr(float(gamma))],
-                          capture_output=True, text=True, check=True)
-    return _parse(proc.stdout)
+    return c_loop.run_binary(build(), n_paths, n_steps, dt, seed, protocol, gamma)
 
 
 def run_file(model: Model, dW: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:

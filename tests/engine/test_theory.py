@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 import scipy.sparse as sp
+from _graphs import digraph_with_tree
 
 import engine
 from engine import presets
@@ -197,22 +198,6 @@ def test_every_report_lists_every_theorem():
     assert none.applicable == ()
 
 
-def _sparse_digraph_with_tree(n: int, seed: int) -> sp.csr_array:
-    """A directed ring on the first max(3, n // 50) agents (the leaders), every other agent
-    receiving from an earlier one (a spanning tree) plus 2n random arrows from earlier agents."""
-    rng = np.random.default_rng(seed)
-    m = max(3, n // 50)
-    rows = [(i + 1) % m for i in range(m)] + list(range(m, n))
-    cols = list(range(m)) + [int(rng.integers(0, i)) for i in range(m, n)]
-    extra_i = rng.integers(m, n, size=2 * n)
-    rows += list(extra_i)
-    cols += [int(rng.integers(0, i)) for i in extra_i]
-    W = sp.csr_array((np.ones(len(rows)), (rows, cols)), shape=(n, n))
-    W.sum_duplicates()
-    W.data[:] = rng.uniform(0.5, 2.0, W.nnz)
-    return W
-
-
 @pytest.mark.parametrize("case", ["undirected_ring", "digraph_unified_mu2", "digraph_remark"])
 def test_sparse_adjacency_gives_the_same_report_as_dense(case):
     # a Scenario stores W read-only; the sparse copy used to crash in graphs._validate
@@ -220,10 +205,10 @@ def test_sparse_adjacency_gives_the_same_report_as_dense(case):
         W = sp.csr_array(engine.graphs.ring_graph(10))
         kwargs = dict(protocol="undirected", gamma=0.45)
     elif case == "digraph_unified_mu2":
-        W = _sparse_digraph_with_tree(10, seed=1)
+        W = digraph_with_tree(10, seed=1)
         kwargs = dict(protocol="unified", mu=2.0, c0=1.0)
     else:
-        W = _sparse_digraph_with_tree(10, seed=2)
+        W = digraph_with_tree(10, seed=2)
         kwargs = dict(protocol="remark", mu=3.0)
     sparse = engine.check_theorems(engine.Scenario(adjacency=W, **kwargs))
     dense = engine.check_theorems(engine.Scenario(adjacency=W.toarray(), **kwargs))

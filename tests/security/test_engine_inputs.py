@@ -21,6 +21,7 @@ import networkx as nx
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from _graphs import digraph_with_tree
 
 import engine
 import engine.cli
@@ -56,22 +57,6 @@ def two_rings(n: int) -> sp.csr_array:
     G = nx.union(nx.cycle_graph(half), nx.cycle_graph(range(half, n)))
     return sp.csr_array(nx.to_scipy_sparse_array(G, nodelist=range(n), dtype=float,
                                                  format="csr"))
-
-
-def digraph_with_tree(n: int, seed: int) -> sp.csr_array:
-    """Directed ring on the first n // 50 agents (the leaders); every other agent receives from
-    an earlier one (a spanning tree) plus 2n random arrows from earlier agents."""
-    rng = np.random.default_rng(seed)
-    m = max(3, n // 50)
-    rows = [(i + 1) % m for i in range(m)] + list(range(m, n))
-    cols = list(range(m)) + [int(rng.integers(0, i)) for i in range(m, n)]
-    extra = rng.integers(m, n, size=2 * n)
-    rows += list(extra)
-    cols += [int(rng.integers(0, i)) for i in extra]
-    W = sp.csr_array((np.ones(len(rows)), (rows, cols)), shape=(n, n))
-    W.sum_duplicates()
-    W.data[:] = rng.uniform(0.5, 2.0, W.nnz)
-    return W
 
 
 def random_digraph(n: int, seed: int) -> sp.csr_array:
