@@ -13,6 +13,9 @@ changes it (README, "Serving it to others")::
     CONSENSUS_UPLOAD_MB         size of an uploaded scenario file           (default 4)
     CONSENSUS_MAX_SESSIONS      browser sessions open at once               (default 32)
     CONSENSUS_PAGES_PER_MINUTE  new pages per client address and minute     (default 30)
+    CONSENSUS_MAX_SWEEP_WORK    agent-path-steps of one sweep (all cells)   (default 2e10)
+    CONSENSUS_MAX_SWEEP_SESSION_WORK  agent-path-steps of all sweeps of a page (default 1e11)
+    CONSENSUS_MAX_SWEEP_CELLS   cells (points × seeds) of one sweep         (default 2500)
 
 Pure Python apart from :func:`install`, which patches the Tornado/Bokeh handlers of the
 running server (headers, Origin required on the websocket).
@@ -49,6 +52,9 @@ class Limits:
     upload_mb: float = 4.0
     max_sessions: int = 32
     pages_per_minute: int = 30
+    max_sweep_work: float = 2e10
+    max_sweep_session_work: float = 1e11
+    max_sweep_cells: int = 2500
 
     @classmethod
     def from_environment(cls, environ=None) -> Limits:

@@ -1,0 +1,363 @@
+"""The Sweep tab's grid, theory and heat map: pure functions that hold no state.
+
+A :class:`Grid` is what the tab's boxes describe (two axes, their values, seeds, the base
+scenario). :func:`grid_theory` finds, per grid point, whether the SARE has a solution (a point
+without one cannot be simulated, so ``engine.sweep`` would refuse the grid) and Theorem 3.2's
+γ window. :func:`swept_axes` drops the axis values where no point has a solution and returns
+the axes ``engine.sweep`` runs. :func:`heatmap_data` turns the sweep's table (the zarr store's
+layout, see docs/SWEEPS.md) into the heat map's ColumnDataSource columns.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from bokeh.models import (
+    ColorBar,
+    ColumnDataSource,
+    HoverTool,
+    LinearColorMapper,
+    LogColorMapper,
+    Range1d,
+    TapTool,
+)
+from bokeh.palettes import Viridis256
+from bokeh.plotting import figure
+
+import engine
+from engine._sweep import THEOREM_KEYS
+
+__all__ = ["AXES", "METRIC_LABELS", "Grid", "GridTheory", "cell_index", "grid_theory",
+           "heatmap_data", "make_heatmap", "swept_axes", "to_csv_bytes", "to_netcdf_bytes"]
+
+#: Scenario fields offered as axes: label, and whether the values are integers.
+AXES = {"gamma": ("γ", False), "noise_scale": ("noise scale", False), "mu": ("μ", False),
+        "k1": ("k1", False), "k2": ("k2", False), "c0": ("c_i(0)", False),
+        "T": ("horizon T", False), "dt": ("step dt", False), "n_paths": ("paths", True)}
+#: Metrics the map can show (engine._sweep.METRICS less ``theorem``), and their labels.
+METRIC_LABELS = {"consensus_fraction": "fraction of paths at consensus",
+                 "ms_ratio": "E|ϑ(T)|² / E|ϑ(0)|²", "rate": "fitted decay rate of E|ϑ|²",
+                 "final_gain": "final mean gain c(T)", "max_input": "largest |u|",
+                 "diverged_fraction": "fraction of paths diverged",
+                 "delta": "guaranteed rate δ (Theorem 3.2)"}
+#: Metrics coloured on a log scale (positive, spanning decades).
+LOG_METRICS = ("ms_ratio", "max_input")
+SHORT_THEOREMS = {"theorem_1": "Thm 1", "theorem_4_1": "Thm 4.1", "remark": "Remark",
+                  "theorem_3_1": "Thm 3.1", "theorem_3_2": "Thm 3.2"}
+CELL_COLUMNS = ("x", "y", "w", "h", "xi", "yi", "where", "value", "value_text", "status",
+                "theorem", "seeds_done", "color", "hatch", "line_color", "line_width")
+PENDING_COLOR, NO_SARE_COLOR, DIVERGED_COLOR, NO_VALUE_COLOR = (
+    "#e6e6e6", "#9e9e9e", "#5a1010", "#c8c8c8")
+
+
+@dataclass(frozen=True)
+class Grid:
+    """The tab's request: ``base`` with ``x_axis`` over ``xs`` and ``y_axis`` over ``ys``."""
+
+    base: engine.Scenario
+    x_axis: str
+    xs: tuple
+    y_axis: str
+    ys: tuple
+    seeds: int
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return len(self.xs), len(self.ys)
+
+    def point(self, i: int, j: int) -> engine.Scenario:
+        """The scenario of grid point (i, j), with the base's seed (validated)."""
+        return self.base.replace(**{self.x_axis: self.xs[i], self.y_axis: self.ys[j]})
+
+
+@dataclass(frozen=True)
+class GridTheory:
+    """Per grid point: ``solvable`` (the SARE has a solution, or the protocol needs none) and
+    Theorem 3.2's window ``window_lo`` ≤ γ < ``window_hi`` (NaN without P), shape (nx, ny);
+    ``boundaries``: (axis, value) where solvability changes between grid values."""
+
+    solvable: np.ndarray
+    window_lo: np.ndarray
+    window_hi: np.ndarray
+    boundaries: tuple[tuple[str, float], ...]
+
+
+def _solvable(scenario: engine.Scenario) -> tuple[bool, float]:
+    """(the protocol's gains exist, λmax(P) of the SARE or NaN)."""
+    try:
+        lam = engine.protocol_gains(scenario.replace(protocol="unified")).lambda_max_P
+    except engine.SareError:
+        lam = math.nan
+    if scenario.protocol == "none" or scenario.P is not None:
+        return True, lam
+    return not math.isnan(lam), lam
+
+
+def _bisect(grid: Grid, axis: str, lo: float, hi: float, fixed: dict, steps: int = 30) -> float:
+    ok_lo = _solvable(grid.base.replace(**fixed, **{axis: lo}))[0]
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        if _solvable(grid.base.replace(**fixed, **{axis: mid}))[0] == ok_lo:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def grid_theory(grid: Grid, cancel=None) -> GridTheory:
+    """SARE solvability and Theorem 3.2's γ window at every grid point (a SARE solve each,
+    cached by the engine per noise matrix)."""
+    nx, ny = grid.shape
+    solvable = np.ones((nx, ny), dtype=bool)
+    lam = np.full((nx, ny), np.nan)
+    for i in range(nx):
+        if cancel is not None and cancel.is_set():
+            break
+        for j in range(ny):
+            solvable[i, j], lam[i, j] = _solvable(grid.point(i, j))
+    boundaries = []
+    for axis, values, rows in ((grid.x_axis, grid.xs, solvable),
+                               (grid.y_axis, grid.ys, solvable.T)):
+        if AXES[axis][1]:
+            continue
+        other = grid.y_axis if axis == grid.x_axis else grid.x_axis
+        other_values = grid.ys if axis == grid.x_axis else grid.xs
+        for k in range(len(values) - 1):
+            if rows[k].all() != rows[k + 1].all() and (rows[k].all() or not rows[k].any()) \
+                    and (rows[k + 1].all() or not rows[k + 1].any()):
+                fixed = {other: other_values[0]}
+                boundaries.append((axis, _bisect(grid, axis, values[k], values[k + 1], fixed)))
+    with np.errstate(divide="ignore"):
+        return GridTheory(solvable, 1.0 / lam, 1.5 / lam, tuple(boundaries))
+
+
+def swept_axes(grid: Grid, theory: GridTheory) -> tuple[dict, np.ndarray, np.ndarray]:
+    """The axes for ``engine.sweep``: the grid less the values at which no point has a SARE
+    solution; and the kept indices along x and y.
+
+    Raises ScenarioError when the points without a solution do not fill whole rows or
+    columns (the sweep's grid is rectangular), or when no point has one.
+    """
+    keep_x = np.flatnonzero(theory.solvable.any(axis=1))
+    keep_y = np.flatnonzero(theory.solvable.any(axis=0))
+    if keep_x.size == 0:
+        raise engine.ScenarioError(grid.x_axis, "the SARE has no solution at any point of the "
+                                                "grid: no protocol gains exist there")
+    inner = theory.solvable[np.ix_(keep_x, keep_y)]
+    if not inner.all():
+        i, j = np.argwhere(~inner)[0]
+        raise engine.ScenarioError(
+            grid.y_axis, f"the SARE has no solution at {grid.x_axis} = {grid.xs[keep_x[i]]:g}, "
+                         f"{grid.y_axis} = {grid.ys[keep_y[j]]:g} but has one elsewhere in that "
+                         f"row and column; narrow the ranges so that the points without a "
+                         f"solution fill whole rows or columns")
+    axes = {grid.x_axis: [grid.xs[i] for i in keep_x], grid.y_axis: [grid.ys[j] for j in keep_y]}
+    return axes, keep_x, keep_y
+
+
+def _theorem_text(code: float) -> str:
+    if math.isnan(code):
+        return ""
+    names = [SHORT_THEOREMS[k] for bit, k in enumerate(THEOREM_KEYS) if int(code) >> bit & 1]
+    return ", ".join(names) if names else "none"
+
+
+def _edges(values: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """Cell centres and widths for values on a (near) uniform grid."""
+    v = np.asarray(values, dtype=float)
+    if v.size == 1:
+        width = abs(v[0]) * 0.2 or 1.0
+        return v, np.full(1, width)
+    step = np.diff(v)
+    left = np.concatenate([[step[0]], step])
+    right = np.concatenate([step, [step[-1]]])
+    return v, 0.5 * (left + right)
+
+
+def _colors(values: np.ndarray, log: bool) -> tuple[list[str], float, float]:
+    finite = values[np.isfinite(values) & ((values > 0) if log else True)]
+    if finite.size == 0:
+        return ["#000000"] * values.size, (1.0 if log else 0.0), (10.0 if log else 1.0)
+    lo, hi = float(finite.min()), float(finite.max())
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scaled = np.log10(values) if log else values
+        a, b = (math.log10(lo), math.log10(hi)) if log else (lo, hi)
+        t = (scaled - a) / (b - a) if b > a else np.full(values.shape, 0.5)
+    idx = np.clip(np.nan_to_num(t, nan=0.0) * 255, 0, 255).astype(int)
+    return [Viridis256[k] for k in idx], lo, hi if hi > lo else lo + (abs(lo) or 1.0)
+
+
+def heatmap_data(grid: Grid, theory: GridTheory, keep: tuple[np.ndarray, np.ndarray],
+                 table: np.ndarray | None, columns: list[str], metric: str
+                 ) -> tuple[dict, tuple[float, float]]:
+    """Columns of the heat map's source (one row per grid point, x-major) and the colour range.
+
+    ``table`` is the sweep's table over the swept axes, shape (nx', ny', seeds, columns) with
+    ``columns`` = ["done", *metrics] (None: nothing computed yet). A point's value is the mean
+    over its computed seeds.
+    """
+    nx, ny = grid.shape
+    xc, xw = _edges(grid.xs)
+    yc, yh = _edges(grid.ys)
+    done = np.zeros((nx, ny, grid.seeds), dtype=bool)
+    full = {name: np.full((nx, ny, grid.seeds), np.nan) for name in columns[1:]}
+    if table is not None:
+        kx, ky = np.ix_(*keep)
+        done[kx, ky] = table[..., 0] == 1.0
+        for c, name in enumerate(columns[1:], start=1):
+            full[name][kx, ky] = table[..., c]
+    n_done = done.sum(axis=2)
+    with np.errstate(invalid="ignore"), np.testing.suppress_warnings() as sup:
+        sup.filter(RuntimeWarning)
+        value = np.nanmean(full[metric], axis=2)
+        diverged = np.nanmean(full["diverged_fraction"], axis=2)
+    colors, lo, hi = _colors(value.ravel(), metric in LOG_METRICS)
+    data = {k: [] for k in CELL_COLUMNS}
+    for i in range(nx):
+        for j in range(ny):
+            k = i * ny + j
+            v = float(value[i, j])
+            codes = full["theorem"][i, j][done[i, j]] if "theorem" in full else []
+            theorem = _theorem_text(codes[0]) if len(codes) else ""
+            if len(codes) > 1 and np.any(codes != codes[0]):
+                theorem += " (differs between seeds)"
+            applies = len(codes) > 0 and theorem not in ("", "none") and np.all(codes == codes[0])
+            color, hatch, text = colors[k], " ", f"{v:.4g}"
+            if not theory.solvable[i, j]:
+                status, color, hatch, text = ("the SARE has no solution: not simulated",
+                                              NO_SARE_COLOR, "/", "n/a")
+            elif n_done[i, j] == 0:
+                status, color, text = "not computed yet", PENDING_COLOR, "…"
+            elif diverged[i, j] >= 1.0:
+                status, color, hatch = "every path diverged", DIVERGED_COLOR, "x"
+                text = "diverged" if math.isnan(v) else text
+            elif not math.isfinite(v):
+                why = "Theorem 3.2 does not apply" if metric == "delta" else "no value"
+                status, color, text = why, NO_VALUE_COLOR, "n/a"
+            elif diverged[i, j] > 0:
+                status, hatch = f"{diverged[i, j]:.0%} of paths diverged", "."
+            else:
+                status = "computed"
+            data["x"].append(float(xc[i]))
+            data["y"].append(float(yc[j]))
+            data["w"].append(float(xw[i]))
+            data["h"].append(float(yh[j]))
+            data["xi"].append(i)
+            data["yi"].append(j)
+            data["value"].append(v)
+            data["where"].append(f"{grid.x_axis} = {grid.xs[i]:g}, "
+                                 f"{grid.y_axis} = {grid.ys[j]:g}")
+            data["value_text"].append(text)
+            data["status"].append(status)
+            data["theorem"].append(theorem or "…")
+            data["seeds_done"].append(f"{n_done[i, j]} of {grid.seeds}")
+            data["color"].append(color)
+            data["hatch"].append(hatch)
+            data["line_color"].append("black" if applies else "white")
+            data["line_width"].append(2.5 if applies else 0.5)
+    return data, (lo, hi)
+
+
+def window_segments(grid: Grid, theory: GridTheory) -> dict:
+    """Theorem 3.2's γ window as segments (one per row of the other axis), for the ``gamma``
+    axis; empty when γ is not an axis or the protocol is not ``undirected``."""
+    out = {k: [] for k in ("x0", "y0", "x1", "y1", "edge")}
+    if "gamma" not in (grid.x_axis, grid.y_axis) or grid.base.protocol != "undirected":
+        return out
+    gamma_on_x = grid.x_axis == "gamma"
+    others = grid.ys if gamma_on_x else grid.xs
+    centres, widths = _edges(others)
+    for k in range(len(others)):
+        row = (slice(None), k) if gamma_on_x else (k, slice(None))
+        for edge, arr in (("1/λmax(P)", theory.window_lo), ("3/(2λmax(P))", theory.window_hi)):
+            g = arr[row]
+            g = g[np.isfinite(g)]
+            if g.size == 0:
+                continue
+            a, b = centres[k] - widths[k] / 2, centres[k] + widths[k] / 2
+            x0, y0, x1, y1 = (g[0], a, g[0], b) if gamma_on_x else (a, g[0], b, g[0])
+            for key, val in zip(("x0", "y0", "x1", "y1", "edge"), (x0, y0, x1, y1, edge),
+                                strict=True):
+                out[key].append(float(val) if key != "edge" else val)
+    return out
+
+
+def boundary_segments(grid: Grid, theory: GridTheory) -> dict:
+    """The SARE solvability boundaries as segments across the plot."""
+    out = {k: [] for k in ("x0", "y0", "x1", "y1")}
+    xc, xw = _edges(grid.xs)
+    yc, yh = _edges(grid.ys)
+    for axis, value in theory.boundaries:
+        if axis == grid.x_axis:
+            seg = (value, yc[0] - yh[0] / 2, value, yc[-1] + yh[-1] / 2)
+        else:
+            seg = (xc[0] - xw[0] / 2, value, xc[-1] + xw[-1] / 2, value)
+        for key, val in zip(("x0", "y0", "x1", "y1"), seg, strict=True):
+            out[key].append(float(val))
+    return out
+
+
+def ranges(grid: Grid) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The plot's x and y extents (the outer cell edges)."""
+    xc, xw = _edges(grid.xs)
+    yc, yh = _edges(grid.ys)
+    return ((xc[0] - xw[0] / 2, xc[-1] + xw[-1] / 2), (yc[0] - yh[0] / 2, yc[-1] + yh[-1] / 2))
+
+
+def cell_index(grid: Grid, x: float, y: float) -> tuple[int, int] | None:
+    """The grid point whose cell holds the data coordinates (x, y), or None."""
+    out = []
+    for values, pos in ((grid.xs, x), (grid.ys, y)):
+        centres, widths = _edges(values)
+        k = int(np.argmin(np.abs(centres - pos)))
+        if abs(centres[k] - pos) > widths[k] / 2 + 1e-12:
+            return None
+        out.append(k)
+    return out[0], out[1]
+
+
+def make_heatmap():
+    """The heat map figure and its sources: (figure, cells, window, boundary, colour mapper
+    holder). The figure's ranges and labels are set by the tab for each grid."""
+    cells = ColumnDataSource({k: [] for k in CELL_COLUMNS}, name="sweep_cells")
+    window = ColumnDataSource({k: [] for k in ("x0", "y0", "x1", "y1", "edge")},
+                              name="sweep_window")
+    boundary = ColumnDataSource({k: [] for k in ("x0", "y0", "x1", "y1")},
+                                name="sweep_boundary")
+    fig = figure(height=440, sizing_mode="stretch_width", tools="tap,save,reset",
+                 toolbar_location="above", name="sweep_figure", x_range=Range1d(0, 1),
+                 y_range=Range1d(0, 1))
+    rects = fig.rect("x", "y", "w", "h", source=cells, fill_color="color",
+                     line_color="line_color", line_width="line_width", hatch_pattern="hatch",
+                     hatch_color="white", hatch_alpha=0.7, hatch_scale=8,
+                     nonselection_fill_alpha=1.0, nonselection_hatch_alpha=0.7,
+                     selection_line_color="red")
+    fig.segment("x0", "y0", "x1", "y1", source=window, line_color="#ff4f9a", line_width=3,
+                line_dash="dashed", legend_label="Theorem 3.2's γ window")
+    fig.segment("x0", "y0", "x1", "y1", source=boundary, line_color="#ff9f1a", line_width=3,
+                legend_label="SARE solvable | not")
+    fig.legend.location = "top_left"
+    fig.legend.background_fill_alpha = 0.7
+    fig.add_tools(HoverTool(renderers=[rects], tooltips=[
+        ("cell", "@where"), ("value", "@value_text"), ("status", "@status"),
+        ("theorem", "@theorem"), ("seeds done", "@seeds_done")]))
+    fig.select_one(TapTool).renderers = [rects]
+    fig.grid.visible = False
+    linear = LinearColorMapper(palette=Viridis256, low=0, high=1)
+    log = LogColorMapper(palette=Viridis256, low=1, high=10)
+    bar = ColorBar(color_mapper=linear, width=12, name="sweep_colorbar")
+    fig.add_layout(bar, "right")
+    return fig, cells, window, boundary, (bar, linear, log)
+
+
+def to_netcdf_bytes(ds) -> io.BytesIO:
+    """The Dataset as NetCDF-3 (xarray's scipy backend, as ``python -m engine sweep``)."""
+    return io.BytesIO(ds.to_netcdf(engine="scipy"))
+
+
+def to_csv_bytes(ds) -> io.BytesIO:
+    """The Dataset as CSV, one row per cell (axes, seed, metrics, done)."""
+    return io.BytesIO(ds.to_dataframe().reset_index().to_csv(index=False).encode())
