@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import io
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -210,8 +211,8 @@ def heatmap_data(grid: Grid, theory: GridTheory, keep: tuple[np.ndarray, np.ndar
         for c, name in enumerate(columns[1:], start=1):
             full[name][kx, ky] = table[..., c]
     n_done = done.sum(axis=2)
-    with np.errstate(invalid="ignore"), np.testing.suppress_warnings() as sup:
-        sup.filter(RuntimeWarning)
+    with warnings.catch_warnings():  # a point with no computed seed: mean of nothing
+        warnings.simplefilter("ignore", RuntimeWarning)
         value = np.nanmean(full[metric], axis=2)
         diverged = np.nanmean(full["diverged_fraction"], axis=2)
     colors, lo, hi = _colors(value.ravel(), metric in LOG_METRICS)

@@ -186,7 +186,7 @@ class SweepTab(pn.viewable.Viewer):
                          for k in ("from", "to")),
                        pn.widgets.IntInput.from_param(p[f"{a}_points"], label="points", width=80,
                                                       css_classes=[f"sweep-{a}-points"])))
-        self.run_button = pn.widgets.Button(label="Run sweep", button_type="primary",
+        self.run_button = pn.widgets.Button(label="Run sweep", color="primary",
                                             css_classes=["sweep-run"])
         self.stop_button = pn.widgets.Button(label="Stop", disabled=True,
                                              css_classes=["sweep-stop"])
@@ -299,12 +299,13 @@ class SweepTab(pn.viewable.Viewer):
         n_cells = nx * ny * grid.seeds
         if n_cells > limits.max_sweep_cells:
             most = limits.max_sweep_cells // (nx * ny)
-            fit = (f"{most} seeds would fit" if most >= 1 else
-                   f"at most {math.isqrt(limits.max_sweep_cells)} points per axis would fit")
-            raise engine.BudgetError(f"`seeds`: the sweep has {n_cells} cells ({nx} × {ny} "
-                                     f"points × {grid.seeds} seeds), more than the "
-                                     f"{limits.max_sweep_cells} this server allows "
-                                     f"(CONSENSUS_MAX_SWEEP_CELLS); {fit}.")
+            field, fit = (("seeds", f"{most} seed{'s' * (most > 1)} would fit") if most else
+                          ("points", f"{math.isqrt(limits.max_sweep_cells)} points per axis "
+                                     f"with 1 seed would fit"))
+            raise engine.ScenarioError(field, f"the sweep has {n_cells} cells ({nx} × {ny} "
+                                              f"points × {grid.seeds} seeds), more than the "
+                                              f"{limits.max_sweep_cells} this server allows "
+                                              f"(CONSENSUS_MAX_SWEEP_CELLS); {fit}.")
         base = grid.base
         per_point = []
         for x in grid.xs:
@@ -333,9 +334,9 @@ class SweepTab(pn.viewable.Viewer):
                                     "horizon in the explorer")
         what = ("one sweep may use on this server" if name == "CONSENSUS_MAX_SWEEP_WORK" else
                 f"this page has left of its {limits.max_sweep_session_work:.3g}")
-        raise engine.BudgetError(f"`{field}`: this sweep needs {needed:.3g} agent-path-steps "
-                                 f"({nx} × {ny} points × {grid.seeds} seeds), more than the "
-                                 f"{max(cap, 0):.3g} {what} ({name}); {fit}.")
+        raise engine.BudgetError(needed, cap, (
+            f"`{field}`: this sweep needs {needed:.3g} agent-path-steps ({nx} × {ny} points × "
+            f"{grid.seeds} seeds), more than the {max(cap, 0):.3g} {what} ({name}); {fit}."))
 
     # ------------------------------------------------------------------ running
     def _dask_client(self):
