@@ -4,6 +4,13 @@ No state and no Bokeh models here: every function takes engine objects (or plain
 returns a ``dict`` of columns, so it can be tested without a browser and the dashboard only
 assigns ``source.data = ...``. Many curves always go into ONE ``multi_line`` (columns ``xs``,
 ``ys`` of equal-length lists), never one glyph per curve.
+
+Diverged sample paths are never drawn and never set the axes: the sample-path views
+(relative states, gains and effort of one path, the agents' replay) draw the recorded paths
+that did not diverge (:func:`drawable_paths`, :func:`drawable_path`); only when every recorded
+path diverged is one drawn, ended at its last sound record (:func:`sample_health`). Non-finite
+values and values beyond :data:`ABSURD_FACTOR` times the healthy paths' scale never reach the
+plot data.
 """
 
 from __future__ import annotations
@@ -15,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
+    "ABSURD_FACTOR",
     "AGENT_PALETTE",
     "CI_LABEL",
     "COMPONENT_PALETTE",
@@ -23,9 +31,12 @@ __all__ = [
     "HeavyTail",
     "agent_bounds",
     "agent_color",
+    "SampleHealth",
     "agent_snapshot",
     "comparison_fit_lines",
     "comparison_lines",
+    "drawable_path",
+    "drawable_paths",
     "effort_lines",
     "empty_band",
     "empty_lines",
@@ -49,6 +60,7 @@ __all__ = [
     "rate_text",
     "relative_state_lines",
     "run_summary",
+    "sample_health",
 ]
 
 # Category10 without the grey, then Dark2: distinguishable on light and dark backgrounds.
@@ -82,6 +94,109 @@ def _clean(y, log: bool = False) -> np.ndarray:
     return y
 
 
+# --------------------------------------------------------------------------- sound sample paths
+#: A recorded value is absurd when its size exceeds this many times the typical size of the
+#: same quantity on the healthy recorded paths (or, when none is healthy, at t = 0).
+ABSURD_FACTOR = 1e6
+
+
+@dataclass(frozen=True)
+class SampleHealth:
+    """Which recorded sample paths may be drawn, and how far.
+
+    ``lengths[s]``: records of path s before its first non-finite or absurd value (of x, c_i
+    or |u_i|), so ``t[:lengths[s]]`` is the sound part. ``sound[s]``: path s did not diverge
+    and all its records are sound.
+    """
+
+    lengths: np.ndarray
+    sound: np.ndarray
+
+
+def _magnitude(values, S: int, R: int) -> np.ndarray:
+    """Largest |value| per (path, record), +inf where any value is non-finite; (S, R)."""
+    v = np.asarray(values, dtype=float)
+    if v.ndim < 2 or v.shape[0] != S or v.shape[1] != R:
+        return np.zeros((S, R))
+    flat = v.reshape(S, R, int(np.prod(v.shape[2:], dtype=int)))
+    with np.errstate(invalid="ignore"):
+        mag = np.abs(flat).max(axis=2, initial=0.0)
+    mag[~np.all(np.isfinite(flat), axis=2)] = np.inf
+    return mag
+
+
+def sample_health(result) -> SampleHealth:
+    """:class:`SampleHealth` of ``result``'s recorded sample paths.
+
+    The scale of a quantity is the median over the healthy paths (``sample_diverged`` false,
+    everything finite) of each path's largest value; with no healthy path, the median size at
+    t = 0. A path is cut at its first record beyond :data:`ABSURD_FACTOR` times that scale.
+    """
+    x = np.asarray(result.sample_x, dtype=float)
+    if x.ndim != 4:
+        return SampleHealth(np.zeros(0, dtype=int), np.zeros(0, dtype=bool))
+    S, R = x.shape[:2]
+    if S == 0:
+        return SampleHealth(np.zeros(0, dtype=int), np.zeros(0, dtype=bool))
+    diverged = np.asarray(getattr(result, "sample_diverged", np.zeros(S, dtype=bool)),
+                          dtype=bool).reshape(-1)
+    if diverged.shape != (S,):
+        diverged = np.zeros(S, dtype=bool)
+    mags = [_magnitude(v, S, R) for v in (x, getattr(result, "sample_gain", None),
+                                          getattr(result, "sample_input_norm", None))
+            if v is not None]
+    finite = np.all([np.isfinite(m).all(axis=1) for m in mags], axis=0) if R else ~diverged
+    healthy = ~diverged & finite
+    lengths = np.full(S, R, dtype=int)
+    for mag in mags:
+        if R == 0:
+            break
+        if healthy.any():
+            scale = float(np.median(mag[healthy].max(axis=1)))
+        else:
+            start = mag[:, 0][np.isfinite(mag[:, 0])]
+            scale = float(np.median(start)) if start.size else 0.0
+        limit = ABSURD_FACTOR * max(scale, 1e-300)
+        bad = ~(mag <= limit)  # NaN and inf are bad too
+        first = np.where(bad.any(axis=1), bad.argmax(axis=1), R)
+        lengths = np.minimum(lengths, first)
+    sound = ~diverged & (lengths == R)
+    return SampleHealth(lengths, sound)
+
+
+def _drawable(health: SampleHealth, max_paths: int) -> list[int]:
+    sound = [int(s) for s in np.flatnonzero(health.sound)]
+    if sound:
+        return sound[:max(max_paths, 0)]
+    if health.lengths.size == 0 or max_paths <= 0 or health.lengths.max() == 0:
+        return []
+    return [int(np.argmax(health.lengths))]
+
+
+def _one_path(result, path: int) -> tuple[int | None, int]:
+    """(:func:`drawable_path`, the number of its sound records)."""
+    health = sample_health(result)
+    if 0 <= path < health.sound.size and health.sound[path]:
+        return int(path), int(health.lengths[path])
+    chosen = _drawable(health, 1)
+    if not chosen:
+        return None, 0
+    return chosen[0], int(health.lengths[chosen[0]])
+
+
+def drawable_paths(result, max_paths: int = 3) -> list[int]:
+    """Indices (into the recorded sample paths) of up to ``max_paths`` paths to draw: the
+    sound ones in order; if none is sound, the one with the longest sound part (it is then
+    drawn up to its last sound record), or none when nothing can be drawn."""
+    return _drawable(sample_health(result), max_paths)
+
+
+def drawable_path(result, path: int = 0) -> int | None:
+    """The recorded path to draw when ``path`` is asked for: ``path`` itself when it is sound,
+    else the first sound path, else the one with the longest sound part (None: nothing)."""
+    return _one_path(result, path)[0]
+
+
 def empty_lines(extra: Sequence[str] = ()) -> dict:
     """Columns of an empty multi_line source (``xs``, ``ys``, ``color``, ``label`` + extra)."""
     data = {"xs": [], "ys": [], "color": [], "label": []}
@@ -101,9 +216,10 @@ def empty_points() -> dict:
 
 # --------------------------------------------------------------------------- relative states
 def relative_state_lines(result, component: int, max_paths: int = 3) -> dict:
-    """x_ik(t) − x_1k(t) of the first ``max_paths`` recorded sample paths, every agent.
+    """x_ik(t) − x_1k(t) of up to ``max_paths`` recorded sample paths, every agent.
 
-    One line per (path, agent); the first path is drawn opaque, further ones fainter.
+    The paths are :func:`drawable_paths` (diverged ones left out); one line per (path, agent);
+    the first path is drawn opaque, further ones fainter.
     """
     data = empty_lines(("agent", "path", "alpha", "dash"))
     x = np.asarray(result.sample_x)  # (S, R, N, n)
@@ -111,20 +227,21 @@ def relative_state_lines(result, component: int, max_paths: int = 3) -> dict:
         return data
     t = np.asarray(result.t, dtype=float)
     path_index = np.asarray(getattr(result, "sample_path_index", np.arange(x.shape[0])))
-    S = min(max_paths, x.shape[0])
+    health = sample_health(result)
     N = x.shape[2]
-    for s in range(S):
-        rel = x[s, :, :, component] - x[s, :, 0:1, component]  # (R, N)
+    for rank, s in enumerate(_drawable(health, max_paths)):
+        k = int(health.lengths[s])
+        rel = x[s, :k, :, component] - x[s, :k, 0:1, component]  # (k, N)
         for i in range(N):
-            data["xs"].append(t)
+            data["xs"].append(t[:k])
             data["ys"].append(_clean(rel[:, i]))
             data["color"].append(agent_color(i))
             p = int(path_index[s]) if s < len(path_index) else s
             data["label"].append(f"agent {i}, path {p}")
             data["agent"].append(i)
             data["path"].append(p)
-            data["alpha"].append(0.9 if s == 0 else 0.35)
-            data["dash"].append("solid" if s == 0 else "dashed")
+            data["alpha"].append(0.9 if rank == 0 else 0.35)
+            data["dash"].append("solid" if rank == 0 else "dashed")
     return data
 
 
@@ -179,16 +296,20 @@ def gain_bands(result) -> dict:
     return data
 
 
-def _sample_agent_lines(t, values, path: int, label, log: bool = False) -> dict:
-    """One line per agent of ``values`` (S, R, N) along recorded sample path ``path``."""
+def _sample_agent_lines(result, values, path: int, label, log: bool = False) -> dict:
+    """One line per agent of ``values`` (S, R, N) along recorded sample path
+    :func:`drawable_path` (``path`` unless it diverged), up to its last sound record."""
     data = empty_lines(("agent",))
     v = np.asarray(values, dtype=float)
     if v.ndim != 3 or v.shape[0] <= path:
         return data
-    t = np.asarray(t, dtype=float)
+    chosen, k = _one_path(result, path)
+    if chosen is None:
+        return data
+    t = np.asarray(result.t, dtype=float)[:k]
     for i in range(v.shape[2]):
         data["xs"].append(t)
-        data["ys"].append(_clean(v[path, :, i], log=log))
+        data["ys"].append(_clean(v[chosen, :k, i], log=log))
         data["color"].append(agent_color(i))
         data["label"].append(label(i))
         data["agent"].append(i)
@@ -196,8 +317,8 @@ def _sample_agent_lines(t, values, path: int, label, log: bool = False) -> dict:
 
 
 def gain_sample_lines(result, path: int = 0) -> dict:
-    """c_i(t) along one recorded sample path, one line per agent."""
-    return _sample_agent_lines(result.t, result.sample_gain, path,
+    """c_i(t) along one recorded sample path (:func:`drawable_path`), one line per agent."""
+    return _sample_agent_lines(result, result.sample_gain, path,
                                lambda i: f"agent {i} (one path)")
 
 
@@ -281,8 +402,9 @@ def rate_guide(result, delta: float | None, n_points: int = 60) -> dict:
 
 # --------------------------------------------------------------------------- control effort
 def effort_lines(result, path: int = 0) -> dict:
-    """|u_i(t)| along one recorded sample path, one line per agent (log axis: 0 -> gap)."""
-    return _sample_agent_lines(result.t, result.sample_input_norm, path,
+    """|u_i(t)| along one recorded sample path (:func:`drawable_path`), one line per agent
+    (log axis: 0 -> gap)."""
+    return _sample_agent_lines(result, result.sample_input_norm, path,
                                lambda i: f"|u{_sub(i)}|", log=True)
 
 
@@ -290,24 +412,30 @@ def effort_lines(result, path: int = 0) -> dict:
 def agent_snapshot(result, record: int, path: int = 0, trail: int = 40) -> tuple[dict, dict]:
     """Agents of one sample path at record ``record``: points and their recent trails.
 
-    The plane is (x_i1, x_i2) for two or more state components, (t, x_i1) for one.
+    The path is :func:`drawable_path` (``path`` unless it diverged); past its last sound
+    record the points are NaN and the trails end there. The plane is (x_i1, x_i2) for two or
+    more state components, (t, x_i1) for one.
     """
     points = empty_points()
     trails = empty_lines(("agent",))
     x = np.asarray(result.sample_x, dtype=float)  # (S, R, N, n)
     if x.ndim != 4 or x.shape[0] <= path or x.shape[1] == 0:
         return points, trails
+    path, k = _one_path(result, path)
+    if path is None:
+        return points, trails
     R, N, n = x.shape[1], x.shape[2], x.shape[3]
     r = int(min(max(record, 0), R - 1))
     lo = max(0, r - trail)
+    hi = min(r + 1, k)
     t = np.asarray(result.t, dtype=float)
     for i in range(N):
         if n >= 2:
-            px, py = x[path, r, i, 0], x[path, r, i, 1]
-            tx, ty = x[path, lo : r + 1, i, 0], x[path, lo : r + 1, i, 1]
+            px, py = (x[path, r, i, 0], x[path, r, i, 1]) if r < k else (math.nan, math.nan)
+            tx, ty = x[path, lo:hi, i, 0], x[path, lo:hi, i, 1]
         else:
-            px, py = t[r], x[path, r, i, 0]
-            tx, ty = t[lo : r + 1], x[path, lo : r + 1, i, 0]
+            px, py = (t[r], x[path, r, i, 0]) if r < k else (math.nan, math.nan)
+            tx, ty = t[lo:hi], x[path, lo:hi, i, 0]
         points["x"].append(float(px) if math.isfinite(px) else math.nan)
         points["y"].append(float(py) if math.isfinite(py) else math.nan)
         points["color"].append(agent_color(i))
@@ -321,19 +449,23 @@ def agent_snapshot(result, record: int, path: int = 0, trail: int = 40) -> tuple
 
 
 def agent_bounds(result, path: int = 0, pad: float = 0.06) -> tuple[float, float, float, float]:
-    """Fixed view (x0, x1, y0, y1) of :func:`agent_snapshot` over the whole recorded path.
+    """Fixed view (x0, x1, y0, y1) of :func:`agent_snapshot` over the whole recorded path
+    (its sound part, on the same :func:`drawable_path`).
 
     Fixed so that the axes do not jump while the replay runs.
     """
     x = np.asarray(result.sample_x, dtype=float)
     if x.ndim != 4 or x.shape[0] <= path or x.shape[1] == 0:
         return -1.0, 1.0, -1.0, 1.0
+    chosen, k = _one_path(result, path)
+    if chosen is None:
+        return -1.0, 1.0, -1.0, 1.0
     n = x.shape[3]
     if n >= 2:
-        xs, ys = x[path, :, :, 0], x[path, :, :, 1]
+        xs, ys = x[chosen, :k, :, 0], x[chosen, :k, :, 1]
     else:
-        t = np.asarray(result.t, dtype=float)
-        xs, ys = np.broadcast_to(t[:, None], x.shape[1:3]), x[path, :, :, 0]
+        t = np.asarray(result.t, dtype=float)[:k]
+        xs, ys = np.broadcast_to(t[:, None], (k, x.shape[2])), x[chosen, :k, :, 0]
 
     def span(v):
         v = v[np.isfinite(v)]

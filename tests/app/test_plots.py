@@ -174,3 +174,122 @@ def test_exact_lines_and_rate_text():
     Fit.rate_low = Fit.rate_high = math.nan
     assert plots.rate_text(Fit()) == "1.234"
     assert plots.rate_text(None) == "—"
+
+
+# --------------------------------------------------------------------------- diverged paths
+@pytest.fixture(scope="module")
+def diverged():
+    """The 'time step too large' preset (explicit Euler, dt = 0.01, seed 0, 100 paths) with
+    10 recorded sample paths: 3 of them (1, 4, 9) overflow within t = 0.1, reaching 1e48
+    before the engine flags them."""
+    from app.presets import load_presets
+
+    sc = load_presets()["step_too_large"].build().replace(n_sample_paths=10)
+    res = engine.simulate(sc)
+    assert res.sample_diverged.any() and not res.sample_diverged.all()
+    return res
+
+
+def _healthy(res):
+    return np.flatnonzero(~res.sample_diverged)
+
+
+def _finite_and_within(data, bound):
+    for ys in data["ys"]:
+        y = np.asarray(ys, dtype=float)
+        assert np.all(np.isnan(y) | (np.abs(y) <= bound))
+
+
+def test_the_diverged_run_really_has_absurd_values(diverged):
+    """What must not reach the plots: a recorded diverged path that goes past 1e6 times the
+    healthy paths' largest |x| before it becomes NaN."""
+    bad = np.flatnonzero(diverged.sample_diverged)
+    healthy_max = np.abs(diverged.sample_x[_healthy(diverged)]).max()
+    assert np.nanmax(np.abs(diverged.sample_x[bad])) > 1e6 * healthy_max
+    assert np.isnan(diverged.sample_x[bad]).any()
+
+
+def test_relative_states_draw_only_paths_that_did_not_diverge(diverged):
+    healthy = _healthy(diverged)
+    x = diverged.sample_x[healthy]
+    for k in range(diverged.scenario.n_states):
+        d = plots.relative_state_lines(diverged, k, max_paths=3)
+        N = diverged.scenario.n_agents
+        _lines_ok(d, 3 * N)
+        assert sorted(set(d["path"])) == [int(diverged.sample_path_index[s])
+                                          for s in healthy[:3]]
+        # the axes are set by the healthy paths alone
+        bound = np.abs(x[:, :, :, k] - x[:, :, :1, k]).max()
+        _finite_and_within(d, bound)
+        assert all(len(xs) == len(diverged.t) for xs in d["xs"])
+        assert d["alpha"][0] == 0.9 and d["alpha"][N] == 0.35
+
+
+def test_one_path_views_move_off_a_diverged_path(diverged):
+    bad = int(np.flatnonzero(diverged.sample_diverged)[0])
+    first = int(_healthy(diverged)[0])
+    assert plots.drawable_path(diverged, bad) == first
+    assert plots.drawable_path(diverged, first) == first
+    gains = plots.gain_sample_lines(diverged, path=bad)
+    for i, ys in enumerate(gains["ys"]):
+        np.testing.assert_array_equal(ys, diverged.sample_gain[first, :, i])
+    effort = plots.effort_lines(diverged, path=bad)
+    healthy_u = diverged.sample_input_norm[_healthy(diverged)]
+    _finite_and_within(effort, healthy_u.max())
+    np.testing.assert_array_equal(effort["ys"][2], plots._clean(
+        diverged.sample_input_norm[first, :, 2], log=True))
+    pts, trails = plots.agent_snapshot(diverged, 30, path=bad)
+    assert pts["x"][1] == pytest.approx(diverged.sample_x[first, 30, 1, 0])
+    x0, x1, y0, y1 = plots.agent_bounds(diverged, path=bad)
+    assert (x0, x1, y0, y1) == plots.agent_bounds(diverged, path=first)
+    assert max(abs(x0), abs(x1), abs(y0), abs(y1)) < 2 * np.abs(diverged.sample_x[first]).max()
+
+
+def test_when_every_recorded_path_diverged_one_ends_at_its_last_sound_record(diverged):
+    """Only the diverged recorded paths kept (the same run's arrays): the path drawn is cut
+    before its first value beyond ABSURD_FACTOR × the median |x| at t = 0, so before its last
+    finite record, and nothing non-finite or absurd is in the data."""
+    import dataclasses
+
+    bad = np.flatnonzero(diverged.sample_diverged)
+    only = dataclasses.replace(
+        diverged, sample_x=diverged.sample_x[bad], sample_gain=diverged.sample_gain[bad],
+        sample_sigma_gain=diverged.sample_sigma_gain[bad],
+        sample_input_norm=diverged.sample_input_norm[bad],
+        sample_diverged=diverged.sample_diverged[bad],
+        sample_path_index=diverged.sample_path_index[bad])
+    health = plots.sample_health(only)
+    assert not health.sound.any()
+    x = only.sample_x
+    start = np.median(np.abs(x[:, 0]).reshape(len(bad), -1).max(axis=1))
+    limit = plots.ABSURD_FACTOR * start
+    for s in range(len(bad)):
+        size = np.abs(x[s]).reshape(len(only.t), -1).max(axis=1)
+        last_finite = int(np.flatnonzero(np.isfinite(size))[-1])
+        assert 0 < health.lengths[s] <= last_finite + 1
+        assert np.all(size[: health.lengths[s]] <= limit)
+    d = plots.relative_state_lines(only, 0)
+    _lines_ok(d, only.scenario.n_agents)  # one path, the one with the longest sound part
+    s = int(np.argmax(health.lengths))
+    assert set(d["path"]) == {int(only.sample_path_index[s])}
+    assert all(len(xs) == health.lengths[s] < len(only.t) for xs in d["xs"])
+    _finite_and_within(d, 2 * limit)
+    for data in (plots.gain_sample_lines(only), plots.effort_lines(only)):
+        assert all(len(xs) == health.lengths[s] for xs in data["xs"])
+        for ys in data["ys"]:
+            y = np.asarray(ys, dtype=float)
+            assert np.all(np.isnan(y) | (np.abs(y) < 1e12))
+    pts, trails = plots.agent_snapshot(only, len(only.t) - 1)
+    assert all(math.isnan(v) for v in pts["x"])  # past the sound part: no point
+    assert all(len(xs) <= health.lengths[s] for xs in trails["xs"])
+    bounds = plots.agent_bounds(only)
+    assert max(map(abs, bounds)) < 2 * limit
+
+
+def test_a_partial_result_without_sample_paths_draws_nothing():
+    sc = engine.presets.paper_directed(n_paths=4, T=0.1, dt=1e-2, n_sample_paths=0)
+    res = engine.simulate(sc)
+    assert plots.drawable_paths(res) == [] and plots.drawable_path(res) is None
+    assert plots.relative_state_lines(res, 0)["xs"] == []
+    assert plots.gain_sample_lines(res)["xs"] == []
+    assert plots.agent_snapshot(res, 0) == (plots.empty_points(), plots.empty_lines(("agent",)))
