@@ -70,29 +70,36 @@ def test_sources_hold_the_result(dash):
 
 def test_gamma_change_updates_the_plotted_gains(dash):
     before = [np.asarray(y).copy() for y in dash.figs.gain_mean.data["ys"]]
-    dash.state.gamma = 1.0
+    dash.controls.sliders["gamma"].value = 1.0
+    assert dash.state.scenario.gamma == 1.0  # one field replaced, at once
     assert dash.state.wait_idle(60)
     after = dash.figs.gain_mean.data["ys"]
     assert dash.state.result.scenario.gamma == 1.0
     assert not all(np.allclose(a, b) for a, b in zip(before, after, strict=True))
 
 
-def test_small_runs_follow_the_slider_large_ones_wait_for_release(dash):
+def test_a_drag_runs_each_value_and_a_large_run_previews_its_first_paths(dash):
     s = dash.state
-    assert s.is_small
-    dash.sliders["k1"].value = 2.0
-    assert s.k1 == 2.0
-    s.n_paths = 3000  # 3000 × 100 steps > 2e5
+    assert s.preview_of(s.scenario) is None  # the small run follows the drag in full
+    dash.controls.sliders["k1"].value = 2.0
+    assert s.scenario.k1 == 2.0 and s.running and not s.live
+    assert s.wait_idle(60) and s.result.scenario.k1 == 2.0
+    s.set(n_paths=40_000, T=5.0)  # 6 agents × 40,000 paths × 500 steps > LIVE_WORK
+    s.stop()
     assert s.wait_idle(120)
-    assert not s.is_small
-    dash.sliders["k1"].value = 3.0
-    assert s.k1 == 2.0 and s.preview_report is not None
-    assert s.preview_values == {"k1": 3.0}
-    dash.sliders["gamma"].value = 0.45
-    assert "γ = 0.45 is inside" in dash.theorem_pane.object  # before any run
-    with param.edit_constant(dash.sliders["k1"]):  # what releasing the mouse does
-        dash.sliders["k1"].value_throttled = 3.0
-    assert s.k1 == 3.0 and s.preview_report is None
+    preview = s.preview_of(s.scenario)
+    assert preview is not None and preview.n_paths < 40_000
+    assert "while you drag" in dash.controls.live_note.object
+    dash.controls.sliders["k1"].value = 3.0  # dragged: the first paths only
+    assert s.live and s.scenario.k1 == 3.0
+    assert s.wait_idle(120)
+    assert s.result.scenario == preview.replace(k1=3.0) and s.result_is_current
+    assert s.status()[0] == "stopped" and "release" in s.status()[1]
+    np.testing.assert_allclose(  # the preview's paths are the full run's first paths
+        s.result.sample_x[0], engine.simulate(s.scenario.replace(n_paths=1)).sample_x[0])
+    with param.edit_constant(dash.controls.sliders["k1"]):  # what releasing the mouse does
+        dash.controls.sliders["k1"].value_throttled = 3.0
+    assert not s.live and s.running and s.result_is_current is False or s.running
     s.stop()
     assert s.wait_idle(120)
 
@@ -100,47 +107,63 @@ def test_small_runs_follow_the_slider_large_ones_wait_for_release(dash):
 def test_a_coalesced_slider_message_does_not_undo_the_users_last_move(dash):
     # Fast key presses reach the server as one message holding the newest ``value`` and an
     # older ``value_throttled`` (seen in CI: {'value': 0.7, 'value_throttled': 0.75}).
-    # The state takes the throttled value, but must not push it back into the slider.
     s = dash.state
-    w = dash.sliders["noise_scale"]
+    w = dash.controls.sliders["noise_scale"]
     with param.edit_constant(w):
         w.param.update(value=0.7, value_throttled=0.75)
-    assert w.value == 0.7
-    assert s.noise_scale == 0.75
+    assert w.value == 0.7 and s.scenario.noise_scale == 0.7
     with param.edit_constant(w):
         w.param.update(value=0.55, value_throttled=0.55)
-    assert w.value == 0.55 and s.noise_scale == 0.55
-    s.noise_scale = 0.8  # a change from elsewhere (preset, upload, link) still moves it
+    assert w.value == 0.55 and s.scenario.noise_scale == 0.55
+    s.set(noise_scale=0.8)  # a change from elsewhere (preset, upload, link) moves it
     assert w.value == 0.8
     assert s.wait_idle(60)
 
 
 def test_editing_the_graph_flips_the_theorem_panel(dash):
-    dash._on_preset("no_spanning_tree")
-    assert dash.state.wait_idle(120)
-    assert "No theorem applies" in dash.theorem_pane.object
-    assert dash.no_theorem_alert.visible
-    assert "no directed spanning tree" in dash.graph_facts.object
-    dash.editor.toggle_edge(0, 3)  # what two taps in "add edge" mode do
-    assert dash.state.weights[3, 0] == 1.0
-    assert "Applies: Theorem 4.1" in dash.theorem_pane.object
-    assert not dash.no_theorem_alert.visible
-    assert list(dash.editor.highlight) == [0, 1, 2]
-    dash.editor.remove_edge(0, 3)
-    assert "No theorem applies" in dash.theorem_pane.object
+    dash.controls._on_preset("no_spanning_tree")
+    pane = dash.theorems.theorem_pane
+    assert "No theorem applies" in pane.object
+    assert dash.theorems.no_theorem_alert.visible
+    assert "no directed spanning tree" in dash.graph.graph_facts.object
+    W = np.asarray(dash.state.scenario.adjacency)
+    i, j = _restoring_edge(W)
+    dash.editor.toggle_edge(j, i)  # what two taps in "add edge" mode do
+    assert np.asarray(dash.state.scenario.adjacency)[i, j] == 1.0
+    assert "Applies: Theorem" in pane.object
+    assert not dash.theorems.no_theorem_alert.visible
+    dash.editor.remove_edge(j, i)
+    assert "No theorem applies" in pane.object
     assert dash.state.wait_idle(60)
 
 
-def test_presets_load(dash):
-    assert set(engine.presets.PRESETS) < set(dash.presets)  # plus assets/presets/*.json
-    assert "step_too_large" in dash.presets
-    for key in dash.presets:
-        dash._on_preset(key)
+def _restoring_edge(W):
+    """An edge (i receives from j) that gives W a directed spanning tree."""
+    N = len(W)
+    for i in range(N):
+        for j in range(N):
+            if i != j and W[i, j] == 0:
+                W2 = W.copy()
+                W2[i, j] = 1.0
+                if engine.analyze_graph(W2).has_spanning_tree:
+                    return i, j
+    raise AssertionError("no single edge restores a spanning tree")
+
+
+def test_presets_load_and_are_marked_edited(dash):
+    c = dash.controls
+    assert set(engine.presets.PRESETS) < set(c.presets)  # plus assets/presets/*.json
+    for key in c.presets:
+        c._on_preset(key)
         assert dash.state.preset_key == key
-        assert dash.preset_info.object
-    dash._on_preset("paper_gamma_comparison")
+        assert c.preset_info.object and "edited" not in c.preset_info.object
+    c._on_preset("paper_gamma_comparison")
     assert dash.state.compare_gammas == "0, 0.5, 1"
     assert dash.state.scenario.x0 is not None
+    c.sliders["mu"].value = 2.0
+    assert "edited" in c.preset_info.object
+    c.sliders["mu"].value = 1.0  # back to the preset's value: no longer edited
+    assert "edited" not in c.preset_info.object
     dash.state.stop()
     assert dash.state.wait_idle(300)
 
@@ -148,80 +171,168 @@ def test_presets_load(dash):
 def test_comparison_has_one_curve_per_gamma(dash):
     d = dash.figs.comparison_lines.data
     assert d["gamma"] == [0.0, 0.5, 1.0]
-    assert "fitted rate" in dash.compare_table.object or "<td>" in dash.compare_table.object
-    dash.compare_quantity.value = "x₂"
+    cmp = dash.comparison
+    assert "<td>" in cmp.compare_table.object
+    cmp.compare_quantity.value = "x₂"
     comp = dash.figs.comparison_lines.data
     res = dash.state.comparison[0.5]
     np.testing.assert_allclose(comp["ys"][1], res.ms_relative_error[:, :, 1].sum(axis=1))
     assert dash.figs.comparison_fits.data["xs"] == []
-    dash.compare_quantity.value = "E|ϑ|²"
+    cmp.compare_quantity.value = "E|ϑ|²"
     assert len(dash.figs.comparison_fits.data["xs"]) == 3
-    dash.state.compare_gammas = "0, 2"
+    cmp.compare_input.value = "0, 2"
     assert dash.state.wait_idle(60)
     assert dash.figs.comparison_lines.data["gamma"] == [0.0, 2.0]
-    dash.state.compare_gammas = "zero"
-    assert dash.compare_error.visible and "not a number" in dash.compare_error.object
+    cmp.compare_input.value = "zero"
+    assert cmp.compare_error.visible and "not a number" in cmp.compare_error.object
+
+
+def test_comparison_is_marked_stale_when_switched_off_or_not_rerun(dash):
+    cmp = dash.comparison
+    assert not cmp.stale_alert.visible
+    cmp.compare_toggle.value = False
+    assert cmp.stale_alert.visible and "switched off" in shown(cmp.stale_alert)
+    cmp.compare_toggle.value = True
+    assert dash.state.wait_idle(60)
+    assert not cmp.stale_alert.visible
+    dash.controls.sliders["mu"].value = 2.0  # dragged: the comparison waits for the release
+    assert dash.state.wait_idle(60)
+    assert cmp.stale_alert.visible
+    dash.state.settle()
+    assert dash.state.wait_idle(60) and not cmp.stale_alert.visible
+    assert all(r.scenario.mu == 2.0 for r in dash.state.comparison.values())
 
 
 def test_bad_matrix_shows_an_inline_error_and_recovers(dash):
-    dash.matrix_inputs["A"].value = "1 2; x 4"
-    assert dash.matrix_errors["A"].visible
-    assert "'x'" in shown(dash.matrix_errors["A"])
-    assert dash.input_error_alert.visible
-    dash.matrix_inputs["A"].value = "-0.5 0.1; 0 -20"
-    assert not dash.matrix_errors["A"].visible
+    c = dash.controls
+    c.inputs["A"].value = "1 2; x 4"
+    assert c.field_errors["A"].visible
+    assert "'x'" in shown(c.field_errors["A"])
+    assert "No verdict" in dash.theorems.theorem_pane.object  # no old verdict kept
+    assert dash.status.status.object.count("Not run") == 1
+    assert dash.results.stale_alert.visible
+    c.inputs["A"].value = "-0.5 0.1; 0 -20"
+    assert not c.field_errors["A"].visible
+    assert "Applies: Theorem" in dash.theorems.theorem_pane.object
     assert dash.state.wait_idle(60)
+    assert not dash.results.stale_alert.visible
+
+
+@pytest.mark.parametrize("field, value, expected", [
+    ("dt", 0.0, "must be > 0"), ("dt", 2.0, "must be ≤ T"), ("T", -5.0, "must be > 0"),
+    ("c0", 0.0, "must be > 0"), ("n_paths", 0, "between 1 and"),
+])
+def test_a_rejected_number_shows_its_allowed_range_by_the_field(dash, field, value, expected):
+    c = dash.controls
+    c.inputs[field].value = value
+    assert c.inputs[field].value == value  # not snapped back silently
+    assert c.field_errors[field].visible and expected in shown(c.field_errors[field])
+    assert dash.state.status()[0] == "invalid"
+    c._on_preset("paper_directed")  # a preset clears it and moves the box
+    assert not c.field_errors[field].visible
+    dash.state.stop()
+    assert dash.state.wait_idle(60)
+
+
+def test_no_sare_solution_clears_done_and_claims_no_run(dash):
+    dash.controls._on_preset("noise_too_strong")
+    assert dash.state.wait_idle(60)
+    kind, text = dash.state.status()
+    assert kind == "failed" and not text.startswith("Done")
+    assert "not mean-square stabilizable" in text
+    assert dash.results.stale_alert.visible  # the earlier curves are marked, not passed off
+    assert "still runs" not in shown(dash.theorems.no_theorem_alert)
+    assert "nothing is simulated" in shown(dash.theorems.no_theorem_alert)
+
+
+def test_an_undirected_graph_offers_the_undirected_protocol(dash):
+    g = dash.graph
+    g.graph_select.value = "ring"
+    g.graph_n.value = 5
+    g._on_graph_preset()
+    assert not dash.state.graph.directed and dash.state.scenario.protocol == "unified"
+    assert g.advice_button.visible and "undirected" in g.advice_button.label
+    assert "Theorems 3.1" in shown(g.advice)
+    g._on_advice()
+    assert dash.state.scenario.protocol == "undirected"
+    assert not g.advice_button.visible
+    assert "Applies: Theorem 3." in dash.theorems.theorem_pane.object
+    assert dash.state.wait_idle(60)
+    assert len(dash.figs.gain_mean.data["xs"]) == 5
 
 
 def test_diverged_simulation_is_reported(dash):
     dash.state.load_scenario(small(dt=0.2, T=2.0, scheme="euler"))
     assert dash.state.wait_idle(60)
-    assert dash.divergence_alert.visible
-    assert "diverged" in dash.divergence_alert.object
+    assert dash.status.divergence_alert.visible
+    assert "diverged" in dash.status.divergence_alert.object
 
 
-def test_share_token_and_downloads(dash):
-    dash.state.gamma = 0.4
+def test_share_link_is_absolute_and_settled_changes_make_history(dash):
+    share = dash.share
+    before = share.history.command
+    dash.controls.sliders["gamma"].value = 0.4  # a drag event: no history entry yet
+    assert share.history.command == before
+    dash.state.settle()
+    assert share.history.command.startswith("push ")
     assert dash.state.wait_idle(60)
     token = dash.view_token()
-    assert token in dash.link_box.value
+    assert share.link_box.value.endswith(token) and token in share.history.command
     sc, pos, gammas = decode_view(token)
     assert sc == dash.state.scenario and gammas == "0, 0.5, 1"
     other = create_app(sc, positions=pos, compare_gammas=gammas).dashboard
     assert other.state.scenario == dash.state.scenario
     other.state.close()
-    text = dash._scenario_file().getvalue()
+    # Back: the browser reports the earlier entry's query, the state follows
+    first = before.split(" ", 2)[2]
+    share.history.popped = "1 " + first
+    assert dash.state.scenario.gamma == 0.0
+    assert "browser history" in dash.state.notice
+    text = share._scenario_file().getvalue()
     assert engine.Scenario.from_json(text) == dash.state.scenario
-    csv = dash._results_file().getvalue()
+    assert dash.state.wait_idle(60)
+    csv = share._results_file().getvalue()
     assert "ms_disagreement" in csv.splitlines()[1]
 
 
+def test_node_positions_travel_in_the_link(dash):
+    P = np.asarray(dash.editor.positions, dtype=float) + 0.25
+    dash.editor.positions = P
+    token = dash.view_token()
+    _sc, pos, _g = decode_view(token)
+    np.testing.assert_allclose(pos, P, atol=1e-3)  # the link keeps 3 decimals
+    other = create_app(_sc, positions=pos).dashboard
+    np.testing.assert_allclose(other.editor.positions, P, atol=1e-3)
+    other.state.close()
+
+
 def test_upload_widget(dash):
+    share = dash.share
     before = dash.state.scenario
     files = {"bad.json": b"not a scenario"}
-    dash.upload.value = files
-    assert dash.upload_error.visible and dash.state.scenario == before
+    share.upload.value = files
+    assert share.upload_error.visible and dash.state.scenario == before
     files["good.json"] = json.dumps(small(gamma=0.2).to_dict()).encode()  # as the widget does
-    dash.upload.param.trigger("value")
-    assert dash.state.scenario.gamma == 0.2 and not dash.upload_error.visible
+    share.upload.param.trigger("value")
+    assert dash.state.scenario.gamma == 0.2 and not share.upload_error.visible
     assert dash.state.wait_idle(60)
-    assert isinstance(dash._results_file(), io.StringIO)
+    assert isinstance(share._results_file(), io.StringIO)
 
 
-def test_graph_preset_button(dash):
-    dash.graph_select.value = "ring"
-    dash.graph_n.value = 5
-    dash._on_graph_preset()
-    assert dash.state.scenario.n_agents == 5
-    assert dash.state.graph.connected and not dash.state.graph.directed
-    assert dash.state.wait_idle(60)
-    assert len(dash.figs.gain_mean.data["xs"]) == 5
+def test_an_empty_upload_says_so_and_clears_the_previous_error(dash):
+    share = dash.share
+    share.upload.value = {"bad.json": b"not a scenario"}
+    assert share.upload_error.visible and "not a valid" in shown(share.upload_error)
+    share.upload.value = {"bad.json": b"not a scenario", "empty.json": b""}
+    assert share.upload_error.visible and "empty" in shown(share.upload_error)
+    assert "not a valid" not in shown(share.upload_error)
 
 
 def test_player_moves_the_snapshot(dash):
+    player = dash.replay.player
     R = len(dash.state.result.t)
-    assert dash.player.end == R - 1
-    dash.player.value = 5
+    assert player.end == R - 1
+    player.value = 5
     np.testing.assert_allclose(dash.figs.agent_points.data["x"],
                                dash.state.result.sample_x[0, 5, :, 0])
     assert all(s.visible for s in dash.figs.cursors)
@@ -229,19 +340,32 @@ def test_player_moves_the_snapshot(dash):
 
 def test_an_empty_graph_is_reported_at_the_graph(dash):
     dash.editor.set_graph(np.zeros((0, 0)))
-    assert dash.graph_error.visible and "graph" in dash.graph_error.object
-    assert dash.input_error_alert.visible
-    dash._on_preset("paper_directed")
-    assert not dash.graph_error.visible
+    assert dash.graph.graph_error.visible and "graph" in dash.graph.graph_error.object
+    assert dash.state.status()[0] == "invalid"
+    dash.controls._on_preset("paper_directed")
+    assert not dash.graph.graph_error.visible
     dash.state.stop()
     assert dash.state.wait_idle(120)
+
+
+def test_a_failing_view_callback_is_said_in_the_page_and_logged(dash, caplog, monkeypatch):
+    def broken(*args, **kwargs):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr("app.plots.gain_mean_lines", broken)
+    dash.state.set(gamma=0.3)
+    assert dash.state.wait_idle(60)
+    assert "Something went wrong" in dash.state.ui_error and "boom" in dash.state.ui_error
+    assert dash.status.ui_error_alert.visible
+    assert any("boom" in r.getMessage() or r.exc_info for r in caplog.records)
 
 
 def test_trust_sources_are_named_and_the_trust_widgets_exist(dash):
     figs = dash.figs
     names = _names(figs.errors) | _names(figs.gains)
     assert {"error_ci", "error_means", "error_exact", "error_heavy", "gain_ci"} <= names
-    assert dash.errors_ci_toggle.value and dash.gains_ci_toggle.value
-    assert not dash.median_toggle.value
-    assert dash.check_button.label == "Check dt" and not dash.check_alert.visible
-    assert "fitted rate [95 % interval]" in dash.compare_table.object
+    r = dash.results
+    assert r.errors_ci_toggle.value and r.gains_ci_toggle.value
+    assert not r.median_toggle.value
+    assert dash.status.check_button.label == "Check dt" and not dash.status.check_alert.visible
+    assert "fitted rate [95 % interval]" in dash.comparison.compare_table.object

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import engine
+from app import jobs as app_jobs
 from app import plots
 from app import state as app_state
 from app.dashboard import create_app
@@ -121,13 +122,13 @@ def test_the_interval_checkboxes_hide_the_bands_and_their_legend_entries(heavy):
         return next(i for i in fig.legend[0].items if renderer in i.renderers)
 
     assert entry(figs.errors, figs.error_ci_renderer).label.value == plots.CI_LABEL
-    heavy.errors_ci_toggle.value = False
+    heavy.results.errors_ci_toggle.value = False
     assert not figs.error_ci_renderer.visible
     assert not entry(figs.errors, figs.error_ci_renderer).visible
     assert figs.gain_ci_renderer.visible  # each plot has its own checkbox
-    heavy.gains_ci_toggle.value = False
+    heavy.results.gains_ci_toggle.value = False
     assert not figs.gain_ci_renderer.visible
-    heavy.errors_ci_toggle.value = heavy.gains_ci_toggle.value = True
+    heavy.results.errors_ci_toggle.value = heavy.results.gains_ci_toggle.value = True
     assert figs.error_ci_renderer.visible and entry(figs.errors, figs.error_ci_renderer).visible
     assert figs.gain_ci_renderer.visible
 
@@ -145,8 +146,8 @@ def test_results_without_intervals_draw_no_band(heavy):
 # ==================================================================== heavy tails
 def test_heavy_tail_note_for_the_papers_second_component(heavy):
     res = heavy.state.result
-    assert heavy.heavy_alert.visible
-    text = shown(heavy.heavy_alert)
+    assert heavy.results.heavy_alert.visible
+    text = shown(heavy.results.heavy_alert)
     assert "Σᵢ(xᵢ₂ − x₀₂)²" in text and "xᵢ₁" not in text
     assert "of its 2,000 paths" in text
     assert "The median is the reliable figure here." in text
@@ -155,7 +156,7 @@ def test_heavy_tail_note_for_the_papers_second_component(heavy):
     share = np.where(res.component_heavy_tailed[:, 1], res.component_top_share[:, 1], -1)
     r = int(np.argmax(share))
     assert f"holds {100 * share[r]:.0f} % of the sum at t = {res.t[r]:.3g}" in text
-    assert heavy.median_toggle.color == "warning"
+    assert heavy.results.median_toggle.color == "warning"
 
 
 def test_the_flagged_stretch_is_marked_on_the_plot(heavy):
@@ -173,9 +174,9 @@ def test_the_flagged_stretch_is_marked_on_the_plot(heavy):
 def test_no_heavy_tail_note_for_the_light_case(light):
     res = light.state.result
     assert not res.component_heavy_tailed.any()
-    assert not light.heavy_alert.visible
+    assert not light.results.heavy_alert.visible
     assert light.figs.error_heavy.data["x0"] == []
-    assert light.median_toggle.color == "default"
+    assert light.results.median_toggle.color == "default"
 
 
 def test_heavy_rule_needs_a_share_of_the_records(heavy):
@@ -201,7 +202,7 @@ def test_the_median_switch_swaps_the_main_curve(heavy):
         np.testing.assert_array_equal(figs.error_totals.data["ys"][k],
                                       plots._clean(mean[:, k], log=True))
     assert figs.error_means.data["xs"] == []
-    heavy.median_toggle.value = True
+    heavy.results.median_toggle.value = True
     try:
         for k in range(n):
             np.testing.assert_array_equal(figs.error_totals.data["ys"][k],
@@ -217,7 +218,7 @@ def test_the_median_switch_swaps_the_main_curve(heavy):
         # for the heavy component the mean is far above the median: that is the point
         assert mean[-1, 1] > 5 * median[-1, 1]
     finally:
-        heavy.median_toggle.value = False
+        heavy.results.median_toggle.value = False
     np.testing.assert_array_equal(figs.error_totals.data["ys"][1],
                                   plots._clean(mean[:, 1], log=True))
     assert figs.error_means.data["xs"] == []
@@ -227,7 +228,7 @@ def test_the_median_switch_swaps_the_main_curve(heavy):
 def test_rate_interval_in_the_comparison_table(heavy):
     fits = heavy.state.comparison_fits
     assert sorted(fits) == [0.0, 0.5, 1.0]
-    table = heavy.compare_table.object
+    table = heavy.comparison.compare_table.object
     assert "fitted rate [95 % interval]" in table
     for fit in fits.values():
         assert np.isfinite(fit.rate_low) and fit.rate_low < fit.rate < fit.rate_high
@@ -240,24 +241,25 @@ def test_check_dt_on_the_step_too_large_preset():
     scenario = load_presets()["step_too_large"].build()
     d = open_dashboard(scenario)
     try:
-        assert not d.check_alert.visible and d.check_button.label == "Check dt"
-        d.check_button.clicks += 1  # what a click does
+        assert not d.status.check_alert.visible and d.status.check_button.label == "Check dt"
+        d.status.check_button.clicks += 1  # what a click does
         assert d.state.wait_idle(60)
         check = d.state.step_check
         assert check is not None and not check.ok
-        assert d.check_alert.visible and d.check_alert.alert_type == "warning"
-        assert "dt is too large" in shown(d.check_alert)
-        assert shown(d.check_alert).endswith(check.message + ".")
-        assert not d.check_button.disabled and not d.check_spinner.visible
-        assert d.apply_scheme_button.visible and d.apply_scheme_button.label == \
+        assert d.status.check_alert.visible and d.status.check_alert.alert_type == "warning"
+        assert "dt is too large" in shown(d.status.check_alert)
+        assert shown(d.status.check_alert).endswith(check.message + ".")
+        assert not d.status.check_button.disabled and not d.status.check_spinner.visible
+        assert d.status.apply_scheme_button.visible and d.status.apply_scheme_button.label == \
             "Use scheme 'implicit'"
-        assert d.apply_dt_button.visible and d.apply_dt_button.label == "Use dt = 3e-05"
-        d.apply_scheme_button.clicks += 1
-        assert d.state.scheme == "implicit" and d.state.scenario.scheme == "implicit"
+        dt_button = d.status.apply_dt_button
+        assert dt_button.visible and dt_button.label == "Use dt = 3e-05"
+        d.status.apply_scheme_button.clicks += 1
+        assert d.state.scenario.scheme == "implicit"
         # the verdict was about the old scenario: it goes, with the buttons
-        assert d.state.step_check is None and not d.check_alert.visible
-        assert not d.apply_scheme_button.visible and not d.apply_dt_button.visible
-        assert "press “Check dt” to check again" in shown(d.notice_alert)
+        assert d.state.step_check is None and not d.status.check_alert.visible
+        assert not d.status.apply_scheme_button.visible and not d.status.apply_dt_button.visible
+        assert "press “Check dt” to check again" in shown(d.status.notice_alert)
         d.state.stop()
         assert d.state.wait_idle(120)
     finally:
@@ -268,20 +270,20 @@ def test_check_dt_on_a_benign_scenario_and_its_apply_dt():
     d = open_dashboard(engine.presets.paper_directed(noise_scale=0.1, scheme="euler",
                                                      n_paths=8, T=1.0, dt=1e-3))
     try:
-        d._on_check_click()
+        d.status._on_check_click()
         assert d.state.wait_idle(60)
-        assert d.check_alert.alert_type == "success"
-        assert "dt looks fine" in shown(d.check_alert)
-        assert not d.apply_scheme_button.visible and not d.apply_dt_button.visible
-        d.state.dt = 0.02  # a new scenario: the verdict goes
-        assert not d.check_alert.visible
-        d._on_check_click()
+        assert d.status.check_alert.alert_type == "success"
+        assert "dt looks fine" in shown(d.status.check_alert)
+        assert not d.status.apply_scheme_button.visible and not d.status.apply_dt_button.visible
+        d.state.set(dt=0.02)  # a new scenario: the verdict goes
+        assert not d.status.check_alert.visible
+        d.status._on_check_click()
         assert d.state.wait_idle(60)
-        assert "dt is too large" in shown(d.check_alert)
-        assert d.apply_dt_button.visible and not d.apply_scheme_button.visible
+        assert "dt is too large" in shown(d.status.check_alert)
+        assert d.status.apply_dt_button.visible and not d.status.apply_scheme_button.visible
         suggested = float(f"{d.state.step_check.suggested_dt:.1g}")
-        d.apply_dt_button.clicks += 1
-        assert d.state.dt == suggested and d.state.scenario.dt == suggested
+        d.status.apply_dt_button.clicks += 1
+        assert d.state.scenario.dt == suggested
         assert d.state.wait_idle(60)
     finally:
         d.state.close()
@@ -298,17 +300,18 @@ def test_check_dt_shows_progress_and_a_stale_check_is_dropped(monkeypatch):
 
     monkeypatch.setattr(engine, "check_step", slow_check)
     try:
-        d._on_check_click()
+        d.status._on_check_click()
         assert d.state.check_running
-        assert d.check_button.disabled and d.check_button.label == "Checking dt…"
-        assert d.check_spinner.visible and d.check_spinner.value
-        assert "Checking dt = 0.001" in shown(d.check_alert)
-        d.state.gamma = 0.3  # the scenario changes while the check runs
-        assert not d.state.check_running and not d.check_alert.visible
-        assert not d.check_button.disabled
+        assert d.status.check_button.disabled and d.status.check_button.label == "Checking dt…"
+        assert d.status.check_spinner.visible and d.status.check_spinner.value
+        assert "Checking dt = 0.001" in shown(d.status.check_alert)
+        d.state.set(gamma=0.3)  # the scenario changes while the check runs
+        assert not d.state.check_running and not d.status.check_alert.visible
+        assert not d.status.check_button.disabled
         gate.set()
         assert d.state.wait_idle(60)
-        assert d.state.step_check is None and not d.check_alert.visible  # dropped, never drawn
+        # dropped, never drawn
+        assert d.state.step_check is None and not d.status.check_alert.visible
     finally:
         gate.set()
         d.state.close()
@@ -319,19 +322,19 @@ def test_check_dt_respects_the_servers_budget(monkeypatch):
     try:
         monkeypatch.setattr(app_state, "LIMITS", Limits(max_run_work=1000))
         used = d.state.work_used
-        d._on_check_click()
+        d.status._on_check_click()
         assert not d.state.check_running and d.state.step_check is None
-        assert d.check_alert.alert_type == "danger"
-        assert "limit per run" in shown(d.check_alert)
+        assert d.status.check_alert.alert_type == "danger"
+        assert "limit per run" in shown(d.status.check_alert)
         assert d.state.work_used == used
         monkeypatch.setattr(app_state, "LIMITS", Limits(max_session_work=used + 10))
-        d._on_check_click()
-        assert "Not checked" in shown(d.check_alert)
+        d.status._on_check_click()
+        assert "Not checked" in shown(d.status.check_alert)
         monkeypatch.undo()
-        d._on_check_click()
+        d.status._on_check_click()
         assert d.state.wait_idle(60)
-        assert d.state.work_used == used + app_state.check_work(d.state.scenario)
-        assert d.check_alert.alert_type in ("success", "warning")
+        assert d.state.work_used == used + app_jobs.check_work(d.state.scenario)
+        assert d.status.check_alert.alert_type in ("success", "warning")
     finally:
         d.state.close()
 
@@ -349,31 +352,31 @@ def test_exact_curve_for_protocol_none():
         for k in range(sc.n_states):
             np.testing.assert_allclose(data["ys"][k], plots._clean(expected[:, k], log=True))
         assert t[0] == 0 and t[-1] == pytest.approx(sc.T)
-        assert "exact curves" in d.errors_caption.object
+        assert "exact curves" in d.results.errors_caption.object
         # the same quantity as the simulated curve: where no heavy tail feeds it (noise 0.1),
         # the first component's mean is within the scheme's weak error of it
-        d.state.noise_scale = 0.1
+        d.state.set(noise_scale=0.1)
         assert d.state.wait_idle(60)
         res = d.state.result
         exact = engine.exact_second_moment(res.scenario, res.t, quantity="component_error")
         np.testing.assert_allclose(res.ms_component_error[:, 0], exact[:, 0], rtol=1e-2)
         assert len(d.figs.error_exact.data["xs"]) == sc.n_states
         # a nonlinear protocol has no exact curve
-        d.state.protocol = "unified"
+        d.state.set(protocol="unified")
         assert d.state.wait_idle(60)
         assert d.figs.error_exact.data["xs"] == []
         assert d.state.exact_curves is None
-        assert "exact" not in d.errors_caption.object
+        assert "exact" not in d.results.errors_caption.object
     finally:
         d.state.close()
 
 
 def test_no_exact_curve_for_large_or_nonlinear_closed_loops():
-    assert app_state.exact_applies(engine.presets.paper_directed(protocol="none"))
-    assert not app_state.exact_applies(engine.presets.paper_directed())
+    assert app_jobs.exact_applies(engine.presets.paper_directed(protocol="none"))
+    assert not app_jobs.exact_applies(engine.presets.paper_directed())
     W = engine.presets.GRAPHS["ring"](31)  # N·n = 62 > 60
     big = engine.presets.paper_directed(protocol="none").replace(adjacency=W, c0=1.0, x0=None)
-    assert not app_state.exact_applies(big)
+    assert not app_jobs.exact_applies(big)
     # undirected with its designed Γ ≠ 0: the engine refuses, the page draws nothing
     d = open_dashboard(engine.presets.paper_undirected(n_paths=8, T=1.0, dt=1e-2))
     try:

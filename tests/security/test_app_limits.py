@@ -104,7 +104,7 @@ def test_hostile_uploads_leave_the_page_as_it_was(state, text):
 # ---------------------------------------------------------------- budgets per run and session
 def test_a_run_above_the_budget_is_refused_with_what_would_fit(state):
     done = state.result
-    state.n_paths = 10_000_000
+    state.set(n_paths=10_000_000)
     assert state.scenario.n_paths == 10_000_000          # a valid scenario ...
     assert not state.running                             # ... that is not run
     assert "it would fit with at most" in state.run_error
@@ -119,7 +119,7 @@ def test_the_session_budget_is_counted_and_enforced(monkeypatch):
     try:
         s.run()                                          # 1 run + 2 comparison runs = 3
         assert s.wait_idle(60) and s.run_error == "" and s.result.complete
-        s.seed = 1
+        s.set(seed=1)
         s.rerun()                                        # one more would exceed the share
         assert "agent-path-steps one page may ask" in s.run_error
         assert not s.running
