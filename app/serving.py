@@ -144,11 +144,12 @@ gate = SessionGate(LIMITS.max_sessions, LIMITS.pages_per_minute)
 #: Sent with every HTTP response. Bokeh's page needs inline and eval'd script (its document
 #: and CustomJS), so the policy cannot forbid them; it forbids everything else from elsewhere
 #: (an injected script could not send data out), plugins, framing and foreign form targets.
+#: ``connect-src blob:`` lets Panel load the page's own ESM components (a blob is local).
 SECURITY_HEADERS = {
     "Content-Security-Policy": (
         "default-src 'self'; script-src 'self' 'unsafe-inline' 'unsafe-eval' blob:; "
         "style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; font-src 'self' data:; "
-        "connect-src 'self'; worker-src 'self' blob:; object-src 'none'; base-uri 'self'; "
+        "connect-src 'self' blob:; worker-src 'self' blob:; object-src 'none'; base-uri 'self'; "
         "form-action 'self'; "
         "frame-ancestors 'none'"),
     "X-Content-Type-Options": "nosniff",
