@@ -1,0 +1,125 @@
+"""Slider → plot latency of a served page, measured in headless Chromium.
+
+* ``trivial_round_trip(n)``: the floor. Serves its own trivial Panel app (one FloatSlider
+  whose ``value`` watcher replaces one line's ColumnDataSource) and measures it like the next.
+* ``slider_to_plot(url, handle_css, source_name, info_name, value_column, n)``: presses
+  ArrowRight on the slider handle ``n`` times; each sample is keydown → the first change of
+  ``source_name`` after which ``info_name[value_column][0]`` equals the value under the thumb,
+  and → the animation frame after it (the repaint).
+* ``drag_rate(url, handle_css, source_name, info_name, value_column, seconds)``: one continuous
+  mouse drag across the slider; distinct plotted values per second and how many of them were
+  the value under the thumb when painted.
+
+Times are taken in the browser's clock (``performance.now()``), so Playwright's round trips do
+not enter them. The browser-side probes are in tests/browser/_latency.py (one copy, shared with
+tests/browser/test_latency_probe.py); this module loads that file by path.
+
+    .venv/bin/python -m benchmarks.app_latency [URL]   # the trivial floor, and URL if given
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import json
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+_PROBES = REPO / "tests" / "browser" / "_latency.py"
+
+
+def _load_probes():
+    mod = sys.modules.get("_latency")
+    if mod is not None and Path(getattr(mod, "__file__", "")).resolve() == _PROBES:
+        return mod
+    spec = importlib.util.spec_from_file_location("_latency", _PROBES)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["_latency"] = mod  # the same module object the browser tests import
+    spec.loader.exec_module(mod)
+    return mod
+
+
+probes = _load_probes()
+
+#: The dashboard's γ slider and the sources its plots are drawn from.
+DASHBOARD = {"handle_css": ".slider-gamma .noUi-handle", "source_name": "gain_mean",
+             "info_name": "run_info", "value_column": "gamma"}
+
+
+@contextlib.contextmanager
+def _page() -> Iterator[Any]:
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=probes.CHROMIUM,
+                                     args=probes.CHROMIUM_FLAGS, headless=True)
+        try:
+            page = browser.new_context(viewport=probes.VIEWPORT).new_page()
+            yield page
+        finally:
+            browser.close()
+
+
+def _latency_result(samples: list[dict[str, float]]) -> dict[str, Any]:
+    return {"paint_ms": probes.summarize([s["paint_ms"] for s in samples]),
+            "change_ms": probes.summarize([s["change_ms"] for s in samples]),
+            "samples_paint_ms": [round(s["paint_ms"], 2) for s in samples]}
+
+
+def slider_to_plot(url: str, handle_css: str, source_name: str, info_name: str,
+                   value_column: str, n: int = 30, *, settle_ms: float = 300,
+                   load_timeout_s: float = 180.0) -> dict[str, Any]:
+    """Keydown → repaint of ``source_name`` showing the thumb's value, ``n`` times.
+
+    Returns ``paint_ms`` and ``change_ms`` summaries (n, median, p10, p90, p95, min, max,
+    mean) and the raw ``samples_paint_ms``."""
+    with _page() as page:
+        handle = probes.open_probe(page, url, handle_css, source_name, info_name, value_column,
+                                   timeout_ms=load_timeout_s * 1000)
+        samples = probes.step_latencies(page, handle, source_name, n, settle_ms=settle_ms)
+    return {"url": url, **_latency_result(samples)}
+
+
+def drag_rate(url: str, handle_css: str, source_name: str, info_name: str,
+              value_column: str, seconds: float = 3.0, *,
+              load_timeout_s: float = 180.0) -> dict[str, Any]:
+    """One mouse drag across the slider over ``seconds``: ``distinct`` values of
+    ``value_column`` painted (a change of ``source_name``) while the button was down,
+    ``matching`` = how many equalled the value under the thumb at that frame (both also per
+    second), ``thumb_distinct`` values the thumb passed, ``final_match`` after release."""
+    with _page() as page:
+        handle = probes.open_probe(page, url, handle_css, source_name, info_name, value_column,
+                                   timeout_ms=load_timeout_s * 1000)
+        res = probes.drag(page, handle, source_name, seconds)
+    res.pop("plotted_values")
+    res.pop("thumb_values")
+    return {"url": url, **res}
+
+
+def trivial_round_trip(n: int = 30) -> dict[str, Any]:
+    """``slider_to_plot`` against the trivial app (served here, in this process)."""
+    with probes.serve_trivial() as url:
+        return slider_to_plot(url, probes.TRIVIAL_HANDLE, probes.TRIVIAL_SOURCE,
+                              probes.TRIVIAL_SOURCE, probes.TRIVIAL_COLUMN, n)
+
+
+def trivial_drag_rate(seconds: float = 3.0) -> dict[str, Any]:
+    """``drag_rate`` against the trivial app."""
+    with probes.serve_trivial() as url:
+        return drag_rate(url, probes.TRIVIAL_HANDLE, probes.TRIVIAL_SOURCE,
+                         probes.TRIVIAL_SOURCE, probes.TRIVIAL_COLUMN, seconds)
+
+
+def main(argv: list[str]) -> None:
+    out: dict[str, Any] = {"trivial": trivial_round_trip(), "trivial_drag": trivial_drag_rate()}
+    if argv:
+        out["page"] = slider_to_plot(argv[0], **DASHBOARD)
+        out["page_drag"] = drag_rate(argv[0], **DASHBOARD)
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
