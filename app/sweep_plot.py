@@ -1,11 +1,12 @@
-"""The Sweep tab's grid, theory and heat map: pure functions that hold no state.
+"""The Sweep tab's grid, caps, theory and heat map: pure functions that hold no state.
 
 A :class:`Grid` is what the tab's boxes describe (two axes, their values, seeds, the base
-scenario). :func:`grid_theory` finds, per grid point, whether the SARE has a solution (a point
-without one cannot be simulated, so ``engine.sweep`` would refuse the grid) and Theorem 3.2's
-γ window. :func:`swept_axes` drops the axis values where no point has a solution and returns
-the axes ``engine.sweep`` runs. :func:`heatmap_data` turns the sweep's table (the zarr store's
-layout, see docs/SWEEPS.md) into the heat map's ColumnDataSource columns.
+scenario); :func:`check_work` holds it against the server's caps. :func:`grid_theory` finds,
+per grid point, whether the SARE has a solution (a point without one cannot be simulated, so
+``engine.sweep`` would refuse the grid) and Theorem 3.2's γ window. :func:`swept_axes` drops
+the axis values where no point has a solution and returns the axes ``engine.sweep`` runs.
+:func:`heatmap_data` turns the sweep's table (the zarr store's layout, see docs/SWEEPS.md)
+into the heat map's ColumnDataSource columns.
 """
 
 from __future__ import annotations
@@ -31,8 +32,9 @@ from bokeh.plotting import figure
 import engine
 from engine._sweep import THEOREM_KEYS
 
-__all__ = ["AXES", "METRIC_LABELS", "Grid", "GridTheory", "cell_index", "grid_theory",
-           "heatmap_data", "make_heatmap", "swept_axes", "to_csv_bytes", "to_netcdf_bytes"]
+__all__ = ["AXES", "METRIC_LABELS", "Grid", "GridTheory", "axis_values", "cell_index",
+           "check_work", "default_range", "grid_theory", "heatmap_data", "make_heatmap",
+           "swept_axes", "to_csv_bytes", "to_netcdf_bytes"]
 
 #: Scenario fields offered as axes: label, and whether the values are integers.
 AXES = {"gamma": ("γ", False), "noise_scale": ("noise scale", False), "mu": ("μ", False),
@@ -69,9 +71,107 @@ class Grid:
     def shape(self) -> tuple[int, int]:
         return len(self.xs), len(self.ys)
 
+    @classmethod
+    def build(cls, base: engine.Scenario, seeds: int, *axes: tuple) -> Grid:
+        """The grid of two ``(axis, from_text, to_text, count)``; refuses text that is not a
+        number naming the box (``"gamma from"``) and a value the Scenario refuses naming the
+        field."""
+        (xa, *x), (ya, *y) = axes
+        grid = cls(base, xa, axis_values(xa, *x), ya, axis_values(ya, *y), seeds)
+        for axis, values in ((grid.x_axis, grid.xs), (grid.y_axis, grid.ys)):
+            for v in values:  # each value alone: the Scenario's own error names the field
+                base.replace(**{axis: v})
+        return grid
+
     def point(self, i: int, j: int) -> engine.Scenario:
         """The scenario of grid point (i, j), with the base's seed (validated)."""
         return self.base.replace(**{self.x_axis: self.xs[i], self.y_axis: self.ys[j]})
+
+
+def default_range(scenario: engine.Scenario, axis: str) -> tuple[str, str]:
+    """(from, to) texts around the scenario's value of ``axis`` (for γ on the undirected
+    protocol: 0 to twice the top of Theorem 3.2's window, so that the window is inside)."""
+    value = float(np.min(scenario.c0)) if axis == "c0" else float(getattr(scenario, axis))
+    if axis == "gamma" and scenario.protocol == "undirected":
+        window = engine.check_theorems(scenario).gamma_window
+        if window is not None:
+            return "0", f"{2 * window[1]:.3g}"
+    if axis == "n_paths":
+        return str(max(1, int(value) // 2)), str(int(value) * 2)
+    if value == 0:
+        return "0", "1"
+    return f"{value / 2:.3g}", f"{value * 1.5:.3g}"
+
+
+def axis_values(axis: str, start: str, stop: str, count: int) -> tuple:
+    """``count`` evenly spaced values from the texts ``start`` to ``stop`` (integers for an
+    integer field, repeated values dropped)."""
+    ends = []
+    for key, text in (("from", start), ("to", stop)):
+        text = text.strip()
+        try:
+            value = float(text)
+        except ValueError:
+            raise engine.ScenarioError(f"{axis} {key}", f"cannot read {text[:40]!r} as a "
+                                                        f"number") from None
+        if not math.isfinite(value):
+            raise engine.ScenarioError(f"{axis} {key}", f"must be a finite number, found "
+                                                        f"{text!r}")
+        ends.append(value)
+    values = np.linspace(ends[0], ends[1], count) if count > 1 else np.array(ends[:1])
+    if AXES[axis][1]:
+        return tuple(dict.fromkeys(int(round(v)) for v in values))
+    return tuple(dict.fromkeys(float(f"{v:.12g}") for v in values))
+
+
+def check_work(grid: Grid, limits, work_used: float) -> int:
+    """The grid's work in agent-path-steps (agents × paths × steps summed over cells).
+
+    Raises ScenarioError above ``limits.max_sweep_cells`` and BudgetError above
+    ``limits.max_run_work`` for one cell, ``max_sweep_work`` for the sweep, or what is left of
+    ``max_sweep_session_work`` after ``work_used``; the message names the field to change
+    (``seeds``, ``points``) and a size that fits.
+    """
+    nx, ny = grid.shape
+    n_cells = nx * ny * grid.seeds
+    if n_cells > limits.max_sweep_cells:
+        most = limits.max_sweep_cells // (nx * ny)
+        field, fit = (("seeds", f"{most} seed{'s' * (most > 1)} would fit") if most else
+                      ("points", f"{math.isqrt(limits.max_sweep_cells)} points per axis with "
+                                 f"1 seed would fit"))
+        raise engine.ScenarioError(field, f"the sweep has {n_cells} cells ({nx} × {ny} points "
+                                          f"× {grid.seeds} seeds), more than the "
+                                          f"{limits.max_sweep_cells} this server allows "
+                                          f"(CONSENSUS_MAX_SWEEP_CELLS); {fit}.")
+    base = grid.base
+    per_point = []
+    for x in grid.xs:
+        for y in grid.ys:
+            f = {grid.x_axis: x, grid.y_axis: y}
+            paths, T, dt = (f.get(k, getattr(base, k)) for k in ("n_paths", "T", "dt"))
+            per_point.append(base.n_agents * paths * max(1, int(round(T / dt))))
+    if max(per_point) > limits.max_run_work:
+        i, j = np.unravel_index(int(np.argmax(per_point)), grid.shape)
+        engine.check_budget(grid.point(int(i), int(j)), limits.max_run_work)
+    needed = sum(per_point) * grid.seeds
+    left = limits.max_sweep_session_work - work_used
+    cap, name = ((limits.max_sweep_work, "CONSENSUS_MAX_SWEEP_WORK") if
+                 limits.max_sweep_work <= left else (left, "CONSENSUS_MAX_SWEEP_SESSION_WORK"))
+    if needed <= cap:
+        return needed
+    seeds_fit = int(cap // sum(per_point))
+    if seeds_fit >= 1:
+        field, fit = "seeds", f"{seeds_fit} seed{'s' * (seeds_fit > 1)} would fit"
+    else:
+        side = math.isqrt(max(0, int(cap // (sum(per_point) / len(per_point)))))
+        field, fit = "points", (f"{side} × {side} points with 1 seed would fit" if side else
+                                "even one cell does not fit: fewer paths or a shorter "
+                                "horizon in the explorer")
+    what = ("one sweep may use on this server" if name == "CONSENSUS_MAX_SWEEP_WORK" else
+            f"this page has left of its {limits.max_sweep_session_work:.3g}")
+    raise engine.BudgetError(needed, cap, (
+        f"`{field}`: this sweep needs {needed:.3g} agent-path-steps ({nx} × {ny} points × "
+        f"{grid.seeds} seeds), more than the {max(cap, 0):.3g} {what} ({name}); {fit}."))
 
 
 @dataclass(frozen=True)
@@ -321,8 +421,9 @@ def cell_index(grid: Grid, x: float, y: float) -> tuple[int, int] | None:
 
 
 def make_heatmap():
-    """The heat map figure and its sources: (figure, cells, window, boundary, colour mapper
-    holder). The figure's ranges and labels are set by the tab for each grid."""
+    """The heat map figure and its sources: (figure, cells, window, boundary, (colour bar,
+    linear mapper, log mapper)). The tab sets the ranges and labels for each grid, and shows
+    a line renderer (and the legend) only when it has segments."""
     cells = ColumnDataSource({k: [] for k in CELL_COLUMNS}, name="sweep_cells")
     window = ColumnDataSource({k: [] for k in ("x0", "y0", "x1", "y1", "edge")},
                               name="sweep_window")
@@ -336,11 +437,12 @@ def make_heatmap():
                      hatch_color="white", hatch_alpha=0.7, hatch_scale=8,
                      nonselection_fill_alpha=1.0, nonselection_hatch_alpha=0.7,
                      selection_line_color="red")
-    fig.segment("x0", "y0", "x1", "y1", source=window, line_color="#ff4f9a", line_width=3,
-                line_dash="dashed", legend_label="Theorem 3.2's γ window")
-    fig.segment("x0", "y0", "x1", "y1", source=boundary, line_color="#ff9f1a", line_width=3,
-                legend_label="SARE solvable | not")
+    for source, color, label in ((window, "#ff4f9a", "Theorem 3.2's γ window"),
+                                 (boundary, "#ff9f1a", "SARE solvable | not")):
+        fig.segment("x0", "y0", "x1", "y1", source=source, line_color=color, line_width=3,
+                    line_dash="dashed", legend_label=label, visible=False)
     fig.legend.location = "top_left"
+    fig.legend.visible = False
     fig.legend.background_fill_alpha = 0.7
     fig.add_tools(HoverTool(renderers=[rects], tooltips=[
         ("cell", "@where"), ("value", "@value_text"), ("status", "@status"),
@@ -352,6 +454,16 @@ def make_heatmap():
     bar = ColorBar(color_mapper=linear, width=12, name="sweep_colorbar")
     fig.add_layout(bar, "right")
     return fig, cells, window, boundary, (bar, linear, log)
+
+
+def show_lines(fig) -> None:
+    """Show the line renderers that have data, and the legend if any does."""
+    shown = False
+    for item in fig.legend.items:
+        (renderer,) = item.renderers
+        renderer.visible = item.visible = bool(len(renderer.data_source.data["x0"]))
+        shown |= renderer.visible
+    fig.legend.visible = shown
 
 
 def to_netcdf_bytes(ds) -> io.BytesIO:

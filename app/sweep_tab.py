@@ -26,7 +26,6 @@ from __future__ import annotations
 import atexit
 import functools
 import logging
-import math
 import os
 import shutil
 import tempfile
@@ -166,6 +165,7 @@ class SweepTab(pn.viewable.Viewer):
         self.progress: Progress | None = None
         self._client_arg = client
         self._client = None
+        self._client_lock = threading.Lock()
         self._closed = False
         self.runner = Runner(self._on_result, self._on_error, self._on_done, schedule=schedule,
                              name="sweep")
@@ -231,127 +231,52 @@ class SweepTab(pn.viewable.Viewer):
     def __panel__(self):
         return self._layout
 
-    # ------------------------------------------------------------------ ranges
-    def _default_range(self, axis: str) -> tuple[str, str]:
-        base = self.scenario
-        value = float(np.min(base.c0)) if axis == "c0" else float(getattr(base, axis))
-        if axis == "gamma" and base.protocol == "undirected":
-            report = engine.check_theorems(base)
-            if report.gamma_window is not None:  # the window sits inside the range
-                return "0", f"{2 * report.gamma_window[1]:.3g}"
-        if axis == "n_paths":
-            return str(max(1, int(value) // 2)), str(int(value) * 2)
-        if value == 0:
-            return "0", "1"
-        return f"{value / 2:.3g}", f"{value * 1.5:.3g}"
-
+    # ------------------------------------------------------------------ ranges, the grid
     @param.depends("x_axis", watch=True)
     def _x_axis_changed(self) -> None:
-        self.x_from, self.x_to = self._default_range(self.x_axis)
+        self.x_from, self.x_to = sp.default_range(self.scenario, self.x_axis)
 
     @param.depends("y_axis", watch=True)
     def _y_axis_changed(self) -> None:
-        self.y_from, self.y_to = self._default_range(self.y_axis)
+        self.y_from, self.y_to = sp.default_range(self.scenario, self.y_axis)
 
     @_safe
     def reset_ranges(self) -> None:
         """Both ranges around the explorer's current scenario."""
-        self.x_from, self.x_to = self._default_range(self.x_axis)
-        self.y_from, self.y_to = self._default_range(self.y_axis)
-
-    # ------------------------------------------------------------------ the plan
-    def _values(self, a: str) -> tuple:
-        axis, count = getattr(self, f"{a}_axis"), getattr(self, f"{a}_points")
-        ends = []
-        for k in ("from", "to"):
-            text = getattr(self, f"{a}_{k}").strip()
-            field = f"{axis} {k}"
-            try:
-                value = float(text)
-            except ValueError:
-                raise engine.ScenarioError(field, f"cannot read {text[:40]!r} as a "
-                                                  f"number") from None
-            if not math.isfinite(value):
-                raise engine.ScenarioError(field, f"must be a finite number, found {text!r}")
-            ends.append(value)
-        values = np.linspace(ends[0], ends[1], count) if count > 1 else np.array(ends[:1])
-        if sp.AXES[axis][1]:
-            return tuple(dict.fromkeys(int(round(v)) for v in values))
-        return tuple(dict.fromkeys(float(f"{v:.12g}") for v in values))
+        self._x_axis_changed()
+        self._y_axis_changed()
 
     def grid(self) -> sp.Grid:
         """The grid the boxes describe; refuses bad values naming the box."""
         if self.x_axis == self.y_axis:
             raise engine.ScenarioError("y axis", f"must differ from the x axis "
                                                  f"({self.x_axis})")
-        grid = sp.Grid(self.scenario, self.x_axis, self._values("x"), self.y_axis,
-                       self._values("y"), self.seeds)
-        for axis, values in ((grid.x_axis, grid.xs), (grid.y_axis, grid.ys)):
-            for v in values:  # each value alone: the Scenario's own error names the field
-                self.scenario.replace(**{axis: v})
-        return grid
+        return sp.Grid.build(self.scenario, self.seeds, *(
+            (getattr(self, f"{a}_axis"), getattr(self, f"{a}_from"), getattr(self, f"{a}_to"),
+             getattr(self, f"{a}_points")) for a in ("x", "y")))
 
     def check_work(self, grid: sp.Grid) -> int:
-        """The grid's work in agent-path-steps; raises BudgetError above the caps, naming a
-        size that fits."""
-        limits = self.limits
-        nx, ny = grid.shape
-        n_cells = nx * ny * grid.seeds
-        if n_cells > limits.max_sweep_cells:
-            most = limits.max_sweep_cells // (nx * ny)
-            field, fit = (("seeds", f"{most} seed{'s' * (most > 1)} would fit") if most else
-                          ("points", f"{math.isqrt(limits.max_sweep_cells)} points per axis "
-                                     f"with 1 seed would fit"))
-            raise engine.ScenarioError(field, f"the sweep has {n_cells} cells ({nx} × {ny} "
-                                              f"points × {grid.seeds} seeds), more than the "
-                                              f"{limits.max_sweep_cells} this server allows "
-                                              f"(CONSENSUS_MAX_SWEEP_CELLS); {fit}.")
-        base = grid.base
-        per_point = []
-        for x in grid.xs:
-            for y in grid.ys:
-                f = {grid.x_axis: x, grid.y_axis: y}
-                paths, T, dt = (f.get(k, getattr(base, k)) for k in ("n_paths", "T", "dt"))
-                per_point.append(base.n_agents * paths * max(1, int(round(T / dt))))
-        largest = max(per_point)
-        if largest > limits.max_run_work:
-            engine.check_budget(grid.point(*np.unravel_index(int(np.argmax(per_point)),
-                                                               grid.shape)),
-                                limits.max_run_work)
-        needed = sum(per_point) * grid.seeds
-        left = limits.max_sweep_session_work - self.work_used
-        cap, name = ((limits.max_sweep_work, "CONSENSUS_MAX_SWEEP_WORK") if
-                     limits.max_sweep_work <= left else (left, "CONSENSUS_MAX_SWEEP_SESSION_WORK"))
-        if needed <= cap:
-            return needed
-        seeds_fit = int(cap // sum(per_point))
-        if seeds_fit >= 1:
-            field, fit = "seeds", f"{seeds_fit} seed{'s' * (seeds_fit > 1)} would fit"
-        else:
-            side = math.isqrt(max(0, int(cap // (sum(per_point) / len(per_point)))))
-            field, fit = "points", (f"{side} × {side} points with 1 seed would fit" if side else
-                                    "even one cell does not fit: fewer paths or a shorter "
-                                    "horizon in the explorer")
-        what = ("one sweep may use on this server" if name == "CONSENSUS_MAX_SWEEP_WORK" else
-                f"this page has left of its {limits.max_sweep_session_work:.3g}")
-        raise engine.BudgetError(needed, cap, (
-            f"`{field}`: this sweep needs {needed:.3g} agent-path-steps ({nx} × {ny} points × "
-            f"{grid.seeds} seeds), more than the {max(cap, 0):.3g} {what} ({name}); {fit}."))
+        """The grid's work in agent-path-steps; raises above the caps (naming a size that
+        fits)."""
+        return sp.check_work(grid, self.limits, self.work_used)
 
     # ------------------------------------------------------------------ running
     def _dask_client(self):
         from distributed import Client
 
-        if self._client is None:
-            target = self._client_arg
-            if target is None or isinstance(target, str):
-                target = Client(target or dask_address(), set_as_default=False)
-            self._client = target
-        return self._client
+        with self._client_lock:  # a new run may start while the stopped one winds down
+            if self._client is None:
+                target = self._client_arg
+                if target is None or isinstance(target, str):
+                    target = Client(target or dask_address(), set_as_default=False)
+                self._client = target
+            return self._client
 
     @_safe
     def run(self) -> None:
         """Check the boxes and the caps, then start the sweep in the background."""
+        if self._closed:
+            return
         grid = self.grid()
         needed = self.check_work(grid)
         self.work_used += needed
@@ -435,6 +360,7 @@ class SweepTab(pn.viewable.Viewer):
                                              f"{p.dataset.attrs.get('elapsed', 0):.1f} s.")
 
     @param.depends("metric", watch=True)
+    @_safe
     def _draw(self) -> None:
         p = self.progress
         if p is None:
@@ -455,6 +381,8 @@ class SweepTab(pn.viewable.Viewer):
         self.cells.data = data
         self.window.data = sp.window_segments(p.grid, p.theory)
         self.boundary.data = sp.boundary_segments(p.grid, p.theory)
+        sp.show_lines(fig)
+        self.colorbar.title = sp.METRIC_LABELS[self.metric]
 
     # ------------------------------------------------------------------ clicks, export
     def _on_tap_event(self, event) -> None:
