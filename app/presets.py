@@ -22,6 +22,8 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+import numpy as np
+
 import engine
 
 log = logging.getLogger(__name__)
@@ -29,6 +31,17 @@ log = logging.getLogger(__name__)
 __all__ = ["PRESET_DIR", "AppPreset", "load_presets"]
 
 PRESET_DIR = Path(__file__).resolve().parent.parent / "assets" / "presets"
+
+
+def _frozen(changes: Mapping[str, Any]) -> Mapping[str, Any]:
+    """A read-only copy of scenario changes (arrays copied and made read-only)."""
+    out = {}
+    for name, value in changes.items():
+        if isinstance(value, np.ndarray):
+            value = value.copy()
+            value.setflags(write=False)
+        out[name] = value
+    return MappingProxyType(out)
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,7 +65,7 @@ class AppPreset:
 
     def __post_init__(self) -> None:
         if self.variant is not None:
-            object.__setattr__(self, "variant", MappingProxyType(dict(self.variant)))
+            object.__setattr__(self, "variant", _frozen(self.variant))
 
     def build_variant(self) -> engine.Scenario | None:
         """The preset's scenario with :attr:`variant` applied (None without a variant)."""

@@ -292,6 +292,17 @@ def lambda_max_by_noise_scale(scenario: Scenario, scales) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------- the registry
+def _frozen(changes: Mapping[str, Any]) -> Mapping[str, Any]:
+    """A read-only copy of scenario changes (arrays copied and made read-only)."""
+    out = {}
+    for name, value in changes.items():
+        if isinstance(value, np.ndarray):
+            value = value.copy()
+            value.setflags(write=False)
+        out[name] = value
+    return MappingProxyType(out)
+
+
 @dataclass(frozen=True, eq=False)
 class Preset:
     """A named scenario factory with a one-line explanation and the claim it teaches.
@@ -325,7 +336,7 @@ class Preset:
 
     def __post_init__(self) -> None:
         if self.variant is not None:
-            object.__setattr__(self, "variant", MappingProxyType(dict(self.variant)))
+            object.__setattr__(self, "variant", _frozen(self.variant))
 
     def build_variant(self) -> Scenario | None:
         """The preset's scenario with :attr:`variant` applied (None without a variant)."""
