@@ -230,16 +230,19 @@ def test_noise_margin_ends():
         presets.sare_noise_margin(unreachable, upper=-1.0)
 
 
-def test_time_step_too_large():
-    """assets/presets/step_too_large.json: explicit Euler at dt = 0.01 loses over a quarter of
-    its 100 paths (measured 43); at dt/2, and with the implicit or tamed scheme at dt, none;
-    those three agree on E|ϑ|²(T) within 10 %."""
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_time_step_too_large(seed):
+    """assets/presets/step_too_large.json: explicit Euler at dt = 0.01 from a fixed x(0) loses
+    25–60 % of its 100 paths (measured 43, 46, 42, 40 at seeds 0–3); at dt/4, and with the
+    implicit or tamed scheme at dt, none; those three agree on E|ϑ|²(T) within 10 %. The
+    preset's own seed is 0; seeds 1–3 are what 'new random realisation' gives."""
     spec, scenario = _json_preset("step_too_large.json")
-    assert scenario.scheme == "euler" and scenario.dt == 0.01
+    assert scenario.scheme == "euler" and scenario.dt == 0.01 and scenario.x0 is not None
+    scenario = scenario.replace(seed=seed)
     coarse = engine.simulate(scenario)
-    assert coarse.n_diverged > 0.25 * scenario.n_paths
+    assert 0.25 * scenario.n_paths < coarse.n_diverged < 0.6 * scenario.n_paths
     assert coarse.n_paths_used == scenario.n_paths - coarse.n_diverged
-    fixed = [engine.simulate(scenario.replace(dt=scenario.dt / 2)),
+    fixed = [engine.simulate(scenario.replace(dt=scenario.dt / 4)),
              engine.simulate(scenario.replace(**spec["variant"])),
              engine.simulate(scenario.replace(scheme="tamed"))]
     assert spec["variant"] == {"scheme": "implicit"}
