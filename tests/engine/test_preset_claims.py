@@ -96,10 +96,12 @@ def test_teaching_agents_do_not_agree_or_settle_alone():
     assert alone.ms_disagreement.min() > 0.5 * alone.ms_disagreement[0]
 
 
-def test_network_matters_and_no_spanning_tree():
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_network_matters_and_no_spanning_tree(seed):
     """With the spanning tree E|ϑ|² falls by > 100× over T = 10; the variant, one edge
     (0 → 3) removed, has no spanning tree and never falls below 10 % of its start.
-    ``no_spanning_tree`` is that variant, and its own variant puts the edge back."""
+    ``no_spanning_tree`` is that variant, and its own variant puts the edge back. At the
+    preset's seed 0 and at seeds 1, 2 (a new realisation)."""
     tree, cut = PRESETS["network_matters"], PRESETS["no_spanning_tree"]
     W, W_cut = tree.build().adjacency, tree.build_variant().adjacency
     assert np.array_equal(cut.build().adjacency, W_cut)
@@ -109,22 +111,26 @@ def test_network_matters_and_no_spanning_tree():
     assert engine.analyze_graph(W).has_spanning_tree
     assert not engine.analyze_graph(W_cut).has_spanning_tree
 
-    with_tree = _run("network_matters")
+    with_tree = _run("network_matters", seed=seed)
     d = with_tree.ms_disagreement
     assert with_tree.n_diverged == 0 and d[-1] < d[0] / 100
-    for without in (_run("network_matters", variant=True), _run("no_spanning_tree")):
+    for without in (_run("network_matters", variant=True, seed=seed),
+                    _run("no_spanning_tree", seed=seed)):
         d = without.ms_disagreement
         assert without.n_diverged == 0
         assert d.min() >= 0.1 * d[0]
-    np.testing.assert_array_equal(_run("no_spanning_tree", variant=True).ms_disagreement,
-                                  with_tree.ms_disagreement)  # the same scenario
+    np.testing.assert_array_equal(
+        _run("no_spanning_tree", variant=True, seed=seed).ms_disagreement,
+        with_tree.ms_disagreement)  # the same scenario
 
 
-def test_consensus_is_not_stability():
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_consensus_is_not_stability(seed):
     """E|ϑ|² falls by > 10⁴ while, on each of 20 recorded sample paths (the preset keeps 3),
     the agents keep oscillating: the RMS of |x_i(T)| over paths and agents is more than half
-    that at t = 0, and x_01 changes sign within the last period 2π."""
-    result = _run("consensus_not_stability", n_sample_paths=20)
+    that at t = 0 (measured 1.32, 0.70, 1.10 at seeds 0, 1, 2), and x_01 changes sign within
+    the last period 2π."""
+    result = _run("consensus_not_stability", n_sample_paths=20, seed=seed)
     d = result.ms_disagreement
     assert result.n_diverged == 0 and d[-1] < 1e-4 * d[0]
     x = result.sample_x  # (S, R, N, n)
@@ -137,13 +143,16 @@ def test_consensus_is_not_stability():
 
 
 # ---------------------------------------------------------------------------- γ and μ
-def test_gamma_speeds_up_adaptation():
-    """E|ϑ|²(T) at γ = 1 is > 10× below γ = 0 (measured: over 1000×), decreasing along the
-    preset's γ list, and the gains, c_i(0) = 0.01, grow > 3× more at γ = 1."""
+@pytest.mark.parametrize("seed", [0, 1])
+def test_gamma_speeds_up_adaptation(seed):
+    """E|ϑ|²(T) at γ = 1 is > 10× below γ = 0 (measured: over 3000× at seeds 0 and 1),
+    decreasing along the preset's γ list, and the gains, c_i(0) = 0.01, grow > 3× more at
+    γ = 1."""
     preset = PRESETS["gamma_speeds_adaptation"]
     gammas = [float(g) for g in preset.compare_gammas.split(",")]
     assert gammas[0] == 0.0 and gammas[-1] == 1.0
-    results = [engine.simulate(s) for s in presets.gamma_comparison(preset.build(), gammas)]
+    results = [engine.simulate(s) for s in
+               presets.gamma_comparison(preset.build(seed=seed), gammas)]
     finals = np.array([r.ms_disagreement[-1] for r in results])
     assert all(r.n_diverged == 0 for r in results)
     assert finals[-1] < finals[0] / 10
