@@ -118,8 +118,6 @@ def gamma_comparison(scenario: Scenario,
     return [scenario.replace(gamma=float(g)) for g in gammas]
 
 
-
-
 def stiff_start(**changes) -> Scenario:
     """The paper's model on :func:`directed_six` from the γ-comparison start x(0) =
     :data:`~engine.paper.GAMMA_COMPARISON_X0`, unified protocol with μ = 3: σ_i(0) ~ 10³ makes
