@@ -330,6 +330,7 @@ def heatmap_data(grid: Grid, theory: GridTheory, keep: tuple[np.ndarray, np.ndar
             if not theory.solvable[i, j]:
                 status, color, hatch, text = ("the SARE has no solution: not simulated",
                                               NO_SARE_COLOR, "/", "n/a")
+                theorem = "none (no SARE solution)"
             elif n_done[i, j] == 0:
                 status, color, text = "not computed yet", PENDING_COLOR, "…"
             elif diverged[i, j] >= 1.0:
@@ -421,8 +422,8 @@ def cell_index(grid: Grid, x: float, y: float) -> tuple[int, int] | None:
 
 
 def make_heatmap():
-    """The heat map figure and its sources: (figure, cells, window, boundary, (colour bar,
-    linear mapper, log mapper)). The tab sets the ranges and labels for each grid, and shows
+    """The heat map figure and its sources: (figure, cells, window, boundary, colour bars by
+    scale). The tab sets the ranges and labels for each grid, and shows
     a line renderer (and the legend) only when it has segments."""
     cells = ColumnDataSource({k: [] for k in CELL_COLUMNS}, name="sweep_cells")
     window = ColumnDataSource({k: [] for k in ("x0", "y0", "x1", "y1", "edge")},
@@ -434,26 +435,40 @@ def make_heatmap():
                  y_range=Range1d(0, 1))
     rects = fig.rect("x", "y", "w", "h", source=cells, fill_color="color",
                      line_color="line_color", line_width="line_width", hatch_pattern="hatch",
-                     hatch_color="white", hatch_alpha=0.7, hatch_scale=8,
-                     nonselection_fill_alpha=1.0, nonselection_hatch_alpha=0.7,
+                     hatch_color="white", hatch_alpha=0.6, hatch_scale=14,
+                     nonselection_fill_alpha=1.0, nonselection_hatch_alpha=0.6,
                      selection_line_color="red")
     for source, color, label in ((window, "#ff4f9a", "Theorem 3.2's γ window"),
                                  (boundary, "#ff9f1a", "SARE solvable | not")):
         fig.segment("x0", "y0", "x1", "y1", source=source, line_color=color, line_width=3,
                     line_dash="dashed", legend_label=label, visible=False)
-    fig.legend.location = "top_left"
-    fig.legend.visible = False
-    fig.legend.background_fill_alpha = 0.7
+    legend = fig.legend[0]
+    fig.add_layout(legend, "below")  # outside the cells
+    legend.update(orientation="horizontal", visible=False, border_line_alpha=0)
     fig.add_tools(HoverTool(renderers=[rects], tooltips=[
         ("cell", "@where"), ("value", "@value_text"), ("status", "@status"),
         ("theorem", "@theorem"), ("seeds done", "@seeds_done")]))
     fig.select_one(TapTool).renderers = [rects]
     fig.grid.visible = False
-    linear = LinearColorMapper(palette=Viridis256, low=0, high=1)
-    log = LogColorMapper(palette=Viridis256, low=1, high=10)
-    bar = ColorBar(color_mapper=linear, width=12, name="sweep_colorbar")
-    fig.add_layout(bar, "right")
-    return fig, cells, window, boundary, (bar, linear, log)
+    # one colour bar per scale, the other hidden (BokehJS does not redraw a bar whose mapper
+    # is swapped)
+    bars = {}
+    for kind, mapper in (("linear", LinearColorMapper(palette=Viridis256, low=0, high=1)),
+                         ("log", LogColorMapper(palette=Viridis256, low=1, high=10))):
+        bars[kind] = ColorBar(color_mapper=mapper, width=12, name=f"sweep_colorbar_{kind}",
+                              visible=kind == "linear")
+        fig.add_layout(bars[kind], "right")
+    return fig, cells, window, boundary, bars
+
+
+def show_colorbar(bars: dict, metric: str, low: float, high: float) -> None:
+    """Show the colour bar of ``metric``'s scale, spanning [low, high]."""
+    shown = "log" if metric in LOG_METRICS else "linear"
+    for kind, bar in bars.items():
+        if kind == shown:
+            bar.color_mapper.update(low=low, high=high)
+            bar.title = METRIC_LABELS[metric]
+        bar.visible = kind == shown
 
 
 def show_lines(fig) -> None:

@@ -11,9 +11,11 @@ Python (scenario parsing, the SARE solve, the rate fit, Dask's own task bookkeep
 in-process would hold the GIL against the Tornado loop that serves every page; a worker that
 crashes or runs out of memory is restarted by its nanny instead of taking the server down; and
 the engine measured 2 worker processes at 1.53x a plain loop where its own 2 threads gave 1.27x
-(benchmarks/RESULTS.md, section 7). Why nice +10: the sweep then uses the cores the
-interactive pages leave idle, and a slider in another session keeps its speed. The cost is
-~2 × 150 MB of worker memory and a few seconds for the first sweep while the workers start.
+(benchmarks/RESULTS.md, section 7). Why nice +10: the sweep then takes only the CPU the
+interactive pages leave idle. Measured here (a busy 2-core machine, load ~10): an explorer run
+of 0.15 s took 0.14 s during a sweep on niced workers and 0.60 s on workers at nice 0. The
+cost is ~260 MB per worker process and a few seconds for the first sweep while they start,
+and on a machine kept busy by other processes a sweep only gets the CPU they leave.
 Separate clients keep one session's Stop from cancelling another session's identical cells
 (Dask keys a cell by its spec, so equal sweeps share tasks; a client cancels only its own).
 
@@ -201,7 +203,7 @@ class SweepTab(pn.viewable.Viewer):
         self.bar = pn.indicators.Progress(value=0, max=1, active=False, width=200,
                                           css_classes=["sweep-progress"])
         (self.figure, self.cells, self.window, self.boundary,
-         (self.colorbar, self.linear, self.log)) = sp.make_heatmap()
+         self.colorbars) = sp.make_heatmap()
         self.figure.on_event(Tap, self._on_tap_event)
         self.download_nc = pn.widgets.FileDownload(
             callback=self._netcdf, filename="sweep.nc", label="Dataset (NetCDF)",
@@ -375,14 +377,11 @@ class SweepTab(pn.viewable.Viewer):
         fig.xaxis.axis_label = f"{sp.AXES[p.grid.x_axis][0]} ({p.grid.x_axis})"
         fig.yaxis.axis_label = f"{sp.AXES[p.grid.y_axis][0]} ({p.grid.y_axis})"
         fig.title.text = sp.METRIC_LABELS[self.metric]
-        mapper = self.log if self.metric in sp.LOG_METRICS else self.linear
-        mapper.update(low=lo, high=hi)
-        self.colorbar.color_mapper = mapper
+        sp.show_colorbar(self.colorbars, self.metric, lo, hi)
         self.cells.data = data
         self.window.data = sp.window_segments(p.grid, p.theory)
         self.boundary.data = sp.boundary_segments(p.grid, p.theory)
         sp.show_lines(fig)
-        self.colorbar.title = sp.METRIC_LABELS[self.metric]
 
     # ------------------------------------------------------------------ clicks, export
     def _on_tap_event(self, event) -> None:

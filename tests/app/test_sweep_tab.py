@@ -324,3 +324,22 @@ def test_close_while_running_frees_the_cluster(scheduler):
     left = scheduler.run_on_scheduler(
         lambda dask_scheduler: [k for k in dask_scheduler.tasks if "engine-sweep" in str(k)])
     assert left == []
+
+
+def test_one_session_stopping_leaves_an_identical_sweep_of_another_running(scheduler):
+    # equal specs give equal Dask keys: each session's own client cancels only its own wants
+    slow = BASE.replace(T=2.0, dt=2e-3, n_paths=40)
+    first, second = make_tab(slow), make_tab(slow)
+    for tab in (first, second):
+        tab.param.update(x_points=8, y_points=5, seeds=2)
+        tab.run()
+    deadline = time.monotonic() + 60
+    while (first.progress is None or first.progress.n_done == 0) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    first.stop()
+    assert first.runner.wait_idle(30) and second.runner.wait_idle(120)
+    assert first.progress.n_done < 80 and "Stopped" in first.status.object
+    assert not second.message.visible, second.message.object
+    assert second.progress.dataset.attrs["complete"] == 1
+    first.close()
+    second.close()
