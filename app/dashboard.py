@@ -161,7 +161,7 @@ def create_app(scenario: engine.Scenario | None = None, **kwargs):
     ``scenario`` starts from a given ``engine.Scenario``; by default the paper's directed
     experiment, or the one encoded in the page's ``?s=`` link when served.
     """
-    pn.extension("filedropper", notifications=False)
+    pn.extension("tabulator", "filedropper", notifications=False)
     dashboard = Dashboard(scenario, **kwargs)
     template = dashboard.template
     template.dashboard = dashboard  # tests and notebooks reach the state through it

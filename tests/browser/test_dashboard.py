@@ -18,6 +18,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from _support import JS_NODE_XY, JS_TOOLS_FOR_MODE, free_port, stop_server, wait_for_port
 
@@ -186,7 +187,7 @@ def test_moving_the_gamma_slider_changes_the_plotted_data(page, app_server):
     handle.focus()
     for _ in range(4):
         handle.press("ArrowRight")
-    app.wait(lambda: abs(app.state.gamma - 0.2) < 1e-9, "state.gamma = 0.2", 20)
+    app.wait(lambda: abs(app.state.scenario.gamma - 0.2) < 1e-9, "γ = 0.2 in the state", 20)
     app.wait(lambda: app.column("gain_mean", "ys") != before, "new gains in the browser", 60)
     app.wait_idle()
     assert app.state.result.scenario.gamma == pytest.approx(0.2)
@@ -206,7 +207,8 @@ def test_tapping_two_nodes_adds_an_edge_and_the_theorem_flips(page, app_server):
     app.tap_node(0)
     app.wait(lambda: app.dash.editor.selected == 0, "agent 0 selected", 10)
     app.tap_node(3)
-    app.wait(lambda: app.state.weights[3, 0] > 0, "edge 0 → 3 in the state", 10)
+    app.wait(lambda: np.asarray(app.state.scenario.adjacency)[3, 0] > 0,
+             "edge 0 → 3 in the state", 10)
     app.wait(lambda: app.headline().startswith("Applies: Theorem 4.1"), "Theorem 4.1", 20)
     assert "has a directed spanning tree" in app.text(".graph-facts-pane")
     # deleting that edge breaks the spanning tree again
@@ -214,7 +216,7 @@ def test_tapping_two_nodes_adds_an_edge_and_the_theorem_flips(page, app_server):
     app.tap_node(0)
     app.wait(lambda: app.dash.editor.selected == 0, "agent 0 selected", 10)
     app.tap_node(3)
-    app.wait(lambda: app.state.weights[3, 0] == 0, "edge 0 → 3 removed", 10)
+    app.wait(lambda: np.asarray(app.state.scenario.adjacency)[3, 0] == 0, "edge 0 → 3 removed", 10)
     app.wait(lambda: app.headline().startswith("No theorem applies"), "no theorem again", 20)
     app.wait_idle()
     assert app.errors() == []
@@ -260,7 +262,7 @@ def test_the_url_round_trip_restores_the_scenario(page, app_server, context):
     handle.focus()
     for _ in range(9):  # 1.00 -> 0.55 in steps of 0.05
         handle.press("ArrowLeft")
-    app.wait(lambda: abs(app.state.noise_scale - 0.55) < 1e-9, "noise intensity 0.55", 20)
+    app.wait(lambda: abs(app.state.scenario.noise_scale - 0.55) < 1e-9, "noise intensity 0.55", 20)
     app.wait_idle()
     token = app.dash.view_token()
     app.wait(lambda: token in page.url, "the URL to hold the view", 20)
@@ -286,19 +288,26 @@ def test_a_bad_matrix_entry_shows_an_inline_error(page, app_server):
     alert = page.locator(".matrix-error-A")
     app.wait(lambda: alert.is_visible() and "'zero'" in app.text(".matrix-error-A"),
              "inline error", 10)
-    assert page.locator(".input-error").is_visible()
+    # nothing claims to be of these inputs: the theorem panel names the input, the status
+    # says nothing ran, and the earlier plots are marked as such
+    app.wait(lambda: app.headline().startswith("No verdict"), "the verdict to go", 10)
+    assert app.text(".run-status").startswith("Not run")
+    assert page.locator(".stale-results").is_visible()
     alert.scroll_into_view_if_needed()
     app.shot("bad_matrix", page.locator(".advanced-card"))
     box.fill("-0.5 0.1; 0 -20")
     box.press("Enter")
     app.wait(lambda: not alert.is_visible(), "the error to go", 10)
+    app.wait(lambda: app.headline().startswith("Applies"), "the verdict back", 10)
+    app.wait_idle()
+    assert not page.locator(".stale-results").is_visible()
     assert app.errors() == []
 
 
 def test_stop_keeps_the_partial_result(page, app_server):
     app = open_app(page, app_server)
     page.locator(".advanced-card .card-header").click()
-    box = page.locator(".input-paths input")
+    box = page.locator(".input-n_paths input")
     box.fill("20000")
     box.press("Enter")
     app.wait(lambda: app.state.running and app.state.scenario.n_paths == 20000, "a long run", 20)
@@ -342,7 +351,7 @@ def test_download_and_upload_a_scenario(page, app_server, tmp_path):
     app.wait(lambda: not page.locator(".upload-error").is_visible(), "the error to go", 20)
     app.wait_idle()
     # the server has the new report; the page shows it once the websocket push is rendered
-    assert "Theorem 3.2" in app.dash.theorem_pane.object
+    assert "Theorem 3.2" in app.dash.theorems.theorem_pane.object
     app.wait(lambda: app.headline().startswith("Applies: Theorem 3.2"), "Theorem 3.2 shown", 20)
     assert app.errors() == []
 
@@ -352,14 +361,14 @@ def test_play_replays_the_agents_and_moves_the_time_cursor(page, app_server):
     card = page.locator(".agents-card")
     card.scroll_into_view_if_needed()
     page.locator(".agents-player button.first").click()
-    app.wait(lambda: app.dash.player.value == 0, "the player at the start", 10)
+    app.wait(lambda: app.dash.replay.player.value == 0, "the player at the start", 10)
     start = app.column("agent_points", "x")
     page.locator(".agents-player button.play").click()
-    app.wait(lambda: app.dash.player.value > 20, "the player to advance", 30)
+    app.wait(lambda: app.dash.replay.player.value > 20, "the player to advance", 30)
     page.locator(".agents-player button.pause").click()
     app.wait(lambda: app.column("agent_points", "x") != start, "agents to move", 10)
-    r = app.dash.player.value
-    assert 0 < r < app.dash.player.end
+    r = app.dash.replay.player.value
+    assert 0 < r < app.dash.replay.player.end
     assert app.dash.figs.agents_time.text.startswith("t = ")
     app.shot("agents_replay", card)
     assert app.errors() == []
