@@ -164,6 +164,7 @@ class SweepTab(pn.viewable.Viewer):
         self.on_load = on_load
         self.limits = limits or LIMITS
         self.work_used = 0
+        self._charge = 0
         self.progress: Progress | None = None
         self._client_arg = client
         self._client = None
@@ -235,10 +236,12 @@ class SweepTab(pn.viewable.Viewer):
 
     # ------------------------------------------------------------------ ranges, the grid
     @param.depends("x_axis", watch=True)
+    @_safe
     def _x_axis_changed(self) -> None:
         self.x_from, self.x_to = sp.default_range(self.scenario, self.x_axis)
 
     @param.depends("y_axis", watch=True)
+    @_safe
     def _y_axis_changed(self) -> None:
         self.y_from, self.y_to = sp.default_range(self.scenario, self.y_axis)
 
@@ -282,6 +285,7 @@ class SweepTab(pn.viewable.Viewer):
         grid = self.grid()
         needed = self.check_work(grid)
         self.work_used += needed
+        self._charge = needed  # given back if the sweep is refused before any cell runs
         self._say("")
         self.run_button.disabled, self.stop_button.disabled = True, False
         self.bar.param.update(value=0, max=grid.shape[0] * grid.shape[1] * grid.seeds,
@@ -345,6 +349,9 @@ class SweepTab(pn.viewable.Viewer):
         self._draw()
 
     def _on_error(self, exc: Exception) -> None:
+        if isinstance(exc, engine.ScenarioError):  # refused up front: nothing was run
+            self.work_used -= self._charge
+            self._charge = 0
         self._say(_plain(exc), "danger")
 
     def _on_done(self, cancelled: bool) -> None:

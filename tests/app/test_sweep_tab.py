@@ -343,3 +343,13 @@ def test_one_session_stopping_leaves_an_identical_sweep_of_another_running(sched
     assert second.progress.dataset.attrs["complete"] == 1
     first.close()
     second.close()
+
+
+def test_a_grid_without_any_sare_solution_is_refused_and_costs_nothing():
+    tab = make_tab(engine.presets.noise_too_strong(T=0.2, n_paths=4))
+    configure(tab, x_axis="noise_scale", x_from="1", x_to="2", x_points=2, y_axis="k1",
+              y_from="1", y_to="2", y_points=2)
+    run(tab)
+    assert "`noise_scale`: the SARE has no solution at any point" in shown(tab.message)
+    assert tab.work_used == 0 and tab.progress is None and not tab.run_button.disabled
+    tab.close()
