@@ -23,6 +23,8 @@ from bokeh.resources import INLINE
 from engine import EngineError, analyze_graph
 from engine.reproduce import Experiments, load_experiments
 
+from . import plots
+
 COLORS = Category10_10
 
 
@@ -43,14 +45,15 @@ def gains_figure(result, title: str):
     p = _fig(title, "adaptive gain c_i(t)")
     t = result.t
     N = result.mean_gain.shape[1]
+    path = plots.drawable_path(result)  # a diverged path is never drawn
     band = result.gain_quantiles
     p.varea(x=t, y1=band[0, :, 0], y2=band[2, :, 0], fill_alpha=0.15, color=COLORS[0],
             legend_label="agent 1: 10–90 % band")
     for i in range(N):
         p.line(t, result.mean_gain[:, i], color=COLORS[i % 10], line_width=2,
                legend_label=f"E c_{i + 1}")
-        if result.sample_gain.shape[0]:
-            p.line(t, result.sample_gain[0, :, i], color=COLORS[i % 10], line_dash="dashed",
+        if path is not None:
+            p.line(t, result.sample_gain[path, :, i], color=COLORS[i % 10], line_dash="dashed",
                    alpha=0.7)
     p.legend.location = "bottom_right"
     p.legend.click_policy = "hide"
@@ -60,7 +63,10 @@ def gains_figure(result, title: str):
 def relative_states_figures(result, title: str):
     """x_ik(t) − x_1k(t) of one sample path, one figure per component k."""
     figs = []
-    x = result.sample_x[0]
+    path = plots.drawable_path(result)  # a diverged path is never drawn
+    if path is None:
+        return figs
+    x = result.sample_x[path]
     for k in range(x.shape[2]):
         p = _fig(f"{title}: x_i{k + 1} − x_1{k + 1}, one sample path", "relative state")
         for i in range(1, x.shape[1]):

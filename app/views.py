@@ -43,7 +43,7 @@ def theorem_summary(report) -> tuple[str, list[str]]:
     if report is None:
         return "Theorems not checked (fix the inputs first).", []
     applicable = [t for t in report.theorems if t.applies]
-    if not getattr(report, "sare_ok", True):
+    if not report.sare_ok:
         return "No theorem applies: the SARE has no positive definite solution.", []
     if not applicable:
         return "No theorem applies to this scenario.", []
@@ -60,19 +60,16 @@ def theorem_html(report, *, gamma: float | None = None) -> str:
     headline, titles = theorem_summary(report)
     cls = "applies" if titles else "none-applies"
     parts = [f'<div class="theorem-report {cls}" data-applicable="'
-             f'{html.escape(",".join(getattr(report, "applicable", ()) or ()))}">']
+             f'{html.escape(",".join(report.applicable if report is not None else ()))}">']
     parts.append(f'<div class="theorem-headline">{html.escape(headline)}</div>')
     if report is None:
         parts.append("</div>")
         return "".join(parts)
-    if not getattr(report, "sare_ok", True):
-        msg = getattr(report, "sare_message", "") or ""
-        parts.append(f'<p class="sare-message">{html.escape(msg)}</p>')
+    if not report.sare_ok:
+        parts.append(f'<p class="sare-message">{html.escape(report.sare_message or "")}</p>')
     # rates and the γ window
-    delta = getattr(report, "delta", None)
-    as_rate = getattr(report, "as_rate", None)
-    window = getattr(report, "gamma_window", None)
-    bounded = getattr(report, "input_bounded", None)
+    delta, as_rate = report.delta, report.as_rate
+    window, bounded = report.gamma_window, report.input_bounded
     rows = []
     rows.append(("δ = 1/λmax(P) (m.s. rate)", _num(delta)))
     rows.append(("δ/2 (a.s. rate of |ϑ|)", _num(as_rate)))
@@ -131,7 +128,7 @@ def graph_html(graph, error: str = "") -> str:
                      f'{"has a directed spanning tree" if ok else "no directed spanning tree"}'
                      "</li>")
         if not ok:
-            roots = getattr(graph, "condensation_roots", ()) or ()
+            roots = graph.condensation_roots
             if roots:
                 txt = ", ".join("{" + ", ".join(str(i) for i in r) + "}" for r in roots)
                 items.append(f"<li>{len(roots)} groups hear no one outside themselves: {txt} "

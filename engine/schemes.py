@@ -41,7 +41,7 @@ IMPLICIT_MAX_SYSTEM = 400
 #: The default scheme: linearly drift-implicit Euler. On the paper's γ-comparison start
 #: x(0) = [-10 -20 … 2 2] (directed graph, unified protocol) σ_i(0) is of order 10³, so the gain
 #: c_i Σ_i = c_i k1 (k2 + σ_i/c_i)^μ makes the drift extremely stiff. Measured at dt = 1e-3
-#: (``engine.presets.effect_of_mu``): Euler–Maruyama and Milstein overflow within 2–5 steps for
+#: (``engine.presets.stiff_start``): Euler–Maruyama and Milstein overflow within 2–5 steps for
 #: μ = 1, 2, 3 (Euler still overflows at dt = 2e-6 for μ = 3); tamed Euler stays finite but is
 #: wrong for μ ≥ 2 (the taming divides by the huge ċ_i, so x barely moves and E|ϑ|² sticks near
 #: 206 instead of decaying); the implicit scheme stays finite and its E|ϑ|² agrees with

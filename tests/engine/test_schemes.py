@@ -226,7 +226,7 @@ def test_default_scheme_survives_stiff_start(mu):
     """Unified protocol, μ = 3 (and 2), x(0) = GAMMA_COMPARISON_X0 on directed_six, dt = 1e-3:
     σ_i(0) ~ 10³ makes Σ_i huge; the default scheme stays finite and consensus proceeds,
     explicit Euler overflows within a few steps and says so."""
-    scenario = presets.effect_of_mu(mu=mu, T=1.0, dt=1e-3, n_paths=16, n_sample_paths=4)
+    scenario = presets.stiff_start(mu=mu, T=1.0, dt=1e-3, n_paths=16, n_sample_paths=4)
     assert np.array_equal(scenario.initial_state(), engine.paper.GAMMA_COMPARISON_X0)
     assert np.array_equal(scenario.adjacency, engine.paper.directed_six())
     assert scenario.scheme == engine.DEFAULT_SCHEME

@@ -152,9 +152,10 @@ def test_graph_without_spanning_tree_nothing_applies():
 
 
 def test_noise_too_strong_has_no_sare_solution():
-    """A = diag(−0.5, −20), B = [0 1]ᵀ, C = diag(1.5, 6.5): the first state is not reachable,
-    so the (1,1) entry of the SARE reads (2·(−0.5) + 1.5²) P11 + 1 = 0, i.e. P11 = −1/1.25 < 0:
-    no positive definite P exists (not mean-square stabilizable)."""
+    """The preset's first state is not reachable (B[0] = 0) and decoupled (A[0, 1:] = 0,
+    C diagonal), A11 = −0.5, C11 = 1.5: the (1,1) entry of the SARE reads
+    (2·(−0.5) + 1.5²) P11 + 1 = 0, i.e. P11 = −1/1.25 < 0: no positive definite P exists
+    (not mean-square stabilizable)."""
     scenario = presets.noise_too_strong()
     assert 2 * scenario.A[0, 0] + scenario.C[0, 0] ** 2 > 0 and scenario.B[0, 0] == 0
     report = engine.check_theorems(scenario)
