@@ -15,7 +15,7 @@ import pytest
 import engine
 from app import jobs as app_jobs
 from app import plots
-from app import state as app_state
+from app import runs as app_runs
 from app.dashboard import create_app
 from app.presets import load_presets
 from app.serving import Limits
@@ -320,14 +320,14 @@ def test_check_dt_shows_progress_and_a_stale_check_is_dropped(monkeypatch):
 def test_check_dt_respects_the_servers_budget(monkeypatch):
     d = open_dashboard(engine.presets.paper_directed(n_paths=8, T=1.0, dt=1e-2))
     try:
-        monkeypatch.setattr(app_state, "LIMITS", Limits(max_run_work=1000))
+        monkeypatch.setattr(app_runs, "LIMITS", Limits(max_run_work=1000))
         used = d.state.work_used
         d.status._on_check_click()
         assert not d.state.check_running and d.state.step_check is None
         assert d.status.check_alert.alert_type == "danger"
         assert "limit per run" in shown(d.status.check_alert)
         assert d.state.work_used == used
-        monkeypatch.setattr(app_state, "LIMITS", Limits(max_session_work=used + 10))
+        monkeypatch.setattr(app_runs, "LIMITS", Limits(max_session_work=used + 10))
         d.status._on_check_click()
         assert "Not checked" in shown(d.status.check_alert)
         monkeypatch.undo()

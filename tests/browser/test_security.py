@@ -138,7 +138,7 @@ def test_an_upload_above_the_size_cap_is_refused_in_the_page(page, app_server, t
     page.wait_for_timeout(500)
     assert app.state.scenario == before
     assert app.page.evaluate("() => Bokeh.documents.length") == 1  # the page still answers
-    app.state.gamma = 0.3
+    app.state.set(gamma=0.3)
     app.wait_idle()
 
 

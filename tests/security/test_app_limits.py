@@ -112,9 +112,9 @@ def test_a_run_above_the_budget_is_refused_with_what_would_fit(state):
 
 
 def test_the_session_budget_is_counted_and_enforced(monkeypatch):
-    import app.state as app_state
+    import app.runs as app_runs
 
-    monkeypatch.setattr(app_state, "LIMITS", Limits(max_session_work=3 * engine.work(small())))
+    monkeypatch.setattr(app_runs, "LIMITS", Limits(max_session_work=3 * engine.work(small())))
     s = ExplorerState(small(), compare_gammas="0, 1", autorun=False)
     try:
         s.run()                                          # 1 run + 2 comparison runs = 3
