@@ -30,11 +30,13 @@ HEIGHT = 270
 
 def make_figure(*, y_label: str, x_label: str = "t", y_axis_type: str = "linear",
                 x_range=None, height: int = HEIGHT, name: str | None = None, tools: str = TOOLS,
-                webgl: bool = True):
-    """A responsive figure (WebGL by default) with the save tool and the project's defaults.
+                webgl: bool = False):
+    """A responsive figure on the 2-D canvas with the save tool and the project's defaults.
 
-    WebGL is for the figures that draw many paths; the few-line ones stay on the 2-D canvas,
-    which is cheaper where WebGL is software-rendered (each WebGL repaint is copied back).
+    Canvas, not WebGL: where WebGL is software-rendered (headless Chromium, many projectors'
+    laptops without a GPU driver) each WebGL repaint is copied back from the GPU buffer, and
+    one result update of the time plots cost about 5× the canvas's in the browser (the
+    numbers are in RESULTS.md, app section).
     """
     kwargs = {}
     if x_range is not None:

@@ -48,10 +48,7 @@ export function render({ model }) {
 """
 
     def __init__(self, **params):
-        params.setdefault("visible", True)
-        params.setdefault("width", 0)
-        params.setdefault("height", 0)
-        params.setdefault("margin", 0)
+        params.setdefault("visible", False)  # still rendered and listening, never laid out
         super().__init__(**params)
 
     def record(self, query: str, *, push: bool = True) -> None:

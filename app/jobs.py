@@ -24,7 +24,7 @@ __all__ = ["CHECK_PATHS", "EXACT_MAX_STATES", "INTERACTIVE_WORK", "RunTimeLimit"
 
 #: Partial results are sent to the page at most this often (s); the first and the last always.
 #: Each delivery repaints several figures, which is what costs time in the browser.
-PARTIAL_INTERVAL = 0.25
+PARTIAL_INTERVAL = 0.4
 #: Runs above this many agent-path-steps (about 0.4 s here) run on the engine's
 #: background-priority threads, so other sessions' small runs are answered first.
 INTERACTIVE_WORK = 5e7
@@ -102,9 +102,11 @@ def describe_error(exc: BaseException) -> tuple[str | None, str]:
     return None, f"The simulation failed unexpectedly ({type(exc).__name__}: {exc})."
 
 
-def run_to_end(scenario, cancel, emit=None, owner=None, interval: float = PARTIAL_INTERVAL):
-    """Run (or fetch from the cache) one scenario; ``emit`` the first, some partial and the
-    final result (partials no more often than every ``interval`` seconds).
+def run_to_end(scenario, cancel, emit=None, owner=None, interval: float = PARTIAL_INTERVAL,
+               first: bool = True):
+    """Run (or fetch from the cache) one scenario; ``emit`` the first (unless ``first`` is
+    False: a coarse picture is already up), some partial and the final result (partials no
+    more often than every ``interval`` seconds: each one repaints the plots).
 
     Large runs take the engine's background-priority threads; a run still going after the
     server's time limit is stopped (its last partial result is emitted) with ``RunTimeLimit``.
@@ -115,7 +117,7 @@ def run_to_end(scenario, cancel, emit=None, owner=None, interval: float = PARTIA
             emit(cached)
         return cached
     last = None
-    last_emit = None
+    last_emit = None if first else time.monotonic()
     timed_out = threading.Event()
 
     def time_up() -> None:
@@ -148,8 +150,15 @@ def run_to_end(scenario, cancel, emit=None, owner=None, interval: float = PARTIA
     return last
 
 
-def simulation_job(scenario, owner=None):
+def simulation_job(scenario, owner=None, coarse=None):
+    """Run ``scenario``; with ``coarse`` (its first paths), that first, for a quick picture."""
     def job(cancel, emit):
+        if coarse is not None and result_cache.get(scenario, owner) is None:
+            run_to_end(coarse, cancel, emit, owner)
+            if cancel.is_set():
+                return
+            run_to_end(scenario, cancel, emit, owner, first=False)
+            return
         run_to_end(scenario, cancel, emit, owner)
     return job
 

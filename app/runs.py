@@ -33,10 +33,10 @@ log = logging.getLogger(__name__)
 
 __all__ = ["LIVE_WORK", "Runs"]
 
-#: While a slider is dragged, each position runs at most this many agent-path-steps (the
-#: first paths of the full run: path p's noise depends only on (seed, p)); the full run
-#: starts when the thumb rests.
-LIVE_WORK = 2e7
+#: The coarse ensemble: at most this many agent-path-steps, the first paths of the full run
+#: (path p's noise depends only on (seed, p)). While a slider is dragged only it runs, for
+#: each position under the thumb; a settled change runs it first, then every path.
+LIVE_WORK = 1e6
 
 
 class Runs:
@@ -55,30 +55,32 @@ class Runs:
 
     @staticmethod
     def preview_of(scenario: engine.Scenario) -> engine.Scenario | None:
-        """The first paths of ``scenario`` that fit ``LIVE_WORK``, or None if all of them do."""
+        """The coarse ensemble of ``scenario`` (its first paths that fit ``LIVE_WORK``), or
+        None when it is small enough to run whole."""
         per_path = scenario.n_agents * scenario.n_steps
-        k = int(LIVE_WORK // max(per_path, 1))
+        k = max(1, int(LIVE_WORK // max(per_path, 1)))
         if k >= scenario.n_paths:
             return None
-        k = max(1, k)
         return scenario.replace(n_paths=k, n_sample_paths=min(scenario.n_sample_paths, k))
 
     def run(self, live: bool = False) -> None:
-        """(Re)start the simulation of the current inputs and, when settled, the comparison."""
+        """(Re)start the simulation of the current inputs: while dragged (``live``) only the
+        coarse ensemble; else the coarse ensemble, then every path, and the comparison."""
         if not self.runnable:
             return
         scenario = self.scenario
-        preview = self.preview_of(scenario) if live else None
-        target = preview if preview is not None else scenario
-        self._full_pending = preview is not None
+        preview = self.preview_of(scenario)
+        target = preview if live and preview is not None else scenario
+        self._full_pending = target is not scenario
         refusal = self._refusal(target)
         if refusal:
             self.runner.invalidate()
             self.param.update(run_error=refusal, running=False, live=False)
             return
-        self.work_used += engine.work(target)
-        self.param.update(run_error="", running=True, live=preview is not None, progress=0.0)
-        self.runner.submit(simulation_job(target, id(self)))
+        self.work_used += engine.work(target) + (engine.work(preview) if preview is not None
+                                                 and not live else 0)
+        self.param.update(run_error="", running=True, live=self._full_pending, progress=0.0)
+        self.runner.submit(simulation_job(target, id(self), None if live else preview))
         if not live:
             self._run_comparison()
 
@@ -146,7 +148,9 @@ class Runs:
 
     # ================================================================ results (page thread)
     def _on_result(self, result) -> None:
-        self.param.update(result=result, progress=float(min(1.0, result.progress)))
+        full = result.scenario == self.scenario
+        self.param.update(result=result,
+                          progress=float(min(1.0, result.progress)) if full else 0.0)
 
     def _on_run_error(self, exc: BaseException) -> None:
         self.run_error = describe_error(exc)[1]
@@ -283,21 +287,21 @@ class Runs:
         total = self.scenario.n_paths
         res = self.result
         current = self.result_is_current
-        if self.running:
-            done = res.n_paths_done if current and res is not None else 0
+        preview = self.preview_of(self.scenario)
+        if self.running:  # no path count here: the text changes only when the phase does
             if self.live:
-                k = self.preview_of(self.scenario).n_paths
-                return "running", f"Live preview… {min(done, k)} of the first {k} / {total} paths"
-            return "running", f"Running… {done} / {total} paths"
+                return "running", (f"Live preview: the first {preview.n_paths:,} of "
+                                   f"{total:,} paths…")
+            return "running", f"Running {total:,} paths…"
         if self.run_error:
             return "failed", self.run_error
         if not current:
             return "failed", "Not run yet for these inputs."
         if res.cancelled:
             return "stopped", f"Stopped: {res.n_paths_done} / {res.scenario.n_paths} paths"
-        if self.live:
-            return "stopped", (f"Live preview: {res.n_paths_done} of {total} paths (release "
-                               "the slider for all of them)")
+        if res.scenario != self.scenario:
+            return "stopped", (f"Preview: the first {res.n_paths_done:,} of {total:,} paths "
+                               "(release the slider or press Run again for all of them)")
         return "done", f"Done: {res.n_paths_done} paths in {res.elapsed:.2f} s"
 
     def status_text(self) -> str:

@@ -269,7 +269,7 @@ class ExplorerState(Runs, param.Parameterized):
         if res is None or not self.runnable:
             return False
         sc = self.scenario
-        return res.scenario == sc or (self.live and res.scenario == self.preview_of(sc))
+        return res.scenario == sc or res.scenario == self.preview_of(sc)
 
     @property
     def comparison_is_current(self) -> bool:

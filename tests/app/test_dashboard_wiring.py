@@ -53,7 +53,7 @@ def test_create_app_returns_a_template_with_named_sources(dash):
             "error_band", "error_rate", "effort_lines", "comparison_lines", "comparison_fits",
             "agent_points", "agent_trails", "relative_states_x1", "relative_states_x2"} <= names
     for f in [figs.relative[0][0], figs.errors, figs.comparison]:  # the many-path plots
-        assert f.output_backend == "webgl"
+        assert f.output_backend == "canvas"  # software WebGL repaints cost ~5× (figures.py)
         assert any(t.__class__.__name__ == "SaveTool" for t in f.tools)
 
 
@@ -99,7 +99,8 @@ def test_a_drag_runs_each_value_and_a_large_run_previews_its_first_paths(dash):
         s.result.sample_x[0], engine.simulate(s.scenario.replace(n_paths=1)).sample_x[0])
     with param.edit_constant(dash.controls.sliders["k1"]):  # what releasing the mouse does
         dash.controls.sliders["k1"].value_throttled = 3.0
-    assert not s.live and s.running and s.result_is_current is False or s.running
+    assert s.running and not s.live  # every path now, the coarse paths first
+    assert s.status() == ("running", "Running 40,000 paths…")
     s.stop()
     assert s.wait_idle(120)
 
