@@ -34,6 +34,7 @@ from .share_panel import SharePanel, decode_link
 from .sharing import QUERY_KEY, ShareError
 from .state import ExplorerState
 from .status_bar import StatusBar
+from .sweep_tab import SweepTab
 from .theorem_panel import TheoremPanel
 from .widgets import CSS
 
@@ -122,11 +123,23 @@ class Dashboard:
         self.comparison = ComparisonPanel(self.state, self.figs)
         self.replay = ReplayPanel(self.state, self.figs)
         self.share = SharePanel(self.state, served=self.served)
+        self.sweep = SweepTab(self.state.scenario, on_load=self._load_cell, schedule=schedule)
+        self.state.param.watch(self._on_scenario_for_sweep, ["scenario"])
         self.state.start()  # the views are listening: run
         self.template = self._template()
         if self.served:
             pn.state.on_session_destroyed(self._on_destroyed)
             pn.state.onload(self.share.on_load)
+
+    def _load_cell(self, scenario: engine.Scenario) -> None:
+        """A click on a sweep cell: that cell's scenario, in the explorer."""
+        self.state.load_scenario(scenario, title="Sweep cell",
+                                 description="Loaded from a cell of the sweep (its first seed).",
+                                 key="sweep", compare_gammas=self.state.compare_gammas)
+        self.state.notice = "Scenario loaded from the sweep's cell."
+
+    def _on_scenario_for_sweep(self, event) -> None:
+        self.sweep.scenario = event.new
 
     @property
     def editor(self):
@@ -138,7 +151,9 @@ class Dashboard:
                          flex_wrap="wrap", css_classes=["top-row"])
         # Separate roots in the template, not one Column: a change that re-lays out one root
         # (an HTML pane's new text does) then repaints only that root's plots.
-        self.main_items = [self.status, top, self.results, self.comparison, self.replay]
+        sweep = pn.Card(self.sweep, title="Sweep: a grid of scenarios on Dask",
+                        collapsed=True, sizing_mode="stretch_width", css_classes=["sweep-card"])
+        self.main_items = [self.status, top, self.results, self.comparison, self.replay, sweep]
         self.main = pn.Column(*self.main_items, sizing_mode="stretch_width")  # for notebooks
         return pn.template.FastListTemplate(
             title=TITLE, sidebar=[self.controls, self.share], main=self.main_items,
@@ -152,6 +167,7 @@ class Dashboard:
         return self.share.view_token()
 
     def _on_destroyed(self, session_context) -> None:
+        self.sweep.close()
         self.state.close()
 
 

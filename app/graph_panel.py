@@ -74,8 +74,9 @@ class GraphPanel(pn.viewable.Viewer):
                                    margin=(0, 10))
         self.editor.param.watch(self._on_editor_weights, ["weights"])
         self.editor.param.watch(self._on_editor_positions, ["positions"])
+        self._drawn = state.scenario.adjacency  # the adjacency the editor shows
         state.param.watch(self._on_scenario, ["scenario"])
-        state.param.watch(self._on_graph, ["graph", "graph_error", "errors", "scenario"])
+        state.param.watch(self._on_graph, ["graph", "graph_error", "errors"])
         self._on_graph()
 
     def __panel__(self):
@@ -118,7 +119,12 @@ class GraphPanel(pn.viewable.Viewer):
     # ---------------------------------------------------------------- state -> views
     @callback
     def _on_scenario(self, *events) -> None:
-        W = _dense(self.state.scenario.adjacency)
+        self._advise()
+        adjacency = self.state.scenario.adjacency
+        if adjacency is self._drawn:  # a slider move keeps the same (read-only) array
+            return
+        self._drawn = adjacency
+        W = _dense(adjacency)
         if W.shape == self.editor.weights.shape and np.array_equal(W, self.editor.weights):
             return
         P = self.state.positions
@@ -138,12 +144,15 @@ class GraphPanel(pn.viewable.Viewer):
             highlight = list(g.leader_set) if g.directed else []
             if list(self.editor.highlight) != highlight:
                 self.editor.highlight = highlight
-        advice = protocol_advice(g, s.scenario.protocol)
+        self._advise()
+        self.agent_key.object = self._agent_key_html(g)
+
+    def _advise(self) -> None:
+        advice = protocol_advice(self.state.graph, self.state.scenario.protocol)
         set_alert(self.advice, advice[1] if advice else "")
         self.advice_button.param.update(
             visible=advice is not None,
             label=f"Use the {advice[0]} protocol" if advice else "")
-        self.agent_key.object = self._agent_key_html(g)
 
     @staticmethod
     def _agent_key_html(g) -> str:

@@ -43,6 +43,7 @@ class Runs:
     """What runs for the current inputs (mixed into ``ExplorerState``)."""
 
     def _make_runners(self, schedule) -> None:
+        self._preview_memo: tuple | None = None  # (scenario, its coarse ensemble)
         self.runner = Runner(self._on_result, self._on_run_error, self._on_run_done,
                              schedule=schedule, name="simulation")
         self.compare_runner = Runner(self._on_compare, self._on_compare_error,
@@ -53,15 +54,18 @@ class Runs:
         self.exact_runner = Runner(self._on_exact, self._on_exact_error, schedule=schedule,
                                    name="exact")
 
-    @staticmethod
-    def preview_of(scenario: engine.Scenario) -> engine.Scenario | None:
+    def preview_of(self, scenario: engine.Scenario) -> engine.Scenario | None:
         """The coarse ensemble of ``scenario`` (its first paths that fit ``LIVE_WORK``), or
-        None when it is small enough to run whole."""
+        None when it is small enough to run whole (remembered for the last scenario asked)."""
+        memo = self._preview_memo
+        if memo is not None and memo[0] is scenario:
+            return memo[1]
         per_path = scenario.n_agents * scenario.n_steps
         k = max(1, int(LIVE_WORK // max(per_path, 1)))
-        if k >= scenario.n_paths:
-            return None
-        return scenario.replace(n_paths=k, n_sample_paths=min(scenario.n_sample_paths, k))
+        preview = None if k >= scenario.n_paths else scenario.replace(
+            n_paths=k, n_sample_paths=min(scenario.n_sample_paths, k))
+        self._preview_memo = (scenario, preview)
+        return preview
 
     def run(self, live: bool = False) -> None:
         """(Re)start the simulation of the current inputs: while dragged (``live``) only the

@@ -42,6 +42,11 @@ def _dense(W) -> np.ndarray:
     return W.toarray() if hasattr(W, "toarray") else np.asarray(W)
 
 
+def _same_graph(a, b) -> bool:
+    A, B = _dense(a), _dense(b)
+    return A.shape == B.shape and np.array_equal(A, B)
+
+
 def fit_sizes(base: engine.Scenario, changes: dict) -> dict:
     """``changes`` plus what a change of N or n makes necessary: per-agent c(0) becomes its
     mean, and x(0), P, K, Γ of the wrong shape are dropped (x(0) is then drawn at random)."""
@@ -108,7 +113,7 @@ class ExplorerState(Runs, param.Parameterized):
         super().__init__(scenario=scenario if scenario is not None else engine.Scenario(),
                          **params)
         self._autorun = autorun
-        self._graph_memo: tuple[bytes, object] | None = None
+        self._graph_memo: tuple[object, object] | None = None  # (adjacency, its analysis)
         self._compare_key = None
         self._full_pending = False  # a drag preview ran; the full run waits for the rest
         self._check_for: engine.Scenario | None = None  # what the dt check is of
@@ -279,15 +284,15 @@ class ExplorerState(Runs, param.Parameterized):
 
     def _derive(self, scenario) -> dict:
         """Graph facts and theorem report of ``scenario`` (cheap: done at once)."""
-        W = _dense(scenario.adjacency)
-        memo_key = W.shape, W.tobytes()
+        adjacency = scenario.adjacency
         graph_error = ""
-        if self._graph_memo is not None and self._graph_memo[0] == memo_key:
-            graph = self._graph_memo[1]
+        memo = self._graph_memo
+        if memo is not None and (memo[0] is adjacency or _same_graph(memo[0], adjacency)):
+            graph = memo[1]
         else:
             try:
-                graph = engine.analyze_graph(W)
-                self._graph_memo = (memo_key, graph)
+                graph = engine.analyze_graph(_dense(adjacency))
+                self._graph_memo = (adjacency, graph)
             except engine.EngineError as exc:
                 graph, graph_error = None, describe_error(exc)[1]
         report, theorem_error = None, ""

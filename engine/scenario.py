@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import weakref
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -111,8 +112,16 @@ def _symmetric(name: str, value: Any, n: int, definiteness: str, *, strict: bool
     return M
 
 
+#: Dense adjacencies this module validated (and made read-only), by id: ``Scenario.replace``
+#: hands the same array on, and a slider move should not re-check N² weights.
+_CHECKED_ADJACENCY: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
+
+
 def _adjacency(value: Any) -> np.ndarray | sp.csr_array:
     """Validate W (dense or scipy sparse): square, finite, ≥ 0, zero diagonal."""
+    if (isinstance(value, np.ndarray) and not value.flags.writeable
+            and _CHECKED_ADJACENCY.get(id(value)) is value):
+        return value  # validated here before and still read-only, so unchanged
     if sp.issparse(value):
         W = sp.csr_array(value, dtype=float, copy=True)
         W.sum_duplicates()
@@ -142,6 +151,7 @@ def _adjacency(value: Any) -> np.ndarray | sp.csr_array:
         i = int(np.flatnonzero(diag)[0])
         raise ScenarioError("adjacency", f"W[{i}, {i}] = {diag[i]:g}: self loops are not "
                                          "allowed")
+    _CHECKED_ADJACENCY[id(W)] = W
     return W
 
 

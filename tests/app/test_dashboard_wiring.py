@@ -370,3 +370,13 @@ def test_trust_sources_are_named_and_the_trust_widgets_exist(dash):
     assert not r.median_toggle.value
     assert dash.status.check_button.label == "Check dt" and not dash.status.check_alert.visible
     assert "fitted rate [95 % interval]" in dash.comparison.compare_table.object
+
+
+def test_the_sweep_follows_the_scenario_and_a_cell_loads_into_the_explorer(dash):
+    dash.state.set(gamma=0.4)
+    assert dash.sweep.scenario == dash.state.scenario
+    cell = dash.state.scenario.replace(mu=2.0)
+    dash._load_cell(cell)
+    assert dash.state.scenario == cell and dash.state.preset_key == "sweep"
+    assert "sweep" in dash.state.notice
+    assert dash.state.wait_idle(60) and dash.state.result.scenario == cell

@@ -319,3 +319,18 @@ def test_hypothesis_json_round_trip(s):
     for name in ("protocol", "scheme", "noise", "gamma", "mu", "k1", "k2", "T", "dt", "n_paths",
                  "seed", "record_every", "noise_scale", "n_sample_paths", "x0_range"):
         assert getattr(back, name) == getattr(s, name), name
+
+
+def test_replace_hands_the_checked_adjacency_on_and_a_changed_one_is_checked_again():
+    sc = engine.Scenario()
+    moved = sc.replace(gamma=0.5)
+    assert moved.adjacency is sc.adjacency  # not copied and re-validated per slider move
+    W = np.array(sc.adjacency)
+    W[1, 2] = -1.0
+    with pytest.raises(engine.ScenarioError, match="negative"):
+        sc.replace(adjacency=W)
+    tampered = sc.adjacency
+    tampered.setflags(write=True)  # made writable again: no longer trusted
+    tampered[0, 1] = -2.0
+    with pytest.raises(engine.ScenarioError, match="negative"):
+        sc.replace(gamma=0.1)
