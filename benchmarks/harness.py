@@ -11,8 +11,10 @@ Sections (``--only`` takes a name or its number, and may be repeated)::
     6 reliability  another session's slider while one runs the largest job; stop/close to
                    idle; memory over 100 page cycles and three large scenarios
     7 sweep        engine.sweep on 1 and 2 Dask workers against a plain simulate loop
+    8 app          a slider move's app-side cost at N = 6, 100, 400; slider -> repainted
+                   plot in headless Chromium beside a trivial Panel round trip; drag rate
 
-Results of every section are kept in ``benchmarks/out/results.json``; RESULTS.md is rendered
+Results of every section are kept in ``benchmarks/results.json``; RESULTS.md is rendered
 from all sections stored there, so ``--only`` refreshes one section without losing the others.
 """
 
@@ -27,6 +29,8 @@ from pathlib import Path
 from typing import Any
 
 from . import c_loop, report, sections, simd_loop
+from .app_bench import app_benchmark
+from .app_bench import format_report as app_report
 from .machine import load_average, machine_info
 from .memory import memory
 from .reliability import reliability
@@ -36,7 +40,7 @@ from .sweep_bench import sweep_benchmark
 
 HERE = Path(__file__).resolve().parent
 SECTIONS = ("throughput", "dashboard", "startup", "scaling", "memory", "reliability",
-            "sweep")
+            "sweep", "app")
 
 
 def _section_name(value: str) -> str:
@@ -62,7 +66,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--memory-steps", type=int, default=None,
                    help="steps of the memory cases (default 10,000; --quick: 20)")
     p.add_argument("--out", type=Path, default=HERE / "out",
-                   help="directory of results.json and scaling.html (default benchmarks/out)")
+                   help="directory of scaling.html and other artefacts (default benchmarks/out)")
     p.add_argument("--results", type=Path, default=HERE / "RESULTS.md",
                    help="Markdown summary to write (default benchmarks/RESULTS.md)")
     return p.parse_args(argv)
@@ -106,7 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     _log(f"engine: {msg}")
 
     args.out.mkdir(parents=True, exist_ok=True)
-    store_path = args.out / "results.json"
+    # next to RESULTS.md and tracked: a fresh clone's `--only` keeps the other sections
+    store_path = args.results.with_name("results.json")
     store = _load(store_path)
     store.setdefault("sections", {})
     run_info = {"date": machine["date"], "command": command, "quick": args.quick,
@@ -147,6 +152,9 @@ def main(argv: list[str] | None = None) -> int:
         elif name == "sweep":
             res = sweep_benchmark(args.quick)
             _log("\n" + sweep_report(res) + "\n")
+        elif name == "app":
+            res = app_benchmark(args.quick, _log)
+            _log("\n" + app_report(res) + "\n")
         else:
             ok, msg = sections.engine_status()
             res = (memory(cfg.memory_paths, cfg.memory_steps, args.quick or

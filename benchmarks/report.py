@@ -315,4 +315,14 @@ def results_markdown(data: dict[str, Any]) -> str:
         s = secs["sweep"]
         out += ["## (7) Sweeps on Dask distributed", "", _run_line(s, m.get("cores")), "",
                 "```", format_report(s), "```", ""]
+    if "app" in secs:
+        from .app_bench import format_report as app_report
+
+        s = secs["app"]
+        out += ["## (8) The dashboard: a slider move, app side and in the browser", "",
+                _run_line(s, m.get("cores")), "",
+                "App side: the widget event through the state to every view, with the engine "
+                "run replaced by a no-op; drawing: one result into every plot's sources. "
+                "Browser: keydown on the γ slider to the next animation frame after the plots "
+                "hold that γ (``benchmarks/app_latency.py``).", "", app_report(s), ""]
     return "\n".join(out).rstrip() + "\n"
