@@ -284,7 +284,7 @@ class PresenterToggle(pn.viewable.Viewer):
         super().__init__(**params)
         self.figs = figs
         self.toggle = pn.widgets.Toggle.from_param(self.param.on, label="Presenter mode",
-                                                   button_type="primary",
+                                                   color="primary",
                                                    css_classes=["presenter-toggle"],
                                                    sizing_mode="stretch_width")
         self.plot_select = pn.widgets.Select.from_param(

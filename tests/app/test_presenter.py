@@ -1,0 +1,161 @@
+"""Presenter mode without a browser: presenter_styles scales the TimeFigures' fonts, lines,
+markers and heights and puts back exactly what was there (every renderer kept); the URL flag;
+the toggle drives the figures and the page bridge; the CSS hides the other plots."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from app import presenter as pm
+from app.figures import TimeFigures
+from app.presenter import (
+    PLOTS,
+    PRESENTER_CSS,
+    PresenterToggle,
+    presenter_figures,
+    presenter_from_args,
+    presenter_plot_from_args,
+    presenter_styles,
+)
+
+
+def snapshot(figs) -> dict:
+    """Every property of every model reachable from the figures, by model id."""
+    out = {}
+    for fig in presenter_figures(figs):
+        for model in fig.references():
+            out[model.id] = {name: repr(value) for name, value in
+                             model.properties_with_values(include_defaults=True).items()
+                             if name not in ("data", "js_property_callbacks")}
+    return out
+
+
+@pytest.fixture
+def figs():
+    f = TimeFigures()
+    f.ensure_components(2)
+    return f
+
+
+def test_styles_scale_fonts_lines_markers_and_heights(figs):
+    errors, agents = figs.errors, figs.agents
+    axis = errors.xaxis[0]
+    thick = next(r for r in errors.renderers if getattr(r.glyph, "line_width", None) == 3)
+    marker = next(r.glyph for r in agents.renderers if hasattr(r.glyph, "size"))
+    before = (axis.major_label_text_font_size, axis.axis_label_text_font_size,
+              thick.glyph.line_width, marker.size, errors.height, figs.cursors[0].line_width)
+    presenter_styles(figs, True)
+    assert axis.major_label_text_font_size == f"{float(before[0][:-2]) * pm.FONT_SCALE:.4g}px"
+    assert axis.axis_label_text_font_size == f"{float(before[1][:-2]) * pm.FONT_SCALE:.4g}px"
+    assert thick.glyph.line_width == pytest.approx(3 * pm.LINE_SCALE)
+    assert marker.size == pytest.approx(before[3] * pm.MARKER_SCALE)
+    assert errors.height == round(before[4] * pm.HEIGHT_SCALE)
+    assert figs.cursors[0].line_width == pytest.approx(before[5] * pm.LINE_SCALE)
+    assert pm.FONT_SCALE >= 1.35
+
+
+def _fonts(figs) -> dict:
+    return {(model.id, name): getattr(model, name)
+            for fig in presenter_figures(figs) for model in fig.references()
+            for name in model.properties() if name.endswith("text_font_size")}
+
+
+def test_every_text_of_every_figure_grows_by_at_least_135_percent(figs):
+    before = _fonts(figs)
+    presenter_styles(figs, True)
+    after = _fonts(figs)
+    sized = [k for k, v in before.items() if isinstance(v, str) and v.endswith("px")]
+    assert len(sized) > 20
+    for key in sized:
+        assert float(after[key][:-2]) >= 1.35 * float(before[key][:-2]), key
+
+
+def test_styles_are_restored_exactly_and_renderers_kept(figs):
+    before = snapshot(figs)
+    renderers = {id(f): list(f.renderers) for f in presenter_figures(figs)}
+    presenter_styles(figs, True)
+    presenter_styles(figs, True)  # twice: not scaled twice
+    assert snapshot(figs) != before
+    for f in presenter_figures(figs):
+        assert f.renderers == renderers[id(f)]
+    presenter_styles(figs, False)
+    assert snapshot(figs) == before
+    presenter_styles(figs, False)  # off when off: nothing changes
+    assert snapshot(figs) == before
+
+
+def test_on_twice_does_not_compound(figs):
+    presenter_styles(figs, True)
+    once = snapshot(figs)
+    presenter_styles(figs, True)
+    assert snapshot(figs) == once
+
+
+def test_figures_built_later_get_the_styles_and_lose_them(figs):
+    presenter_styles(figs, True)
+    figs.ensure_components(3)
+    new = figs.relative[2][0]
+    plain = new.yaxis[0].axis_label_text_font_size
+    presenter_styles(figs, True)
+    assert new.yaxis[0].axis_label_text_font_size != plain
+    presenter_styles(figs, False)
+    assert new.yaxis[0].axis_label_text_font_size == plain
+
+
+@pytest.mark.parametrize("args, on, plot", [
+    (None, False, None),
+    ({}, False, None),
+    ({"presenter": [b"1"]}, True, None),
+    ({"presenter": [b"true"]}, True, None),
+    ({"presenter": [b"On"]}, True, None),
+    ({"presenter": ["yes"]}, True, None),
+    ({"presenter": [b"0"]}, False, None),
+    ({"presenter": [b""]}, False, None),
+    ({"presenter": [b"<script>"]}, False, None),
+    ({"presenter": [b"0", b"1"]}, True, None),  # the last one counts
+    ({"presenter": [b"gains"]}, True, "gains"),
+    ({"presenter": [b"1"], "plot": [b"comparison"]}, True, "comparison"),
+    ({"plot": [b"nonsense"], "presenter": [b"1"]}, True, None),
+    ({"presenter": b"1"}, True, None),
+    ({"presenter": [b"\xff\xfe"]}, False, None),
+])
+def test_url_flag(args, on, plot):
+    assert presenter_from_args(args) is on
+    assert presenter_plot_from_args(args) == plot
+
+
+def test_toggle_drives_figures_and_bridge(figs):
+    before = snapshot(figs)
+    t = PresenterToggle(figs)
+    assert not t.on and not t.bridge.active and t.plot == "errors"
+    assert list(t.param.plot.objects) == list(PLOTS)
+    t.toggle.value = True
+    assert t.on and t.bridge.active and snapshot(figs) != before
+    t.plot = "gains"
+    assert t.bridge.plot == "gains"
+    t.on = False
+    assert not t.bridge.active and snapshot(figs) == before
+    assert t.bridge.css == PRESENTER_CSS
+
+
+def test_toggle_on_at_load(figs):
+    t = PresenterToggle(figs, on=True, plot="comparison")
+    assert t.bridge.active and t.bridge.plot == "comparison"
+    assert figs.errors.height == round(TimeFigures().errors.height * pm.HEIGHT_SCALE)
+
+
+def test_css_hides_every_other_plot_for_each_choice():
+    css = PRESENTER_CSS
+    blocks = ("errors", "gains", "relative")
+    for plot in blocks:
+        assert f"body.presenter.presenter-{plot} .plot-block:not(.block-{plot})" in css
+    assert "body.presenter.presenter-comparison .plot-block" in css
+    for plot in blocks:  # the comparison card goes when a time plot is chosen
+        assert f"body.presenter.presenter-{plot} #main > .card-margin:has(.comparison-card)" in css
+    # every rule is keyed on the body's classes (the bridge mirrors only such rules)
+    selectors = re.findall(r"(?m)^([^{}/*\s][^{}]*)\{", css)
+    for group in selectors:
+        for sel in group.split(","):
+            assert sel.strip().startswith("body.presenter"), sel
