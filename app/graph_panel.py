@@ -16,6 +16,7 @@ import engine
 
 from . import plots, views
 from .network_editor import NetworkEditor, circular_positions
+from .serving import LIMITS
 from .state import ExplorerState
 from .widgets import alert, callback, html_pane, set_alert
 
@@ -57,7 +58,8 @@ class GraphPanel(pn.viewable.Viewer):
         self.graph_select = pn.widgets.Select(
             label="Graph preset", options=list(engine.presets.GRAPHS), width=190,
             css_classes=["graph-preset"])
-        self.graph_n = pn.widgets.IntInput(label="N agents", value=6, start=2, end=200, width=90,
+        # no start/end: the browser would clamp a typed value silently; it is checked below
+        self.graph_n = pn.widgets.IntInput(label="N agents", value=6, width=90,
                                            css_classes=["graph-n"])
         self.graph_apply = pn.widgets.Button(label="Use this graph", color="primary",
                                              width=130, align="end", css_classes=["graph-apply"])
@@ -101,9 +103,11 @@ class GraphPanel(pn.viewable.Viewer):
 
     @callback
     def _on_graph_preset(self, event=None) -> None:
-        n = self.graph_n.value
-        if n is None or not 2 <= n <= 200:
-            set_alert(self.graph_error, "N agents must be a whole number from 2 to 200.")
+        n, most = self.graph_n.value, LIMITS.max_agents
+        if n is None or not 2 <= n <= most:
+            set_alert(self.graph_error, f"N agents must be a whole number from 2 to {most} "
+                                        f"(this server's limit, CONSENSUS_MAX_AGENTS); found "
+                                        f"{n}.")
             return
         W = np.asarray(engine.presets.GRAPHS[self.graph_select.value](int(n)), dtype=float)
         self.editor.set_graph(W, positions=circular_positions(len(W)),

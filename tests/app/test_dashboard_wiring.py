@@ -380,3 +380,15 @@ def test_the_sweep_follows_the_scenario_and_a_cell_loads_into_the_explorer(dash)
     assert dash.state.scenario == cell and dash.state.preset_key == "sweep"
     assert "sweep" in dash.state.notice
     assert dash.state.wait_idle(60) and dash.state.result.scenario == cell
+
+
+def test_a_graph_size_above_the_limit_is_explained_not_clamped(dash):
+    from app.serving import LIMITS
+
+    g = dash.graph
+    before = dash.state.scenario
+    g.graph_n.value = LIMITS.max_agents + 200
+    assert g.graph_n.value == LIMITS.max_agents + 200  # kept as typed
+    g._on_graph_preset()
+    assert g.graph_error.visible and str(LIMITS.max_agents) in shown(g.graph_error)
+    assert dash.state.scenario == before
