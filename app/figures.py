@@ -22,7 +22,7 @@ from bokeh.plotting import figure
 
 from . import plots
 
-__all__ = ["TimeFigures", "make_figure", "set_renderer_visible"]
+__all__ = ["TimeFigures", "assign", "make_figure", "set_renderer_visible"]
 
 TOOLS = "pan,wheel_zoom,box_zoom,reset,save"
 HEIGHT = 270
@@ -79,6 +79,19 @@ def _legend_below(fig) -> None:
                   label_height=14, glyph_height=14, margin=2, padding=4, spacing=0,
                   label_text_font_size="11px", background_fill_alpha=0.6)
     fig.add_layout(legend, "below")
+
+
+def assign(source: ColumnDataSource, data: dict) -> bool:
+    """``source.data = data`` unless it already holds these values; True if it was assigned.
+
+    Every assignment is sent to the browser and repaints each figure drawing the source, so
+    a delivery sends only what changed (e.g. the sample paths of a run's coarse ensemble are
+    its first paths, the same values as in the full run's result).
+    """
+    if plots.same_data(source.data, data):
+        return False
+    source.data = data
+    return True
 
 
 def set_renderer_visible(fig, renderer, visible: bool) -> None:

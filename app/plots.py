@@ -16,6 +16,7 @@ plot data.
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -60,6 +61,8 @@ __all__ = [
     "rate_text",
     "relative_state_lines",
     "run_summary",
+    "same_data",
+    "same_samples",
     "sample_health",
 ]
 
@@ -125,13 +128,32 @@ def _magnitude(values, S: int, R: int) -> np.ndarray:
     return mag
 
 
+#: sample_health of the results drawn lately (one delivery asks for it about six times).
+_HEALTH: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def sample_health(result) -> SampleHealth:
     """:class:`SampleHealth` of ``result``'s recorded sample paths.
 
     The scale of a quantity is the median over the healthy paths (``sample_diverged`` false,
     everything finite) of each path's largest value; with no healthy path, the median size at
     t = 0. A path is cut at its first record beyond :data:`ABSURD_FACTOR` times that scale.
+    Remembered per result object while it lives (an ``engine.Result`` is immutable: a
+    changed result is a new object, e.g. ``dataclasses.replace``).
     """
+    try:
+        return _HEALTH[result]
+    except (KeyError, TypeError):  # TypeError: not weakly referable or not hashable
+        pass
+    health = _sample_health(result)
+    try:
+        _HEALTH[result] = health
+    except TypeError:
+        pass
+    return health
+
+
+def _sample_health(result) -> SampleHealth:
     x = np.asarray(result.sample_x, dtype=float)
     if x.ndim != 4:
         return SampleHealth(np.zeros(0, dtype=int), np.zeros(0, dtype=bool))
@@ -836,6 +858,68 @@ def rate_text(fit) -> str:
     half = (high - low) / 2
     digits = 3 if not half > 0 else min(8, max(3, 1 - math.floor(math.log10(half))))
     return f"{rate:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+# --------------------------------------------------------------------------- redraw policy
+def _same_value(a, b) -> bool:
+    if a is b:
+        return True
+    if isinstance(a, np.ndarray) and isinstance(b, np.ndarray):
+        # bit for bit (NaN equals the same NaN; 0.0 and -0.0 count as a change: sent again)
+        return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        if a.shape != b.shape:
+            return False
+        floats = a.dtype.kind in "fc" and b.dtype.kind in "fc"
+        return bool(np.array_equal(a, b, equal_nan=floats))
+    if isinstance(a, (list, tuple)) or isinstance(b, (list, tuple)):
+        return _same_column(a, b)
+    if isinstance(a, (int, float, np.number)) and isinstance(b, (int, float, np.number)):
+        return bool(a == b) or bool(np.isnan(a) and np.isnan(b))
+    return type(a) is type(b) and bool(a == b)
+
+
+def _same_column(a, b) -> bool:
+    if not (isinstance(a, (list, tuple, np.ndarray)) and isinstance(b, (list, tuple, np.ndarray))):
+        return _same_value(a, b)
+    if isinstance(a, np.ndarray) and isinstance(b, np.ndarray):
+        return _same_value(a, b)
+    if len(a) != len(b):
+        return False
+    return all(_same_value(u, v) for u, v in zip(a, b, strict=True))
+
+
+def same_samples(a, b) -> bool:
+    """Whether two results recorded the same sample paths (times, states, gains, inputs,
+    divergence flags and path indices equal by value): everything drawn from the sample
+    paths (relative states, one path's gains and effort, the agents' replay) is then equal.
+    The coarse ensemble's sample paths are the full run's first ones (path p's noise depends
+    only on (seed, p)), so a run's coarse and full results usually are."""
+    if a is None or b is None:
+        return False
+    if a is b:
+        return True
+    for name in ("t", "sample_x", "sample_gain", "sample_input_norm", "sample_diverged",
+                 "sample_path_index"):
+        u, v = getattr(a, name, None), getattr(b, name, None)
+        if u is None and v is None:
+            continue
+        if u is None or v is None:
+            return False
+        u, v = np.asarray(u), np.asarray(v)
+        if not _same_value(u, v):
+            return False
+    return True
+
+
+def same_data(a: Mapping, b: Mapping) -> bool:
+    """Whether two sources' columns hold the same values (NaN equal to NaN, arrays compared
+    by value, not identity). The dashboard assigns ``source.data`` only when this is False:
+    each assignment is sent to the browser and repaints the figures drawing that source."""
+    if set(a.keys()) != set(b.keys()):
+        return False
+    return all(_same_column(a[k], b[k]) for k in a)
 
 
 # --------------------------------------------------------------------------- summary

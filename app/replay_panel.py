@@ -7,7 +7,7 @@ import param
 
 from . import plots
 from .explain import explain
-from .figures import TimeFigures
+from .figures import TimeFigures, assign
 from .state import ExplorerState
 from .widgets import callback
 
@@ -34,7 +34,7 @@ class ReplayPanel(pn.viewable.Viewer):
         self.agents_pane = pn.pane.Bokeh(figs.agents, sizing_mode="stretch_width")
         # carries the run_info source (what the plotted data belongs to) into the document
         figs.agents.renderers[0].tags = [figs.run_info]
-        self._paths = None
+        self._paths = None  # the result whose sample path is replayed
         state.param.watch(self._on_result, ["result"])
         if state.result is not None:
             self._on_result()
@@ -49,10 +49,11 @@ class ReplayPanel(pn.viewable.Viewer):
         res = self.state.result
         if res is None:
             return
-        key = (res.scenario, id(res.sample_x))
-        if key == self._paths:  # the replayed path is the same array in later partials
+        # the replayed path is the same in later partials and in the full run after the
+        # coarse ensemble (its first paths): then nothing changes
+        if plots.same_samples(res, self._paths):
             return
-        self._paths = key
+        self._paths = res
         x0, x1, y0, y1 = plots.agent_bounds(res)
         self.figs.agents.x_range.update(start=x0, end=x1)
         self.figs.agents.y_range.update(start=y0, end=y1)
@@ -72,8 +73,9 @@ class ReplayPanel(pn.viewable.Viewer):
             return
         r = int(self.player.value)
         points, trails = plots.agent_snapshot(res, r)
-        self.figs.agent_points.data = points
-        self.figs.agent_trails.data = trails
+        # the coarse ensemble's first path is the full run's: then nothing is sent
+        assign(self.figs.agent_points, points)
+        assign(self.figs.agent_trails, trails)
         R = len(res.t)
         t = float(res.t[min(r, R - 1)]) if R else 0.0
         self.figs.agents_time.text = f"t = {t:.2f}"

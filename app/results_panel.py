@@ -1,21 +1,23 @@
 """The time plots of the current run: relative states, m.s. errors, adaptive gains, effort.
 
-Only the sources' ``.data`` change (``app.plots`` computes it). When the plotted result is not
-of the current inputs (an input is refused, the SARE has no solution, the run was refused or
-failed) the plots are dimmed under a banner that says so; they are never passed off as the
-current scenario's.
+Only the sources' ``.data`` change (``app.plots`` computes it), and only the sources whose
+values changed (:func:`app.figures.assign`): each assignment is sent to the browser and
+repaints the figures that draw it. When the plotted result is not of the current inputs (an
+input is refused, the SARE has no solution, the run was refused or failed) the plots are
+dimmed under a banner that says so; they are never passed off as the current scenario's.
 """
 
 from __future__ import annotations
 
 import panel as pn
 import param
+from panel.io.state import set_curdoc
 
 import engine
 
 from . import plots
 from .explain import explain
-from .figures import TimeFigures, set_renderer_visible
+from .figures import TimeFigures, assign, set_renderer_visible
 from .state import ExplorerState
 from .widgets import alert, callback, html_pane, set_alert
 
@@ -24,12 +26,31 @@ __all__ = ["ResultsPanel"]
 STALE_STYLE = {"opacity": "0.35", "filter": "grayscale(1)"}
 
 
+def _after_this_tick():
+    """``fn -> None`` running ``fn`` once the server's current callback has finished (with
+    the document held: its changes go out in one message), or None outside a served session.
+    """
+    doc = pn.state.curdoc
+    if doc is None or doc.session_context is None:
+        return None
+
+    def later(fn) -> None:
+        def run() -> None:
+            with set_curdoc(doc), pn.io.hold(doc):
+                fn()
+        doc.add_next_tick_callback(run)
+
+    return later
+
+
 class ResultsPanel(pn.viewable.Viewer):
     """The four time plots with their captions, toggles and the stale-result banner."""
 
     state = param.ClassSelector(class_=ExplorerState)
 
-    def __init__(self, state: ExplorerState, figs: TimeFigures, **params):
+    def __init__(self, state: ExplorerState, figs: TimeFigures, *, defer="auto", **params):
+        """``defer(fn)`` runs ``fn`` once the current server callback is over ("auto": the
+        session's next tick when served, None: at once)."""
         super().__init__(state=state, **params)
         self.figs = figs
         self.relative_column = pn.Column(sizing_mode="stretch_width", margin=0)
@@ -48,10 +69,12 @@ class ResultsPanel(pn.viewable.Viewer):
                                                css_classes=["median-toggle"])
         self.heavy_alert = alert("warning", "heavy-tail-note")
         self.stale_alert = alert("warning", "stale-results")
-        self._samples_key = None
+        self._samples_of = None  # the result whose sample paths are drawn
         self._exact_key = None
         self._rate_txt = ""
         self._stale = None
+        self._defer = _after_this_tick() if defer == "auto" else defer
+        self._stale_pending = False
         self.median_toggle.param.watch(self._on_error_view, ["value"])
         self.errors_ci_toggle.param.watch(self._on_ci_toggle, ["value"])
         self.gains_ci_toggle.param.watch(self._on_ci_toggle, ["value"])
@@ -87,13 +110,30 @@ class ResultsPanel(pn.viewable.Viewer):
     # ---------------------------------------------------------------- current or not
     @callback
     def _on_stale(self, *events) -> None:
+        # A moved slider first replaces the scenario (the plotted result is then of an earlier
+        # one) and starts its run in the same server callback. Judged at once, the banner
+        # would flash up and down (each show/hide re-lays out this part of the page, about
+        # 0.3 s of the browser's time); judged once the callback is over, it shows only when
+        # nothing of the current inputs is coming.
+        if self._defer is None:
+            self._show_stale()
+        elif not self._stale_pending:
+            self._stale_pending = True
+            self._defer(self._deferred_stale)
+
+    @callback
+    def _deferred_stale(self) -> None:
+        self._stale_pending = False
+        self._show_stale()
+
+    def _show_stale(self) -> None:
         s = self.state
         stale = s.result is not None and not s.result_is_current and not s.running
         if stale:
             kind, why = s.status()
             set_alert(self.stale_alert, "These plots belong to an earlier scenario, not to the "
                                         f"current inputs. {why}")
-        else:
+        elif self.stale_alert.visible:
             set_alert(self.stale_alert, "")
         if stale != self._stale:
             self._stale = stale
@@ -119,41 +159,45 @@ class ResultsPanel(pn.viewable.Viewer):
             self.relative_column.objects = [pn.pane.Bokeh(f, sizing_mode="stretch_width")
                                             for f, _s, _c in figs.relative]
         # The recorded sample paths are complete in the first partial result of a run and the
-        # same array object in all later ones: redraw them (4 figures) only when they change.
-        S = res.sample_x.shape[0]
-        samples_key = (sc, id(res.sample_x), min(int(res.n_paths_done), S))
-        if rebuilt or samples_key != self._samples_key:
-            self._samples_key = samples_key
+        # same array in all later ones, and the coarse ensemble's are the full run's first
+        # paths: equal by value, their four sources are neither recomputed nor sent.
+        if rebuilt or not plots.same_samples(res, self._samples_of):
+            self._samples_of = res
             for k, (_f, src, _c) in enumerate(figs.relative):
-                src.data = plots.relative_state_lines(res, k)
-            figs.gain_sample.data = plots.gain_sample_lines(res)
-            figs.effort_lines.data = plots.effort_lines(res)
-        figs.gain_band.data = plots.gain_bands(res)
-        figs.gain_ci.data = plots.gain_ci_bands(res)
-        figs.gain_mean.data = plots.gain_mean_lines(res)
-        figs.error_band.data = plots.error_bands(res)
-        figs.error_agents.data = plots.error_agent_lines(res)
+                assign(src, plots.relative_state_lines(res, k))
+            assign(figs.gain_sample, plots.gain_sample_lines(res))
+            assign(figs.effort_lines, plots.effort_lines(res))
+        assign(figs.gain_band, plots.gain_bands(res))
+        assign(figs.gain_ci, plots.gain_ci_bands(res))
+        assign(figs.gain_mean, plots.gain_mean_lines(res))
+        assign(figs.error_band, plots.error_bands(res))
+        assign(figs.error_agents, plots.error_agent_lines(res))
         self._draw_error_curves(res)
         findings = plots.heavy_tails(res)
-        figs.error_ci.data = plots.error_ci_bands(res, findings)
-        figs.error_heavy.data = plots.heavy_stretches(res, findings)
+        assign(figs.error_ci, plots.error_ci_bands(res, findings))
+        assign(figs.error_heavy, plots.heavy_stretches(res, findings))
         self._show_heavy_note(res, findings)
         self._draw_exact(res)
         delta = self._guaranteed_delta(sc)
-        figs.error_rate.data = plots.rate_guide(res, delta)
+        assign(figs.error_rate, plots.rate_guide(res, delta))
         set_renderer_visible(figs.errors, figs.error_rate_renderer, delta is not None)
         summary = plots.run_summary(res)
         state_txt = ("complete" if summary["complete"] else
                      "stopped" if summary["cancelled"] else "so far")
         self._rate_txt = (f" Theorem 3.2 guarantees δ = {delta:.3g}." if delta is not None else
                           " Theorem 3.2 does not apply here, so no rate is guaranteed.")
-        figs.errors_paths.text = (f'{summary["n_paths_used"]} paths ({state_txt}; '
-                                  f'{summary["n_diverged"]} diverged)')
+        paths_txt = (f'{summary["n_paths_used"]} paths ({state_txt}; '
+                     f'{summary["n_diverged"]} diverged)')
+        if figs.errors_paths.text != paths_txt:
+            figs.errors_paths.text = paths_txt
         self._set_errors_caption()
 
     def _guaranteed_delta(self, scenario) -> float | None:
         s = self.state
-        report = s.report if scenario == s.scenario else None
+        # the coarse ensemble differs from the current scenario only in its number of paths,
+        # on which no theorem depends
+        report = (s.report if scenario == s.scenario or scenario == s.preview_of(s.scenario)
+                  else None)
         if report is None:
             try:
                 report = engine.check_theorems(scenario)
@@ -171,29 +215,36 @@ class ResultsPanel(pn.viewable.Viewer):
     def _draw_error_curves(self, res) -> None:
         """The thick curves (means, or medians with the switch on) and the thin means."""
         median = bool(self.median_toggle.value)
-        self.figs.error_totals.data = plots.error_main_lines(res, median=median)
-        self.figs.error_means.data = (plots.error_mean_lines(res) if median else
-                                      plots.empty_lines(("component",)))
+        assign(self.figs.error_totals, plots.error_main_lines(res, median=median))
+        assign(self.figs.error_means, plots.error_mean_lines(res) if median else
+               plots.empty_lines(("component",)))
 
     def _show_heavy_note(self, res, findings) -> None:
-        # The note is an HTML pane: each change re-lays out the plots around it, so during a
-        # run it is shown once and then only replaced by the final result's.
+        # The note is an HTML pane: each change re-lays out the plots around it. So it is
+        # shown once when a partial or coarse result first finds a heavy tail and otherwise
+        # changes only with a final result (all paths of the current inputs, or stopped), not
+        # with every coarse picture of a drag.
+        s = self.state
+        final = res.cancelled or (res.complete and res.scenario == s.scenario)
         text = plots.heavy_tail_note(findings)
-        if res.complete or res.cancelled or (text and not self.heavy_alert.visible):
+        if final or (text and not self.heavy_alert.visible):
             set_alert(self.heavy_alert, text)
         self.median_toggle.color = "warning" if findings else "default"
 
     def _draw_exact(self, res=None) -> None:
         res = self.state.result if res is None else res
         exact = self.state.exact_curves
+        # the exact curves do not depend on the number of paths: those of a scenario are
+        # also its coarse ensemble's
         key = (id(exact) if res is not None and exact is not None
-               and exact["scenario"] == res.scenario else None)
+               and res.scenario in (exact["scenario"], self.state.preview_of(exact["scenario"]))
+               else None)
         if key == self._exact_key:
             return
         self._exact_key = key
-        self.figs.error_exact.data = (
-            plots.exact_error_lines(exact["t"], exact["component_error"]) if key is not None
-            else plots.empty_lines(("component",)))
+        assign(self.figs.error_exact,
+               plots.exact_error_lines(exact["t"], exact["component_error"]) if key is not None
+               else plots.empty_lines(("component",)))
         self._set_errors_caption()
 
     @callback

@@ -1,0 +1,191 @@
+"""What one result delivery sends to the browser: only the sources whose values changed.
+
+Every ``source.data`` assignment goes to the page and repaints each figure drawing it, so the
+results panel and the replay assign a source only when its values differ (``figures.assign``,
+``plots.same_data``). A run's coarse ensemble is its first paths, so the full result after it
+has the same sample paths: that delivery sends nothing for the sample-path views. The stale
+banner is judged once the server's callback is over, so a slider move (scenario replaced, run
+started in the same callback) never flashes it. Asserted on the Bokeh sources, not on timings.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from bokeh.models import ColumnDataSource
+
+import engine
+from app import plots
+from app.dashboard import create_app
+from app.figures import TimeFigures, assign
+from app.results_panel import ResultsPanel
+
+#: The sources drawn from the recorded sample paths only.
+SAMPLE_SOURCES = ("relative_states_x1", "relative_states_x2", "gain_sample", "effort_lines",
+                  "agent_points", "agent_trails")
+
+
+def scenario():
+    """The default preset's size: 100 paths, of which a coarse ensemble of the first 16."""
+    return engine.presets.paper_directed()
+
+
+@pytest.fixture(scope="module")
+def dash():
+    d = create_app(scenario()).dashboard
+    assert d.state.wait_idle(180)
+    yield d
+    d.state.close()
+
+
+@pytest.fixture(scope="module")
+def runs(dash):
+    sc = dash.state.scenario
+    preview = dash.state.preview_of(sc)
+    assert preview is not None and preview.n_paths < sc.n_paths
+    return engine.simulate(preview), engine.simulate(sc)
+
+
+def named_sources(dash) -> dict[str, ColumnDataSource]:
+    figs = dash.figs
+    models = set()
+    for f in (figs.gains, figs.errors, figs.effort, figs.agents,
+              *[f for f, _s, _c in figs.relative]):
+        models |= set(f.references())
+    models |= set(figs.run_info.references())
+    return {m.name: m for m in models if isinstance(m, ColumnDataSource) and m.name}
+
+
+@pytest.fixture
+def sent(dash):
+    """The names of the sources assigned from now on, in order."""
+    log: list[str] = []
+    sources = named_sources(dash)
+
+    def watch(name):
+        return lambda attr, old, new: log.append(name)
+
+    callbacks = {name: watch(name) for name in sources}
+    for name, src in sources.items():
+        src.on_change("data", callbacks[name])
+    yield log
+    for name, src in sources.items():
+        src.remove_on_change("data", callbacks[name])
+
+
+def test_the_full_result_after_its_coarse_ensemble_sends_no_sample_path_data(dash, runs, sent):
+    coarse, full = runs
+    assert plots.same_samples(coarse, full)  # the coarse ensemble is the first paths
+    dash.state.result = coarse
+    sent.clear()
+    dash.state.result = full
+    assert not set(SAMPLE_SOURCES) & set(sent)
+    assert {"run_info", "gain_mean", "gain_band", "error_totals"} <= set(sent)
+    assert sent[0] == "run_info"  # what the plotted data belongs to, before the data
+    # what is drawn is still the full result's
+    figs = dash.figs
+    for k, (_f, src, _c) in enumerate(figs.relative):
+        assert plots.same_data(src.data, plots.relative_state_lines(full, k))
+    assert plots.same_data(figs.gain_sample.data, plots.gain_sample_lines(full))
+    assert plots.same_data(figs.effort_lines.data, plots.effort_lines(full))
+    assert plots.same_data(figs.gain_mean.data, plots.gain_mean_lines(full))
+    assert figs.run_info.data["n_paths_done"] == [full.n_paths_done]
+
+
+def test_the_same_result_again_sends_nothing(dash, runs, sent):
+    _coarse, full = runs
+    dash.state.result = full
+    sent.clear()
+    dash.state.result = dataclasses.replace(full)  # equal values, a new object
+    assert sent == []
+
+
+def test_other_sample_paths_are_sent(dash, runs, sent):
+    _coarse, full = runs
+    dash.state.result = full
+    other = engine.simulate(full.scenario.replace(seed=full.scenario.seed + 1, n_paths=16))
+    assert not plots.same_samples(full, other)
+    sent.clear()
+    dash.state.result = other
+    assert set(SAMPLE_SOURCES) <= set(sent) and sent[0] == "run_info"
+    dash.state.result = full
+    assert dash.state.wait_idle(60)
+
+
+def test_same_data_compares_values_not_objects():
+    a = {"xs": [np.array([0.0, 1.0])], "ys": [np.array([1.0, np.nan])], "label": ["a"],
+         "agent": [0]}
+    b = {"xs": [np.array([0.0, 1.0])], "ys": [np.array([1.0, np.nan])], "label": ["a"],
+         "agent": [0]}
+    assert plots.same_data(a, b)
+    assert not plots.same_data(a, {**b, "ys": [np.array([1.0, 2.0])]})
+    assert not plots.same_data(a, {**b, "label": ["b"]})
+    assert not plots.same_data(a, {**b, "xs": [np.array([0.0, 1.0, 2.0])]})
+    assert not plots.same_data(a, {**b, "agent": [0, 1]})
+    assert not plots.same_data(a, {k: v for k, v in b.items() if k != "agent"})
+    assert plots.same_data({"x": [], "y": []}, {"x": [], "y": []})
+    assert plots.same_data({"x": np.array([1.0, np.nan])}, {"x": np.array([1.0, np.nan])})
+
+
+def test_assign_skips_equal_values():
+    src = ColumnDataSource({"x": [np.array([1.0, 2.0])]})
+    events = []
+    src.on_change("data", lambda attr, old, new: events.append(new))
+    assert not assign(src, {"x": [np.array([1.0, 2.0])]})
+    assert events == []
+    assert assign(src, {"x": [np.array([1.0, 3.0])]})
+    assert len(events) == 1 and src.data["x"][0][1] == 3.0
+
+
+def test_a_slider_move_never_flashes_the_stale_banner(dash):
+    """The banner is judged after the callback that replaced the scenario and started its
+    run: it never shows for a change whose run is on its way; it shows when none runs."""
+    queue = []
+
+    def after_the_callback():
+        while queue:
+            queue.pop(0)()
+
+    panel = ResultsPanel(dash.state, TimeFigures(), defer=queue.append)
+    shown = []
+    panel.stale_alert.param.watch(lambda e: shown.append(e.new), "visible")
+    gamma, a_text = dash.state.scenario.gamma, dash.controls.inputs["A"].value
+    try:
+        dash.controls.sliders["gamma"].value = gamma + 0.05
+        assert queue  # judged later, not in the slider's callback
+        after_the_callback()
+        assert shown == [] and not panel.stale_alert.visible
+        assert dash.state.wait_idle(60)
+        after_the_callback()
+        assert shown == []
+        dash.controls.inputs["A"].value = "1 2; x 4"  # refused: nothing of these inputs comes
+        after_the_callback()
+        assert panel.stale_alert.visible and shown == [True]
+        dash.controls.inputs["A"].value = a_text
+        after_the_callback()
+        assert not panel.stale_alert.visible
+    finally:
+        dash.controls.inputs["A"].value = a_text
+        dash.controls.sliders["gamma"].value = gamma
+        dash.state.settle()
+        assert dash.state.wait_idle(60)
+        after_the_callback()
+    assert not panel.stale_alert.visible and shown == [True, False]
+
+
+def test_the_heavy_tail_note_changes_only_with_a_final_result(dash, runs):
+    coarse, full = runs
+    assert plots.heavy_tails(full)  # this run has one (docs/TRUST.md)
+    dash.state.result = full
+    note = dash.results.heavy_alert.object
+    assert note and dash.results.heavy_alert.visible
+    changes = []
+    watcher = dash.results.heavy_alert.param.watch(lambda e: changes.append(e.name),
+                                                   ["object", "visible"])
+    try:
+        dash.state.result = coarse  # a coarse picture: the note stays as it is
+        assert changes == [] and dash.results.heavy_alert.object == note
+        dash.state.result = full
+        assert changes == []  # the same final text
+    finally:
+        dash.results.heavy_alert.param.unwatch(watcher)
