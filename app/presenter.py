@@ -190,12 +190,16 @@ export function render({ model }) {
   let pending = false;
   const classes = () => model.active ? ['presenter', 'presenter-' + model.plot] : [];
   // "body.a.b X, body.c Y" -> "X" when the body has a and b (the rules a shadow root needs)
-  const rewrite = () => {
-    const have = new Set(classes());
-    const parsed = new CSSStyleSheet();
-    parsed.replaceSync(model.css || '');
+  const keep = (rules, have) => {
     const out = [];
-    for (const rule of parsed.cssRules) {
+    for (const rule of rules) {
+      if (rule.media && rule.cssRules) {  // @media: the matching rules inside it
+        const nested = keep(rule.cssRules, have);
+        if (nested.length) {
+          out.push('@media ' + rule.conditionText + ' {' + nested.join('\\n') + '}');
+        }
+        continue;
+      }
       if (!rule.selectorText) { continue; }
       const kept = [];
       for (const sel of rule.selectorText.split(',')) {
@@ -206,7 +210,12 @@ export function render({ model }) {
       }
       if (kept.length) { out.push(kept.join(', ') + ' {' + rule.style.cssText + '}'); }
     }
-    inner.replaceSync(out.join('\\n'));
+    return out;
+  };
+  const rewrite = () => {
+    const parsed = new CSSStyleSheet();
+    parsed.replaceSync(model.css || '');
+    inner.replaceSync(keep(parsed.cssRules, new Set(classes())).join('\\n'));
   };
   const adopt = (root) => {
     if (!root.adoptedStyleSheets.includes(inner)) {
@@ -296,8 +305,7 @@ class PresenterToggle(pn.viewable.Viewer):
             self._on_change()
 
     def __panel__(self):
-        return pn.Column(pn.Row(self.toggle, self.plot_select, sizing_mode="stretch_width"),
-                         self.bridge, sizing_mode="stretch_width",
+        return pn.Column(self.toggle, self.plot_select, self.bridge, sizing_mode="stretch_width",
                          css_classes=["presenter-controls"])
 
     def _on_change(self, *events) -> None:

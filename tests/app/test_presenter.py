@@ -155,7 +155,9 @@ def test_css_hides_every_other_plot_for_each_choice():
     for plot in blocks:  # the comparison card goes when a time plot is chosen
         assert f"body.presenter.presenter-{plot} #main > .card-margin:has(.comparison-card)" in css
     # every rule is keyed on the body's classes (the bridge mirrors only such rules)
-    selectors = re.findall(r"(?m)^([^{}/*\s][^{}]*)\{", css)
+    rules = re.sub(r"/\*.*?\*/", "", css, flags=re.S)
+    selectors = re.findall(r"(?m)^\s*([^{}\s@][^{}]*)\{", rules)
+    assert len(selectors) > 15
     for group in selectors:
         for sel in group.split(","):
             assert sel.strip().startswith("body.presenter"), sel
