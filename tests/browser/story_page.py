@@ -1,0 +1,81 @@
+"""A page with the views a story points at, for tests/browser/test_story_browser.py.
+
+``panel serve tests/browser/story_page.py``: the dashboard's own views (controls, graph,
+theorems, status, time plots, γ comparison, replay) around one ExplorerState, laid out as
+app/dashboard.py lays them out, with the StoryPanel and the PresenterToggle in the sidebar.
+The focus → view map, the editor's edge highlight and the ``?presenter=1`` flag are wired the
+way the dashboard is to wire them. ``?story=<key>`` starts that story at load.
+"""
+
+import panel as pn
+from panel.io.state import set_curdoc
+
+from app.comparison_panel import ComparisonPanel
+from app.controls import Controls
+from app.dashboard import OfflineFast
+from app.figures import TimeFigures
+from app.graph_panel import GraphPanel
+from app.presenter import PresenterToggle, presenter_from_args, presenter_plot_from_args
+from app.presets import load_presets
+from app.replay_panel import ReplayPanel
+from app.results_panel import ResultsPanel
+from app.state import ExplorerState
+from app.status_bar import StatusBar
+from app.story_panel import StoryPanel
+from app.theorem_panel import TheoremPanel
+from app.widgets import CSS
+
+
+def _schedule(doc):
+    def schedule(fn):
+        def callback():
+            with set_curdoc(doc), pn.io.hold(doc):
+                fn()
+        doc.add_next_tick_callback(callback)
+    return schedule
+
+
+def page():
+    args = pn.state.session_args or {}
+    presets = load_presets()
+    preset = presets["network_matters"]
+    scenario = preset.build()
+    state = ExplorerState(scenario, schedule=_schedule(pn.state.curdoc), autorun=False,
+                          preset_key=preset.key, preset_title=preset.label,
+                          preset_text=preset.explanation, preset_scenario=scenario)
+    figs = TimeFigures()
+    controls = Controls(state, presets)
+    graph = GraphPanel(state)
+    results = ResultsPanel(state, figs)
+    story = StoryPanel(state, presets)
+    presenter = PresenterToggle(figs, on=presenter_from_args(args),
+                                plot=presenter_plot_from_args(args) or "errors")
+    # as the dashboard's main items, the status bar and the time plots each in a root with a
+    # class (assets/presenter.css finds the template's cards by them)
+    views = [pn.Column(StatusBar(state), css_classes=["status-panel"],
+                       sizing_mode="stretch_width"),
+             pn.FlexBox(graph, TheoremPanel(state), sizing_mode="stretch_width",
+                        flex_wrap="wrap", css_classes=["top-row"]),
+             pn.Column(results, css_classes=["results-panel"], sizing_mode="stretch_width"),
+             ComparisonPanel(state, figs), ReplayPanel(state, figs)]
+    # the editor shows the edge a delete-edge step asks for (until the editor has its own
+    # edge highlight, the edge's ends are highlighted as nodes)
+    story.param.watch(lambda e: setattr(graph.editor, "highlight",
+                                        list(e.new) if e.new else []), "highlight_edge")
+    state.start()
+    pn.state.on_session_destroyed(lambda _context: state.close())
+    pn.state.curdoc.story_page = (state, story, presenter, figs)  # tests reach them
+    raw = args.get("story")
+    if raw:
+        key = raw[-1].decode() if isinstance(raw[-1], bytes) else str(raw[-1])
+        if key in story.stories:
+            pn.state.onload(lambda: story.start(key))
+    return pn.template.FastListTemplate(
+        title="Stories", sidebar=[story, presenter, controls], main=views, sidebar_width=330,
+        main_layout=None, raw_css=[CSS], main_max_width="", design=OfflineFast,
+        theme_toggle=False, accent="#1f77b4", header_background="#1f4e79")
+
+
+if pn.state.served:
+    pn.extension("tabulator", notifications=False)
+    page().servable(title="Stories")
