@@ -265,7 +265,6 @@ export function render({ model }) {
   model.on('remove', () => {
     bodyObserver.disconnect();
     observers.forEach((ob) => ob.disconnect());
-    model.active = false;
   });
   setTimeout(apply, 0);
   const el = document.createElement('span');

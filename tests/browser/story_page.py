@@ -62,6 +62,8 @@ def page():
     # edge highlight, the edge's ends are highlighted as nodes)
     story.param.watch(lambda e: setattr(graph.editor, "highlight",
                                         list(e.new) if e.new else []), "highlight_edge")
+    # a relative-state figure built later (a scenario with more states) gets the sizes too
+    results.relative_column.param.watch(lambda _e: presenter.restyle(), "objects")
     state.start()
     pn.state.on_session_destroyed(lambda _context: state.close())
     pn.state.curdoc.story_page = (state, story, presenter, figs)  # tests reach them
