@@ -190,17 +190,29 @@ def test_the_websocket_requires_an_allowed_origin(served):
     assert " 403 " in _handshake(served, "http://evil.example")
 
 
-def _open(browser, port: int):
-    """A new page of the served app, once its websocket is open; returns (page, console)."""
+def _goto(browser, port: int):
+    """A new page of the served app, requested (the server counts it when it is requested);
+    returns (page, console)."""
     page = browser.new_page()
     console: list[str] = []
     page.on("console", lambda m: console.append(m.text))
-    page.goto(f"http://127.0.0.1:{port}/app", timeout=LOAD_TIMEOUT)
+    page.goto(f"http://127.0.0.1:{port}/app", timeout=LOAD_TIMEOUT, wait_until="commit")
+    return page, console
+
+
+def _ready(opened):
+    """Wait until the page's websocket is open; the page."""
+    page, console = opened
     deadline = time.monotonic() + LOAD_TIMEOUT / 1000
     while not any(WS_OPEN in t for t in console):
         assert time.monotonic() < deadline, console[-5:]
         page.wait_for_timeout(100)
     return page
+
+
+def _open(browser, port: int):
+    """A new page of the served app, once its websocket is open."""
+    return _ready(_goto(browser, port))
 
 
 def _refusal(page) -> str:
@@ -216,7 +228,7 @@ def _refusal(page) -> str:
 
 
 def test_pages_beyond_the_session_and_rate_limits_are_refused(served, browser):
-    pages = [_open(browser, served) for _ in range(3)]
+    pages = [_ready(o) for o in [_goto(browser, served) for _ in range(3)]]
     try:
         fourth = _open(browser, served)
         assert "its limit of 3 open pages" in _refusal(fourth)
@@ -225,12 +237,12 @@ def test_pages_beyond_the_session_and_rate_limits_are_refused(served, browser):
         for page in pages:
             page.close()
         time.sleep(3.0)  # closed pages are destroyed, freeing their places
-        fifth = _open(browser, served)                    # 4th admitted page in the minute
-        assert _refusal(fifth) == ""
-        sixth = _open(browser, served)                    # 5th
-        assert _refusal(sixth) == ""
-        seventh = _open(browser, served)                  # 6th: over 5 per minute
-        assert "Too many pages" in _refusal(seventh)
+        # requested back to back (a slow machine must not let the 60 s window pass)
+        fifth, sixth, seventh = (_goto(browser, served) for _ in range(3))
+        fifth, sixth, seventh = _ready(fifth), _ready(sixth), _ready(seventh)
+        assert _refusal(fifth) == ""                      # 4th admitted page in the minute
+        assert _refusal(sixth) == ""                      # 5th
+        assert "Too many pages" in _refusal(seventh)      # 6th: over 5 per minute
         pages += [fifth, sixth, seventh]
     finally:
         for page in pages:
