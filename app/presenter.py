@@ -58,11 +58,12 @@ PRESENTER_CSS = _read("presenter.css")
 
 
 # --------------------------------------------------------------------------- the figures
-def presenter_figures(figs) -> list:
-    """Every figure of a :class:`~app.figures.TimeFigures` (relative states included)."""
+def presenter_figures(figs, extra: Iterable = ()) -> list:
+    """Every figure of a :class:`~app.figures.TimeFigures` (relative states included), then
+    the ``extra`` ones."""
     out = [figs.gains, figs.errors, figs.effort, figs.comparison, figs.agents]
     out += [fig for fig, _source, _cursor in figs.relative]
-    return out
+    return out + list(extra)
 
 
 def _font(value, scale: float):
@@ -119,10 +120,12 @@ def _models(fig) -> Iterable:
         yield from getattr(fig, place)
 
 
-def presenter_styles(figs, on: bool) -> None:
-    """Presenter sizes on every figure of ``figs`` (``on``), or their own sizes back.
+def presenter_styles(figs, on: bool, extra: Iterable = ()) -> None:
+    """Presenter sizes on every figure of ``figs`` and ``extra`` (more figures, e.g. the
+    network editor's) when ``on``, or their own sizes back.
 
-    Fonts ×FONT_SCALE, line widths ×LINE_SCALE, markers ×MARKER_SCALE, heights ×HEIGHT_SCALE.
+    Fonts ×FONT_SCALE, line widths ×LINE_SCALE, markers ×MARKER_SCALE, and the heights of
+    the ``figs`` (not of ``extra``) ×HEIGHT_SCALE.
     The original values are kept on ``figs`` and put back exactly; calling it again with the
     same ``on`` changes nothing, except that figures built since (a new relative-state
     figure) get the presenter sizes too. Renderers are neither added nor removed."""
@@ -132,12 +135,14 @@ def presenter_styles(figs, on: bool) -> None:
             model.update(**original)
         saved.clear()
         return
-    for fig in presenter_figures(figs):
+    # taller: the time plots, not the extra figures (their panes may have a fixed height)
+    taller = {id(fig) for fig in presenter_figures(figs)}
+    for fig in presenter_figures(figs, extra):
         for model in _models(fig):
             if id(model) in saved:
                 continue
             changes = _scaled(model)
-            if model is fig and isinstance(fig.height, int):
+            if model is fig and id(fig) in taller and isinstance(fig.height, int):
                 changes["height"] = int(round(fig.height * HEIGHT_SCALE))
             if changes:
                 saved[id(model)] = (model, {k: getattr(model, k) for k in changes})
@@ -288,9 +293,10 @@ class PresenterToggle(pn.viewable.Viewer):
     plot = param.Selector(default="errors", objects=list(PLOTS),
                           doc="the plot shown large beside the graph")
 
-    def __init__(self, figs=None, **params):
+    def __init__(self, figs=None, extra_figures: Iterable = (), **params):
         super().__init__(**params)
         self.figs = figs
+        self.extra_figures = list(extra_figures)
         self.toggle = pn.widgets.Toggle.from_param(self.param.on, label="Presenter mode",
                                                    color="primary",
                                                    css_classes=["presenter-toggle"],
@@ -310,7 +316,7 @@ class PresenterToggle(pn.viewable.Viewer):
     def _on_change(self, *events) -> None:
         try:
             if self.figs is not None:
-                presenter_styles(self.figs, self.on)
+                presenter_styles(self.figs, self.on, self.extra_figures)
             self.bridge.param.update(active=self.on, plot=self.plot)
         except Exception:  # a view must never break the session
             log.exception("presenter mode could not be switched")
@@ -318,4 +324,4 @@ class PresenterToggle(pn.viewable.Viewer):
     def restyle(self) -> None:
         """Give figures built since (a new relative-state figure) the presenter sizes."""
         if self.figs is not None and self.on:
-            presenter_styles(self.figs, True)
+            presenter_styles(self.figs, True, self.extra_figures)

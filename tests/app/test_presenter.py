@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import re
 
+import numpy as np
 import pytest
 
 from app import presenter as pm
@@ -161,3 +162,23 @@ def test_css_hides_every_other_plot_for_each_choice():
     for group in selectors:
         for sel in group.split(","):
             assert sel.strip().startswith("body.presenter"), sel
+
+
+def test_extra_figures_scaled_and_restored(figs):
+    from app.graph_layout import NODE_SIZE
+    from app.network_editor import NetworkEditor, circular_positions
+
+    editor = NetworkEditor(weights=np.ones((4, 4)) - np.eye(4), positions=circular_positions(4))
+    fig = editor._figure
+    before = {m.id: repr(m.properties_with_values(include_defaults=True))
+              for m in fig.references() if not hasattr(m, "data")}
+    renderers = list(fig.renderers)
+    presenter_styles(figs, True, [fig])
+    nodes = next(r.glyph for r in fig.renderers if isinstance(getattr(r.glyph, "size", None),
+                                                                (int, float)))
+    assert nodes.size == pytest.approx(NODE_SIZE * pm.MARKER_SCALE)
+    assert fig.height == 360  # its pane has a fixed height
+    presenter_styles(figs, False)
+    after = {m.id: repr(m.properties_with_values(include_defaults=True))
+             for m in fig.references() if not hasattr(m, "data")}
+    assert after == before and fig.renderers == renderers

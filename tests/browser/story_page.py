@@ -48,7 +48,9 @@ def page():
     graph = GraphPanel(state)
     results = ResultsPanel(state, figs)
     story = StoryPanel(state, presets)
-    presenter = PresenterToggle(figs, on=presenter_from_args(args),
+    # the editor's drawing grows too (NetworkEditor keeps its figure in `_figure`)
+    presenter = PresenterToggle(figs, extra_figures=[graph.editor._figure],
+                                on=presenter_from_args(args),
                                 plot=presenter_plot_from_args(args) or "errors")
     # as the dashboard's main items, the status bar and the time plots each in a root with a
     # class (assets/presenter.css finds the template's cards by them)
