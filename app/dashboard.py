@@ -27,6 +27,7 @@ from .controls import Controls
 from .figures import TimeFigures
 from .graph_panel import GraphPanel
 from .jobs import describe_error
+from .presenter import PresenterToggle, presenter_from_args, presenter_plot_from_args
 from .presets import load_presets
 from .replay_panel import ReplayPanel
 from .results_panel import ResultsPanel
@@ -34,6 +35,7 @@ from .share_panel import SharePanel, decode_link
 from .sharing import QUERY_KEY, ShareError
 from .state import ExplorerState
 from .status_bar import StatusBar
+from .story_panel import StoryPanel
 from .sweep_tab import SweepTab
 from .theorem_panel import TheoremPanel
 from .widgets import CSS
@@ -125,6 +127,15 @@ class Dashboard:
         self.share = SharePanel(self.state, served=self.served)
         self.sweep = SweepTab(self.state.scenario, on_load=self._load_cell, schedule=schedule)
         self.state.param.watch(self._on_scenario_for_sweep, ["scenario"])
+        self.story = StoryPanel(self.state, presets)
+        args = (pn.state.session_args or {}) if self.served else {}
+        self.presenter = PresenterToggle(self.figs, extra_figures=[self.graph.editor.figure],
+                                         on=presenter_from_args(args),
+                                         plot=presenter_plot_from_args(args) or "errors")
+        # a relative-state figure built later (more states) gets the presenter sizes too
+        self.results.relative_column.param.watch(lambda _e: self.presenter.restyle(),
+                                                 "objects")
+        self.state.param.watch(self._on_preset_for_story, ["preset_key"])
         self.state.start()  # the views are listening: run
         self.template = self._template()
         if self.served:
@@ -141,6 +152,11 @@ class Dashboard:
     def _on_scenario_for_sweep(self, event) -> None:
         self.sweep.scenario = event.new
 
+    def _on_preset_for_story(self, event) -> None:
+        """Another preset (or a link, an upload, a sweep cell) ends the story in progress."""
+        if self.story.active and event.new != self.story.story_key:
+            self.story.leave()
+
     @property
     def editor(self):
         """The network editor (tests and notebooks drive it)."""
@@ -153,12 +169,18 @@ class Dashboard:
         # (an HTML pane's new text does) then repaints only that root's plots.
         sweep = pn.Card(self.sweep, title="Sweep: a grid of scenarios on Dask",
                         collapsed=True, sizing_mode="stretch_width", css_classes=["sweep-card"])
-        self.main_items = [self.status, top, self.results, self.comparison, self.replay, sweep]
+        # the status bar and the time plots each in a root with a class: presenter mode
+        # (assets/presenter.css) finds the template's cards by them
+        self.main_items = [
+            pn.Column(self.status, css_classes=["status-panel"], sizing_mode="stretch_width"),
+            top,
+            pn.Column(self.results, css_classes=["results-panel"], sizing_mode="stretch_width"),
+            self.comparison, self.replay, sweep]
         self.main = pn.Column(*self.main_items, sizing_mode="stretch_width")  # for notebooks
         return pn.template.FastListTemplate(
-            title=TITLE, sidebar=[self.controls, self.share], main=self.main_items,
-            sidebar_width=300, main_layout=None, theme_toggle=True, accent="#1f77b4",
-            header_background="#1f4e79", raw_css=[CSS], main_max_width="",
+            title=TITLE, sidebar=[self.story, self.presenter, self.controls, self.share],
+            main=self.main_items, sidebar_width=300, main_layout=None, theme_toggle=True,
+            accent="#1f77b4", header_background="#1f4e79", raw_css=[CSS], main_max_width="",
             collapsed_sidebar=False, design=OfflineFast,
             font="system-ui, -apple-system, 'Segoe UI', Roboto, 'Helvetica Neue', Arial, "
                  "sans-serif")

@@ -91,6 +91,11 @@ class NetworkEditor(EditorView, pn.viewable.Viewer):
 
     # ------------------------------------------------------------------ public API
     @property
+    def figure(self):
+        """The Bokeh figure the graph is drawn in (presenter mode restyles it)."""
+        return self._figure
+
+    @property
     def n_agents(self) -> int:
         """Number of agents N."""
         return int(self.weights.shape[0])

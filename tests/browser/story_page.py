@@ -49,7 +49,7 @@ def page():
     results = ResultsPanel(state, figs)
     story = StoryPanel(state, presets)
     # the editor's drawing grows too (NetworkEditor keeps its figure in `_figure`)
-    presenter = PresenterToggle(figs, extra_figures=[graph.editor._figure],
+    presenter = PresenterToggle(figs, extra_figures=[graph.editor.figure],
                                 on=presenter_from_args(args),
                                 plot=presenter_plot_from_args(args) or "errors")
     # as the dashboard's main items, the status bar and the time plots each in a root with a
