@@ -189,3 +189,12 @@ def test_the_heavy_tail_note_changes_only_with_a_final_result(dash, runs):
         assert changes == []  # the same final text
     finally:
         dash.results.heavy_alert.param.unwatch(watcher)
+
+
+def test_sample_health_is_computed_once_per_result(runs):
+    _coarse, full = runs
+    assert plots.sample_health(full) is plots.sample_health(full)
+    diverged = np.ones_like(full.sample_diverged, dtype=bool)
+    other = dataclasses.replace(full, sample_diverged=diverged)  # a new result: recomputed
+    assert not plots.sample_health(other).sound.any()
+    assert plots.sample_health(full).sound.all()
