@@ -141,3 +141,24 @@ def test_dragged_node_positions_travel_in_the_link(page, app_server, context):
     got = other.dash.editor.positions
     assert all(abs(a - b) < 2e-3 for p, q in zip(got, moved, strict=True)
                for a, b in zip(p, q, strict=True))
+
+
+def test_the_plots_follow_a_continuous_drag(page, app_server):
+    """While the γ thumb is dragged the plots show values under the thumb, not only the one it
+    is released at (the rate per second is measured in `make bench`, never asserted here)."""
+    from _latency import drag, open_probe
+
+    app = open_app(page, app_server)
+    handle = open_probe(page, None, ".slider-gamma .noUi-handle", "gain_mean", "run_info",
+                        "gamma")
+    out = drag(page, handle, "gain_mean", seconds=3.0)
+    assert out["thumb_distinct"] >= 5, out  # the thumb really moved through values
+    assert out["distinct"] >= 2, out  # plotted during the drag, not only after release
+    thumb = set(out["thumb_values"])
+    assert all(any(abs(v - t) < 1e-9 for t in thumb) for v in out["plotted_values"]), out
+    assert out["final_match"], out  # it ends on the value the thumb rests at
+    app.wait(lambda: app.state.scenario.gamma == float(
+        page.locator(".slider-gamma .noUi-handle").get_attribute("aria-valuetext")),
+        "the state at the thumb's value", 10)
+    app.wait_idle()
+    assert app.errors() == []
