@@ -150,11 +150,19 @@ def run_to_end(scenario, cancel, emit=None, owner=None, interval: float = PARTIA
     return last
 
 
-def simulation_job(scenario, owner=None, coarse=None):
-    """Run ``scenario``; with ``coarse`` (its first paths), that first, for a quick picture."""
+#: How long the full run waits for the coarse picture to be drawn at most (s).
+COARSE_WAIT = 0.5
+
+
+def simulation_job(scenario, owner=None, coarse=None, drawn=None):
+    """Run ``scenario``; with ``coarse`` (its first paths), that first, for a quick picture,
+    and (``drawn``, an Event) the full run only once the page has sent it: the full run's
+    threads would otherwise compete with the page's event loop while it sends the picture."""
     def job(cancel, emit):
         if coarse is not None and result_cache.get(scenario, owner) is None:
             run_to_end(coarse, cancel, emit, owner)
+            if drawn is not None:
+                drawn.wait(COARSE_WAIT)
             if cancel.is_set():
                 return
             run_to_end(scenario, cancel, emit, owner, first=False)

@@ -9,6 +9,7 @@ state decides *what* the current inputs are, this part decides what runs for the
 from __future__ import annotations
 
 import logging
+import threading
 from collections.abc import Callable
 
 import param
@@ -44,6 +45,9 @@ class Runs:
 
     def _make_runners(self, schedule) -> None:
         self._preview_memo: tuple | None = None  # (scenario, its coarse ensemble)
+        self._schedule = schedule  # the page's next tick (None: call at once)
+        self._pending_live: object | None = None  # a drag's run waiting for the next tick
+        self._coarse_gate: tuple | None = None  # (coarse scenario, Event set once it is drawn)
         self.runner = Runner(self._on_result, self._on_run_error, self._on_run_done,
                              schedule=schedule, name="simulation")
         self.compare_runner = Runner(self._on_compare, self._on_compare_error,
@@ -69,7 +73,11 @@ class Runs:
 
     def run(self, live: bool = False) -> None:
         """(Re)start the simulation of the current inputs: while dragged (``live``) only the
-        coarse ensemble; else the coarse ensemble, then every path, and the comparison."""
+        coarse ensemble; else the coarse ensemble, then every path, and the comparison.
+
+        A drag's run starts on the page's next tick: a key press delivers the value and the
+        thumb's rest in one message, and the settled run then replaces it before it starts."""
+        self._pending_live = None
         if not self.runnable:
             return
         scenario = self.scenario
@@ -84,9 +92,25 @@ class Runs:
         self.work_used += engine.work(target) + (engine.work(preview) if preview is not None
                                                  and not live else 0)
         self.param.update(run_error="", running=True, live=self._full_pending, progress=0.0)
-        self.runner.submit(simulation_job(target, id(self), None if live else preview))
-        if not live:
-            self._run_comparison()
+        if live:
+            job = simulation_job(target, id(self))
+            if self._schedule is None:
+                self.runner.submit(job)
+                return
+            token = self._pending_live = object()
+            self._schedule(lambda: self._submit_live(token, job))
+            return
+        drawn = None
+        if preview is not None:  # the full run waits until the coarse picture is drawn
+            drawn = threading.Event()
+            self._coarse_gate = (preview, drawn)
+        self.runner.submit(simulation_job(target, id(self), preview, drawn))
+        self._run_comparison()
+
+    def _submit_live(self, token, job) -> None:
+        if token is self._pending_live:
+            self._pending_live = None
+            self.runner.submit(job)
 
     def _refusal(self, scenario, count: int = 1) -> str:
         """Why ``count`` runs of ``scenario`` cannot start (the operator's budgets), or ""."""
@@ -113,6 +137,7 @@ class Runs:
     def stop(self) -> None:
         """Stop both runs (within a time step of the kernels); keep the paths already finished."""
         self._full_pending = False
+        self._pending_live = None
         self.runner.stop()
         self.compare_runner.stop()
 
@@ -152,6 +177,11 @@ class Runs:
 
     # ================================================================ results (page thread)
     def _on_result(self, result) -> None:
+        gate = self._coarse_gate
+        if gate is not None and result.scenario == gate[0]:
+            self._coarse_gate = None
+            # set after this tick, once the coarse picture has been sent to the page
+            (self._schedule or (lambda fn: fn()))(gate[1].set)
         full = result.scenario == self.scenario
         self.param.update(result=result,
                           progress=float(min(1.0, result.progress)) if full else 0.0)
@@ -321,5 +351,6 @@ class Runs:
         release_memory()
 
     def set_schedule(self, schedule: Callable | None) -> None:
+        self._schedule = schedule
         for r in self._runners:
             r.set_schedule(schedule)

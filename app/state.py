@@ -306,6 +306,7 @@ class ExplorerState(Runs, param.Parameterized):
     def _not_runnable(self) -> None:
         """Some input is refused: nothing runs, nothing claims to (the views mark the plots)."""
         self._full_pending = False
+        self._pending_live = None
         for r in (self.runner, self.compare_runner, self.check_runner):
             r.invalidate()
         self.param.update(running=False, live=False, compare_running=False,
