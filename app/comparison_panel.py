@@ -12,7 +12,7 @@ import param
 
 import engine
 
-from . import plots
+from . import plot_trust, plots
 from .explain import explain
 from .figures import TimeFigures
 from .state import ExplorerState
@@ -97,9 +97,9 @@ class ComparisonPanel(pn.viewable.Viewer):
         rows = []
         for g in sorted(results):
             res, fit = results[g], fits.get(g)
-            rate = plots.rate_text(fit)
-            heavy = plots.fit_heavy_fraction(res, fit)
-            if heavy >= plots.HEAVY_MIN_FRACTION:
+            rate = plot_trust.rate_text(fit)
+            heavy = plot_trust.fit_heavy_fraction(res, fit)
+            if heavy >= plot_trust.HEAVY_MIN_FRACTION:
                 rate += (f' <span class="heavy-mark" title="E|ϑ|² is heavy-tailed on '
                          f'{100 * heavy:.0f} % of the fit window: the rate is biased and its '
                          'interval too narrow">heavy tail</span>')

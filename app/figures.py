@@ -20,7 +20,7 @@ from bokeh.models import (
 )
 from bokeh.plotting import figure
 
-from . import plots
+from . import plot_trust, plots
 
 __all__ = ["TimeFigures", "assign", "make_figure", "set_renderer_visible"]
 
@@ -69,7 +69,7 @@ def _ci_patches(fig, source: ColumnDataSource):
     return fig.patches("xs", "ys", source=source, fill_color="color", fill_alpha=0.22,
                        hatch_pattern="/", hatch_color="color", hatch_alpha=0.55,
                        hatch_scale=8, line_color="color", line_alpha=0.7, line_width=0.8,
-                       legend_label=plots.CI_LABEL)
+                       legend_label=plot_trust.CI_LABEL)
 
 
 def _legend_below(fig) -> None:

@@ -15,7 +15,7 @@ from panel.io.state import set_curdoc
 
 import engine
 
-from . import plots
+from . import plot_trust, plots
 from .explain import explain
 from .figures import TimeFigures, assign, set_renderer_visible
 from .state import ExplorerState
@@ -168,14 +168,14 @@ class ResultsPanel(pn.viewable.Viewer):
             assign(figs.gain_sample, plots.gain_sample_lines(res))
             assign(figs.effort_lines, plots.effort_lines(res))
         assign(figs.gain_band, plots.gain_bands(res))
-        assign(figs.gain_ci, plots.gain_ci_bands(res))
+        assign(figs.gain_ci, plot_trust.gain_ci_bands(res))
         assign(figs.gain_mean, plots.gain_mean_lines(res))
         assign(figs.error_band, plots.error_bands(res))
         assign(figs.error_agents, plots.error_agent_lines(res))
         self._draw_error_curves(res)
-        findings = plots.heavy_tails(res)
-        assign(figs.error_ci, plots.error_ci_bands(res, findings))
-        assign(figs.error_heavy, plots.heavy_stretches(res, findings))
+        findings = plot_trust.heavy_tails(res)
+        assign(figs.error_ci, plot_trust.error_ci_bands(res, findings))
+        assign(figs.error_heavy, plot_trust.heavy_stretches(res, findings))
         self._show_heavy_note(res, findings)
         self._draw_exact(res)
         delta = self._guaranteed_delta(sc)
@@ -215,8 +215,8 @@ class ResultsPanel(pn.viewable.Viewer):
     def _draw_error_curves(self, res) -> None:
         """The thick curves (means, or medians with the switch on) and the thin means."""
         median = bool(self.median_toggle.value)
-        assign(self.figs.error_totals, plots.error_main_lines(res, median=median))
-        assign(self.figs.error_means, plots.error_mean_lines(res) if median else
+        assign(self.figs.error_totals, plot_trust.error_main_lines(res, median=median))
+        assign(self.figs.error_means, plot_trust.error_mean_lines(res) if median else
                plots.empty_lines(("component",)))
 
     def _show_heavy_note(self, res, findings) -> None:
@@ -226,7 +226,7 @@ class ResultsPanel(pn.viewable.Viewer):
         # with every coarse picture of a drag.
         s = self.state
         final = res.cancelled or (res.complete and res.scenario == s.scenario)
-        text = plots.heavy_tail_note(findings)
+        text = plot_trust.heavy_tail_note(findings)
         if final or (text and not self.heavy_alert.visible):
             set_alert(self.heavy_alert, text)
         self.median_toggle.color = "warning" if findings else "default"
@@ -243,7 +243,7 @@ class ResultsPanel(pn.viewable.Viewer):
             return
         self._exact_key = key
         assign(self.figs.error_exact,
-               plots.exact_error_lines(exact["t"], exact["component_error"]) if key is not None
+               plot_trust.exact_error_lines(exact["t"], exact["component_error"]) if key is not None
                else plots.empty_lines(("component",)))
         self._set_errors_caption()
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import engine
-from app import plots
+from app import plot_trust, plots
 
 
 @pytest.fixture(scope="module")
@@ -111,14 +111,14 @@ def test_run_summary(result):
 # --------------------------------------------------------------------------- trust read-outs
 def test_interval_bands_follow_the_results_intervals(result):
     t, R = result.t, len(result.t)
-    d = plots.error_ci_bands(result)
+    d = plot_trust.error_ci_bands(result)
     _lines_ok(d, result.scenario.n_states)
     ci = result.component_error_ci
     ok = ci[1, :, 0] > 0  # t = 0: every path starts alike, the interval is [0, 0]-free
     np.testing.assert_array_equal(d["ys"][0][: ok.sum()], np.maximum(ci[0, ok, 0],
                                                                      plots.LOG_FLOOR))
     np.testing.assert_array_equal(d["ys"][0][ok.sum():], ci[1, ok, 0][::-1])
-    g = plots.gain_ci_bands(result, max_agents=2)
+    g = plot_trust.gain_ci_bands(result, max_agents=2)
     _lines_ok(g, 2)
     assert len(g["xs"][1]) == 2 * R
     np.testing.assert_array_equal(g["ys"][1][:R], result.mean_gain_ci[0, :, 1])
@@ -126,12 +126,12 @@ def test_interval_bands_follow_the_results_intervals(result):
 
 
 def test_median_main_lines_and_thin_means(result):
-    med = plots.error_main_lines(result, median=True)
+    med = plot_trust.error_main_lines(result, median=True)
     _lines_ok(med, result.scenario.n_states)
     np.testing.assert_array_equal(med["ys"][1], plots._clean(
         result.component_error_quantiles[1, :, 1], log=True))
-    assert plots.error_main_lines(result)["label"] == plots.error_totals(result)["label"]
-    means = plots.error_mean_lines(result)
+    assert plot_trust.error_main_lines(result)["label"] == plots.error_totals(result)["label"]
+    means = plot_trust.error_mean_lines(result)
     np.testing.assert_array_equal(means["ys"][0], plots.error_totals(result)["ys"][0])
     assert means["label"][0].startswith("mean")
 
@@ -146,34 +146,34 @@ def test_heavy_stretches_merge_short_gaps(result):
     flags[31:40, 1] = True        # one unflagged record between: the same stretch
     flags[80:90, 1] = True        # far away: a stretch of its own
     res = dataclasses.replace(result, component_heavy_tailed=flags)
-    finding = plots.HeavyTail("x", 1, 0.5, 1, 1, 0.9, 1.0, 1.0, 0.0, 1.0, 16)
-    d = plots.heavy_stretches(res, [finding], merge_gap=2)
+    finding = plot_trust.HeavyTail("x", 1, 0.5, 1, 1, 0.9, 1.0, 1.0, 0.0, 1.0, 16)
+    d = plot_trust.heavy_stretches(res, [finding], merge_gap=2)
     t = result.t
     assert len(d["x0"]) == 2
     assert t[9] < d["x0"][0] < t[10] and t[39] < d["x1"][0] < t[40]
     assert t[79] < d["x0"][1] < t[80] and t[89] < d["x1"][1] < t[90]
-    assert plots.heavy_stretches(res, [])["x0"] == []  # only curves with a note are marked
+    assert plot_trust.heavy_stretches(res, [])["x0"] == []  # only curves with a note are marked
 
 
 def test_exact_lines_and_rate_text():
     t = np.linspace(0, 1, 5)
     values = np.column_stack([np.exp(-t), np.zeros(5)])
-    d = plots.exact_error_lines(t, values)
+    d = plot_trust.exact_error_lines(t, values)
     _lines_ok(d, 2)
     np.testing.assert_allclose(d["ys"][0], np.exp(-t))
     assert np.isnan(d["ys"][1]).all()  # zeros cannot be drawn on the log axis
     assert d["color"][0] != plots.COMPONENT_PALETTE[0]  # darker than the simulated curve
-    assert plots.exact_error_lines(t, values[:3])["xs"] == []
+    assert plot_trust.exact_error_lines(t, values[:3])["xs"] == []
 
     class Fit:
         rate, rate_low, rate_high = 1.2345, 1.1, 1.37
 
-    assert plots.rate_text(Fit()) == "1.234 [1.100, 1.370]"
+    assert plot_trust.rate_text(Fit()) == "1.234 [1.100, 1.370]"
     Fit.rate_low, Fit.rate_high = 1.2343, 1.2347
-    assert plots.rate_text(Fit()) == "1.23450 [1.23430, 1.23470]"
+    assert plot_trust.rate_text(Fit()) == "1.23450 [1.23430, 1.23470]"
     Fit.rate_low = Fit.rate_high = math.nan
-    assert plots.rate_text(Fit()) == "1.234"
-    assert plots.rate_text(None) == "—"
+    assert plot_trust.rate_text(Fit()) == "1.234"
+    assert plot_trust.rate_text(None) == "—"
 
 
 # --------------------------------------------------------------------------- diverged paths

@@ -15,7 +15,7 @@ import pytest
 from bokeh.models import ColumnDataSource
 
 import engine
-from app import plots
+from app import plot_trust, plots
 from app.dashboard import create_app
 from app.figures import TimeFigures, assign
 from app.results_panel import ResultsPanel
@@ -175,7 +175,7 @@ def test_a_slider_move_never_flashes_the_stale_banner(dash):
 
 def test_the_heavy_tail_note_changes_only_with_a_final_result(dash, runs):
     coarse, full = runs
-    assert plots.heavy_tails(full)  # this run has one (docs/TRUST.md)
+    assert plot_trust.heavy_tails(full)  # this run has one (docs/TRUST.md)
     dash.state.result = full
     note = dash.results.heavy_alert.object
     assert note and dash.results.heavy_alert.visible

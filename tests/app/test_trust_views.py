@@ -14,7 +14,7 @@ import pytest
 
 import engine
 from app import jobs as app_jobs
-from app import plots
+from app import plot_trust, plots
 from app import runs as app_runs
 from app.dashboard import create_app
 from app.presets import load_presets
@@ -66,7 +66,7 @@ def test_error_band_data_are_the_results_intervals(light):
     ci = res.component_error_ci
     data = light.figs.error_ci.data
     assert len(data["xs"]) == res.scenario.n_states
-    assert set(data["label"]) == {plots.CI_LABEL}
+    assert set(data["label"]) == {plot_trust.CI_LABEL}
     for k in range(res.scenario.n_states):
         xs, ys = _finite_patch(res.t, ci[0, :, k], ci[1, :, k])
         np.testing.assert_array_equal(data["xs"][k], xs)
@@ -121,7 +121,7 @@ def test_the_interval_checkboxes_hide_the_bands_and_their_legend_entries(heavy):
     def entry(fig, renderer):
         return next(i for i in fig.legend[0].items if renderer in i.renderers)
 
-    assert entry(figs.errors, figs.error_ci_renderer).label.value == plots.CI_LABEL
+    assert entry(figs.errors, figs.error_ci_renderer).label.value == plot_trust.CI_LABEL
     heavy.results.errors_ci_toggle.value = False
     assert not figs.error_ci_renderer.visible
     assert not entry(figs.errors, figs.error_ci_renderer).visible
@@ -138,9 +138,9 @@ def test_results_without_intervals_draw_no_band(heavy):
 
     old = dataclasses.replace(heavy.state.result, component_error_ci=None, mean_gain_ci=None,
                               component_heavy_tailed=None, disagreement_heavy_tailed=None)
-    assert plots.error_ci_bands(old)["xs"] == []
-    assert plots.gain_ci_bands(old)["xs"] == []
-    assert plots.heavy_tails(old) == []
+    assert plot_trust.error_ci_bands(old)["xs"] == []
+    assert plot_trust.gain_ci_bands(old)["xs"] == []
+    assert plot_trust.heavy_tails(old) == []
 
 
 # ==================================================================== heavy tails
@@ -185,10 +185,10 @@ def test_heavy_rule_needs_a_share_of_the_records(heavy):
     res = heavy.state.result
     few = np.zeros_like(res.component_heavy_tailed)
     few[1:10, 1] = True  # 9 of 500 records: noise of the per-record flag, no note
-    assert plots.heavy_tails(dataclasses.replace(res, component_heavy_tailed=few)) == []
+    assert plot_trust.heavy_tails(dataclasses.replace(res, component_heavy_tailed=few)) == []
     many = np.zeros_like(res.component_heavy_tailed)
     many[1:101, 0] = True  # 20 %
-    (found,) = plots.heavy_tails(dataclasses.replace(res, component_heavy_tailed=many))
+    (found,) = plot_trust.heavy_tails(dataclasses.replace(res, component_heavy_tailed=many))
     assert found.component == 0 and found.fraction == pytest.approx(0.2)
 
 
@@ -232,8 +232,8 @@ def test_rate_interval_in_the_comparison_table(heavy):
     assert "fitted rate [95 % interval]" in table
     for fit in fits.values():
         assert np.isfinite(fit.rate_low) and fit.rate_low < fit.rate < fit.rate_high
-        assert f"<td>{plots.rate_text(fit)}" in table
-        assert re.fullmatch(r"\d+\.\d+ \[\d+\.\d+, \d+\.\d+\]", plots.rate_text(fit))
+        assert f"<td>{plot_trust.rate_text(fit)}" in table
+        assert re.fullmatch(r"\d+\.\d+ \[\d+\.\d+, \d+\.\d+\]", plot_trust.rate_text(fit))
 
 
 # ==================================================================== check dt
