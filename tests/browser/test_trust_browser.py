@@ -105,7 +105,7 @@ def test_exact_curve_and_rate_interval_in_the_page(page, app_server):
     app.wait(lambda: not app.state.compare_running, "the comparison", 120)
     app.wait(lambda: "95 % interval" in app.text(".compare-table"), "the rate intervals", 30)
     fit = app.state.comparison_fits[0.0]
-    from app.plots import rate_text
+    from app.plot_trust import rate_text
 
     assert rate_text(fit) in app.text(".compare-table")
     block = page.locator(".block-errors")
