@@ -62,3 +62,13 @@ def our_tracebacks(log: str) -> list[str]:
     blocks = log.split("Traceback (most recent call last):")[1:]
     return [b for b in blocks if "WebSocketClosedError" not in b
             and "StreamClosedError" not in b]
+
+
+#: Visible text of a Panel pane (its content sits in the element's shadow root).
+JS_PANE_TEXT = """(e) => {
+  const root = e.shadowRoot;
+  if (!root) { return e.innerText; }
+  return Array.from(root.children)
+    .filter((c) => !['STYLE', 'LINK'].includes(c.tagName))
+    .map((c) => c.innerText).join('\\n');
+}"""

@@ -8,11 +8,10 @@ way the dashboard is to wire them. ``?story=<key>`` starts that story at load.
 """
 
 import panel as pn
-from panel.io.state import set_curdoc
 
 from app.comparison_panel import ComparisonPanel
 from app.controls import Controls
-from app.dashboard import OfflineFast
+from app.dashboard import OfflineFast, _session_schedule
 from app.figures import TimeFigures
 from app.graph_panel import GraphPanel
 from app.presenter import PresenterToggle, presenter_from_args, presenter_plot_from_args
@@ -26,21 +25,12 @@ from app.theorem_panel import TheoremPanel
 from app.widgets import CSS
 
 
-def _schedule(doc):
-    def schedule(fn):
-        def callback():
-            with set_curdoc(doc), pn.io.hold(doc):
-                fn()
-        doc.add_next_tick_callback(callback)
-    return schedule
-
-
 def page():
     args = pn.state.session_args or {}
     presets = load_presets()
     preset = presets["network_matters"]
     scenario = preset.build()
-    state = ExplorerState(scenario, schedule=_schedule(pn.state.curdoc), autorun=False,
+    state = ExplorerState(scenario, schedule=_session_schedule(), autorun=False,
                           preset_key=preset.key, preset_title=preset.label,
                           preset_text=preset.explanation, preset_scenario=scenario)
     figs = TimeFigures()

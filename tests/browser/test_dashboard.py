@@ -20,7 +20,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _support import JS_NODE_XY, JS_TOOLS_FOR_MODE, free_port, stop_server, wait_for_port
+from _support import (
+    JS_NODE_XY,
+    JS_PANE_TEXT,
+    JS_TOOLS_FOR_MODE,
+    free_port,
+    stop_server,
+    wait_for_port,
+)
 
 pytestmark = pytest.mark.browser
 
@@ -41,14 +48,6 @@ JS_COLUMN = """([name, col]) => {
                         ? Array.from(e, (x) => (Number.isFinite(x) ? x : null)) : e);
 }"""
 
-# Text of a Panel pane: its content lives in the element's shadow root (minus <style>).
-JS_PANE_TEXT = """(e) => {
-  const root = e.shadowRoot;
-  if (!root) { return e.innerText; }
-  return Array.from(root.children)
-    .filter((c) => !['STYLE', 'LINK'].includes(c.tagName))
-    .map((c) => c.innerText).join('\\n');
-}"""
 
 
 JS_SCROLL_TO_EDITOR = """() => {

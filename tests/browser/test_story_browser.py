@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _support import free_port, our_tracebacks, stop_server, wait_for_port
+from _support import JS_PANE_TEXT, free_port, our_tracebacks, stop_server, wait_for_port
 
 import engine
 from app.presets import load_presets
@@ -54,14 +54,6 @@ JS_PROBE = """(sel) => {
     for (const e of root.querySelectorAll('*')) { if (e.shadowRoot) queue.push(e.shadowRoot); }
   }
   return [false, false, null, null];
-}"""
-#: Visible text of a Panel pane (its content sits in the element's shadow root).
-JS_PANE_TEXT = """(e) => {
-  const root = e.shadowRoot;
-  if (!root) { return e.innerText; }
-  return Array.from(root.children)
-    .filter((c) => !['STYLE', 'LINK'].includes(c.tagName))
-    .map((c) => c.innerText).join('\\n');
 }"""
 JS_FIG = """(name) => { const f = Bokeh.documents[0].get_model_by_name(name);
   return [f.height, f.below[0].major_label_text_font_size]; }"""

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _support import free_port, our_tracebacks, stop_server, wait_for_port
+from _support import JS_PANE_TEXT, free_port, our_tracebacks, stop_server, wait_for_port
 
 import engine
 from engine._sweep import derive_seeds
@@ -38,14 +38,6 @@ JS_WATCH = """() => {
     const s = d instanceof Map ? d.get('status') : d.status;
     window.__fills.push(Array.from(s).filter((x) => x === 'computed').length);
   });
-}"""
-#: Visible text of a Panel pane (its content sits in the element's shadow root).
-JS_PANE_TEXT = """(e) => {
-  const root = e.shadowRoot;
-  if (!root) { return e.innerText; }
-  return Array.from(root.children)
-    .filter((c) => !['STYLE', 'LINK'].includes(c.tagName))
-    .map((c) => c.innerText).join('\\n');
 }"""
 #: Number of <img> elements inside an element, shadow roots included.
 JS_IMAGES = """(el) => {
