@@ -75,9 +75,6 @@ _DASHES = ("solid", "dashed", "dotted", "dotdash", "dashdot")
 
 #: Floor for values drawn on a logarithmic axis (exact zeros cannot be drawn there).
 LOG_FLOOR = 1e-300
-#: On a log axis a band is cut off this far below its own top: a lower quantile that is
-#: exactly 0 or 1e-33 on some records would otherwise set the axis to 30 decades.
-LOG_BAND_DECADES = 1e-12
 
 
 def agent_color(i: int) -> str:
@@ -168,9 +165,8 @@ def _band_patch(t: np.ndarray, low: np.ndarray, high: np.ndarray, log: bool = Fa
     high = np.asarray(high, dtype=float)
     ok = np.isfinite(low) & np.isfinite(high)
     if log:
+        low = np.maximum(low, LOG_FLOOR)
         ok &= high > 0
-        top = float(np.max(high[ok])) if ok.any() else 1.0
-        low = np.maximum(low, max(LOG_FLOOR, LOG_BAND_DECADES * top))
     if not ok.any():
         return None
     tt, lo, hi = t[ok], low[ok], high[ok]

@@ -294,11 +294,3 @@ def test_a_partial_result_without_sample_paths_draws_nothing():
     assert plots.gain_sample_lines(res)["xs"] == []
     assert plots.agent_snapshot(res, 0) == (plots.empty_points(), plots.empty_lines(("agent",)))
 
-
-def test_a_log_band_is_cut_twelve_decades_below_its_top():
-    t = np.linspace(0, 1, 5)
-    low = np.array([1e-40, 0.0, 1e-3, 1e-33, 1e-2])
-    high = np.array([1.0, 0.5, 0.1, 0.2, 0.3])
-    xs, ys = plots._band_patch(t, low, high, log=True)
-    assert ys.min() == pytest.approx(1e-12) and ys.max() == 1.0
-    assert np.allclose(ys[:5], [1e-12, 1e-12, 1e-3, 1e-12, 1e-2])
