@@ -187,7 +187,8 @@ def test_walk_the_network_story(page, served, story):
     next_step(page, 3)
     expect_focus(page, ".graph-card")
     assert "not yet" in task_text(page)
-    assert page.locator(".story-next button").is_disabled()
+    wait_for(page, lambda: page.locator(".story-next button").is_disabled(),
+             "Next disabled until the edge is deleted", 10)
     edges = len(column(page, "network_edges", "x0"))
     page.locator(".story-act button").click()  # "Do it for me"
     wait_for(page, lambda: "done ✓" in task_text(page), "the step marked done")
@@ -202,7 +203,9 @@ def test_walk_the_network_story(page, served, story):
     page.screenshot(path=str(ASSETS / "story.png"), animations="disabled")
     # 5: a new realisation: the errors still stay up
     next_step(page, 5)
-    assert page.locator(".story-next button").is_disabled()  # the last step
+    # the last step: the button's state arrives with (or just after) the step's text
+    wait_for(page, lambda: page.locator(".story-next button").is_disabled(),
+             "Next disabled on the last step", 10)
     page.locator(".story-act button").click()  # "New random realisation"
     gen = wait_for_run_after(page, gen)
     again = expected_totals(story.scenario_at(4).replace(seed=1))
