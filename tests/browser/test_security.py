@@ -228,7 +228,7 @@ def _refusal(page) -> str:
 
 
 def test_pages_beyond_the_session_and_rate_limits_are_refused(served, browser):
-    pages = [_ready(o) for o in [_goto(browser, served) for _ in range(3)]]
+    pages = [_open(browser, served) for _ in range(3)]  # one by one: each must stay open
     try:
         fourth = _open(browser, served)
         assert "its limit of 3 open pages" in _refusal(fourth)
