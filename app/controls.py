@@ -103,7 +103,7 @@ class Controls(pn.viewable.Viewer):
                 step=step, value=value, sizing_mode="stretch_width",
                 css_classes=[f"slider-{name}"], format="0[.]00")
             w.param.watch(functools.partial(self._on_drag, name), "value")
-            w.param.watch(self._on_rest, "value_throttled")
+            w.param.watch(functools.partial(self._on_rest, name), "value_throttled")
             self.sliders[name] = w
         self.live_note = html_pane("", css_classes=["live-note"], margin=(0, 10))
         self.inputs: dict[str, pn.widgets.Widget] = {}
@@ -161,10 +161,10 @@ class Controls(pn.viewable.Viewer):
         self.state.drag(name, float(event.new))
 
     @callback
-    def _on_rest(self, event) -> None:
-        # the value is the one `value` delivered: a coalesced message may carry an older
+    def _on_rest(self, name, event) -> None:
+        # the slider's newest `value`, not event.new: a coalesced message may carry an older
         # value_throttled, which must not undo the user's last move
-        self.state.settle()
+        self.state.settle(name, float(self.sliders[name].value))
 
     @callback
     def _on_input(self, name, event) -> None:

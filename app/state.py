@@ -142,8 +142,16 @@ class ExplorerState(Runs, param.Parameterized):
         """A slider moved under the thumb: the same change, run as a live preview."""
         return self._set({name: value}, live=True)
 
-    def settle(self) -> None:
-        """The thumb rests: run in full what ran as a preview, and record the change."""
+    def settle(self, name: str | None = None, value: float | None = None) -> None:
+        """The thumb rests (at ``value`` of field ``name``, when given): run in full what ran
+        as a preview, and record the change.
+
+        One browser message may hold the rest and the last move, in either order: the rest
+        takes the slider's newest value itself, so a move handled after it is a no-op."""
+        if name is not None:
+            before = self.scenario
+            if not self._set({name: value}, live=False) or self.scenario is not before:
+                return  # refused, or a new settled change (run in full, recorded)
         if self.runnable:
             if self._full_pending:
                 self.run()

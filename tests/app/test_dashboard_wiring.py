@@ -121,6 +121,30 @@ def test_a_coalesced_slider_message_does_not_undo_the_users_last_move(dash):
     assert s.wait_idle(60)
 
 
+def test_a_rest_handled_before_the_last_move_still_runs_every_path(dash):
+    # One message may also hold the rest first ({'value_throttled': 0.2, 'value': 0.2}, seen
+    # in CI): the preview of the last move must not be what the page is left with.
+    s = dash.state
+    s.set(n_paths=40_000, T=5.0)  # large enough for drags to preview the first paths
+    s.stop()
+    assert s.wait_idle(120)
+    w = dash.controls.sliders["k1"]
+    order = []
+    for name in ("value_throttled", "value"):
+        w.param.watch(lambda e: order.append(e.name), name)
+    with param.edit_constant(w):
+        w.param.update(value=2.5)  # the thumb moves: a preview
+    assert s.live and s.scenario.k1 == 2.5
+    order.clear()
+    with param.edit_constant(w):
+        w.param.update(value_throttled=3.0, value=3.0)
+    assert order == ["value_throttled", "value"]  # the order this test is about
+    assert s.scenario.k1 == 3.0 and s.running and not s.live
+    assert s.status() == ("running", "Running 40,000 paths…")
+    s.stop()
+    assert s.wait_idle(120)
+
+
 def test_editing_the_graph_flips_the_theorem_panel(dash):
     dash.controls._on_preset("no_spanning_tree")
     pane = dash.theorems.theorem_pane

@@ -57,11 +57,14 @@ def stop_server(proc: subprocess.Popen) -> str:
 
 
 def our_tracebacks(log: str) -> list[str]:
-    """Tracebacks in a server log, less Tornado's note that a page closed while a message was
-    on its way to it (WebSocketClosedError: upstream, harmless, not ours)."""
+    """Tracebacks in a server log, less two upstream notes that are harmless and not ours:
+    Tornado's that a page closed while a message was on its way to it (WebSocketClosedError,
+    StreamClosedError), and a Dask worker's heartbeat that met the scheduler already closed
+    while the terminated server shut its sweep cluster down (CommClosedError in heartbeat)."""
     blocks = log.split("Traceback (most recent call last):")[1:]
     return [b for b in blocks if "WebSocketClosedError" not in b
-            and "StreamClosedError" not in b]
+            and "StreamClosedError" not in b
+            and not ("CommClosedError" in b and "in heartbeat" in b)]
 
 
 #: Visible text of a Panel pane (its content sits in the element's shadow root).

@@ -111,8 +111,11 @@ class App:
     def wait_idle(self, timeout: float = 120.0):
         """The server finished its runs and the browser holds the final result."""
         self.wait(lambda: not self.state.busy, "the runs to finish", timeout)
-        self.wait(lambda: self.text(".run-status").startswith(("Done", "Stopped")),
-                  "the status line", 30)
+        try:
+            self.wait(lambda: self.text(".run-status").startswith(("Done", "Stopped")),
+                      "the status line", 30)
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}: it reads {self.text('.run-status')!r}") from None
 
     def text(self, css: str, page=None) -> str:
         """Visible text of the Panel pane with css class ``css``."""

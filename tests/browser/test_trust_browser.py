@@ -17,6 +17,11 @@ def _as_browser(y) -> list:
     return [float(v) if np.isfinite(v) else None for v in np.asarray(y, dtype=float)]
 
 
+def _second(columns: list) -> list:
+    """The second curve of a multi-line column (empty while the data has not arrived)."""
+    return columns[1] if len(columns) > 1 else []
+
+
 def _close(got, want, rtol=1e-12) -> bool:
     if len(got) != len(want):
         return False
@@ -32,7 +37,8 @@ def test_heavy_tail_note_median_switch_and_check_dt(page, app_server):
     n = res.scenario.n_states
 
     # the 95 % band of the means and the note beside the errors plot
-    assert len(app.column("error_ci", "xs")) >= n
+    # "Done" can reach the page a moment before the final result's plot data: wait for it
+    app.wait(lambda: len(app.column("error_ci", "xs")) >= n, "the interval bands", 30)
     assert set(app.column("error_ci", "label")) == {"95 % interval of the mean"}
     note = page.locator(".heavy-tail-note")
     app.wait(lambda: note.is_visible(), "the heavy-tail note", 30)
@@ -51,11 +57,12 @@ def test_heavy_tail_note_median_switch_and_check_dt(page, app_server):
     # the median switch: the thick curves become the medians, the means go thin
     mean = res.ms_component_error
     median = res.component_error_quantiles[list(res.quantile_levels).index(0.5)]
-    assert _close(app.column("error_totals", "ys")[1], _as_browser(mean[:, 1]))
+    app.wait(lambda: _close(_second(app.column("error_totals", "ys")), _as_browser(mean[:, 1])),
+             "the final run's means as the thick curves", 30)
     page.locator(".median-toggle button").click()
-    app.wait(lambda: _close(app.column("error_totals", "ys")[1], _as_browser(median[:, 1])),
+    app.wait(lambda: _close(_second(app.column("error_totals", "ys")), _as_browser(median[:, 1])),
              "the medians as the thick curves", 20)
-    assert _close(app.column("error_means", "ys")[1], _as_browser(mean[:, 1]))
+    assert _close(_second(app.column("error_means", "ys")), _as_browser(mean[:, 1]))
     assert all(lab.startswith("median") for lab in app.column("error_totals", "label"))
     page.wait_for_timeout(400)
     app.shot("trust_errors_median", block)
