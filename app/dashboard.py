@@ -38,7 +38,7 @@ from .status_bar import StatusBar
 from .story_panel import StoryPanel
 from .sweep_tab import SweepTab
 from .theorem_panel import TheoremPanel
-from .widgets import CSS
+from .widgets import CSS, callback
 
 log = logging.getLogger(__name__)
 
@@ -123,11 +123,12 @@ class Dashboard:
         self.status = StatusBar(self.state)
         self.results = ResultsPanel(self.state, self.figs)
         self.comparison = ComparisonPanel(self.state, self.figs)
-        self.replay = ReplayPanel(self.state, self.figs)
+        self.replay = ReplayPanel(self.state, self.figs, editor=self.graph.editor)
         self.share = SharePanel(self.state, served=self.served)
         self.sweep = SweepTab(self.state.scenario, on_load=self._load_cell, schedule=schedule)
         self.state.param.watch(self._on_scenario_for_sweep, ["scenario"])
         self.story = StoryPanel(self.state, presets)
+        self.story.param.watch(self._on_story_edge, ["highlight_edge"])
         args = (pn.state.session_args or {}) if self.served else {}
         self.presenter = PresenterToggle(self.figs, extra_figures=[self.graph.editor.figure],
                                          on=presenter_from_args(args),
@@ -148,6 +149,11 @@ class Dashboard:
                                  description="Loaded from a cell of the sweep (its first seed).",
                                  key="sweep", compare_gammas=self.state.compare_gammas)
         self.state.notice = "Scenario loaded from the sweep's cell."
+
+    @callback
+    def _on_story_edge(self, event) -> None:
+        """A story's "delete this edge" step: that arrow highlighted on the graph."""
+        self.graph.editor.highlight_edge(event.new)
 
     def _on_scenario_for_sweep(self, event) -> None:
         self.sweep.scenario = event.new
@@ -175,7 +181,8 @@ class Dashboard:
             pn.Column(self.status, css_classes=["status-panel"], sizing_mode="stretch_width"),
             top,
             pn.Column(self.results, css_classes=["results-panel"], sizing_mode="stretch_width"),
-            self.comparison, self.replay, sweep]
+            # replay under the plots its cursors move (top row: presenter.css would hide graph)
+            self.replay, self.comparison, sweep]
         self.main = pn.Column(*self.main_items, sizing_mode="stretch_width")  # for notebooks
         return pn.template.FastListTemplate(
             title=TITLE, sidebar=[self.story, self.presenter, self.controls, self.share],

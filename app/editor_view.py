@@ -49,6 +49,7 @@ class EditorView:
     """Figure, sources, widgets and their refresh (mixed into ``NetworkEditor``)."""
 
     def _build_plot(self) -> None:
+        self._init_overlays()
         self._box = ColumnDataSource(name="network_view_box", data=_view_box(self.positions))
         self._nodes = ColumnDataSource(name="network_nodes", data=self._node_data())
         self._edges = ColumnDataSource(name="network_edges", data=self._edge_data())
@@ -61,11 +62,13 @@ class EditorView:
         fig.grid.visible = False
         fig.outline_line_alpha = 0.25
 
-        edge_r = fig.segment("x0", "y0", "x1", "y1", source=self._edges, line_color=EDGE_COLOR,
-                             line_width="line_width", line_alpha=0.85, name="edge_renderer")
+        edge_r = fig.segment("x0", "y0", "x1", "y1", source=self._edges, line_color="line_color",
+                             line_width="line_width", line_dash="line_dash", line_alpha=0.85,
+                             name="edge_renderer")
         self._arrows = Arrow(source=self._edges, x_start="x_start", y_start="y_start",
                              x_end="x_end", y_end="y_end", line_alpha=0.0,
-                             end=VeeHead(size=12, fill_color=EDGE_COLOR, line_color=EDGE_COLOR),
+                             end=VeeHead(size="head_size", fill_color="line_color",
+                                         line_color="line_color"),
                              name="network_arrows")
         fig.add_layout(self._arrows)
         node_r = fig.scatter("x", "y", source=self._nodes, size=NODE_SIZE,
@@ -74,12 +77,13 @@ class EditorView:
                              selection_line_color=SELECTED_COLOR, selection_line_width=5,
                              name="node_renderer")
         node_r.nonselection_glyph = None
-        label_r = fig.text("x", "y", text="label", source=self._nodes, text_color="white",
+        label_r = fig.text("x", "y", text="label", source=self._nodes, text_color="label_color",
                            text_font_size="11px", text_font_style="bold", text_align="center",
                            text_baseline="middle")
         label_r.nonselection_glyph = None
         label_r.selection_glyph = None
         self._node_renderer = node_r
+        self._build_overlays(fig, node_r, NODE_SIZE)
 
         self._point_draw = PointDrawTool(renderers=[node_r], add=False, drag=True)
         self._tap = TapTool(renderers=[node_r])
@@ -146,6 +150,7 @@ class EditorView:
                        self._delete_button, self._layout_widget, self._relayout_button,
                        align_items="center"),
             pn.Row(self._plot_pane, self._table, sizing_mode="stretch_width"),
+            self._root_key,
             self._caption,
             self._message_pane,
             sizing_mode="stretch_width",
@@ -156,6 +161,11 @@ class EditorView:
         return self._layout
 
     # ------------------------------------------------------------------ data for the models
+    def _normal_fill(self) -> list[str]:
+        """The nodes' fill outside a replay: the leader colour for the leader set."""
+        lead = {int(k) for k in self.highlight}
+        return [LEADER_COLOR if k in lead else AGENT_COLOR for k in range(self.n_agents)]
+
     def _node_data(self) -> dict[str, Any]:
         n = self.n_agents
         lead = {int(k) for k in self.highlight}
@@ -167,12 +177,12 @@ class EditorView:
             "x": pos[:, 0].copy(), "y": pos[:, 1].copy(),
             "index": np.arange(n),
             "label": [str(k) for k in range(n)],
-            "fill_color": [LEADER_COLOR if k in lead else AGENT_COLOR for k in range(n)],
             "role": ["leader" if k in lead else "agent" for k in range(n)],
             "line_color": [self._outline(k)[0] for k in range(n)],
             "line_width": [self._outline(k)[1] for k in range(n)],
             "receives_from": [names(np.flatnonzero(W[k] > 0)) for k in range(n)],
             "sends_to": [names(np.flatnonzero(W[:, k] > 0)) for k in range(n)],
+            **self._overlay_node_columns(n, self._normal_fill()),
         }
 
     def _edge_data(self, box: dict[str, list[float]] | None = None) -> dict[str, Any]:
@@ -191,9 +201,10 @@ class EditorView:
         wmax = weight.max() if len(weight) else 1.0
         arrow = "→" if self.directed else "↔"
         geo = edge_geometry(self.positions, src, tgt, offsets, box["gap"][0])
+        width = 1.5 + 2.0 * weight / wmax if len(weight) else weight
         return {"source": src, "target": tgt, "weight": weight, "offset": offsets,
-                "line_width": 1.5 + 2.0 * weight / wmax if len(weight) else weight,
-                "text": [f"{s} {arrow} {t}" for s, t in pairs], **geo}
+                "text": [f"{s} {arrow} {t}" for s, t in pairs], **geo,
+                **self._overlay_edge_columns(pairs, width, EDGE_COLOR)}
 
     def _table_frame(self) -> pd.DataFrame:
         pairs = edge_list(self.weights, self.directed)
@@ -249,4 +260,4 @@ class EditorView:
             items.append(LegendItem(label="leader set V_l", renderers=[self._node_renderer],
                                     index=lead[0]))
         self._legend.items = items
-        self._legend.visible = bool(items)
+        self._legend.visible = bool(items) and self._node_values is None  # a replay: its bar

@@ -148,6 +148,9 @@ class GraphPanel(pn.viewable.Viewer):
             highlight = list(g.leader_set) if g.directed else []
             if list(self.editor.highlight) != highlight:
                 self.editor.highlight = highlight
+        # without a spanning tree, each root group (undirected: component) gets its halo
+        split = g is not None and not g.has_spanning_tree
+        self.editor.show_root_groups(g.condensation_roots if split else ())
         self._advise()
         self.agent_key.object = self._agent_key_html(g)
 

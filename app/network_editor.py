@@ -21,6 +21,7 @@ import numpy as np
 import panel as pn
 import param
 
+from .editor_overlays import EditorOverlays
 from .editor_view import EditorView
 from .graph_layout import (
     AGENT_COLOR,
@@ -41,7 +42,7 @@ from .graph_layout import (
 
 __all__ = ["NetworkEditor", "circular_positions", "edge_list", "edge_geometry"]
 
-class NetworkEditor(EditorView, pn.viewable.Viewer):
+class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
     """Draw and edit the weight matrix W of a (directed or undirected) agent network.
 
     Modes: "move" drags nodes; "add edge" taps source then target and toggles the edge;

@@ -1,0 +1,243 @@
+"""The graph's highlights without a browser (#9): the replay colours the editor's nodes by each
+agent's deviation from the agents' average (checked against plain NumPy on result.sample_x),
+root groups of a graph without a spanning tree get one halo colour each (checked against a
+networkx condensation), and a story's "delete this edge" step highlights that arrow."""
+
+from __future__ import annotations
+
+import math
+
+import networkx as nx
+import numpy as np
+import pytest
+
+import engine
+from app.dashboard import create_app
+from app.editor_overlays import DEVIATION_PALETTE, EDGE_MARK_COLOR, ROOT_COLORS
+from app.graph_layout import AGENT_COLOR, EDGE_COLOR, LEADER_COLOR, SELECTED_COLOR
+from app.graph_panel import GraphPanel
+from app.network_editor import NetworkEditor
+from app.replay_panel import INTERVAL_MS, REPLAY_SECONDS, SPEEDS
+from app.state import ExplorerState
+from engine.graphs import ring_graph
+
+
+def small(**changes):
+    return engine.presets.paper_directed(**{"n_paths": 8, "T": 1.0, "dt": 1e-2, **changes})
+
+
+@pytest.fixture
+def dash():
+    d = create_app(small()).dashboard
+    assert d.state.wait_idle(120)
+    yield d
+    d.state.close()
+
+
+def expected_deviation(result) -> np.ndarray:
+    """(R, N) |x_i − mean_j x_j| / its maximum over path 0, in plain NumPy."""
+    x = np.asarray(result.sample_x[0], dtype=float)  # (R, N, n)
+    assert np.all(np.isfinite(x)), "path 0 diverged: pick another seed for this test"
+    d = np.sqrt(((x - x.mean(axis=1)[:, None, :]) ** 2).sum(axis=2))
+    return d / d.max()
+
+
+def palette_color(v: float) -> str:
+    """LinearColorMapper(low=0, high=1) over DEVIATION_PALETTE, written out."""
+    n = len(DEVIATION_PALETTE)
+    return DEVIATION_PALETTE[n - 1 if v >= 1 else int(v * n)]
+
+
+def nodes(dash, col):
+    return list(dash.editor._nodes.data[col])
+
+
+# ----------------------------------------------------------------------------- replay
+def test_replay_colours_the_nodes_by_the_deviation_and_restores_them(dash):
+    res, player = dash.state.result, dash.replay.player
+    normal = nodes(dash, "fill_color")
+    assert set(normal) <= {AGENT_COLOR, LEADER_COLOR}
+    lead = set(dash.state.graph.leader_set)
+    assert normal == [LEADER_COLOR if k in lead else AGENT_COLOR for k in range(6)]
+    dev = expected_deviation(res)
+    R = len(res.t)
+    # the record where some agent is farthest (inside the replay) is drawn with the bar's end
+    peak = int(np.argmax(dev[1:R - 1].max(axis=1))) + 1
+    for r in (1, 7, R // 3, peak, R - 2):
+        player.value = r
+        got = np.array(nodes(dash, "value"), dtype=float)
+        np.testing.assert_allclose(got, dev[r], rtol=1e-12, atol=1e-14)
+        assert nodes(dash, "fill_color") == [palette_color(v) for v in dev[r]]
+        assert dash.editor._color_bar.visible and not dash.editor._legend.visible
+        if r == peak:  # the farthest agent of the whole path: the bar's dark end
+            assert max(nodes(dash, "value")) == pytest.approx(1.0, abs=1e-12)
+            assert DEVIATION_PALETTE[-1] in nodes(dash, "fill_color")
+    # a farther agent is never lighter: the palette darkens monotonically with the value
+    order = np.argsort(dev[7])
+    player.value = 7
+    shade = [DEVIATION_PALETTE.index(nodes(dash, "fill_color")[k]) for k in order]
+    assert shade == sorted(shade) and shade[0] < shade[-1]
+    for r in (player.end, 0):  # at the end, back to the start: the normal look again
+        player.value = r
+        assert nodes(dash, "fill_color") == normal
+        assert all(math.isnan(v) for v in nodes(dash, "value"))
+        assert not dash.editor._color_bar.visible and dash.editor._legend.visible
+
+
+def test_the_selection_outline_stays_while_the_replay_colours(dash):
+    player, editor = dash.replay.player, dash.editor
+    player.value = 10
+    editor.tap_node(4)  # move mode: a tap selects
+    assert editor.selected == 4
+    for r in (10, 25):
+        player.value = r
+        assert nodes(dash, "line_color")[4] == SELECTED_COLOR
+        assert nodes(dash, "line_width")[4] == 5.0
+        assert nodes(dash, "fill_color")[4] == palette_color(
+            expected_deviation(dash.state.result)[r, 4])
+    editor.tap_node(None)
+    player.value = 0
+    assert SELECTED_COLOR not in nodes(dash, "line_color")
+
+
+def test_speed_sets_the_replays_length_and_the_player_shows_t(dash):
+    player = dash.replay.player
+    assert dash.replay.speed == 1.0
+    frames = player.end - player.start
+    for label, speed in SPEEDS.items():
+        dash.replay.speed_widget.value = speed
+        seconds = math.ceil(frames / player.step) * player.interval / 1000
+        assert player.interval >= INTERVAL_MS, label
+        assert seconds == pytest.approx(REPLAY_SECONDS / speed, rel=0.1), label
+    res = dash.state.result
+    player.value = 37
+    assert player.label == f"t = {res.t[37]:.2f} of {res.t[-1]:.2f}"
+    assert dash.figs.agents_time.text == f"t = {res.t[37]:.2f}"
+
+
+def test_a_result_of_another_size_is_not_drawn_on_the_graph():
+    editor = NetworkEditor(weights=np.ones((3, 3)) - np.eye(3))
+    before = list(editor._nodes.data["fill_color"])
+    editor.show_node_values(np.array([0.1, 0.2, 0.3, 0.4]), "x")
+    assert list(editor._nodes.data["fill_color"]) == before
+    editor.show_node_values(np.array([0.0, np.nan, 1.0]), "x")
+    assert list(editor._nodes.data["fill_color"]) == [DEVIATION_PALETTE[0], before[1],
+                                                      DEVIATION_PALETTE[-1]]
+
+
+# ----------------------------------------------------------------------------- root groups
+def nx_roots(W: np.ndarray) -> list[set[int]]:
+    """Root SCCs of the flow graph j → i (W[i, j] > 0), independent of engine.graphs."""
+    G = nx.DiGraph()
+    G.add_nodes_from(range(len(W)))
+    G.add_edges_from((j, i) for i in range(len(W)) for j in range(len(W)) if W[i, j] > 0)
+    C = nx.condensation(G)
+    return [set(C.nodes[c]["members"]) for c in C if C.in_degree(c) == 0]
+
+
+def random_digraph(n: int, p: float, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    W = (rng.random((n, n)) < p).astype(float)
+    np.fill_diagonal(W, 0.0)
+    return W
+
+
+GRAPHS = {
+    "no_spanning_tree preset": engine.presets.directed_without_spanning_tree(),
+    "two separate rings": np.kron(np.eye(2), ring_graph(4, directed=True)),
+    "undirected, three pieces": np.kron(np.eye(3), ring_graph(3)),
+    **{f"random {s}": random_digraph(9, 0.13, s) for s in range(6)},
+}
+
+
+@pytest.mark.parametrize("name", list(GRAPHS))
+def test_root_groups_get_one_halo_colour_each(name):
+    W = np.asarray(GRAPHS[name], dtype=float)
+    state = ExplorerState(small(), autorun=False)
+    panel = GraphPanel(state)
+    editor = panel.editor
+    editor.set_graph(W, directed=not np.allclose(W, W.T))
+    roots = nx_roots(W)
+    halo = list(editor._nodes.data["halo_color"])
+    alpha = np.asarray(editor._nodes.data["halo_alpha"])
+    if len(roots) == 1:  # a spanning tree: no halo, no key
+        assert np.all(alpha == 0) and not editor._root_key.visible
+        return
+    in_root = set().union(*roots)
+    assert {k for k in range(len(W)) if alpha[k] > 0} == in_root
+    colours = [{halo[k] for k in g} for g in roots]
+    assert all(len(c) == 1 for c in colours)  # one colour per group
+    firsts = [c.pop() for c in colours]
+    assert len(set(firsts)) == min(len(roots), len(ROOT_COLORS))
+    key = editor._root_key.object
+    assert editor._root_key.visible
+    for g in roots:
+        assert "{" + ", ".join(map(str, sorted(g))) + "}" in key
+    assert ("root groups:" if not np.allclose(W, W.T) else "separate components:") in key
+
+
+def test_the_halo_goes_when_the_spanning_tree_comes_back():
+    state = ExplorerState(engine.presets.no_spanning_tree(n_paths=8, T=1.0), autorun=False)
+    editor = GraphPanel(state).editor
+    assert list(editor._nodes.data["root_group"]) == [0, 0, 0, 1, -1, -1]
+    assert "root groups:</b>" in editor._root_key.object
+    assert ">{0, 1, 2}<" in editor._root_key.object and ">{3}<" in editor._root_key.object
+    editor.toggle_edge(0, 3)  # 0 → 3: agent 3 hears the root cycle again
+    assert state.graph.has_spanning_tree
+    assert set(editor._nodes.data["halo_alpha"]) == {0.0} and not editor._root_key.visible
+    editor.toggle_edge(0, 3)
+    assert list(editor._nodes.data["root_group"]) == [0, 0, 0, 1, -1, -1]
+
+
+# ----------------------------------------------------------------------------- edge mark
+def marked(editor) -> list[tuple[int, int]]:
+    d = editor._edges.data
+    rows = [k for k, c in enumerate(d["line_color"]) if c == EDGE_MARK_COLOR]
+    for k in rows:
+        assert d["line_dash"][k] == "dashed" and d["line_width"][k] > 5
+    for k in set(range(len(d["source"]))) - set(rows):
+        assert d["line_color"][k] == EDGE_COLOR and d["line_dash"][k] == "solid"
+    return [(int(d["source"][k]), int(d["target"][k])) for k in rows]
+
+
+def test_a_delete_edge_step_highlights_its_arrow_until_it_is_deleted():
+    d = create_app(engine.presets.paper_directed(n_paths=8, T=1.0)).dashboard
+    try:
+        assert d.state.wait_idle(120)
+        editor = d.editor
+        assert marked(editor) == []
+        d.story.start("network_matters")
+        d.story.goto(2)
+        assert d.story.highlight_edge == (0, 3)
+        assert marked(editor) == [(0, 3)]
+        editor.remove_edge(0, 3)  # the user does the step
+        assert d.story.done and marked(editor) == [] and editor.highlighted_edge is None
+        editor.toggle_edge(0, 3)  # undone: the story asks again, the arrow is marked again
+        assert marked(editor) == [(0, 3)]
+        d.story.leave()
+        assert marked(editor) == []
+    finally:
+        d.state.close()
+
+
+def test_highlight_edge_waits_for_its_edge_and_ends_with_it():
+    W = ring_graph(4, directed=True)
+    editor = NetworkEditor(weights=W)
+    editor.highlight_edge((0, 2))  # not an edge yet
+    assert marked(editor) == []
+    editor.toggle_edge(0, 2)
+    assert marked(editor) == [(0, 2)]
+    editor.toggle_edge(0, 2)  # deleted: done; adding it again draws it plainly
+    editor.toggle_edge(0, 2)
+    assert marked(editor) == [] and editor.highlighted_edge is None
+    undirected = NetworkEditor(weights=ring_graph(4), directed=False)
+    undirected.highlight_edge((1, 0))  # either end first on an undirected graph
+    assert marked(undirected) == [(0, 1)]
+    undirected.highlight_edge(None)
+    assert marked(undirected) == []
+
+
+def test_the_replay_sits_right_after_the_time_plots(dash):
+    items = dash.main_items
+    k = next(i for i, it in enumerate(items) if "results-panel" in (it.css_classes or []))
+    assert items[k + 1] is dash.replay
