@@ -1,5 +1,10 @@
 """The γ comparison: the current scenario run for every γ of a list, overlaid, with fitted rates.
 
+Two views: the curves as they are (log axis, the fitted rate lines dashed in a darker shade),
+or each curve divided by the first γ's (:mod:`app.plot_compare`), on a log axis centred on 1
+with a line at 1, where a factor of 2 between γ values shows even when the curves span many
+decades. The view is the page's own choice of picture, not part of the scenario.
+
 It follows the current scenario (it reruns when anything but γ changes, on release of a
 slider); when it is switched off, or the inputs are not runnable, what it still shows is
 marked as belonging to an earlier scenario.
@@ -9,10 +14,12 @@ from __future__ import annotations
 
 import panel as pn
 import param
+from bokeh.core.properties import field
+from bokeh.models import ColumnDataSource, DataRange1d, HoverTool, LegendItem, Span
 
 import engine
 
-from . import plot_trust, plots
+from . import plot_compare, plot_trust, plots
 from .explain import explain
 from .figures import TimeFigures
 from .state import ExplorerState
@@ -42,6 +49,11 @@ class ComparisonPanel(pn.viewable.Viewer):
             options=["E|ϑ|²", "x₁", "x₂"], value="E|ϑ|²", align="end",
             css_classes=["compare-quantity"])
         self.compare_quantity.param.watch(self._draw, "value")
+        self.compare_view = pn.widgets.RadioButtonGroup(
+            options=plot_compare.view_options(self._reference_gamma()), value="as_is",
+            align="end", css_classes=["compare-view"])
+        self.compare_view.param.watch(self._draw, "value")
+        self._style_figure()
         self.compare_table = html_pane("", css_classes=["compare-table"],
                                        sizing_mode="stretch_width", margin=(0, 10))
         self.compare_error = alert("danger", "compare-error")
@@ -57,10 +69,49 @@ class ComparisonPanel(pn.viewable.Viewer):
     def __panel__(self):
         return pn.Card(
             explain("comparison"),
-            pn.Row(self.compare_input, self.compare_quantity, self.compare_toggle,
-                   self.compare_progress),
+            pn.Row(self.compare_input, self.compare_quantity, self.compare_view,
+                   self.compare_toggle, self.compare_progress),
             self.compare_error, self.stale_alert, self.comparison_pane, self.compare_table,
             title="γ comparison", sizing_mode="stretch_width", css_classes=["comparison-card"])
+
+    # ------------------------------------------------------------------ the figure
+    def _style_figure(self) -> None:
+        """Once per figure: visible fits with their legend entries, the line at 1 and the
+        (undrawn) points that centre the relative view's axis on 1."""
+        fig, figs = self.figs.comparison, self.figs
+        self._curves = next(r for r in fig.renderers
+                            if getattr(r, "data_source", None) is figs.comparison_lines)
+        self._fits = next(r for r in fig.renderers
+                          if getattr(r, "data_source", None) is figs.comparison_fits)
+        self._hover = next((t for t in fig.tools if isinstance(t, HoverTool)
+                            and isinstance(t.renderers, list) and self._curves in t.renderers),
+                           None)
+        self._unity = fig.select_one({"name": "comparison_unity"})
+        self._bounds = fig.select_one({"name": "comparison_bounds"})
+        if self._unity is not None and self._bounds is not None:
+            self._bounds_renderer = fig.select_one({"name": "comparison_bounds_renderer"})
+            return  # styled already (a second panel on the same figures)
+        # the fit lies on its curve: in the curve's colour and thinner it vanished under it
+        self._fits.glyph.update(line_width=2, line_dash="dashed")
+        legend = fig.legend[0]
+        legend.items.append(LegendItem(label=field("label"), renderers=[self._fits]))
+        legend.update(label_text_font_size="11px", label_height=14, glyph_height=14,
+                      spacing=0, padding=6)
+        self._unity = Span(location=1.0, dimension="width", line_color="#444444",
+                           line_dash="dotted", line_width=1.5, visible=False,
+                           name="comparison_unity")
+        fig.add_layout(self._unity)
+        self._bounds = ColumnDataSource({"x": [], "y": []}, name="comparison_bounds")
+        self._bounds_renderer = fig.scatter("x", "y", source=self._bounds, visible=False,
+                                            name="comparison_bounds_renderer")
+
+    def _reference_gamma(self) -> float | None:
+        """The γ the relative view divides by: the smallest γ drawn, else of the list typed."""
+        try:
+            gammas = plots.parse_gamma_list(self.state.compare_gammas, max_values=10 ** 6)
+        except ValueError:
+            gammas = ()
+        return plot_compare.reference_gamma(self.state.comparison, gammas)
 
     @callback
     def _on_status(self, *events) -> None:
@@ -87,13 +138,47 @@ class ComparisonPanel(pn.viewable.Viewer):
                 self.compare_quantity.value = "E|ϑ|²"
         choice = self.compare_quantity.value
         component = None if choice == "E|ϑ|²" else wanted.index(choice) - 1
-        figs = self.figs
-        figs.comparison_lines.data = plots.comparison_lines(results, fits, component)
-        figs.comparison_fits.data = (plots.comparison_fit_lines(results, fits)
-                                     if component is None else plots.empty_lines(("gamma",)))
-        figs.comparison.yaxis.axis_label = (
-            "E|ϑ(t)|²" if component is None else
-            f"Σᵢ E|xᵢ{plots._sub(component + 1)} − x₀{plots._sub(component + 1)}|²")
+        reference = self._reference_gamma()
+        options = plot_compare.view_options(reference)
+        if dict(self.compare_view.options) != options:
+            self.compare_view.options = options  # same values: the choice is kept
+        relative = self.compare_view.value == "relative"
+        figs, fig = self.figs, self.figs.comparison
+        empty_fits = plots.empty_lines(("gamma",))
+        if relative:
+            lines = plot_compare.relative_lines(results, fits, component)
+            # fits hidden: as ratios they would be a second line on each ratio curve;
+            # the rates are in the legend and the table
+            fit_data = empty_fits
+            bounds = plot_compare.relative_bounds(lines)
+            ranged_on = [self._bounds_renderer]
+            label = plot_compare.ratio_label(component, reference)
+            tip = f"ratio to γ = {reference:g}" if reference is not None else "ratio"
+        else:
+            lines = plots.comparison_lines(results, fits, component)
+            fit_data = (plot_compare.fit_lines(results, fits) if component is None
+                        else empty_fits)
+            bounds = {"x": [], "y": []}
+            ranged_on = []  # every renderer: the curves and the fits
+            label = ("E|ϑ(t)|²" if component is None else
+                     f"Σᵢ E|xᵢ{plots._sub(component + 1)} − x₀{plots._sub(component + 1)}|²")
+            tip = plot_compare.quantity_label(component)
+        # the range's renderers first, then the data: the browser ranges on the new data
+        if isinstance(fig.y_range, DataRange1d) and list(fig.y_range.renderers) != ranged_on:
+            fig.y_range.renderers = ranged_on
+        self._bounds.data = bounds
+        figs.comparison_lines.data = lines
+        figs.comparison_fits.data = fit_data
+        self._unity.visible = relative
+        fig.yaxis.axis_label = label
+        # two columns: the curves, and beside each its fit (when it has one)
+        n_rows = max(len(lines["xs"]), 1)
+        for legend in fig.legend:
+            if legend.nrows != n_rows:
+                legend.nrows = n_rows
+        if self._hover is not None:
+            self._hover.update(tooltips=[("", "@label"), ("t", "$x{0.00}"), (tip, "$y{%.3g}")],
+                               formatters={"$y": "printf"})
         rows = []
         for g in sorted(results):
             res, fit = results[g], fits.get(g)
