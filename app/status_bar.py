@@ -11,6 +11,7 @@ import param
 
 from .jobs import CHECK_PATHS
 from .state import ExplorerState
+from .summary import FirstVisitHint, ResultSummary
 from .widgets import alert, callback, html_pane, set_alert
 
 __all__ = ["StatusBar"]
@@ -58,6 +59,8 @@ class StatusBar(pn.viewable.Viewer):
         self.run_error_alert = alert("danger", "run-error")
         self.ui_error_alert = alert("danger", "ui-error")
         self.divergence_alert = alert("warning", "divergence-alert")
+        self.summary = ResultSummary(state)
+        self.hint = FirstVisitHint(sizing_mode="stretch_width", margin=(0, 10))
         state.param.watch(self._on_running, ["running", "progress", "compare_running",
                                              "compare_progress", "live", "result", "errors",
                                              "run_error", "scenario"])
@@ -73,8 +76,8 @@ class StatusBar(pn.viewable.Viewer):
                      self.reseed_button, self.check_button, self.check_spinner,
                      self.apply_scheme_button, self.apply_dt_button,
                      sizing_mode="stretch_width", css_classes=["status-row"])
-        return pn.Column(row, self.check_alert, self.notice_alert, self.run_error_alert,
-                         self.ui_error_alert, self.divergence_alert,
+        return pn.Column(self.hint, row, self.summary, self.check_alert, self.notice_alert,
+                         self.run_error_alert, self.ui_error_alert, self.divergence_alert,
                          sizing_mode="stretch_width")
 
     # ---------------------------------------------------------------- buttons
