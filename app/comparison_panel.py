@@ -95,8 +95,9 @@ class ComparisonPanel(pn.viewable.Viewer):
         self._fits.glyph.update(line_width=2, line_dash="dashed")
         legend = fig.legend[0]
         legend.items.append(LegendItem(label=field("label"), renderers=[self._fits]))
+        # spacing is also the gap between the columns (curves | their fits)
         legend.update(label_text_font_size="11px", label_height=14, glyph_height=14,
-                      spacing=0, padding=6)
+                      spacing=4, padding=6)
         self._unity = Span(location=1.0, dimension="width", line_color="#444444",
                            line_dash="dotted", line_width=1.5, visible=False,
                            name="comparison_unity")

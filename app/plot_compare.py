@@ -100,10 +100,11 @@ def quantity_label(component: int | None) -> str:
 
 
 def ratio_label(component: int | None, reference: float | None) -> str:
-    """The relative view's axis label, e.g. ``E|ϑ|²(γ) / E|ϑ|²(γ = 0)``."""
+    """The relative view's axis label: ``E|ϑ|²(γ) / E|ϑ|²(γ = 0)``, or for a component (a
+    longer name, said once to fit the axis) ``Σᵢ E|xᵢ₁ − x₀₁|²(γ) / (γ = 0)``."""
     q = quantity_label(component)
     ref = "first γ" if reference is None else f"γ = {reference:g}"
-    return f"{q}(γ) / {q}({ref})"
+    return f"{q}(γ) / {q}({ref})" if component is None else f"{q}(γ) / ({ref})"
 
 
 def relative_lines(results: Mapping[float, object], fits: Mapping[float, object] | None = None,

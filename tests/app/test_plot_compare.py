@@ -146,7 +146,7 @@ def test_fit_lines_are_the_fits_in_a_darker_shade(runs):
 
 def test_labels():
     assert plot_compare.ratio_label(None, 0.0) == "E|ϑ|²(γ) / E|ϑ|²(γ = 0)"
-    assert plot_compare.ratio_label(1, 0.5) == "Σᵢ E|xᵢ₂ − x₀₂|²(γ) / Σᵢ E|xᵢ₂ − x₀₂|²(γ = 0.5)"
+    assert plot_compare.ratio_label(1, 0.5) == "Σᵢ E|xᵢ₂ − x₀₂|²(γ) / (γ = 0.5)"
     assert plot_compare.view_options(0.0) == {"as is": "as_is", "relative to γ = 0": "relative"}
     assert plot_compare.reference_gamma({}, [0.5, 2.0]) == 0.5
     assert plot_compare.reference_gamma({}, []) is None
