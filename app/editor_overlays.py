@@ -49,6 +49,13 @@ def _label_color(fill: str) -> str:
     return DARK_LABEL if 0.2126 * r + 0.7152 * g + 0.0722 * b < 0.55 else LIGHT_LABEL
 
 
+def _bar_alphas(on: bool) -> dict[str, float]:
+    a = 1.0 if on else 0.0
+    return {"scale_alpha": a, "title_text_alpha": a, "major_label_text_alpha": a,
+            "major_tick_line_alpha": a, "bar_line_alpha": 0.0, "border_line_alpha": 0.0,
+            "background_fill_alpha": 0.75 * a}
+
+
 def _set_text(nodes) -> str:
     return "{" + ", ".join(str(k) for k in nodes) + "}"
 
@@ -74,7 +81,9 @@ class EditorOverlays:
         self._node_values, self._values_label = values, label
         self._patch_nodes(("fill_color", "label_color", "value"))
         with self._editing_models():
-            self._color_bar.update(visible=values is not None, title=label)
+            # shown by its alphas: a ColorBar made visible later is laid out in the wrong
+            # place (seen in Chromium with Bokeh 3.9)
+            self._color_bar.update(title=label, **_bar_alphas(values is not None))
             self._legend.visible = bool(self._legend.items) and values is None
 
     def show_root_groups(self, groups: Any = ()) -> None:
@@ -120,12 +129,14 @@ class EditorOverlays:
         halo.selection_glyph = halo.glyph
         halo.nonselection_glyph = halo.glyph
         mapper = LinearColorMapper(palette=list(DEVIATION_PALETTE), low=0.0, high=1.0)
-        self._color_bar = ColorBar(color_mapper=mapper, location="bottom_right",
-                                   orientation="horizontal", width=130, height=8,
+        # top left: the legend's corner, and the legend is hidden while values are shown
+        self._color_bar = ColorBar(color_mapper=mapper, location="top_left",
+                                   orientation="horizontal", width=150, height=8,
                                    title="", title_text_font_size="10px",
-                                   major_label_text_font_size="9px",
-                                   ticker=FixedTicker(ticks=[0, 0.5, 1]), visible=False,
-                                   background_fill_alpha=0.7, name="node_value_colorbar")
+                                   title_text_font_style="normal",
+                                   major_label_text_font_size="9px", padding=4,
+                                   ticker=FixedTicker(ticks=[0, 0.5, 1]),
+                                   name="node_value_colorbar", **_bar_alphas(False))
         fig.add_layout(self._color_bar)
         self._root_key = pn.pane.HTML("", visible=False, css_classes=["ne-root-groups"],
                                       margin=(0, 10), styles={"font-size": "0.85em"})

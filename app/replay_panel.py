@@ -22,7 +22,7 @@ __all__ = ["DEVIATION_LABEL", "SPEEDS", "ReplayPanel", "agent_deviation", "repla
 INTERVAL_MS = 40
 REPLAY_SECONDS = 15
 SPEEDS = {"0.5×": 0.5, "1×": 1.0, "2×": 2.0, "4×": 4.0}
-DEVIATION_LABEL = "|xᵢ(t) − x̄(t)| / its largest value on this path"
+DEVIATION_LABEL = "|xᵢ(t) − x̄(t)| / largest on this path"
 
 # A new interval takes effect in the browser at the next Play: restart a running player.
 _RESTART_JS = """

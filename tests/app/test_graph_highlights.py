@@ -68,7 +68,7 @@ def test_replay_colours_the_nodes_by_the_deviation_and_restores_them(dash):
         got = np.array(nodes(dash, "value"), dtype=float)
         np.testing.assert_allclose(got, dev[r], rtol=1e-12, atol=1e-14)
         assert nodes(dash, "fill_color") == [palette_color(v) for v in dev[r]]
-        assert dash.editor._color_bar.visible and not dash.editor._legend.visible
+        assert dash.editor._color_bar.scale_alpha == 1 and not dash.editor._legend.visible
         if r == peak:  # the farthest agent of the whole path: the bar's dark end
             assert max(nodes(dash, "value")) == pytest.approx(1.0, abs=1e-12)
             assert DEVIATION_PALETTE[-1] in nodes(dash, "fill_color")
@@ -81,7 +81,7 @@ def test_replay_colours_the_nodes_by_the_deviation_and_restores_them(dash):
         player.value = r
         assert nodes(dash, "fill_color") == normal
         assert all(math.isnan(v) for v in nodes(dash, "value"))
-        assert not dash.editor._color_bar.visible and dash.editor._legend.visible
+        assert dash.editor._color_bar.scale_alpha == 0 and dash.editor._legend.visible
 
 
 def test_the_selection_outline_stays_while_the_replay_colours(dash):
