@@ -214,3 +214,22 @@ def test_fits_have_legend_entries_and_a_visible_style(panel):
     # darker than the curve it lies on
     assert set(figs.comparison_fits.data["color"]).isdisjoint(
         figs.comparison_lines.data["color"])
+
+
+def test_the_reference_follows_the_first_gamma_and_the_choice_is_kept(panel):
+    cmp, state, figs = panel
+    cmp.compare_view.value = "relative"
+    state.compare_gammas = "2, 0.5"
+    assert state.wait_idle(180)
+    assert sorted(state.comparison) == [0.5, 2.0]
+    assert cmp.compare_view.value == "relative"
+    assert "relative to γ = 0.5" in cmp.compare_view.options
+    d = figs.comparison_lines.data
+    r05 = np.asarray(state.comparison[0.5].ms_disagreement, float)
+    r2 = np.asarray(state.comparison[2.0].ms_disagreement, float)
+    np.testing.assert_allclose(d["ys"][1], r2 / r05, rtol=1e-12)
+    assert figs.comparison.yaxis[0].axis_label == "E|ϑ|²(γ) / E|ϑ|²(γ = 0.5)"
+    state.compare_gammas = "zero"  # refused: the drawn curves (and their reference) stay
+    assert cmp.compare_view.value == "relative" and "relative to γ = 0.5" in \
+        cmp.compare_view.options
+    assert state.ui_error == ""
