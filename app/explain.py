@@ -47,7 +47,9 @@ EXPLAIN = {
         "x<sub>1</sub>, A<sub>11</sub> = −0.5, so E|ϑ|<sup>2</sup> ~ e<sup>−t</sup>), every γ "
         "gives the same rate. Dashed: the exponential fit of E|ϑ|<sup>2</sup> over the last "
         "three quarters of the horizon, its rate in the legend and, with its 95 % interval "
-        "(a jackknife over 20 groups of paths), in the table.",
+        "(a jackknife over 20 groups of paths), in the table. <i>Relative to γ = …</i> "
+        "divides every curve by the smallest γ's (a log axis around 1), so that a factor of 2 "
+        "shows when the curves span many decades.",
         "E|ϑ(t)|<sup>2</sup> = E Σ<sub>i</sub>|x<sub>i</sub> − x̄|<sup>2</sup>  ≈  "
         "e<sup>a − rate·t</sup>,  or per component Σ<sub>i</sub>E|x<sub>ik</sub> − "
         "x<sub>0k</sub>|<sup>2</sup>"),
