@@ -33,6 +33,21 @@ JS_DATA = """(name) => {
 
 JS_BAR_ALPHA = """() => Bokeh.documents[0].get_model_by_name('node_value_colorbar').scale_alpha"""
 
+JS_PLAYER = """(prop) => {
+  for (const m of Bokeh.documents[0].all_models) {
+    if (m.css_classes && m.css_classes.includes('agents-player')) { return m[prop]; }
+  }
+  return null;
+}"""
+
+# the intervals of the timers the page starts from now on (the player's frame timer)
+JS_SPY_TIMERS = """() => {
+  window.__intervals = [];
+  const start = window.setInterval;
+  window.setInterval = (fn, ms, ...rest) => { window.__intervals.push(ms);
+                                              return start(fn, ms, ...rest); };
+}"""
+
 JS_SCROLL_TO = """(name) => {
   const doc = Bokeh.documents[0];
   Bokeh.index.find_one(doc.get_model_by_name(name)).el.scrollIntoView({block: 'center'});
@@ -111,10 +126,27 @@ def test_replay_colours_the_graph_and_root_groups_are_highlighted(page, app_serv
     page.locator(".graph-card").screenshot(path=str(ARTIFACTS / "graph_replay_nodes.png"),
                                            animations="disabled")
 
-    # ---- the end of the replay: the normal look again
-    page.locator(".agents-player button.last").click()
+    # ---- 4× while it plays: the running player takes the new interval and plays to the end,
+    # where the nodes get their normal look again
+    page.locator(".agents-card").scroll_into_view_if_needed()
+    page.locator(".agents-player button.play").click()
+    app.wait(lambda: player.value > r, "the player to play on", 20)
+    page.evaluate(JS_SPY_TIMERS)
+    page.locator(".replay-speed button", has_text="4×").click()
+    app.wait(lambda: app.dash.replay.speed == 4.0, "4× on the server", 10)
+    fast = player.interval
+    app.wait(lambda: page.evaluate("() => window.__intervals").count(fast) >= 1,
+             f"the running player's timer restarted at {fast} ms", 10)
+    assert page.evaluate(JS_PLAYER, "interval") == fast
+    assert page.evaluate(JS_PLAYER, "direction") == 1  # still playing
+    app.wait(lambda: player.value == player.end, "the replay to reach its end", 60)
     app.wait(lambda: nodes()["fill_color"] == normal, "the normal node colours", 20)
     app.wait(lambda: page.evaluate(JS_BAR_ALPHA) == 0, "the colour bar hidden", 10)
+    # ---- reset to the start: normal too
+    page.locator(".agents-player button.previous").click()
+    app.wait(lambda: nodes()["fill_color"] != normal, "a frame before the end coloured", 20)
+    page.locator(".agents-player button.first").click()
+    app.wait(lambda: nodes()["fill_color"] == normal, "the normal look at the start", 20)
 
     # ---- no spanning tree: one halo colour per root group, the key line
     page.locator(".preset-no_spanning_tree button").click()
