@@ -226,7 +226,7 @@ class ExportPanel(pn.viewable.Viewer):
         self.stems: list[str] = []
         self.status = Div(text="", render_as_text=True, name="export_status",
                           css_classes=["export-status"], sizing_mode="stretch_width",
-                          styles={"font-size": "12px", "color": "#555555"})
+                          styles={"font-size": "12px"})  # the theme's colour (dark too)
         self.callback = CustomJS(args={}, code=EXPORT_JS)
         self.zip_box = pn.widgets.Checkbox(label="One .zip file", value=bool(as_zip),
                                            css_classes=["export-zip"])
@@ -243,8 +243,9 @@ class ExportPanel(pn.viewable.Viewer):
                                  sizing_mode="stretch_width", css_classes=["export-panel"])
 
     def refresh(self) -> None:
-        """Take the figures again (from the callable, if one was given) and hand them, with
-        their file names, to the browser's exporter."""
+        """Take the figures again (from the callable, if one was given), name the unnamed ones
+        and hand them, with their file names, to the browser's exporter (a message to the page
+        only when the list changed). Call it when figures are added or dropped."""
         source = self._source() if callable(self._source) else self._source
         figures = list(source)
         name_figures(figures)
