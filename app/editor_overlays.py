@@ -70,7 +70,7 @@ class EditorOverlays:
         than N (a result of an earlier graph) are not drawn."""
         if values is not None:
             values = np.clip(np.asarray(values, dtype=float).ravel(), 0.0, 1.0)
-            if len(values) != self.n_agents:
+            if len(values) != self.n_agents or not np.any(np.isfinite(values)):
                 values = None
         old = self._node_values
         if values is None and old is None:

@@ -12,7 +12,7 @@ import param
 from . import plots
 from .explain import explain
 from .figures import TimeFigures, assign
-from .plot_health import drawable_path
+from .plot_health import drawable_path, sample_health
 from .state import ExplorerState
 from .widgets import callback
 
@@ -44,17 +44,20 @@ def replay_timing(n_records: int, speed: float) -> tuple[int, int]:
 def agent_deviation(result, path: int = 0) -> np.ndarray:
     """(R, N): |x_i(t) − mean_j x_j(t)| (Euclidean over the state) on the replayed path
     (:func:`~app.plot_health.drawable_path`), divided by its largest value over the path;
-    NaN past the path's last sound record. Empty (0, N) when there is nothing to draw."""
+    NaN from the path's first unsound record on (where :func:`~app.plots.agent_snapshot`
+    stops drawing it). Empty (0, N) when there is nothing to draw."""
     x = np.asarray(result.sample_x, dtype=float)  # (S, R, N, n)
     if x.ndim != 4 or x.shape[1] == 0:
         return np.zeros((0, x.shape[2] if x.ndim == 4 else 0))
     chosen = drawable_path(result, path)
     if chosen is None:
         return np.zeros((0, x.shape[2]))
+    sound = int(sample_health(result).lengths[chosen])  # where the agents' plane stops too
     xs = x[chosen]
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore", over="ignore"):
         dev = np.linalg.norm(xs - xs.mean(axis=1, keepdims=True), axis=2)
-    dev[~np.all(np.isfinite(xs), axis=(1, 2))] = np.nan
+    dev[sound:] = np.nan
+    dev[~np.isfinite(dev)] = np.nan
     top = np.nanmax(dev) if np.any(np.isfinite(dev)) else 0.0
     return dev / top if top > 0 else np.where(np.isfinite(dev), 0.0, np.nan)
 

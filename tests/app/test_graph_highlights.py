@@ -5,6 +5,7 @@ networkx condensation), and a story's "delete this edge" step highlights that ar
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import networkx as nx
@@ -17,7 +18,8 @@ from app.editor_overlays import DEVIATION_PALETTE, EDGE_MARK_COLOR, ROOT_COLORS
 from app.graph_layout import AGENT_COLOR, EDGE_COLOR, LEADER_COLOR, SELECTED_COLOR
 from app.graph_panel import GraphPanel
 from app.network_editor import NetworkEditor
-from app.replay_panel import INTERVAL_MS, REPLAY_SECONDS, SPEEDS
+from app.plot_health import drawable_path
+from app.replay_panel import INTERVAL_MS, REPLAY_SECONDS, SPEEDS, agent_deviation
 from app.state import ExplorerState
 from engine.graphs import ring_graph
 
@@ -241,3 +243,28 @@ def test_the_replay_sits_right_after_the_time_plots(dash):
     items = dash.main_items
     k = next(i for i, it in enumerate(items) if "results-panel" in (it.css_classes or []))
     assert items[k + 1] is dash.replay
+
+
+
+def test_past_a_divergence_the_nodes_keep_their_normal_look(dash):
+    """Every recorded path diverged, path 0 last (NaN from record 50, the others earlier):
+    path 0 is replayed, its deviation is normalised over records 0-49 only and records from
+    50 on keep the normal look."""
+    res = dash.state.result
+    x = np.array(res.sample_x, dtype=float)
+    for p in range(x.shape[0]):
+        x[p, 50 - 3 * p:] = np.nan
+    broken = dataclasses.replace(res, sample_x=x,
+                                 sample_diverged=np.ones(x.shape[0], dtype=bool))
+    assert drawable_path(broken, 0) == 0
+    dev = agent_deviation(broken, path=0)
+    ref = np.sqrt(((x[0, :50] - x[0, :50].mean(axis=1)[:, None]) ** 2).sum(axis=2))
+    np.testing.assert_allclose(dev[:50], ref / ref.max(), rtol=1e-12)
+    assert np.all(np.isnan(dev[50:]))
+    editor = dash.editor
+    normal = list(editor._nodes.data["fill_color"])
+    editor.show_node_values(dev[60], "x")
+    assert list(editor._nodes.data["fill_color"]) == normal
+    assert editor._color_bar.scale_alpha == 0  # nothing coloured: no bar either
+    editor.show_node_values(dev[20], "x")
+    assert list(editor._nodes.data["fill_color"]) == [palette_color(v) for v in dev[20]]

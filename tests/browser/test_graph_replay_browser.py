@@ -15,7 +15,7 @@ import pytest
 from test_dashboard import ARTIFACTS, open_app
 
 from app.editor_overlays import DEVIATION_PALETTE, EDGE_MARK_COLOR
-from app.graph_layout import AGENT_COLOR, LEADER_COLOR
+from app.graph_layout import AGENT_COLOR, LEADER_COLOR, SELECTED_COLOR
 
 pytestmark = pytest.mark.browser
 
@@ -117,6 +117,11 @@ def test_replay_colours_the_graph_and_root_groups_are_highlighted(page, app_serv
     assert page.evaluate(JS_BAR_ALPHA) == 1  # the colour bar says what the colour means
     title = page.locator(".agents-player .pn-player-title").inner_text()
     assert title == f"t = {res.t[r]:.2f} of {res.t[-1]:.2f}"
+    # the editor's selection outline is drawn over the replay's colours
+    app.tap_node(4)
+    app.wait(lambda: app.dash.editor.selected == 4, "agent 4 selected", 10)
+    app.wait(lambda: nodes()["line_color"][4] == SELECTED_COLOR, "the selection outline", 10)
+    assert nodes()["fill_color"][4] == colour(dev[r][4])
     page.set_viewport_size({"width": 1600, "height": 2200})
     page.wait_for_timeout(400)
     page.screenshot(path=str(ARTIFACTS / "graph_replay_playing.png"), animations="disabled")
