@@ -24,10 +24,16 @@ import engine
 
 from .comparison_panel import ComparisonPanel
 from .controls import Controls
+from .export_panel import ExportPanel
 from .figures import TimeFigures
 from .graph_panel import GraphPanel
 from .jobs import describe_error
-from .presenter import PresenterToggle, presenter_from_args, presenter_plot_from_args
+from .presenter import (
+    PresenterToggle,
+    presenter_figures,
+    presenter_from_args,
+    presenter_plot_from_args,
+)
 from .presets import load_presets
 from .replay_panel import ReplayPanel
 from .results_panel import ResultsPanel
@@ -133,15 +139,21 @@ class Dashboard:
         self.presenter = PresenterToggle(self.figs, extra_figures=[self.graph.editor.figure],
                                          on=presenter_from_args(args),
                                          plot=presenter_plot_from_args(args) or "errors")
-        # a relative-state figure built later (more states) gets the presenter sizes too
-        self.results.relative_column.param.watch(lambda _e: self.presenter.restyle(),
-                                                 "objects")
+        self.export = ExportPanel(
+            lambda: presenter_figures(self.figs, [self.graph.editor.figure]))
+        self.results.relative_column.param.watch(self._on_relative_figures, "objects")
         self.state.param.watch(self._on_preset_for_story, ["preset_key"])
         self.state.start()  # the views are listening: run
         self.template = self._template()
         if self.served:
             pn.state.on_session_destroyed(self._on_destroyed)
             pn.state.onload(self.share.on_load)
+
+    @callback
+    def _on_relative_figures(self, event) -> None:
+        """A relative-state figure built later (more states): presenter sizes, and exported."""
+        self.presenter.restyle()
+        self.export.refresh()
 
     def _load_cell(self, scenario: engine.Scenario) -> None:
         """A click on a sweep cell: that cell's scenario, in the explorer."""
@@ -185,7 +197,8 @@ class Dashboard:
             self.replay, self.comparison, sweep]
         self.main = pn.Column(*self.main_items, sizing_mode="stretch_width")  # for notebooks
         return pn.template.FastListTemplate(
-            title=TITLE, sidebar=[self.story, self.presenter, self.controls, self.share],
+            title=TITLE, sidebar=[self.story, self.presenter, self.controls, self.share,
+                     self.export],
             main=self.main_items, sidebar_width=300, main_layout=None, theme_toggle=True,
             accent="#1f77b4", header_background="#1f4e79", raw_css=[CSS], main_max_width="",
             collapsed_sidebar=False, design=OfflineFast,

@@ -178,3 +178,28 @@ def test_png_zip_at_twice_the_pixel_density(browser, served):
         assert errors == []
     finally:
         context.close()
+
+
+def test_the_dashboard_exports_every_figure_and_the_graph(page, app_server):
+    """In the real page: one click, one zip, a decodable PNG per figure (graph included)."""
+    from test_dashboard import open_app
+
+    from app.presenter import presenter_figures
+
+    page.set_viewport_size({"width": 1600, "height": 1000})
+    app = open_app(page, app_server)
+    dash = app.dash
+    wanted = {fig.name for fig in presenter_figures(dash.figs, [dash.graph.editor.figure])}
+    with page.expect_download(timeout=60_000) as download:
+        page.locator(".export-png button").click()
+    assert download.value.suggested_filename.endswith(".zip")
+    with zipfile.ZipFile(io.BytesIO(Path(download.value.path()).read_bytes())) as z:
+        assert z.testzip() is None  # every stored CRC matches
+        names = z.namelist()
+        images = {n: Image.open(io.BytesIO(z.read(n))) for n in names}
+    assert len(names) == len(wanted) and all(n.endswith(".png") for n in names), names
+    assert any("graph" in n or "network" in n for n in names), names
+    for name, img in images.items():
+        assert img.format == "PNG" and min(img.size) > 50, (name, img.size)
+        assert len(set(img.convert("L").getdata())) > 2, name  # drawn, not blank
+    assert app.errors() == []

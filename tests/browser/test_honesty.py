@@ -51,7 +51,7 @@ def test_a_number_out_of_range_is_explained_by_its_field(page, app_server):
     text = app.text(".field-error-dt")
     assert "must be > 0" in text and "time step" in text
     assert box.input_value() == "0"  # kept, not snapped back
-    assert _status(app).startswith("Not run")
+    app.wait(lambda: _status(app).startswith("Not run"), "the status 'Not run'", 10)
     box.fill("0.001")
     box.press("Enter")
     app.wait(lambda: not page.locator(".field-error-dt").is_visible(), "the message gone", 10)

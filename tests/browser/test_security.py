@@ -9,7 +9,9 @@ websocket Origin rule and its session limits.
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
+import os
 import re
 import socket
 import subprocess
@@ -143,17 +145,17 @@ def test_an_upload_above_the_size_cap_is_refused_in_the_page(page, app_server, t
 
 
 # ---------------------------------------------------------------- the served command
-@pytest.fixture(scope="module")
-def served():
-    """`panel serve app` as `make run` starts it, with a session cap of 3 and 5 pages/min."""
+@contextlib.contextmanager
+def _serve(**limits):
+    """`panel serve app` as `make run` starts it, with ``limits`` as CONSENSUS_* variables;
+    yields its port. Its log must hold no traceback of ours."""
     port = free_port()
     exe = Path(sys.executable).with_name("panel")
     cmd = [str(exe), "serve", "app", "--port", str(port), "--address", "127.0.0.1",
            "--allow-websocket-origin", f"127.0.0.1:{port}", "--static-dirs", "assets=./assets",
            # closed pages are destroyed within a second (Bokeh's default is 15 s)
            "--check-unused-sessions", "500", "--unused-session-lifetime", "500"]
-    env = {**__import__("os").environ, "CONSENSUS_MAX_SESSIONS": "3",
-           "CONSENSUS_PAGES_PER_MINUTE": "5"}
+    env = {**os.environ, **{f"CONSENSUS_{k.upper()}": str(v) for k, v in limits.items()}}
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, env=env)
     try:
@@ -162,6 +164,21 @@ def served():
     finally:
         out = stop_server(proc)
     assert not our_tracebacks(out), out[-3000:]
+
+
+@pytest.fixture(scope="module")
+def served():
+    """A session cap of 3 (and no rate limit in reach)."""
+    with _serve(max_sessions=3, pages_per_minute=1000) as port:
+        yield port
+
+
+@pytest.fixture(scope="module")
+def served_rate():
+    """A rate limit of 2 new pages a minute (and no session cap in reach): its own server, so
+    that no earlier page of a slow run has to stay inside the minute."""
+    with _serve(max_sessions=50, pages_per_minute=2) as port:
+        yield port
 
 
 def _handshake(port: int, origin: str | None) -> str:
@@ -227,24 +244,31 @@ def _refusal(page) -> str:
     raise AssertionError("neither the dashboard nor a refusal appeared")
 
 
-def test_pages_beyond_the_session_and_rate_limits_are_refused(served, browser):
+def test_a_page_beyond_the_session_cap_is_refused_until_one_closes(served, browser):
     pages = [_open(browser, served) for _ in range(3)]  # one by one: each must stay open
     try:
         fourth = _open(browser, served)
         assert "its limit of 3 open pages" in _refusal(fourth)
         assert "busy" in fourth.title()
         fourth.close()
-        for page in pages:
-            page.close()
-        time.sleep(3.0)  # closed pages are destroyed, freeing their places
-        # requested back to back (a slow machine must not let the 60 s window pass)
-        fifth, sixth, seventh = (_goto(browser, served) for _ in range(3))
-        fifth, sixth, seventh = _ready(fifth), _ready(sixth), _ready(seventh)
-        assert _refusal(fifth) == ""                      # 4th admitted page in the minute
-        assert _refusal(sixth) == ""                      # 5th
-        assert "Too many pages" in _refusal(seventh)      # 6th: over 5 per minute
-        pages += [fifth, sixth, seventh]
+        pages.pop().close()
+        time.sleep(3.0)  # a closed page is destroyed, freeing its place
+        again = _open(browser, served)
+        pages.append(again)
+        assert _refusal(again) == ""
     finally:
         for page in pages:
             if not page.is_closed():
                 page.close()
+
+
+def test_pages_beyond_the_rate_limit_are_refused(served_rate, browser):
+    # requested back to back: all three inside the minute however slow the machine
+    opened = [_goto(browser, served_rate) for _ in range(3)]
+    pages = [_ready(o) for o in opened]
+    try:
+        assert _refusal(pages[0]) == "" and _refusal(pages[1]) == ""
+        assert "Too many pages" in _refusal(pages[2])  # the 3rd in the minute, over 2
+    finally:
+        for page in pages:
+            page.close()
