@@ -469,6 +469,15 @@ class Walk:
         return self.page.evaluate(JS_MODEL_TEXT, name)
 
 
+def reached(sources: set, arrows: set) -> set:
+    """The agents the arrows lead to from ``sources`` (one or more arrows on)."""
+    seen, todo = set(), set(sources)
+    while todo:
+        todo = {t for s, t in arrows if s in todo} - seen
+        seen |= todo
+    return seen
+
+
 def ratio_end(curve: np.ndarray) -> float:
     return float(curve[-1] / curve[0])
 
@@ -504,7 +513,10 @@ def walk_network_matters(w: Walk) -> None:
     #   them, which makes {0, 1, 2} the leader set (the nodes' role).
     edges, nodes = w.network()
     assert len(nodes["x"]) == 6
-    eig = np.linalg.eigvals(w.state.scenario.A)
+    sc = w.state.scenario
+    np.testing.assert_array_equal(sc.A, [[0, 1], [-1, 0]])  # ẋ₁ = x₂, ẋ₂ = −x₁ + u
+    np.testing.assert_array_equal(np.ravel(sc.B), [0, 1])
+    eig = np.linalg.eigvals(sc.A)
     np.testing.assert_allclose(sorted(eig.imag), [-1, 1], atol=1e-12)
     np.testing.assert_allclose(eig.real, 0, atol=1e-12)
     assert {(0, 1), (1, 2), (2, 0)} <= edges
@@ -536,9 +548,24 @@ def walk_network_matters(w: Walk) -> None:
     assert not [s for s, t in edges if t == 3] and nodes["receives_from"][3] == "—"
     facts = w.text(".graph-facts-pane")
     assert "no directed spanning tree" in facts and "{0, 1, 2}, {3}" in facts, facts
-    # 4 "E|ϑ|² no longer falls a hundredfold: it stays above 10 % of its start": on the
-    #   errors plot (and the session's E|ϑ|²) the minimum over t is ≥ 0.1 of the start.
+    # 4 "Agent 3 keeps its own phase and agents 4 and 5 are pulled both ways. E|ϑ|² no
+    #   longer falls a hundredfold: it stays above 10 % of its start": on every plotted path
+    #   |x_31 − x_01| over the last tenth reaches at least a tenth of its largest over the
+    #   first tenth (it does not die out, unlike step 2); both roots, {0, 1, 2} and {3},
+    #   reach 4 and 5 along the drawn arrows; on the errors plot (and the session's E|ϑ|²)
+    #   the minimum over t is ≥ 0.1 of the start.
     w.next()
+    rel = w.relative(1)
+    kept = []
+    for ys, agent in zip(rel["ys"], rel["agent"], strict=True):
+        if agent == 3:
+            y = np.abs(floats(ys))
+            kept.append(np.nanmax(y[-len(y) // 10:]) / np.nanmax(y[: len(y) // 10]))
+    w.note("agent 3: max |x_31 - x_01| last tenth / first tenth, per path", kept)
+    assert kept and min(kept) >= 0.1, kept
+    edges, _ = w.network()
+    for root in ({0, 1, 2}, {3}):
+        assert {4, 5} <= reached(root, edges), (root, edges)
     cut = w.totals()
     w.note("errors plot min/E(0)", ratio_min(cut))
     w.note("E|theta|^2 min/start", ratio_min(w.state.result.ms_disagreement))
@@ -828,6 +855,7 @@ def walk_step_too_large(w: Walk) -> None:
     #   draw only paths that did not diverge, every value finite.
     sc = w.state.scenario
     assert (sc.scheme, sc.dt, sc.n_paths) == ("euler", 0.01, 100)
+    np.testing.assert_array_equal(sc.A, engine.presets.paper_directed().A)  # the paper's
     run = w.run()
     assert (run["n_diverged"], run["n_paths_done"]) == (43, 100)
     note = w.text(".divergence-alert")
@@ -894,9 +922,13 @@ def walk_paper_gamma_comparison(w: Walk) -> None:
     #   the agents' own slowest mode": A's eigenvalues are negative, the largest −0.5; the
     #   errors plot's log-slope over the last three quarters of the run is −1 within 1 %, as
     #   is that of the session's E|ϑ|².
+    #   The input reaches x₁ only through 0.1·x₂: B's first row is 0 and A's is (−0.5, 0.1).
     w.next()
-    eig = np.linalg.eigvals(w.state.scenario.A).real
+    sc = w.state.scenario
+    eig = np.linalg.eigvals(sc.A).real
     assert eig.max() == pytest.approx(-0.5) and (eig < 0).all()
+    np.testing.assert_array_equal(sc.A[0], [-0.5, 0.1])
+    np.testing.assert_array_equal(np.asarray(sc.B)[0], 0)
     t, tot = w.times(), w.totals()
     i = len(t) // 4
     slope = -(math.log(tot[-1]) - math.log(tot[i])) / (t[-1] - t[i])
