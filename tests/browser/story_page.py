@@ -5,6 +5,10 @@ theorems, status, time plots, γ comparison, replay) around one ExplorerState, l
 app/dashboard.py lays them out, with the StoryPanel and the PresenterToggle in the sidebar.
 The focus → view map, the editor's edge highlight and the ``?presenter=1`` flag are wired the
 way the dashboard is to wire them. ``?story=<key>`` starts that story at load.
+
+``page()`` builds one session's page; ``pn.state.curdoc.story_page`` then holds
+``(state, story, presenter, figs)``, which test_story_browser's walks read when they serve
+``page`` in their own process (``pn.serve``) to check the session's state beside the browser.
 """
 
 import panel as pn

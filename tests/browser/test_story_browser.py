@@ -30,6 +30,7 @@ assets/story.png and assets/presenter.png (for the README).
 from __future__ import annotations
 
 import json
+import logging
 import math
 import re
 import subprocess
@@ -118,11 +119,14 @@ def served():
 
 
 class StoryServer:
-    """story_page served in this process: its URL and each session's (state, StoryPanel)."""
+    """story_page served in this process: its URL, each session's (state, StoryPanel) and
+    the view callbacks that failed in it (``state.ui_error``, with the logged traceback)."""
 
     def __init__(self, url: str):
         self.url = url
         self.sessions: list[tuple] = []
+        self.failures: dict[int, list[str]] = {}  # id(state) -> messages
+        self.tracebacks: list[str] = []
 
     def session_after(self, count: int, timeout: float = 60.0) -> tuple:
         deadline = time.monotonic() + timeout
@@ -143,12 +147,21 @@ def story_server():
     pn.extension("tabulator", notifications=False)
     port = free_port()
     server = StoryServer(f"http://127.0.0.1:{port}/story_page")
-    errors: list[str] = []
+
+    class Tracebacks(logging.Handler):
+        def emit(self, record):
+            if record.exc_info:
+                server.tracebacks.append(self.format(record))
+
+    handler = Tracebacks(level=logging.ERROR)
+    handler.setFormatter(logging.Formatter("%(name)s: %(message)s"))
+    logging.getLogger("app").addHandler(handler)
 
     def session():
         template = story_page.page()
         state, story, _presenter, _figs = pn.state.curdoc.story_page
-        state.param.watch(lambda e: errors.append(e.new) if e.new else None, "ui_error")
+        failures = server.failures.setdefault(id(state), [])
+        state.param.watch(lambda e: failures.append(e.new) if e.new else None, "ui_error")
         server.sessions.append((state, story))
         return template
 
@@ -159,7 +172,7 @@ def story_server():
     for state, _story in server.sessions:
         state.close()
     handle.stop()
-    assert not errors, errors  # a view's callback failed during a walk
+    logging.getLogger("app").removeHandler(handler)
 
 
 @pytest.fixture(scope="module")
@@ -241,6 +254,7 @@ class Walk:
         count = len(server.sessions)
         self.dialogs = open_page(page, server.url)
         self.state, self.panel = server.session_after(count)
+        self.server = server
         self.expected = self.state.scenario
         self.settle()
 
@@ -342,6 +356,8 @@ class Walk:
     def finish(self) -> None:
         assert self.k == self.n, f"walked {self.k} of {self.n} steps"
         assert not self.dialogs
+        failures = self.server.failures.get(id(self.state))
+        assert not failures, (failures, self.server.tracebacks[-3:])
         (self.artifacts / f"story-{self.story.key}.json").write_text(
             json.dumps({"numbers": self.numbers, "seconds": self.timing}, indent=1,
                        default=float))
