@@ -171,8 +171,8 @@ class TimeFigures:
         f.patches("xs", "ys", source=self.error_band, fill_color="color", fill_alpha=0.12,
                   line_alpha=0.0, legend_label="10–90 % of paths")
         self.error_ci_renderer = _ci_patches(f, self.error_ci)
-        f.multi_line("xs", "ys", source=self.error_agents, line_color="color", line_width=1,
-                     line_alpha=0.55, line_dash="dash")
+        agents_r = f.multi_line("xs", "ys", source=self.error_agents, line_color="color",
+                                line_width=1, line_alpha=0.55, line_dash="dash")
         means_r = f.multi_line("xs", "ys", source=self.error_means, line_color="color",
                                line_width=1.5, line_dash="dashed")
         tot_r = f.multi_line("xs", "ys", source=self.error_totals, line_color="color",
@@ -186,10 +186,11 @@ class TimeFigures:
         # column into one item, which Bokeh refuses for different sources)
         for renderer in (means_r, exact_r, heavy_r):
             f.legend[0].items.append(LegendItem(label=field("label"), renderers=[renderer]))
-        # An interval of a mean of squares may reach 0 (-∞ on this axis, drawn at LOG_FLOOR):
-        # the y range follows the curves, and the band runs off the bottom there.
+        # An interval of a mean of squares may reach 0 (-∞ on this axis, drawn at LOG_FLOOR),
+        # and one agent's error may start near 0 (an agent that starts where agent 0 does:
+        # 1e-33 set the axis): the y range follows the sums, the thin lines run off the bottom.
         f.y_range.renderers = [r for r in f.renderers if r not in (self.error_ci_renderer,
-                                                                   heavy_r)]
+                                                                   heavy_r, agents_r)]
         _legend_below(f)  # many entries: below the plot, not over the curves
         f.add_tools(HoverTool(renderers=[tot_r], tooltips=[("", "@label"), ("t", "$x{0.00}"),
                                                            ("value", "$y{0.00e}")],

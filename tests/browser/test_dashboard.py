@@ -182,6 +182,18 @@ def test_page_loads_without_console_errors(page, app_server):
     assert app.errors() == []
 
 
+def test_the_errors_axis_follows_the_sums_not_one_agents_line(page, app_server):
+    # The default page once had an axis down to 1e-33: one agent's thin line started near 0.
+    app = open_app(page, app_server)
+    totals = [v for ys in app.column("error_totals", "ys") for v in ys if v]
+    band = [v for ys in app.column("error_band", "ys") for v in ys if v]
+    lowest = min(totals + band)
+    start = app.wait(lambda: page.evaluate(
+        "() => Bokeh.documents[0].get_model_by_name('errors_figure').y_range.start"),
+        "the errors axis", 30)
+    assert lowest / 10 <= start <= lowest, (start, lowest)  # ~ the curves' lowest point
+
+
 def test_moving_the_gamma_slider_changes_the_plotted_data(page, app_server):
     app = open_app(page, app_server)
     before = app.column("gain_mean", "ys")
