@@ -53,11 +53,9 @@ def page():
              pn.FlexBox(graph, TheoremPanel(state), sizing_mode="stretch_width",
                         flex_wrap="wrap", css_classes=["top-row"]),
              pn.Column(results, css_classes=["results-panel"], sizing_mode="stretch_width"),
-             ComparisonPanel(state, figs), ReplayPanel(state, figs)]
-    # the editor shows the edge a delete-edge step asks for (until the editor has its own
-    # edge highlight, the edge's ends are highlighted as nodes)
-    story.param.watch(lambda e: setattr(graph.editor, "highlight",
-                                        list(e.new) if e.new else []), "highlight_edge")
+             ReplayPanel(state, figs, editor=graph.editor), ComparisonPanel(state, figs)]
+    # the editor shows the edge a delete-edge step asks for
+    story.param.watch(lambda e: graph.editor.highlight_edge(e.new), "highlight_edge")
     # a relative-state figure built later (a scenario with more states) gets the sizes too
     results.relative_column.param.watch(lambda _e: presenter.restyle(), "objects")
     state.start()
