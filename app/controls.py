@@ -171,7 +171,7 @@ class Controls(pn.viewable.Viewer):
         if name in MATRICES:
             self.state.set_matrix(name, event.new)
         elif event.new is None:
-            self.state.errors = {**self.state.errors, name: "must be a number"}
+            self.state.refuse(name, "must be a number")
         else:
             self.state.set(**{name: event.new})
 

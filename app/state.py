@@ -159,13 +159,18 @@ class ExplorerState(Runs, param.Parameterized):
                 self._run_comparison()  # drags run the main simulation only
         self.revision += 1
 
+    def refuse(self, name: str, message: str) -> None:
+        """The value typed for ``name`` is not even of the field's kind (an empty number box):
+        say ``message`` by the field; nothing runs until it is fixed."""
+        self.errors = {**self.errors, name: message}
+        self._not_runnable()
+
     def set_matrix(self, name: str, text: str) -> bool:
         """A, B or C typed as text; a new size of A resizes B and C (with a notice)."""
         try:
             M = parse_matrix(text, name)
         except MatrixTextError as exc:
-            self.errors = {**self.errors, name: str(exc)}
-            self._not_runnable()
+            self.refuse(name, str(exc))
             return False
         changes: dict = {name: M}
         sc = self.scenario

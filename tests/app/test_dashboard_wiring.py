@@ -416,3 +416,17 @@ def test_a_graph_size_above_the_limit_is_explained_not_clamped(dash):
     g._on_graph_preset()
     assert g.graph_error.visible and str(LIMITS.max_agents) in shown(g.graph_error)
     assert dash.state.scenario == before
+
+
+def test_an_emptied_number_box_is_refused_and_stops_the_run(dash):
+    s = dash.state
+    s.set(n_paths=40_000, T=5.0)  # long enough to be running when the box is emptied
+    assert s.running
+    dash.controls.inputs["T"].value = None  # what clearing the box sends
+    assert s.errors == {"T": "must be a number"} and not s.running
+    assert s.status()[0] == "invalid" and "T" in s.status()[1]
+    assert s.wait_idle(60)
+    assert not s.result_is_current  # nothing claims to be of these inputs
+    dash.controls.inputs["T"].value = 1.0
+    assert s.errors == {} and s.scenario.T == 1.0
+    assert s.wait_idle(60) and s.result.scenario == s.scenario
