@@ -38,7 +38,7 @@ from .presets import load_presets
 from .replay_panel import ReplayPanel
 from .results_panel import ResultsPanel
 from .share_panel import SharePanel, decode_link
-from .sharing import QUERY_KEY, ShareError
+from .sharing import QUERY_KEY, ShareError, query_value
 from .state import ExplorerState
 from .status_bar import StatusBar
 from .story_panel import StoryPanel
@@ -142,12 +142,25 @@ class Dashboard:
         self.export = ExportPanel(
             lambda: presenter_figures(self.figs, [self.graph.editor.figure]))
         self.results.relative_column.param.watch(self._on_relative_figures, "objects")
+        self._story_from_link(args)
         self.state.param.watch(self._on_preset_for_story, ["preset_key"])
         self.state.start()  # the views are listening: run
         self.template = self._template()
         if self.served:
             pn.state.on_session_destroyed(self._on_destroyed)
             pn.state.onload(self.share.on_load)
+
+    def _story_from_link(self, args) -> None:
+        """``?story=<preset key>`` opens the page at that story's first step (a lecturer's
+        link; with ``&presenter=1`` ready for the projector)."""
+        key = query_value(args, "story")
+        if not key:
+            return
+        if key in self.story.stories:
+            self.story.start(key)
+        else:
+            self.state.notice = (f"There is no story {key[:60]!r} (the link's ?story=): pick one "
+                                 f"under Stories. Stories: {', '.join(self.story.stories)}.")
 
     @callback
     def _on_relative_figures(self, event) -> None:

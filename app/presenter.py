@@ -24,6 +24,7 @@ import param
 from bokeh.models import Glyph, GlyphRenderer
 from panel.custom import JSComponent
 
+from .sharing import query_value
 from .widgets import ASSETS
 
 log = logging.getLogger(__name__)
@@ -150,19 +151,10 @@ def presenter_styles(figs, on: bool, extra: Iterable = ()) -> None:
 
 
 # --------------------------------------------------------------------------- the URL flag
-def _last(args: Mapping | None, key: str) -> str:
-    raw = (args or {}).get(key)
-    if isinstance(raw, (list, tuple)):
-        raw = raw[-1] if raw else None
-    if isinstance(raw, bytes):
-        raw = raw.decode("utf-8", errors="replace")
-    return "" if raw is None else str(raw).strip().lower()
-
-
 def presenter_from_args(args: Mapping | None) -> bool:
     """Whether ``?presenter=1`` (or true / yes / on, or a plot name) asks for presenter mode;
     ``args`` is ``pn.state.session_args`` ({name: [bytes, …]})."""
-    value = _last(args, "presenter")
+    value = query_value(args, "presenter")
     return value in _TRUE or value in PLOTS
 
 
@@ -170,7 +162,7 @@ def presenter_plot_from_args(args: Mapping | None) -> str | None:
     """The large plot a link asks for, ``?presenter=gains`` or ``?plot=gains``; None if none
     (or not one of :data:`PLOTS`)."""
     for key in ("presenter", "plot"):
-        value = _last(args, key)
+        value = query_value(args, key)
         if value in PLOTS:
             return value
     return None

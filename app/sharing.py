@@ -16,7 +16,7 @@ import numpy as np
 
 import engine
 
-__all__ = ["QUERY_KEY", "ShareError", "decode_view", "encode_view"]
+__all__ = ["QUERY_KEY", "ShareError", "decode_view", "encode_view", "query_value"]
 
 #: The query parameter holding the view: ``...?s=<payload>``.
 QUERY_KEY = "s"
@@ -88,3 +88,14 @@ def decode_view(text: str | bytes) -> tuple[engine.Scenario, np.ndarray | None, 
     if gammas is not None and not isinstance(gammas, str):
         gammas = None
     return scenario, positions, gammas
+
+
+def query_value(args, key: str) -> str:
+    """The last value of ``?key=…`` in ``pn.state.session_args`` ({name: [bytes, …]}), decoded,
+    stripped and lower-cased; "" when absent."""
+    raw = (args or {}).get(key)
+    if isinstance(raw, (list, tuple)):
+        raw = raw[-1] if raw else None
+    if isinstance(raw, bytes):
+        raw = raw.decode("utf-8", errors="replace")
+    return "" if raw is None else str(raw).strip().lower()
