@@ -92,6 +92,9 @@ class SessionGate:
         self._open: set[str] = set()
         self._recent: dict[str, deque] = defaultdict(deque)
         self._refused: dict[str, str] = {}
+        # Bokeh may re-create a discarded session (same id) before the old one's destroy hook
+        # has run: an id is gone only when every creation of it has been released
+        self._live: dict[str, int] = defaultdict(int)
         self._lock = threading.Lock()
 
     def session_created(self, session_id: str, address: str | None) -> None:
@@ -110,6 +113,7 @@ class SessionGate:
         """Register a new session; returns None when admitted, else the reason it is not."""
         now = self._clock()
         with self._lock:
+            self._live[session_id] += 1
             recent = self._recent[address or "?"]
             while recent and now - recent[0][0] > 60.0:
                 recent.popleft()
@@ -129,7 +133,13 @@ class SessionGate:
             return None
 
     def release(self, session_id: str) -> None:
+        """Bokeh's ``on_session_destroyed`` hook: one creation of ``session_id`` has ended."""
         with self._lock:
+            left = self._live.get(session_id, 0) - 1
+            if left > 0:
+                self._live[session_id] = left
+                return
+            self._live.pop(session_id, None)
             self._open.discard(session_id)
             self._refused.pop(session_id, None)
 

@@ -1,4 +1,4 @@
-"""Test graphs shared by the engine and security suites (importable: tests/ is on sys.path,
+"""Test graphs and graph references shared by the suites (importable: tests/ is on sys.path,
 as the directory of the top-level conftest.py)."""
 
 from __future__ import annotations
@@ -21,3 +21,16 @@ def digraph_with_tree(n: int, seed: int) -> sp.csr_array:
     W.sum_duplicates()
     W.data[:] = rng.uniform(0.5, 2.0, W.nnz)
     return W
+
+
+def nx_roots(W) -> list[set[int]]:
+    """Root strongly connected components of the flow graph j → i (W[i, j] > 0), computed with
+    networkx: a reference independent of engine.graphs."""
+    import networkx as nx
+
+    W = np.asarray(W)
+    G = nx.DiGraph()
+    G.add_nodes_from(range(len(W)))
+    G.add_edges_from((j, i) for i in range(len(W)) for j in range(len(W)) if W[i, j] > 0)
+    C = nx.condensation(G)
+    return [set(C.nodes[c]["members"]) for c in C if C.in_degree(c) == 0]

@@ -8,9 +8,9 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import networkx as nx
 import numpy as np
 import pytest
+from _graphs import nx_roots
 
 import engine
 from app.dashboard import create_app
@@ -128,15 +128,6 @@ def test_a_result_of_another_size_is_not_drawn_on_the_graph():
 
 
 # ----------------------------------------------------------------------------- root groups
-def nx_roots(W: np.ndarray) -> list[set[int]]:
-    """Root SCCs of the flow graph j → i (W[i, j] > 0), independent of engine.graphs."""
-    G = nx.DiGraph()
-    G.add_nodes_from(range(len(W)))
-    G.add_edges_from((j, i) for i in range(len(W)) for j in range(len(W)) if W[i, j] > 0)
-    C = nx.condensation(G)
-    return [set(C.nodes[c]["members"]) for c in C if C.in_degree(c) == 0]
-
-
 def random_digraph(n: int, p: float, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     W = (rng.random((n, n)) < p).astype(float)

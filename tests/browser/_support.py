@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 import socket
 import subprocess
+import sys
 import time
+from collections.abc import Iterator
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
 
 #: True when the network editor's tools for ``mode`` are active in the browser.
 JS_TOOLS_FOR_MODE = """(mode) => {
@@ -54,6 +61,25 @@ def stop_server(proc: subprocess.Popen) -> str:
         proc.kill()
         out, _ = proc.communicate()
     return out
+
+
+@contextlib.contextmanager
+def panel_serve(target: str | Path, *options: str, env: dict | None = None) -> Iterator[int]:
+    """``panel serve target *options`` from the repository, on a free port of 127.0.0.1 (its
+    own origin allowed), in a subprocess; yields the port once it listens. When it has
+    stopped, its log must hold no traceback of ours."""
+    port = free_port()
+    exe = Path(sys.executable).with_name("panel")
+    cmd = [str(exe), "serve", str(target), *options, "--port", str(port),
+           "--address", "127.0.0.1", "--allow-websocket-origin", f"127.0.0.1:{port}"]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, env={**os.environ, **(env or {})})
+    try:
+        wait_for_port(port, timeout=120)
+        yield port
+    finally:
+        out = stop_server(proc)
+    assert not our_tracebacks(out), out[-3000:]
 
 
 def our_tracebacks(log: str) -> list[str]:

@@ -8,15 +8,13 @@ axis labels, one file each or one zip; the figure that is not on the page is nam
 from __future__ import annotations
 
 import io
-import subprocess
-import sys
 import time
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
 
 import pytest
-from _support import free_port, our_tracebacks, stop_server, wait_for_port
+from _support import panel_serve
 from PIL import Image
 
 from app.figures import TimeFigures
@@ -46,22 +44,12 @@ JS_STATUS = "() => Bokeh.documents[0].get_model_by_name('export_status').text"
 
 @pytest.fixture(scope="module")
 def served():
-    port = free_port()
-    exe = Path(sys.executable).with_name("panel")
     # --setup runs the page module once before serving: it installs the app's security headers.
     # Bokeh's default unused-session lifetime: with a short one (500 ms) a page whose websocket
     # came later got a rebuilt session whose Panel stylesheets point at cdn.holoviz.org (seen
     # in 3 of 4 first pages), which the CSP blocks.
-    cmd = [str(exe), "serve", str(PAGE), "--setup", str(PAGE), "--port", str(port),
-           "--address", "127.0.0.1", "--allow-websocket-origin", f"127.0.0.1:{port}"]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
-    try:
-        wait_for_port(port, timeout=120)
+    with panel_serve(PAGE, "--setup", str(PAGE)) as port:
         yield f"http://127.0.0.1:{port}/{PAGE.stem}"
-    finally:
-        out = stop_server(proc)
-    assert not our_tracebacks(out), out[-3000:]
 
 
 def open_page(page, url: str) -> tuple[dict, float, list[str]]:
@@ -201,5 +189,6 @@ def test_the_dashboard_exports_every_figure_and_the_graph(page, app_server):
     assert any("graph" in n or "network" in n for n in names), names
     for name, img in images.items():
         assert img.format == "PNG" and min(img.size) > 50, (name, img.size)
-        assert len(set(img.convert("L").getdata())) > 2, name  # drawn, not blank
+        low, high = img.convert("L").getextrema()
+        assert high - low > 50, name  # drawn, not blank
     assert app.errors() == []

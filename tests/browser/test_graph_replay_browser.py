@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import math
 
-import networkx as nx
 import numpy as np
 import pytest
+from _graphs import nx_roots
 from test_dashboard import ARTIFACTS, open_app
 
 from app.editor_overlays import DEVIATION_PALETTE, EDGE_MARK_COLOR
@@ -65,14 +65,6 @@ def deviation(result) -> np.ndarray:
 def colour(v: float) -> str:
     n = len(DEVIATION_PALETTE)
     return DEVIATION_PALETTE[min(n - 1, int(v * n))]
-
-
-def nx_roots(W: np.ndarray) -> list[set[int]]:
-    G = nx.DiGraph()
-    G.add_nodes_from(range(len(W)))
-    G.add_edges_from((j, i) for i in range(len(W)) for j in range(len(W)) if W[i, j] > 0)
-    C = nx.condensation(G)
-    return [set(C.nodes[c]["members"]) for c in C if C.in_degree(c) == 0]
 
 
 def test_replay_colours_the_graph_and_root_groups_are_highlighted(page, app_server):

@@ -9,20 +9,16 @@ websocket Origin rule and its session limits.
 from __future__ import annotations
 
 import base64
-import contextlib
 import json
-import os
 import re
 import socket
-import subprocess
-import sys
 import time
 import urllib.request
 import zlib
 from pathlib import Path
 
 import pytest
-from _support import free_port, our_tracebacks, stop_server, wait_for_port
+from _support import panel_serve
 from test_dashboard import LOAD_TIMEOUT, WS_OPEN, open_app
 
 import engine
@@ -145,25 +141,12 @@ def test_an_upload_above_the_size_cap_is_refused_in_the_page(page, app_server, t
 
 
 # ---------------------------------------------------------------- the served command
-@contextlib.contextmanager
 def _serve(**limits):
-    """`panel serve app` as `make run` starts it, with ``limits`` as CONSENSUS_* variables;
-    yields its port. Its log must hold no traceback of ours."""
-    port = free_port()
-    exe = Path(sys.executable).with_name("panel")
-    cmd = [str(exe), "serve", "app", "--port", str(port), "--address", "127.0.0.1",
-           "--allow-websocket-origin", f"127.0.0.1:{port}", "--static-dirs", "assets=./assets",
-           # closed pages are destroyed within a second (Bokeh's default is 15 s)
-           "--check-unused-sessions", "500", "--unused-session-lifetime", "500"]
-    env = {**os.environ, **{f"CONSENSUS_{k.upper()}": str(v) for k, v in limits.items()}}
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, env=env)
-    try:
-        wait_for_port(port, timeout=120)
-        yield port
-    finally:
-        out = stop_server(proc)
-    assert not our_tracebacks(out), out[-3000:]
+    """`panel serve app` as `make run` starts it, with ``limits`` as CONSENSUS_* variables."""
+    return panel_serve("app", "--static-dirs", "assets=./assets",
+                       # closed pages are destroyed within a second (Bokeh's default is 15 s)
+                       "--check-unused-sessions", "500", "--unused-session-lifetime", "500",
+                       env={f"CONSENSUS_{k.upper()}": str(v) for k, v in limits.items()})
 
 
 @pytest.fixture(scope="module")

@@ -33,8 +33,6 @@ import json
 import logging
 import math
 import re
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -43,8 +41,7 @@ import pytest
 from _support import (
     JS_PANE_TEXT,
     free_port,
-    our_tracebacks,
-    stop_server,
+    panel_serve,
     wait_for_port,
 )
 
@@ -104,18 +101,8 @@ JS_FIG = """(name) => { const f = Bokeh.documents[0].get_model_by_name(name);
 @pytest.fixture(scope="module")
 def served():
     """``panel serve tests/browser/story_page.py`` in a subprocess: its URL."""
-    port = free_port()
-    exe = Path(sys.executable).with_name("panel")
-    cmd = [str(exe), "serve", str(PAGE), "--port", str(port), "--address", "127.0.0.1",
-           "--allow-websocket-origin", f"127.0.0.1:{port}"]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
-    try:
-        wait_for_port(port, timeout=120)
+    with panel_serve(PAGE) as port:
         yield f"http://127.0.0.1:{port}/{PAGE.stem}"
-    finally:
-        out = stop_server(proc)
-    assert not our_tracebacks(out), out[-3000:]
 
 
 class StoryServer:

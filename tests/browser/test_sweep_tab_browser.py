@@ -5,14 +5,15 @@ range box shows as text, and a click on a cell hands that cell's scenario to ``o
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from _support import JS_PANE_TEXT, free_port, our_tracebacks, stop_server, wait_for_port
+from _support import (
+    JS_PANE_TEXT,
+    panel_serve,
+)
 
 import engine
 from engine._sweep import derive_seeds
@@ -58,19 +59,9 @@ JS_CELL_XY = """([x, y]) => {
 
 @pytest.fixture(scope="module")
 def served():
-    port = free_port()
-    exe = Path(sys.executable).with_name("panel")
-    cmd = [str(exe), "serve", str(PAGE), "--port", str(port), "--address", "127.0.0.1",
-           "--allow-websocket-origin", f"127.0.0.1:{port}",
-           "--check-unused-sessions", "500", "--unused-session-lifetime", "500"]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
-    try:
-        wait_for_port(port, timeout=120)
+    with panel_serve(PAGE, "--check-unused-sessions", "500",
+                     "--unused-session-lifetime", "500") as port:
         yield f"http://127.0.0.1:{port}/{PAGE.stem}"
-    finally:
-        out = stop_server(proc)
-    assert not our_tracebacks(out), out[-3000:]
 
 
 def open_page(page, url: str) -> list[str]:

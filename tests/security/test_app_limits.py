@@ -197,6 +197,7 @@ def test_the_gate_limits_open_sessions_and_pages_per_address():
     assert gate.admit("a", "10.0.0.1") is None
     assert gate.admit("b", "10.0.0.2") is None
     assert "limit" in gate.admit("c", "10.0.0.3")         # two open already
+    gate.release("c")                                     # the refused page is closed
     gate.release("a")
     assert gate.admit("c", "10.0.0.1") is None
     gate.release("b")
@@ -209,6 +210,27 @@ def test_the_gate_limits_open_sessions_and_pages_per_address():
     gate.release("e")
     assert gate.admit("e", "10.0.0.1") is None            # the same page again: not counted
     assert gate.open_sessions == 1
+
+
+def test_a_session_recreated_before_its_old_destroy_hook_stays_counted():
+    # Bokeh removes a discarded session, awaits, then runs its destroy hook: a websocket that
+    # arrives in between re-creates the session (same id) first. Seen in CI: the place of a
+    # live page was freed and a fourth page admitted past a cap of three.
+    gate = SessionGate(max_sessions=2, per_minute=100)
+    assert gate.admit("a", "h") is None
+    assert gate.admit("a", "h") is None  # re-created
+    gate.release("a")                    # the old session's hook, late
+    assert gate.open_sessions == 1
+    assert gate.admit("b", "h") is None
+    assert "limit" in gate.admit("c", "h")
+    gate.session_created("x", "h")       # refused, then re-created and refused again
+    gate.session_created("x", "h")
+    gate.release("x")
+    assert "limit" in gate.refusal("x")  # the live page is still turned away
+    gate.release("x")
+    assert gate.refusal("x") is None
+    gate.release("a")                    # the live one closes
+    assert gate.open_sessions == 1 and gate.admit("d", "h") is None
 
 
 def test_limits_come_from_the_environment_and_bad_values_are_ignored():
