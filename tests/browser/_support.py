@@ -12,6 +12,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
+#: What Bokeh logs in the browser's console once the page's websocket is open.
+WS_OPEN = "Websocket connection 0 is now open"
 
 #: True when the network editor's tools for ``mode`` are active in the browser.
 JS_TOOLS_FOR_MODE = """(mode) => {
@@ -80,6 +82,29 @@ def panel_serve(target: str | Path, *options: str, env: dict | None = None) -> I
     finally:
         out = stop_server(proc)
     assert not our_tracebacks(out), out[-3000:]
+
+
+def wait_for(page, predicate, what: str, timeout: float = 120.0):
+    """Poll ``predicate`` (every 100 ms) until it is truthy; fail after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        page.wait_for_timeout(100)
+
+
+def open_page(page, url: str) -> list[str]:
+    """Load ``url`` and wait for its websocket; the list of dialogs the page opens (each
+    dismissed: markup that ran script would show up there)."""
+    console: list[str] = []
+    dialogs: list[str] = []
+    page.on("console", lambda m: console.append(m.text))
+    page.on("dialog", lambda d: (dialogs.append(d.message), d.dismiss()))
+    page.goto(url, timeout=120_000)
+    wait_for(page, lambda: any(WS_OPEN in t for t in console), "the websocket")
+    return dialogs
 
 
 def our_tracebacks(log: str) -> list[str]:

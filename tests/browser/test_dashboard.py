@@ -24,6 +24,7 @@ from _support import (
     JS_NODE_XY,
     JS_PANE_TEXT,
     JS_TOOLS_FOR_MODE,
+    WS_OPEN,
     free_port,
     stop_server,
     wait_for_port,
@@ -34,7 +35,6 @@ pytestmark = pytest.mark.browser
 REPO = Path(__file__).resolve().parents[2]
 ARTIFACTS = REPO / "test-artifacts"
 
-WS_OPEN = "Websocket connection 0 is now open"
 LOAD_TIMEOUT = 120_000  # ms: a fresh CI machine compiles the numba kernels on first use
 
 JS_COLUMN = """([name, col]) => {

@@ -14,14 +14,13 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from _support import panel_serve
+from _support import WS_OPEN, panel_serve
 from PIL import Image
 
 from app.figures import TimeFigures
 
 REPO = Path(__file__).resolve().parents[2]
 PAGE = Path(__file__).with_name("export_page.py")
-WS_OPEN = "Websocket connection 0 is now open"
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 SVG = "{http://www.w3.org/2000/svg}"
 #: figure name on the page -> file stem of its export

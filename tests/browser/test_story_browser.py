@@ -41,7 +41,9 @@ import pytest
 from _support import (
     JS_PANE_TEXT,
     free_port,
+    open_page,
     panel_serve,
+    wait_for,
     wait_for_port,
 )
 
@@ -53,7 +55,6 @@ REPO = Path(__file__).resolve().parents[2]
 PAGE = Path(__file__).with_name("story_page.py")
 ASSETS = REPO / "assets"
 STORIES_JSON = ASSETS / "stories.json"
-WS_OPEN = "Websocket connection 0 is now open"
 #: One walk per story of the file (a new story without a walk fails below).
 STORY_KEYS = list(json.loads(STORIES_JSON.read_text())["stories"])
 #: A step's ``focus`` → the CSS class of the view that shows it (the views' own classes).
@@ -168,27 +169,6 @@ def stories():
 
 
 # =============================================================================== page helpers
-def open_page(page, url: str) -> list[str]:
-    console: list[str] = []
-    dialogs: list[str] = []
-    page.on("console", lambda m: console.append(m.text))
-    page.on("dialog", lambda d: (dialogs.append(d.message), d.dismiss()))
-    page.goto(url, timeout=120_000)
-    wait_for(page, lambda: any(WS_OPEN in t for t in console), "the websocket")
-    return dialogs
-
-
-def wait_for(page, predicate, what: str, timeout: float = 120.0):
-    """Poll ``predicate`` (every 100 ms) until it is truthy; fail after ``timeout`` s."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        page.wait_for_timeout(100)
-
-
 def data(page, name: str) -> dict | None:
     return page.evaluate(JS_DATA, name)
 

@@ -5,14 +5,15 @@ range box shows as text, and a click on a cell hands that cell's scenario to ``o
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from _support import (
     JS_PANE_TEXT,
+    open_page,
     panel_serve,
+    wait_for,
 )
 
 import engine
@@ -20,7 +21,6 @@ from engine._sweep import derive_seeds
 
 REPO = Path(__file__).resolve().parents[2]
 PAGE = Path(__file__).with_name("sweep_page.py")
-WS_OPEN = "Websocket connection 0 is now open"
 HOSTILE = "<img src=x onerror=alert(1)>"
 GAMMAS, NOISES = (0.0, 0.5, 1.0), (0.5, 1.0, 1.5)
 
@@ -64,19 +64,6 @@ def served():
         yield f"http://127.0.0.1:{port}/{PAGE.stem}"
 
 
-def open_page(page, url: str) -> list[str]:
-    console: list[str] = []
-    dialogs: list[str] = []
-    page.on("console", lambda m: console.append(m.text))
-    page.on("dialog", lambda d: (dialogs.append(d.message), d.dismiss()))
-    page.goto(url, timeout=120_000)
-    deadline = time.monotonic() + 120
-    while not any(WS_OPEN in text for text in console):
-        assert time.monotonic() < deadline, f"the websocket never opened: {console[-5:]}"
-        page.wait_for_timeout(50)
-    return dialogs
-
-
 def fill(page, css: str, text: str) -> None:
     box = page.locator(f"{css} input")
     box.fill(text)
@@ -85,16 +72,6 @@ def fill(page, css: str, text: str) -> None:
 
 def text(page, css: str) -> str:
     return page.locator(css).first.evaluate(JS_PANE_TEXT) or ""
-
-
-def wait_for(page, predicate, what: str, timeout: float = 120.0):
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        page.wait_for_timeout(100)
 
 
 def expected_ms_ratio() -> list[float]:
