@@ -45,11 +45,11 @@ def _fall(ratio: float) -> str:
         f"grows {ratio:.3g}×"
 
 
-def summary_text(result: engine.Result, fit=None) -> tuple[str, str]:
-    """``(kind, text)``: the result in one line (plain text, escaped where it becomes HTML)."""
+def summary_text(result: engine.Result, fit=None, report=None) -> tuple[str, str]:
+    """``(kind, text)``: the result in one line (plain text, escaped where it becomes HTML);
+    ``report`` is the ``engine.TheoremReport`` of ``result.scenario`` (its guaranteed δ)."""
     d = np.asarray(result.ms_disagreement, dtype=float)
     t = np.asarray(result.t, dtype=float)
-    sc = result.scenario
     if result.n_paths_used == 0 or d.size == 0 or not np.isfinite(d[[0, -1]]).all():
         return "none", "No statistics: every path diverged (see the message above)."
     ratio = float(d[-1] / d[0]) if d[0] > 0 else math.nan
@@ -58,10 +58,6 @@ def summary_text(result: engine.Result, fit=None) -> tuple[str, str]:
              f"{_fall(ratio) if math.isfinite(ratio) else 'starts at 0'} — {words}"]
     if fit is not None and math.isfinite(fit.rate):
         parts.append(f"fitted rate {plot_trust.rate_text(fit)}")
-    try:
-        report = engine.check_theorems(sc)
-    except engine.EngineError:
-        report = None
     if report is not None and report.rate_guaranteed:
         parts.append(f"guaranteed δ = {report.delta:.3g}")
     gains = np.asarray(result.mean_gain, dtype=float)
@@ -105,7 +101,8 @@ class ResultSummary(pn.viewable.Viewer):
         if res is self._of:
             return
         self._of = res
-        kind, text = summary_text(res, engine.fit_rate(res))  # NaN rate: left out
+        # the state's report is of this scenario (the line is drawn only for a current run)
+        kind, text = summary_text(res, engine.fit_rate(res), s.report)  # NaN rate: left out
         self.pane.param.update(
             object=f'<span class="summary-{kind}">{as_html(text)}</span>', visible=True)
 

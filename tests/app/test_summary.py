@@ -31,7 +31,7 @@ def test_the_line_quotes_the_result_and_judges_the_fall(preset, kind):
     sc = getattr(engine.presets, preset)(n_paths=20, seed=3)
     res = engine.simulate(sc)
     d = np.asarray(res.ms_disagreement)
-    got, text = summary_text(res, engine.fit_rate(res))
+    got, text = summary_text(res, engine.fit_rate(res), engine.check_theorems(sc))
     assert got == kind  # the teaching claims (tests/engine) say which side each preset is on
     numbers = _numbers(text)
     assert any(abs(x - d[0]) <= 1e-3 * d[0] for x in numbers)  # start, 3 significant digits
@@ -48,7 +48,7 @@ def test_guaranteed_rate_only_where_a_theorem_gives_one():
     und = engine.presets.paper_undirected(n_paths=10, T=2.0, dt=1e-2)
     rep = engine.check_theorems(und)
     res = engine.simulate(und)
-    text = summary_text(res, engine.fit_rate(res))[1]
+    text = summary_text(res, engine.fit_rate(res), rep)[1]
     assert ("guaranteed δ" in text) == bool(rep.rate_guaranteed)
     if rep.rate_guaranteed:
         assert f"guaranteed δ = {rep.delta:.3g}" in text
