@@ -332,8 +332,11 @@ class StoryPanel(pn.viewable.Viewer):
             mark = "done ✓" if satisfied else "not yet"
             self.task_html.object = (f'<div class="story-task{" done" if satisfied else ""}">'
                                      f'{as_html(task)} <span class="state">{mark}</span></div>')
-            self.act_button.param.update(label=button, visible=not satisfied or
-                                         action.kind == "press")
+            # a done step greys its button rather than hiding it: the row below must not
+            # jump from under a pointer on its way to "Leave" or "Next"
+            finished = bool(satisfied) and action.kind != "press"
+            self.act_button.param.update(label="Done ✓" if finished else button,
+                                         disabled=finished, visible=True)
         else:
             self.task_html.object = ""
             self.act_button.visible = False

@@ -115,17 +115,20 @@ def test_delete_edge_step_is_done_after_set_graph_without_that_edge(state, prese
     panel.goto(2)
     step = panel.step
     assert step.action.kind == "delete_edge" and step.action.edge == (0, 3)
-    assert not panel.done and panel.act_button.visible
+    assert not panel.done and panel.act_button.visible and not panel.act_button.disabled
     W = _dense(state.scenario.adjacency)
     assert W[3, 0] > 0
     W[3, 0] = 0.0
     state.set_graph(W)
     assert panel.done and not panel.next_button.disabled
-    assert not panel.act_button.visible
+    # greyed, not hidden: the buttons below it stay where the pointer is
+    assert panel.act_button.visible and panel.act_button.disabled
+    assert panel.act_button.label == "Done ✓"
     # undone again (the edge back): not done any more
     W[3, 0] = 1.0
     state.set_graph(W)
     assert not panel.done and panel.next_button.disabled
+    assert not panel.act_button.disabled and panel.act_button.label == "Do it for me"
     assert panel.highlight_edge == (0, 3)
 
 

@@ -206,6 +206,7 @@ def test_a_story_step_highlights_the_arrow_to_delete(page, app_server):
     page.locator(".story-act button").click()  # "Do it for me" deletes the edge
     app.wait(lambda: marked() == [], "no highlighted arrow once it is deleted", 20)
     assert (0, 3) not in set(zip(edges()["source"], edges()["target"], strict=True))
+    app.wait(lambda: page.locator(".story-act button").is_disabled(), "the step shown done", 10)
     page.locator(".story-leave button").click()
     app.wait(lambda: not app.dash.story.active, "the story left", 10)
     assert app.errors() == []

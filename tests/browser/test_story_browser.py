@@ -285,6 +285,10 @@ class Walk:
             assert button.inner_text().strip() == "Do it for me"
             button.click()
             wait_for(self.page, lambda: "done ✓" in self.task_text(), "the step marked done")
+            # greyed in place, not hidden: nothing below it moves
+            wait_for(self.page, lambda: button.is_disabled() and button.is_visible(),
+                     "the step's button greyed", 10)
+            assert button.inner_text().strip() == "Done ✓"
             self.expected = self.story.scenario_at(self.k - 1, perform_drags=True)
             if self.k < self.n:
                 wait_for(self.page,
