@@ -465,7 +465,10 @@ def simulate_batch(
                                     lanes at each record), so the caller merges blocks with
                                     Chan's update and the variance never suffers the
                                     cancellation of Σc² − (Σc)²/n                  (zeroed)
-      traces (n_blocks·lanes, R, 1 + n + n_band)   per path |ϑ|², Σ_i (x_ik − x_1k)², c_b
+      traces (n_blocks, R, 1 + n + n_band, lanes)  per path |ϑ|², Σ_i (x_ik − x_1k)², c_b,
+                                    the lanes innermost: a record's values of a block are
+                                    written as contiguous runs (a path-major layout wrote
+                                    one scattered value per lane)
       diverged_step (n_blocks·lanes,)  −1 ok, −2 unused slot, −3 cancelled before the block
                                     finished, else the first step k whose state broke the
                                     bound (exact)
@@ -534,6 +537,9 @@ def simulate_batch(
         s3 = np.empty(lanes, dtype=np.uint64)
         state = np.empty(4, dtype=np.uint64)
         cos_tmp = np.empty(lanes)
+        rec_total = np.empty(lanes)
+        rec_mean = np.empty(lanes)
+        rec_comp = np.empty(lanes)
         # A lane that diverges is excluded from the block sums by integrating the block once
         # more with its weight set to 0 (paths are deterministic): no per-path buffers.
         # The first pass tests for divergence only before each record (every state that
@@ -579,29 +585,44 @@ def simulate_batch(
                 _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
                        protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain, norm2, sigma, quad)
                 if k % record_every == 0:
+                    # lanes innermost (they vectorise); every per-path sum keeps its order
+                    # (components, then agents), every block sum the lane order
+                    for lane in range(lanes):
+                        rec_total[lane] = 0.0
+                    for a in range(n):
+                        for lane in range(lanes):
+                            rec_mean[lane] = 0.0
+                            rec_comp[lane] = 0.0
+                        for i in range(n_agents):
+                            for lane in range(lanes):
+                                rec_mean[lane] += x[i, a, lane]
+                        for lane in range(lanes):
+                            rec_mean[lane] /= n_agents
+                        for i in range(n_agents):
+                            block_sum = 0.0
+                            for lane in range(lanes):
+                                dev = x[i, a, lane] - rec_mean[lane]
+                                rec_total[lane] += dev * dev
+                                e = x[i, a, lane] - x[0, a, lane]
+                                e2 = e * e
+                                rec_comp[lane] += e2
+                                block_sum += weight[lane] * e2
+                            acc_rel[local_block, rec, i, a] = block_sum
+                        for lane in range(lanes):
+                            traces[local_block, rec, 1 + a, lane] = rec_comp[lane]
+                    for i in range(n_agents):
+                        block_sum = 0.0
+                        for lane in range(lanes):
+                            block_sum += weight[lane] * c[i, lane]
+                        acc_gain[local_block, rec, i] = block_sum
+                    for lane in range(lanes):
+                        traces[local_block, rec, 0, lane] = rec_total[lane]
+                    for b in range(n_band):
+                        for lane in range(lanes):
+                            traces[local_block, rec, 1 + n + b, lane] = c[b, lane]
                     for lane in range(lanes):
                         row = local_block * lanes + lane
                         path = block * lanes + lane
-                        total = 0.0
-                        for a in range(n):
-                            mean = 0.0
-                            for i in range(n_agents):
-                                mean += x[i, a, lane]
-                            mean /= n_agents
-                            comp = 0.0
-                            x0a = x[0, a, lane]
-                            for i in range(n_agents):
-                                dev = x[i, a, lane] - mean
-                                total += dev * dev
-                                e = x[i, a, lane] - x0a
-                                acc_rel[local_block, rec, i, a] += weight[lane] * (e * e)
-                                comp += e * e
-                            traces[row, rec, 1 + a] = comp
-                        traces[row, rec, 0] = total
-                        for i in range(n_agents):
-                            acc_gain[local_block, rec, i] += weight[lane] * c[i, lane]
-                        for b in range(n_band):
-                            traces[row, rec, 1 + n + b] = c[b, lane]
                         if done[lane] < 0:
                             top = max_input[row]
                             for i in range(n_agents):
@@ -789,7 +810,8 @@ def simulate_batch(
 @njit(cache=True, nogil=True, error_model="numpy")
 def accumulate_log_histogram(traces, ok, first_record, last_record, hist, low, high,
                              octave_first_bin, octave_edges, first_exponent):
-    """Add the rows ``ok`` of ``traces`` (P, R, q) to log histograms, records [first, last).
+    """Add the paths ``ok`` (B·L,) of ``traces`` (B, R, q, L) to log histograms, records
+    [first, last).
 
     Bin k of ``hist`` (R, q, bins) holds edge_k ≤ v < edge_(k+1) for increasing edges. The
     bin is found without a logarithm: v = m·2^e (``frexp``, m in [0.5, 1)); octave
@@ -799,48 +821,52 @@ def accumulate_log_histogram(traces, ok, first_record, last_record, hist, low, h
     Distinct record ranges touch distinct parts of the outputs, so ranges can be filled by
     different threads; counts do not depend on order.
     """
+    n_blocks, _, q, lanes = traces.shape
     n_bins = hist.shape[2]
     n_octaves, width = octave_edges.shape
-    q = traces.shape[2]
+    # frexp's exponent of a positive double is its biased exponent field − 1022 (a subnormal
+    # gives −1022, below every octave of the table either way): read it from the bits
+    bits = traces.view(np.int64)
     for r in range(first_record, last_record):  # record outermost: hist[r] stays in cache
-        for row in range(traces.shape[0]):
-            if not ok[row]:
-                continue
+        for blk in range(n_blocks):
             for j in range(q):
-                v = traces[row, r, j]
-                if v < low[r, j]:
-                    low[r, j] = v
-                if v > high[r, j]:
-                    high[r, j] = v
-                index = 0
-                if v > 0.0:
-                    if v == np.inf:
-                        index = n_bins - 1
-                    else:
-                        _mantissa, exponent = math.frexp(v)
-                        octave = exponent - first_exponent
-                        if octave < 0:
-                            index = 0
-                        elif octave >= n_octaves:
+                for lane in range(lanes):
+                    if not ok[blk * lanes + lane]:
+                        continue
+                    v = traces[blk, r, j, lane]
+                    if v < low[r, j]:
+                        low[r, j] = v
+                    if v > high[r, j]:
+                        high[r, j] = v
+                    index = 0
+                    if v > 0.0:
+                        if v == np.inf:
                             index = n_bins - 1
                         else:
-                            index = octave_first_bin[octave]
-                            for k in range(width):
-                                if v >= octave_edges[octave, k]:
-                                    index += 1
-                            if index > n_bins - 1:
+                            exponent = ((bits[blk, r, j, lane] >> 52) & 0x7FF) - 1022
+                            octave = exponent - first_exponent
+                            if octave < 0:
+                                index = 0
+                            elif octave >= n_octaves:
                                 index = n_bins - 1
-                hist[r, j, index] += 1
+                            else:
+                                index = octave_first_bin[octave]
+                                for k in range(width):
+                                    if v >= octave_edges[octave, k]:
+                                        index += 1
+                                if index > n_bins - 1:
+                                    index = n_bins - 1
+                    hist[r, j, index] += 1
     return None
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def block_moments(traces, ok, lanes, n_cols, counts, means, m2s):
-    """Per block b (rows [b·lanes, (b+1)·lanes) of ``traces`` (P, R, q)): the number of rows
-    ``ok``, and the mean and centred sum of squares (two passes) of their columns j < n_cols,
-    into ``counts`` (B,), ``means`` and ``m2s`` (B, R, n_cols); NaN means for empty blocks."""
-    n_blocks = counts.shape[0]
-    n_records = traces.shape[1]
+def block_moments(traces, ok, n_cols, counts, sums, means, m2s):
+    """Per block b of ``traces`` (B, R, q, L): the number of its lanes ``ok`` (B·L,), and the
+    sum (in lane order), mean and centred sum of squares (two passes) of their columns
+    j < n_cols, into ``counts`` (B,), ``sums``, ``means`` and ``m2s`` (B, R, n_cols); NaN means
+    for empty blocks."""
+    n_blocks, n_records, _, lanes = traces.shape
     for b in range(n_blocks):
         first = b * lanes
         count = 0
@@ -848,59 +874,84 @@ def block_moments(traces, ok, lanes, n_cols, counts, means, m2s):
             if ok[first + lane]:
                 count += 1
         counts[b] = count
-        # row-major passes over the block's rows (contiguous records), not lane-innermost
         for r in range(n_records):
             for j in range(n_cols):
-                means[b, r, j] = 0.0
-                m2s[b, r, j] = 0.0
-        for lane in range(lanes):
-            if ok[first + lane]:
-                for r in range(n_records):
-                    for j in range(n_cols):
-                        means[b, r, j] += traces[first + lane, r, j]
-        for r in range(n_records):
-            for j in range(n_cols):
-                means[b, r, j] = means[b, r, j] / count if count > 0 else np.nan
-        for lane in range(lanes):
-            if ok[first + lane]:
-                for r in range(n_records):
-                    for j in range(n_cols):
-                        dev = traces[first + lane, r, j] - means[b, r, j]
-                        m2s[b, r, j] += dev * dev
+                total = 0.0
+                for lane in range(lanes):
+                    if ok[first + lane]:
+                        total += traces[b, r, j, lane]
+                mean = total / count if count > 0 else np.nan
+                m2 = 0.0
+                for lane in range(lanes):
+                    if ok[first + lane]:
+                        dev = traces[b, r, j, lane] - mean
+                        m2 += dev * dev
+                sums[b, r, j] = total
+                means[b, r, j] = mean
+                m2s[b, r, j] = m2
     return None
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def accumulate_groups(traces, rows, paths, column, sums, counts):
-    """Add ``traces[rows[i], :, column]`` to ``sums[paths[i] % G]`` (G, R) and count it, in the
-    order of ``rows``: the sums of a group do not depend on how the rows were batched."""
+def accumulate_groups(traces, ok, first_path, column, sums, counts):
+    """Add ``traces[b, :, column, lane]`` of the paths ``ok`` (B·L,) — global path
+    ``first_path + b·L + lane`` — to ``sums[path % G]`` (G, R) and count it. Every sum takes
+    its paths in increasing order: a group's sums do not depend on how paths were batched."""
+    n_blocks, n_records, _, lanes = traces.shape
     n_groups = sums.shape[0]
-    n_records = traces.shape[1]
-    for i in range(rows.shape[0]):
-        g = paths[i] % n_groups
-        counts[g] += 1
-        row = rows[i]
-        for r in range(n_records):
-            sums[g, r] += traces[row, r, column]
+    for p in range(n_blocks * lanes):
+        if ok[p]:
+            counts[(first_path + p) % n_groups] += 1
+    for r in range(n_records):
+        for b in range(n_blocks):
+            for lane in range(lanes):
+                p = b * lanes + lane
+                if ok[p]:
+                    sums[(first_path + p) % n_groups, r] += traces[b, r, column, lane]
     return None
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def merge_top_values(traces, rows, top):
+def merge_top_values(traces, ok, top):
     """Keep in ``top`` (R, q, k), sorted ascending along its last axis, the k largest of its
-    values and of ``traces[rows, r, j]`` (j < q) for every record r. The result is a set of
-    values: the same for any order or batching of the rows. NaN never enters."""
+    values and of ``traces[b, r, j, lane]`` (B, R, q, L) over the paths ``ok`` (B·L,), for
+    every record r and j < q. The result is a set of values: the same for any order or
+    batching of the paths. NaN never enters."""
     n_records, q, k = top.shape
-    for i in range(rows.shape[0]):
-        row = rows[i]
-        for r in range(n_records):
-            for j in range(q):
-                v = traces[row, r, j]
-                if not v > top[r, j, 0]:
-                    continue
-                slot = 0  # drop the smallest, slide the larger ones down until v fits
-                while slot + 1 < k and top[r, j, slot + 1] < v:
-                    top[r, j, slot] = top[r, j, slot + 1]
-                    slot += 1
-                top[r, j, slot] = v
+    n_blocks, _, _, lanes = traces.shape
+    for r in range(n_records):  # record outermost: top[r] stays in cache
+        for j in range(q):
+            for b in range(n_blocks):
+                for lane in range(lanes):
+                    if not ok[b * lanes + lane]:
+                        continue
+                    v = traces[b, r, j, lane]
+                    if not v > top[r, j, 0]:
+                        continue
+                    slot = 0  # drop the smallest, slide the larger ones down until v fits
+                    while slot + 1 < k and top[r, j, slot + 1] < v:
+                        top[r, j, slot] = top[r, j, slot + 1]
+                        slot += 1
+                    top[r, j, slot] = v
     return None
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def gather_paths(traces, ok, out, offset):
+    """Copy the paths ``ok`` (B·L,) of ``traces`` (B, R, q, L), in path order, into
+    ``out[:, :, offset:]`` (R, q, ≥ offset + count): per record and quantity one contiguous
+    run of paths, ready to sort. Returns the number copied."""
+    n_blocks, n_records, q, lanes = traces.shape
+    count = 0
+    for p in range(ok.shape[0]):
+        if ok[p]:
+            count += 1
+    for r in range(n_records):
+        for j in range(q):
+            slot = offset
+            for b in range(n_blocks):
+                for lane in range(lanes):
+                    if ok[b * lanes + lane]:
+                        out[r, j, slot] = traces[b, r, j, lane]
+                        slot += 1
+    return count

@@ -70,17 +70,20 @@ class RunningMoments:
         self.m2 = self.m2 + m2 + delta * delta * (self.count * count / total)
         self.count = total
 
-    def merge_blocks(self, traces: np.ndarray, ok: np.ndarray, lanes: int) -> None:
-        """Merge, in block order, the blocks of ``lanes`` rows of ``traces`` (P, R, q) counting
-        the rows ``ok`` (P,), columns j < shape[-1]; each block's mean and M2 in two passes."""
-        n_blocks = ok.shape[0] // lanes
+    def merge_blocks(self, traces: np.ndarray, ok: np.ndarray) -> np.ndarray:
+        """Merge, in block order, the blocks of ``traces`` (B, R, q, L) counting their paths
+        ``ok`` (B·L,), columns j < shape[-1]; each block's mean and M2 in two passes. Returns
+        the blocks' sums (B, R, shape[-1]), each in lane order, for the caller's totals."""
+        n_blocks = traces.shape[0]
         R, q = self.mean.shape
         counts = np.empty(n_blocks, dtype=np.int64)
+        sums = np.empty((n_blocks, R, q))
         means = np.empty((n_blocks, R, q))
         m2s = np.empty((n_blocks, R, q))
-        _kernels.block_moments(traces, ok, lanes, q, counts, means, m2s)
+        _kernels.block_moments(traces, ok, q, counts, sums, means, m2s)
         for g in range(n_blocks):
             self.merge(int(counts[g]), means[g], m2s[g])
+        return sums
 
     def half_width(self, level: float = CI_LEVEL) -> np.ndarray:
         """Half-width t_{n−1} · s/√n of the normal-theory interval for the mean (NaN, n < 2)."""
@@ -105,10 +108,10 @@ class TopValues:
     def __init__(self, k_store: int, shape: tuple[int, int]):
         self.values = np.full(shape + (k_store,), -np.inf)
 
-    def add(self, traces: np.ndarray, rows: np.ndarray) -> None:
-        """Merge ``traces[rows, :, :q]`` ((P, R, ≥ q) per-path values): a set, the same in any
-        order."""
-        _kernels.merge_top_values(traces, rows, self.values)
+    def add(self, traces: np.ndarray, ok: np.ndarray) -> None:
+        """Merge the paths ``ok`` (B·L,) of ``traces`` (B, R, ≥ q, L), columns j < q: a set,
+        the same in any order."""
+        _kernels.merge_top_values(traces, ok, self.values)
 
     def sorted(self) -> np.ndarray:
         """The kept values (k_store, R, q), largest first."""
@@ -148,9 +151,10 @@ class GroupSums:
         self.sums = np.zeros((n_groups, n_records))
         self.counts = np.zeros(n_groups, dtype=np.int64)
 
-    def add(self, traces: np.ndarray, rows: np.ndarray, paths: np.ndarray, column: int) -> None:
-        """Add ``traces[rows, :, column]`` (the global ``paths``), row after row."""
-        _kernels.accumulate_groups(traces, rows, paths, column, self.sums, self.counts)
+    def add(self, traces: np.ndarray, ok: np.ndarray, first_path: int, column: int) -> None:
+        """Add column ``column`` of the paths ``ok`` (B·L,) of ``traces`` (B, R, q, L), whose
+        first path is the global ``first_path``, in path order."""
+        _kernels.accumulate_groups(traces, ok, first_path, column, self.sums, self.counts)
 
     def means(self) -> np.ndarray:
         with np.errstate(invalid="ignore", divide="ignore"):

@@ -312,7 +312,7 @@ def _run_blocks(args, lanes, first_block, size, threads, n_paths, n_sample, acc_
     def run(lo: int, hi: int) -> None:
         a, b = lo - first_block, hi - first_block
         _kernels.simulate_batch(*args, lo, hi - lo, L, n_paths, n_sample, acc_rel[a:b],
-                                acc_gain[a:b], acc_gain_m2[a:b], traces[a * L:b * L],
+                                acc_gain[a:b], acc_gain_m2[a:b], traces[a:b],
                                 diverged_step[a * L:b * L], max_input[a * L:b * L], *samples,
                                 flag)
 
@@ -373,22 +373,47 @@ def _quantiles_from_histogram(hist: np.ndarray, n_used: int, low: np.ndarray,
     return out
 
 
-def _ensemble_quantiles(exact: list[np.ndarray] | None, hist: np.ndarray, n_used: int,
+def _ensemble_quantiles(exact: np.ndarray | None, hist: np.ndarray, n_used: int,
                         low: np.ndarray, high: np.ndarray, threads: int = 1) -> np.ndarray:
-    """Quantiles (3, R, q): exact from the kept traces, else from the histograms.
+    """Quantiles (3, R, q): exact from the kept values (R, q, ≥ n_used), else from the
+    histograms.
 
-    Exact quantiles are computed for ranges of records on the worker threads (NumPy's
-    partition releases the GIL): the same numbers as one ``np.quantile`` call.
+    Exact quantiles are computed for ranges of records on the worker threads (NumPy's sort
+    releases the GIL): the same numbers as one ``np.quantile`` call over all paths.
     """
     if exact is not None:
         if n_used == 0:
             return np.full((len(QUANTILE_LEVELS),) + hist.shape[:2], np.nan)
-        values = exact[0] if len(exact) == 1 else np.concatenate(exact, axis=0)
         parts = _split_over_workers(
-            0, values.shape[1], threads, min_share=50,
-            work=lambda lo, hi: np.quantile(values[:, lo:hi], QUANTILE_LEVELS, axis=0))
+            0, exact.shape[0], threads, min_share=50,
+            work=lambda lo, hi: sorted_quantiles(exact[lo:hi, :, :n_used], QUANTILE_LEVELS))
         return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
     return _quantiles_from_histogram(hist, n_used, low, high)
+
+
+def sorted_quantiles(values: np.ndarray, levels) -> np.ndarray:
+    """``np.quantile(values, levels, axis=-1)`` (the default "linear" method, Hyndman & Fan's
+    type 7) for finite ``values`` (..., P), through one sort along the last axis.
+
+    NumPy's partition of a column for several order statistics at once is several times slower
+    than sorting it; the interpolation below is NumPy's own: virtual index q·(P − 1), the
+    neighbours below and above, and the lerp that is exact at both ends.
+    """
+    P = values.shape[-1]
+    columns = np.sort(values, axis=-1).reshape(-1, P)
+    levels = np.asarray(levels, dtype=float)
+    virtual = (P - 1) * levels
+    below = np.floor(virtual)
+    gamma = virtual - below
+    below = np.clip(below, 0, P - 1).astype(np.int64)
+    above = np.minimum(below + 1, P - 1)
+    at_top = virtual >= P - 1
+    below[at_top] = above[at_top] = P - 1
+    a, b = columns[:, below].T, columns[:, above].T  # (levels, columns)
+    g = gamma[:, None]
+    diff = b - a
+    out = np.where(g >= 0.5, b - diff * (1.0 - g), a + diff * g)
+    return out.reshape((len(levels),) + values.shape[:-1])
 
 
 def _octave_table(first_exponent: int = -140, last_exponent: int = 140):
@@ -415,6 +440,25 @@ def _histogram_batch(traces, ok, hist, low, high, threads) -> None:
                                           *_OCTAVES)
 
     _split_over_workers(0, traces.shape[1], threads, work)
+
+
+class _BatchBuffers:
+    """The kernel's per-batch outputs, reused from batch to batch (views of the first
+    ``size`` blocks), reallocated only when a batch needs more blocks than any before."""
+
+    def __init__(self, R: int, N: int, n: int, q: int, lanes: int):
+        self.shape = (R, N, n, q, lanes)
+        self.blocks = 0
+
+    def take(self, size: int):
+        if size > self.blocks:
+            R, N, n, q, L = self.shape
+            self.blocks = size
+            self.arrays = (np.empty((size, R, N, n)), np.empty((size, R, N)),
+                           np.empty((size, R, N)), np.zeros((size, R, q, L)),
+                           np.empty(size * L, dtype=np.int64), np.empty(size * L))
+        L = self.shape[-1]
+        return tuple(a[:size] if i < 4 else a[:size * L] for i, a in enumerate(self.arrays))
 
 
 class _KernelFlag:
@@ -492,7 +536,8 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
     top = _stats.TopValues(_stats.tail_k_store(scenario.n_paths), (R, 1 + n))
     groups = _stats.GroupSums(R)
     keep_exact = scenario.n_paths <= EXACT_QUANTILE_MAX_PATHS
-    exact: list[np.ndarray] | None = [] if keep_exact else None
+    # up to EXACT_QUANTILE_MAX_PATHS paths: every path's values, by record and quantity
+    exact = np.empty((R, q, scenario.n_paths)) if keep_exact else None
     hist = np.zeros((R, q, 1 if keep_exact else N_BINS), dtype=np.int32)  # ≤ 1e7 paths
     trace_low = np.full((R, q), np.inf)
     trace_high = np.full((R, q), -np.inf)
@@ -515,15 +560,14 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
 
     block = 0
     sizer = _BatchSizer(threads, max_batch)
+    # one set of batch buffers for the whole run, grown to the largest batch: fresh pages
+    # for every batch cost more than the kernel's writes into them (the kernel zeroes the
+    # block sums; a trace row is read only when its path ran to the end without diverging)
+    buffers = _BatchBuffers(R, N, n, q, L)
     while block < n_blocks:
         size = sizer.next(n_blocks - block)
         batch_start = time.perf_counter()
-        acc_rel = np.zeros((size, R, N, n))
-        acc_gain = np.zeros((size, R, N))
-        acc_gain_m2 = np.zeros((size, R, N))
-        traces = np.zeros((size * L, R, q))
-        diverged_step = np.empty(size * L, dtype=np.int64)
-        max_input = np.empty(size * L)
+        acc_rel, acc_gain, acc_gain_m2, traces, diverged_step, max_input = buffers.take(size)
         _run_blocks(prep.args, L, block, size, threads, scenario.n_paths, S, acc_rel, acc_gain,
                     acc_gain_m2, traces, diverged_step, max_input,
                     (sample_x, sample_gain, sample_sigma_gain, sample_input_norm), flag,
@@ -533,7 +577,7 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
         if stopped.any():  # cancelled inside the kernel: keep only the blocks that finished
             size = int(np.argmax(stopped)) // L
             diverged_step = diverged_step[:size * L]
-            traces = traces[:size * L]
+            traces = traces[:size]
             max_input = max_input[:size * L]
             first_lost = (block + size) * L
             sample_x[first_lost:] = np.nan
@@ -542,20 +586,19 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
             sample_input_norm[first_lost:] = np.nan
         ran = diverged_step >= -1
         ok = diverged_step == -1
+        block_sums = moments.merge_blocks(traces, ok)
         for g in range(size):  # merge in block order: thread-count independent
             total_rel += acc_rel[g]
             total_gain += acc_gain[g]
-            rows = slice(g * L, (g + 1) * L)
-            total_dis += traces[rows, :, 0][ok[rows]].sum(axis=0)
-        moments.merge_blocks(traces, ok, L)
+            total_dis += block_sums[g, :, 0]
         for g, count in enumerate(ok.reshape(size, L).sum(axis=1)):
             if count:
                 gain_moments.merge(int(count), acc_gain[g] / count, acc_gain_m2[g])
-        ok_rows = np.flatnonzero(ok)
-        top.add(traces, ok_rows)
-        groups.add(traces, ok_rows, block * L + ok_rows, 0)
+        top.add(traces, ok)
+        groups.add(traces, ok, block * L, 0)
         paths = slice(block * L, block * L + int(ran.sum()))
-        final_disagreement[paths] = np.where(ok[ran], traces[ran, -1, 0], np.nan)
+        final_disagreement[paths] = np.where(ok[ran], traces[:, -1, 0, :].reshape(-1)[ran],
+                                             np.nan)
         max_input_norm[paths] = np.where(ok[ran], max_input[ran], np.nan)
         bad = np.flatnonzero(ran & ~ok)
         if bad.size:
@@ -565,7 +608,7 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
                                                                            t_bad)
         if ok.any():
             if exact is not None:
-                exact.append(traces[ok])
+                _kernels.gather_paths(traces, ok, exact, n_used)
             else:
                 _histogram_batch(traces, ok, hist, trace_low, trace_high, threads)
         n_done += int(ran.sum())
@@ -581,7 +624,6 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
                                             threads)
         else:
             quantiles = np.full((len(QUANTILE_LEVELS), R, q), np.nan)
-        del acc_rel, acc_gain, acc_gain_m2, traces, diverged_step, max_input  # before the next
         yield _make_result(scenario, prep, t, total_rel, total_gain, total_dis, quantiles,
                            n_done, n_used,
                            diverged_paths, first_divergence, sample_x, sample_gain,

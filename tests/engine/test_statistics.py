@@ -8,7 +8,8 @@ import pytest
 
 import engine
 from engine import presets
-from engine.simulate import EXACT_QUANTILE_MAX_PATHS, HIST_WIDTH
+from engine.result import QUANTILE_LEVELS
+from engine.simulate import EXACT_QUANTILE_MAX_PATHS, HIST_WIDTH, sorted_quantiles
 
 QUANTILE_FIELDS = ("disagreement_quantiles", "component_error_quantiles", "gain_quantiles")
 
@@ -168,7 +169,7 @@ def test_log_free_binning_equals_floor_of_log10():
     rng = np.random.default_rng(0)
     v = np.concatenate([10.0 ** rng.uniform(-45, 45, 200_000),
                         [0.0, -1.0, np.nan, np.inf, 1e-40, 1e40, 1.0, 1e-300, 1e300]])
-    traces = v.reshape(-1, 1, 1).copy()
+    traces = v.reshape(1, 1, 1, -1).copy()  # one block of len(v) lanes
     hist = np.zeros((1, 1, sim.N_BINS), np.int32)
     low, high = np.full((1, 1), np.inf), np.full((1, 1), -np.inf)
     _kernels.accumulate_log_histogram(traces, np.ones(len(v), bool), 0, 1, hist, low, high,
@@ -179,3 +180,16 @@ def test_log_free_binning_equals_floor_of_log10():
     expected = np.bincount(np.clip(index, 0, sim.N_BINS - 1).astype(int), minlength=sim.N_BINS)
     assert np.array_equal(hist[0, 0], expected)
     assert low[0, 0] == -1.0 and high[0, 0] == np.inf
+
+
+@pytest.mark.parametrize("n_paths", [1, 2, 3, 7, 11, 37, 1000])
+def test_sorted_quantiles_equal_numpy_quantile_bit_for_bit(n_paths):
+    """The exact bands (≤ 1000 paths) come from one sort per column instead of np.quantile's
+    partition; they must be np.quantile's numbers exactly, ties and constant columns included
+    (seed 1)."""
+    rng = np.random.default_rng(1)
+    spread = rng.lognormal(size=(13, 4, n_paths))
+    for values in (spread, np.round(spread, 1), np.full((5, 2, n_paths), 2.5)):
+        for levels in (QUANTILE_LEVELS, (0.0, 1.0, 0.25, 0.75), tuple(rng.random(5))):
+            got = sorted_quantiles(values, levels)
+            assert np.array_equal(got, np.quantile(values, levels, axis=-1)), (n_paths, levels)

@@ -127,17 +127,19 @@ def test_hill_estimates_of_pareto_samples_and_the_running_top_values():
     within 3 standard errors (α/√k) of α; the batch-merged top values equal a full sort."""
     rng = np.random.default_rng(11)
     for alpha in (0.8, 1.5, 4.0):
-        v = rng.pareto(alpha, size=(10_000, 1, 1)) + 1.0           # (paths, records, q)
+        v = rng.pareto(alpha, size=(1, 1, 1, 10_000)) + 1.0  # one block (B, R, q, lanes)
         top = _stats.TopValues(101, (1, 1))
         for chunk in np.array_split(np.arange(10_000), 7):
-            top.add(v, chunk)
-        assert np.array_equal(top.sorted()[:, 0, 0], np.sort(v[:, 0, 0])[::-1][:101])
+            ok = np.zeros(10_000, bool)
+            ok[chunk] = True
+            top.add(v, ok)
+        assert np.array_equal(top.sorted()[:, 0, 0], np.sort(v[0, 0, 0])[::-1][:101])
         estimate = _stats.hill_tail_index(top.sorted(), 100)[0, 0]
         assert abs(estimate - alpha) < 3 * alpha / 10, (alpha, estimate)
     equal = np.full((11, 1), 2.5)
     assert _stats.hill_tail_index(equal, 10)[0] == np.inf
     few = _stats.TopValues(11, (1, 1))
-    few.add(v, np.arange(5))                                  # fewer values than kept
+    few.add(v, np.arange(10_000) < 5)                         # fewer values than kept
     assert np.isnan(_stats.hill_tail_index(few.sorted(), 10)[0, 0])
     assert _stats.heavy_tail_threshold(100) == pytest.approx(2 / (1 + 1.6448536 / 10))
 
