@@ -540,6 +540,8 @@ def simulate_batch(
         rec_total = np.empty(lanes)
         rec_mean = np.empty(lanes)
         rec_comp = np.empty(lanes)
+        agent_sum = np.empty(n_agents)
+        agent_mean = np.empty(n_agents)
         # A lane that diverges is excluded from the block sums by integrating the block once
         # more with its weight set to 0 (paths are deterministic): no per-path buffers.
         # The first pass tests for divergence only before each record (every state that
@@ -599,22 +601,34 @@ def simulate_batch(
                         for lane in range(lanes):
                             rec_mean[lane] /= n_agents
                         for i in range(n_agents):
-                            block_sum = 0.0
                             for lane in range(lanes):
                                 dev = x[i, a, lane] - rec_mean[lane]
                                 rec_total[lane] += dev * dev
                                 e = x[i, a, lane] - x[0, a, lane]
-                                e2 = e * e
-                                rec_comp[lane] += e2
-                                block_sum += weight[lane] * e2
-                            acc_rel[local_block, rec, i, a] = block_sum
+                                rec_comp[lane] += e * e
+                        # block sums over the lanes, in lane order: a loop of its own with the
+                        # agents innermost (independent sums; inside the loop above the
+                        # ordered reduction kept the lanes from vectorising)
+                        for i in range(n_agents):
+                            agent_sum[i] = 0.0
+                        for lane in range(lanes):
+                            w = weight[lane]
+                            x0a = x[0, a, lane]
+                            for i in range(n_agents):
+                                e = x[i, a, lane] - x0a
+                                agent_sum[i] += w * (e * e)
+                        for i in range(n_agents):
+                            acc_rel[local_block, rec, i, a] = agent_sum[i]
                         for lane in range(lanes):
                             traces[local_block, rec, 1 + a, lane] = rec_comp[lane]
                     for i in range(n_agents):
-                        block_sum = 0.0
-                        for lane in range(lanes):
-                            block_sum += weight[lane] * c[i, lane]
-                        acc_gain[local_block, rec, i] = block_sum
+                        agent_sum[i] = 0.0
+                    for lane in range(lanes):
+                        w = weight[lane]
+                        for i in range(n_agents):
+                            agent_sum[i] += w * c[i, lane]
+                    for i in range(n_agents):
+                        acc_gain[local_block, rec, i] = agent_sum[i]
                     for lane in range(lanes):
                         traces[local_block, rec, 0, lane] = rec_total[lane]
                     for b in range(n_band):
@@ -644,21 +658,22 @@ def simulate_batch(
                                 sample_input_norm[path, rec, i] = np.sqrt(un)
                                 for a in range(n):
                                     sample_x[path, rec, i, a] = x[i, a, lane]
-                    # centred sum of squares of the gains over the block's counted lanes
+                    # centred sum of squares of the gains over the block's counted lanes (the
+                    # mean from the block sums above), agents innermost as there
                     count = 0.0
                     for lane in range(lanes):
                         count += weight[lane]
                     if count > 0.0:
                         for i in range(n_agents):
-                            mean = 0.0
-                            for lane in range(lanes):
-                                mean += weight[lane] * c[i, lane]
-                            mean /= count
-                            m2 = 0.0
-                            for lane in range(lanes):
-                                dev = c[i, lane] - mean
-                                m2 += weight[lane] * (dev * dev)
-                            acc_gain_m2[local_block, rec, i] = m2
+                            agent_mean[i] = agent_sum[i] / count
+                            agent_sum[i] = 0.0
+                        for lane in range(lanes):
+                            w = weight[lane]
+                            for i in range(n_agents):
+                                dev = c[i, lane] - agent_mean[i]
+                                agent_sum[i] += w * (dev * dev)
+                        for i in range(n_agents):
+                            acc_gain_m2[local_block, rec, i] = agent_sum[i]
                     rec += 1
                 if k == n_steps:
                     break

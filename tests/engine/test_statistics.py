@@ -158,8 +158,9 @@ def test_histogram_quantiles_within_one_bin_of_exact(reference):
 
 
 def test_log_free_binning_equals_floor_of_log10():
-    """The histogram kernel finds bins from frexp and a table of edges per octave; on 2·10⁵
-    values spread over 90 decades (plus 0, negatives, NaN, inf and values beyond the range)
+    """The histogram kernel finds bins from the exponent bits and a table of edges per octave; on 2·10⁵
+    values spread over 90 decades (plus 0, negatives, NaN, inf, subnormals and values beyond the
+    range)
     it puts every value where floor((log10 v − low) / width), clipped, puts it. Seed 0."""
     import importlib
 
@@ -168,7 +169,8 @@ def test_log_free_binning_equals_floor_of_log10():
     sim = importlib.import_module("engine.simulate")
     rng = np.random.default_rng(0)
     v = np.concatenate([10.0 ** rng.uniform(-45, 45, 200_000),
-                        [0.0, -1.0, np.nan, np.inf, 1e-40, 1e40, 1.0, 1e-300, 1e300]])
+                        [0.0, -1.0, np.nan, np.inf, 1e-40, 1e40, 1.0, 1e-300, 1e300, 5e-324,
+                         2.2e-308, np.finfo(float).max, 2.0 ** -141, 2.0 ** 140]])
     traces = v.reshape(1, 1, 1, -1).copy()  # one block of len(v) lanes
     hist = np.zeros((1, 1, sim.N_BINS), np.int32)
     low, high = np.full((1, 1), np.inf), np.full((1, 1), -np.inf)
