@@ -158,10 +158,10 @@ def test_histogram_quantiles_within_one_bin_of_exact(reference):
 
 
 def test_log_free_binning_equals_floor_of_log10():
-    """The histogram kernel finds bins from the exponent bits and a table of edges per octave; on 2·10⁵
-    values spread over 90 decades (plus 0, negatives, NaN, inf, subnormals and values beyond the
-    range)
-    it puts every value where floor((log10 v − low) / width), clipped, puts it. Seed 0."""
+    """The histogram kernel finds bins from the exponent bits and a table of edges per octave;
+    on 2·10⁵ values spread over 90 decades (plus 0, negatives, NaN, inf, subnormals and values
+    beyond the range) it puts every value where floor((log10 v − low) / width), clipped, puts
+    it. Seed 0."""
     import importlib
 
     from engine import _kernels
