@@ -374,33 +374,44 @@ def _quantiles_from_histogram(hist: np.ndarray, n_used: int, low: np.ndarray,
 
 
 def _ensemble_quantiles(exact: np.ndarray | None, hist: np.ndarray, n_used: int,
-                        low: np.ndarray, high: np.ndarray, threads: int = 1) -> np.ndarray:
+                        low: np.ndarray, high: np.ndarray, threads: int = 1,
+                        last: bool = False) -> np.ndarray:
     """Quantiles (3, R, q): exact from the kept values (R, q, ≥ n_used), else from the
     histograms.
 
     Exact quantiles are computed for ranges of records on the worker threads (NumPy's sort
-    releases the GIL): the same numbers as one ``np.quantile`` call over all paths.
+    releases the GIL): the same numbers as one ``np.quantile`` call over all paths. For the
+    run's ``last`` result the kept values are sorted where they are (nothing reads their
+    order afterwards), saving the copy.
     """
     if exact is not None:
         if n_used == 0:
             return np.full((len(QUANTILE_LEVELS),) + hist.shape[:2], np.nan)
-        parts = _split_over_workers(
-            0, exact.shape[0], threads, min_share=50,
-            work=lambda lo, hi: sorted_quantiles(exact[lo:hi, :, :n_used], QUANTILE_LEVELS))
+
+        def work(lo: int, hi: int) -> np.ndarray:
+            values = exact[lo:hi, :, :n_used]
+            if last:
+                values.sort(axis=-1)
+                return quantiles_of_sorted(values, QUANTILE_LEVELS)
+            return sorted_quantiles(values, QUANTILE_LEVELS)
+        parts = _split_over_workers(0, exact.shape[0], threads, min_share=50, work=work)
         return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
     return _quantiles_from_histogram(hist, n_used, low, high)
 
 
 def sorted_quantiles(values: np.ndarray, levels) -> np.ndarray:
     """``np.quantile(values, levels, axis=-1)`` (the default "linear" method, Hyndman & Fan's
-    type 7) for finite ``values`` (..., P), through one sort along the last axis.
+    type 7) for finite ``values`` (..., P), through one sort along the last axis: NumPy's
+    partition of a column for several order statistics at once is several times slower than
+    sorting it."""
+    return quantiles_of_sorted(np.sort(values, axis=-1), levels)
 
-    NumPy's partition of a column for several order statistics at once is several times slower
-    than sorting it; the interpolation below is NumPy's own: virtual index q·(P − 1), the
-    neighbours below and above, and the lerp that is exact at both ends.
-    """
-    P = values.shape[-1]
-    columns = np.sort(values, axis=-1).reshape(-1, P)
+
+def quantiles_of_sorted(ordered: np.ndarray, levels) -> np.ndarray:
+    """:func:`sorted_quantiles` of ``ordered`` (..., P), already sorted along its last axis:
+    NumPy's interpolation, virtual index q·(P − 1), the neighbours below and above, and the
+    lerp that is exact at both ends."""
+    P = ordered.shape[-1]
     levels = np.asarray(levels, dtype=float)
     virtual = (P - 1) * levels
     below = np.floor(virtual)
@@ -409,11 +420,11 @@ def sorted_quantiles(values: np.ndarray, levels) -> np.ndarray:
     above = np.minimum(below + 1, P - 1)
     at_top = virtual >= P - 1
     below[at_top] = above[at_top] = P - 1
-    a, b = columns[:, below].T, columns[:, above].T  # (levels, columns)
-    g = gamma[:, None]
+    a = np.moveaxis(ordered[..., below], -1, 0)  # (levels, ...)
+    b = np.moveaxis(ordered[..., above], -1, 0)
+    g = gamma.reshape((-1,) + (1,) * (ordered.ndim - 1))
     diff = b - a
-    out = np.where(g >= 0.5, b - diff * (1.0 - g), a + diff * g)
-    return out.reshape((len(levels),) + values.shape[:-1])
+    return np.where(g >= 0.5, b - diff * (1.0 - g), a + diff * g)
 
 
 def _octave_table(first_exponent: int = -140, last_exponent: int = 140):
@@ -621,7 +632,7 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
             progress(n_done, scenario.n_paths)
         if partial_quantiles or complete or cancelled:
             quantiles = _ensemble_quantiles(exact, hist, n_used, trace_low, trace_high,
-                                            threads)
+                                            threads, last=complete or cancelled)
         else:
             quantiles = np.full((len(QUANTILE_LEVELS), R, q), np.nan)
         yield _make_result(scenario, prep, t, total_rel, total_gain, total_dis, quantiles,
