@@ -297,6 +297,18 @@ def _time_c(protocol: str, P: int, S: int, repeats: int, simd: bool = False) -> 
     return measure(once, repeats=repeats, self_timed=True)
 
 
+def _thread_cost_text(rows: list[dict[str, Any]]) -> str:
+    """What the CPU time of the 2-thread rows says: more CPU for the same work means the
+    workers slow each other down; the rest is the single-threaded passes between batches."""
+    rises = [100.0 * (t["cpu_2t"] / t["cpu_1t"] - 1.0) for t in rows
+             if t.get("cpu_1t") and t.get("cpu_2t")]
+    if not rises:
+        return "the statistics passes between batches run on one thread."
+    return (f"the same run takes {min(rises):.0f}-{max(rises):.0f}% more CPU seconds on two "
+            "threads than on one (the two workers slow each other down), and the statistics "
+            "passes between batches run on one thread (see the recording rows' breakdown).")
+
+
 def throughput(cfg: Config, log: Log) -> dict[str, Any]:
     engine_ok, engine_msg = engine_status()
     notes = [
@@ -475,8 +487,9 @@ def blocker_notes(targets: list[dict[str, Any]], ceiling: float | None) -> list[
             f"separate passes ({_breakdown_text(b)}). Reaching 1.3x at one record per step "
             f"would need a record below {0.3 * step_ns:.0f} ns per path: a kernel that "
             "bins and merges its own records lane-wise (no per-path trace array) or fewer "
-            "records at short horizons; the cheap changes tried (contiguous np.quantile "
-            "input) gave nothing measurable.")
+            "records at short horizons (the record loop already runs lane-wise and the "
+            "passes read the kernel's block layout; binning and merging 9 values per "
+            "path-record is what remains).")
     all_thr = [t for t in targets if t["name"].startswith("2 threads")]
     thr = [t for t in all_thr if t["holds"] is False]
     if thr:
@@ -489,9 +502,8 @@ def blocker_notes(targets: list[dict[str, Any]], ceiling: float | None) -> list[
             + (", so another job held the second core and no 2-thread program could reach "
                "1.8x here. Re-measure on an idle machine (ceiling near 2) before reading "
                "these rows." if ceiling is not None and ceiling < 1.8 else
-               ": the machine allowed it, so the engine's own serial parts (the statistics "
-               "passes between batches, see the recording rows' breakdown) are the "
-               "blocker."))
+               ": the machine allowed it, so the engine itself is the blocker: "
+               + _thread_cost_text(thr)))
     simd = [t for t in targets if t["name"].startswith("engine Euler / SIMD C")
             and t["holds"] is False]
     two = {(t["paths"], t["steps"]): t for t in rec}
@@ -589,6 +601,7 @@ def _targets(cfg: Config, rows: list[dict[str, Any]], ceiling: float | None,
                     f"1 thread {P * S / t1.best:.3g}, 2 threads {P * S / t2.best:.3g} "
                     f"path-steps/s; CPU-s per run 1T {t1.best_cpu:.3g}, 2T {t2.best_cpu:.3g}"
                     + (f"; machine's two-core ceiling {ceiling:.2f}x" if ceiling else "")))
+                out[-1].update(cpu_1t=t1.best_cpu, cpu_2t=t2.best_cpu)
                 log(f"  {out[-1]['name']}: {speedup:.2f}x")
     for P, S in cfg.sizes:
         eng = _find(rows, implementation="engine", protocol="unified", scheme="euler",

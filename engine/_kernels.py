@@ -876,20 +876,19 @@ def accumulate_log_histogram(traces, ok, first_record, last_record, hist, low, h
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def block_moments(traces, ok, n_cols, counts, sums, means, m2s):
-    """Per block b of ``traces`` (B, R, q, L): the number of its lanes ``ok`` (B·L,), and the
-    sum (in lane order), mean and centred sum of squares (two passes) of their columns
-    j < n_cols, into ``counts`` (B,), ``sums``, ``means`` and ``m2s`` (B, R, n_cols); NaN means
-    for empty blocks."""
-    n_blocks, n_records, _, lanes = traces.shape
+def block_moments(traces, ok, n_cols, first_record, last_record, sums, means, m2s):
+    """Per block b of ``traces`` (B, R, q, L) and record r in [first, last): the sum (in lane
+    order), mean and centred sum of squares (two passes) of the columns j < n_cols over the
+    block's lanes ``ok`` (B·L,), into ``sums``, ``means`` and ``m2s`` (B, R, n_cols); NaN
+    means for empty blocks. Distinct record ranges write distinct entries (one per thread)."""
+    n_blocks, _, _, lanes = traces.shape
     for b in range(n_blocks):
         first = b * lanes
         count = 0
         for lane in range(lanes):
             if ok[first + lane]:
                 count += 1
-        counts[b] = count
-        for r in range(n_records):
+        for r in range(first_record, last_record):
             for j in range(n_cols):
                 total = 0.0
                 for lane in range(lanes):
@@ -908,16 +907,14 @@ def block_moments(traces, ok, n_cols, counts, sums, means, m2s):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def accumulate_groups(traces, ok, first_path, column, sums, counts):
-    """Add ``traces[b, :, column, lane]`` of the paths ``ok`` (B·L,) — global path
-    ``first_path + b·L + lane`` — to ``sums[path % G]`` (G, R) and count it. Every sum takes
-    its paths in increasing order: a group's sums do not depend on how paths were batched."""
-    n_blocks, n_records, _, lanes = traces.shape
+def accumulate_groups(traces, ok, first_path, column, first_record, last_record, sums):
+    """Add ``traces[b, r, column, lane]`` of the paths ``ok`` (B·L,) — global path
+    ``first_path + b·L + lane`` — to ``sums[path % G, r]`` (G, R) for r in [first, last).
+    Every sum takes its paths in increasing order: a group's sums do not depend on how paths
+    were batched or records split over threads."""
+    n_blocks, _, _, lanes = traces.shape
     n_groups = sums.shape[0]
-    for p in range(n_blocks * lanes):
-        if ok[p]:
-            counts[(first_path + p) % n_groups] += 1
-    for r in range(n_records):
+    for r in range(first_record, last_record):
         for b in range(n_blocks):
             for lane in range(lanes):
                 p = b * lanes + lane
@@ -927,14 +924,14 @@ def accumulate_groups(traces, ok, first_path, column, sums, counts):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def merge_top_values(traces, ok, top):
+def merge_top_values(traces, ok, first_record, last_record, top):
     """Keep in ``top`` (R, q, k), sorted ascending along its last axis, the k largest of its
     values and of ``traces[b, r, j, lane]`` (B, R, q, L) over the paths ``ok`` (B·L,), for
-    every record r and j < q. The result is a set of values: the same for any order or
-    batching of the paths. NaN never enters."""
-    n_records, q, k = top.shape
+    every record r in [first, last) and j < q. The result is a set of values: the same for any
+    order or batching of the paths. NaN never enters."""
+    _, q, k = top.shape
     n_blocks, _, _, lanes = traces.shape
-    for r in range(n_records):  # record outermost: top[r] stays in cache
+    for r in range(first_record, last_record):  # record outermost: top[r] stays in cache
         for j in range(q):
             for b in range(n_blocks):
                 for lane in range(lanes):

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 
 import numpy as np
 import scipy.stats
@@ -31,6 +32,15 @@ TAIL_K_MIN, TAIL_K_MAX = 10, 100
 TAIL_TEST_Z = float(scipy.stats.norm.ppf(0.95))
 #: Paths are split into this many groups (path p in group p mod N_GROUPS) for jackknife intervals.
 N_GROUPS = 20
+
+
+#: ``split(work, n_records)`` runs ``work(lo, hi)`` over record ranges covering [0, n_records),
+#: on worker threads or not: the statistics below write disjoint records per range.
+Split = Callable[[Callable[[int, int], object], int], object]
+
+
+def _whole(work: Callable[[int, int], object], n_records: int) -> None:
+    work(0, n_records)
 
 
 def tail_k_store(n_paths: int) -> int:
@@ -70,17 +80,20 @@ class RunningMoments:
         self.m2 = self.m2 + m2 + delta * delta * (self.count * count / total)
         self.count = total
 
-    def merge_blocks(self, traces: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    def merge_blocks(self, traces: np.ndarray, ok: np.ndarray,
+                     split: Split = _whole) -> np.ndarray:
         """Merge, in block order, the blocks of ``traces`` (B, R, q, L) counting their paths
-        ``ok`` (B·L,), columns j < shape[-1]; each block's mean and M2 in two passes. Returns
-        the blocks' sums (B, R, shape[-1]), each in lane order, for the caller's totals."""
-        n_blocks = traces.shape[0]
+        ``ok`` (B·L,), columns j < shape[-1]; each block's mean and M2 in two passes (record
+        ranges through ``split``). Returns the blocks' sums (B, R, shape[-1]), each in lane
+        order, for the caller's totals."""
+        n_blocks, lanes = traces.shape[0], traces.shape[3]
         R, q = self.mean.shape
-        counts = np.empty(n_blocks, dtype=np.int64)
+        counts = ok.reshape(n_blocks, lanes).sum(axis=1)
         sums = np.empty((n_blocks, R, q))
         means = np.empty((n_blocks, R, q))
         m2s = np.empty((n_blocks, R, q))
-        _kernels.block_moments(traces, ok, q, counts, sums, means, m2s)
+        split(lambda lo, hi: _kernels.block_moments(traces, ok, q, lo, hi, sums, means, m2s),
+              R)
         for g in range(n_blocks):
             self.merge(int(counts[g]), means[g], m2s[g])
         return sums
@@ -108,10 +121,11 @@ class TopValues:
     def __init__(self, k_store: int, shape: tuple[int, int]):
         self.values = np.full(shape + (k_store,), -np.inf)
 
-    def add(self, traces: np.ndarray, ok: np.ndarray) -> None:
-        """Merge the paths ``ok`` (B·L,) of ``traces`` (B, R, ≥ q, L), columns j < q: a set,
-        the same in any order."""
-        _kernels.merge_top_values(traces, ok, self.values)
+    def add(self, traces: np.ndarray, ok: np.ndarray, split: Split = _whole) -> None:
+        """Merge the paths ``ok`` (B·L,) of ``traces`` (B, R, ≥ q, L), columns j < q (record
+        ranges through ``split``): a set, the same in any order."""
+        split(lambda lo, hi: _kernels.merge_top_values(traces, ok, lo, hi, self.values),
+              self.values.shape[0])
 
     def sorted(self) -> np.ndarray:
         """The kept values (k_store, R, q), largest first."""
@@ -151,10 +165,15 @@ class GroupSums:
         self.sums = np.zeros((n_groups, n_records))
         self.counts = np.zeros(n_groups, dtype=np.int64)
 
-    def add(self, traces: np.ndarray, ok: np.ndarray, first_path: int, column: int) -> None:
+    def add(self, traces: np.ndarray, ok: np.ndarray, first_path: int, column: int,
+            split: Split = _whole) -> None:
         """Add column ``column`` of the paths ``ok`` (B·L,) of ``traces`` (B, R, q, L), whose
-        first path is the global ``first_path``, in path order."""
-        _kernels.accumulate_groups(traces, ok, first_path, column, self.sums, self.counts)
+        first path is the global ``first_path``, in path order (record ranges through
+        ``split``)."""
+        paths = first_path + np.flatnonzero(ok)
+        np.add.at(self.counts, paths % self.counts.shape[0], 1)
+        split(lambda lo, hi: _kernels.accumulate_groups(traces, ok, first_path, column, lo, hi,
+                                                        self.sums), self.sums.shape[1])
 
     def means(self) -> np.ndarray:
         with np.errstate(invalid="ignore", divide="ignore"):

@@ -575,6 +575,9 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
     # for every batch cost more than the kernel's writes into them (the kernel zeroes the
     # block sums; a trace row is read only when its path ran to the end without diverging)
     buffers = _BatchBuffers(R, N, n, q, L)
+
+    def split(work, n_records: int) -> None:  # the statistics' passes, by record range
+        _split_over_workers(0, n_records, threads, work, min_share=16, priority=priority)
     while block < n_blocks:
         size = sizer.next(n_blocks - block)
         batch_start = time.perf_counter()
@@ -597,7 +600,7 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
             sample_input_norm[first_lost:] = np.nan
         ran = diverged_step >= -1
         ok = diverged_step == -1
-        block_sums = moments.merge_blocks(traces, ok)
+        block_sums = moments.merge_blocks(traces, ok, split)
         for g in range(size):  # merge in block order: thread-count independent
             total_rel += acc_rel[g]
             total_gain += acc_gain[g]
@@ -605,8 +608,8 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
         for g, count in enumerate(ok.reshape(size, L).sum(axis=1)):
             if count:
                 gain_moments.merge(int(count), acc_gain[g] / count, acc_gain_m2[g])
-        top.add(traces, ok)
-        groups.add(traces, ok, block * L, 0)
+        top.add(traces, ok, split)
+        groups.add(traces, ok, block * L, 0, split)
         paths = slice(block * L, block * L + int(ran.sum()))
         final_disagreement[paths] = np.where(ok[ran], traces[:, -1, 0, :].reshape(-1)[ran],
                                              np.nan)
