@@ -571,9 +571,9 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
 
     block = 0
     sizer = _BatchSizer(threads, max_batch)
-    # one set of batch buffers for the whole run, grown to the largest batch: fresh pages
-    # for every batch cost more than the kernel's writes into them (the kernel zeroes the
-    # block sums; a trace row is read only when its path ran to the end without diverging)
+    # one set of batch buffers for the whole run, grown to the largest batch: fresh arrays
+    # would fault their pages in again on every batch (the kernel zeroes the block sums; a
+    # path's traces are read only when it ran to the end without diverging)
     buffers = _BatchBuffers(R, N, n, q, L)
 
     def split(work, n_records: int) -> None:  # the statistics' passes, by record range
