@@ -7,7 +7,7 @@ PORT   ?= 5006
 export OPENBLAS_NUM_THREADS ?= 1
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: install run test test-fast lint bench warm chromium clean reproduce
+.PHONY: install run test test-fast lint bench warm chromium clean reproduce screenshots
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -45,6 +45,12 @@ lint: install
 test: install chromium
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest
+
+# The README's pictures (assets/screenshot.png, story.png, presenter.png) from the browser
+# tests that take them; a plain `make test` writes its screenshots to test-artifacts/ only.
+screenshots: install chromium
+	UPDATE_SCREENSHOT=1 $(PY) -m pytest tests/browser/test_dashboard.py \
+	  tests/browser/test_story_browser.py -k "readme or network_matters or presenter"
 
 test-fast: install
 	$(PY) -m pytest -m "not browser and not slow"

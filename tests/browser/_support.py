@@ -12,6 +12,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
+#: Screenshots of the browser tests (git-ignored).
+ARTIFACTS = REPO / "test-artifacts"
 #: What Bokeh logs in the browser's console once the page's websocket is open.
 WS_OPEN = "Websocket connection 0 is now open"
 
@@ -126,3 +128,13 @@ JS_PANE_TEXT = """(e) => {
     .filter((c) => !['STYLE', 'LINK'].includes(c.tagName))
     .map((c) => c.innerText).join('\\n');
 }"""
+
+
+def readme_image(shot: Path, name: str) -> None:
+    """Copy the screenshot ``shot`` to the README's picture assets/``name`` when
+    ``UPDATE_SCREENSHOT`` is set (``make screenshots``) or the picture is missing: a plain
+    test run leaves the tracked pictures alone."""
+    target = REPO / "assets" / name
+    if os.environ.get("UPDATE_SCREENSHOT") or not target.exists():
+        target.parent.mkdir(exist_ok=True)
+        target.write_bytes(shot.read_bytes())

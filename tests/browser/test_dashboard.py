@@ -2,8 +2,9 @@
 
 Every test opens a fresh page (a new server session). Plot data is read from the browser's
 Bokeh document (``get_model_by_name(NAME).data``); the server-side ``Dashboard`` of the session
-is only used to wait deterministically. Screenshots go to test-artifacts/ (git-ignored) and the
-README's picture to assets/screenshot.png. The slider→plot latency is measured and written to
+is only used to wait deterministically. Screenshots go to test-artifacts/ (git-ignored);
+``make screenshots`` also refreshes the README's picture assets/screenshot.png. The slider→plot
+latency is measured and written to
 benchmarks/out/browser_latency.json (never asserted).
 """
 
@@ -26,6 +27,7 @@ from _support import (
     JS_TOOLS_FOR_MODE,
     WS_OPEN,
     free_port,
+    readme_image,
     stop_server,
     wait_for_port,
 )
@@ -399,11 +401,7 @@ def test_dark_theme_and_readme_screenshot(page, app_server):
     assert app.headline().startswith("Applies: Theorem 3.2")
     assert app.column("error_rate", "y")  # the guaranteed rate is drawn
     page.wait_for_timeout(500)
-    shot = app.shot("readme_light")
-    if os.environ.get("UPDATE_SCREENSHOT") or not (REPO / "assets" / "screenshot.png").exists():
-        # `UPDATE_SCREENSHOT=1 pytest tests/browser -k readme` refreshes the README's picture
-        (REPO / "assets").mkdir(exist_ok=True)
-        (REPO / "assets" / "screenshot.png").write_bytes(shot.read_bytes())
+    readme_image(app.shot("readme_light"), "screenshot.png")
     dark_page = page.context.new_page()
     dark_page.set_viewport_size({"width": 1600, "height": 2600})
     dark = open_app(dark_page, app_server, query="?theme=dark")

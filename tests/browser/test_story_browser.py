@@ -23,8 +23,9 @@ parametrised over the keys of assets/stories.json).
 
 Presenter mode at 1280×720 shows the graph and the errors plot side by side, nothing else in
 the main area, larger; at 150 % zoom everything stays on the page. That test serves the page
-with ``panel serve tests/browser/story_page.py``, the command a user runs. Screenshots:
-assets/story.png and assets/presenter.png (for the README).
+with ``panel serve tests/browser/story_page.py``, the command a user runs. Screenshots go to
+test-artifacts/; ``make screenshots`` also copies story.png and presenter.png to assets/ (the
+README's pictures).
 """
 
 from __future__ import annotations
@@ -39,10 +40,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _support import (
+    ARTIFACTS,
     JS_PANE_TEXT,
     free_port,
     open_page,
     panel_serve,
+    readme_image,
     wait_for,
     wait_for_port,
 )
@@ -558,7 +561,8 @@ def walk_network_matters(w: Walk) -> None:
     w.note("E|theta|^2 min/start", ratio_min(w.state.result.ms_disagreement))
     assert ratio_min(cut) >= 0.1 and ratio_end(cut) > 1e-2
     assert ratio_min(w.state.result.ms_disagreement) >= 0.1
-    page.screenshot(path=str(ASSETS / "story.png"), animations="disabled")  # the README's
+    page.screenshot(path=str(ARTIFACTS / "story.png"), animations="disabled")
+    readme_image(ARTIFACTS / "story.png", "story.png")
     # 5 "Draw a new random realisation: E|ϑ|² still stays up. No theorem of the paper applies
     #   without a spanning tree": the next seed, new curves, the minimum still ≥ 0.1 of the
     #   start; the theorem card says no theorem covers it.
@@ -980,7 +984,8 @@ def test_presenter_mode_at_1280x720_and_150_percent(browser, served):
       const v = Bokeh.index.find_one(doc.get_model_by_name('errors_figure'));
       const r = v.el.getBoundingClientRect(); return [r.width, r.height, r.bottom]; }""")
     assert figure[0] > 450 and figure[1] > 400 and figure[2] <= 720 + 10, figure
-    page.screenshot(path=str(ASSETS / "presenter.png"), animations="disabled")
+    page.screenshot(path=str(ARTIFACTS / "presenter.png"), animations="disabled")
+    readme_image(ARTIFACTS / "presenter.png", "presenter.png")
     # another plot: the gains, the errors go
     page.locator(".presenter-plot select").select_option("gains")
     wait_for(page, lambda: not probe(page, ".block-errors")[2], "errors hidden")
@@ -1003,5 +1008,5 @@ def test_presenter_mode_at_1280x720_and_150_percent(browser, served):
     for sel in (".graph-card", ".block-errors"):
         box = probe(page, sel)[3]
         assert box[2] > 250 and box[0] >= 0 and box[0] + box[2] <= 854, (sel, box)
-    page.screenshot(path="/tmp/presenter-150.png", animations="disabled")
+    page.screenshot(path=str(ARTIFACTS / "presenter-150.png"), animations="disabled")
     ctx.close()
