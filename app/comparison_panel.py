@@ -14,8 +14,7 @@ from __future__ import annotations
 
 import panel as pn
 import param
-from bokeh.core.properties import field
-from bokeh.models import ColumnDataSource, DataRange1d, HoverTool, LegendItem, Span
+from bokeh.models import DataRange1d
 
 import engine
 
@@ -53,7 +52,6 @@ class ComparisonPanel(pn.viewable.Viewer):
             options=plot_compare.view_options(self._reference_gamma()), value="as_is",
             align="end", css_classes=["compare-view"])
         self.compare_view.param.watch(self._draw, "value")
-        self._style_figure()
         self.compare_table = html_pane("", css_classes=["compare-table"],
                                        sizing_mode="stretch_width", margin=(0, 10))
         self.compare_error = alert("danger", "compare-error")
@@ -73,38 +71,6 @@ class ComparisonPanel(pn.viewable.Viewer):
                    self.compare_toggle, self.compare_progress),
             self.compare_error, self.stale_alert, self.comparison_pane, self.compare_table,
             title="γ comparison", sizing_mode="stretch_width", css_classes=["comparison-card"])
-
-    # ------------------------------------------------------------------ the figure
-    def _style_figure(self) -> None:
-        """Once per figure: visible fits with their legend entries, the line at 1 and the
-        (undrawn) points that centre the relative view's axis on 1."""
-        fig, figs = self.figs.comparison, self.figs
-        self._curves = next(r for r in fig.renderers
-                            if getattr(r, "data_source", None) is figs.comparison_lines)
-        self._fits = next(r for r in fig.renderers
-                          if getattr(r, "data_source", None) is figs.comparison_fits)
-        self._hover = next((t for t in fig.tools if isinstance(t, HoverTool)
-                            and isinstance(t.renderers, list) and self._curves in t.renderers),
-                           None)
-        self._unity = fig.select_one({"name": "comparison_unity"})
-        self._bounds = fig.select_one({"name": "comparison_bounds"})
-        if self._unity is not None and self._bounds is not None:
-            self._bounds_renderer = fig.select_one({"name": "comparison_bounds_renderer"})
-            return  # styled already (a second panel on the same figures)
-        # the fit lies on its curve: in the curve's colour and thinner it vanished under it
-        self._fits.glyph.update(line_width=2, line_dash="dashed")
-        legend = fig.legend[0]
-        legend.items.append(LegendItem(label=field("label"), renderers=[self._fits]))
-        # spacing is also the gap between the columns (curves | their fits)
-        legend.update(label_text_font_size="11px", label_height=14, glyph_height=14,
-                      spacing=4, padding=6)
-        self._unity = Span(location=1.0, dimension="width", line_color="#444444",
-                           line_dash="dotted", line_width=1.5, visible=False,
-                           name="comparison_unity")
-        fig.add_layout(self._unity)
-        self._bounds = ColumnDataSource({"x": [], "y": []}, name="comparison_bounds")
-        self._bounds_renderer = fig.scatter("x", "y", source=self._bounds, visible=False,
-                                            name="comparison_bounds_renderer")
 
     def _reference_gamma(self) -> float | None:
         """The γ the relative view divides by: the smallest γ drawn, else of the list typed."""
@@ -152,7 +118,7 @@ class ComparisonPanel(pn.viewable.Viewer):
             # the rates are in the legend and the table
             fit_data = empty_fits
             bounds = plot_compare.relative_bounds(lines)
-            ranged_on = [self._bounds_renderer]
+            ranged_on = [figs.comparison_bounds_renderer]
             label = plot_compare.ratio_label(component, reference)
             tip = f"ratio to γ = {reference:g}" if reference is not None else "ratio"
         else:
@@ -167,19 +133,18 @@ class ComparisonPanel(pn.viewable.Viewer):
         # the range's renderers first, then the data: the browser ranges on the new data
         if isinstance(fig.y_range, DataRange1d) and list(fig.y_range.renderers) != ranged_on:
             fig.y_range.renderers = ranged_on
-        self._bounds.data = bounds
+        figs.comparison_bounds.data = bounds
         figs.comparison_lines.data = lines
         figs.comparison_fits.data = fit_data
-        self._unity.visible = relative
+        figs.comparison_unity.visible = relative
         fig.yaxis.axis_label = label
         # two columns: the curves, and beside each its fit (when it has one)
         n_rows = max(len(lines["xs"]), 1)
         for legend in fig.legend:
             if legend.nrows != n_rows:
                 legend.nrows = n_rows
-        if self._hover is not None:
-            self._hover.update(tooltips=[("", "@label"), ("t", "$x{0.00}"), (tip, "$y{%.3g}")],
-                               formatters={"$y": "printf"})
+        figs.comparison_hover.update(tooltips=[("", "@label"), ("t", "$x{0.00}"),
+                                               (tip, "$y{%.3g}")], formatters={"$y": "printf"})
         rows = []
         for g in sorted(results):
             res, fit = results[g], fits.get(g)

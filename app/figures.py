@@ -215,15 +215,33 @@ class TimeFigures:
         self.comparison_fits = _source("comparison_fits", plots.empty_lines(("gamma",)))
         f = make_figure(y_label="E|ϑ(t)|²", y_axis_type="log", name="comparison_figure",
                         height=320)
-        cmp_r = f.multi_line("xs", "ys", source=self.comparison_lines, line_color="color",
-                             line_width=2.5, legend_field="label")
-        f.multi_line("xs", "ys", source=self.comparison_fits, line_color="color", line_width=1.5,
-                     line_dash="dashed")
-        f.legend.location = "bottom_left"
-        f.legend.background_fill_alpha = 0.6
-        f.add_tools(HoverTool(renderers=[cmp_r], tooltips=[("", "@label"), ("t", "$x{0.00}"),
-                                                           ("E|ϑ|²", "$y{0.00e}")],
-                              line_policy="nearest"))
+        self.comparison_curve_renderer = f.multi_line(
+            "xs", "ys", source=self.comparison_lines, line_color="color", line_width=2.5,
+            legend_field="label")
+        # the fit lies on its curve: in the curve's colour and thinner it vanished under it
+        self.comparison_fit_renderer = f.multi_line(
+            "xs", "ys", source=self.comparison_fits, line_color="color", line_width=2,
+            line_dash="dashed")
+        legend = f.legend[0]
+        legend.items.append(LegendItem(label=field("label"),
+                                       renderers=[self.comparison_fit_renderer]))
+        # spacing is also the gap between the columns (curves | their fits)
+        legend.update(location="bottom_left", background_fill_alpha=0.6,
+                      label_text_font_size="11px", label_height=14, glyph_height=14,
+                      spacing=4, padding=6)
+        self.comparison_hover = HoverTool(
+            renderers=[self.comparison_curve_renderer], tooltips=[("", "@label"), ("t", "$x{0.00}"),
+                                         ("E|ϑ|²", "$y{0.00e}")], line_policy="nearest")
+        f.add_tools(self.comparison_hover)
+        # the relative view: a line at 1, and undrawn points that centre its axis on 1
+        self.comparison_unity = Span(location=1.0, dimension="width", line_color="#444444",
+                                     line_dash="dotted", line_width=1.5, visible=False,
+                                     name="comparison_unity")
+        f.add_layout(self.comparison_unity)
+        self.comparison_bounds = _source("comparison_bounds", {"x": [], "y": []})
+        self.comparison_bounds_renderer = f.scatter("x", "y", source=self.comparison_bounds,
+                                                    visible=False,
+                                                    name="comparison_bounds_renderer")
         self.comparison = f
 
         # agents at one instant (the animation)

@@ -172,7 +172,7 @@ def test_the_switch_draws_ratios_and_back(panel):
     r1 = np.asarray(state.comparison[1.0].ms_disagreement, float)
     np.testing.assert_allclose(as_is["ys"][1], r1)
     assert len(figs.comparison_fits.data["xs"]) == 2  # the fits are drawn as they are
-    assert not cmp._unity.visible
+    assert not figs.comparison_unity.visible
 
     cmp.compare_view.value = "relative"
     d = figs.comparison_lines.data
@@ -180,12 +180,12 @@ def test_the_switch_draws_ratios_and_back(panel):
     np.testing.assert_allclose(d["ys"][1], r1 / r0, rtol=1e-12)
     np.testing.assert_array_equal(d["ys"][0], np.ones_like(r0))
     assert figs.comparison_fits.data["xs"] == []  # hidden in the relative view
-    assert cmp._unity.visible and cmp._unity.location == 1.0
+    assert figs.comparison_unity.visible and figs.comparison_unity.location == 1.0
     assert figs.comparison.yaxis[0].axis_label == "E|ϑ|²(γ) / E|ϑ|²(γ = 0)"
     assert type(figs.comparison.y_scale).__name__ == "LogScale"
-    lo, hi = cmp._bounds.data["y"]
+    lo, hi = figs.comparison_bounds.data["y"]
     assert lo * hi == pytest.approx(1.0) and lo <= np.nanmin(d["ys"][1])
-    assert list(figs.comparison.y_range.renderers) == [cmp._bounds_renderer]
+    assert list(figs.comparison.y_range.renderers) == [figs.comparison_bounds_renderer]
 
     cmp.compare_quantity.value = "x₁"
     d = figs.comparison_lines.data
@@ -198,19 +198,19 @@ def test_the_switch_draws_ratios_and_back(panel):
     cmp.compare_view.value = "as_is"
     np.testing.assert_allclose(figs.comparison_lines.data["ys"][1], r1)
     assert len(figs.comparison_fits.data["xs"]) == 2
-    assert not cmp._unity.visible and list(figs.comparison.y_range.renderers) == []
+    assert not figs.comparison_unity.visible and list(figs.comparison.y_range.renderers) == []
     assert figs.comparison.yaxis[0].axis_label == "E|ϑ(t)|²"
     assert state.ui_error == ""
 
 
 def test_fits_have_legend_entries_and_a_visible_style(panel):
-    cmp, _state, figs = panel
+    _cmp, _state, figs = panel
     legend = figs.comparison.legend[0]
-    fit_items = [i for i in legend.items if cmp._fits in i.renderers]
+    fit_items = [i for i in legend.items if figs.comparison_fit_renderer in i.renderers]
     assert len(fit_items) == 1 and fit_items[0].label.field == "label"
     assert figs.comparison_fits.data["label"] == ["fit γ = 0", "fit γ = 1"]
-    glyph = cmp._fits.glyph
-    assert glyph.line_dash != cmp._curves.glyph.line_dash
+    glyph = figs.comparison_fit_renderer.glyph
+    assert glyph.line_dash != figs.comparison_curve_renderer.glyph.line_dash
     # darker than the curve it lies on
     assert set(figs.comparison_fits.data["color"]).isdisjoint(
         figs.comparison_lines.data["color"])
