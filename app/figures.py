@@ -230,8 +230,8 @@ class TimeFigures:
                       label_text_font_size="11px", label_height=14, glyph_height=14,
                       spacing=4, padding=6)
         self.comparison_hover = HoverTool(
-            renderers=[self.comparison_curve_renderer], tooltips=[("", "@label"), ("t", "$x{0.00}"),
-                                         ("E|ϑ|²", "$y{0.00e}")], line_policy="nearest")
+            renderers=[self.comparison_curve_renderer], line_policy="nearest",
+            tooltips=[("", "@label"), ("t", "$x{0.00}"), ("E|ϑ|²", "$y{0.00e}")])
         f.add_tools(self.comparison_hover)
         # the relative view: a line at 1, and undrawn points that centre its axis on 1
         self.comparison_unity = Span(location=1.0, dimension="width", line_color="#444444",
