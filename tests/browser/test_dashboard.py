@@ -22,9 +22,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _support import (
+    ARTIFACTS,
     JS_NODE_XY,
     JS_PANE_TEXT,
     JS_TOOLS_FOR_MODE,
+    REPO,
     WS_OPEN,
     free_port,
     readme_image,
@@ -34,8 +36,6 @@ from _support import (
 
 pytestmark = pytest.mark.browser
 
-REPO = Path(__file__).resolve().parents[2]
-ARTIFACTS = REPO / "test-artifacts"
 
 LOAD_TIMEOUT = 120_000  # ms: a fresh CI machine compiles the numba kernels on first use
 

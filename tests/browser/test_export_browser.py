@@ -19,7 +19,6 @@ from PIL import Image
 
 from app.figures import TimeFigures
 
-REPO = Path(__file__).resolve().parents[2]
 PAGE = Path(__file__).with_name("export_page.py")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 SVG = "{http://www.w3.org/2000/svg}"

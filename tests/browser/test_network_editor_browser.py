@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import panel as pn
 import pytest
-from _support import JS_NODE_XY, JS_TOOLS_FOR_MODE, WS_OPEN
+from _support import ARTIFACTS, JS_NODE_XY, JS_TOOLS_FOR_MODE, WS_OPEN
 
 from app.network_editor import NetworkEditor
 
@@ -26,7 +26,6 @@ CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
                   "--no-first-run", "--disable-background-networking",
                   "--disable-component-update", "--disable-sync", "--disable-dev-shm-usage"]
-ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
 
 if not CHROMIUM.exists():  # pragma: no cover - machine without Debian's chromium
     pytest.skip("needs /usr/bin/chromium", allow_module_level=True)

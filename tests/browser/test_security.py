@@ -15,7 +15,6 @@ import socket
 import time
 import urllib.request
 import zlib
-from pathlib import Path
 
 import pytest
 from _support import panel_serve
@@ -23,7 +22,6 @@ from test_dashboard import LOAD_TIMEOUT, WS_OPEN, open_app
 
 import engine
 
-REPO = Path(__file__).resolve().parents[2]
 PAYLOAD = "<img src=x onerror=alert(document.domain)>"
 
 

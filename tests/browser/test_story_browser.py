@@ -42,6 +42,7 @@ import pytest
 from _support import (
     ARTIFACTS,
     JS_PANE_TEXT,
+    REPO,
     free_port,
     open_page,
     panel_serve,
@@ -54,7 +55,6 @@ import engine
 from app.presets import load_presets
 from app.stories import load_stories
 
-REPO = Path(__file__).resolve().parents[2]
 PAGE = Path(__file__).with_name("story_page.py")
 ASSETS = REPO / "assets"
 STORIES_JSON = ASSETS / "stories.json"

@@ -19,7 +19,6 @@ from _support import (
 import engine
 from engine._sweep import derive_seeds
 
-REPO = Path(__file__).resolve().parents[2]
 PAGE = Path(__file__).with_name("sweep_page.py")
 HOSTILE = "<img src=x onerror=alert(1)>"
 GAMMAS, NOISES = (0.0, 0.5, 1.0), (0.5, 1.0, 1.5)
