@@ -444,13 +444,11 @@ def _octave_table(first_exponent: int = -140, last_exponent: int = 140):
 _OCTAVES = _octave_table()
 
 
-def _histogram_batch(traces, ok, hist, low, high, threads) -> None:
-    """Add a batch's non-diverged traces to the log10 histograms, records split over threads."""
-    def work(first: int, last: int) -> None:
-        _kernels.accumulate_log_histogram(traces, ok, first, last, hist, low, high,
-                                          *_OCTAVES)
-
-    _split_over_workers(0, traces.shape[1], threads, work)
+def _histogram_batch(traces, ok, hist, low, high, split) -> None:
+    """Add a batch's non-diverged traces to the log10 histograms, record ranges through
+    ``split`` (as the other statistics passes)."""
+    split(lambda first, last: _kernels.accumulate_log_histogram(
+        traces, ok, first, last, hist, low, high, *_OCTAVES), traces.shape[1])
 
 
 class _BatchBuffers:
@@ -624,7 +622,7 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
             if exact is not None:
                 _kernels.gather_paths(traces, ok, exact, n_used)
             else:
-                _histogram_batch(traces, ok, hist, trace_low, trace_high, threads)
+                _histogram_batch(traces, ok, hist, trace_low, trace_high, split)
         n_done += int(ran.sum())
         n_used += int(ok.sum())
         block += size
