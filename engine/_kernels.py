@@ -274,17 +274,9 @@ def _lane_normals(s0, s1, s2, s3, cos_out, sin_out):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
-def _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
-           protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain, norm2, sigma, quad):
-    """Closed-loop drift of the paths of a block (arrays (N, ·, lanes)).
-
-    Writes ξ, v = Kξ_i, f = A x_i + B c_iΣ_i v_i, ċ = growth·ξ_iᵀΓξ_i, Σ_i, c_iΣ_i, and the
-    squared norm of the joint drift per lane (used by the tamed scheme) into ``norm2``.
-    """
+def _disagreement(x, indptr, indices, weights, degree, xi):
+    """ξ_i = degree_i x_i − Σ_j W_ij x_j for the paths of a block (arrays (N, n, lanes))."""
     n_agents, n, lanes = x.shape
-    m = B.shape[1]
-    for lane in range(lanes):
-        norm2[lane] = 0.0
     for i in range(n_agents):
         for a in range(n):
             d = degree[i]
@@ -296,6 +288,21 @@ def _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
             for a in range(n):
                 for lane in range(lanes):
                     xi[i, a, lane] -= w * x[j, a, lane]
+
+
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
+def _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
+           protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain, norm2, sigma, quad):
+    """Closed-loop drift of the paths of a block (arrays (N, ·, lanes)).
+
+    Writes ξ, v = Kξ_i, f = A x_i + B c_iΣ_i v_i, ċ = growth·ξ_iᵀΓξ_i, Σ_i, c_iΣ_i, and the
+    squared norm of the joint drift per lane (used by the tamed scheme) into ``norm2``.
+    """
+    n_agents, n, lanes = x.shape
+    m = B.shape[1]
+    for lane in range(lanes):
+        norm2[lane] = 0.0
+    _disagreement(x, indptr, indices, weights, degree, xi)
     for i in range(n_agents):
         for lane in range(lanes):
             sigma[lane] = 0.0
@@ -359,6 +366,109 @@ def _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
                 norm2[lane] += f[i, a, lane] * f[i, a, lane]
 
 
+# ---------------------------------------------------------------- n = 2, m = 1 (the paper's case)
+# With run-time n and m every term of the drift is a lane loop of its own that stores its
+# partial result; for n = 2, m = 1 one lane loop per agent keeps the terms in registers (the
+# same sums in the same order as the general loops, so the results agree to rounding).
+
+
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
+def _drift_n2m1(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
+                protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain, norm2, sigma, quad):
+    """:func:`_drift` for n = 2 states and m = 1 input: the same outputs."""
+    n_agents, _, lanes = x.shape
+    p00, p01, p10, p11 = P[0, 0], P[0, 1], P[1, 0], P[1, 1]
+    g00, g01, g10, g11 = Gamma[0, 0], Gamma[0, 1], Gamma[1, 0], Gamma[1, 1]
+    a00, a01, a10, a11 = A[0, 0], A[0, 1], A[1, 0], A[1, 1]
+    b0, b1 = B[0, 0], B[1, 0]
+    q0, q1 = K[0, 0], K[0, 1]
+    for lane in range(lanes):
+        norm2[lane] = 0.0
+    _disagreement(x, indptr, indices, weights, degree, xi)
+    for i in range(n_agents):
+        for lane in range(lanes):
+            e0 = xi[i, 0, lane]
+            e1 = xi[i, 1, lane]
+            e00 = e0 * e0
+            e01 = e0 * e1
+            e10 = e1 * e0
+            e11 = e1 * e1
+            sigma[lane] = p00 * e00 + p01 * e01 + p10 * e10 + p11 * e11
+            quad[lane] = g00 * e00 + g01 * e01 + g10 * e10 + g11 * e11
+            v[i, 0, lane] = q0 * e0 + q1 * e1
+        if protocol == PROTOCOL_UNIFIED:
+            if mu == 1.0:
+                for lane in range(lanes):
+                    sigma_gain[i, lane] = k1 * (k2 + sigma[lane] / c[i, lane])
+            else:
+                for lane in range(lanes):
+                    sigma_gain[i, lane] = k1 * (k2 + sigma[lane] / c[i, lane]) ** mu
+        elif protocol == PROTOCOL_REMARK:
+            if mu == 1.0:
+                for lane in range(lanes):
+                    sigma_gain[i, lane] = k1 * (k2 + sigma[lane])
+            else:
+                for lane in range(lanes):
+                    sigma_gain[i, lane] = k1 * (k2 + sigma[lane]) ** mu
+        elif protocol == PROTOCOL_UNDIRECTED:
+            for lane in range(lanes):
+                sigma_gain[i, lane] = 1.0
+        else:
+            for lane in range(lanes):
+                sigma_gain[i, lane] = 0.0
+        if protocol == PROTOCOL_NONE:
+            for lane in range(lanes):
+                gain[i, lane] = 0.0
+                cdot[i, lane] = 0.0
+        else:
+            for lane in range(lanes):
+                gain[i, lane] = c[i, lane] * sigma_gain[i, lane]
+                cd = growth * quad[lane]
+                cdot[i, lane] = cd
+                norm2[lane] += cd * cd
+        for lane in range(lanes):
+            x0 = x[i, 0, lane]
+            x1 = x[i, 1, lane]
+            u = gain[i, lane] * v[i, 0, lane]
+            f0 = a00 * x0 + a01 * x1 + b0 * u
+            f1 = a10 * x0 + a11 * x1 + b1 * u
+            f[i, 0, lane] = f0
+            f[i, 1, lane] = f1
+            norm2[lane] += f0 * f0 + f1 * f1
+
+
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
+def _explicit_step_n2(x, c, f, cdot, dw, C, C2, dt, scale, milstein):
+    """One Euler (``scale`` 1), tamed (``scale`` 1/(1 + h|drift|)) or Milstein step for n = 2,
+    in place: x_i += h·scale·f_i + C x_i ΔW (+ ½(ΔW² − h) C² x_i), c_i += h·scale·ċ_i."""
+    n_agents, _, lanes = x.shape
+    common = dw.shape[0] == 1
+    c00, c01, c10, c11 = C[0, 0], C[0, 1], C[1, 0], C[1, 1]
+    d00, d01, d10, d11 = C2[0, 0], C2[0, 1], C2[1, 0], C2[1, 1]
+    for i in range(n_agents):
+        j = 0 if common else i
+        if milstein:
+            for lane in range(lanes):
+                x0 = x[i, 0, lane]
+                x1 = x[i, 1, lane]
+                d = dw[j, lane]
+                half = 0.5 * (d * d - dt)
+                x[i, 0, lane] = x0 + (dt * f[i, 0, lane] + (c00 * x0 + c01 * x1) * d
+                                      + half * (d00 * x0 + d01 * x1))
+                x[i, 1, lane] = x1 + (dt * f[i, 1, lane] + (c10 * x0 + c11 * x1) * d
+                                      + half * (d10 * x0 + d11 * x1))
+                c[i, lane] += dt * scale[lane] * cdot[i, lane]
+        else:
+            for lane in range(lanes):
+                x0 = x[i, 0, lane]
+                x1 = x[i, 1, lane]
+                d = dw[j, lane]
+                h = dt * scale[lane]
+                x[i, 0, lane] = x0 + (h * f[i, 0, lane] + (c00 * x0 + c01 * x1) * d)
+                x[i, 1, lane] = x1 + (h * f[i, 1, lane] + (c10 * x0 + c11 * x1) * d)
+                c[i, lane] += h * cdot[i, lane]
+
+
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
 def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, lu_pattern,
                             dt, rhs, y, b, M, factor, pivot):
@@ -375,7 +485,7 @@ def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, 
     """
     n_agents, n, lanes = x.shape
     common = dw.shape[0] == 1
-    for i in range(n_agents):
+    for i in range(n_agents if n != 2 else 0):
         j = 0 if common else i
         for a in range(n):
             for lane in range(lanes):
@@ -390,6 +500,20 @@ def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, 
             k = KF[0, bb]
             for lane in range(lanes):
                 y[i, lane] += k * rhs[i, bb, lane]
+    if n == 2:  # the same sums in one lane loop per agent (terms kept in registers)
+        c00, c01, c10, c11 = C[0, 0], C[0, 1], C[1, 0], C[1, 1]
+        kf0, kf1 = KF[0, 0], KF[0, 1]
+        for i in range(n_agents):
+            j = 0 if common else i
+            for lane in range(lanes):
+                x0 = x[i, 0, lane]
+                x1 = x[i, 1, lane]
+                d = dw[j, lane]
+                r0 = x0 + c00 * x0 * d + c01 * x1 * d
+                r1 = x1 + c10 * x0 * d + c11 * x1 * d
+                rhs[i, 0, lane] = r0
+                rhs[i, 1, lane] = r1
+                y[i, lane] = kf0 * r0 + kf1 * r1
     for i in range(n_agents):
         for lane in range(lanes):
             b[i, lane] = 0.0
@@ -424,6 +548,19 @@ def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, 
                 b[row, lane] -= M[row, k, lane] * b[k, lane]
         for lane in range(lanes):
             b[row, lane] /= M[row, row, lane]
+    if n == 2:
+        f00, f01, f10, f11 = F[0, 0], F[0, 1], F[1, 0], F[1, 1]
+        h0, h1 = dt * FB[0, 0], dt * FB[1, 0]
+        for i in range(n_agents):
+            for lane in range(lanes):
+                g = gain[i, lane]
+                bi = b[i, lane]
+                r0 = rhs[i, 0, lane]
+                r1 = rhs[i, 1, lane]
+                x[i, 0, lane] = h0 * g * bi + f00 * r0 + f01 * r1
+                x[i, 1, lane] = h1 * g * bi + f10 * r0 + f11 * r1
+                c[i, lane] += dt * cdot[i, lane]
+        return
     for i in range(n_agents):
         for a in range(n):
             hfb = dt * FB[a, 0]
@@ -491,6 +628,7 @@ def simulate_batch(
     n_noise = 1 if noise == NOISE_COMMON else n_agents
     sqrt_dt = np.sqrt(dt / substeps)
     nm = n_agents * m
+    n2m1 = n == 2 and m == 1
     stopped = False
     for local_block in range(n_blocks):
         block = first_block + local_block
@@ -584,8 +722,14 @@ def simulate_batch(
                     stopped = True
                     break
                 growth = np.exp(gamma * k * dt) if gamma != 0.0 else 1.0
-                _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
-                       protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain, norm2, sigma, quad)
+                if n2m1:
+                    _drift_n2m1(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights,
+                                degree, protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain,
+                                norm2, sigma, quad)
+                else:
+                    _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
+                           protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain, norm2, sigma,
+                           quad)
                 if k % record_every == 0:
                     # lanes innermost (they vectorise); every per-path sum keeps its order
                     # (components, then agents), every block sum the lane order
@@ -744,7 +888,10 @@ def simulate_batch(
                     if scheme == SCHEME_TAMED:
                         for lane in range(lanes):
                             scale[lane] = 1.0 / (1.0 + dt * np.sqrt(norm2[lane]))
-                    for i in range(n_agents):
+                    if n == 2:
+                        _explicit_step_n2(x, c, f, cdot, dw, C, C2, dt, scale,
+                                          scheme == SCHEME_MILSTEIN)
+                    for i in range(n_agents if n != 2 else 0):
                         j = 0 if n_noise == 1 else i
                         for a in range(n):
                             for lane in range(lanes):

@@ -88,6 +88,31 @@ def test_kernel_matches_numpy_step_by_step(protocol, scheme, noise, reference):
         assert np.all(ref.c[:, -1] > ref.c[:, 0])
 
 
+# n = 2, m = 1 (the paper's sizes) runs through the kernel's specialised drift and explicit
+# step: the same comparison there, with a full C and a non-symmetric A.
+A2 = np.array([[-0.4, 1.1], [-0.7, 0.2]])
+B21 = np.array([[0.3], [1.0]])
+C2 = np.array([[0.3, 0.1], [-0.2, 0.4]])
+
+
+@pytest.mark.parametrize(("protocol", "scheme", "noise"), CASES,
+                         ids=["-".join(c) for c in CASES])
+def test_kernel_matches_numpy_for_two_states_one_input(protocol, scheme, noise, reference):
+    x0 = np.random.default_rng(8).uniform(-0.8, 0.8, (5, 2))
+    scenario = _generic(protocol=protocol, scheme=scheme, noise=noise, A=A2, B=B21, C=C2,
+                        x0=x0)
+    result = engine.simulate(scenario)
+    ref = reference.run(scenario, engine.brownian_increments(scenario, range(4)))
+    _compare_samples(result, ref, reference, protocol)
+    assert np.max(np.abs(ref.x[:, -1] - ref.x[:, 0])) > 1e-2
+    if protocol != "none":
+        assert np.all(ref.c[:, -1] > ref.c[:, 0])
+    if scheme == "milstein":  # the correction term is in: Euler on the same increments differs
+        euler = reference.run(scenario.replace(scheme="euler"),
+                              engine.brownian_increments(scenario, range(4)))
+        assert reference.rel(euler.x, ref.x) > 1e3 * RTOL
+
+
 @pytest.mark.parametrize("noise", engine.NOISE_MODELS)
 @pytest.mark.parametrize("protocol", list(engine.PROTOCOLS))
 def test_milstein_matches_numpy_with_diagonal_noise(protocol, noise, reference):
