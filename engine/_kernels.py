@@ -529,6 +529,7 @@ def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, 
     for col in range(n_agents):
         for lane in range(lanes):
             pivot[lane] = 1.0 / M[col, col, lane]
+            M[col, col, lane] = pivot[lane]  # the back-substitution multiplies by it
         for row in range(col + 1, n_agents):
             if not lu_pattern[row, col]:
                 continue
@@ -547,7 +548,7 @@ def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, 
             for lane in range(lanes):
                 b[row, lane] -= M[row, k, lane] * b[k, lane]
         for lane in range(lanes):
-            b[row, lane] /= M[row, row, lane]
+            b[row, lane] *= M[row, row, lane]
     if n == 2:
         f00, f01, f10, f11 = F[0, 0], F[0, 1], F[1, 0], F[1, 1]
         h0, h1 = dt * FB[0, 0], dt * FB[1, 0]
@@ -778,19 +779,20 @@ def simulate_batch(
                     for b in range(n_band):
                         for lane in range(lanes):
                             traces[local_block, rec, 1 + n + b, lane] = c[b, lane]
-                    for lane in range(lanes):
-                        row = local_block * lanes + lane
+                    # the largest |u_i|² so far, agents outermost so that the lanes vectorise
+                    first_row = local_block * lanes
+                    for i in range(n_agents):
+                        for lane in range(lanes):
+                            rec_mean[lane] = 0.0
+                        for r in range(m):
+                            for lane in range(lanes):
+                                ur = gain[i, lane] * v[i, r, lane]
+                                rec_mean[lane] += ur * ur
+                        for lane in range(lanes):
+                            if done[lane] < 0 and rec_mean[lane] > max_input[first_row + lane]:
+                                max_input[first_row + lane] = rec_mean[lane]
+                    for lane in range(lanes if block * lanes < n_sample else 0):
                         path = block * lanes + lane
-                        if done[lane] < 0:
-                            top = max_input[row]
-                            for i in range(n_agents):
-                                un = 0.0
-                                for r in range(m):
-                                    ur = gain[i, lane] * v[i, r, lane]
-                                    un += ur * ur
-                                if un > top:
-                                    top = un
-                            max_input[row] = top
                         if path < n_sample and done[lane] < 0:
                             for i in range(n_agents):
                                 sample_gain[path, rec, i] = c[i, lane]
