@@ -575,6 +575,27 @@ def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, 
             c[i, lane] += dt * cdot[i, lane]
 
 
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
+def _lane_sum(values):
+    """Σ values in a fixed order that vectorises: four interleaved partial sums (index mod 4),
+    then (s0 + s1) + (s2 + s3). A block's sums over its lanes use it, so they depend only on
+    the block's paths (not on threads or batches); an ordered sum is a chain of dependent adds."""
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    s3 = 0.0
+    size = values.shape[0]
+    head = size - size % 4
+    for k in range(0, head, 4):
+        s0 += values[k]
+        s1 += values[k + 1]
+        s2 += values[k + 2]
+        s3 += values[k + 3]
+    for k in range(head, size):
+        s0 += values[k]
+    return (s0 + s1) + (s2 + s3)
+
+
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)
 def simulate_batch(
     A, B, C, C2, K, P, Gamma,
@@ -592,8 +613,8 @@ def simulate_batch(
 
     The ``lanes`` paths of a block are integrated side by side (structure of arrays, the lane index
     last), each with its own random stream. Each block accumulates its sums over its paths in
-    path order, so the totals (summed in block order by the caller) do not depend on the number
-    of threads.
+    :func:`_lane_sum`'s fixed order, so the totals (summed in block order by the caller) do not
+    depend on the number of threads.
 
     Outputs (preallocated by the caller):
       acc_rel (n_blocks, R, N, n)   Σ over non-diverged paths of (x_ik − x_1k)²   (zeroed)
@@ -680,7 +701,7 @@ def simulate_batch(
         rec_mean = np.empty(lanes)
         rec_comp = np.empty(lanes)
         agent_sum = np.empty(n_agents)
-        agent_mean = np.empty(n_agents)
+        lane_tmp = np.empty(lanes)
         # A lane that diverges is excluded from the block sums by integrating the block once
         # more with its weight set to 0 (paths are deterministic): no per-path buffers.
         # The first pass tests for divergence only before each record (every state that
@@ -733,7 +754,7 @@ def simulate_batch(
                            quad)
                 if k % record_every == 0:
                     # lanes innermost (they vectorise); every per-path sum keeps its order
-                    # (components, then agents), every block sum the lane order
+                    # (components, then agents), every block sum _lane_sum's
                     for lane in range(lanes):
                         rec_total[lane] = 0.0
                     for a in range(n):
@@ -751,28 +772,18 @@ def simulate_batch(
                                 rec_total[lane] += dev * dev
                                 e = x[i, a, lane] - x[0, a, lane]
                                 rec_comp[lane] += e * e
-                        # block sums over the lanes, in lane order: a loop of its own with the
-                        # agents innermost (independent sums; inside the loop above the
-                        # ordered reduction kept the lanes from vectorising)
+                        # block sums over the lanes (counted lanes only) in _lane_sum's order
                         for i in range(n_agents):
-                            agent_sum[i] = 0.0
-                        for lane in range(lanes):
-                            w = weight[lane]
-                            x0a = x[0, a, lane]
-                            for i in range(n_agents):
-                                e = x[i, a, lane] - x0a
-                                agent_sum[i] += w * (e * e)
-                        for i in range(n_agents):
-                            acc_rel[local_block, rec, i, a] = agent_sum[i]
+                            for lane in range(lanes):
+                                e = x[i, a, lane] - x[0, a, lane]
+                                lane_tmp[lane] = weight[lane] * (e * e)
+                            acc_rel[local_block, rec, i, a] = _lane_sum(lane_tmp)
                         for lane in range(lanes):
                             traces[local_block, rec, 1 + a, lane] = rec_comp[lane]
                     for i in range(n_agents):
-                        agent_sum[i] = 0.0
-                    for lane in range(lanes):
-                        w = weight[lane]
-                        for i in range(n_agents):
-                            agent_sum[i] += w * c[i, lane]
-                    for i in range(n_agents):
+                        for lane in range(lanes):
+                            lane_tmp[lane] = weight[lane] * c[i, lane]
+                        agent_sum[i] = _lane_sum(lane_tmp)
                         acc_gain[local_block, rec, i] = agent_sum[i]
                     for lane in range(lanes):
                         traces[local_block, rec, 0, lane] = rec_total[lane]
@@ -811,15 +822,11 @@ def simulate_batch(
                         count += weight[lane]
                     if count > 0.0:
                         for i in range(n_agents):
-                            agent_mean[i] = agent_sum[i] / count
-                            agent_sum[i] = 0.0
-                        for lane in range(lanes):
-                            w = weight[lane]
-                            for i in range(n_agents):
-                                dev = c[i, lane] - agent_mean[i]
-                                agent_sum[i] += w * (dev * dev)
-                        for i in range(n_agents):
-                            acc_gain_m2[local_block, rec, i] = agent_sum[i]
+                            mean_i = agent_sum[i] / count
+                            for lane in range(lanes):
+                                dev = c[i, lane] - mean_i
+                                lane_tmp[lane] = weight[lane] * (dev * dev)
+                            acc_gain_m2[local_block, rec, i] = _lane_sum(lane_tmp)
                     rec += 1
                 if k == n_steps:
                     break
@@ -1098,16 +1105,13 @@ def merge_top_values(traces, ok, first_record, last_record, top):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def gather_paths(traces, ok, out, offset):
+def gather_paths(traces, ok, out, offset, first_record, last_record):
     """Copy the paths ``ok`` (B·L,) of ``traces`` (B, R, q, L), in path order, into
-    ``out[:, :, offset:]`` (R, q, ≥ offset + count): per record and quantity one contiguous
-    run of paths, ready to sort. Returns the number copied."""
-    n_blocks, n_records, q, lanes = traces.shape
-    count = 0
-    for p in range(ok.shape[0]):
-        if ok[p]:
-            count += 1
-    for r in range(n_records):
+    ``out[r, :, offset:]`` (R, q, ≥ offset + count) for r in [first, last): per record and
+    quantity one contiguous run of paths, ready to sort. Distinct record ranges write distinct
+    entries (one per thread)."""
+    n_blocks, _, q, lanes = traces.shape
+    for r in range(first_record, last_record):
         for j in range(q):
             slot = offset
             for b in range(n_blocks):
@@ -1115,4 +1119,4 @@ def gather_paths(traces, ok, out, offset):
                     if ok[b * lanes + lane]:
                         out[r, j, slot] = traces[b, r, j, lane]
                         slot += 1
-    return count
+    return None

@@ -620,7 +620,8 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
                                                                            t_bad)
         if ok.any():
             if exact is not None:
-                _kernels.gather_paths(traces, ok, exact, n_used)
+                split(lambda first, last: _kernels.gather_paths(
+                    traces, ok, exact, n_used, first, last), traces.shape[1])
             else:
                 _histogram_batch(traces, ok, hist, trace_low, trace_high, split)
         n_done += int(ran.sum())
