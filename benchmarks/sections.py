@@ -122,7 +122,8 @@ STAGES = {"simulate_batch": "kernel (steps + in-kernel recording)",
           "accumulate_log_histogram": "quantile histograms",
           "merge_top_values": "top values (tail index)",
           "block_moments": "moments (intervals)",
-          "accumulate_groups": "path-group sums"}
+          "accumulate_groups": "path-group sums",
+          "gather_paths": "exact-band copy (up to 1,000 paths)"}
 
 
 @contextlib.contextmanager
@@ -170,7 +171,8 @@ def breakdown(sc) -> dict[str, float]:
 def _breakdown_text(b: dict[str, float]) -> str:
     short = {"simulate_batch": "kernel", "accumulate_log_histogram": "histograms",
              "merge_top_values": "top values", "block_moments": "moments",
-             "accumulate_groups": "groups", "rest": "rest"}
+             "accumulate_groups": "groups", "gather_paths": "exact-band copy",
+             "rest": "rest"}
     return ", ".join(f"{label} {100 * b[k]:.0f}%" for k, label in short.items()
                      if b.get(k, 0.0) >= 0.005)
 
@@ -299,14 +301,18 @@ def _time_c(protocol: str, P: int, S: int, repeats: int, simd: bool = False) -> 
 
 def _thread_cost_text(rows: list[dict[str, Any]]) -> str:
     """What the CPU time of the 2-thread rows says: more CPU for the same work means the
-    workers slow each other down; the rest is the single-threaded passes between batches."""
+    workers slow each other down; the rest is the one-threaded bookkeeping between batches."""
     rises = [100.0 * (t["cpu_2t"] / t["cpu_1t"] - 1.0) for t in rows
              if t.get("cpu_1t") and t.get("cpu_2t")]
+    tail = ("the kernel and the statistics passes are split over both workers (blocks, "
+            "record ranges); Python's bookkeeping between batches (merging, assembling the "
+            "partial result) runs on one thread.")
     if not rises:
-        return "the statistics passes between batches run on one thread."
-    return (f"the same run takes {min(rises):.0f}-{max(rises):.0f}% more CPU seconds on two "
-            "threads than on one (the two workers slow each other down), and the statistics "
-            "passes between batches run on one thread (see the recording rows' breakdown).")
+        return tail
+    lo, hi = min(rises), max(rises)
+    spread = f"{lo:.0f}%" if round(lo) == round(hi) else f"{lo:.0f}-{hi:.0f}%"
+    return (f"the same run takes {spread} more CPU seconds on two threads than on one (the "
+            "two workers slow each other down); " + tail)
 
 
 def throughput(cfg: Config, log: Log) -> dict[str, Any]:
@@ -474,22 +480,24 @@ def blocker_notes(targets: list[dict[str, Any]], ceiling: float | None) -> list[
         record_ns = 1e9 * (worst["default_s"] - worst["two_s"]) / (P * max(R - 2, 1))
         b, b2 = worst["breakdown"], worst["breakdown_two"]
         kernel_rec = (b["simulate_batch"] * b["wall_s"] - b2["simulate_batch"] * b2["wall_s"])
+        hist_ns = 1e9 * b.get("accumulate_log_histogram", 0.0) * b["wall_s"] / (P * R * 9)
         notes.append(
             f"Recording cost (missed at {', '.join(t['name'].split(', ')[1] for t in missed)}): "
             f"the default keeps about 500 records whatever the step count, so at {S:,} steps "
             f"it records every {'' if S // max(R - 1, 1) <= 1 else f'{S // (R - 1)}th '}step. "
             "A record costs "
             f"{record_ns:.0f} ns per path (9 per-path values: |theta|^2, the n components, "
-            f"the banded gains, each then binned into the quantile histograms, merged into "
-            f"the top values and the moments) against {step_ns:.0f} ns for an Euler step "
+            f"the banded gains, each then binned into the quantile histograms (sorted for the "
+            f"exact bands up to 1,000 paths), merged into the top values and the moments) against {step_ns:.0f} ns for an Euler step "
             f"({P:,} paths x {S:,} steps). Of the extra {worst['default_s'] - worst['two_s']:.2f}"
             f" s, {kernel_rec:.2f} s are the kernel's own record loop and the rest the "
             f"separate passes ({_breakdown_text(b)}). Reaching 1.3x at one record per step "
-            f"would need a record below {0.3 * step_ns:.0f} ns per path: a kernel that "
-            "bins and merges its own records lane-wise (no per-path trace array) or fewer "
-            "records at short horizons (the record loop already runs lane-wise and the "
-            "passes read the kernel's block layout; binning and merging 9 values per "
-            "path-record is what remains).")
+            f"would need a record below {0.3 * step_ns:.0f} ns per path."
+            + (f" The histogram binning alone took {hist_ns:.1f} ns per value here "
+               f"({9 * hist_ns:.0f} ns per path-record), so binning inside the kernel "
+               "(values still in cache) would not reach it either." if hist_ns else "")
+            + " Fewer records at short horizons would, and would change what the plots "
+            "show (the default is unchanged).")
     all_thr = [t for t in targets if t["name"].startswith("2 threads")]
     thr = [t for t in all_thr if t["holds"] is False]
     if thr:
