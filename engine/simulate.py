@@ -451,6 +451,13 @@ def _histogram_batch(traces, ok, hist, low, high, split) -> None:
         traces, ok, first, last, hist, low, high, *_OCTAVES), traces.shape[1])
 
 
+def _gather_batch(traces, ok, exact, offset, split) -> None:
+    """Copy a batch's non-diverged traces into the kept values for the exact bands, from
+    path ``offset`` on, record ranges through ``split``."""
+    split(lambda first, last: _kernels.gather_paths(traces, ok, exact, offset, first, last),
+          traces.shape[1])
+
+
 class _BatchBuffers:
     """The kernel's per-batch outputs, reused from batch to batch (views of the first
     ``size`` blocks), reallocated only when a batch needs more blocks than any before."""
@@ -620,8 +627,7 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
                                                                            t_bad)
         if ok.any():
             if exact is not None:
-                split(lambda first, last: _kernels.gather_paths(
-                    traces, ok, exact, n_used, first, last), traces.shape[1])
+                _gather_batch(traces, ok, exact, n_used, split)
             else:
                 _histogram_batch(traces, ok, hist, trace_low, trace_high, split)
         n_done += int(ran.sum())
