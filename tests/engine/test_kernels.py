@@ -114,6 +114,19 @@ def test_kernel_matches_numpy_for_two_states_one_input(protocol, scheme, noise, 
 
 
 @pytest.mark.parametrize("noise", engine.NOISE_MODELS)
+@pytest.mark.parametrize("scheme", engine.SCHEMES)
+def test_kernel_matches_numpy_for_the_papers_protocol(scheme, noise, reference):
+    """The unified protocol with μ = 1 at n = 2, m = 1 has a drift loop of its own."""
+    x0 = np.random.default_rng(9).uniform(-0.8, 0.8, (5, 2))
+    scenario = _generic(protocol="unified", mu=1.0, scheme=scheme, noise=noise, A=A2, B=B21,
+                        C=C2, x0=x0)
+    result = engine.simulate(scenario)
+    ref = reference.run(scenario, engine.brownian_increments(scenario, range(4)))
+    _compare_samples(result, ref, reference, "unified")
+    assert np.all(ref.c[:, -1] > ref.c[:, 0])
+
+
+@pytest.mark.parametrize("noise", engine.NOISE_MODELS)
 @pytest.mark.parametrize("protocol", list(engine.PROTOCOLS))
 def test_milstein_matches_numpy_with_diagonal_noise(protocol, noise, reference):
     """With a diagonal C (as in the paper) C̃² is diagonal and the Milstein step is checked."""
