@@ -385,34 +385,6 @@ def _drift_n2m1(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degre
     for lane in range(lanes):
         norm2[lane] = 0.0
     _disagreement(x, indptr, indices, weights, degree, xi)
-    if protocol == PROTOCOL_UNIFIED and mu == 1.0:  # the paper's protocol: one loop per agent
-        for i in range(n_agents):
-            for lane in range(lanes):
-                e0 = xi[i, 0, lane]
-                e1 = xi[i, 1, lane]
-                e00 = e0 * e0
-                e01 = e0 * e1
-                e10 = e1 * e0
-                e11 = e1 * e1
-                s = p00 * e00 + p01 * e01 + p10 * e10 + p11 * e11
-                cd = growth * (g00 * e00 + g01 * e01 + g10 * e10 + g11 * e11)
-                vi = q0 * e0 + q1 * e1
-                ci = c[i, lane]
-                sg = k1 * (k2 + s / ci)
-                g = ci * sg
-                x0 = x[i, 0, lane]
-                x1 = x[i, 1, lane]
-                u = g * vi
-                f0 = a00 * x0 + a01 * x1 + b0 * u
-                f1 = a10 * x0 + a11 * x1 + b1 * u
-                v[i, 0, lane] = vi
-                sigma_gain[i, lane] = sg
-                gain[i, lane] = g
-                cdot[i, lane] = cd
-                f[i, 0, lane] = f0
-                f[i, 1, lane] = f1
-                norm2[lane] = (norm2[lane] + cd * cd) + (f0 * f0 + f1 * f1)
-        return
     for i in range(n_agents):
         for lane in range(lanes):
             e0 = xi[i, 0, lane]

@@ -116,7 +116,8 @@ def test_kernel_matches_numpy_for_two_states_one_input(protocol, scheme, noise, 
 @pytest.mark.parametrize("noise", engine.NOISE_MODELS)
 @pytest.mark.parametrize("scheme", engine.SCHEMES)
 def test_kernel_matches_numpy_for_the_papers_protocol(scheme, noise, reference):
-    """The unified protocol with μ = 1 at n = 2, m = 1 has a drift loop of its own."""
+    """The paper's protocol (unified, μ = 1) at n = 2, m = 1, where the kernel's drift takes
+    its own branch (no power) in the specialised loops."""
     x0 = np.random.default_rng(9).uniform(-0.8, 0.8, (5, 2))
     scenario = _generic(protocol="unified", mu=1.0, scheme=scheme, noise=noise, A=A2, B=B21,
                         C=C2, x0=x0)
