@@ -86,7 +86,8 @@ def _run(scenario: Scenario, substeps: int, n_sample: int):
     simulate_module = importlib.import_module("engine.simulate")
     flag = np.zeros(1, dtype=np.uint8)
     results = simulate_module._simulate_iter(scenario, None, None, False, flag, "normal",
-                                             substeps=substeps, n_sample=n_sample)
+                                             substeps=substeps, n_sample=n_sample,
+                                             every_batch=False)
     return collections.deque(results, maxlen=1)[0]
 
 

@@ -10,6 +10,7 @@ Blocks run on a shared pool of worker threads (the numba kernel releases the GIL
 
 from __future__ import annotations
 
+import collections
 import math
 import os
 import threading
@@ -519,23 +520,30 @@ def simulate_iter(scenario: Scenario, *, cancel: CancelFlag | None = None,
     :class:`~engine.errors.BudgetError`. ``priority="background"`` runs the kernels on threads
     of lower OS priority, so that a concurrent ``"normal"`` run gets the cores first.
     """
+    yield from _run(scenario, cancel, progress, partial_quantiles, max_work, priority, True)
+
+
+def _run(scenario, cancel, progress, partial_quantiles, max_work, priority,
+         every_batch) -> Iterator[Result]:
+    """:func:`simulate_iter`'s checks and cancel flag around :func:`_simulate_iter`."""
     if priority not in PRIORITIES:
         raise ValueError(f"`priority` must be one of {PRIORITIES}, found {priority!r}")
     check_budget(scenario, max_work)
     flag = _KernelFlag(cancel)
     try:
         yield from _simulate_iter(scenario, cancel, progress, partial_quantiles, flag.array,
-                                  priority)
+                                  priority, every_batch=every_batch)
     finally:
         flag.close()
 
 
 def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
                    priority, substeps: int = 1,
-                   n_sample: int | None = None) -> Iterator[Result]:
+                   n_sample: int | None = None, every_batch: bool = True) -> Iterator[Result]:
     """The run behind :func:`simulate_iter`. Private knobs of the time-step check
     (``engine._checks``): ``substeps`` (Brownian increments of a run at dt/substeps, summed)
-    and ``n_sample`` (sample paths kept, beyond the scenario's limit of 50)."""
+    and ``n_sample`` (sample paths kept, beyond the scenario's limit of 50). With
+    ``every_batch=False`` only the last result is built and yielded (:func:`simulate`)."""
     start = time.perf_counter()
     prep = _prepare(scenario, substeps)
     N, n = scenario.n_agents, scenario.n_states
@@ -638,6 +646,8 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
         complete = block >= n_blocks
         if progress is not None:
             progress(n_done, scenario.n_paths)
+        if not (every_batch or complete or cancelled):
+            continue  # nobody reads this partial result: build none
         if partial_quantiles or complete or cancelled:
             quantiles = _ensemble_quantiles(exact, hist, n_used, trace_low, trace_high,
                                             threads, last=complete or cancelled)
@@ -729,10 +739,6 @@ def simulate(scenario: Scenario, *, progress: Callable[[int, int], None] | None 
         >>> result.ms_relative_error.shape   # (records, agents, states)
         (501, 6, 2)
     """
-    last: Result | None = None
-    for partial in simulate_iter(scenario, cancel=cancel, progress=progress,
-                                 partial_quantiles=False, max_work=max_work,
-                                 priority=priority):
-        last = partial
-    assert last is not None
-    return last
+    last = collections.deque(_run(scenario, cancel, progress, False, max_work, priority,
+                                  False), maxlen=1)
+    return last[0]

@@ -224,3 +224,21 @@ def test_result_is_a_frozen_snapshot():
     r = engine.simulate(_noisy(n_paths=8))
     with pytest.raises(dataclasses.FrozenInstanceError):
         r.n_paths_used = 0
+
+
+TRUST = ("ms_disagreement_ci", "component_error_ci", "mean_gain_ci", "disagreement_tail_index",
+         "component_tail_index", "disagreement_top_share", "final_disagreement",
+         "max_input_norm", "ms_disagreement_by_group", "n_paths_by_group")
+
+
+@pytest.mark.parametrize("n_paths", [300, EXACT_QUANTILE_MAX_PATHS + 200])
+def test_simulate_is_the_last_result_of_simulate_iter(n_paths):
+    """simulate() builds only the final result; it must be simulate_iter's last one, bit for
+    bit, over several batches (exact and histogram quantiles)."""
+    scenario = _noisy(n_paths=n_paths, n_sample_paths=5)
+    results = list(engine.simulate_iter(scenario, partial_quantiles=False))
+    assert len(results) > 1 and results[-1].complete
+    direct = engine.simulate(scenario)
+    assert direct.complete and not direct.cancelled
+    _assert_identical(direct, results[-1], ARRAYS + TRUST)
+    assert direct.n_paths_done == results[-1].n_paths_done == n_paths
