@@ -23,7 +23,7 @@ from .model import Model, directed_weights, paper_model, undirected_model
 from .model import ring_with_chords_weights as fallback_ring_with_chords
 from .numpy_reference import simulate_numpy
 from .peers import jax_available, make_jax_simulator, simulate_sdeint, time_jax_on_cores
-from .timing import Timing, measure
+from .timing import Timing, measure, measure_interleaved
 
 Log = Callable[[str], None]
 
@@ -342,6 +342,11 @@ def throughput(cfg: Config, log: Log) -> dict[str, Any]:
         "per CPU-s = path-steps per second of process CPU time (all threads; best repeat): "
         "steadier than wall time when other jobs share the machine, and for 2 threads it "
         "shows the parallel overhead (ideal: equal to the 1-thread value).",
+        "Targets that compare two engine runs (recording, 2 threads vs 1, schemes vs Euler) "
+        "time the two in turns (a, b, a, b, ...; benchmarks.timing.measure_interleaved) and "
+        "compare their best repeats: the shared host's speed drifts for minutes at a time, "
+        "and rows timed one after the other gave scheme ratios of 1.0-1.6x for the same "
+        "code.",
     ]
     if not engine_ok:
         notes.append(f"Engine rows skipped: {engine_msg}.")
@@ -454,18 +459,56 @@ def _vec_note() -> str:
             f"{', '.join(v['libmvec']) or 'NONE (not vectorised)'}.")
 
 
-def _recording_case(model: Model, P: int, S: int, record_every: int | None, threads: int,
-                    repeats: int, with_breakdown: bool = False
-                    ) -> tuple[Timing, int, dict[str, float] | None]:
-    sc = crosscheck.engine_scenario_for(model, n_paths=P, n_steps=S, dt=DT, seed=SEED,
-                                        record_every=record_every)
-    warm = sc.replace(n_paths=min(P, 16), T=min(S, 100) * DT, record_every=None)
+def _recording_pair(model: Model, P: int, S: int, repeats: int
+                    ) -> tuple[Timing, Timing, int, dict[str, float], dict[str, float]]:
+    """Default recording against 2 records on 1 thread, timed in turns; returns both timings,
+    the default's record count and each run's breakdown."""
+    import engine
     from engine.simulate import recording_step
 
-    with numba_threads(threads):
-        t, _, _ = _time_engine(sc, warm, "16 paths x 100 steps", repeats)
-        parts = breakdown(sc) if with_breakdown else None
-    return t, S // recording_step(sc) + 1, parts
+    sc = crosscheck.engine_scenario_for(model, n_paths=P, n_steps=S, dt=DT, seed=SEED)
+    two = sc.replace(record_every=S)
+    warm = sc.replace(n_paths=min(P, 16), T=min(S, 100) * DT)
+    with numba_threads(1):
+        t_def, t_two = measure_interleaved(
+            [lambda: engine.simulate(sc), lambda: engine.simulate(two)], repeats=repeats,
+            warmups=[lambda: engine.simulate(warm)], warmup_label="16 paths x 100 steps")
+        parts, parts_two = breakdown(sc), breakdown(two)
+    return t_def, t_two, S // recording_step(sc) + 1, parts, parts_two
+
+
+def _thread_pair(model: Model, P: int, S: int, repeats: int) -> tuple[Timing, Timing]:
+    """The default-recording run on 1 and on 2 threads, timed in turns."""
+    import engine
+
+    sc = crosscheck.engine_scenario_for(model, n_paths=P, n_steps=S, dt=DT, seed=SEED)
+    warm = sc.replace(n_paths=min(P, 16), T=min(S, 100) * DT)
+
+    def on(threads: int):
+        def run():
+            with numba_threads(threads):
+                return engine.simulate(sc)
+        return run
+    return tuple(measure_interleaved([on(1), on(2)], repeats=repeats,
+                                     warmups=[lambda: engine.simulate(warm)],
+                                     warmup_label="16 paths x 100 steps"))
+
+
+def _scheme_pair(model: Model, scheme: str, P: int, S: int,
+                 repeats: int) -> tuple[Timing, Timing]:
+    """Euler and ``scheme`` on 1 thread (the engine rows' recording), timed in turns."""
+    import engine
+
+    euler = crosscheck.engine_scenario_for(model, n_paths=P, n_steps=S, dt=DT, seed=SEED,
+                                           record_every=RECORD_EVERY)
+    other = euler.replace(scheme=scheme)
+    small = dict(n_paths=min(P, 16), T=min(S, 100) * DT)
+    with numba_threads(1):
+        return tuple(measure_interleaved(
+            [lambda: engine.simulate(euler), lambda: engine.simulate(other)], repeats=repeats,
+            warmups=[lambda: engine.simulate(euler.replace(**small)),
+                     lambda: engine.simulate(other.replace(**small))],
+            warmup_label="16 paths x 100 steps"))
 
 
 def blocker_notes(targets: list[dict[str, Any]], ceiling: float | None) -> list[str]:
@@ -565,22 +608,18 @@ def _targets(cfg: Config, rows: list[dict[str, Any]], ceiling: float | None,
     """The issue's targets (paper example, directed, unified mu = 1, Euler unless named):
     cost of statistics (default recording vs 2 records), 2 threads vs 1, engine vs SIMD C and
     JAX, and the schemes against Euler. Ratios of best wall times (the CPU-time ratio beside
-    it in the detail)."""
+    it in the detail); the engine-against-engine ratios time their two runs in turns."""
     model = paper_model()
     out: list[dict[str, Any]] = []
-    one: dict[tuple[int, int], Timing] = {}
     for S in cfg.recording_steps:
         for P in cfg.recording_paths:
             try:
-                t_def, n_rec, parts = _recording_case(model, P, S, None, 1, cfg.repeats,
-                                                      with_breakdown=True)
-                t_two, _, parts_two = _recording_case(model, P, S, S, 1, cfg.repeats,
-                                                      with_breakdown=True)
+                t_def, t_two, n_rec, parts, parts_two = _recording_pair(model, P, S,
+                                                                        cfg.repeats)
             except Exception as exc:  # noqa: BLE001
                 out.append(_target(f"recording cost, {P:,} paths x {S:,} steps", None,
                                    "<= 1.3x", None, _error_note(exc)))
                 continue
-            one[(P, S)] = t_def
             ratio = t_def.best / t_two.best
             out.append(_target(
                 f"recording cost, {P:,} paths x {S:,} steps, 1 thread", ratio, "<= 1.3x",
@@ -596,9 +635,7 @@ def _targets(cfg: Config, rows: list[dict[str, Any]], ceiling: float | None,
         for S in cfg.recording_steps:
             for P in cfg.thread_paths:
                 try:
-                    t1 = one.get((P, S)) or _recording_case(model, P, S, None, 1,
-                                                            cfg.repeats)[0]
-                    t2, _, _ = _recording_case(model, P, S, None, 2, cfg.repeats)
+                    t1, t2 = _thread_pair(model, P, S, cfg.repeats)
                 except Exception as exc:  # noqa: BLE001
                     out.append(_target(f"2 threads vs 1, {P:,} paths x {S:,} steps", None,
                                        ">= 1.8x", None, _error_note(exc)))
@@ -636,15 +673,19 @@ def _targets(cfg: Config, rows: list[dict[str, Any]], ceiling: float | None,
                                f"engine {eng['rate']:.3g} vs JAX {jax1['rate']:.3g} "
                                f"path-steps/s; CPU-time ratio {_cpu_ratio(eng, jax1)}"))
         for scheme, bound in (("milstein", 1.2), ("tamed", 1.2), ("implicit", 2.0)):
-            other = _find(rows, implementation="engine", protocol="unified", scheme=scheme,
-                          threads=1, paths=P, steps=S)
-            if eng and other:
-                ratio = eng["rate"] / other["rate"]
-                out.append(_target(f"{scheme} time / Euler time, {P:,} paths x {S:,} steps",
-                                   ratio, f"<= {bound:g}x", ratio <= bound,
-                                   f"{scheme} {other['rate']:.3g} vs Euler {eng['rate']:.3g} "
-                                   "path-steps/s, 1 thread; CPU-time ratio "
-                                   f"{_cpu_ratio(eng, other)}"))
+            name = f"{scheme} time / Euler time, {P:,} paths x {S:,} steps"
+            try:
+                t_euler, t_other = _scheme_pair(model, scheme, P, S, cfg.repeats)
+            except Exception as exc:  # noqa: BLE001
+                out.append(_target(name, None, f"<= {bound:g}x", None, _error_note(exc)))
+                continue
+            ratio = t_other.best / t_euler.best
+            out.append(_target(name, ratio, f"<= {bound:g}x", ratio <= bound,
+                               f"{scheme} {P * S / t_other.best:.3g} vs Euler "
+                               f"{P * S / t_euler.best:.3g} path-steps/s (record_every "
+                               f"{RECORD_EVERY}, 1 thread, timed in turns); CPU-time ratio "
+                               f"{t_other.best_cpu / t_euler.best_cpu:.2f}x"))
+            log(f"  {name}: {ratio:.2f}x")
     return out
 
 

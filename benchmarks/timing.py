@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import statistics
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 MIN_REPEATS = 3
@@ -63,3 +63,28 @@ def measure(fn: Callable[[], Any], *, repeats: int = MIN_REPEATS,
         times.append(wall)
         cpu_times.append(cpu)
     return Timing(times, cpu_times, warmup_label if warmup is not None else "same call")
+
+
+def measure_interleaved(fns: Sequence[Callable[[], Any]], *, repeats: int = MIN_REPEATS,
+                        warmups: Sequence[Callable[[], Any]] | None = None,
+                        warmup_label: str = "same call") -> list[Timing]:
+    """Time several functions in turns (a, b, a, b, ...) after one warm-up each.
+
+    A ratio of two best times measured one after the other drifts with the machine's speed
+    (other jobs, on a shared host, for minutes at a time); taken in turns, every function sees
+    the same stretches of a fast or slow machine, so the ratio of their best times stays fair.
+    """
+    repeats = max(MIN_REPEATS, repeats)
+    for warm in warmups or fns:
+        warm()
+    times: list[list[float]] = [[] for _ in fns]
+    cpu_times: list[list[float]] = [[] for _ in fns]
+    for _ in range(repeats):
+        for k, fn in enumerate(fns):
+            c0 = time.process_time()
+            t0 = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - t0)
+            cpu_times[k].append(time.process_time() - c0)
+    label = warmup_label if warmups is not None else "same call"
+    return [Timing(t, c, label) for t, c in zip(times, cpu_times, strict=True)]
