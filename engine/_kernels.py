@@ -396,6 +396,7 @@ def _drift_n2m1(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degre
             sigma[lane] = p00 * e00 + p01 * e01 + p10 * e10 + p11 * e11
             quad[lane] = g00 * e00 + g01 * e01 + g10 * e10 + g11 * e11
             v[i, 0, lane] = q0 * e0 + q1 * e1
+        # the same loops as _drift's: an inlined helper shared by both ran 25-50 % slower
         if protocol == PROTOCOL_UNIFIED:
             if mu == 1.0:
                 for lane in range(lanes):
