@@ -127,6 +127,13 @@ class TopValues:
         split(lambda lo, hi: _kernels.merge_top_values(traces, ok, lo, hi, self.values),
               self.values.shape[0])
 
+    def take_sorted(self, ordered: np.ndarray) -> None:
+        """Keep the largest values of ``ordered`` (R, q, n), sorted ascending along its last
+        axis (every value of the run): the set that merging them would have kept."""
+        k, n = self.values.shape[-1], ordered.shape[-1]
+        count = min(k, n)
+        self.values[..., k - count:] = ordered[..., n - count:]
+
     def sorted(self) -> np.ndarray:
         """The kept values (k_store, R, q), largest first."""
         return np.moveaxis(self.values[..., ::-1], -1, 0)

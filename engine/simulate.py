@@ -560,6 +560,9 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
     top = _stats.TopValues(_stats.tail_k_store(scenario.n_paths), (R, 1 + n))
     groups = _stats.GroupSums(R)
     keep_exact = scenario.n_paths <= EXACT_QUANTILE_MAX_PATHS
+    # only the last result read and every value kept: its largest values come from the final
+    # sort of the exact bands instead of a merge per batch (the same set)
+    top_at_end = keep_exact and not every_batch
     # up to EXACT_QUANTILE_MAX_PATHS paths: every path's values, by record and quantity
     exact = np.empty((R, q, scenario.n_paths)) if keep_exact else None
     hist = np.zeros((R, q, 1 if keep_exact else N_BINS), dtype=np.int32)  # ≤ 1e7 paths
@@ -621,7 +624,8 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
         for g, count in enumerate(ok.reshape(size, L).sum(axis=1)):
             if count:
                 gain_moments.merge(int(count), acc_gain[g] / count, acc_gain_m2[g])
-        top.add(traces, ok, split)
+        if not top_at_end:
+            top.add(traces, ok, split)
         groups.add(traces, ok, block * L, 0, split)
         paths = slice(block * L, block * L + int(ran.sum()))
         final_disagreement[paths] = np.where(ok[ran], traces[:, -1, 0, :].reshape(-1)[ran],
@@ -651,6 +655,8 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
         if partial_quantiles or complete or cancelled:
             quantiles = _ensemble_quantiles(exact, hist, n_used, trace_low, trace_high,
                                             threads, last=complete or cancelled)
+            if top_at_end and n_used:  # the last result: the kept values are sorted now
+                top.take_sorted(exact[:, :1 + n, :n_used])
         else:
             quantiles = np.full((len(QUANTILE_LEVELS), R, q), np.nan)
         yield _make_result(scenario, prep, t, total_rel, total_gain, total_dis, quantiles,
