@@ -308,7 +308,10 @@ def test_a_bad_matrix_entry_shows_an_inline_error(page, app_server):
     # says nothing ran, and the earlier plots are marked as such
     app.wait(lambda: app.headline().startswith("No verdict"), "the verdict to go", 10)
     assert app.text(".run-status").startswith("Not run")
-    assert page.locator(".stale-results").is_visible()
+    # the banner is judged once the server callback is over (ResultsPanel._on_stale), so it
+    # can reach the page a moment after the verdict
+    app.wait(lambda: page.locator(".stale-results").is_visible(), "the stale-results banner",
+             10)
     alert.scroll_into_view_if_needed()
     app.shot("bad_matrix", page.locator(".advanced-card"))
     box.fill("-0.5 0.1; 0 -20")

@@ -22,7 +22,9 @@ def test_no_sare_solution_is_never_shown_as_done(page, app_server):
     app.wait(lambda: app.state.preset_key == "noise_too_strong", "the preset", 20)
     app.wait(lambda: "not mean-square stabilizable" in _status(app), "the failure said", 30)
     assert not _status(app).startswith("Done")
-    assert page.locator(".stale-results").is_visible()  # the old curves are marked
+    # the old curves are marked (the banner is judged once the server callback is over)
+    app.wait(lambda: page.locator(".stale-results").is_visible(), "the stale-results banner",
+             10)
     note = app.text(".no-theorem-alert")
     assert "nothing is simulated" in note and "still runs" not in note
     app.shot("no_sare_solution")
