@@ -496,7 +496,11 @@ def test_panel_serve_command_serves_the_app(browser):
             assert time.monotonic() < deadline, f"no plot data; console: {console[-5:]}"
             page.wait_for_timeout(100)
         assert len(xs) == 6
-        assert page.locator(".theorem-panel .theorem-headline").inner_text().strip()
+        # the verdict's text can land a moment after the first plotted result
+        headline = page.locator(".theorem-panel .theorem-headline")
+        while not headline.inner_text().strip():
+            assert time.monotonic() < deadline, "no theorem headline"
+            page.wait_for_timeout(100)
         assert page.request.get(f"http://127.0.0.1:{port}/assets/style.css").ok
         errors = [t for k, t in console if k in ("error", "pageerror")]
         assert errors == []
