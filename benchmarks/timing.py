@@ -53,16 +53,20 @@ def measure(fn: Callable[[], Any], *, repeats: int = MIN_REPEATS,
     (warmup or fn)()
     times, cpu_times = [], []
     for _ in range(repeats):
-        c0 = time.process_time()
-        t0 = time.perf_counter()
-        out = fn()
-        wall = time.perf_counter() - t0
-        cpu = time.process_time() - c0
+        wall, cpu, out = _timed(fn)
         if self_timed:
             wall, cpu = (float(v) for v in out)
         times.append(wall)
         cpu_times.append(cpu)
     return Timing(times, cpu_times, warmup_label if warmup is not None else "same call")
+
+
+def _timed(fn: Callable[[], Any]) -> tuple[float, float, Any]:
+    """(wall s, process CPU s, result) of one call."""
+    c0 = time.process_time()
+    t0 = time.perf_counter()
+    out = fn()
+    return time.perf_counter() - t0, time.process_time() - c0, out
 
 
 def measure_interleaved(fns: Sequence[Callable[[], Any]], *, repeats: int = MIN_REPEATS,
@@ -81,10 +85,8 @@ def measure_interleaved(fns: Sequence[Callable[[], Any]], *, repeats: int = MIN_
     cpu_times: list[list[float]] = [[] for _ in fns]
     for _ in range(repeats):
         for k, fn in enumerate(fns):
-            c0 = time.process_time()
-            t0 = time.perf_counter()
-            fn()
-            times[k].append(time.perf_counter() - t0)
-            cpu_times[k].append(time.process_time() - c0)
+            wall, cpu, _ = _timed(fn)
+            times[k].append(wall)
+            cpu_times[k].append(cpu)
     label = warmup_label if warmups is not None else "same call"
     return [Timing(t, c, label) for t, c in zip(times, cpu_times, strict=True)]
