@@ -979,56 +979,70 @@ def simulate_batch(
     return None
 
 
+#: Flips every bit but the sign of a negative double's bits: the int64 keys then order as the
+#: doubles do (−0 before +0), so exact minima and maxima are integer ones, which vectorise.
+_ORDER_MASK = 0x7FFFFFFFFFFFFFFF
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
-def accumulate_log_histogram(traces, ok, first_record, last_record, hist, low, high,
-                             octave_first_bin, octave_edges, first_exponent):
+def _full_blocks(ok, lanes):
+    """Per block of ``ok`` (B·L,): True when every lane is used."""
+    n_blocks = ok.shape[0] // lanes
+    full = np.ones(n_blocks, dtype=np.bool_)
+    for blk in range(n_blocks):
+        for lane in range(lanes):
+            if not ok[blk * lanes + lane]:
+                full[blk] = False
+    return full
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def accumulate_log_histogram(traces, ok, first_record, last_record, hist, low, high, key0,
+                             shift):
     """Add the paths ``ok`` (B·L,) of ``traces`` (B, R, q, L) to log histograms, records
     [first, last).
 
-    Bin k of ``hist`` (R, q, bins) holds edge_k ≤ v < edge_(k+1) for increasing edges. The
-    bin is found without a logarithm: v = m·2^e (``frexp``, m in [0.5, 1)); octave
-    e − ``first_exponent`` starts in bin ``octave_first_bin`` and ``octave_edges`` (octaves, 4)
-    lists the edges inside it (+inf padded). Values ≤ 0 and NaN go to bin 0, values beyond the
-    table to the first or last bin. ``low``/``high`` (R, q) track the exact minimum and maximum.
-    Distinct record ranges touch distinct parts of the outputs, so ranges can be filled by
-    different threads; counts do not depend on order.
+    A value's bin is its bits shifted right by ``shift`` (sign, exponent and the leading
+    mantissa bits: 52 − ``shift`` of them split each octave into equal parts), less ``key0``,
+    plus 1, clipped to [0, bins − 1]: bin 0 holds values ≤ 0 and those below the range, the
+    last bin those above it and +inf. No logarithm and no table, so the lane loops vectorise.
+    ``low``/``high`` (R, q) track the exact minimum and maximum. Distinct record ranges touch
+    distinct parts of the outputs, so ranges can be filled by different threads; counts do
+    not depend on order. NaN must not occur among the paths ``ok``.
     """
     n_blocks, _, q, lanes = traces.shape
     n_bins = hist.shape[2]
-    n_octaves, width = octave_edges.shape
-    # frexp's exponent of a positive double is its biased exponent field − 1022 (a subnormal
-    # gives −1022, below every octave of the table either way): read it from the bits
     bits = traces.view(np.int64)
+    low_bits = low.view(np.int64)
+    high_bits = high.view(np.int64)
+    full = _full_blocks(ok, lanes)
+    index = np.empty(lanes, dtype=np.int64)
     for r in range(first_record, last_record):  # record outermost: hist[r] stays in cache
-        for blk in range(n_blocks):
-            for j in range(q):
+        for j in range(q):
+            b = low_bits[r, j]
+            lo = b ^ ((b >> 63) & _ORDER_MASK)
+            b = high_bits[r, j]
+            hi = b ^ ((b >> 63) & _ORDER_MASK)
+            for blk in range(n_blocks):
+                if full[blk]:  # the common case: no test per lane
+                    for lane in range(lanes):
+                        b = bits[blk, r, j, lane]
+                        key = b ^ ((b >> 63) & _ORDER_MASK)
+                        lo = min(lo, key)
+                        hi = max(hi, key)
+                        index[lane] = min(max((b >> shift) - key0 + 1, 0), n_bins - 1)
+                    for lane in range(lanes):
+                        hist[r, j, index[lane]] += 1
+                    continue
                 for lane in range(lanes):
-                    if not ok[blk * lanes + lane]:
-                        continue
-                    v = traces[blk, r, j, lane]
-                    if v < low[r, j]:
-                        low[r, j] = v
-                    if v > high[r, j]:
-                        high[r, j] = v
-                    index = 0
-                    if v > 0.0:
-                        if v == np.inf:
-                            index = n_bins - 1
-                        else:
-                            exponent = ((bits[blk, r, j, lane] >> 52) & 0x7FF) - 1022
-                            octave = exponent - first_exponent
-                            if octave < 0:
-                                index = 0
-                            elif octave >= n_octaves:
-                                index = n_bins - 1
-                            else:
-                                index = octave_first_bin[octave]
-                                for k in range(width):
-                                    if v >= octave_edges[octave, k]:
-                                        index += 1
-                                if index > n_bins - 1:
-                                    index = n_bins - 1
-                    hist[r, j, index] += 1
+                    if ok[blk * lanes + lane]:
+                        b = bits[blk, r, j, lane]
+                        key = b ^ ((b >> 63) & _ORDER_MASK)
+                        lo = min(lo, key)
+                        hi = max(hi, key)
+                        hist[r, j, min(max((b >> shift) - key0 + 1, 0), n_bins - 1)] += 1
+            low_bits[r, j] = lo ^ ((lo >> 63) & _ORDER_MASK)
+            high_bits[r, j] = hi ^ ((hi >> 63) & _ORDER_MASK)
     return None
 
 
@@ -1082,10 +1096,12 @@ def accumulate_groups(traces, ok, first_path, column, first_record, last_record,
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def merge_top_values(traces, ok, first_record, last_record, top):
-    """Keep in ``top`` (R, q, k), sorted ascending along its last axis, the k largest of its
-    values and of ``traces[b, r, j, lane]`` (B, R, q, L) over the paths ``ok`` (B·L,), for
-    every record r in [first, last) and j < q. The result is a set of values: the same for any
-    order or batching of the paths. NaN never enters."""
+    """Keep in ``top`` (R, q, k), a binary min-heap along its last axis (the smallest kept value
+    first; a sorted row is one), the k largest of its values and of ``traces[b, r, j, lane]``
+    (B, R, q, L) over the paths ``ok`` (B·L,), for every record r in [first, last) and j < q.
+    The kept values are a set: the same for any order or batching of the paths. A heap
+    replaces its smallest value in O(log k) steps, where a sorted row slid O(k) values for
+    every value taken. NaN never enters."""
     _, q, k = top.shape
     n_blocks, _, _, lanes = traces.shape
     for r in range(first_record, last_record):  # record outermost: top[r] stays in cache
@@ -1097,10 +1113,17 @@ def merge_top_values(traces, ok, first_record, last_record, top):
                     v = traces[b, r, j, lane]
                     if not v > top[r, j, 0]:
                         continue
-                    slot = 0  # drop the smallest, slide the larger ones down until v fits
-                    while slot + 1 < k and top[r, j, slot + 1] < v:
-                        top[r, j, slot] = top[r, j, slot + 1]
-                        slot += 1
+                    slot = 0  # v replaces the smallest; sift it down to where it belongs
+                    while True:
+                        child = 2 * slot + 1
+                        if child >= k:
+                            break
+                        if child + 1 < k and top[r, j, child + 1] < top[r, j, child]:
+                            child += 1
+                        if not top[r, j, child] < v:
+                            break
+                        top[r, j, slot] = top[r, j, child]
+                        slot = child
                     top[r, j, slot] = v
     return None
 

@@ -116,7 +116,7 @@ def interval(centre: np.ndarray, half_width: np.ndarray, nonnegative: bool) -> n
 
 class TopValues:
     """The ``k_store`` largest values per entry of (R, q) seen so far (−inf until filled), kept
-    as (R, q, k_store) sorted ascending (``engine._kernels.merge_top_values``)."""
+    as (R, q, k_store) min-heaps (``engine._kernels.merge_top_values``)."""
 
     def __init__(self, k_store: int, shape: tuple[int, int]):
         self.values = np.full(shape + (k_store,), -np.inf)
@@ -129,14 +129,15 @@ class TopValues:
 
     def take_sorted(self, ordered: np.ndarray) -> None:
         """Keep the largest values of ``ordered`` (R, q, n), sorted ascending along its last
-        axis (every value of the run): the set that merging them would have kept."""
+        axis (every value of the run): the set that merging them would have kept (a sorted
+        row, −inf before it, is a heap)."""
         k, n = self.values.shape[-1], ordered.shape[-1]
         count = min(k, n)
         self.values[..., k - count:] = ordered[..., n - count:]
 
     def sorted(self) -> np.ndarray:
         """The kept values (k_store, R, q), largest first."""
-        return np.moveaxis(self.values[..., ::-1], -1, 0)
+        return np.moveaxis(np.sort(self.values, axis=-1)[..., ::-1], -1, 0)
 
 
 def hill_tail_index(top: np.ndarray, k: int) -> np.ndarray:

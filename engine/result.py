@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import zipfile
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -89,7 +90,7 @@ class Result:
     final_disagreement: np.ndarray
     max_input_norm: np.ndarray
     quantile_levels: tuple[float, float, float] = QUANTILE_LEVELS
-    quantile_resolution_decades: float = 0.1
+    quantile_resolution_decades: float = math.log10(1.25)  # engine.simulate.HIST_WIDTH
     ms_disagreement_ci: np.ndarray | None = None
     component_error_ci: np.ndarray | None = None
     mean_gain_ci: np.ndarray | None = None

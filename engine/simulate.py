@@ -47,11 +47,17 @@ BLOCK_MEMORY_BYTES = 32 << 20
 #: Records aimed at when ``record_every`` is None, and the cap on records × N × n.
 TARGET_RECORDS = 500
 MAX_RECORD_FLOATS = 250_000
-#: Quantile histograms: log10 bins of this width over [−40, 40].
-HIST_LOW, HIST_HIGH, HIST_WIDTH = -40.0, 40.0, 0.1
-N_BINS = int(round((HIST_HIGH - HIST_LOW) / HIST_WIDTH))
-#: Up to this many paths, quantiles are exact (per-path traces kept); beyond, they
-#: come from the log10 histograms (resolution HIST_WIDTH decades) clamped to the exact min/max.
+#: Quantile histograms: a quarter octave per bin, [2^e·(1 + k/4), 2^e·(1 + (k+1)/4)), found
+#: from a double's bits shifted right by HIST_SHIFT (its exponent and two leading mantissa
+#: bits, as HdrHistogram does), over [2^−133, 2^133) ≈ [1e−40, 1e40]; one more bin below (≤ 0
+#: included) and one above. The widest bin, [2^e, 1.25·2^e), spans HIST_WIDTH decades.
+HIST_SHIFT = 50
+HIST_LOW_EXPONENT, HIST_HIGH_EXPONENT = -133, 133
+HIST_KEY0 = (1023 + HIST_LOW_EXPONENT) << (52 - HIST_SHIFT)
+N_BINS = ((HIST_HIGH_EXPONENT - HIST_LOW_EXPONENT) << (52 - HIST_SHIFT)) + 2
+HIST_WIDTH = math.log10(1.25)
+#: Up to this many paths, quantiles are exact (per-path traces kept); beyond, they come from
+#: the histograms (resolution HIST_WIDTH decades) clamped to the exact min/max.
 EXACT_QUANTILE_MAX_PATHS = 1000
 #: Doubles in one batch's buffers (32 MB): with the histograms, what memory a run needs
 #: beyond its results, whatever the number of paths.
@@ -342,9 +348,22 @@ class _BatchSizer:
         self.size = max(self.threads, min(wanted, 2 * size, self.max_batch))
 
 
+def _bin_edges() -> np.ndarray:
+    """Edges (N_BINS + 1,): bin b holds [edges[b], edges[b + 1]). The regular bins' edges are
+    the doubles whose bits are (HIST_KEY0 + b − 1) << HIST_SHIFT; the outer two bins get a
+    nominal quarter octave (their quantiles are clamped to the exact min/max)."""
+    keys = (HIST_KEY0 + np.arange(N_BINS - 1, dtype=np.int64)) << HIST_SHIFT
+    inner = keys.view(np.float64)
+    return np.concatenate([[inner[0] / 1.25], inner, [inner[-1] * 1.25]])
+
+
+_EDGES = _bin_edges()
+
+
 def _quantiles_from_histogram(hist: np.ndarray, n_used: int, low: np.ndarray,
                               high: np.ndarray) -> np.ndarray:
-    """Quantiles (3, R, q) from log10 histograms (R, q, N_BINS), interpolated inside bins.
+    """Quantiles (3, R, q) from the histograms (R, q, N_BINS), interpolated geometrically
+    inside bins.
 
     ``low``/``high`` (R, q) are the exact minimum and maximum; results are clamped to them, so a
     distribution concentrated in one bin gives the exact value rather than the bin's spread.
@@ -369,7 +388,8 @@ def _quantiles_from_histogram(hist: np.ndarray, n_used: int, low: np.ndarray,
                 np.take_along_axis(counts, idx[..., None], axis=2)[..., 0]
             inside = np.take_along_axis(counts, idx[..., None], axis=2)[..., 0]
             frac = np.clip((target - before) / np.maximum(inside, 1), 0.0, 1.0)
-            out[level_index, rec] = np.clip(10.0 ** (HIST_LOW + (lo + idx + frac) * HIST_WIDTH),
+            below, above = _EDGES[lo + idx], _EDGES[lo + idx + 1]
+            out[level_index, rec] = np.clip(below * (above / below) ** frac,
                                             low[rec], high[rec])
     return out
 
@@ -428,28 +448,11 @@ def quantiles_of_sorted(ordered: np.ndarray, levels) -> np.ndarray:
     return np.where(g >= 0.5, b - diff * (1.0 - g), a + diff * g)
 
 
-def _octave_table(first_exponent: int = -140, last_exponent: int = 140):
-    """Bin edges 10^(HIST_LOW + k·HIST_WIDTH) by binary octave, for the kernel's log-free
-    binning: octave e covers [2^(e−1), 2^e), the frexp exponent e of its values."""
-    edges = 10.0 ** (HIST_LOW + np.arange(1, N_BINS) * HIST_WIDTH)
-    exponents = np.arange(first_exponent, last_exponent + 1)
-    starts = np.ldexp(1.0, exponents - 1)
-    first_bin = np.searchsorted(edges, starts, side="right").astype(np.int64)
-    table = np.full((len(exponents), 4), np.inf)
-    for o, (lo, hi) in enumerate(zip(starts, 2.0 * starts, strict=True)):
-        inside = edges[(edges > lo) & (edges < hi)]
-        table[o, :len(inside)] = inside
-    return first_bin, table, first_exponent
-
-
-_OCTAVES = _octave_table()
-
-
 def _histogram_batch(traces, ok, hist, low, high, split) -> None:
-    """Add a batch's non-diverged traces to the log10 histograms, record ranges through
+    """Add a batch's non-diverged traces to the histograms, record ranges through
     ``split`` (as the other statistics passes)."""
     split(lambda first, last: _kernels.accumulate_log_histogram(
-        traces, ok, first, last, hist, low, high, *_OCTAVES), traces.shape[1])
+        traces, ok, first, last, hist, low, high, HIST_KEY0, HIST_SHIFT), traces.shape[1])
 
 
 def _gather_batch(traces, ok, exact, offset, split) -> None:

@@ -117,20 +117,20 @@ def test_quantile_bands_are_ordered(n_paths):
     q2 = result.component_error_quantiles[:, 1:, 1]
     assert np.all(q2[2] > 3.0 * q2[0])
     if n_paths <= EXACT_QUANTILE_MAX_PATHS:
-        # exact quantiles resolve the small spread of the gains too (the 0.1-decade histogram
+        # exact quantiles resolve the small spread of the gains too (the histograms' quarter-octave
         # bins cannot: there q10 = q90 is possible after clamping to the exact min/max)
         assert np.all(result.gain_quantiles[2, 1:] > result.gain_quantiles[0, 1:])
 
 
 def test_histogram_quantiles_within_one_bin_of_exact(reference):
-    """1200 paths (> EXACT_QUANTILE_MAX_PATHS): quantiles come from log10 histograms of width
-    0.1 decade. They must lie within one bin width of np.quantile of the very same values,
-    recomputed by the NumPy reference on the engine's increments."""
+    """1200 paths (> EXACT_QUANTILE_MAX_PATHS): quantiles come from log histograms of a quarter
+    octave per bin (≤ log10 1.25 decade). They must lie within one bin width of np.quantile of
+    the very same values, recomputed by the NumPy reference on the engine's increments."""
     n_paths = 1200
     assert n_paths > EXACT_QUANTILE_MAX_PATHS
     scenario = _noisy_scenario(n_paths)
     result = engine.simulate(scenario)
-    assert result.quantile_resolution_decades == HIST_WIDTH == pytest.approx(0.1)
+    assert result.quantile_resolution_decades == HIST_WIDTH == pytest.approx(np.log10(1.25))
     ref = reference.run(scenario, engine.brownian_increments(scenario, np.arange(n_paths)))
     stats = reference.statistics(ref)
     for name in ("ms_relative_error", "ms_disagreement", "mean_gain"):   # means stay exact
@@ -157,31 +157,54 @@ def test_histogram_quantiles_within_one_bin_of_exact(reference):
         assert reference.rel(getattr(exact, name), sub[name]) < 1e-10, name
 
 
-def test_log_free_binning_equals_floor_of_log10():
-    """The histogram kernel finds bins from the exponent bits and a table of edges per octave;
-    on 2·10⁵ values spread over 90 decades (plus 0, negatives, NaN, inf, subnormals and values
-    beyond the range) it puts every value where floor((log10 v − low) / width), clipped, puts
-    it. Seed 0."""
+def test_bit_binning_equals_the_quarter_octave_of_frexp():
+    """The histogram kernel finds bins by shifting a double's bits; on 2·10⁵ values spread
+    over 90 decades (plus 0, −0, negatives, inf, subnormals, the range's edges and values
+    beyond it) it must put every value in the quarter octave that ``np.frexp`` gives
+    (v = m·2^e, m in [0.5, 1): bin 1 + 4·(e − 1 + 133) + ⌊8m − 4⌋, clipped), and find the
+    exact minimum and maximum. Seed 0."""
     import importlib
 
     from engine import _kernels
 
     sim = importlib.import_module("engine.simulate")
     rng = np.random.default_rng(0)
-    v = np.concatenate([10.0 ** rng.uniform(-45, 45, 200_000),
-                        [0.0, -1.0, np.nan, np.inf, 1e-40, 1e40, 1.0, 1e-300, 1e300, 5e-324,
-                         2.2e-308, np.finfo(float).max, 2.0 ** -141, 2.0 ** 140]])
+    v = np.concatenate([10.0 ** rng.uniform(-45, 45, 200_000), -10.0 ** rng.uniform(-5, 5, 99),
+                        [0.0, -0.0, -1.0, np.inf, 1e-40, 1e40, 1.0, 1.25, 1.2499999999999998,
+                         1e-300, 1e300, 5e-324, 2.2e-308, np.finfo(float).max, 2.0 ** -134,
+                         2.0 ** -133, 2.0 ** 133, np.nextafter(2.0 ** 133, 0.0)]])
+    rng.shuffle(v)
     traces = v.reshape(1, 1, 1, -1).copy()  # one block of len(v) lanes
     hist = np.zeros((1, 1, sim.N_BINS), np.int32)
     low, high = np.full((1, 1), np.inf), np.full((1, 1), -np.inf)
     _kernels.accumulate_log_histogram(traces, np.ones(len(v), bool), 0, 1, hist, low, high,
-                                      *sim._OCTAVES)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        index = np.floor((np.log10(v) - sim.HIST_LOW) / sim.HIST_WIDTH)
-    index = np.nan_to_num(index, nan=0.0, neginf=0.0, posinf=sim.N_BINS - 1)
-    expected = np.bincount(np.clip(index, 0, sim.N_BINS - 1).astype(int), minlength=sim.N_BINS)
+                                      sim.HIST_KEY0, sim.HIST_SHIFT)
+    mantissa, exponent = np.frexp(v)
+    with np.errstate(invalid="ignore"):
+        index = 1 + 4 * (exponent.astype(np.int64) - 1 - sim.HIST_LOW_EXPONENT) + \
+            np.floor(8 * mantissa - 4).astype(np.int64)
+    index[v < 2.0 ** sim.HIST_LOW_EXPONENT] = 0
+    index[v >= 2.0 ** sim.HIST_HIGH_EXPONENT] = sim.N_BINS - 1
+    expected = np.bincount(index, minlength=sim.N_BINS)
+    assert expected.shape == (sim.N_BINS,)
     assert np.array_equal(hist[0, 0], expected)
-    assert low[0, 0] == -1.0 and high[0, 0] == np.inf
+    assert low[0, 0] == v.min() and high[0, 0] == np.inf
+    # the edges the quantiles interpolate between are the regular bins' own
+    edges = sim._bin_edges()
+    inside = (index > 0) & (index < sim.N_BINS - 1)
+    assert np.all(edges[index[inside]] <= v[inside])
+    assert np.all(v[inside] < edges[index[inside] + 1])
+    widths = np.log10(edges[2:-1] / edges[1:-2])
+    assert widths.max() == pytest.approx(sim.HIST_WIDTH, rel=1e-12)
+    # a second batch, partly unused: counts add, the unused lanes leave no trace
+    ok = np.arange(len(v)) % 3 != 0
+    _kernels.accumulate_log_histogram(traces, ok, 0, 1, hist, low, high,
+                                      sim.HIST_KEY0, sim.HIST_SHIFT)
+    assert np.array_equal(hist[0, 0], expected + np.bincount(index[ok], minlength=sim.N_BINS))
+    fresh_low, fresh_high = np.full((1, 1), np.inf), np.full((1, 1), -np.inf)
+    _kernels.accumulate_log_histogram(traces, ok, 0, 1, np.zeros_like(hist), fresh_low,
+                                      fresh_high, sim.HIST_KEY0, sim.HIST_SHIFT)
+    assert fresh_low[0, 0] == v[ok].min() and fresh_high[0, 0] == v[ok].max()
 
 
 @pytest.mark.parametrize("n_paths", [1, 2, 3, 7, 11, 37, 1000])

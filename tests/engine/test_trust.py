@@ -136,6 +136,15 @@ def test_hill_estimates_of_pareto_samples_and_the_running_top_values():
         assert np.array_equal(top.sorted()[:, 0, 0], np.sort(v[0, 0, 0])[::-1][:101])
         estimate = _stats.hill_tail_index(top.sorted(), 100)[0, 0]
         assert abs(estimate - alpha) < 3 * alpha / 10, (alpha, estimate)
+    # many ties, values taken in a shuffled order over uneven batches: still the top of a sort
+    tied = rng.integers(0, 40, size=(1, 3, 2, 5_000)).astype(float)
+    heap = _stats.TopValues(57, (3, 2))
+    for chunk in np.array_split(rng.permutation(5_000), 5):
+        ok = np.zeros(5_000, bool)
+        ok[chunk] = True
+        heap.add(tied, ok)
+    want = np.moveaxis(np.sort(tied[0], axis=-1)[..., ::-1][..., :57], -1, 0)
+    assert np.array_equal(heap.sorted(), want)
     equal = np.full((11, 1), 2.5)
     assert _stats.hill_tail_index(equal, 10)[0] == np.inf
     few = _stats.TopValues(11, (1, 1))
