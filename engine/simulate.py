@@ -328,19 +328,27 @@ def _run_blocks(args, lanes, first_block, size, threads, n_paths, n_sample, acc_
 
 class _BatchSizer:
     """Batch sizes in blocks: one block per thread first (a quick coarse ensemble), then sized
-    from the measured speed so a batch takes about ``target_seconds`` (prompt cancellation and
-    regular progress), never more than doubling and never above ``max_batch``."""
+    from the measured speed so a batch takes about ``target_seconds`` (regular partial results
+    and progress), never more than doubling and never above ``max_batch``, rounded down to a
+    multiple of the threads so that none waits for another's extra block. With ``ramp=False``
+    (nobody reads the batches) every batch is the largest: fewer rounds of the passes."""
 
-    def __init__(self, threads: int, max_batch: int, target_seconds: float = 0.25):
+    def __init__(self, threads: int, max_batch: int, target_seconds: float = 0.25,
+                 ramp: bool = True):
         self.threads = max(1, threads)
         self.max_batch = max(1, max_batch)
+        if self.max_batch >= self.threads:
+            self.max_batch -= self.max_batch % self.threads
         self.target = target_seconds
-        self.size = min(self.threads, self.max_batch)
+        self.ramp = ramp
+        self.size = min(self.threads, self.max_batch) if ramp else self.max_batch
 
     def next(self, remaining: int) -> int:
         return max(1, min(self.size, remaining))
 
     def observe(self, size: int, seconds: float) -> None:
+        if not self.ramp:
+            return
         rounds = math.ceil(size / self.threads)
         per_round = seconds / max(rounds, 1)
         wanted_rounds = max(1, int(self.target / max(per_round, 1e-6)))
@@ -589,7 +597,7 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
     max_batch = max(threads, min(256, int(BATCH_MAX_FLOATS // floats_per_block)))
 
     block = 0
-    sizer = _BatchSizer(threads, max_batch)
+    sizer = _BatchSizer(threads, max_batch, ramp=every_batch or progress is not None)
     # one set of batch buffers for the whole run, grown to the largest batch: fresh arrays
     # would fault their pages in again on every batch (the kernel zeroes the block sums; a
     # path's traces are read only when it ran to the end without diverging)

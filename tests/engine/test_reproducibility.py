@@ -242,3 +242,28 @@ def test_simulate_is_the_last_result_of_simulate_iter(n_paths):
     assert direct.complete and not direct.cancelled
     _assert_identical(direct, results[-1], ARRAYS + TRUST)
     assert direct.n_paths_done == results[-1].n_paths_done == n_paths
+
+
+def test_batch_sizes_share_blocks_evenly_and_skip_the_ramp_when_nobody_watches():
+    """Batches hold a multiple of the threads' count of blocks (only the last may hold fewer),
+    so no worker waits for another's extra block; without a reader of partial results or
+    progress (simulate()) the first batch is already the largest. The numbers do not depend
+    on it: the test above compares simulate() with simulate_iter() bit for bit."""
+    from engine.simulate import _BatchSizer
+
+    def sizes(sizer, blocks, seconds_per_block):
+        out = []
+        while blocks:
+            size = sizer.next(blocks)
+            sizer.observe(size, seconds_per_block * size / sizer.threads)
+            out.append(size)
+            blocks -= size
+        return out
+
+    watched = sizes(_BatchSizer(2, 13), 157, 0.01)
+    assert watched[0] == 2 and sum(watched) == 157
+    assert all(size % 2 == 0 and size <= 12 for size in watched[:-1])
+    assert max(watched) == 12 and watched[1] > watched[0]
+    unwatched = sizes(_BatchSizer(2, 13, ramp=False), 157, 10.0)  # slow blocks: still largest
+    assert unwatched == [12] * 13 + [1]
+    assert sizes(_BatchSizer(1, 7, ramp=False), 20, 0.01) == [7, 7, 6]
