@@ -122,8 +122,7 @@ STAGES = {"simulate_batch": "kernel (steps + in-kernel recording)",
           "accumulate_log_histogram": "quantile histograms",
           "merge_top_values": "top values (tail index)",
           "block_moments": "moments (intervals)",
-          "accumulate_groups": "path-group sums",
-          "gather_paths": "exact-band copy (up to 1,000 paths)"}
+          "accumulate_groups": "path-group sums"}
 
 
 @contextlib.contextmanager
@@ -155,7 +154,7 @@ def stage_timer() -> Iterator[dict[str, float]]:
 
 def breakdown(sc) -> dict[str, float]:
     """Shares of one (warm) engine.simulate(sc) run's wall time by stage; 'rest' = Python-side
-    merging, exact quantiles (np.quantile, <= 1,000 paths) and the result."""
+    merging, the exact bands' sort (<= 1,000 paths) and the result."""
     import engine
 
     with stage_timer() as spent:
@@ -171,7 +170,7 @@ def breakdown(sc) -> dict[str, float]:
 def _breakdown_text(b: dict[str, float]) -> str:
     short = {"simulate_batch": "kernel", "accumulate_log_histogram": "histograms",
              "merge_top_values": "top values", "block_moments": "moments",
-             "accumulate_groups": "groups", "gather_paths": "exact-band copy",
+             "accumulate_groups": "groups",
              "rest": "rest"}
     return ", ".join(f"{label} {100 * b[k]:.0f}%" for k, label in short.items()
                      if b.get(k, 0.0) >= 0.005)
@@ -523,6 +522,7 @@ def blocker_notes(targets: list[dict[str, Any]], ceiling: float | None) -> list[
         record_ns = 1e9 * (worst["default_s"] - worst["two_s"]) / (P * max(R - 2, 1))
         b, b2 = worst["breakdown"], worst["breakdown_two"]
         kernel_rec = (b["simulate_batch"] * b["wall_s"] - b2["simulate_batch"] * b2["wall_s"])
+        kernel_rec_ns = 1e9 * kernel_rec / (P * max(R - 2, 1))
         hist_ns = 1e9 * b.get("accumulate_log_histogram", 0.0) * b["wall_s"] / (P * R * 9)
         notes.append(
             f"Recording cost (missed at {', '.join(t['name'].split(', ')[1] for t in missed)}): "
@@ -538,8 +538,12 @@ def blocker_notes(targets: list[dict[str, Any]], ceiling: float | None) -> list[
             f"separate passes ({_breakdown_text(b)}). Reaching 1.3x at one record per step "
             f"would need a record below {0.3 * step_ns:.0f} ns per path."
             + (f" The histogram binning alone took {hist_ns:.1f} ns per value here "
-               f"({9 * hist_ns:.0f} ns per path-record), so binning inside the kernel "
-               "(values still in cache) would not reach it either." if hist_ns else "")
+               f"({9 * hist_ns:.0f} ns per path-record), "
+               + ("so binning inside the kernel (values still in cache) would not reach it "
+                  "either." if 9 * hist_ns >= 0.3 * step_ns else
+                  f"within that; the kernel's record loop ({kernel_rec_ns:.0f} ns per "
+                  "path-record) alone is not.")
+               if hist_ns else "")
             + " Fewer records at short horizons would, and would change what the plots "
             "show (the default is unchanged).")
     all_thr = [t for t in targets if t["name"].startswith("2 threads")]

@@ -1126,21 +1126,3 @@ def merge_top_values(traces, ok, first_record, last_record, top):
                         slot = child
                     top[r, j, slot] = v
     return None
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def gather_paths(traces, ok, out, offset, first_record, last_record):
-    """Copy the paths ``ok`` (B·L,) of ``traces`` (B, R, q, L), in path order, into
-    ``out[r, :, offset:]`` (R, q, ≥ offset + count) for r in [first, last): per record and
-    quantity one contiguous run of paths, ready to sort. Distinct record ranges write distinct
-    entries (one per thread)."""
-    n_blocks, _, q, lanes = traces.shape
-    for r in range(first_record, last_record):
-        for j in range(q):
-            slot = offset
-            for b in range(n_blocks):
-                for lane in range(lanes):
-                    if ok[b * lanes + lane]:
-                        out[r, j, slot] = traces[b, r, j, lane]
-                        slot += 1
-    return None

@@ -404,9 +404,10 @@ def _quantiles_from_histogram(hist: np.ndarray, n_used: int, low: np.ndarray,
 
 def _ensemble_quantiles(exact: np.ndarray | None, hist: np.ndarray, n_used: int,
                         low: np.ndarray, high: np.ndarray, threads: int = 1,
-                        last: bool = False) -> np.ndarray:
-    """Quantiles (3, R, q): exact from the kept values (R, q, ≥ n_used), else from the
-    histograms.
+                        last: bool = False, n_done: int = 0) -> np.ndarray:
+    """Quantiles (3, R, q): exact from the kept values of the first ``n_done`` paths (R, q,
+    ≥ n_done; NaN for the diverged ones, which the sort puts last, leaving the ``n_used``
+    others first), else from the histograms.
 
     Exact quantiles are computed for ranges of records on the worker threads (NumPy's sort
     releases the GIL): the same numbers as one ``np.quantile`` call over all paths. For the
@@ -418,11 +419,12 @@ def _ensemble_quantiles(exact: np.ndarray | None, hist: np.ndarray, n_used: int,
             return np.full((len(QUANTILE_LEVELS),) + hist.shape[:2], np.nan)
 
         def work(lo: int, hi: int) -> np.ndarray:
-            values = exact[lo:hi, :, :n_used]
+            values = exact[lo:hi, :, :n_done]
             if last:
                 values.sort(axis=-1)
-                return quantiles_of_sorted(values, QUANTILE_LEVELS)
-            return sorted_quantiles(values, QUANTILE_LEVELS)
+            else:
+                values = np.sort(values, axis=-1)
+            return quantiles_of_sorted(values[..., :n_used], QUANTILE_LEVELS)
         parts = _split_over_workers(0, exact.shape[0], threads, min_share=50, work=work)
         return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
     return _quantiles_from_histogram(hist, n_used, low, high)
@@ -463,30 +465,34 @@ def _histogram_batch(traces, ok, hist, low, high, split) -> None:
         traces, ok, first, last, hist, low, high, HIST_KEY0, HIST_SHIFT), traces.shape[1])
 
 
-def _gather_batch(traces, ok, exact, offset, split) -> None:
-    """Copy a batch's non-diverged traces into the kept values for the exact bands, from
-    path ``offset`` on, record ranges through ``split``."""
-    split(lambda first, last: _kernels.gather_paths(traces, ok, exact, offset, first, last),
-          traces.shape[1])
-
-
 class _BatchBuffers:
     """The kernel's per-batch outputs, reused from batch to batch (views of the first
-    ``size`` blocks), reallocated only when a batch needs more blocks than any before."""
+    ``size`` blocks), reallocated only when a batch needs more blocks than any before.
 
-    def __init__(self, R: int, N: int, n: int, q: int, lanes: int):
+    With ``kept`` (n_blocks, R, q, L), a view of the exact bands' values, a batch's traces are
+    its blocks of ``kept``: the kernel writes every path's values where the sort will read
+    them, instead of into a buffer that a pass then copies."""
+
+    def __init__(self, R: int, N: int, n: int, q: int, lanes: int,
+                 kept: np.ndarray | None = None):
         self.shape = (R, N, n, q, lanes)
+        self.kept = kept
         self.blocks = 0
 
-    def take(self, size: int):
+    def take(self, first_block: int, size: int):
         if size > self.blocks:
             R, N, n, q, L = self.shape
             self.blocks = size
+            traces = np.empty((size, R, q, L)) if self.kept is None else None
             self.arrays = (np.empty((size, R, N, n)), np.empty((size, R, N)),
-                           np.empty((size, R, N)), np.zeros((size, R, q, L)),
+                           np.empty((size, R, N)), traces,
                            np.empty(size * L, dtype=np.int64), np.empty(size * L))
         L = self.shape[-1]
-        return tuple(a[:size] if i < 4 else a[:size * L] for i, a in enumerate(self.arrays))
+        out = [a if a is None else a[:size] if i < 4 else a[:size * L]
+               for i, a in enumerate(self.arrays)]
+        if self.kept is not None:
+            out[3] = self.kept[first_block:first_block + size]
+        return tuple(out)
 
 
 class _KernelFlag:
@@ -574,8 +580,13 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
     # only the last result read and every value kept: its largest values come from the final
     # sort of the exact bands instead of a merge per batch (the same set)
     top_at_end = keep_exact and not every_batch
-    # up to EXACT_QUANTILE_MAX_PATHS paths: every path's values, by record and quantity
-    exact = np.empty((R, q, scenario.n_paths)) if keep_exact else None
+    L = prep.lanes
+    n_blocks = math.ceil(scenario.n_paths / L)
+    # up to EXACT_QUANTILE_MAX_PATHS paths: every path's values, by record and quantity, at
+    # the path's index (the last block's unused lanes too); a view of it by block is what the
+    # kernel writes
+    exact = np.empty((R, q, n_blocks * L)) if keep_exact else None
+    kept = (exact.reshape(R, q, n_blocks, L).transpose(2, 0, 1, 3) if keep_exact else None)
     hist = np.zeros((R, q, 1 if keep_exact else N_BINS), dtype=np.int32)  # ≤ 1e7 paths
     trace_low = np.full((R, q), np.inf)
     trace_high = np.full((R, q), -np.inf)
@@ -589,10 +600,9 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
     first_divergence: float | None = None
     n_done = n_used = 0
     t = np.arange(R) * prep.record_every * scenario.dt
-    L = prep.lanes
-    n_blocks = math.ceil(scenario.n_paths / L)
-    floats_per_block = R * N * (n + 1) + L * R * q
-    # a batch's buffers (mostly the per-path traces) stay below BATCH_MAX_FLOATS doubles
+    floats_per_block = R * N * (n + 1) + (0 if keep_exact else L * R * q)
+    # a batch's buffers (mostly the per-path traces, beyond the exact bands) stay below
+    # BATCH_MAX_FLOATS doubles
     threads = numba.get_num_threads()
     max_batch = max(threads, min(256, int(BATCH_MAX_FLOATS // floats_per_block)))
 
@@ -601,14 +611,15 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
     # one set of batch buffers for the whole run, grown to the largest batch: fresh arrays
     # would fault their pages in again on every batch (the kernel zeroes the block sums; a
     # path's traces are read only when it ran to the end without diverging)
-    buffers = _BatchBuffers(R, N, n, q, L)
+    buffers = _BatchBuffers(R, N, n, q, L, kept)
 
     def split(work, n_records: int) -> None:  # the statistics' passes, by record range
         _split_over_workers(0, n_records, threads, work, min_share=16, priority=priority)
     while block < n_blocks:
         size = sizer.next(n_blocks - block)
         batch_start = time.perf_counter()
-        acc_rel, acc_gain, acc_gain_m2, traces, diverged_step, max_input = buffers.take(size)
+        acc_rel, acc_gain, acc_gain_m2, traces, diverged_step, max_input = buffers.take(block,
+                                                                                        size)
         _run_blocks(prep.args, L, block, size, threads, scenario.n_paths, S, acc_rel, acc_gain,
                     acc_gain_m2, traces, diverged_step, max_input,
                     (sample_x, sample_gain, sample_sigma_gain, sample_input_norm), flag,
@@ -648,11 +659,10 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
             t_bad = float(diverged_step[bad].min() * scenario.dt)
             first_divergence = t_bad if first_divergence is None else min(first_divergence,
                                                                            t_bad)
-        if ok.any():
-            if exact is not None:
-                _gather_batch(traces, ok, exact, n_used, split)
-            else:
-                _histogram_batch(traces, ok, hist, trace_low, trace_high, split)
+        if exact is not None and not ok.all():  # diverged or unused lanes: sorted last
+            exact[:, :, block * L + np.flatnonzero(~ok)] = np.nan
+        if exact is None and ok.any():
+            _histogram_batch(traces, ok, hist, trace_low, trace_high, split)
         n_done += int(ran.sum())
         n_used += int(ok.sum())
         block += size
@@ -665,7 +675,7 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
             continue  # nobody reads this partial result: build none
         if partial_quantiles or complete or cancelled:
             quantiles = _ensemble_quantiles(exact, hist, n_used, trace_low, trace_high,
-                                            threads, last=complete or cancelled)
+                                            threads, last=complete or cancelled, n_done=n_done)
             if top_at_end and n_used:  # the last result: the kept values are sorted now
                 top.take_sorted(exact[:, :1 + n, :n_used])
         else:

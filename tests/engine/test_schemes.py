@@ -284,6 +284,33 @@ def test_divergence_reported_and_excluded_from_statistics(reference):
         assert np.allclose(result.sample_x[p][finite], ref.x[p][finite], rtol=1e-10, atol=0)
 
 
+def test_partial_results_leave_diverged_paths_out_of_the_exact_bands(reference):
+    """The same blow-ups over several batches (simulate_iter, partial quantiles): every result's
+    exact bands are those of the NumPy reference over the survivors among the paths done so
+    far. The kernel writes every path's values in place and the diverged ones are overwritten
+    with NaN, sorted last; a NaN or a diverged value among the kept ones would show here."""
+    n_paths = 300
+    scenario = engine.Scenario(
+        A=[[0.0]], B=[[1.0]], C=[[30.0]], adjacency=[[0.0, 1.0], [1.0, 0.0]], protocol="none",
+        scheme="euler", x0=[[1.0], [1e-8]], T=2.0, dt=0.01, n_paths=n_paths,
+        n_sample_paths=8, seed=6, record_every=10,
+    )
+    ref = reference.run(scenario, engine.brownian_increments(scenario, np.arange(n_paths)))
+    results = list(engine.simulate_iter(scenario))
+    assert len(results) > 1 and results[-1].n_diverged > 0
+    for result in results:
+        done = result.n_paths_done
+        sub = reference.statistics(type(ref)(
+            t=ref.t, x=ref.x[:done], c=ref.c[:done], sigma_gain=ref.sigma_gain,
+            input_norm=ref.input_norm, diverged_step=ref.diverged_step[:done],
+            final_x=ref.final_x))
+        assert result.n_paths_used == int(np.sum(ref.diverged_step[:done] < 0))
+        for name in ("disagreement_quantiles", "component_error_quantiles", "gain_quantiles"):
+            got = getattr(result, name)
+            assert np.all(np.isfinite(got)), (done, name)
+            assert reference.rel(got, sub[name]) < 1e-10, (done, name)
+
+
 def test_implicit_agrees_with_euler_to_first_order():
     """Same increments, mild case: max |x_implicit − x_euler| ∝ dt (fitted slope ≈ 1)."""
     A = np.array([[-0.4, 1.1, 0.0], [-0.7, 0.2, 0.5], [0.3, -0.2, -1.3]])
