@@ -1126,3 +1126,29 @@ def merge_top_values(traces, ok, first_record, last_record, top):
                         slot = child
                     top[r, j, slot] = v
     return None
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def histogram_quantiles(hist, n_used, levels, edges, low, high, key0, shift, first_record,
+                        last_record, out):
+    """Quantiles ``out`` (len(levels), R, q) of the histograms ``hist`` (R, q, bins) of
+    ``n_used`` values, records [first, last): for level ℓ (ascending) the first bin whose
+    cumulative count reaches ℓ·n_used, interpolated geometrically between its ``edges`` by
+    the share of the count it still needs, clamped to the exact ``low``/``high`` (R, q).
+    The scan starts at the bin of ``low`` (none below it holds a value)."""
+    _, q, n_bins = hist.shape
+    low_bits = low.view(np.int64)
+    for r in range(first_record, last_record):
+        for j in range(q):
+            idx = min(max((low_bits[r, j] >> shift) - key0 + 1, 0), n_bins - 1)
+            before = 0
+            for li in range(levels.shape[0]):
+                target = levels[li] * n_used
+                while idx < n_bins - 1 and before + hist[r, j, idx] < target:
+                    before += hist[r, j, idx]
+                    idx += 1
+                inside = hist[r, j, idx]
+                frac = min(max((target - before) / max(inside, 1), 0.0), 1.0)
+                value = edges[idx] * (edges[idx + 1] / edges[idx]) ** frac
+                out[li, r, j] = min(max(value, low[r, j]), high[r, j])
+    return None

@@ -62,8 +62,6 @@ EXACT_QUANTILE_MAX_PATHS = 1000
 #: Doubles in one batch's buffers (32 MB): with the histograms, what memory a run needs
 #: beyond its results, whatever the number of paths.
 BATCH_MAX_FLOATS = 4_000_000
-#: Records per chunk when quantiles are read off the histograms (bounds the temporaries).
-HIST_CHUNK_RECORDS = 32
 #: Agents whose gain quantiles are kept.
 MAX_BANDED_AGENTS = 8
 
@@ -369,9 +367,10 @@ _EDGES = _bin_edges()
 
 
 def _quantiles_from_histogram(hist: np.ndarray, n_used: int, low: np.ndarray,
-                              high: np.ndarray) -> np.ndarray:
+                              high: np.ndarray, threads: int = 1) -> np.ndarray:
     """Quantiles (3, R, q) from the histograms (R, q, N_BINS), interpolated geometrically
-    inside bins.
+    inside bins (:func:`engine._kernels.histogram_quantiles`), ranges of records on the
+    worker threads.
 
     ``low``/``high`` (R, q) are the exact minimum and maximum; results are clamped to them, so a
     distribution concentrated in one bin gives the exact value rather than the bin's spread.
@@ -380,25 +379,10 @@ def _quantiles_from_histogram(hist: np.ndarray, n_used: int, low: np.ndarray,
     out = np.full((len(QUANTILE_LEVELS), R, q), np.nan)
     if n_used == 0:
         return out
-    # records in chunks: the cumulative counts of all records at once would double the
-    # histograms' memory at the end of a large run
-    for first in range(0, R, HIST_CHUNK_RECORDS):
-        rec = slice(first, min(R, first + HIST_CHUNK_RECORDS))
-        chunk = hist[rec]
-        occupied = np.flatnonzero(chunk.reshape(-1, N_BINS).any(axis=0))
-        lo, hi = int(occupied[0]), int(occupied[-1]) + 1
-        counts = chunk[:, :, lo:hi]
-        cum = np.cumsum(counts, axis=2)
-        for level_index, level in enumerate(QUANTILE_LEVELS):
-            target = level * n_used
-            idx = np.argmax(cum >= target, axis=2)
-            before = np.take_along_axis(cum, idx[..., None], axis=2)[..., 0] - \
-                np.take_along_axis(counts, idx[..., None], axis=2)[..., 0]
-            inside = np.take_along_axis(counts, idx[..., None], axis=2)[..., 0]
-            frac = np.clip((target - before) / np.maximum(inside, 1), 0.0, 1.0)
-            below, above = _EDGES[lo + idx], _EDGES[lo + idx + 1]
-            out[level_index, rec] = np.clip(below * (above / below) ** frac,
-                                            low[rec], high[rec])
+    levels = np.asarray(QUANTILE_LEVELS, dtype=float)
+    _split_over_workers(0, R, threads, min_share=50, work=lambda lo, hi:
+                        _kernels.histogram_quantiles(hist, n_used, levels, _EDGES, low, high,
+                                                     HIST_KEY0, HIST_SHIFT, lo, hi, out))
     return out
 
 
@@ -427,7 +411,7 @@ def _ensemble_quantiles(exact: np.ndarray | None, hist: np.ndarray, n_used: int,
             return quantiles_of_sorted(values[..., :n_used], QUANTILE_LEVELS)
         parts = _split_over_workers(0, exact.shape[0], threads, min_share=50, work=work)
         return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
-    return _quantiles_from_histogram(hist, n_used, low, high)
+    return _quantiles_from_histogram(hist, n_used, low, high, threads)
 
 
 def sorted_quantiles(values: np.ndarray, levels) -> np.ndarray:

@@ -207,6 +207,49 @@ def test_bit_binning_equals_the_quarter_octave_of_frexp():
     assert fresh_low[0, 0] == v[ok].min() and fresh_high[0, 0] == v[ok].max()
 
 
+def test_histogram_quantiles_equal_a_cumulative_count_in_numpy():
+    """Quantiles read off the histograms (a numba scan from the minimum's bin) equal a plain
+    NumPy reading of the same counts: the first bin whose cumulative count reaches ℓ·n (argmax
+    of cumsum ≥ target), the share still needed inside it, geometric interpolation between
+    its edges, the exact min/max clamp. Random histograms over 40 records × 5 quantities
+    (seed 3) of 700 values, so that ℓ·n is a whole count (a cumulative count meeting it
+    exactly, before empty bins, must stop the scan), counts packed into a few bins, in one
+    bin, or spread; min/max in the outer bins too."""
+    import importlib
+
+    from engine import _kernels
+
+    sim = importlib.import_module("engine.simulate")
+    rng = np.random.default_rng(3)
+    R, q = 40, 5
+    values = 10.0 ** rng.normal(0, 8, (R, q, 1)) * 10.0 ** rng.normal(0, 1, (R, q, 700))
+    values[0, 0] = 2.5  # one bin
+    values[1, 1, :5] = 0.0  # zeros: bin 0
+    values[2, 2, -3:] = 1e45  # beyond the range: the last bin
+    values[3, 3] = np.repeat([1.0, 1000.0], 350)  # the median's count is met by the first bin
+    traces = np.moveaxis(values, -1, 0)[None].transpose(0, 2, 3, 1).copy()  # (1, R, q, 700)
+    hist = np.zeros((R, q, sim.N_BINS), np.int32)
+    low, high = np.full((R, q), np.inf), np.full((R, q), -np.inf)
+    _kernels.accumulate_log_histogram(traces, np.ones(700, bool), 0, R, hist, low, high,
+                                      sim.HIST_KEY0, sim.HIST_SHIFT)
+    n = 700
+    got = sim._quantiles_from_histogram(hist, n, low, high, threads=2)
+    edges = sim._bin_edges()
+    cum = np.cumsum(hist, axis=-1)
+    for level_index, level in enumerate(engine.QUANTILE_LEVELS):
+        target = level * n
+        idx = np.argmax(cum >= target, axis=-1)
+        inside = np.take_along_axis(hist, idx[..., None], axis=-1)[..., 0]
+        before = np.take_along_axis(cum, idx[..., None], axis=-1)[..., 0] - inside
+        frac = np.clip((target - before) / np.maximum(inside, 1), 0.0, 1.0)
+        want = np.clip(edges[idx] * (edges[idx + 1] / edges[idx]) ** frac, low, high)
+        assert np.allclose(got[level_index], want, rtol=1e-13, atol=0), level
+    assert np.all(got[:, 0, 0] == 2.5)
+    assert got[1, 3, 3] == 1.25  # the upper edge of 1's bin, not the lower edge of 1000's
+    assert np.all(np.diff(got, axis=0) >= 0)  # levels ascend
+    assert np.all(np.isnan(sim._quantiles_from_histogram(hist, 0, low, high)))
+
+
 @pytest.mark.parametrize("n_paths", [1, 2, 3, 7, 11, 37, 1000])
 def test_sorted_quantiles_equal_numpy_quantile_bit_for_bit(n_paths):
     """The exact bands (≤ 1000 paths) come from one sort per column instead of np.quantile's
