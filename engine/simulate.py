@@ -643,8 +643,10 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
             t_bad = float(diverged_step[bad].min() * scenario.dt)
             first_divergence = t_bad if first_divergence is None else min(first_divergence,
                                                                            t_bad)
-        if exact is not None and not ok.all():  # diverged or unused lanes: sorted last
-            exact[:, :, block * L + np.flatnonzero(~ok)] = np.nan
+        # diverged paths' kept values: NaN, sorted last (the last block's unused lanes lie
+        # beyond n_done, where nothing reads)
+        if exact is not None and bad.size:
+            exact[:, :, block * L + bad] = np.nan
         if exact is None and ok.any():
             _histogram_batch(traces, ok, hist, trace_low, trace_high, split)
         n_done += int(ran.sum())
