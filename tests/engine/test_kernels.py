@@ -95,14 +95,20 @@ B21 = np.array([[0.3], [1.0]])
 C2 = np.array([[0.3, 0.1], [-0.2, 0.4]])
 
 
+def _two_state_run(reference, seed: int, **changes):
+    """n = 2, m = 1 (the kernel's own loops for the paper's sizes): the scenario, the engine's
+    result and the NumPy reference on the same increments (4 paths), x0 drawn with ``seed``."""
+    x0 = np.random.default_rng(seed).uniform(-0.8, 0.8, (5, 2))
+    scenario = _generic(A=A2, B=B21, C=C2, x0=x0, **changes)
+    return (scenario, engine.simulate(scenario),
+            reference.run(scenario, engine.brownian_increments(scenario, range(4))))
+
+
 @pytest.mark.parametrize(("protocol", "scheme", "noise"), CASES,
                          ids=["-".join(c) for c in CASES])
 def test_kernel_matches_numpy_for_two_states_one_input(protocol, scheme, noise, reference):
-    x0 = np.random.default_rng(8).uniform(-0.8, 0.8, (5, 2))
-    scenario = _generic(protocol=protocol, scheme=scheme, noise=noise, A=A2, B=B21, C=C2,
-                        x0=x0)
-    result = engine.simulate(scenario)
-    ref = reference.run(scenario, engine.brownian_increments(scenario, range(4)))
+    scenario, result, ref = _two_state_run(reference, 8, protocol=protocol, scheme=scheme,
+                                           noise=noise)
     _compare_samples(result, ref, reference, protocol)
     assert np.max(np.abs(ref.x[:, -1] - ref.x[:, 0])) > 1e-2
     if protocol != "none":
@@ -118,11 +124,8 @@ def test_kernel_matches_numpy_for_two_states_one_input(protocol, scheme, noise, 
 def test_kernel_matches_numpy_for_the_papers_protocol(scheme, noise, reference):
     """The paper's protocol (unified, μ = 1) at n = 2, m = 1, where the kernel's drift takes
     its own branch (no power) in the specialised loops."""
-    x0 = np.random.default_rng(9).uniform(-0.8, 0.8, (5, 2))
-    scenario = _generic(protocol="unified", mu=1.0, scheme=scheme, noise=noise, A=A2, B=B21,
-                        C=C2, x0=x0)
-    result = engine.simulate(scenario)
-    ref = reference.run(scenario, engine.brownian_increments(scenario, range(4)))
+    _, result, ref = _two_state_run(reference, 9, protocol="unified", mu=1.0, scheme=scheme,
+                                    noise=noise)
     _compare_samples(result, ref, reference, "unified")
     assert np.all(ref.c[:, -1] > ref.c[:, 0])
 
