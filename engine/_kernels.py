@@ -486,21 +486,6 @@ def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, 
     """
     n_agents, n, lanes = x.shape
     common = dw.shape[0] == 1
-    for i in range(n_agents if n != 2 else 0):
-        j = 0 if common else i
-        for a in range(n):
-            for lane in range(lanes):
-                rhs[i, a, lane] = x[i, a, lane]
-            for bb in range(n):
-                cab = C[a, bb]
-                for lane in range(lanes):
-                    rhs[i, a, lane] += cab * x[i, bb, lane] * dw[j, lane]
-        for lane in range(lanes):
-            y[i, lane] = 0.0
-        for bb in range(n):
-            k = KF[0, bb]
-            for lane in range(lanes):
-                y[i, lane] += k * rhs[i, bb, lane]
     if n == 2:  # the same sums in one lane loop per agent (terms kept in registers)
         c00, c01, c10, c11 = C[0, 0], C[0, 1], C[1, 0], C[1, 1]
         kf0, kf1 = KF[0, 0], KF[0, 1]
@@ -515,6 +500,22 @@ def _implicit_step_m_matrix(x, c, cdot, gain, dw, C, F, FB, KF, kfb, laplacian, 
                 rhs[i, 0, lane] = r0
                 rhs[i, 1, lane] = r1
                 y[i, lane] = kf0 * r0 + kf1 * r1
+    else:
+        for i in range(n_agents):
+            j = 0 if common else i
+            for a in range(n):
+                for lane in range(lanes):
+                    rhs[i, a, lane] = x[i, a, lane]
+                for bb in range(n):
+                    cab = C[a, bb]
+                    for lane in range(lanes):
+                        rhs[i, a, lane] += cab * x[i, bb, lane] * dw[j, lane]
+            for lane in range(lanes):
+                y[i, lane] = 0.0
+            for bb in range(n):
+                k = KF[0, bb]
+                for lane in range(lanes):
+                    y[i, lane] += k * rhs[i, bb, lane]
     for i in range(n_agents):
         for lane in range(lanes):
             b[i, lane] = 0.0
@@ -901,6 +902,8 @@ def simulate_batch(
                     if n == 2:
                         _explicit_step_n2(x, c, f, cdot, dw, C, C2, dt, scale,
                                           scheme == SCHEME_MILSTEIN)
+                    # n == 2 runs zero iterations: an else (inline or as a function) measured
+                    # 5-8 % slower in every explicit scheme, n = 2 and 3 alike (codegen)
                     for i in range(n_agents if n != 2 else 0):
                         j = 0 if n_noise == 1 else i
                         for a in range(n):
