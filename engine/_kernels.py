@@ -987,6 +987,18 @@ def simulate_batch(
 _ORDER_MASK = 0x7FFFFFFFFFFFFFFF
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _order_key(bits):
+    """A double's bits as an int64 that orders as the doubles do; its own inverse."""
+    return bits ^ ((bits >> 63) & _ORDER_MASK)
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _hist_bin(bits, key0, shift, n_bins):
+    """The histogram bin of a double's bits (see :func:`accumulate_log_histogram`)."""
+    return min(max((bits >> shift) - key0 + 1, 0), n_bins - 1)
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _full_blocks(ok, lanes):
     """Per block of ``ok`` (B·L,): True when every lane is used."""
@@ -1022,30 +1034,26 @@ def accumulate_log_histogram(traces, ok, first_record, last_record, hist, low, h
     index = np.empty(lanes, dtype=np.int64)
     for r in range(first_record, last_record):  # record outermost: hist[r] stays in cache
         for j in range(q):
-            b = low_bits[r, j]
-            lo = b ^ ((b >> 63) & _ORDER_MASK)
-            b = high_bits[r, j]
-            hi = b ^ ((b >> 63) & _ORDER_MASK)
+            lo = _order_key(low_bits[r, j])
+            hi = _order_key(high_bits[r, j])
             for blk in range(n_blocks):
                 if full[blk]:  # the common case: no test per lane
                     for lane in range(lanes):
                         b = bits[blk, r, j, lane]
-                        key = b ^ ((b >> 63) & _ORDER_MASK)
-                        lo = min(lo, key)
-                        hi = max(hi, key)
-                        index[lane] = min(max((b >> shift) - key0 + 1, 0), n_bins - 1)
+                        lo = min(lo, _order_key(b))
+                        hi = max(hi, _order_key(b))
+                        index[lane] = _hist_bin(b, key0, shift, n_bins)
                     for lane in range(lanes):
                         hist[r, j, index[lane]] += 1
                     continue
                 for lane in range(lanes):
                     if ok[blk * lanes + lane]:
                         b = bits[blk, r, j, lane]
-                        key = b ^ ((b >> 63) & _ORDER_MASK)
-                        lo = min(lo, key)
-                        hi = max(hi, key)
-                        hist[r, j, min(max((b >> shift) - key0 + 1, 0), n_bins - 1)] += 1
-            low_bits[r, j] = lo ^ ((lo >> 63) & _ORDER_MASK)
-            high_bits[r, j] = hi ^ ((hi >> 63) & _ORDER_MASK)
+                        lo = min(lo, _order_key(b))
+                        hi = max(hi, _order_key(b))
+                        hist[r, j, _hist_bin(b, key0, shift, n_bins)] += 1
+            low_bits[r, j] = _order_key(lo)
+            high_bits[r, j] = _order_key(hi)
     return None
 
 
@@ -1143,7 +1151,7 @@ def histogram_quantiles(hist, n_used, levels, edges, low, high, key0, shift, fir
     low_bits = low.view(np.int64)
     for r in range(first_record, last_record):
         for j in range(q):
-            idx = min(max((low_bits[r, j] >> shift) - key0 + 1, 0), n_bins - 1)
+            idx = _hist_bin(low_bits[r, j], key0, shift, n_bins)
             before = 0
             for li in range(levels.shape[0]):
                 target = levels[li] * n_used
