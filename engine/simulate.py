@@ -387,8 +387,8 @@ def _quantiles_from_histogram(hist: np.ndarray, n_used: int, low: np.ndarray,
 
 
 def _ensemble_quantiles(exact: np.ndarray | None, hist: np.ndarray, n_used: int,
-                        low: np.ndarray, high: np.ndarray, threads: int = 1,
-                        last: bool = False, n_done: int = 0) -> np.ndarray:
+                        n_done: int, low: np.ndarray, high: np.ndarray, threads: int = 1,
+                        last: bool = False) -> np.ndarray:
     """Quantiles (3, R, q): exact from the kept values of the first ``n_done`` paths (R, q,
     ≥ n_done; NaN for the diverged ones, which the sort puts last, leaving the ``n_used``
     others first), else from the histograms.
@@ -464,19 +464,17 @@ class _BatchBuffers:
         self.blocks = 0
 
     def take(self, first_block: int, size: int):
+        R, N, n, q, L = self.shape
         if size > self.blocks:
-            R, N, n, q, L = self.shape
             self.blocks = size
-            traces = np.empty((size, R, q, L)) if self.kept is None else None
-            self.arrays = (np.empty((size, R, N, n)), np.empty((size, R, N)),
-                           np.empty((size, R, N)), traces,
-                           np.empty(size * L, dtype=np.int64), np.empty(size * L))
-        L = self.shape[-1]
-        out = [a if a is None else a[:size] if i < 4 else a[:size * L]
-               for i, a in enumerate(self.arrays)]
-        if self.kept is not None:
-            out[3] = self.kept[first_block:first_block + size]
-        return tuple(out)
+            self.sums = (np.empty((size, R, N, n)), np.empty((size, R, N)),
+                         np.empty((size, R, N)))
+            self.per_path = (np.empty(size * L, dtype=np.int64), np.empty(size * L))
+            self.traces = np.empty((size, R, q, L)) if self.kept is None else None
+        traces = (self.traces[:size] if self.kept is None
+                  else self.kept[first_block:first_block + size])
+        return (*(a[:size] for a in self.sums), traces,
+                *(a[:size * L] for a in self.per_path))
 
 
 class _KernelFlag:
@@ -660,8 +658,8 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
         if not (every_batch or complete or cancelled):
             continue  # nobody reads this partial result: build none
         if partial_quantiles or complete or cancelled:
-            quantiles = _ensemble_quantiles(exact, hist, n_used, trace_low, trace_high,
-                                            threads, last=complete or cancelled, n_done=n_done)
+            quantiles = _ensemble_quantiles(exact, hist, n_used, n_done, trace_low,
+                                            trace_high, threads, last=complete or cancelled)
             if top_at_end and n_used:  # the last result: the kept values are sorted now
                 top.take_sorted(exact[:, :1 + n, :n_used])
         else:
