@@ -327,7 +327,7 @@ def throughput(cfg: Config, log: Log) -> dict[str, Any]:
         + "; the large-path case runs fewer steps to keep the suite short (the cost per "
         "path-step does not depend on the step count at a fixed record density).",
         f"Engine: engine.simulate wall time with x0 fixed (the C loop's), record_every = "
-        f"{RECORD_EVERY}; warm-up = one run of the same scenario with 16 paths x 100 steps "
+        f"{RECORD_EVERY}; warm-up = one run of the same scenario with {WARM_LABEL} "
         "(same compiled kernel); 'kernel' = share of the time inside the numba kernel.",
         f"SIMD C: `{simd_loop.compile_command()}`; 16 paths in lockstep, structure of arrays, "
         "lane loops innermost, glibc's libmvec log/cos/sin; the same xoshiro256++ stream per "
@@ -458,6 +458,15 @@ def _vec_note() -> str:
             f"{', '.join(v['libmvec']) or 'NONE (not vectorised)'}.")
 
 
+#: The warm-up of every engine timing: the same scenario, smaller (same compiled kernel).
+WARM_LABEL = "16 paths x 100 steps"
+
+
+def _warm(sc):
+    """:data:`WARM_LABEL`'s run of ``sc``."""
+    return sc.replace(n_paths=min(sc.n_paths, 16), T=min(sc.n_steps, 100) * sc.dt)
+
+
 def _recording_pair(model: Model, P: int, S: int, repeats: int
                     ) -> tuple[Timing, Timing, int, dict[str, float], dict[str, float]]:
     """Default recording against 2 records on 1 thread, timed in turns; returns both timings,
@@ -467,11 +476,10 @@ def _recording_pair(model: Model, P: int, S: int, repeats: int
 
     sc = crosscheck.engine_scenario_for(model, n_paths=P, n_steps=S, dt=DT, seed=SEED)
     two = sc.replace(record_every=S)
-    warm = sc.replace(n_paths=min(P, 16), T=min(S, 100) * DT)
     with numba_threads(1):
         t_def, t_two = measure_interleaved(
             [lambda: engine.simulate(sc), lambda: engine.simulate(two)], repeats=repeats,
-            warmups=[lambda: engine.simulate(warm)], warmup_label="16 paths x 100 steps")
+            warmups=[lambda: engine.simulate(_warm(sc))], warmup_label=WARM_LABEL)
         parts, parts_two = breakdown(sc), breakdown(two)
     return t_def, t_two, S // recording_step(sc) + 1, parts, parts_two
 
@@ -481,7 +489,6 @@ def _thread_pair(model: Model, P: int, S: int, repeats: int) -> tuple[Timing, Ti
     import engine
 
     sc = crosscheck.engine_scenario_for(model, n_paths=P, n_steps=S, dt=DT, seed=SEED)
-    warm = sc.replace(n_paths=min(P, 16), T=min(S, 100) * DT)
 
     def on(threads: int):
         def run():
@@ -489,8 +496,8 @@ def _thread_pair(model: Model, P: int, S: int, repeats: int) -> tuple[Timing, Ti
                 return engine.simulate(sc)
         return run
     return tuple(measure_interleaved([on(1), on(2)], repeats=repeats,
-                                     warmups=[lambda: engine.simulate(warm)],
-                                     warmup_label="16 paths x 100 steps"))
+                                     warmups=[lambda: engine.simulate(_warm(sc))],
+                                     warmup_label=WARM_LABEL))
 
 
 def _scheme_pair(model: Model, scheme: str, P: int, S: int,
@@ -501,13 +508,11 @@ def _scheme_pair(model: Model, scheme: str, P: int, S: int,
     euler = crosscheck.engine_scenario_for(model, n_paths=P, n_steps=S, dt=DT, seed=SEED,
                                            record_every=RECORD_EVERY)
     other = euler.replace(scheme=scheme)
-    small = dict(n_paths=min(P, 16), T=min(S, 100) * DT)
     with numba_threads(1):
         return tuple(measure_interleaved(
             [lambda: engine.simulate(euler), lambda: engine.simulate(other)], repeats=repeats,
-            warmups=[lambda: engine.simulate(euler.replace(**small)),
-                     lambda: engine.simulate(other.replace(**small))],
-            warmup_label="16 paths x 100 steps"))
+            warmups=[lambda: engine.simulate(_warm(euler)), lambda: engine.simulate(_warm(other))],
+            warmup_label=WARM_LABEL))
 
 
 def blocker_notes(targets: list[dict[str, Any]], ceiling: float | None) -> list[str]:
@@ -699,8 +704,7 @@ def _engine_case(model: Model, scheme: str, P: int, S: int, repeats: int,
 
     sc = crosscheck.engine_scenario_for(model, n_paths=P, n_steps=S, dt=DT, scheme=scheme,
                                         seed=SEED, record_every=RECORD_EVERY, **extra)
-    return _time_engine(sc, sc.replace(n_paths=min(P, 16), T=min(S, 100) * DT),
-                        "16 paths x 100 steps", repeats)
+    return _time_engine(sc, _warm(sc), WARM_LABEL, repeats)
 
 
 def _time_engine(sc, warm, warm_label: str, repeats: int) -> tuple[Timing, float, int]:
