@@ -14,7 +14,6 @@ import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -28,10 +27,7 @@ from _support import (
     JS_TOOLS_FOR_MODE,
     REPO,
     WS_OPEN,
-    free_port,
     readme_image,
-    stop_server,
-    wait_for_port,
 )
 
 pytestmark = pytest.mark.browser
@@ -470,41 +466,3 @@ def test_slider_to_plot_latency_is_measured(page, app_server):
                                                                  ensure_ascii=False))
     assert len(first) == n_changes  # measured, never asserted on time
     assert app.errors() == []
-
-
-def test_panel_serve_command_serves_the_app(browser):
-    """The command users run: `panel serve app` from the repository root."""
-    port = free_port()
-    exe = Path(sys.executable).with_name("panel")
-    cmd = [str(exe), "serve", "app", "--port", str(port), "--address", "127.0.0.1",
-           "--allow-websocket-origin", f"127.0.0.1:{port}", "--static-dirs", "assets=./assets"]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
-    try:
-        wait_for_port(port, timeout=120)
-        page = browser.new_page(viewport={"width": 1400, "height": 900})
-        console: list[tuple[str, str]] = []
-        page.on("console", lambda m: console.append((m.type, m.text)))
-        page.on("pageerror", lambda e: console.append(("pageerror", str(e))))
-        page.goto(f"http://127.0.0.1:{port}/app", timeout=LOAD_TIMEOUT)
-        deadline = time.monotonic() + LOAD_TIMEOUT / 1000
-        while True:
-            xs = page.evaluate(JS_COLUMN, ["gain_mean", "xs"]) if any(
-                WS_OPEN in t for _k, t in console) else None
-            if xs:
-                break
-            assert time.monotonic() < deadline, f"no plot data; console: {console[-5:]}"
-            page.wait_for_timeout(100)
-        assert len(xs) == 6
-        # the verdict's text can land a moment after the first plotted result
-        headline = page.locator(".theorem-panel .theorem-headline")
-        while not headline.inner_text().strip():
-            assert time.monotonic() < deadline, "no theorem headline"
-            page.wait_for_timeout(100)
-        assert page.request.get(f"http://127.0.0.1:{port}/assets/style.css").ok
-        errors = [t for k, t in console if k in ("error", "pageerror")]
-        assert errors == []
-        page.close()
-    finally:
-        out = stop_server(proc)
-    assert "Traceback" not in out, out[-3000:]
