@@ -121,7 +121,6 @@ def kernel_timer() -> Iterator[list[float]]:
 STAGES = {"simulate_batch": "kernel (steps + in-kernel recording)",
           "accumulate_log_histogram": "quantile histograms",
           "merge_top_values": "top values (tail index)",
-          "block_moments": "moments (intervals)",
           "accumulate_groups": "path-group sums"}
 
 
@@ -169,7 +168,7 @@ def breakdown(sc) -> dict[str, float]:
 
 def _breakdown_text(b: dict[str, float]) -> str:
     short = {"simulate_batch": "kernel", "accumulate_log_histogram": "histograms",
-             "merge_top_values": "top values", "block_moments": "moments",
+             "merge_top_values": "top values",
              "accumulate_groups": "groups",
              "rest": "rest"}
     return ", ".join(f"{label} {100 * b[k]:.0f}%" for k, label in short.items()

@@ -598,6 +598,28 @@ def _lane_sum(values):
     return (s0 + s1) + (s2 + s3)
 
 
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
+def _block_moments(values, weight, count, tmp, out, block, rec, column):
+    """``out[block, rec, :, column]`` = the sum, mean and centred sum of squares of ``values``
+    (lanes) over the lanes of ``weight`` 1 (``count`` of them), each in :func:`_lane_sum`'s
+    order (a mean of NaN and no spread when no lane counts)."""
+    lanes = values.shape[0]
+    for lane in range(lanes):
+        tmp[lane] = weight[lane] * values[lane]
+    total = _lane_sum(tmp)
+    out[block, rec, 0, column] = total
+    if count > 0.0:
+        mean = total / count
+        for lane in range(lanes):
+            dev = values[lane] - mean
+            tmp[lane] = weight[lane] * (dev * dev)
+        out[block, rec, 1, column] = mean
+        out[block, rec, 2, column] = _lane_sum(tmp)
+    else:
+        out[block, rec, 1, column] = np.nan
+        out[block, rec, 2, column] = 0.0
+
+
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)
 def simulate_batch(
     A, B, C, C2, K, P, Gamma,
@@ -608,7 +630,7 @@ def simulate_batch(
     c0, x0, dt, n_steps, record_every,
     key0, key1, substeps,
     first_block, n_blocks, lanes, n_paths_total, n_sample,
-    acc_rel, acc_gain, acc_gain_m2, traces, diverged_step, max_input,
+    acc_rel, acc_gain, acc_gain_m2, acc_trace, traces, diverged_step, max_input,
     sample_x, sample_gain, sample_sigma_gain, sample_input_norm, cancel,
 ):
     """Integrate the blocks [first_block, first_block + n_blocks) of ``lanes`` paths each.
@@ -626,6 +648,10 @@ def simulate_batch(
                                     lanes at each record), so the caller merges blocks with
                                     Chan's update and the variance never suffers the
                                     cancellation of Σc² − (Σc)²/n                  (zeroed)
+      acc_trace (n_blocks, R, 3, 1 + n)  per block and record the sum, mean and centred sum
+                                    of squares (as acc_gain_m2) over its counted paths of
+                                    the traces' first 1 + n values, computed while they are
+                                    in registers (zeroed)
       traces (n_blocks, R, 1 + n + n_band, lanes)  per path |ϑ|², Σ_i (x_ik − x_1k)², c_b,
                                     the lanes innermost: a record's values of a block are
                                     written as contiguous runs (a path-major layout wrote
@@ -712,6 +738,9 @@ def simulate_batch(
         for attempt in range(2):
             check_every = record_every if attempt == 0 else 1
             for r_ in range(n_records):
+                for j in range(1 + n):
+                    for s_ in range(3):
+                        acc_trace[local_block, r_, s_, j] = 0.0
                 for i in range(n_agents):
                     acc_gain[local_block, r_, i] = 0.0
                     acc_gain_m2[local_block, r_, i] = 0.0
@@ -726,6 +755,9 @@ def simulate_batch(
                         sample_sigma_gain[path] = np.nan
                         sample_input_norm[path] = np.nan
             done = np.full(lanes, -1, dtype=np.int64)  # −1 running, else step of divergence
+            count = 0.0  # the block's counted lanes (weights change only between attempts)
+            for lane in range(lanes):
+                count += weight[lane]
             for lane in range(lanes):
                 path = block * lanes + lane
                 seed_path_state(key0, key1, path, state)
@@ -782,6 +814,8 @@ def simulate_batch(
                             acc_rel[local_block, rec, i, a] = _lane_sum(lane_tmp)
                         for lane in range(lanes):
                             traces[local_block, rec, 1 + a, lane] = rec_comp[lane]
+                        _block_moments(rec_comp, weight, count, lane_tmp, acc_trace,
+                                       local_block, rec, 1 + a)
                     for i in range(n_agents):
                         for lane in range(lanes):
                             lane_tmp[lane] = weight[lane] * c[i, lane]
@@ -789,6 +823,8 @@ def simulate_batch(
                         acc_gain[local_block, rec, i] = agent_sum[i]
                     for lane in range(lanes):
                         traces[local_block, rec, 0, lane] = rec_total[lane]
+                    _block_moments(rec_total, weight, count, lane_tmp, acc_trace, local_block,
+                                   rec, 0)
                     for b in range(n_band):
                         for lane in range(lanes):
                             traces[local_block, rec, 1 + n + b, lane] = c[b, lane]
@@ -819,9 +855,6 @@ def simulate_batch(
                                     sample_x[path, rec, i, a] = x[i, a, lane]
                     # centred sum of squares of the gains over the block's counted lanes (the
                     # mean from the block sums above), agents innermost as there
-                    count = 0.0
-                    for lane in range(lanes):
-                        count += weight[lane]
                     if count > 0.0:
                         for i in range(n_agents):
                             mean_i = agent_sum[i] / count
@@ -1054,37 +1087,6 @@ def accumulate_log_histogram(traces, ok, first_record, last_record, hist, low, h
                         hist[r, j, _hist_bin(b, key0, shift, n_bins)] += 1
             low_bits[r, j] = _order_key(lo)
             high_bits[r, j] = _order_key(hi)
-    return None
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def block_moments(traces, ok, n_cols, first_record, last_record, sums, means, m2s):
-    """Per block b of ``traces`` (B, R, q, L) and record r in [first, last): the sum (in lane
-    order), mean and centred sum of squares (two passes) of the columns j < n_cols over the
-    block's lanes ``ok`` (B·L,), into ``sums``, ``means`` and ``m2s`` (B, R, n_cols); NaN
-    means for empty blocks. Distinct record ranges write distinct entries (one per thread)."""
-    n_blocks, _, _, lanes = traces.shape
-    for b in range(n_blocks):
-        first = b * lanes
-        count = 0
-        for lane in range(lanes):
-            if ok[first + lane]:
-                count += 1
-        for r in range(first_record, last_record):
-            for j in range(n_cols):
-                total = 0.0
-                for lane in range(lanes):
-                    if ok[first + lane]:
-                        total += traces[b, r, j, lane]
-                mean = total / count if count > 0 else np.nan
-                m2 = 0.0
-                for lane in range(lanes):
-                    if ok[first + lane]:
-                        dev = traces[b, r, j, lane] - mean
-                        m2 += dev * dev
-                sums[b, r, j] = total
-                means[b, r, j] = mean
-                m2s[b, r, j] = m2
     return None
 
 

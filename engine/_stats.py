@@ -80,24 +80,6 @@ class RunningMoments:
         self.m2 = self.m2 + m2 + delta * delta * (self.count * count / total)
         self.count = total
 
-    def merge_blocks(self, traces: np.ndarray, ok: np.ndarray,
-                     split: Split = _whole) -> np.ndarray:
-        """Merge, in block order, the blocks of ``traces`` (B, R, q, L) counting their paths
-        ``ok`` (B·L,), columns j < shape[-1]; each block's mean and M2 in two passes (record
-        ranges through ``split``). Returns the blocks' sums (B, R, shape[-1]), each in lane
-        order, for the caller's totals."""
-        n_blocks, lanes = traces.shape[0], traces.shape[3]
-        R, q = self.mean.shape
-        counts = ok.reshape(n_blocks, lanes).sum(axis=1)
-        sums = np.empty((n_blocks, R, q))
-        means = np.empty((n_blocks, R, q))
-        m2s = np.empty((n_blocks, R, q))
-        split(lambda lo, hi: _kernels.block_moments(traces, ok, q, lo, hi, sums, means, m2s),
-              R)
-        for g in range(n_blocks):
-            self.merge(int(counts[g]), means[g], m2s[g])
-        return sums
-
     def half_width(self, level: float = CI_LEVEL) -> np.ndarray:
         """Half-width t_{n−1} · s/√n of the normal-theory interval for the mean (NaN, n < 2)."""
         if self.count < 2:

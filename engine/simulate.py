@@ -306,7 +306,8 @@ def _split_over_workers(start: int, stop: int, threads: int, work, min_share: in
 
 
 def _run_blocks(args, lanes, first_block, size, threads, n_paths, n_sample, acc_rel, acc_gain,
-                acc_gain_m2, traces, diverged_step, max_input, samples, flag, priority) -> None:
+                acc_gain_m2, acc_trace, traces, diverged_step, max_input, samples, flag,
+                priority) -> None:
     """Integrate ``size`` blocks, split into contiguous chunks over ``threads`` workers.
 
     Every block writes only its own slices of the outputs, so the split changes nothing in the
@@ -317,7 +318,7 @@ def _run_blocks(args, lanes, first_block, size, threads, n_paths, n_sample, acc_
     def run(lo: int, hi: int) -> None:
         a, b = lo - first_block, hi - first_block
         _kernels.simulate_batch(*args, lo, hi - lo, L, n_paths, n_sample, acc_rel[a:b],
-                                acc_gain[a:b], acc_gain_m2[a:b], traces[a:b],
+                                acc_gain[a:b], acc_gain_m2[a:b], acc_trace[a:b], traces[a:b],
                                 diverged_step[a * L:b * L], max_input[a * L:b * L], *samples,
                                 flag)
 
@@ -468,7 +469,7 @@ class _BatchBuffers:
         if size > self.blocks:
             self.blocks = size
             self.sums = (np.empty((size, R, N, n)), np.empty((size, R, N)),
-                         np.empty((size, R, N)))
+                         np.empty((size, R, N)), np.empty((size, R, 3, 1 + n)))
             self.per_path = (np.empty(size * L, dtype=np.int64), np.empty(size * L))
             self.traces = np.empty((size, R, q, L)) if self.kept is None else None
         traces = (self.traces[:size] if self.kept is None
@@ -600,10 +601,10 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
     while block < n_blocks:
         size = sizer.next(n_blocks - block)
         batch_start = time.perf_counter()
-        acc_rel, acc_gain, acc_gain_m2, traces, diverged_step, max_input = buffers.take(block,
-                                                                                        size)
+        (acc_rel, acc_gain, acc_gain_m2, acc_trace, traces, diverged_step,
+         max_input) = buffers.take(block, size)
         _run_blocks(prep.args, L, block, size, threads, scenario.n_paths, S, acc_rel, acc_gain,
-                    acc_gain_m2, traces, diverged_step, max_input,
+                    acc_gain_m2, acc_trace, traces, diverged_step, max_input,
                     (sample_x, sample_gain, sample_sigma_gain, sample_input_norm), flag,
                     priority)
         sizer.observe(size, time.perf_counter() - batch_start)
@@ -620,14 +621,15 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
             sample_input_norm[first_lost:] = np.nan
         ran = diverged_step >= -1
         ok = diverged_step == -1
-        block_sums = moments.merge_blocks(traces, ok, split)
+        counts = ok.reshape(size, L).sum(axis=1)
         for g in range(size):  # merge in block order: thread-count independent
             total_rel += acc_rel[g]
             total_gain += acc_gain[g]
-            total_dis += block_sums[g, :, 0]
-        for g, count in enumerate(ok.reshape(size, L).sum(axis=1)):
+            total_dis += acc_trace[g, :, 0, 0]
+            count = int(counts[g])
             if count:
-                gain_moments.merge(int(count), acc_gain[g] / count, acc_gain_m2[g])
+                moments.merge(count, acc_trace[g, :, 1], acc_trace[g, :, 2])
+                gain_moments.merge(count, acc_gain[g] / count, acc_gain_m2[g])
         if not top_at_end:
             top.add(traces, ok, split)
         groups.add(traces, ok, block * L, 0, split)
