@@ -535,7 +535,8 @@ def blocker_notes(targets: list[dict[str, Any]], ceiling: float | None) -> list[
             "A record costs "
             f"{record_ns:.0f} ns per path (9 per-path values: |theta|^2, the n components, "
             "the banded gains, each then binned into the quantile histograms (sorted for the "
-            "exact bands up to 1,000 paths), merged into the top values and the moments) "
+            "exact bands up to 1,000 paths) and merged into the top values; the moments are "
+            "summed in the record loop) "
             f"against {step_ns:.0f} ns for an Euler step "
             f"({P:,} paths x {S:,} steps). Of the extra {worst['default_s'] - worst['two_s']:.2f}"
             f" s, {kernel_rec:.2f} s are the kernel's own record loop and the rest the "
@@ -549,7 +550,8 @@ def blocker_notes(targets: list[dict[str, Any]], ceiling: float | None) -> list[
                   "path-record) alone is not.")
                if hist_ns else "")
             + " Fewer records at short horizons would, and would change what the plots "
-            "show (the default is unchanged).")
+            "show: by decision the default keeps a record per step there (README, \"What "
+            "blocks the missed targets\"); a run that needs the speed sets record_every.")
     all_thr = [t for t in targets if t["name"].startswith("2 threads")]
     thr = [t for t in all_thr if t["holds"] is False]
     if thr:
