@@ -734,8 +734,11 @@ def simulate_batch(
         # more with its weight set to 0 (paths are deterministic): no per-path buffers.
         # The first pass tests for divergence only before each record (every state that
         # enters a statistic or a sample is tested); the second pass, run only when a lane
-        # diverged, tests every step, so ``diverged_step`` is the exact step.
-        for attempt in range(2):
+        # diverged, tests every step, so ``diverged_step`` is the exact step. A state can
+        # cross the bound between two records and come back below it (a factor 1 + C·ΔW near
+        # 0): the second pass then finds a lane the first did not, and a third pass, with
+        # the same every-step test, leaves that lane out of the sums as well.
+        for attempt in range(3):
             check_every = record_every if attempt == 0 else 1
             for r_ in range(n_records):
                 for j in range(1 + n):
@@ -746,7 +749,7 @@ def simulate_batch(
                     acc_gain_m2[local_block, r_, i] = 0.0
                     for a in range(n):
                         acc_rel[local_block, r_, i, a] = 0.0
-            if attempt == 1:
+            if attempt > 0:
                 for lane in range(lanes):
                     path = block * lanes + lane
                     if path < n_sample:
@@ -1002,7 +1005,7 @@ def simulate_batch(
                 elif done[lane] >= 0 and weight[lane] != 0.0:
                     weight[lane] = 0.0
                     fresh = True
-            if not fresh or attempt == 1:
+            if not fresh or attempt == 2:
                 break
         for lane in range(lanes):
             row = local_block * lanes + lane

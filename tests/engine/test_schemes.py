@@ -284,17 +284,22 @@ def test_divergence_reported_and_excluded_from_statistics(reference):
         assert np.allclose(result.sample_x[p][finite], ref.x[p][finite], rtol=1e-10, atol=0)
 
 
+def _blow_ups(n_paths: int) -> engine.Scenario:
+    """Two agents without a protocol and with strong noise: some paths diverge."""
+    return engine.Scenario(
+        A=[[0.0]], B=[[1.0]], C=[[30.0]], adjacency=[[0.0, 1.0], [1.0, 0.0]], protocol="none",
+        scheme="euler", x0=[[1.0], [1e-8]], T=2.0, dt=0.01, n_paths=n_paths,
+        n_sample_paths=8, seed=6, record_every=10,
+    )
+
+
 def test_partial_results_leave_diverged_paths_out_of_the_exact_bands(reference):
     """The same blow-ups over several batches (simulate_iter, partial quantiles): every result's
     exact bands are those of the NumPy reference over the survivors among the paths done so
     far. The kernel writes every path's values in place and the diverged ones are overwritten
     with NaN, sorted last; a NaN or a diverged value among the kept ones would show here."""
     n_paths = 300
-    scenario = engine.Scenario(
-        A=[[0.0]], B=[[1.0]], C=[[30.0]], adjacency=[[0.0, 1.0], [1.0, 0.0]], protocol="none",
-        scheme="euler", x0=[[1.0], [1e-8]], T=2.0, dt=0.01, n_paths=n_paths,
-        n_sample_paths=8, seed=6, record_every=10,
-    )
+    scenario = _blow_ups(n_paths)
     ref = reference.run(scenario, engine.brownian_increments(scenario, np.arange(n_paths)))
     results = list(engine.simulate_iter(scenario))
     assert len(results) > 1 and results[-1].n_diverged > 0
@@ -309,6 +314,50 @@ def test_partial_results_leave_diverged_paths_out_of_the_exact_bands(reference):
             got = getattr(result, name)
             assert np.all(np.isfinite(got)), (done, name)
             assert reference.rel(got, sub[name]) < 1e-10, (done, name)
+
+
+@pytest.mark.parametrize("n_paths", [300, 1200])  # exact bands (≤ 1,000 paths), histograms
+def test_partial_results_take_means_and_top_values_from_the_survivors(reference, n_paths):
+    """The kernel sums the means and moments while it records, and the top values (the tail
+    diagnostics) are merged per batch. Every partial result of a run with blow-ups, over
+    several batches (exact bands and histograms alike), must have the means, the largest
+    path's share of the sum and Hill's index of the NumPy reference over the survivors among
+    the paths done so far: a diverged path's values, or a block's paths missed, would show
+    here. Some of these paths cross the bound between two records and come back below it (a
+    factor 1 + 30·ΔW near 0): only the every-step test of the second pass finds them, and
+    they must leave the block sums too (before the third pass they stayed in the relative
+    errors and the gains: 17 % and 1.4 % off at 1,200 paths)."""
+    from engine import _stats
+
+    scenario = _blow_ups(n_paths)
+    ref = reference.run(scenario, engine.brownian_increments(scenario, np.arange(n_paths)))
+    results = list(engine.simulate_iter(scenario))
+    assert len(results) > 1 and results[-1].n_diverged > 0
+    for result in results:
+        done = result.n_paths_done
+        ok = ref.diverged_step[:done] < 0
+        assert result.n_paths_used == int(ok.sum())
+        sub = reference.statistics(type(ref)(
+            t=ref.t, x=ref.x[:done], c=ref.c[:done], sigma_gain=ref.sigma_gain,
+            input_norm=ref.input_norm, diverged_step=ref.diverged_step[:done],
+            final_x=ref.final_x))
+        for name in ("ms_relative_error", "ms_disagreement", "mean_gain"):
+            assert reference.rel(getattr(result, name), sub[name]) < 1e-12, (done, name)
+        x = ref.x[:done][ok]                                            # (P, R, N, n)
+        values = {"disagreement": ((x - x.mean(axis=2, keepdims=True)) ** 2).sum(axis=(2, 3)),
+                  "component": ((x - x[:, :, :1, :]) ** 2).sum(axis=2)[..., 0]}
+        k = result.tail_k
+        for name, v in values.items():
+            ranked = np.sort(v, axis=0)[::-1]                          # (P, R), largest first
+            share = ranked[0] / v.sum(axis=0)
+            alpha = _stats.hill_tail_index(ranked[:k + 1], k)
+            got_share = getattr(result, f"{name}_top_share")
+            got_alpha = getattr(result, f"{name}_tail_index")
+            if name == "component":
+                got_share, got_alpha = got_share[:, 0], got_alpha[:, 0]
+            live = v.sum(axis=0) > 0
+            assert np.allclose(got_share[live], share[live], rtol=1e-10, atol=0), (done, name)
+            assert np.allclose(got_alpha, alpha, rtol=1e-9, atol=0, equal_nan=True), (done, name)
 
 
 def test_implicit_agrees_with_euler_to_first_order():
