@@ -1096,17 +1096,21 @@ def accumulate_log_histogram(traces, ok, first_record, last_record, hist, low, h
 @njit(cache=True, nogil=True, error_model="numpy")
 def accumulate_groups(traces, ok, first_path, column, first_record, last_record, sums):
     """Add ``traces[b, r, column, lane]`` of the paths ``ok`` (B·L,) — global path
-    ``first_path + b·L + lane`` — to ``sums[path % G, r]`` (G, R) for r in [first, last).
+    ``first_path + b·L + lane`` — to ``sums[r, path % G]`` (R, G) for r in [first, last).
     Every sum takes its paths in increasing order: a group's sums do not depend on how paths
     were batched or records split over threads."""
     n_blocks, _, _, lanes = traces.shape
-    n_groups = sums.shape[0]
-    for r in range(first_record, last_record):
-        for b in range(n_blocks):
+    n_groups = sums.shape[1]
+    group = np.empty(lanes, dtype=np.int64)
+    # block outermost, so a block's records are read in memory order (record outermost read
+    # one run of lanes per block, far apart); a record's G sums lie side by side, in L1
+    for b in range(n_blocks):
+        for lane in range(lanes):
+            group[lane] = (first_path + b * lanes + lane) % n_groups
+        for r in range(first_record, last_record):
             for lane in range(lanes):
-                p = b * lanes + lane
-                if ok[p]:
-                    sums[(first_path + p) % n_groups, r] += traces[b, r, column, lane]
+                if ok[b * lanes + lane]:
+                    sums[r, group[lane]] += traces[b, r, column, lane]
     return None
 
 

@@ -152,7 +152,7 @@ class GroupSums:
     """Sums of per-path values (R,) over the paths of each of :data:`N_GROUPS` groups."""
 
     def __init__(self, n_records: int, n_groups: int = N_GROUPS):
-        self.sums = np.zeros((n_groups, n_records))
+        self.sums = np.zeros((n_records, n_groups))  # a record's G sums side by side: cached
         self.counts = np.zeros(n_groups, dtype=np.int64)
 
     def add(self, traces: np.ndarray, ok: np.ndarray, first_path: int, column: int,
@@ -163,8 +163,9 @@ class GroupSums:
         paths = first_path + np.flatnonzero(ok)
         np.add.at(self.counts, paths % self.counts.shape[0], 1)
         split(lambda lo, hi: _kernels.accumulate_groups(traces, ok, first_path, column, lo, hi,
-                                                        self.sums), self.sums.shape[1])
+                                                        self.sums), self.sums.shape[0])
 
     def means(self) -> np.ndarray:
+        """(G, R): each group's mean by record."""
         with np.errstate(invalid="ignore", divide="ignore"):
-            return self.sums / self.counts.reshape((-1,) + (1,) * (self.sums.ndim - 1))
+            return np.ascontiguousarray((self.sums / self.counts).T)

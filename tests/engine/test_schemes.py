@@ -293,22 +293,33 @@ def _blow_ups(n_paths: int) -> engine.Scenario:
     )
 
 
+def _blow_up_run(reference, n_paths: int):
+    """The reference run of :func:`_blow_ups` and every result of simulate_iter on it (several
+    batches, some paths diverged)."""
+    scenario = _blow_ups(n_paths)
+    ref = reference.run(scenario, engine.brownian_increments(scenario, np.arange(n_paths)))
+    results = list(engine.simulate_iter(scenario))
+    assert len(results) > 1 and results[-1].n_diverged > 0
+    return ref, results
+
+
+def _first_paths_statistics(reference, ref, done: int) -> dict:
+    """The reference's statistics over the survivors among its first ``done`` paths."""
+    return reference.statistics(type(ref)(
+        t=ref.t, x=ref.x[:done], c=ref.c[:done], sigma_gain=ref.sigma_gain,
+        input_norm=ref.input_norm, diverged_step=ref.diverged_step[:done],
+        final_x=ref.final_x))
+
+
 def test_partial_results_leave_diverged_paths_out_of_the_exact_bands(reference):
     """The same blow-ups over several batches (simulate_iter, partial quantiles): every result's
     exact bands are those of the NumPy reference over the survivors among the paths done so
     far. The kernel writes every path's values in place and the diverged ones are overwritten
     with NaN, sorted last; a NaN or a diverged value among the kept ones would show here."""
-    n_paths = 300
-    scenario = _blow_ups(n_paths)
-    ref = reference.run(scenario, engine.brownian_increments(scenario, np.arange(n_paths)))
-    results = list(engine.simulate_iter(scenario))
-    assert len(results) > 1 and results[-1].n_diverged > 0
+    ref, results = _blow_up_run(reference, 300)
     for result in results:
         done = result.n_paths_done
-        sub = reference.statistics(type(ref)(
-            t=ref.t, x=ref.x[:done], c=ref.c[:done], sigma_gain=ref.sigma_gain,
-            input_norm=ref.input_norm, diverged_step=ref.diverged_step[:done],
-            final_x=ref.final_x))
+        sub = _first_paths_statistics(reference, ref, done)
         assert result.n_paths_used == int(np.sum(ref.diverged_step[:done] < 0))
         for name in ("disagreement_quantiles", "component_error_quantiles", "gain_quantiles"):
             got = getattr(result, name)
@@ -318,29 +329,24 @@ def test_partial_results_leave_diverged_paths_out_of_the_exact_bands(reference):
 
 @pytest.mark.parametrize("n_paths", [300, 1200])  # exact bands (≤ 1,000 paths), histograms
 def test_partial_results_take_means_and_top_values_from_the_survivors(reference, n_paths):
-    """The kernel sums the means and moments while it records, and the top values (the tail
-    diagnostics) are merged per batch. Every partial result of a run with blow-ups, over
-    several batches (exact bands and histograms alike), must have the means, the largest
-    path's share of the sum and Hill's index of the NumPy reference over the survivors among
-    the paths done so far: a diverged path's values, or a block's paths missed, would show
-    here. Some of these paths cross the bound between two records and come back below it (a
-    factor 1 + 30·ΔW near 0): only the every-step test of the second pass finds them, and
-    they must leave the block sums too (before the third pass they stayed in the relative
-    errors and the gains: 17 % and 1.4 % off at 1,200 paths)."""
+    """The kernel sums the means and moments while it records; the top values (the tail
+    diagnostics) and the path groups' sums are merged per batch. Every partial result of a
+    run with blow-ups, over several batches (exact bands and histograms alike), must have the
+    means, the largest path's share of the sum, Hill's index and the groups' means of the
+    NumPy reference over the survivors among the paths done so far: a diverged path's
+    values, or a block's paths missed, would show here. Some of these paths cross the bound
+    between two records and come back below it (a factor 1 + 30·ΔW near 0): only the
+    every-step test of the second pass finds them, and they must leave the block sums too
+    (before the third pass they stayed in the relative errors and the gains: 17 % and 1.4 %
+    off at 1,200 paths)."""
     from engine import _stats
 
-    scenario = _blow_ups(n_paths)
-    ref = reference.run(scenario, engine.brownian_increments(scenario, np.arange(n_paths)))
-    results = list(engine.simulate_iter(scenario))
-    assert len(results) > 1 and results[-1].n_diverged > 0
+    ref, results = _blow_up_run(reference, n_paths)
     for result in results:
         done = result.n_paths_done
         ok = ref.diverged_step[:done] < 0
         assert result.n_paths_used == int(ok.sum())
-        sub = reference.statistics(type(ref)(
-            t=ref.t, x=ref.x[:done], c=ref.c[:done], sigma_gain=ref.sigma_gain,
-            input_norm=ref.input_norm, diverged_step=ref.diverged_step[:done],
-            final_x=ref.final_x))
+        sub = _first_paths_statistics(reference, ref, done)
         for name in ("ms_relative_error", "ms_disagreement", "mean_gain"):
             assert reference.rel(getattr(result, name), sub[name]) < 1e-12, (done, name)
         x = ref.x[:done][ok]                                            # (P, R, N, n)
@@ -358,6 +364,13 @@ def test_partial_results_take_means_and_top_values_from_the_survivors(reference,
             live = v.sum(axis=0) > 0
             assert np.allclose(got_share[live], share[live], rtol=1e-10, atol=0), (done, name)
             assert np.allclose(got_alpha, alpha, rtol=1e-9, atol=0, equal_nan=True), (done, name)
+        # the jackknife's path groups: path p in group p mod G, over the survivors
+        groups = np.flatnonzero(ok) % result.n_paths_by_group.size
+        counts = np.bincount(groups, minlength=result.n_paths_by_group.size)
+        assert np.array_equal(result.n_paths_by_group, counts), done
+        for g in np.flatnonzero(counts):
+            want = values["disagreement"][groups == g].mean(axis=0)
+            assert reference.rel(result.ms_disagreement_by_group[g], want) < 1e-12, (done, g)
 
 
 def test_implicit_agrees_with_euler_to_first_order():
