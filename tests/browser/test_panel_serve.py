@@ -59,19 +59,19 @@ def test_panel_serve_command_serves_the_app(browser):
            "--allow-websocket-origin", f"127.0.0.1:{port}", "--static-dirs", "assets=./assets"]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
-    failure = None
+    failure = page = None
     try:
         wait_for_port(port, timeout=120)
         page = browser.new_page(viewport={"width": 1400, "height": 900})
         console: list[tuple[str, str]] = []
         page.on("console", lambda m: console.append((m.type, m.text)))
         page.on("pageerror", lambda e: console.append(("pageerror", str(e))))
-        try:
-            _check_page(page, port, console)
-        except (Exception, pytest.fail.Exception) as exc:
-            failure = exc  # reported below with the server's log
-        page.close()
+        _check_page(page, port, console)
+    except (Exception, pytest.fail.Exception) as exc:
+        failure = exc  # reported below with the server's log
     finally:
+        if page is not None:
+            page.close()
         out = stop_server(proc)
     assert failure is None, f"{failure}\n--- server log ---\n{out[-3000:]}"
     assert "Traceback" not in out, out[-3000:]
