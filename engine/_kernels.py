@@ -599,6 +599,15 @@ def _lane_sum(values):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
+def _weighted_m2(values, weight, mean, tmp):
+    """Σ weight·(values − mean)² over the lanes, in :func:`_lane_sum`'s order."""
+    for lane in range(values.shape[0]):
+        dev = values[lane] - mean
+        tmp[lane] = weight[lane] * (dev * dev)
+    return _lane_sum(tmp)
+
+
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
 def _block_moments(values, weight, count, tmp, out, block, rec, column):
     """``out[block, rec, :, column]`` = the sum, mean and centred sum of squares of ``values``
     (lanes) over the lanes of ``weight`` 1 (``count`` of them), each in :func:`_lane_sum`'s
@@ -610,11 +619,8 @@ def _block_moments(values, weight, count, tmp, out, block, rec, column):
     out[block, rec, 0, column] = total
     if count > 0.0:
         mean = total / count
-        for lane in range(lanes):
-            dev = values[lane] - mean
-            tmp[lane] = weight[lane] * (dev * dev)
         out[block, rec, 1, column] = mean
-        out[block, rec, 2, column] = _lane_sum(tmp)
+        out[block, rec, 2, column] = _weighted_m2(values, weight, mean, tmp)
     else:
         out[block, rec, 1, column] = np.nan
         out[block, rec, 2, column] = 0.0
@@ -860,11 +866,8 @@ def simulate_batch(
                     # mean from the block sums above), agents innermost as there
                     if count > 0.0:
                         for i in range(n_agents):
-                            mean_i = agent_sum[i] / count
-                            for lane in range(lanes):
-                                dev = c[i, lane] - mean_i
-                                lane_tmp[lane] = weight[lane] * (dev * dev)
-                            acc_gain_m2[local_block, rec, i] = _lane_sum(lane_tmp)
+                            acc_gain_m2[local_block, rec, i] = _weighted_m2(
+                                c[i], weight, agent_sum[i] / count, lane_tmp)
                     rec += 1
                 if k == n_steps:
                     break

@@ -415,18 +415,12 @@ def _ensemble_quantiles(exact: np.ndarray | None, hist: np.ndarray, n_used: int,
     return _quantiles_from_histogram(hist, n_used, low, high, threads)
 
 
-def sorted_quantiles(values: np.ndarray, levels) -> np.ndarray:
-    """``np.quantile(values, levels, axis=-1)`` (the default "linear" method, Hyndman & Fan's
-    type 7) for finite ``values`` (..., P), through one sort along the last axis: NumPy's
-    partition of a column for several order statistics at once is several times slower than
-    sorting it."""
-    return quantiles_of_sorted(np.sort(values, axis=-1), levels)
-
-
 def quantiles_of_sorted(ordered: np.ndarray, levels) -> np.ndarray:
-    """:func:`sorted_quantiles` of ``ordered`` (..., P), already sorted along its last axis:
+    """``np.quantile(values, levels, axis=-1)`` (the default "linear" method, Hyndman & Fan's
+    type 7) of ``ordered`` (..., P), the finite ``values`` sorted along their last axis:
     NumPy's interpolation, virtual index q·(P − 1), the neighbours below and above, and the
-    lerp that is exact at both ends."""
+    lerp that is exact at both ends. One sort serves every level: NumPy's partition of a
+    column for several order statistics at once is several times slower than sorting it."""
     P = ordered.shape[-1]
     levels = np.asarray(levels, dtype=float)
     virtual = (P - 1) * levels

@@ -9,7 +9,7 @@ import pytest
 import engine
 from engine import presets
 from engine.result import QUANTILE_LEVELS
-from engine.simulate import EXACT_QUANTILE_MAX_PATHS, HIST_WIDTH, sorted_quantiles
+from engine.simulate import EXACT_QUANTILE_MAX_PATHS, HIST_WIDTH, quantiles_of_sorted
 
 QUANTILE_FIELDS = ("disagreement_quantiles", "component_error_quantiles", "gain_quantiles")
 
@@ -251,7 +251,7 @@ def test_histogram_quantiles_equal_a_cumulative_count_in_numpy():
 
 
 @pytest.mark.parametrize("n_paths", [1, 2, 3, 7, 11, 37, 1000])
-def test_sorted_quantiles_equal_numpy_quantile_bit_for_bit(n_paths):
+def test_quantiles_of_sorted_values_equal_numpy_quantile_bit_for_bit(n_paths):
     """The exact bands (≤ 1000 paths) come from one sort per column instead of np.quantile's
     partition; they must be np.quantile's numbers exactly, ties and constant columns included
     (seed 1)."""
@@ -259,5 +259,5 @@ def test_sorted_quantiles_equal_numpy_quantile_bit_for_bit(n_paths):
     spread = rng.lognormal(size=(13, 4, n_paths))
     for values in (spread, np.round(spread, 1), np.full((5, 2, n_paths), 2.5)):
         for levels in (QUANTILE_LEVELS, (0.0, 1.0, 0.25, 0.75), tuple(rng.random(5))):
-            got = sorted_quantiles(values, levels)
+            got = quantiles_of_sorted(np.sort(values, axis=-1), levels)
             assert np.array_equal(got, np.quantile(values, levels, axis=-1)), (n_paths, levels)
