@@ -14,8 +14,10 @@ Sections (``--only`` takes a name or its number, and may be repeated)::
     8 app          a slider move's app-side cost at N = 6, 100, 400; slider -> repainted
                    plot in headless Chromium beside a trivial Panel round trip; drag rate
 
-Results of every section are kept in ``benchmarks/results.json``; RESULTS.md is rendered
-from all sections stored there, so ``--only`` refreshes one section without losing the others.
+Results of every section are kept in ``benchmarks/results.json`` (generated, not tracked);
+RESULTS.md is rendered from all sections stored there, so ``--only`` refreshes one section
+without losing the others measured on the same machine. In a fresh clone run the whole suite
+first: RESULTS.md then shows only what this machine measured.
 """
 
 from __future__ import annotations
@@ -110,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     _log(f"engine: {msg}")
 
     args.out.mkdir(parents=True, exist_ok=True)
-    # next to RESULTS.md and tracked: a fresh clone's `--only` keeps the other sections
+    # next to RESULTS.md, generated and not tracked: `--only` on this machine keeps the other
+    # sections of earlier runs (a fresh clone's RESULTS.md is the last full run's summary)
     store_path = args.results.with_name("results.json")
     store = _load(store_path)
     store.setdefault("sections", {})
