@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 
+import pytest
 from hypothesis import settings
 
 # Property tests draw the same examples on every run (a fixed seed per test), so CI cannot
@@ -11,3 +12,11 @@ from hypothesis import settings
 settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True)
 settings.register_profile("explore", deadline=None, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+def pytest_collection_modifyitems(config, items):
+    """Every test under tests/browser drives Chromium: mark it ``browser`` whether or not its
+    module says so, so that ``make test-fast`` (``-m "not browser and not slow"``) drives none."""
+    for item in items:
+        if "browser" in item.path.parts and item.path.parent.name == "browser":
+            item.add_marker(pytest.mark.browser)
