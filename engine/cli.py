@@ -168,6 +168,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"warning: {result.n_diverged} path(s) diverged (first at t = "
               f"{result.first_divergence_time:.4g}); they are excluded from the statistics",
               file=sys.stderr)
+    for warning in result.trust_warnings():
+        print(f"warning: {warning}", file=sys.stderr)
     return 0
 
 
@@ -185,6 +187,14 @@ def cmd_check(args: argparse.Namespace) -> int:
     for note in report.notes:
         print(f"note: {note}")
     return 0
+
+
+def _described(summary: dict):
+    """(name, description) of every experiment in a reproduce summary."""
+    yield "directed", summary["directed"]
+    yield "undirected", summary["undirected"]
+    for gamma, described in summary["gamma_comparison"].items():
+        yield f"γ comparison γ = {gamma}", described
 
 
 _REPRODUCE_OPTIONS = {"n_paths": "--paths", "seed": "--seed", "T": "--T"}
@@ -209,6 +219,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     print(f"P = {summary['P']}  (relative SARE residual {summary['sare_residual']:.2e})")
     print(f"printed P = {summary['printed']['P']}  (relative SARE residual "
           f"{summary['printed']['sare_residual']:.2e})")
+    for name, described in _described(summary):
+        for warning in described["trust"]["warnings"]:
+            print(f"warning: {name}: {warning}", file=sys.stderr)
     for path in [*written, summary_path]:
         print(f"wrote {path}")
     print(f"done in {time.perf_counter() - start:.1f} s; figures: python -m app.report {out}")

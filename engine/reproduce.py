@@ -2,7 +2,9 @@
 
 :func:`run_experiments` returns the three experiments' results and :func:`summarize` the
 numbers a reader checks against the paper: P, K, Γ, the SARE residuals of our P and of the
-printed one, final mean gains, m.s. errors at t = 1, 5, 10, fitted rates and theorem checks.
+printed one, final mean gains, m.s. errors at t = 1, 5, 10, fitted rates and theorem checks,
+and per experiment how far to trust them (``trust``: the final interval, the rate interval,
+the heavy-tail flags and the analytic warnings).
 :func:`save_experiments` writes the results to a directory and :func:`load_experiments` reads
 them back, so ``python -m app.report DIR`` can draw the figures without re-simulating.
 """
@@ -77,6 +79,29 @@ def _at_times(result: Result, times=REPORT_TIMES) -> dict[str, dict[str, object]
     return out
 
 
+def _trust(result: Result, fit) -> dict[str, object]:
+    """How far the numbers of one experiment can be trusted (docs/TRUST.md)."""
+    def number(x):
+        return float(x) if x is not None and np.isfinite(x) else None  # strict JSON: no NaN
+
+    def listed(a):
+        return None if a is None else [number(x) for x in np.asarray(a, dtype=float)]
+
+    counts = result.heavy_tail_counts()
+    ci = result.ms_disagreement_ci
+    return {
+        "ms_disagreement_final": number(result.ms_disagreement[-1]),
+        "ms_disagreement_final_ci": None if ci is None else listed(ci[:, -1]),
+        "ci_level": result.ci_level,
+        "fitted_rate_ci": [number(fit.rate_low), number(fit.rate_high)],
+        "heavy_tail_share": result.heavy_tail_share,
+        "heavy_tailed_records": None if counts is None else {
+            "ms_disagreement": counts[0], "component": counts[1].tolist()},
+        "analytic_warnings": list(result.analytic_warnings),
+        "warnings": list(result.trust_warnings()),
+    }
+
+
 def _describe(result: Result) -> dict[str, object]:
     report = check_theorems(result.scenario)
     fit = fit_rate(result)
@@ -90,6 +115,7 @@ def _describe(result: Result) -> dict[str, object]:
         "fitted_rate_ms_disagreement": fit.rate,
         "fitted_rate_median_disagreement": fit_median.rate,
         "fit_window": [fit.t_start, fit.t_end],
+        "trust": _trust(result, fit),
         "theorems_applicable": list(report.applicable),
         "theorem_summary": report.summary(),
         "delta": report.delta,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import math
@@ -17,6 +18,17 @@ from .protocols import ProtocolGains
 from .scenario import Scenario
 
 QUANTILE_LEVELS = (0.1, 0.5, 0.9)
+
+
+def _with_interval(value: float, low: float, high: float) -> str:
+    """"v [lo, hi]" with enough digits that the bounds differ (NaN bounds: "no interval")."""
+    if not (np.isfinite(low) and np.isfinite(high)):
+        return f"{value:.4g} (no interval)"
+    width = abs(high - low)
+    size = max(abs(value), abs(low), abs(high))
+    digits = 4 if width == 0 or size == 0 else min(12, max(4, 2 + math.ceil(
+        math.log10(size / width))))
+    return f"{value:.{digits}g} [{low:.{digits}g}, {high:.{digits}g}]"
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,8 +133,83 @@ class Result:
         """(R, n) Σ_i E (x_ik − x_1k)², the curve behind :attr:`component_error_ci`."""
         return self.ms_relative_error.sum(axis=1)
 
+    # ---- how far to trust it ---------------------------------------------------------------
+    @functools.cached_property
+    def analytic_warnings(self) -> tuple[str, ...]:
+        """Heavy-tail warnings that do not depend on the sample: from A, B, noise_scale·C, this
+        run's K, the graph and the starting gains (:func:`engine.tail_warnings`; the rule is in
+        docs/TRUST.md, "The analytic warning"). Empty when there is none."""
+        from ._tails import tail_warnings
+
+        return tail_warnings(self.scenario, self.gains.K)
+
+    def heavy_tail_counts(self) -> tuple[int, np.ndarray] | None:
+        """Records at which the sample flags E|ϑ|² and each Σ_i E(x_ik − x_1k)² as heavy-tailed
+        (``*_heavy_tailed``): (count for |ϑ|², (n,) counts); None without the flags."""
+        if self.disagreement_heavy_tailed is None or self.component_heavy_tailed is None:
+            return None
+        return (int(np.count_nonzero(self.disagreement_heavy_tailed)),
+                np.count_nonzero(self.component_heavy_tailed, axis=0))
+
+    @property
+    def heavy_tail_share(self) -> float | None:
+        """Share of the records at which any mean-square curve is flagged heavy-tailed."""
+        if self.disagreement_heavy_tailed is None or self.component_heavy_tailed is None:
+            return None
+        flagged = self.disagreement_heavy_tailed | self.component_heavy_tailed.any(axis=1)
+        return float(np.count_nonzero(flagged) / max(flagged.size, 1))
+
+    def sample_warnings(self) -> tuple[str, ...]:
+        """The sample's heavy-tail flags in words (empty when none is set)."""
+        counts = self.heavy_tail_counts()
+        if counts is None:
+            return ()
+        parts = []
+        R = self.t.size
+        if counts[0]:
+            low = np.nanmin(np.where(self.disagreement_heavy_tailed,
+                                     self.disagreement_tail_index, np.nan))
+            parts.append(f"E|ϑ|² at {counts[0]} of {R} records (tail index down to {low:.2g})")
+        for k, count in enumerate(counts[1]):
+            if count:
+                flags = self.component_heavy_tailed[:, k]
+                low = np.nanmin(np.where(flags, self.component_tail_index[:, k], np.nan))
+                parts.append(f"Σ_i E(x_ik − x_0k)² of state k = {k} at {count} of {R} records "
+                             f"(tail index down to {low:.2g})")
+        if not parts:
+            return ()
+        return ("heavy tails in the sample (it rejects a finite variance): " + ", ".join(parts)
+                + "; those means are set by a few paths and their 95 % intervals are not to be "
+                  "trusted",)
+
+    def trust_warnings(self) -> tuple[str, ...]:
+        """Every warning on how far to trust the means: the sample's, then the analytic ones."""
+        return (*self.sample_warnings(), *self.analytic_warnings)
+
+    def trust_notes(self) -> tuple[str, ...]:
+        """The final E|ϑ|² with its 95 % interval and the fitted rate with its interval."""
+        from .theory import fit_rate
+
+        notes = []
+        level = f"{100 * self.ci_level:g} %"
+        last = self.ms_disagreement[-1]
+        if self.ms_disagreement_ci is not None and np.isfinite(last):
+            notes.append(f"E|ϑ(T)|² = {_with_interval(last, *self.ms_disagreement_ci[:, -1])} "
+                         f"({level})")
+        if self.component_error_ci is not None:
+            parts = [f"k = {k}: {_with_interval(v, *self.component_error_ci[:, -1, k])}"
+                     for k, v in enumerate(self.ms_component_error[-1]) if np.isfinite(v)]
+            if parts:
+                notes.append(f"Σ_i E(x_ik − x_0k)²(T) {', '.join(parts)} ({level})")
+        fit = fit_rate(self)
+        if np.isfinite(fit.rate):
+            notes.append(f"fitted decay rate of E|ϑ|² over t ∈ [{fit.t_start:.3g}, "
+                         f"{fit.t_end:.3g}]: {_with_interval(fit.rate, *fit.ci)}")
+        return tuple(notes)
+
     def summary(self) -> str:
-        """One plain-language line about the run."""
+        """One plain-language line about the run: paths, divergences, the final E|ϑ|² with
+        its interval, the fitted rate with its interval, and every trust warning."""
         state = "complete" if self.complete else ("cancelled" if self.cancelled else "partial")
         text = (f"{state}: {self.n_paths_used} of {self.n_paths_done} paths used "
                 f"({self.scenario.n_paths} requested), {self.t.size} records, "
@@ -130,6 +217,10 @@ class Result:
         if self.n_diverged:
             text += (f"; {self.n_diverged} path(s) diverged, first at t = "
                      f"{self.first_divergence_time:.4g}")
+        for part in self.trust_notes():
+            text += f"; {part}"
+        for warning in self.trust_warnings():
+            text += f"; warning: {warning}"
         return text
 
     # ---- export --------------------------------------------------------------------------
