@@ -15,6 +15,7 @@ from ._checks import StepCheck, check_step
 from ._gains import protocol_gains
 from ._moments import exact_second_moment
 from ._sweep import sweep
+from ._tails import TailReport, analyze_tails, tail_warnings
 from .errors import BudgetError, EngineError, GraphError, SareError, ScenarioError
 from .graphs import GraphAnalysis, analyze_graph, laplacian
 from .protocols import PROTOCOLS, ProtocolGains
@@ -82,4 +83,7 @@ __all__ = [
     "solve_sare",
     "sweep",
     "work",
+    "TailReport",
+    "analyze_tails",
+    "tail_warnings",
 ]

@@ -89,7 +89,30 @@ METRICS: dict[str, Metric] = {m.name: m for m in (
                       "'none')", needs_run=False),
     Metric("delta", "guaranteed m.s. rate δ = 1/λmax(P) where Theorem 3.2 applies, else NaN",
            needs_run=False),
+    Metric("rate_low", "lower end of the 95 % interval of `rate` (engine.fit_rate(result)"
+                       ".rate_low; NaN where it does not exist)"),
+    Metric("rate_high", "upper end of the 95 % interval of `rate` (fit_rate(result).rate_high)"),
+    Metric("heavy_tail_share", "share of the records at which the sample flags E|ϑ|² or a "
+                               "component's mean-square error as heavy-tailed "
+                               "(result.heavy_tail_share)"),
+    Metric("tail_warning", "analytic heavy-tail verdict, whatever the sample: 2 lottery (a "
+                           "mode's E|ϑ|² grows while its paths decay), 1 interval (its variance "
+                           "of |ϑ|² grows while paths decay), 0 none (engine.analyze_tails)",
+           needs_run=False),
 )}
+#: Codes of ``tail_warning``.
+TAIL_LEVEL_CODES = {None: 0, "interval": 1, "lottery": 2}
+
+
+def _tail_code(scenario: Scenario, K) -> float:
+    """``tail_warning`` of a cell; NaN where the SARE has no solution (no gains to judge)."""
+    from ._tails import analyze_tails
+    from .errors import SareError
+
+    try:
+        return float(TAIL_LEVEL_CODES[analyze_tails(scenario, K).level])
+    except SareError:
+        return math.nan
 
 
 def _theorem_code(applicable: Sequence[str]) -> int:
@@ -106,7 +129,8 @@ def _theorem_names(code: int) -> str:
     return "+".join(names) if names else "none"
 
 
-def cell_metrics(result, report, metrics: Sequence[str], tolerance: float) -> dict[str, float]:
+def cell_metrics(result, report, metrics: Sequence[str], tolerance: float,
+                 scenario: Scenario | None = None) -> dict[str, float]:
     """The sweep's metrics of one run.
 
     Parameters
@@ -119,6 +143,8 @@ def cell_metrics(result, report, metrics: Sequence[str], tolerance: float) -> di
         Names from :data:`METRICS`.
     tolerance : float
         Threshold on |ϑ(T)|² for ``consensus_fraction``.
+    scenario : engine.Scenario, optional
+        The cell (needed by ``tail_warning`` when ``result`` is None).
 
     Returns
     -------
@@ -126,11 +152,20 @@ def cell_metrics(result, report, metrics: Sequence[str], tolerance: float) -> di
         name → float (``theorem`` as an integer bitmask over :data:`THEOREM_KEYS`).
     """
     out: dict[str, float] = {}
+    fit = None
     for name in metrics:
-        if name == "rate":
-            from .theory import fit_rate
+        if name in ("rate", "rate_low", "rate_high"):
+            if fit is None:
+                from .theory import fit_rate
 
-            out[name] = float(fit_rate(result).rate)
+                fit = fit_rate(result)
+            out[name] = float(getattr(fit, name))
+        elif name == "heavy_tail_share":
+            share = result.heavy_tail_share
+            out[name] = math.nan if share is None else float(share)
+        elif name == "tail_warning":
+            out[name] = _tail_code(result.scenario if scenario is None else scenario,
+                                   None if result is None else result.gains.K)
         elif name == "ms_ratio":
             with np.errstate(divide="ignore", invalid="ignore"):
                 out[name] = float(np.float64(result.ms_disagreement[-1])
@@ -185,7 +220,7 @@ def _run_cell(cell_json: str, metrics: tuple[str, ...], tolerance: float) -> dic
     scenario = Scenario.from_json(cell_json)
     needs_run = any(METRICS[name].needs_run for name in metrics)
     result = simulate(scenario) if needs_run else None
-    return cell_metrics(result, check_theorems(scenario), metrics, tolerance)
+    return cell_metrics(result, check_theorems(scenario), metrics, tolerance, scenario)
 
 
 def _run_cells(cells_json: tuple[str, ...], metrics: tuple[str, ...],

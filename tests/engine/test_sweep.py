@@ -29,7 +29,9 @@ from engine._sweep import sweep
 BASE = engine.Scenario(T=0.5, n_paths=8, scheme="euler")
 TOL = 1e-6
 ALL_METRICS = ("rate", "ms_ratio", "consensus_fraction", "final_gain", "max_input",
-               "diverged_fraction", "theorem", "delta")
+               "diverged_fraction", "theorem", "delta", "rate_low", "rate_high",
+               "heavy_tail_share", "tail_warning")
+TAIL_CODES = {None: 0.0, "interval": 1.0, "lottery": 2.0}
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -54,8 +56,14 @@ def reference(cell: engine.Scenario, tolerance: float = TOL) -> dict:
     peaks = r.max_input_norm[~np.isnan(r.max_input_norm)]
     with np.errstate(divide="ignore", invalid="ignore"):
         ms_ratio = r.ms_disagreement[-1] / r.ms_disagreement[0]
+    fit = engine.fit_rate(r)
+    flagged = r.disagreement_heavy_tailed | r.component_heavy_tailed.any(axis=1)
     return {
-        "rate": engine.fit_rate(r).rate,
+        "rate": fit.rate,
+        "rate_low": fit.rate_low,
+        "rate_high": fit.rate_high,
+        "heavy_tail_share": np.count_nonzero(flagged) / r.t.size,
+        "tail_warning": TAIL_CODES[engine.analyze_tails(cell).level],
         "ms_ratio": ms_ratio,
         "consensus_fraction": np.sum(r.final_disagreement < tolerance) / r.n_paths_done,
         "final_gain": r.mean_gain[-1].mean(),
