@@ -13,7 +13,8 @@ exponents decide the verdict, without any sample:
 
 g(2) and g(4) are spectral abscissas of the second-moment generators of x and of x⊗x (exact);
 λ₁ is exact where (M, D) are jointly triangularizable (then λ₁ = max Re(μ_k − ν_k²/2) over the
-diagonal pairs), otherwise a seeded numerical estimate (Khasminskii's formula). The rule, its
+diagonal pairs), otherwise a seeded numerical estimate (Khasminskii's formula). A verdict
+becomes a warning when its log-gap over the horizon T reaches :data:`MIN_LOG_GAP`. The rule, its
 closed-loop form and its references are in docs/TRUST.md ("The analytic warning").
 """
 
@@ -35,6 +36,9 @@ MAX_MODES = 24
 #: Dense graph eigenvalues up to this many agents; beyond, only λ₂ of an undirected graph.
 DENSE_EIG_LIMIT = 400
 _TOL = 1e-9
+#: A verdict is a warning once its log-gap over the horizon reaches this (a factor e): below,
+#: the mean and the typical path still agree within that factor at T (it goes in the notes).
+MIN_LOG_GAP = 1.0
 
 
 @dataclass(frozen=True)
@@ -42,7 +46,7 @@ class ModeCheck:
     """The moment and path exponents of one linear mode dx = M x dt + D x dw.
 
     ``ms_rate`` = g(2), ``fourth_rate`` = g(4) (NaN above :data:`MAX_FOURTH_DIM`),
-    ``as_rate`` = λ₁ (NaN when not needed: g(2) < 0 implies λ₁ ≤ g(2)/2 < 0),
+    ``as_rate`` = λ₁ (NaN when not needed: g(2) < 0 implies λ₁ ≤ g(2)/2 < 0; or not estimated),
     ``as_exact``: λ₁ from a joint triangular form, ``as_error``: the estimate's standard error
     otherwise. ``pairs``: the diagonal (μ_k, ν_k) of the joint triangular form, or ().
     ``level``: "lottery", "interval" or None.
@@ -57,23 +61,31 @@ class ModeCheck:
     pairs: tuple[tuple[complex, complex], ...]
     level: str | None
 
+    @property
+    def gap(self) -> float:
+        """Growth rate of the log-gap that the level is about: lottery g(2) − 2λ₁ (log of E|x|²
+        over the typical |x|²), interval g(4) − 2g(2) (log of E|x|⁴/(E|x|²)²); NaN if None."""
+        if self.level == "lottery":
+            return self.ms_rate - 2 * self.as_rate
+        if self.level == "interval":
+            return self.fourth_rate - 2 * self.ms_rate
+        return math.nan
+
 
 @dataclass(frozen=True)
 class TailReport:
-    """The analytic verdict on a scenario: its mode checks and the warnings they give."""
+    """The analytic verdict on a scenario: its mode checks and the warnings they give.
+
+    ``level``: the worst level among the warned modes ("lottery", "interval" or None); a mode
+    whose log-gap over the horizon is below :data:`MIN_LOG_GAP` is only noted.
+    """
 
     open_loop: ModeCheck
     closed_loop: tuple[ModeCheck, ...]
     high_gain: ModeCheck | None
     warnings: tuple[str, ...]
     notes: tuple[str, ...]
-
-    @property
-    def level(self) -> str | None:
-        """The worst level found: "lottery", "interval" or None."""
-        levels = {m.level for m in (*self.closed_loop, self.high_gain) if m is not None}
-        return "lottery" if "lottery" in levels else ("interval" if "interval" in levels
-                                                     else None)
+    level: str | None
 
 
 # ---- exponents of one linear SDE -----------------------------------------------------------
@@ -147,25 +159,29 @@ def pair_rates(mu: complex, nu: complex) -> tuple[float, float, float]:
     return 2 * drift + 2 * vol, 4 * drift + 8 * vol, drift
 
 
-def lyapunov_estimate(M: np.ndarray, D: np.ndarray, *, chains: int = 128, steps: int = 4000,
+def lyapunov_estimate(M: np.ndarray, D: np.ndarray, *, chains: int = 256, steps: int = 2000,
                       seed: int = 0) -> tuple[float, float]:
     """Top Lyapunov exponent λ₁ of dx = Mx dt + Dx dw and its standard error, by Khasminskii's
     formula: the time average of d log|x| along the projection of x on the unit sphere.
 
-    Milstein steps of h = 0.02 / max(‖M‖, ‖D‖², 1e-12) (so about 80 time constants), each of
+    Steps of h = 0.02 / max(‖M‖, ‖D‖², 1e-12) (so about 40 time constants): a Milstein step of
+    the noise, then the exact drift flow e^{hM} (an explicit drift step would add about h‖M‖²/2
+    to the rate of a rotation, as large as the rates of a weakly noisy oscillator), for each of
     ``chains`` seeded chains renormalised every step; the first fifth is burn-in.
     """
+    import scipy.linalg
+
     M, D = np.asarray(M, float), np.asarray(D, float)
     h = 0.02 / max(np.linalg.norm(M, 2), np.linalg.norm(D, 2) ** 2, 1e-12)
     rng = np.random.default_rng(seed)
     x = rng.standard_normal((chains, M.shape[0]))
     x /= np.linalg.norm(x, axis=1, keepdims=True)
-    D2 = D @ D
+    D2, flow = D @ D, scipy.linalg.expm(h * M)
     burn = steps // 5
     total = np.zeros(chains)
     for k in range(steps):
         dw = rng.standard_normal(chains) * math.sqrt(h)
-        x = x + h * (x @ M.T) + dw[:, None] * (x @ D.T) + 0.5 * (dw ** 2 - h)[:, None] * (x @ D2.T)
+        x = (x + dw[:, None] * (x @ D.T) + 0.5 * (dw ** 2 - h)[:, None] * (x @ D2.T)) @ flow.T
         norm = np.linalg.norm(x, axis=1)
         if k >= burn:
             total += np.log(norm)
@@ -174,8 +190,9 @@ def lyapunov_estimate(M: np.ndarray, D: np.ndarray, *, chains: int = 128, steps:
     return float(rates.mean()), float(rates.std(ddof=1) / math.sqrt(chains))
 
 
-def check_mode(M: np.ndarray, D: np.ndarray, where: str) -> ModeCheck:
-    """The verdict on one linear mode (see the module docstring)."""
+def check_mode(M: np.ndarray, D: np.ndarray, where: str, *, estimate: bool = True) -> ModeCheck:
+    """The verdict on one linear mode (see the module docstring); ``estimate=False`` leaves
+    λ₁ NaN (and the level None) where it has no closed form."""
     M, D = np.asarray(M, float), np.asarray(D, float)
     ms = second_moment_rate(M, D)
     fourth = fourth_moment_rate(M, D)
@@ -185,7 +202,7 @@ def check_mode(M: np.ndarray, D: np.ndarray, where: str) -> ModeCheck:
     if ms > 0:
         if pairs:
             as_rate, error = max(pair_rates(mu, nu)[2] for mu, nu in pairs), 0.0
-        else:
+        elif estimate:
             as_rate, error = lyapunov_estimate(M, D)
         # the estimate's error is a few per cent at most: ask for 3 standard errors of margin
         if as_rate + 3 * error < 0:
@@ -284,27 +301,30 @@ def _open_loop_text(check: ModeCheck) -> str:
 
 
 @functools.lru_cache(maxsize=64)
-def _cached_report(A_b, B_b, C_b, K_b, W_b, n, m, N, coupling, protocol, noise) -> TailReport:
+def _cached_report(A_b, B_b, C_b, K_b, W_b, n, m, N, coupling, protocol, noise,
+                   horizon) -> TailReport:
     A = np.frombuffer(A_b).reshape(n, n)
     B = np.frombuffer(B_b).reshape(n, m)
     C = np.frombuffer(C_b).reshape(n, n)
     K = np.frombuffer(K_b).reshape(m, n)
     W = np.frombuffer(W_b).reshape(N, N) if W_b else None
-    return _report(A, B, C, K, W, coupling, protocol, noise)
+    return _report(A, B, C, K, W, coupling, protocol, noise, horizon)
 
 
-def _report(A, B, C, K, W, coupling, protocol, noise) -> TailReport:
-    open_loop = check_mode(A, C, "the agents' own dynamics")
+def _report(A, B, C, K, W, coupling, protocol, noise, horizon) -> TailReport:
+    uncontrolled = protocol == "none" or not np.any(K)
+    # the open loop's λ₁ is estimated only where it is reported: without control, or as the
+    # cause of a closed-loop warning
+    open_loop = check_mode(A, C, "the agents' own dynamics", estimate=uncontrolled)
     notes = []
     if noise == "independent" and protocol != "none":
         notes.append("independent noise: the closed-loop modes are checked as if the noise "
                      "were common (exact only for one w)")
-    if protocol == "none" or not np.any(K):
+    if uncontrolled:
         closed = (open_loop,)
         high = None
         where = "without control the disagreement follows the agents' own dynamics"
-        warnings = _warnings(closed, None, where, "")
-        return TailReport(open_loop, closed, None, warnings, tuple(notes))
+        return _finish(open_loop, closed, None, where, "", horizon, notes)
     if W is None:
         lam, note = np.array([]), "graph modes not checked"
     else:
@@ -317,11 +337,29 @@ def _report(A, B, C, K, W, coupling, protocol, noise) -> TailReport:
     zero = _zero_dynamics(A, B, K, C)
     high = None if zero is None else check_mode(*zero, "the high-gain limit")
     where = f"at the starting gains (c_i Σ_i ≥ {coupling:.4g})"
-    warnings = _warnings(closed, high, where, _open_loop_text(open_loop))
-    return TailReport(open_loop, closed, high, warnings, tuple(notes))
+    if any(c.level for c in (*closed, high) if c is not None) and math.isnan(open_loop.as_rate):
+        open_loop = check_mode(A, C, "the agents' own dynamics")
+    return _finish(open_loop, closed, high, where, _open_loop_text(open_loop), horizon, notes)
 
 
-def _warnings(closed, high, where, cause) -> tuple[str, ...]:
+def _finish(open_loop, closed, high, where, cause, horizon, notes) -> TailReport:
+    """Split the verdicts into warnings (log-gap over the horizon ≥ MIN_LOG_GAP) and notes."""
+    def strong(c):
+        return c is not None and c.level is not None and c.gap * horizon >= MIN_LOG_GAP
+
+    notes = list(notes)
+    for c in (*closed, high):
+        if c is not None and c.level is not None and not strong(c):
+            notes.append(f"{c.where}: {c.level} verdict, but mild over the horizon (log-gap "
+                         f"{c.gap * horizon:.2g} < {MIN_LOG_GAP:g} at T = {horizon:g})")
+    loud = tuple(c for c in closed if strong(c))
+    warnings = _warnings(loud, high if strong(high) else None, where, cause, horizon)
+    levels = {c.level for c in (*loud, high) if strong(c)}
+    level = "lottery" if "lottery" in levels else ("interval" if levels else None)
+    return TailReport(open_loop, tuple(closed), high, warnings, tuple(notes), level)
+
+
+def _warnings(closed, high, where, cause, horizon) -> tuple[str, ...]:
     out = []
     for level in ("lottery", "interval"):
         hit = [c for c in closed if c.level == level]
@@ -330,15 +368,17 @@ def _warnings(closed, high, where, cause) -> tuple[str, ...]:
         modes = ", ".join(c.where for c in hit[:4]) + (", …" if len(hit) > 4 else "")
         worst = max(hit, key=lambda c: c.ms_rate if level == "lottery" else c.fourth_rate)
         prefix = f"analytic: {where}, the disagreement mode{'s' if len(hit) > 1 else ''} " \
-                 f"of {modes}" if closed[0].where.startswith("λ") else f"analytic: {where}"
+                 f"of {modes}" if hit[0].where.startswith("λ") else f"analytic: {where}"
+        by_t = f" (by T = {horizon:g}, a factor of about e^{worst.gap * horizon:.3g})"
         if level == "lottery":
             out.append(f"{prefix}: E|ϑ|² grows (rate {worst.ms_rate:.4g}) while almost every "
-                       f"path decays (rate {worst.as_rate:.4g}); every mean of a squared error "
-                       f"and its interval are set by rare paths, whatever the sample shows"
+                       f"path decays (rate {worst.as_rate:.4g}){by_t}; every mean of a squared "
+                       f"error and its interval are set by rare paths, whatever the sample shows"
                        f"{cause}")
         else:
             out.append(f"{prefix}: E|ϑ|² decays (rate {worst.ms_rate:.4g}) but the variance of "
-                       f"|ϑ|² grows (E|ϑ|⁴ rate {worst.fourth_rate:.4g}) while paths decay; the "
+                       f"|ϑ|² grows (E|ϑ|⁴ rate {worst.fourth_rate:.4g}) while paths decay"
+                       f"{by_t}; the "
                        f"mean-square curves are set by rare paths and their 95 % intervals are "
                        f"not to be trusted, whatever the sample shows{cause}")
     if high is not None and high.level is not None:
@@ -352,7 +392,7 @@ def _warnings(closed, high, where, cause) -> tuple[str, ...]:
 def analyze_tails(scenario, K: np.ndarray | None = None) -> TailReport:
     """The analytic heavy-tail verdict on ``scenario`` (``K`` defaults to its protocol gains).
 
-    Cheap and cached on (A, B, noise_scale·C, K, graph, starting coupling, protocol, noise).
+    Cheap and cached on (A, B, noise_scale·C, K, graph, starting coupling, protocol, noise, T).
     """
     if K is None:
         from ._gains import protocol_gains
@@ -372,9 +412,10 @@ def analyze_tails(scenario, K: np.ndarray | None = None) -> TailReport:
         W_b = np.ascontiguousarray(W.toarray() if sp.issparse(W) else W, float).tobytes()
     if not W_b:
         return _report(A, B, C, K, scenario.adjacency, minimal_coupling(scenario),
-                       scenario.protocol, scenario.noise)
+                       scenario.protocol, scenario.noise, float(scenario.T))
     return _cached_report(A.tobytes(), B.tobytes(), C.tobytes(), K.tobytes(), W_b, n, m, N,
-                          minimal_coupling(scenario), scenario.protocol, scenario.noise)
+                          minimal_coupling(scenario), scenario.protocol, scenario.noise,
+                          float(scenario.T))
 
 
 def tail_warnings(scenario, K: np.ndarray | None = None) -> tuple[str, ...]:

@@ -76,6 +76,16 @@ def test_lyapunov_estimate_against_the_exact_triangular_value():
     assert abs(estimate - exact) < 4 * error + 0.02
 
 
+def test_lyapunov_estimate_of_the_weakly_noisy_oscillator():
+    # x' = v, dv = −x dt + σ v dw: for small σ the angle is uniform and averaging
+    # d log(x² + v²) = σ²(sin²φ − 2 sin⁴φ) dt + … gives λ₁ = −σ²/8 (+ O(σ⁴))
+    sigma = 0.3
+    M, D = np.array([[0.0, 1.0], [-1.0, 0.0]]), np.diag([0.0, sigma])
+    estimate, error = _tails.lyapunov_estimate(M, D)
+    assert error < 0.003
+    assert abs(estimate + sigma ** 2 / 8) < 4 * error + 0.1 * sigma ** 2 / 8
+
+
 def test_moment_exponents_against_numpy_monte_carlo():
     # a pair with no common eigenvector (no closed form): slopes of log E|x|², log E|x|⁴ and
     # E log|x| from 20,000 Milstein paths (seed 1, dt = 2e-3) over t ∈ [2, 6]
@@ -122,6 +132,14 @@ def test_paper_closed_loop_is_warned_and_its_noise_tenth_is_not():
 def test_without_control_the_open_loop_lottery_is_the_warning():
     report = engine.analyze_tails(presets.paper_directed(protocol="none"))
     assert report.level == "lottery" and "grows (rate 2.25)" in report.warnings[0]
+
+
+def test_a_verdict_is_a_warning_once_its_gap_over_the_horizon_reaches_one():
+    # without control: log E|x|² − 2 E log|x| grows at g(2) − 2λ₁ = 2.25 + 1 = 3.25 per unit time
+    short = engine.analyze_tails(presets.paper_directed(protocol="none", T=0.3))
+    assert short.warnings == () and short.level is None and "mild" in short.notes[0]
+    long = engine.analyze_tails(presets.paper_directed(protocol="none", T=0.32))
+    assert long.level == "lottery" and "e^1.04" in long.warnings[0]
 
 
 def unreachable(a21: float) -> engine.Scenario:
