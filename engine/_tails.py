@@ -336,7 +336,7 @@ def _report(A, B, C, K, W, coupling, protocol, noise, horizon) -> TailReport:
                               f"λ = {_fmt_lambda(complex(l))}") for l in lam)
     zero = _zero_dynamics(A, B, K, C)
     high = None if zero is None else check_mode(*zero, "the high-gain limit")
-    where = f"at the starting gains (c_i Σ_i ≥ {coupling:.4g})"
+    where = f"at the lowest coupling the protocol allows (c_i Σ_i = {coupling:.4g})"
     if any(c.level for c in (*closed, high) if c is not None) and math.isnan(open_loop.as_rate):
         open_loop = check_mode(A, C, "the agents' own dynamics")
     return _finish(open_loop, closed, high, where, _open_loop_text(open_loop), horizon, notes)

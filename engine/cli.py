@@ -1,8 +1,10 @@
 """Command line: ``python -m engine run|check|reproduce|warm``.
 
 * ``run scenario.json --out result.npz [--csv result.csv]`` simulates a scenario file
-  (progress bar on a terminal) and writes exactly the files named.
-* ``check scenario.json`` prints which theorem of the paper applies.
+  (progress bar on a terminal), writes exactly the files named, and prints the summary (with
+  the intervals) and every trust warning (``warning: ...`` on stderr).
+* ``check scenario.json`` prints which theorem of the paper applies, and the analytic
+  heavy-tail warnings (docs/TRUST.md), which need no simulation.
 * ``reproduce --out DIR`` runs the paper's Section 5 experiments and writes their results
   (``.npz``), an index and ``summary.json``; ``python -m app.report DIR`` draws the figures.
 * ``warm`` compiles and caches the numba kernels (``make run`` calls it).
@@ -174,9 +176,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
+    from ._tails import analyze_tails
+    from .errors import SareError
     from .theory import check_theorems
 
-    report = check_theorems(_load(args.scenario))
+    scenario = _load(args.scenario)
+    report = check_theorems(scenario)
     print(report.graph_summary)
     print(report.summary())
     for theorem in report.theorems:
@@ -185,6 +190,14 @@ def cmd_check(args: argparse.Namespace) -> int:
         for c in theorem.conditions:
             print(f"  {'✓' if c.passed else '✗'} {c.name}: {c.value} (needs {c.requirement})")
     for note in report.notes:
+        print(f"note: {note}")
+    try:
+        tails = analyze_tails(scenario)
+    except SareError:  # no gains: the theorem report above already says why
+        return 0
+    for warning in tails.warnings:
+        print(f"warning: {warning}")
+    for note in tails.notes:
         print(f"note: {note}")
     return 0
 

@@ -120,3 +120,22 @@ def test_app_report_without_data_is_one_error_line(tmp_path):
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and "experiments.json" in lines[0]
     assert "python -m engine reproduce" in lines[0]
+
+
+
+def test_check_and_run_print_the_analytic_warning(tmp_path):
+    # the paper's second state: E x² grows while paths decay (2a + c² = 2.25 > 0 > a − c²/2)
+    for noise, warned in ((0.1, False), (1.0, True)):
+        scenario = engine.presets.paper_directed(n_paths=40, T=0.5, noise_scale=noise)
+        (tmp_path / "s.json").write_text(scenario.to_json())
+        out = run_cli("check", str(tmp_path / "s.json"))
+        assert out.returncode == 0, out.stderr
+        assert ("warning: analytic:" in out.stdout) is warned
+        assert ("2a + c² = 2.25 > 0" in out.stdout) is warned
+    # noise × 1 (the quiet run is tested in-process in test_trust_outputs.py)
+    out = run_cli("run", str(tmp_path / "s.json"), "--out", str(tmp_path / "r.npz"))
+    assert out.returncode == 0, out.stderr
+    assert "warning: analytic:" in out.stderr
+    summary = out.stdout.splitlines()[0]
+    assert "E|ϑ(T)|² = " in summary and "fitted decay rate" in summary
+    assert "warning: analytic:" in summary
