@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .riccati import _ms_abscissa
+from .riccati import _ms_abscissa, _on_symmetric
 
 #: Largest mode dimension whose fourth-moment exponent is computed (Sym² of R^d has
 #: d(d+1)/2 dimensions; its second-moment generator then has (d(d+1)/2)² entries).
@@ -35,6 +35,9 @@ MAX_FOURTH_DIM = 8
 MAX_MODES = 24
 #: Dense graph eigenvalues up to this many agents; beyond, only λ₂ of an undirected graph.
 DENSE_EIG_LIMIT = 400
+#: Largest N·n of the stacked check under independent noise (its second-moment generator has
+#: (N·n)² × (N·n)² entries before the reduction to symmetric matrices).
+MAX_STACKED_STATES = 24
 _TOL = 1e-9
 #: A verdict is a warning once its log-gap over the horizon reaches this (a factor e): below,
 #: the mean and the typical path still agree within that factor at T (it goes in the notes).
@@ -159,30 +162,52 @@ def pair_rates(mu: complex, nu: complex) -> tuple[float, float, float]:
     return 2 * drift + 2 * vol, 4 * drift + 8 * vol, drift
 
 
-def lyapunov_estimate(M: np.ndarray, D: np.ndarray, *, chains: int = 256, steps: int = 2000,
-                      seed: int = 0) -> tuple[float, float]:
+def stacked_second_moment_rate(M: np.ndarray, noises) -> float:
+    """g(2) of dx = Mx dt + Σ_l D_l x dw_l (independent w_l): abscissa of
+    X ↦ MX + XMᵀ + Σ_l D_l X D_lᵀ on symmetric X."""
+    d = M.shape[0]
+    eye = np.eye(d)
+    op = np.kron(eye, M) + np.kron(M, eye) + sum(np.kron(D, D) for D in noises)
+    return float(np.max(np.linalg.eigvals(_on_symmetric(op, d)).real))
+
+
+def lyapunov_estimate(M: np.ndarray, D: np.ndarray, *, blocks: int = 1, chains: int = 256,
+                      steps: int | None = 2000, seed: int = 0) -> tuple[float, float]:
     """Top Lyapunov exponent λ₁ of dx = Mx dt + Dx dw and its standard error, by Khasminskii's
     formula: the time average of d log|x| along the projection of x on the unit sphere.
+    ``blocks`` = N > 1: x stacks N agents and D (n×n) acts on each with its own w_l
+    (independent noise; the D_l = e_l e_lᵀ ⊗ D commute, so Milstein needs no Lévy areas).
 
-    Steps of h = 0.02 / max(‖M‖, ‖D‖², 1e-12) (so about 40 time constants): a Milstein step of
-    the noise, then the exact drift flow e^{hM} (an explicit drift step would add about h‖M‖²/2
-    to the rate of a rotation, as large as the rates of a weakly noisy oscillator), for each of
-    ``chains`` seeded chains renormalised every step; the first fifth is burn-in.
+    Steps of h = 0.02 / max(‖M‖, ‖D‖², 1e-12): a Milstein step of the noise, then the exact
+    drift flow e^{hM} (an explicit drift step would add about h‖M‖²/2 to the rate of a
+    rotation, as large as the rates of a weakly noisy oscillator). ``steps`` (2,000: about 40
+    time constants of the fastest scale) or None: 40 of the slowest drift time constants
+    (1 / the smallest nonzero |Re eig M|), clipped to [2,000, 8,000] (the stacked agents, whose
+    average decays slowly). Each of ``chains`` seeded chains is renormalised every step; the
+    first fifth is burn-in.
     """
     import scipy.linalg
 
     M, D = np.asarray(M, float), np.asarray(D, float)
     h = 0.02 / max(np.linalg.norm(M, 2), np.linalg.norm(D, 2) ** 2, 1e-12)
+    if steps is None:
+        decay = np.abs(np.linalg.eigvals(M).real)
+        slow = decay[decay > 1e-9 * max(decay.max(), 1e-300)]
+        steps = 2000 if slow.size == 0 else int(np.clip(40.0 / (slow.min() * h), 2000, 8000))
+    n = D.shape[0]
     rng = np.random.default_rng(seed)
-    x = rng.standard_normal((chains, M.shape[0]))
+    x = rng.standard_normal((chains, blocks * n))
     x /= np.linalg.norm(x, axis=1, keepdims=True)
-    D2, flow = D @ D, scipy.linalg.expm(h * M)
+    DT, D2T = D.T.copy(), (D @ D).T.copy()
+    flowT = scipy.linalg.expm(h * M).T.copy()
     burn = steps // 5
     total = np.zeros(chains)
     for k in range(steps):
-        dw = rng.standard_normal(chains) * math.sqrt(h)
-        x = (x + dw[:, None] * (x @ D.T) + 0.5 * (dw ** 2 - h)[:, None] * (x @ D2.T)) @ flow.T
-        norm = np.linalg.norm(x, axis=1)
+        dw = rng.standard_normal((chains, blocks, 1)) * math.sqrt(h)
+        x3 = x.reshape(chains, blocks, n)
+        x3 = x3 + dw * (x3 @ DT) + 0.5 * (dw * dw - h) * (x3 @ D2T)
+        x = x3.reshape(chains, blocks * n) @ flowT
+        norm = np.sqrt(np.einsum("pi,pi->p", x, x))
         if k >= burn:
             total += np.log(norm)
         x /= norm[:, None]
@@ -239,6 +264,31 @@ def _graph_eigenvalues(adjacency) -> tuple[np.ndarray, str | None]:
         lam = np.unique(np.concatenate([by_re[:MAX_MODES // 2], by_im[:MAX_MODES // 2]]))
         note = f"{MAX_MODES} of the graph's modes checked (least damped, most oscillatory)"
     return lam, note
+
+
+def _stacked_independent(A, BK, C, W, coupling) -> tuple[tuple[ModeCheck, ...], str | None]:
+    """Independent noise couples the graph's modes: check the stacked closed loop
+    dX = (I⊗A + d L⊗BK) X dt + Σ_l (e_l e_lᵀ ⊗ C) X dw_l instead (g(2) exact, λ₁ estimated; no
+    g(4), so no interval level)."""
+    if W is None or W.shape[0] * A.shape[0] > MAX_STACKED_STATES:
+        return (), (f"independent noise: the closed loop is checked for N·n ≤ "
+                    f"{MAX_STACKED_STATES} only")
+    import scipy.sparse as sp
+
+    W = W.toarray() if sp.issparse(W) else np.asarray(W, float)
+    N = W.shape[0]
+    L = np.diag(W.sum(axis=1)) - W
+    M = np.kron(np.eye(N), A) + coupling * np.kron(L, BK)
+    noises = [np.kron(np.diag(np.eye(N)[l]), C) for l in range(N)]
+    ms = stacked_second_moment_rate(M, noises)
+    as_rate = error = math.nan
+    level = None
+    if ms > 0:
+        as_rate, error = lyapunov_estimate(M, C, blocks=N, chains=64, steps=None)
+        if as_rate + 3 * error < 0:
+            level = "lottery"
+    check = ModeCheck("the stacked closed loop", ms, math.nan, as_rate, False, error, (), level)
+    return (check,), "independent noise: the stacked closed loop checked (no fourth moment)"
 
 
 def _mode_matrices(A, BK, C, g: complex) -> tuple[np.ndarray, np.ndarray]:
@@ -317,9 +367,6 @@ def _report(A, B, C, K, W, coupling, protocol, noise, horizon) -> TailReport:
     # cause of a closed-loop warning
     open_loop = check_mode(A, C, "the agents' own dynamics", estimate=uncontrolled)
     notes = []
-    if noise == "independent" and protocol != "none":
-        notes.append("independent noise: the closed-loop modes are checked as if the noise "
-                     "were common (exact only for one w)")
     if uncontrolled:
         closed = (open_loop,)
         high = None
@@ -332,6 +379,15 @@ def _report(A, B, C, K, W, coupling, protocol, noise, horizon) -> TailReport:
     if note:
         notes.append(note)
     BK = B @ K
+    if noise == "independent":
+        closed, note = _stacked_independent(A, BK, C, W, coupling)
+        if note:
+            notes.append(note)
+        where = f"at the lowest coupling the protocol allows (c_i Σ_i = {coupling:.4g})"
+        if any(c.level for c in closed) and math.isnan(open_loop.as_rate):
+            open_loop = check_mode(A, C, "the agents' own dynamics")
+        return _finish(open_loop, closed, None, where, _open_loop_text(open_loop), horizon,
+                       notes)
     closed = tuple(check_mode(*_mode_matrices(A, BK, C, coupling * complex(l)),
                               f"λ = {_fmt_lambda(complex(l))}") for l in lam)
     zero = _zero_dynamics(A, B, K, C)

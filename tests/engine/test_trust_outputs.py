@@ -129,6 +129,43 @@ def test_paper_closed_loop_is_warned_and_its_noise_tenth_is_not():
     assert engine.tail_warnings(presets.paper_directed(c0=30.0)) == ()
 
 
+@pytest.mark.parametrize("c0, noise, window", [
+    (0.1, "common", (15.0, 20.0)), (0.3, "common", (15.0, 20.0)),
+    # decaying under one common noise: the consensus part (E|x̄|² grows at 2.25) swamps the
+    # stacked moments' disagreement in round-off beyond t ≈ 9, so read the slope earlier
+    (1.0, "common", (4.0, 8.0)),
+    (0.1, "independent", (15.0, 20.0)), (0.3, "independent", (15.0, 20.0))])
+def test_closed_loop_second_moment_rate_matches_the_exact_stacked_moments(c0, noise, window):
+    # Γ = 0 freezes c_i = c0: the closed loop is linear and engine.exact_second_moment
+    # integrates the stacked N·n moment equation; its late log-slope is the growth rate of
+    # E|ϑ|², which the per-mode (common) or stacked (independent) check must give
+    s = presets.paper_undirected(Gamma=np.zeros((2, 2)), c0=c0, noise=noise)
+    report = engine.analyze_tails(s)
+    exact = engine.exact_second_moment(s, np.array(window), quantity="disagreement")
+    slope = np.log(exact[1] / exact[0]) / (window[1] - window[0])
+    assert max(c.ms_rate for c in report.closed_loop) == pytest.approx(slope, abs=0.02)
+    if c0 == 0.1:  # E|ϑ|² grows while paths decay (λ₁ = −0.5, the slow state)
+        assert report.level == "lottery"
+
+
+def test_lottery_mean_is_beyond_any_sample():
+    # frozen gains c0 = 0.1: the exact Σ_i E(x_i1 − x_01)² at T = 1 is 41, but 2,000 paths
+    # (seed 3) give about 1e-7, and their 95 % interval excludes the truth by orders of
+    # magnitude; with the noise × 0.1 the interval holds the exact value
+    for noise_scale, warned in ((1.0, True), (0.1, False)):
+        s = presets.paper_undirected(Gamma=np.zeros((2, 2)), c0=0.1, T=1.0, n_paths=2000,
+                                     scheme="euler", seed=3, noise_scale=noise_scale)
+        r = engine.simulate(s)
+        exact = engine.exact_second_moment(s, r.t[-1:], quantity="component_error")[0, 1]
+        lo, hi = r.component_error_ci[:, -1, 1]
+        assert bool(r.analytic_warnings) is warned
+        if warned:
+            assert hi < 1e-3 * exact
+        else:
+            # weak error of Euler at dt = 1e-3 besides Monte Carlo: 2 % of margin
+            assert 0.98 * lo <= exact <= 1.02 * hi
+
+
 def test_without_control_the_open_loop_lottery_is_the_warning():
     report = engine.analyze_tails(presets.paper_directed(protocol="none"))
     assert report.level == "lottery" and "grows (rate 2.25)" in report.warnings[0]
