@@ -45,7 +45,8 @@ METRIC_LABELS = {"consensus_fraction": "fraction of paths at consensus",
                  "ms_ratio": "E|ϑ(T)|² / E|ϑ(0)|²", "rate": "fitted decay rate of E|ϑ|²",
                  "final_gain": "final mean gain c(T)", "max_input": "largest |u|",
                  "diverged_fraction": "fraction of paths diverged",
-                 "delta": "guaranteed rate δ (Theorem 3.2)"}
+                 "delta": "guaranteed rate δ (Theorem 3.2)",
+                 "heavy_tail_share": "share of records with heavy tails (sample)"}
 #: Metrics coloured on a log scale (positive, spanning decades).
 LOG_METRICS = ("ms_ratio", "max_input")
 SHORT_THEOREMS = {"theorem_1": "Thm 1", "theorem_4_1": "Thm 4.1", "remark": "Remark",

@@ -74,6 +74,11 @@ class Result:
     ms_disagreement_by_group : (G, R), n_paths_by_group : (G,)  E |ϑ|² over the paths
         p ≡ g (mod G), G = 20, and their counts: the jackknife of :func:`engine.fit_rate`.
     ci_level : float  0.95.
+
+    In words: :meth:`summary` (one line with the final intervals, the fitted rate's interval
+    and every warning), :meth:`trust_warnings` (the sample's heavy-tail flags, then
+    :attr:`analytic_warnings`, which depend on the model and not on the sample) and
+    :attr:`heavy_tail_share`.
     """
 
     scenario: Scenario
