@@ -31,8 +31,10 @@ from .riccati import _ms_abscissa, _on_symmetric
 #: Largest mode dimension whose fourth-moment exponent is computed (Sym² of R^d has
 #: d(d+1)/2 dimensions; its second-moment generator then has (d(d+1)/2)² entries).
 MAX_FOURTH_DIM = 8
-#: Graph eigenvalues checked at most (least damped first, then the most oscillatory).
+#: Graph eigenvalues checked at most (least damped first, then the most oscillatory); fewer
+#: for n > 8, where one complex mode's second-moment generator has (2n)⁴ entries.
 MAX_MODES = 24
+MAX_MODES_LARGE_N = 6
 #: Dense graph eigenvalues up to this many agents; beyond, only λ₂ of an undirected graph.
 DENSE_EIG_LIMIT = 400
 #: Largest N·n of the stacked check under independent noise (its second-moment generator has
@@ -238,7 +240,7 @@ def check_mode(M: np.ndarray, D: np.ndarray, where: str, *, estimate: bool = Tru
 
 
 # ---- the closed loop of a scenario ---------------------------------------------------------
-def _graph_eigenvalues(adjacency) -> tuple[np.ndarray, str | None]:
+def _graph_eigenvalues(adjacency, limit: int = MAX_MODES) -> tuple[np.ndarray, str | None]:
     """Nonzero Laplacian eigenvalues (Im ≥ 0, distinct, at most MAX_MODES) and a note."""
     import scipy.sparse as sp
 
@@ -258,11 +260,11 @@ def _graph_eigenvalues(adjacency) -> tuple[np.ndarray, str | None]:
     lam = np.where(lam.imag < 0, lam.conj(), lam)
     lam = np.unique(np.round(lam, 9))
     note = None
-    if lam.size > MAX_MODES:
+    if lam.size > limit:
         by_re = lam[np.argsort(lam.real)]
         by_im = lam[np.argsort(-np.abs(lam.imag) / np.maximum(lam.real, 1e-12))]
-        lam = np.unique(np.concatenate([by_re[:MAX_MODES // 2], by_im[:MAX_MODES // 2]]))
-        note = f"{MAX_MODES} of the graph's modes checked (least damped, most oscillatory)"
+        lam = np.unique(np.concatenate([by_re[:limit // 2], by_im[:limit // 2]]))
+        note = (f"{lam.size} of the graph's modes checked (least damped, most oscillatory)")
     return lam, note
 
 
@@ -375,7 +377,7 @@ def _report(A, B, C, K, W, coupling, protocol, noise, horizon) -> TailReport:
     if W is None:
         lam, note = np.array([]), "graph modes not checked"
     else:
-        lam, note = _graph_eigenvalues(W)
+        lam, note = _graph_eigenvalues(W, MAX_MODES if A.shape[0] <= 8 else MAX_MODES_LARGE_N)
     if note:
         notes.append(note)
     BK = B @ K
