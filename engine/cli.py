@@ -1,8 +1,10 @@
 """Command line: ``python -m engine run|check|reproduce|warm``.
 
 * ``run scenario.json --out result.npz [--csv result.csv]`` simulates a scenario file
-  (progress bar on a terminal) and writes exactly the files named.
-* ``check scenario.json`` prints which theorem of the paper applies.
+  (progress bar on a terminal), writes exactly the files named, and prints the summary (with
+  the intervals) and every trust warning (``warning: ...`` on stderr).
+* ``check scenario.json`` prints which theorem of the paper applies, and the analytic
+  heavy-tail warnings (docs/TRUST.md), which need no simulation.
 * ``reproduce --out DIR`` runs the paper's Section 5 experiments and writes their results
   (``.npz``), an index and ``summary.json``; ``python -m app.report DIR`` draws the figures.
 * ``warm`` compiles and caches the numba kernels (``make run`` calls it).
@@ -168,13 +170,18 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"warning: {result.n_diverged} path(s) diverged (first at t = "
               f"{result.first_divergence_time:.4g}); they are excluded from the statistics",
               file=sys.stderr)
+    for warning in result.trust_warnings():
+        print(f"warning: {warning}", file=sys.stderr)
     return 0
 
 
 def cmd_check(args: argparse.Namespace) -> int:
+    from ._tails import analyze_tails
+    from .errors import SareError
     from .theory import check_theorems
 
-    report = check_theorems(_load(args.scenario))
+    scenario = _load(args.scenario)
+    report = check_theorems(scenario)
     print(report.graph_summary)
     print(report.summary())
     for theorem in report.theorems:
@@ -184,7 +191,23 @@ def cmd_check(args: argparse.Namespace) -> int:
             print(f"  {'✓' if c.passed else '✗'} {c.name}: {c.value} (needs {c.requirement})")
     for note in report.notes:
         print(f"note: {note}")
+    try:
+        tails = analyze_tails(scenario)
+    except SareError:  # no gains: the theorem report above already says why
+        return 0
+    for warning in tails.warnings:
+        print(f"warning: {warning}")
+    for note in tails.notes:
+        print(f"note: {note}")
     return 0
+
+
+def _described(summary: dict):
+    """(name, description) of every experiment in a reproduce summary."""
+    yield "directed", summary["directed"]
+    yield "undirected", summary["undirected"]
+    for gamma, described in summary["gamma_comparison"].items():
+        yield f"γ comparison γ = {gamma}", described
 
 
 _REPRODUCE_OPTIONS = {"n_paths": "--paths", "seed": "--seed", "T": "--T"}
@@ -209,6 +232,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     print(f"P = {summary['P']}  (relative SARE residual {summary['sare_residual']:.2e})")
     print(f"printed P = {summary['printed']['P']}  (relative SARE residual "
           f"{summary['printed']['sare_residual']:.2e})")
+    for name, described in _described(summary):
+        for warning in described["trust"]["warnings"]:
+            print(f"warning: {name}: {warning}", file=sys.stderr)
     for path in [*written, summary_path]:
         print(f"wrote {path}")
     print(f"done in {time.perf_counter() - start:.1f} s; figures: python -m app.report {out}")
