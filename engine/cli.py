@@ -1,7 +1,8 @@
 """Command line: ``python -m engine run|check|reproduce|warm``.
 
 * ``run scenario.json --out result.npz [--csv result.csv]`` simulates a scenario file
-  (progress bar on a terminal) and writes exactly the files named.
+  (progress bar on a terminal) and writes exactly the files named (the CSV with its metadata
+  beside it, ``result.csv-metadata.json``).
 * ``check scenario.json`` prints which theorem of the paper applies.
 * ``reproduce --out DIR`` runs the paper's Section 5 experiments and writes their results
   (``.npz``), an index and ``summary.json``; ``python -m app.report DIR`` draws the figures.
@@ -21,6 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from ._export import sidecar_path
 from ._sweep_cli import add_parser as add_sweep_parser
 from .errors import EngineError, ScenarioError
 from .scenario import MAX_JSON_CHARS, Scenario
@@ -157,6 +159,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     csv = _writable_file(args.csv, "--csv") if args.csv else None
     if csv is not None and csv.resolve() == out.resolve():
         raise CliError(f"--out and --csv name the same file {args.out}")
+    if csv is not None:
+        _writable_file(str(sidecar_path(csv)), "--csv (its metadata file)")
     result = simulate(scenario, progress=_progress_bar())
     written = _writing(out, lambda: result.to_npz(out))
     print(result.summary())
@@ -164,6 +168,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if csv is not None:
         _writing(csv, lambda: result.to_csv(csv))
         print(f"wrote {csv}")
+        print(f"wrote {sidecar_path(csv)}")
     if result.n_diverged:
         print(f"warning: {result.n_diverged} path(s) diverged (first at t = "
               f"{result.first_divergence_time:.4g}); they are excluded from the statistics",
@@ -237,7 +242,8 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="simulate a scenario JSON file")
     run.add_argument("scenario", help="scenario JSON (as written by Scenario.to_json)")
     run.add_argument("--out", required=True, help="output .npz file (written under this name)")
-    run.add_argument("--csv", help="also write the ensemble statistics as CSV")
+    run.add_argument("--csv", help="also write the ensemble statistics as CSV (and its "
+                                   "metadata as CSV-metadata.json beside it)")
     run.set_defaults(func=cmd_run)
     check = sub.add_parser("check", help="which theorem of the paper applies")
     check.add_argument("scenario")

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 import zipfile
@@ -212,28 +210,44 @@ class Result:
                    **{k: v for k, v in meta.items() if k in names})
 
     def to_csv(self, path: str | Path | None = None) -> str:
-        """Ensemble statistics as a wide CSV, one row per recording time.
+        """Ensemble statistics as a CSV table that ``pandas.read_csv`` reads as it stands.
 
-        Columns: ``t``, ``ms_disagreement``, its quantiles, ``ms_rel_err_agent{i}_x{k}``
-        (E (x_ik − x_1k)², agents and components counted from 1 as in the paper) and
-        ``mean_gain_agent{i}``. Returns the text; also writes it when ``path`` is given.
+        One header line, then one row per recording time; agents and components are counted
+        from 0 as in the API. Columns: ``t``, ``ms_disagreement`` with its interval
+        (``ms_disagreement_ci_low``/``_high``), its quantiles ``disagreement_q10/50/90``, its
+        tail index and heavy-tail flag (``disagreement_tail_index``,
+        ``disagreement_heavy_tailed``: True/False), then per component ``ms_component_error_x{k}``
+        with its interval, tail index and flag, ``ms_rel_err_agent{i}_x{k}``
+        (E (x_ik − x_0k)²) and ``mean_gain_agent{i}`` with its interval (columns of intervals
+        and flags are absent for results read from archives older than them).
+
+        Returns the text. With ``path``, also writes it, and the run's metadata (summary,
+        scenario, column descriptions; CSV on the Web format) to ``<path>-metadata.json``.
         """
-        N, n = self.ms_relative_error.shape[1:]
-        header = ["t", "ms_disagreement"]
-        header += [f"disagreement_q{int(q * 100)}" for q in self.quantile_levels]
-        header += [f"ms_rel_err_agent{i + 1}_x{k + 1}" for i in range(N) for k in range(n)]
-        header += [f"mean_gain_agent{i + 1}" for i in range(N)]
-        table = np.column_stack([
-            self.t, self.ms_disagreement, self.disagreement_quantiles.T,
-            self.ms_relative_error.reshape(self.t.size, N * n), self.mean_gain,
-        ])
-        buffer = io.StringIO()
-        buffer.write(f"# {self.summary()}\n")
-        writer = csv.writer(buffer, lineterminator="\n")
-        writer.writerow(header)
-        for row in table:
-            writer.writerow([f"{v:.10g}" for v in row])
-        text = buffer.getvalue()
-        if path is not None:
-            Path(path).write_text(text)
-        return text
+        from ._export import csv_text, write_csv
+
+        if path is None:
+            return csv_text(self)
+        return write_csv(self, path)[0]
+
+    def to_xarray(self):
+        """The run as an :class:`xarray.Dataset`.
+
+        Coordinates ``t``, ``agent`` and ``component`` (from 0), ``quantile`` (the levels),
+        ``bound`` (``lower``/``upper`` of the intervals), ``sample`` (stored sample paths),
+        ``path``, ``group``; variables are the statistics of this class under their own names
+        (``ms_disagreement``, ``ms_disagreement_ci``, ``ms_relative_error``, ``mean_gain``, the
+        quantiles, tail indices and heavy-tail flags, the sample paths) plus ``P``, ``K``,
+        ``Gamma``, each with ``long_name`` and ``units``. Attributes: the scenario as JSON
+        (``scenario``), the summary line and the run's counts.
+        """
+        from ._export import to_xarray
+
+        return to_xarray(self)
+
+    def to_netcdf(self, path: str | Path) -> Path:
+        """Write :meth:`to_xarray` as NetCDF-3 (64-bit offsets, xarray's scipy backend: no
+        HDF5 library needed); returns ``path``. ``xarray.open_dataset(path)`` reads it."""
+        from ._export import to_netcdf
+
+        return to_netcdf(self, path)

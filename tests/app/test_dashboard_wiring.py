@@ -317,7 +317,7 @@ def test_share_link_is_absolute_and_settled_changes_make_history(dash):
     assert engine.Scenario.from_json(text) == dash.state.scenario
     assert dash.state.wait_idle(60)
     csv = share._results_file().getvalue()
-    assert "ms_disagreement" in csv.splitlines()[1]
+    assert "ms_disagreement" in csv.splitlines()[0]
 
 
 def test_node_positions_travel_in_the_link(dash):

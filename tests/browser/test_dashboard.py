@@ -349,7 +349,7 @@ def test_download_and_upload_a_scenario(page, app_server, tmp_path):
         page.locator(".download-csv button, .download-csv a").first.click()
     csv_path = tmp_path / "results.csv"
     info.value.save_as(csv_path)
-    assert "ms_disagreement" in csv_path.read_text().splitlines()[1]
+    assert "ms_disagreement" in csv_path.read_text().splitlines()[0]
     # a bad file: a clear message, nothing else changes
     before = app.state.scenario
     bad = tmp_path / "bad.json"

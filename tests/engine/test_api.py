@@ -111,11 +111,11 @@ def test_npz_round_trip_preserves_every_array(tmp_path, small_result):
 
 def test_csv_has_one_row_per_record_and_the_documented_columns(tmp_path, small_result):
     text = small_result.to_csv(tmp_path / "r.csv")
-    rows = list(csv.reader(line for line in text.splitlines() if not line.startswith("#")))
+    rows = list(csv.reader(text.splitlines()))
     header, body = rows[0], rows[1:]
     assert len(body) == small_result.t.size
     assert header[:2] == ["t", "ms_disagreement"]
-    col = header.index("ms_rel_err_agent3_x2")
+    col = header.index("ms_rel_err_agent2_x1")  # agents and components from 0, as the API
     values = np.array([float(r[col]) for r in body])
     np.testing.assert_allclose(values, small_result.ms_relative_error[:, 2, 1], rtol=1e-9)
     assert (tmp_path / "r.csv").read_text() == text

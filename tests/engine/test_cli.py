@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pandas as pd
 
 import engine
 
@@ -22,8 +23,10 @@ def test_run_writes_exactly_the_named_files(tmp_path):
     (tmp_path / "s.json").write_text(scenario.to_json())
     out = run_cli("run", "s.json", "--out", "result", "--csv", "stats.txt", cwd=tmp_path)
     assert out.returncode == 0, out.stderr
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["result", "s.json", "stats.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "result", "s.json", "stats.txt", "stats.txt-metadata.json"]
     assert "wrote result\n" in out.stdout and "wrote stats.txt\n" in out.stdout
+    assert "wrote stats.txt-metadata.json\n" in out.stdout
     back = engine.Result.from_npz(tmp_path / "result")
     np.testing.assert_array_equal(back.ms_disagreement, engine.simulate(scenario).ms_disagreement)
 
@@ -38,7 +41,12 @@ def test_run_writes_npz_and_csv_that_match_the_api(tmp_path):
     from_cli = engine.Result.from_npz(tmp_path / "r.npz")
     direct = engine.simulate(scenario)
     np.testing.assert_array_equal(from_cli.ms_relative_error, direct.ms_relative_error)
-    assert (tmp_path / "r.csv").read_text().count("\n") == direct.t.size + 2
+    # a header line and one row per record: pandas reads it as it stands
+    assert (tmp_path / "r.csv").read_text().count("\n") == direct.t.size + 1
+    table = pd.read_csv(tmp_path / "r.csv")
+    np.testing.assert_allclose(table["ms_disagreement"], direct.ms_disagreement, rtol=1e-9)
+    meta = json.loads((tmp_path / "r.csv-metadata.json").read_text())
+    assert engine.Scenario.from_dict(meta["run"]["scenario"]) == scenario
 
 
 def test_run_with_a_bad_scenario_names_the_field_and_exits_2(tmp_path):
