@@ -30,7 +30,7 @@ from bokeh.palettes import Viridis256
 from bokeh.plotting import figure
 
 import engine
-from engine._sweep import THEOREM_KEYS
+from engine._sweep import AGREE_FALL, DEFAULT_TOLERANCE, THEOREM_KEYS
 
 __all__ = ["AXES", "METRIC_LABELS", "Grid", "GridTheory", "axis_values", "cell_index",
            "check_work", "default_range", "grid_theory", "heatmap_data", "make_heatmap",
@@ -41,13 +41,22 @@ AXES = {"gamma": ("γ", False), "noise_scale": ("noise scale", False), "mu": ("�
         "k1": ("k1", False), "k2": ("k2", False), "c0": ("c_i(0)", False),
         "T": ("horizon T", False), "dt": ("step dt", False), "n_paths": ("paths", True)}
 #: Metrics the map can show (engine._sweep.METRICS less ``theorem``), and their labels.
-METRIC_LABELS = {"consensus_fraction": "fraction of paths at consensus",
+METRIC_LABELS = {"fall": f"fall of E|ϑ|² over the horizon, E|ϑ(0)|² / E|ϑ(T)|² "
+                         f"(≥ {AGREE_FALL:g}×: the agents agree)",
+                 "consensus_fraction": f"fraction of paths with |ϑ(T)|² < {DEFAULT_TOLERANCE:g} "
+                                       f"(absolute)",
                  "ms_ratio": "E|ϑ(T)|² / E|ϑ(0)|²", "rate": "fitted decay rate of E|ϑ|²",
                  "final_gain": "final mean gain c(T)", "max_input": "largest |u|",
                  "diverged_fraction": "fraction of paths diverged",
                  "delta": "guaranteed rate δ (Theorem 3.2)"}
 #: Metrics coloured on a log scale (positive, spanning decades).
-LOG_METRICS = ("ms_ratio", "max_input")
+LOG_METRICS = ("fall", "ms_ratio", "max_input")
+#: Colour scales known before any cell is computed (fractions), so that the first cells are
+#: painted as they will be at the end.
+FIXED_SCALES = {"consensus_fraction": (0.0, 1.0), "diverged_fraction": (0.0, 1.0)}
+#: Colour scales that always span these values and widen to the data: the fall from "no fall"
+#: to 100 × the verdict's threshold.
+ANCHORED_SCALES = {"fall": (1.0, 100 * AGREE_FALL)}
 SHORT_THEOREMS = {"theorem_1": "Thm 1", "theorem_4_1": "Thm 4.1", "remark": "Remark",
                   "theorem_3_1": "Thm 3.1", "theorem_3_2": "Thm 3.2"}
 CELL_COLUMNS = ("x", "y", "w", "h", "xi", "yi", "where", "value", "value_text", "status",
@@ -278,17 +287,32 @@ def _edges(values: tuple) -> tuple[np.ndarray, np.ndarray]:
     return v, 0.5 * (left + right)
 
 
-def _colors(values: np.ndarray, log: bool) -> tuple[list[str], float, float]:
+def _scale(values: np.ndarray, metric: str) -> tuple[float, float]:
+    """The colour range of ``metric``: fixed, or the data's widened to the anchors; never
+    empty (a single value is the range's bottom, not its middle)."""
+    log = metric in LOG_METRICS
+    if metric in FIXED_SCALES:
+        return FIXED_SCALES[metric]
     finite = values[np.isfinite(values) & ((values > 0) if log else True)]
-    if finite.size == 0:
-        return ["#000000"] * values.size, (1.0 if log else 0.0), (10.0 if log else 1.0)
-    lo, hi = float(finite.min()), float(finite.max())
+    anchors = ANCHORED_SCALES.get(metric, ())
+    points = np.concatenate([finite, anchors])
+    if points.size == 0:
+        return (1.0, 10.0) if log else (0.0, 1.0)
+    lo, hi = float(points.min()), float(points.max())
+    if hi <= lo:
+        hi = lo * 10 if log else lo + (abs(lo) or 1.0)
+    return lo, hi
+
+
+def _colors(values: np.ndarray, metric: str) -> tuple[list[str], float, float]:
+    lo, hi = _scale(values, metric)
     with np.errstate(divide="ignore", invalid="ignore"):
-        scaled = np.log10(values) if log else values
-        a, b = (math.log10(lo), math.log10(hi)) if log else (lo, hi)
-        t = (scaled - a) / (b - a) if b > a else np.full(values.shape, 0.5)
+        if metric in LOG_METRICS:
+            t = (np.log10(values) - math.log10(lo)) / (math.log10(hi) - math.log10(lo))
+        else:
+            t = (values - lo) / (hi - lo)
     idx = np.clip(np.nan_to_num(t, nan=0.0) * 255, 0, 255).astype(int)
-    return [Viridis256[k] for k in idx], lo, hi if hi > lo else lo + (abs(lo) or 1.0)
+    return [Viridis256[k] for k in idx], lo, hi
 
 
 def heatmap_data(grid: Grid, theory: GridTheory, keep: tuple[np.ndarray, np.ndarray],
@@ -315,7 +339,7 @@ def heatmap_data(grid: Grid, theory: GridTheory, keep: tuple[np.ndarray, np.ndar
         warnings.simplefilter("ignore", RuntimeWarning)
         value = np.nanmean(full[metric], axis=2)
         diverged = np.nanmean(full["diverged_fraction"], axis=2)
-    colors, lo, hi = _colors(value.ravel(), metric in LOG_METRICS)
+    colors, lo, hi = _colors(value.ravel(), metric)
     data = {k: [] for k in CELL_COLUMNS}
     for i in range(nx):
         for j in range(ny):

@@ -43,7 +43,8 @@ import param
 from bokeh.events import Tap
 
 import engine
-from engine._sweep import QUIET_CLUSTER, WORKER_ENV, derive_seeds, worker_count
+from engine._sweep import DEFAULT_METRIC, derive_seeds, local_cluster, worker_count
+from engine._sweep_store import read_table
 
 from . import sweep_plot as sp
 from .runner import Runner
@@ -75,14 +76,8 @@ def dask_address() -> str:
         return address
     with _CLUSTER_LOCK:
         if _CLUSTER is None:
-            from distributed import LocalCluster
-
-            with dask.config.set(QUIET_CLUSTER):
-                _CLUSTER = LocalCluster(
-                    n_workers=worker_count(), threads_per_worker=1, processes=True,
-                    env=dict(WORKER_ENV), dashboard_address=None,
-                    preload=["engine._sweep", NICE_PRELOAD],
-                    scheduler_kwargs={"dashboard_address": ":0"})
+            # every port on 127.0.0.1, whatever address the page is served on
+            _CLUSTER = local_cluster(worker_count(), preload=[NICE_PRELOAD])
             atexit.register(_CLUSTER.close)
             log.info("sweep cluster started: %s", _CLUSTER.scheduler_address)
         return _CLUSTER.scheduler_address
@@ -103,12 +98,8 @@ class Progress:
 
 
 def _read_table(store: str):
-    import zarr
-
-    if not os.path.exists(store):
-        return None, ()
-    group = zarr.open_group(store, mode="r")
-    return np.asarray(group["table"][...]), tuple(group.attrs["columns"])
+    found = read_table(store)
+    return (None, ()) if found is None else found
 
 
 def _safe(method):
@@ -156,7 +147,7 @@ class SweepTab(pn.viewable.Viewer):
     y_to = param.String("1")
     y_points = param.Integer(5, bounds=(1, MAX_POINTS))
     seeds = param.Integer(1, bounds=(1, 100))
-    metric = param.Selector(objects=list(sp.METRIC_LABELS), default="consensus_fraction")
+    metric = param.Selector(objects=list(sp.METRIC_LABELS), default=DEFAULT_METRIC)
 
     def __init__(self, scenario: engine.Scenario, *, on_load: Callable[[engine.Scenario], None],
                  schedule=None, limits: Limits | None = None, client=None, **params):

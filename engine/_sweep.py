@@ -19,6 +19,7 @@ distributed, xarray and zarr are imported lazily: ``import engine`` stays fast.
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import hashlib
 import itertools
@@ -27,21 +28,24 @@ import math
 import os
 import signal
 import time
-import uuid
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ._sweep_store import (  # noqa: F401  (STORE_FORMAT, THEOREM_KEYS, open_store: API)
+    STORE_FORMAT,
+    THEOREM_KEYS,
+    Store,
+    dataset,
+    empty_table,
+    open_store,
+    theorem_code,
+)
 from .errors import EngineError, ScenarioError
 from .scenario import Scenario
 
-#: Store format written in the zarr group's attributes (bumped when the layout changes).
-STORE_FORMAT = "engine.sweep/1"
-#: Theorem keys of :func:`engine.check_theorems`, in the order of the store's bitmask.
-THEOREM_KEYS = ("theorem_1", "theorem_4_1", "remark", "theorem_3_1", "theorem_3_2")
 #: Scenario fields that hold arrays or pairs, so they cannot be a sweep axis.
 NON_SCALAR_FIELDS = ("A", "B", "C", "adjacency", "x0", "x0_range", "K", "Gamma", "P")
 #: The graph-family axis: N agents of the generator named by ``graph`` (engine.presets.GRAPHS).
@@ -58,8 +62,6 @@ TASK_WORK = 6_000_000
 #: At most this many cells per task, and at least this many tasks per worker.
 MAX_TASK_CELLS = 64
 TASKS_PER_WORKER = 4
-#: Cells per zarr chunk at most (a chunk is rewritten whenever one of its cells finishes).
-CHUNK_CELLS = 256
 #: Numba threads per task on LocalCluster workers (one worker process per core, one thread
 #: each: workers × threads = cores). Read by the task, which sets it for its own thread; a
 #: ``NUMBA_NUM_THREADS`` set by the Nanny would come too late (see :func:`_limit_numba_threads`).
@@ -75,10 +77,19 @@ class Metric:
     name: str
     description: str
     needs_run: bool = True
+    units: str = "1"
 
+
+#: E|ϑ(0)|² / E|ϑ(T)|² at or above this: "the agents agree" (the explorer's verdict,
+#: app.summary.AGREE = 1e-2 on the inverse ratio).
+AGREE_FALL = 100.0
 
 METRICS: dict[str, Metric] = {m.name: m for m in (
-    Metric("rate", "fitted decay rate of E|ϑ|² (engine.fit_rate(result).rate)"),
+    Metric("fall", "E|ϑ(0)|² / E|ϑ(T)|², the factor by which the mean-square disagreement "
+                   f"falls over the horizon (≥ {AGREE_FALL:g}: the agents agree, the "
+                   "explorer's verdict)"),
+    Metric("rate", "fitted decay rate of E|ϑ|² (engine.fit_rate(result).rate)",
+           units="1/model time unit"),
     Metric("ms_ratio", "E|ϑ(T)|² / E|ϑ(0)|² (ms_disagreement[-1] / ms_disagreement[0])"),
     Metric("consensus_fraction", "fraction of paths with |ϑ(T)|² < tolerance (diverged paths "
                                  "count as not reaching it)"),
@@ -88,22 +99,10 @@ METRICS: dict[str, Metric] = {m.name: m for m in (
     Metric("theorem", "theorems of the paper whose every condition holds ('+'-joined keys, "
                       "'none')", needs_run=False),
     Metric("delta", "guaranteed m.s. rate δ = 1/λmax(P) where Theorem 3.2 applies, else NaN",
-           needs_run=False),
+           needs_run=False, units="1/model time unit"),
 )}
-
-
-def _theorem_code(applicable: Sequence[str]) -> int:
-    code = 0
-    for key in applicable:
-        code |= 1 << THEOREM_KEYS.index(key)
-    return code
-
-
-def _theorem_names(code: int) -> str:
-    if code < 0:
-        return ""  # cell not computed (yet)
-    names = [key for bit, key in enumerate(THEOREM_KEYS) if code >> bit & 1]
-    return "+".join(names) if names else "none"
+#: The metric a sweep's heat map and summary show first.
+DEFAULT_METRIC = "fall"
 
 
 def cell_metrics(result, report, metrics: Sequence[str], tolerance: float) -> dict[str, float]:
@@ -123,11 +122,16 @@ def cell_metrics(result, report, metrics: Sequence[str], tolerance: float) -> di
     Returns
     -------
     dict
-        name → float (``theorem`` as an integer bitmask over :data:`THEOREM_KEYS`).
+        name → float (``theorem`` as an integer bitmask over :data:`THEOREM_KEYS`, which
+        the Dataset turns into one boolean variable per theorem).
     """
     out: dict[str, float] = {}
     for name in metrics:
-        if name == "rate":
+        if name == "fall":
+            with np.errstate(divide="ignore", invalid="ignore"):
+                out[name] = float(np.float64(result.ms_disagreement[0])
+                                  / np.float64(result.ms_disagreement[-1]))
+        elif name == "rate":
             from .theory import fit_rate
 
             out[name] = float(fit_rate(result).rate)
@@ -148,7 +152,7 @@ def cell_metrics(result, report, metrics: Sequence[str], tolerance: float) -> di
         elif name == "diverged_fraction":
             out[name] = result.n_diverged / result.n_paths_done
         elif name == "theorem":
-            out[name] = _theorem_code(report.applicable)
+            out[name] = theorem_code(report.applicable)
         elif name == "delta":
             guaranteed = report.rate_guaranteed and report.delta is not None
             out[name] = float(report.delta) if guaranteed else math.nan
@@ -486,157 +490,6 @@ def _blame(data: dict, point: dict, graph: str | None, exc: Exception) -> Scenar
     return ScenarioError(culprit, f"value {point[culprit]!r} is refused (cell {where}): {inner}")
 
 
-# ---- the zarr store -------------------------------------------------------------------------
-def _chunks(shape: tuple[int, ...]) -> tuple[int, ...]:
-    """Chunk shape holding at most CHUNK_CELLS cells: whole trailing dimensions, then a slab."""
-    chunks = [1] * len(shape)
-    size = 1
-    for i in range(len(shape) - 1, -1, -1):
-        if size * shape[i] <= CHUNK_CELLS:
-            chunks[i] = shape[i]
-            size *= shape[i]
-        else:
-            chunks[i] = max(1, CHUNK_CELLS // size)
-            break
-    return tuple(chunks)
-
-
-def _spec_differences(stored: dict, wanted: dict) -> list[str]:
-    out = []
-    for key in sorted(set(stored) | set(wanted)):
-        a, b = stored.get(key), wanted.get(key)
-        if isinstance(a, dict) and isinstance(b, dict):
-            out += [f"{key}.{k}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
-        elif a != b:
-            out.append(key)
-    return out
-
-
-def _empty_table(spec: SweepSpec) -> np.ndarray:
-    """The grid's table, shape (*spec.shape, 1 + len(metrics)): column 0 is ``done`` (1.0 once
-    the cell is computed, else 0), then one column per metric (NaN until computed)."""
-    table = np.full((*spec.shape, 1 + len(spec.metrics)), np.nan)
-    table[..., 0] = 0.0
-    return table
-
-
-class _Store:
-    """The sweep's zarr v3 group: the grid's table as one array, ``table``.
-
-    Layout: group attributes ``format``, ``spec`` (the JSON spec), ``columns`` (``done``, then
-    the metrics; ``theorem`` as its bitmask over :data:`THEOREM_KEYS`) and ``seed_values``; the
-    array ``table`` (float64, shape (*grid, columns), ``dimension_names`` = the spec's dims then
-    ``column``), chunked over the grid with every column of a cell in the same chunk. A cell's
-    numbers and its ``done`` flag are thus written together, and zarr's LocalStore writes each
-    chunk to a temporary file that it renames: a kill at any moment loses no finished cell, and
-    a cell is either absent or whole.
-    """
-
-    def __init__(self, path: Path, spec: SweepSpec, table: np.ndarray):
-        import zarr
-
-        self.path = path
-        self.array = zarr.open_group(str(path), mode="r+")["table"]
-        self.table = table
-        self.chunks = _chunks(spec.shape)
-
-    @classmethod
-    def open(cls, path: str | os.PathLike, spec: SweepSpec) -> _Store | None:
-        """Reopen the store at ``path`` if it holds the same spec; None if there is none."""
-        import zarr
-
-        path = Path(path)
-        wanted = json.loads(json.dumps(spec.to_dict()))
-        if path.exists():
-            try:
-                group = zarr.open_group(str(path), mode="r")
-                fmt = group.attrs.get("format")
-                stored = json.loads(group.attrs["spec"])
-            except Exception as exc:
-                raise ScenarioError("store", f"{str(path)!r} exists but is not a sweep store "
-                                             f"({type(exc).__name__}: {exc})") from exc
-            if fmt != STORE_FORMAT:
-                raise ScenarioError("store", f"{str(path)!r} has format {fmt!r}, expected "
-                                             f"{STORE_FORMAT!r}")
-            if stored != wanted:
-                diff = ", ".join(_spec_differences(stored, wanted)) or "?"
-                raise ScenarioError("store", f"{str(path)!r} holds a sweep with a different "
-                                             f"spec (differs in: {diff}); resume it with the "
-                                             f"same spec or choose another store")
-            # C-contiguous, so run_sweep's per-cell rows are a view of it
-            return cls(path, spec, np.ascontiguousarray(group["table"][...]))
-        return None
-
-    @classmethod
-    def create(cls, path: str | os.PathLike, spec: SweepSpec) -> _Store:
-        """Create an empty store at ``path`` (which must not exist)."""
-        import zarr
-
-        path = Path(path)
-        wanted = json.loads(json.dumps(spec.to_dict()))
-        # built under a temporary name and renamed: a store that exists is always complete
-        tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.partial")
-        group = zarr.open_group(str(tmp), mode="w", zarr_format=3)
-        table = _empty_table(spec)
-        group.create_array("table", shape=table.shape, dtype=np.float64, fill_value=np.nan,
-                           chunks=(*_chunks(spec.shape), table.shape[-1]),
-                           dimension_names=(*spec.dims, "column"))
-        group["table"][...] = table
-        group.attrs.update({"format": STORE_FORMAT, "spec": json.dumps(wanted),
-                            "columns": ["done", *spec.metrics],
-                            "seed_values": list(spec.seed_values)})
-        path.parent.mkdir(parents=True, exist_ok=True)
-        os.rename(tmp, path)
-        return cls(path, spec, table)
-
-    def write(self, indices: Sequence[int]) -> None:
-        """Write the chunks holding the flat cell ``indices`` (each chunk whole, from memory)."""
-        shape = self.table.shape[:-1]
-        blocks = {tuple(i // c for i, c in zip(np.unravel_index(k, shape), self.chunks,
-                                                strict=True)) for k in indices}
-        for block in sorted(blocks):
-            region = tuple(slice(b * c, (b + 1) * c) for b, c in zip(block, self.chunks,
-                                                                      strict=True))
-            self.array[region] = self.table[region]
-
-
-def open_store(path: str | os.PathLike):
-    """Read a sweep store (complete or partial) as an :class:`xarray.Dataset`.
-
-    Cells not computed yet hold NaN (``theorem``: ``""``) and ``done`` False.
-    """
-    import zarr
-
-    group = zarr.open_group(str(path), mode="r")
-    if group.attrs.get("format") != STORE_FORMAT:
-        raise ScenarioError("store", f"{str(path)!r} is not a sweep store")
-    spec = SweepSpec.from_dict(json.loads(group.attrs["spec"]))
-    return _dataset(spec, np.asarray(group["table"][...]))
-
-
-def _dataset(spec: SweepSpec, table: np.ndarray, elapsed: float | None = None):
-    """The Dataset of a table (see :func:`_empty_table`)."""
-    import xarray as xr
-
-    coords: dict[str, Any] = {axis: np.asarray(v) for axis, v in spec.axes.items()}
-    coords["seed"] = np.asarray(spec.seed_values, dtype=np.int64)
-    done = table[..., 0] == 1.0
-    data_vars: dict[str, Any] = {}
-    for column, name in enumerate(spec.metrics, start=1):
-        arr = table[..., column].copy()
-        if name == "theorem":
-            codes = np.where(np.isnan(arr), -1, arr).astype(np.int64)
-            arr = np.vectorize(_theorem_names, otypes=[object])(codes).astype(str)
-        data_vars[name] = (spec.dims, arr, {"description": METRICS[name].description})
-    data_vars["done"] = (spec.dims, done, {"description": "cell computed"})
-    attrs = {"spec": json.dumps(spec.to_dict()), "graph": spec.graph or "",
-             "tolerance": spec.tolerance, "n_cells": spec.n_cells,
-             "n_done": int(done.sum()), "complete": int(done.all())}
-    if elapsed is not None:
-        attrs["elapsed"] = elapsed
-    return xr.Dataset(data_vars, coords=coords, attrs=attrs)
-
-
 # ---- running --------------------------------------------------------------------------------
 def worker_count() -> int:
     """Cores this process may use (the LocalCluster's number of worker processes)."""
@@ -663,18 +516,24 @@ QUIET_CLUSTER = {"distributed.admin.tick.interval": "1s",
                  "distributed.worker.memory.monitor-interval": "1s"}
 
 
-def local_cluster(n_workers: int | None = None):
+#: Where a LocalCluster listens: every port (scheduler, its HTTP server, workers, nannies) on
+#: the loopback interface only, so a server started with ``--address 0.0.0.0`` exposes none of
+#: them; no dashboard. The scheduler keeps its HTTP server (health checks) on a free port.
+LOOPBACK_CLUSTER = {"host": "127.0.0.1", "dashboard_address": None,
+                    "scheduler_kwargs": {"dashboard_address": "127.0.0.1:0"}}
+
+
+def local_cluster(n_workers: int | None = None, preload: Sequence[str] = ()):
     """A LocalCluster of ``n_workers`` worker processes (default: one per core), one thread
-    and one numba thread each."""
+    and one numba thread each, listening on 127.0.0.1 only (:data:`LOOPBACK_CLUSTER`);
+    ``preload`` adds worker preloads to this module's."""
     import dask
     from distributed import LocalCluster
 
     with dask.config.set(QUIET_CLUSTER):  # read when the scheduler and nannies are created
         return LocalCluster(n_workers=n_workers or worker_count(), threads_per_worker=1,
-                            processes=True, env=dict(WORKER_ENV), dashboard_address=None,
-                            preload=[__name__],
-                            # no dashboard; its HTTP server (health checks) on a free port
-                            scheduler_kwargs={"dashboard_address": ":0"})
+                            processes=True, env=dict(WORKER_ENV),
+                            preload=[__name__, *preload], **copy.deepcopy(LOOPBACK_CLUSTER))
 
 
 @contextlib.contextmanager
@@ -713,23 +572,30 @@ def run_sweep(spec: SweepSpec, *, client=None, store: str | os.PathLike | None =
     :func:`plan_tasks`; 1 gives one task per cell).
     """
     start = time.perf_counter()
-    book = _Store.open(store, spec) if store is not None else None  # refuses another spec
-    table = book.table if book is not None else _empty_table(spec)
+    book = Store.open(store, spec) if store is not None else None  # refuses another spec
+    table = book.table if book is not None else empty_table(spec)
     todo = [k for k, row in enumerate(table.reshape(spec.n_cells, -1)) if row[0] != 1.0]
     if progress is not None:
         progress(spec.n_cells - len(todo), spec.n_cells)
-    if todo and not (cancel is not None and cancel.is_set()):
-        with _connect(client, len(todo)) as dask_client:
-            if store is not None and book is None:
-                # created once a cluster is there: a failed connection leaves no store behind
-                book = _Store.create(store, spec)
-                table = book.table
-            # a view (table is C-contiguous): row k is cell k
-            rows = table.reshape(spec.n_cells, -1)
-            _execute(dask_client, spec, todo, rows, book, progress, cancel, max_task_cells)
-    elif store is not None and book is None:
-        book = _Store.create(store, spec)
-    return _dataset(spec, table, elapsed=time.perf_counter() - start)
+    ds = None
+    try:
+        if todo and not (cancel is not None and cancel.is_set()):
+            with _connect(client, len(todo)) as dask_client:
+                if store is not None and book is None:
+                    # created once a cluster is there: a failed connection leaves no store
+                    book = Store.create(store, spec)
+                    table = book.table
+                # a view (table is C-contiguous): row k is cell k
+                rows = table.reshape(spec.n_cells, -1)
+                _execute(dask_client, spec, todo, rows, book, progress, cancel,
+                         max_task_cells)
+        elif store is not None and book is None:
+            book = Store.create(store, spec)
+        ds = dataset(spec, table, elapsed=time.perf_counter() - start)
+    finally:
+        if book is not None:  # the store's attributes say what it holds, even after an error
+            book.finish(ds if ds is not None else dataset(spec, table))
+    return ds
 
 
 def _execute(client, spec, todo, rows, book, progress, cancel, max_task_cells) -> None:

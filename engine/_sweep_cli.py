@@ -93,13 +93,16 @@ def _load_spec(path: str):
 def _summary(ds, computed: int, elapsed: float) -> list[str]:
     import numpy as np
 
+    from ._sweep import DEFAULT_METRIC
+
     dims = " × ".join(f"{d} ({n})" for d, n in ds.sizes.items())
     n_cells = int(ds.attrs["n_cells"])
     lines = [f"sweep: {dims} = {n_cells} cells; {computed} computed, "
              f"{int(ds.attrs['n_done']) - computed} from the store, in {elapsed:.1f} s"]
     lines.append(f"  {'metric':<20}{'min':>12}{'median':>12}{'max':>12}")
+    flags = [name for name in ds.data_vars if name.startswith("applies_")]
     for name, var in ds.data_vars.items():
-        if name in ("done", "theorem"):
+        if name == "done" or name in flags:
             continue
         values = np.asarray(var.values, dtype=float)
         finite = values[np.isfinite(values)]
@@ -108,18 +111,19 @@ def _summary(ds, computed: int, elapsed: float) -> list[str]:
             lines.append(f"  {name:<20}{lo:>12.4g}{mid:>12.4g}{hi:>12.4g}")
         else:
             lines.append(f"  {name:<20}{'(no finite value)':>36}")
-    if "theorem" in ds:
-        names, counts = np.unique(ds["theorem"].values, return_counts=True)
-        lines.append("  theorem: " + ", ".join(f"{n} ({c} cells)" for n, c in
-                                               zip(names, counts, strict=True)))
+    if flags:
+        done = ds["done"].values
+        lines.append("  theorems (cells where every condition holds): " + ", ".join(
+            f"{ds[f].attrs.get('theorem', f)} {int(ds[f].values[done].sum())}" for f in flags))
     for axis in list(ds.sizes)[:-1]:
         other = [d for d in ds.sizes if d != axis]
-        for name in ("consensus_fraction", "rate"):
+        for name in (DEFAULT_METRIC, "consensus_fraction", "rate"):
             if name in ds:
-                means = ds[name].mean(other).values
+                # the median: the fall spans decades, a mean would be its largest cell
+                values = ds[name].where(ds["done"]).median(other).values
                 cells = ", ".join(f"{v}: {m:.3g}" for v, m in
-                                  zip(ds[axis].values.tolist(), means, strict=True))
-                lines.append(f"  mean {name} by {axis}: {cells}")
+                                  zip(ds[axis].values.tolist(), values, strict=True))
+                lines.append(f"  median {name} by {axis}: {cells}")
                 break
     return lines
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import html
 import io
+import ipaddress
 import math
 import os
 import re
@@ -17,6 +18,7 @@ import time
 
 import numpy as np
 import pandas as pd
+import psutil
 import pytest
 import xarray as xr
 
@@ -79,7 +81,8 @@ def expected_metrics(result: engine.Result) -> dict[str, float]:
     """The sweep's metrics recomputed from a Result (docs/SWEEPS.md's table)."""
     final = np.asarray(result.final_disagreement)
     peaks = np.asarray(result.max_input_norm)
-    return {"rate": engine.fit_rate(result).rate,
+    return {"fall": result.ms_disagreement[0] / result.ms_disagreement[-1],
+            "rate": engine.fit_rate(result).rate,
             "ms_ratio": result.ms_disagreement[-1] / result.ms_disagreement[0],
             "consensus_fraction": np.mean(final < 1e-6),
             "final_gain": np.mean(result.mean_gain[-1]),
@@ -190,16 +193,82 @@ def test_tap_event_maps_data_coordinates_to_the_cell(finished):
 def test_export_files_parse_back(finished):
     ds = finished.progress.dataset
     back = xr.open_dataset(io.BytesIO(finished._netcdf().getvalue()), engine="scipy")
-    for name in ("rate", "ms_ratio", "consensus_fraction", "final_gain", "max_input",
+    for name in ("fall", "rate", "ms_ratio", "consensus_fraction", "final_gain", "max_input",
                  "diverged_fraction", "delta"):
         np.testing.assert_array_equal(back[name].values, ds[name].values)
-    assert list(back["theorem"].values.ravel()) == list(ds["theorem"].values.ravel())
+    flags = [name for name in ds.data_vars if name.startswith("applies_")]
+    assert len(flags) == 5 and all(back[f].dtype == bool for f in flags)
+    for flag in flags:
+        np.testing.assert_array_equal(back[flag].values, ds[flag].values)
+    # γ = 1 lies in Theorem 3.2's window at noise 0.5 (the map draws that window)
+    assert back["applies_theorem_3_2"].sel(gamma=1.0, noise_scale=0.5).values.all()
     assert back["done"].values.all() and list(back["seed"].values) == list(ds["seed"].values)
     table = pd.read_csv(io.BytesIO(finished._csv().getvalue()))
     assert len(table) == 12
     row = table[(table.gamma == 1.0) & (table.noise_scale == 1.5)].iloc[1]
     assert row["ms_ratio"] == ds["ms_ratio"].values[1, 2, 1]
     assert row["seed"] == ds["seed"].values[1]
+    assert table["applies_theorem_3_2"].dtype == bool
+
+
+def test_server_cluster_listens_on_loopback_only(finished):
+    # the page's cluster lives on after a sweep: none of its ports may face the network
+    me = psutil.Process()
+    seen = []
+    for proc in [me, *me.children(recursive=True)]:
+        try:
+            seen += [(proc.pid, c.laddr.ip, c.laddr.port)
+                     for c in proc.net_connections(kind="inet")
+                     if c.status == psutil.CONN_LISTEN]
+        except psutil.Error:
+            continue
+    assert len({pid for pid, _, _ in seen}) > sweep_tab.worker_count(), seen
+    exposed = [s for s in seen if not ipaddress.ip_address(s[1]).is_loopback]
+    assert not exposed, exposed
+
+
+def test_default_metric_is_the_fall_with_the_explorers_threshold(finished):
+    from app import summary
+
+    assert make_tab().metric == "fall"
+    assert engine._sweep.AGREE_FALL == 1 / summary.AGREE  # "the agents agree" in both
+    assert "1e-06" in sp.METRIC_LABELS["consensus_fraction"]  # its tolerance is shown
+    finished.metric = "fall"
+    ds = finished.progress.dataset
+    np.testing.assert_allclose(finished.cells.data["value"],
+                               ds["fall"].mean("seed").values.ravel(), rtol=1e-12)
+    assert finished.colorbars["log"].visible and not finished.colorbars["linear"].visible
+    finished.metric = "consensus_fraction"
+
+
+def _partial_map(metric: str, value: float):
+    """The heat map of a 3 × 1 grid with only its first cell computed, ``metric`` = value."""
+    grid = sp.Grid(BASE, "gamma", (0.0, 0.5, 1.0), "k1", (1.0,), 1)
+    theory = sp.GridTheory(np.ones((3, 1), bool), np.full((3, 1), np.nan),
+                           np.full((3, 1), np.nan), ())
+    columns = ["done", "diverged_fraction", "theorem", metric]
+    table = np.full((3, 1, 1, 4), np.nan)
+    table[..., 0] = 0.0
+    table[0, 0, 0] = [1.0, 0.0, 0.0, value]
+    return sp.heatmap_data(grid, theory, (np.arange(3), np.arange(1)), table, columns, metric)
+
+
+def test_zero_cells_are_painted_on_the_final_scale_from_the_start():
+    from bokeh.palettes import Viridis256
+
+    # a fraction: its scale is [0, 1] before any cell, so a first cell of 0 is the bottom
+    data, scale = _partial_map("consensus_fraction", 0.0)
+    assert scale == (0.0, 1.0)
+    assert data["color"][0] == Viridis256[0] and data["color"][1] == sp.PENDING_COLOR
+    data, _ = _partial_map("consensus_fraction", 1.0)
+    assert data["color"][0] == Viridis256[255]
+    # the fall: the scale spans 1 to 10^4 from the start, so a lone fall of 30 is painted
+    # below the verdict's 100, and one of 3.4e4 at the top
+    data, (lo, hi) = _partial_map("fall", 30.0)
+    assert (lo, hi) == (1.0, 1e4)
+    assert Viridis256.index(data["color"][0]) == int(np.log10(30) / 4 * 255)
+    data, (lo, hi) = _partial_map("fall", 3.4e4)
+    assert hi == 3.4e4 and data["color"][0] == Viridis256[255]
 
 
 @pytest.mark.parametrize("box", ["x_from", "y_to"])

@@ -28,8 +28,12 @@ from engine._sweep import sweep
 
 BASE = engine.Scenario(T=0.5, n_paths=8, scheme="euler")
 TOL = 1e-6
-ALL_METRICS = ("rate", "ms_ratio", "consensus_fraction", "final_gain", "max_input",
+ALL_METRICS = ("fall", "rate", "ms_ratio", "consensus_fraction", "final_gain", "max_input",
                "diverged_fraction", "theorem", "delta")
+THEOREMS = ("theorem_1", "theorem_4_1", "remark", "theorem_3_1", "theorem_3_2")
+#: The Dataset's variables: the metrics, the metric "theorem" as one flag per theorem.
+FLAGS = tuple(f"applies_{key}" for key in THEOREMS)
+ALL_VARIABLES = tuple(n for n in ALL_METRICS if n != "theorem") + FLAGS
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -54,14 +58,16 @@ def reference(cell: engine.Scenario, tolerance: float = TOL) -> dict:
     peaks = r.max_input_norm[~np.isnan(r.max_input_norm)]
     with np.errstate(divide="ignore", invalid="ignore"):
         ms_ratio = r.ms_disagreement[-1] / r.ms_disagreement[0]
+        fall = r.ms_disagreement[0] / r.ms_disagreement[-1]
     return {
+        "fall": fall,
         "rate": engine.fit_rate(r).rate,
         "ms_ratio": ms_ratio,
         "consensus_fraction": np.sum(r.final_disagreement < tolerance) / r.n_paths_done,
         "final_gain": r.mean_gain[-1].mean(),
         "max_input": peaks.max() if peaks.size else math.nan,
         "diverged_fraction": r.n_diverged / r.n_paths_done,
-        "theorem": "+".join(report.applicable) or "none",
+        **{f"applies_{key}": key in report.applicable for key in THEOREMS},
         "delta": report.delta if report.rate_guaranteed else math.nan,
     }
 
@@ -79,7 +85,7 @@ def assert_cell(ds: xr.Dataset, where: dict, expected: dict) -> None:
 
 def assert_same_numbers(a: xr.Dataset, b: xr.Dataset) -> None:
     assert a.sizes == b.sizes
-    for name in ALL_METRICS:
+    for name in ALL_VARIABLES:
         if name in a:
             x, y = a[name].transpose(*b[name].dims).values, b[name].values
             if x.dtype.kind in "USO":
@@ -159,7 +165,7 @@ def test_numbers_independent_of_workers_and_order(client):
 def test_graph_family_axis(client):
     ds = sweep(BASE, {"n_agents": [4, 7]}, graph="ring", seeds=1, client=client,
                metrics=["ms_ratio", "final_gain", "theorem"])
-    assert set(ds.data_vars) == {"ms_ratio", "final_gain", "theorem", "done"}
+    assert set(ds.data_vars) == {"ms_ratio", "final_gain", *FLAGS, "done"}
     (seed,) = seeds_of(BASE.seed, 1)
     for n in (4, 7):
         # c0 = 1 (a scalar in to_dict) follows the agent count; replace() would keep 6 entries
@@ -233,17 +239,13 @@ def test_resume_after_partial_run_recomputes_nothing(client, tmp_path):
     n = full.attrs["n_cells"]
     done_before = int(partial["done"].sum())
     assert 3 <= done_before < n and partial.attrs["complete"] == 0
-    assert_same_numbers(partial.where(partial["done"]).drop_vars("theorem"),
-                        full.where(partial["done"]).drop_vars("theorem"))
+    assert_same_numbers(partial.where(partial["done"]), full.where(partial["done"]))
     # mark every stored cell: a resumed sweep that recomputed one would overwrite its mark
     group = zarr.open_group(str(store), mode="r+")
-    table = np.asarray(group["table"][...])  # (*grid, column): done, then the metrics
-    column = list(group.attrs["columns"]).index("rate")
-    stored = table[..., 0] == 1.0
+    stored = np.asarray(group["done"][...])  # one array per variable, as the Dataset's
     assert stored.sum() == done_before
     marks = np.where(stored, 1e6 + np.arange(stored.size).reshape(stored.shape), np.nan)
-    table[..., column] = np.where(stored, marks, table[..., column])
-    group["table"][...] = table
+    group["rate"][...] = np.where(stored, marks, group["rate"][...])
 
     calls = []
     resumed = sweep(BASE, axes, store=store, progress=lambda d, t: calls.append(d), **kwargs)
