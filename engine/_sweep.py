@@ -9,9 +9,10 @@ returns an :class:`xarray.Dataset` with one dimension per axis plus ``seed``.
 Cell k's numbers are those of ``engine.simulate(cell_scenario)`` bit for bit, whatever the number
 of workers, the batching of cells into tasks or the order they finish in: a task receives only
 its cells' scenario JSON, and the engine's paths depend on (seed, path index) alone. With
-``store=`` every finished cell is written to a zarr store as it arrives (its numbers and its
-``done`` flag in one atomic chunk write), so an interrupted sweep resumes from the store without
-recomputing a finished cell.
+``store=`` every finished cell is written to a zarr store as it arrives (its numbers' chunks,
+then its ``done`` flag's), so an interrupted sweep resumes from the store without recomputing a
+finished cell. The store is the returned Dataset itself (``engine._sweep_store``):
+``xarray.open_zarr(store)`` gives it back.
 
 distributed, xarray and zarr are imported lazily: ``import engine`` stays fast.
 """
@@ -667,7 +668,7 @@ def sweep(scenario: Scenario, axes: Mapping[str, Sequence], *, seeds: int = 1,
 
         >>> ds = sweep(engine.Scenario(T=5.0), {"gamma": [0.0, 1.0], "noise_scale": [0.5, 1.5]},
         ...            seeds=4, store="gamma-noise.zarr")          # doctest: +SKIP
-        >>> ds["consensus_fraction"].mean("seed")                 # doctest: +SKIP
+        >>> (ds["fall"] >= AGREE_FALL).mean("seed")               # doctest: +SKIP
 
     Parameters
     ----------
@@ -703,10 +704,12 @@ def sweep(scenario: Scenario, axes: Mapping[str, Sequence], *, seeds: int = 1,
     Returns
     -------
     xarray.Dataset
-        Dimensions: the axes in order, then ``seed`` (coordinate: the seeds used). Variables
-        (shape = the grid): the metrics (float64; ``theorem`` str) and ``done`` (bool).
-        Attributes: ``spec`` (JSON), ``graph``, ``tolerance``, ``n_cells``, ``n_done``,
-        ``complete`` (0/1), ``elapsed`` (s).
+        Dimensions: the axes in order, then ``seed`` (coordinate: the seeds used), with
+        ``long_name`` and ``units``. Variables (shape = the grid): the metrics (float64, with
+        ``long_name`` and ``units``), the metric ``theorem`` as one boolean ``applies_<key>``
+        per key of :data:`THEOREM_KEYS`, and ``done`` (bool). Attributes: ``format``,
+        ``spec`` (JSON), ``graph``, ``tolerance``, ``n_cells``, ``n_done``, ``complete``
+        (0/1), ``elapsed`` (s).
 
     Raises
     ------
