@@ -213,6 +213,25 @@ def open_store(path: str | os.PathLike):
     return ds
 
 
+def _write_all(writes: list) -> None:
+    """``array[region] = values`` for every triple, concurrently on zarr's event loop (one
+    round trip instead of one per array: the variables' chunks are small files); one by one
+    where zarr's internals differ."""
+    try:
+        import asyncio
+
+        from zarr.core.sync import sync
+
+        async def gather():
+            await asyncio.gather(*(array._async_array.setitem(region, values)
+                                   for array, region, values in writes))
+
+        sync(gather())
+    except (ImportError, AttributeError):
+        for array, region, values in writes:
+            array[region] = values
+
+
 class Store:
     """The zarr store of a sweep: the Dataset of :func:`dataset`, written by xarray, then
     filled cell by cell.
@@ -232,6 +251,9 @@ class Store:
         self.path = path
         self.spec = spec
         self.group = zarr.open_group(str(path), mode="r+", zarr_format=2)
+        # opened once: opening an array reads its metadata files
+        self.arrays = {name: self.group[name] for name, _, _ in _variables(spec)}
+        self.arrays["done"] = self.group["done"]
         self.table = table
         self.chunks = chunks(spec.shape)
 
@@ -287,15 +309,15 @@ class Store:
                                                                     strict=True))
                    for block in blocks]
         done = self.table[..., 0] == 1.0
+        writes = []
         for name, column, bit in _variables(self.spec):
             values = self.table[..., column]
             if bit is not None:
                 codes = np.where(done, np.nan_to_num(values, nan=0.0), 0.0).astype(np.int64)
                 values = (codes >> bit & 1).astype(bool)
-            for region in regions:
-                self.group[name][region] = values[region]
-        for region in regions:
-            self.group["done"][region] = done[region]
+            writes += [(self.arrays[name], region, values[region]) for region in regions]
+        _write_all(writes)
+        _write_all([(self.arrays["done"], region, done[region]) for region in regions])
 
     def finish(self, ds) -> None:
         """Record the returned Dataset's counts (and elapsed time) in the store's attributes
