@@ -9,10 +9,10 @@ returns an :class:`xarray.Dataset` with one dimension per axis plus ``seed``.
 Cell k's numbers are those of ``engine.simulate(cell_scenario)`` bit for bit, whatever the number
 of workers, the batching of cells into tasks or the order they finish in: a task receives only
 its cells' scenario JSON, and the engine's paths depend on (seed, path index) alone. With
-``store=`` every finished cell is written to a zarr store as it arrives (its numbers' chunks,
-then its ``done`` flag's), so an interrupted sweep resumes from the store without recomputing a
-finished cell. The store is the returned Dataset itself (``engine._sweep_store``):
-``xarray.open_zarr(store)`` gives it back.
+``store=`` finished cells are written to a zarr store as they arrive (at most every
+:data:`STORE_WRITE_SECONDS`; their numbers' chunks, then their ``done`` flags'), so an
+interrupted sweep resumes from the store without recomputing a stored cell. The store is the
+returned Dataset itself (``engine._sweep_store``): ``xarray.open_zarr(store)`` gives it back.
 
 distributed, xarray and zarr are imported lazily: ``import engine`` stays fast.
 """
@@ -63,6 +63,9 @@ TASK_WORK = 6_000_000
 #: At most this many cells per task, and at least this many tasks per worker.
 MAX_TASK_CELLS = 64
 TASKS_PER_WORKER = 4
+#: Least time between two writes of finished cells to the store (a write rewrites one chunk of
+#: every variable); a cancel, Ctrl-C, an error or the end writes what is left at once.
+STORE_WRITE_SECONDS = 0.25
 #: Numba threads per task on LocalCluster workers (one worker process per core, one thread
 #: each: workers × threads = cores). Read by the task, which sets it for its own thread; a
 #: ``NUMBA_NUM_THREADS`` set by the Nanny would come too late (see :func:`_limit_numba_threads`).
@@ -615,6 +618,8 @@ def _execute(client, spec, todo, rows, book, progress, cancel, max_task_cells) -
     del futures  # as_completed holds them; a task's future is dropped once it is stored
     n_done = spec.n_cells - len(todo)
     wait = 0.001
+    unwritten: list[int] = []  # finished cells not in the store yet
+    last_write = -math.inf  # the first batch is written at once
     try:
         while not pending.is_empty():
             if cancel is not None and cancel.is_set():
@@ -636,8 +641,12 @@ def _execute(client, spec, todo, rows, book, progress, cancel, max_task_cells) -
                     rows[k, 0] = 1.0
                     finished.append(k)
             n_done += len(finished)
-            if book is not None and finished:
-                book.write(finished)  # before any error below: the batch's good cells stay
+            unwritten += finished
+            if book is not None and unwritten and (
+                    failed or pending.is_empty()
+                    or time.monotonic() - last_write >= STORE_WRITE_SECONDS):
+                book.write(unwritten)  # before any error below: the batch's good cells stay
+                unwritten, last_write = [], time.monotonic()
             if failed:
                 failed[0].result()  # re-raises the cell's exception with its traceback
                 raise EngineError(f"sweep task {failed[0].key} ended with status "
@@ -645,6 +654,8 @@ def _execute(client, spec, todo, rows, book, progress, cancel, max_task_cells) -
             if progress is not None:
                 progress(n_done, spec.n_cells)
     finally:
+        if book is not None and unwritten:  # a cancel, Ctrl-C or error: store what finished
+            book.write(unwritten)
         with pending.lock:
             unfinished = list(pending.futures)
         if unfinished:

@@ -128,6 +128,31 @@ def test_partial_store_counts_what_is_done(client, tmp_path):
     assert np.isfinite(back["fall"].values[done]).all()
 
 
+def test_cells_held_back_by_the_write_interval_reach_the_store_on_stop(client, tmp_path,
+                                                                      monkeypatch):
+    # with writes held back, only the first batch is written while cells run: the cells
+    # finished after it must still be in the store once a stop ends the sweep
+    monkeypatch.setattr(_sweep, "STORE_WRITE_SECONDS", 1e9)
+    store = tmp_path / "held.zarr"
+
+    class StopAfter:
+        flag = False
+
+        def __call__(self, done, total):
+            self.flag = self.flag or done >= 4
+
+        def is_set(self):
+            return self.flag
+
+    stop = StopAfter()
+    spec = _sweep.SweepSpec.build(BASE.replace(T=2.0), {"gamma": [0.0, 0.5, 1.0, 1.5]},
+                                  seeds=12)
+    ds = _sweep.run_sweep(spec, client=client, store=store, progress=stop, cancel=stop,
+                          max_task_cells=1)
+    assert 4 <= int(ds["done"].sum()) < spec.n_cells
+    xr.testing.assert_identical(_sweep.open_store(store), ds)
+
+
 def listening_sockets() -> list[tuple[int, str, int]]:
     """(pid, address, port) of every listening inet socket of this process and its children."""
     me = psutil.Process()
