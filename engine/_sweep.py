@@ -704,7 +704,8 @@ def sweep(scenario: Scenario, axes: Mapping[str, Sequence], *, seeds: int = 1,
         in-process LocalCluster of one worker process per core (one thread, one numba thread
         each), closed at the end. A str is a scheduler address (``"tcp://host:8786"``).
     store : path or None
-        A zarr store (directory). Finished cells are written as they arrive; if the store
+        A zarr store (directory). Finished cells are written as they arrive (at most every
+        :data:`STORE_WRITE_SECONDS`, all of them when the sweep ends or stops); if the store
         exists with the same spec, its finished cells are kept and only the others are run;
         a different spec raises :class:`~engine.ScenarioError` (field ``"store"``).
     progress : callable or None
