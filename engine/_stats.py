@@ -4,9 +4,12 @@ Everything here is merged batch by batch (block by block where the result depend
 in path order, so it is the same for any thread count or batching, and its memory does not
 grow with the number of paths. Used by :mod:`engine.simulate`; see ``docs/TRUST.md``.
 
-* :class:`RunningMoments` — count, mean and centred sum of squares per record, blocks merged
-  with the update of Chan, Golub & LeVeque ("Algorithms for computing the sample variance",
-  The American Statistician 37(3), 1983): no cancellation of Σv² − (Σv)²/n.
+* :class:`RunningMoments` — count, mean and centred sums of squares and cubes per record,
+  blocks merged with the update of Chan, Golub & LeVeque ("Algorithms for computing the sample
+  variance", The American Statistician 37(3), 1983) and its third-moment form (P. Pébay,
+  "Formulas for robust, one-pass parallel computation of covariances and arbitrary-order
+  statistical moments", Sandia report SAND2008-6212): no cancellation of Σv² − (Σv)²/n.
+  Its :meth:`~RunningMoments.interval` is the skewness-corrected :func:`skewed_interval`.
 * :class:`TopValues` — the largest ``k + 1`` values per record and quantity, for Hill's tail
   index and the share of the largest path.
 * :class:`GroupSums` — sums over the paths p ≡ g (mod :data:`N_GROUPS`), for the jackknife
@@ -22,7 +25,7 @@ from collections.abc import Callable
 import numpy as np
 import scipy.stats
 
-from . import _kernels
+from . import _kernels, _stats_kernels
 
 #: Confidence level of every interval of a :class:`~engine.Result`.
 CI_LEVEL = 0.95
@@ -63,19 +66,28 @@ def t_quantile(n: int, level: float = CI_LEVEL) -> float:
 
 
 class RunningMoments:
-    """Count, mean and centred sum of squares (M2) of per-path values, shape ``shape``."""
+    """Count, mean and centred sums of squares (M2) and, with ``third``, of cubes (M3) of
+    per-path values, shape ``shape``."""
 
-    def __init__(self, shape: tuple[int, ...]):
+    def __init__(self, shape: tuple[int, ...], third: bool = False):
         self.count = 0
         self.mean = np.zeros(shape)
         self.m2 = np.zeros(shape)
+        self.m3 = np.zeros(shape) if third else None
 
-    def merge(self, count: int, mean: np.ndarray, m2: np.ndarray) -> None:
-        """Add a group of ``count`` values with mean ``mean`` and centred sum of squares ``m2``."""
+    def merge(self, count: int, mean: np.ndarray, m2: np.ndarray,
+              m3: np.ndarray | None = None) -> None:
+        """Add a group of ``count`` values with mean ``mean``, centred sum of squares ``m2`` and
+        (when this keeps them) centred sum of cubes ``m3``."""
         if count == 0:
             return
         total = self.count + count
         delta = mean - self.mean
+        if self.m3 is not None:
+            # Pébay (2008) eq. (2.3) for p = 3; it reads the M2 from before the merge
+            self.m3 = (self.m3 + m3
+                       + delta ** 3 * (self.count * count * (self.count - count) / total ** 2)
+                       + 3.0 * delta * (self.count * m2 - count * self.m2) / total)
         self.mean = self.mean + delta * (count / total)
         self.m2 = self.m2 + m2 + delta * delta * (self.count * count / total)
         self.count = total
@@ -87,13 +99,61 @@ class RunningMoments:
         variance = np.maximum(self.m2, 0.0) / (self.count - 1)
         return t_quantile(int(self.count), level) * np.sqrt(variance / self.count)
 
+    def interval(self, nonnegative: bool, level: float = CI_LEVEL) -> np.ndarray:
+        """(2, ...) :func:`skewed_interval` of the mean (the t interval without ``third``)."""
+        m3 = self.m3 if self.m3 is not None else np.zeros(self.mean.shape)
+        return skewed_interval(self.count, self.mean, self.m2, m3, nonnegative, level)
 
-def interval(centre: np.ndarray, half_width: np.ndarray, nonnegative: bool) -> np.ndarray:
-    """(2, ...) lower and upper bounds; a mean of non-negative values has its lower bound ≥ 0."""
-    low = centre - half_width
+
+def skewness(count: int, m2: np.ndarray, m3: np.ndarray) -> np.ndarray:
+    """Sample skewness γ̂ = (M3/n) / (M2/n)^{3/2}: 0 where the values do not spread (or n < 3),
+    clipped to the largest a sample of n values can have, (n − 2)/√(n − 1), which rounding of
+    nearly constant values could otherwise exceed."""
+    if count < 3:
+        return np.zeros(np.shape(m2))
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        gamma = (m3 / count) / (np.maximum(m2, 0.0) / count) ** 1.5
+    bound = (count - 2) / math.sqrt(count - 1)
+    return np.clip(np.where(np.isfinite(gamma), gamma, 0.0), -bound, bound)
+
+
+def skewed_interval(count: int, mean: np.ndarray, m2: np.ndarray, m3: np.ndarray,
+                    nonnegative: bool, level: float = CI_LEVEL) -> np.ndarray:
+    """(2, ...) lower and upper bounds for E v from n values' mean, M2 and M3.
+
+    Hall's skewness-removing transformation of the Studentized mean T = √n (v̄ − μ)/s
+    (P. Hall, "On the removal of skewness by transformation", JRSS B 54(1), 1992):
+    g(T) = T + aT² + a²T³/3 + b with a = γ̂/(3√n), b = γ̂/(6√n) is monotone, with the inverse
+    g⁻¹(x) = ((1 + 3a(x − b))^{1/3} − 1)/a, and gives [v̄ − g⁻¹(c)·s/√n, v̄ − g⁻¹(−c)·s/√n],
+    longer on the side of the skew. The critical value c = t_{n−1} + γ̂²·z(z⁴ + 2z² − 3)/(18n)
+    (z the normal quantile) adds to Student's the skewness part of the n⁻¹ term of the
+    two-sided Edgeworth expansion of T (Hall, *The Bootstrap and Edgeworth Expansion*,
+    Springer 1992, §2.6: q₂(x) = x{κ(x² − 3)/12 − γ²(x⁴ + 2x² − 3)/18 − (x² + 3)/4}); its
+    last part is in Student's quantile, and the kurtosis part, which would only narrow, is
+    left out (its estimate from ~100 skewed values is unreliable). Without skew (γ̂ = 0) this
+    is the t interval. NaN for n < 2; a mean of non-negative values has its lower bound ≥ 0.
+    """
+    if count < 2:
+        nan = np.full(np.shape(mean), np.nan)
+        return np.stack([nan, nan])
+    n = float(count)
+    se = np.sqrt(np.maximum(m2, 0.0) / (n - 1) / n)
+    gamma = skewness(count, m2, m3)
+    z = float(scipy.stats.norm.ppf(0.5 + level / 2))
+    c = t_quantile(int(count), level) + gamma * gamma * z * (z ** 4 + 2 * z * z - 3) / (18 * n)
+    a = gamma / (3.0 * math.sqrt(n))
+    b = gamma / (6.0 * math.sqrt(n))
+    skewed = np.abs(a) > 1e-12
+    safe_a = np.where(skewed, a, 1.0)
+
+    def inverse(x: np.ndarray) -> np.ndarray:
+        return np.where(skewed, (np.cbrt(1.0 + 3.0 * a * (x - b)) - 1.0) / safe_a, x - b)
+
+    low = mean - inverse(c) * se
+    high = mean - inverse(-c) * se
     if nonnegative:
         low = np.maximum(low, 0.0)
-    return np.stack([low, centre + half_width])
+    return np.stack([low, high])
 
 
 class TopValues:
@@ -169,3 +229,14 @@ class GroupSums:
         """(G, R): each group's mean by record."""
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.ascontiguousarray((self.sums / self.counts).T)
+
+def block_third_moments(traces: np.ndarray, ok: np.ndarray, means: np.ndarray,
+                        first_column: int, split: Split = _whole) -> np.ndarray:
+    """(B, R, J): per block, Σ over its paths ``ok`` (B·L,) of (v − the block's mean)³ for the
+    columns [first_column, first_column + J) of ``traces`` (B, R, q, L); ``means`` (B, R, J)
+    (record ranges through ``split``)."""
+    out = np.zeros(means.shape)
+    means = np.ascontiguousarray(means, dtype=float)
+    split(lambda lo, hi: _stats_kernels.block_third_moments(traces, ok, means, first_column,
+                                                            lo, hi, out), means.shape[1])
+    return out

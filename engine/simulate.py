@@ -549,8 +549,8 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
     total_dis = np.zeros(R)
     # per-path |ϑ|² and Σ_i (x_ik − x_1k)²: moments for the intervals, largest values for the
     # tail diagnostics, |ϑ|² by path group for the jackknife of fitted rates
-    moments = _stats.RunningMoments((R, 1 + n))
-    gain_moments = _stats.RunningMoments((R, N))
+    moments = _stats.RunningMoments((R, 1 + n), third=True)
+    gain_moments = _stats.RunningMoments((R, N), third=True)
     top = _stats.TopValues(_stats.tail_k_store(scenario.n_paths), (R, 1 + n))
     groups = _stats.GroupSums(R)
     keep_exact = scenario.n_paths <= EXACT_QUANTILE_MAX_PATHS
@@ -616,14 +616,16 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
         ran = diverged_step >= -1
         ok = diverged_step == -1
         counts = ok.reshape(size, L).sum(axis=1)
+        trace_m3, gain_m3 = _block_third_moments(traces, ok, counts, acc_trace[:size],
+                                                 acc_gain[:size], n, prep.n_band, split)
         for g in range(size):  # merge in block order: thread-count independent
             total_rel += acc_rel[g]
             total_gain += acc_gain[g]
             total_dis += acc_trace[g, :, 0, 0]
             count = int(counts[g])
             if count:
-                moments.merge(count, acc_trace[g, :, 1], acc_trace[g, :, 2])
-                gain_moments.merge(count, acc_gain[g] / count, acc_gain_m2[g])
+                moments.merge(count, acc_trace[g, :, 1], acc_trace[g, :, 2], trace_m3[g])
+                gain_moments.merge(count, acc_gain[g] / count, acc_gain_m2[g], gain_m3[g])
         if not top_at_end:
             top.add(traces, ok, split)
         groups.add(traces, ok, block * L, 0, split)
@@ -671,11 +673,25 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
             return
 
 
+def _block_third_moments(traces, ok, counts, acc_trace, acc_gain, n, n_band, split):
+    """Per block of the batch, the centred sums of cubes (B, R, 1 + n) of |ϑ|² and the
+    component errors and (B, R, N) of the gains, about the blocks' means, from the per-path
+    traces; the traces hold the gains of the first ``n_band`` agents only, so the others' stay
+    0 (their intervals are then the t intervals)."""
+    trace_m3 = _stats.block_third_moments(traces, ok, acc_trace[:, :, 1, :], 0, split)
+    gain_m3 = np.zeros(acc_gain.shape)
+    if n_band:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            gain_means = acc_gain[:, :, :n_band] / counts[:, None, None]
+        gain_m3[:, :, :n_band] = _stats.block_third_moments(traces, ok, gain_means, 1 + n,
+                                                            split)
+    return trace_m3, gain_m3
+
+
 def _trust_fields(scenario, total_rel, total_gain, total_dis, n_used, moments, gain_moments,
                   top, groups) -> dict:
     """Intervals, tail diagnostics and path-group means of a (partial) result."""
     scale = 1.0 / n_used if n_used else np.nan
-    spread = moments.half_width()
     component_sum = total_rel.sum(axis=1)
     k = _stats.tail_k(n_used, scenario.n_paths)
     top_values = top.sorted()
@@ -688,15 +704,22 @@ def _trust_fields(scenario, total_rel, total_gain, total_dis, n_used, moments, g
         share = np.where(sums > 0.0, top_values[0] / sums, np.nan)
     heavy = alpha < _stats.heavy_tail_threshold(k)  # NaN compares False
     return dict(
-        ms_disagreement_ci=_stats.interval(total_dis * scale, spread[:, 0], True),
-        component_error_ci=_stats.interval(component_sum * scale, spread[:, 1:], True),
-        mean_gain_ci=_stats.interval(total_gain * scale, gain_moments.half_width(), False),
+        ms_disagreement_ci=_interval(moments, total_dis * scale, np.s_[:, 0], True),
+        component_error_ci=_interval(moments, component_sum * scale, np.s_[:, 1:], True),
+        mean_gain_ci=_interval(gain_moments, total_gain * scale, np.s_[:, :], False),
         disagreement_tail_index=alpha[:, 0].copy(), component_tail_index=alpha[:, 1:].copy(),
         disagreement_top_share=share[:, 0].copy(), component_top_share=share[:, 1:].copy(),
         disagreement_heavy_tailed=heavy[:, 0].copy(), component_heavy_tailed=heavy[:, 1:].copy(),
         tail_k=int(k), ms_disagreement_by_group=groups.means(),
         n_paths_by_group=groups.counts.copy(), ci_level=_stats.CI_LEVEL,
     )
+
+
+def _interval(moments, centre, part, nonnegative) -> np.ndarray:
+    """The skewness-corrected interval (engine._stats.skewed_interval) of columns ``part`` of
+    ``moments``, about the plotted mean ``centre`` (its rounding, not the merged mean's)."""
+    return _stats.skewed_interval(moments.count, centre, moments.m2[part], moments.m3[part],
+                                  nonnegative)
 
 
 def _make_result(scenario, prep, t, total_rel, total_gain, total_disagreement, quantiles,
