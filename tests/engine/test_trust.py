@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib
 import math
+import warnings
 
 import numba
 import numpy as np
@@ -28,12 +29,28 @@ TRUST_ARRAYS = ("ms_disagreement_ci", "component_error_ci", "mean_gain_ci",
 
 
 def _numpy_interval(values: np.ndarray, nonnegative: bool) -> np.ndarray:
-    """(2, ...) t-interval over axis 0 of per-path values, written from the textbook formula."""
+    """(2, ...) Hall's skewness-corrected interval over axis 0 of per-path values, written from
+    the formulas (P. Hall, JRSS B 54(1), 1992, and the γ² part of the n⁻¹ Edgeworth term) with
+    NumPy's and SciPy's own moments: T = √n(v̄ − μ)/s, g(T) = T + aT² + a²T³/3 + b,
+    a = γ/(3√n), b = γ/(6√n), the interval v̄ − g⁻¹(±c) s/√n."""
     n = values.shape[0]
     mean = values.mean(axis=0)
-    half = scipy.stats.t.ppf(0.975, n - 1) * values.std(axis=0, ddof=1) / math.sqrt(n)
-    low = np.maximum(mean - half, 0.0) if nonnegative else mean - half
-    return np.stack([low, mean + half])
+    s = values.std(axis=0, ddof=1)
+    with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # constant columns: NaN, set to 0
+        gamma = np.nan_to_num(scipy.stats.skew(values, axis=0, bias=True))
+    gamma = np.where(s > 1e-12 * np.abs(mean), gamma, 0.0)  # constant columns: no skew
+    z = scipy.stats.norm.ppf(0.975)
+    c = scipy.stats.t.ppf(0.975, n - 1) + gamma ** 2 * z * (z ** 4 + 2 * z ** 2 - 3) / (18 * n)
+    a, b = gamma / (3 * math.sqrt(n)), gamma / (6 * math.sqrt(n))
+    ends = []
+    for x in (c, -c):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            root = (np.cbrt(1 + 3 * a * (x - b)) - 1) / a
+        ends.append(np.where(a != 0, root, x - b))
+    low, high = mean - ends[0] * s / math.sqrt(n), mean - ends[1] * s / math.sqrt(n)
+    low = np.maximum(low, 0.0) if nonnegative else low
+    return np.stack([low, high])
 
 
 # ---- intervals against NumPy on the same paths ---------------------------------------------
@@ -41,8 +58,9 @@ def _numpy_interval(values: np.ndarray, nonnegative: bool) -> np.ndarray:
 
 @pytest.mark.parametrize(("scheme", "noise"), [("euler", "common"), ("implicit", "independent")])
 def test_intervals_equal_numpy_over_the_sample_paths(scheme, noise):
-    """All 50 paths kept as sample paths (two or more blocks, merged by Chan's update): the
-    intervals must equal the t-interval computed by NumPy from those paths' states."""
+    """All 50 paths kept as sample paths (two or more blocks, merged by Chan's and Pébay's
+    updates): the intervals must equal Hall's interval computed by NumPy from those paths'
+    states."""
     scenario = presets.paper_directed(T=0.3, record_every=10, n_paths=50, n_sample_paths=50,
                                       scheme=scheme, noise=noise, seed=3)
     assert math.ceil(50 / simulate_module.block_lanes(scenario)) >= 2
@@ -59,11 +77,12 @@ def test_intervals_equal_numpy_over_the_sample_paths(scheme, noise):
         assert got.shape == reference.shape, name
         scale = np.abs(reference).max(axis=0, keepdims=True) + 1e-300
         assert np.allclose(got / scale, reference / scale, rtol=0, atol=1e-12), name
-    # the centre is the plotted curve: [max(m − h, 0), m + h]
-    half = result.ms_disagreement_ci[1] - result.ms_disagreement
-    assert np.all(half[1:] > 0)
-    assert np.allclose(result.ms_disagreement_ci[0],
-                       np.maximum(result.ms_disagreement - half, 0.0), rtol=1e-14, atol=0)
+    # the plotted curve lies inside, and the skew of squared errors lengthens the upper side
+    low, high = result.ms_disagreement_ci
+    assert np.all(low[1:] < result.ms_disagreement[1:])
+    assert np.all(result.ms_disagreement[1:] < high[1:])
+    upper, lower = high - result.ms_disagreement, result.ms_disagreement - low
+    assert np.mean(upper[1:] > lower[1:]) > 0.9
     assert np.all(result.mean_gain_ci[0] <= result.mean_gain)
     assert np.all(result.mean_gain <= result.mean_gain_ci[1])
     assert np.all(result.mean_gain_ci[1, 1:] > result.mean_gain_ci[0, 1:])   # gains do spread
@@ -298,25 +317,93 @@ def test_exact_moment_refuses_nonlinear_closed_loops():
         engine.exact_second_moment(presets.paper_undirected(), [0.1])
 
 
-@pytest.mark.parametrize("noise", ["common", "independent"])
-def test_intervals_cover_the_exact_second_moment(noise):
-    """The 95 % interval of E|ϑ|² at t = 0.1, 0.25, 0.5 covers the exact value (moment ODE) in
-    90–99 % of 300 independent seeds (100 paths each; measured 94.7/96.3/95.3 % common,
-    96.3/94.0/94.3 % independent). Euler's weak bias at dt = 1e-3 is ~1e-3 of the value, far
-    inside the half-widths of 5–13 %."""
-    scenario = _frozen_gains(noise=noise)
+def interval_coverage(noise: str, seeds) -> tuple[np.ndarray, np.ndarray]:
+    """(t, coverage (R, 1 + n)): the share of ``seeds`` (one run of 100 paths each, T = 4, a
+    record every 0.05) whose ``ms_disagreement_ci`` and ``component_error_ci`` contain the
+    exact E|ϑ|² and Σ_i E(x_ik − x_1k)² (moment equation) at each record. Euler's weak bias at
+    dt = 1e-3 is under 0.5 % of the value, against half-widths of 7–40 %."""
+    scenario = _frozen_gains(noise=noise, T=4.0)
     exact = None
     covered = []
-    for seed in range(300):
+    for seed in seeds:
         result = engine.simulate(scenario.replace(seed=seed))
         if exact is None:
-            rows = [_at(result, t) for t in (0.1, 0.25, 0.5)]
-            exact = engine.exact_second_moment(scenario, result.t[rows])
-        low, high = result.ms_disagreement_ci[:, rows]
-        covered.append((low <= exact) & (exact <= high))
-        assert not result.disagreement_heavy_tailed[rows].any()
-    coverage = np.mean(covered, axis=0)
-    assert np.all((coverage >= 0.90) & (coverage <= 0.99)), coverage
+            exact = np.column_stack([
+                engine.exact_second_moment(scenario, result.t),
+                engine.exact_second_moment(scenario, result.t, quantity="component_error")])
+        ci = np.concatenate([result.ms_disagreement_ci[:, :, None], result.component_error_ci],
+                            axis=2)
+        covered.append((ci[0] <= exact) & (exact <= ci[1]))
+    return result.t, np.mean(covered, axis=0)
+
+
+@pytest.mark.parametrize("noise", ["common", "independent"])
+def test_intervals_cover_the_exact_second_moment(noise):
+    """300 seeds (2000–2299), 100 paths: at every record with t > 0 (at t = 0 every path is
+    x(0)), E|ϑ|² and both component curves are covered in 90–99 % of the seeds (the band is
+    ±3 standard errors of a 300-seed share), and 94–96.5 % on average over the records. The
+    Student-t interval fails it: 88–90 % at t = 4 on the second component (measured)."""
+    t, coverage = interval_coverage(noise, range(2000, 2300))
+    assert t[-1] == pytest.approx(4.0) and t.size == 81
+    late = coverage[1:]
+    assert np.all((late >= 0.90) & (late <= 0.99)), (late.min(axis=0), late.max(axis=0))
+    assert np.all((late.mean(axis=0) >= 0.94) & (late.mean(axis=0) <= 0.965)), late.mean(axis=0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("noise", ["common", "independent"])
+def test_intervals_cover_at_every_record_over_2000_seeds(noise):
+    """The promise of docs/TRUST.md: 93–97 % at every record (t = 0.05 … 4) with 100 paths,
+    over 2,000 seeds (0–1999; the standard error of a share is 0.5 %). Measured 94.2–96.45 %
+    (common) and 94.2–96.35 % (independent); the t interval covered 89.0 % (common, second
+    component, t = 3.8) and 90.3 % (independent, t = 4) on the first 1,000 of these seeds."""
+    _, coverage = interval_coverage(noise, range(2000))
+    late = coverage[1:]
+    assert np.all((late >= 0.93) & (late <= 0.97)), (late.min(axis=0), late.max(axis=0))
+
+
+def test_third_moments_merge_to_those_of_the_whole_sample():
+    """Blocks of uneven sizes (one of a single value, an empty one), merged in order with
+    Pébay's update, give the count, mean and centred sums of squares and cubes of the whole
+    sample; the kernel's per-block cubes equal NumPy's; and the interval of values without
+    skew is the t interval (seed 5)."""
+    rng = np.random.default_rng(5)
+    values = rng.lognormal(0.0, 1.0, size=(257, 3, 2))
+    values[:, 0, 0] = 7.0 + rng.normal(0, 1e-9, 257)      # nearly constant: no spurious skew
+    moments = _stats.RunningMoments((3, 2), third=True)
+    for chunk in np.split(np.arange(257), [1, 1, 40, 41, 200]):
+        part = values[chunk]
+        if part.shape[0] == 0:
+            continue
+        mean = part.mean(axis=0)
+        moments.merge(part.shape[0], mean, ((part - mean) ** 2).sum(axis=0),
+                      ((part - mean) ** 3).sum(axis=0))
+    dev = values - values.mean(axis=0)
+    assert moments.count == 257
+    assert np.allclose(moments.mean, values.mean(axis=0), rtol=1e-13)
+    assert np.allclose(moments.m2, (dev ** 2).sum(axis=0), rtol=1e-11)
+    assert np.allclose(moments.m3[:, 1], (dev ** 3).sum(axis=0)[:, 1], rtol=1e-10)
+    assert np.allclose(moments.m3[1:], (dev ** 3).sum(axis=0)[1:], rtol=1e-10)
+    got = moments.interval(True)
+    assert np.allclose(got, _numpy_interval(values, True), rtol=1e-9)
+    assert np.abs(_stats.skewness(257, moments.m2, moments.m3)[0, 0]) < 0.5
+    # a block's cubes from the traces layout (B, R, q, L), some lanes left out
+    traces = rng.lognormal(size=(3, 4, 5, 16))
+    ok = rng.random(48) < 0.7
+    mask = ok.reshape(3, 1, 1, 16)
+    means = np.where(mask, traces, 0).sum(axis=-1)[:, :, 1:4] / mask.sum(axis=-1)[:, :, :1]
+    cubes = _stats.block_third_moments(traces, ok, means, 1)
+    want = (np.where(mask, traces[:, :, 1:4] - means[..., None], 0.0) ** 3).sum(axis=-1)
+    assert np.allclose(cubes, want, rtol=1e-12)
+    # no skew: the t interval; skewed: longer above
+    sym = np.array([-1.0, 0.0, 1.0] * 10)
+    mean, m2 = sym.mean(), ((sym - sym.mean()) ** 2).sum()
+    low, high = _stats.skewed_interval(30, np.array(mean), np.array(m2), np.array(0.0), False)
+    half = scipy.stats.t.ppf(0.975, 29) * sym.std(ddof=1) / math.sqrt(30)
+    assert low == pytest.approx(mean - half, abs=1e-15) and high == pytest.approx(half)
+    skewed = values[:, 2, 1]
+    low, high = _numpy_interval(skewed, False)
+    assert high - skewed.mean() > 1.2 * (skewed.mean() - low)
 
 
 # ---- the fitted rate's interval ------------------------------------------------------------
@@ -425,6 +512,100 @@ def test_step_difference_shrinks_at_the_strong_order(scheme, order, low, high):
     assert checks[-1].ok and checks[-1].message.startswith("dt looks fine")
 
 
+def _weak_case(dt: float) -> engine.Scenario:
+    """The case of issue 18: 5 agents, an oscillator A = [[0, 1], [−1, −0.1]] with
+    C = diag(0.2, 0.5), undirected protocol with Γ = 0 (a linear closed loop), x(0) fixed,
+    T = 4, Euler."""
+    x0 = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.5], [0.5, -1.0], [0.2, 0.3]])
+    return engine.Scenario(A=[[0.0, 1.0], [-1.0, -0.1]], B=[[0.0], [1.0]],
+                           C=np.diag([0.2, 0.5]), adjacency=engine.graphs.ring_graph(5),
+                           protocol="undirected", Gamma=np.zeros((2, 2)), c0=1.0, x0=x0, T=4.0,
+                           dt=dt, scheme="euler", seed=3)
+
+
+def _euler_weak_error(scenario: engine.Scenario, t: np.ndarray, reference) -> float:
+    """max over the times t (> 0) of |E_h|ϑ|² / E|ϑ|² − 1|, where E_h is the Euler scheme's own
+    second moment, exact by the recursion M ← (I + h𝒜) M (I + h𝒜)ᵀ + h Σ_l 𝒞_l M 𝒞_lᵀ (𝒜 read
+    off the NumPy reference closed loop, as in _moment_ode_reference), and E the SDE's
+    (engine.exact_second_moment, itself held to the moment ODE above)."""
+    N, n, h = scenario.n_agents, scenario.n_states, scenario.dt
+    gains = engine.protocol_gains(scenario)
+    basis = np.eye(N * n).reshape(N * n, N, n)
+    c = np.broadcast_to(np.asarray(scenario.c0, float), (N * n, N)).copy()
+    f, *_ = reference.closed_loop(basis, c, 0.0, A=scenario.A, B=scenario.B, K=gains.K,
+                                  P=gains.P, Gamma=gains.Gamma, W=scenario.adjacency,
+                                  protocol=scenario.protocol, gamma=0.0, mu=1.0, k1=1.0, k2=1.0)
+    step = np.eye(N * n) + h * f.reshape(N * n, N * n).T
+    noise = np.kron(np.eye(N), scenario.noise_matrix)          # one common w
+    x0 = scenario.initial_state().ravel()
+    M = np.outer(x0, x0)
+    wanted = set(np.rint(t / h).astype(int).tolist())
+    scheme = {}
+    for k in range(int(max(wanted)) + 1):
+        if k in wanted:
+            Mk = M.reshape(N, n, N, n)
+            scheme[k] = np.einsum("iaia->", Mk) - np.einsum("iaja->", Mk) / N
+        M = step @ M @ step.T + h * noise @ M @ noise.T
+    k = np.rint(t / h).astype(int)
+    exact = engine.exact_second_moment(scenario, k * h)
+    ratio = np.array([scheme[i] for i in k]) / exact
+    return float(np.max(np.abs(ratio[k > 0] - 1.0)))
+
+
+def test_check_step_estimates_the_weak_error_of_the_exact_moment(reference):
+    """Euler's true weak error of E|ϑ|² on the issue's case is known exactly at every dt (its
+    own moment recursion against the SDE's): 8.4 / 5.7 / 4.35 / 2.9 / 2.2 / 1.5 / 0.75 % at
+    dt = 0.06 … 0.005. With 2,000 paths the check must say "too large" wherever it exceeds
+    5 % and "fine" wherever it is below 2.5 %, and its Richardson estimate must match it
+    within 3 standard errors + 10 % (measured 8.58 ± 0.35 % at dt = 0.06). The raw difference
+    between dt and dt/2, which the check used to judge, is half of it."""
+    rtol = 0.05
+    judged = {"too large": 0, "fine": 0}
+    for dt in (0.06, 0.04, 0.03, 0.02, 0.015, 0.01, 0.005):
+        check = engine.check_step(_weak_case(dt), n_paths=2000, rtol=rtol)
+        true = _euler_weak_error(_weak_case(dt), check.t, reference)
+        assert abs(check.weak_error - true) <= 3 * check.weak_error_se + 0.1 * true, \
+            (dt, check.weak_error, check.weak_error_se, true)
+        assert check.disagreement_change.max() < 0.6 * true            # d ≈ e/2
+        assert np.all(check.gain_error == 0.0)                         # Γ = 0: c ≡ c(0)
+        if true > rtol:
+            judged["too large"] += 1
+            assert not check.ok and check.message.startswith("dt is too large ("), dt
+            assert check.suggested_dt < dt and check.suggested_dt_checked
+            assert _euler_weak_error(_weak_case(check.suggested_dt), check.t, reference) < rtol
+        elif true < rtol / 2:
+            judged["fine"] += 1
+            assert check.ok and check.message.startswith("dt looks fine ("), dt
+            assert check.suggested_dt is None and len(check.tried) == 1
+    assert judged == {"too large": 2, "fine": 3}
+
+
+def test_check_step_never_suggests_a_step_that_failed():
+    """dx = −100 x dt (+ a little noise), Euler: |1 − 100h| > 1 for h > 0.02, so every path
+    diverges at dt = 0.05 and at dt/2 = 0.025 (T = 20). The check must not suggest 0.025:
+    it goes on down (0.02, where |1 − 100h| = 1 and E|ϑ|² does not decay, fails too) and
+    suggests only a step below every failed one, checked or said not to be."""
+    scenario = engine.Scenario(A=[[-100.0]], B=[[1.0]], C=[[0.1]],
+                               adjacency=engine.graphs.ring_graph(3), protocol="none",
+                               x0=[[1.0], [0.2], [-0.7]], T=20.0, dt=0.05, scheme="euler")
+    check = engine.check_step(scenario, n_paths=16)
+    assert not check.ok and check.message.startswith("dt is too large (")
+    assert check.n_diverged_coarse == check.n_diverged_fine == 16
+    assert math.isnan(check.weak_error)
+    assert "16 of 16 paths diverge" in check.message
+    assert check.suggested_scheme == "implicit"
+    tried = [trial.dt for trial in check.tried]
+    assert tried[0] == 0.05 and len(tried) >= 2 and 0.025 not in tried[1:]
+    failed = [trial.dt for trial in check.tried if not trial.passed]
+    assert check.suggested_dt < min(failed)
+    assert check.tried[-1].passed == check.suggested_dt_checked
+    if not check.suggested_dt_checked:
+        assert "not checked" in check.message and f"dt ≤ {check.suggested_dt:g}" in check.message
+    assert len(check.tried) <= 5
+    work = sum(3 * 3 * 16 * round(20.0 / t) for t in tried)
+    assert work <= engine._checks.check_work(scenario, 16)
+
+
 def test_the_time_step_too_large_preset_is_told_so():
     """assets/presets/step_too_large.json: explicit Euler at dt = 0.01 on the paper example,
     whose adaptive gains make the drift stiff: 27 of 64 paths overflow at dt, none at dt/2
@@ -460,3 +641,17 @@ def test_check_step_refuses_bad_arguments():
         engine.check_step(engine.Scenario(), n_paths=1)
     with pytest.raises(engine.EngineError, match="rtol"):
         engine.check_step(engine.Scenario(), rtol=0.0)
+
+
+if __name__ == "__main__":  # the coverage table of docs/TRUST.md
+    import sys
+
+    n_seeds = int(sys.argv[1]) if len(sys.argv) > 1 else 2000
+    for noise in ("common", "independent"):
+        t, coverage = interval_coverage(noise, range(n_seeds))
+        print(f"noise {noise!r}, {n_seeds} seeds, 100 paths: coverage of E|θ|², components 1, 2")
+        for r in range(1, t.size, 4):
+            print(f"  t = {t[r]:4.2f}: " + "  ".join(f"{c:.3f}" for c in coverage[r]))
+        late = coverage[1:]
+        print(f"  every t > 0: min {late.min(axis=0)}, max {late.max(axis=0)}, "
+              f"mean {late.mean(axis=0).round(4)}")
