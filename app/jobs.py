@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 import engine
+from engine import _checks as engine_checks
 
 from .runner import result_cache
 from .serving import LIMITS, Limits
@@ -39,9 +40,9 @@ EXACT_POINTS = 201
 
 
 def check_work(scenario: engine.Scenario, n_paths: int = CHECK_PATHS) -> int:
-    """Agent-path-steps of ``engine.check_step``: the paths at dt and twice as many steps at
-    dt/2, so three runs of ``n_paths`` paths."""
-    return 3 * scenario.n_agents * n_paths * scenario.n_steps
+    """Agent-path-steps ``engine.check_step`` may take at most: the paths at dt and at dt/2
+    (three runs' worth), and smaller steps while they fail, within the engine's work bound."""
+    return engine_checks.check_work(scenario, n_paths)
 
 
 def exact_applies(scenario: engine.Scenario | None) -> bool:

@@ -215,8 +215,9 @@ class Runs:
         needed = check_work(scenario)
         refusal = ""
         if needed > LIMITS.max_run_work:
-            refusal = (f"The dt check re-runs {CHECK_PATHS} paths at dt and at dt/2 "
-                       f"({needed:.3g} agent-path-steps), above this server's limit per run of "
+            refusal = (f"The dt check re-runs {CHECK_PATHS} paths at dt and at dt/2, and at "
+                       f"smaller steps while they fail (up to {needed:.3g} agent-path-steps), "
+                       f"above this server's limit per run of "
                        f"{LIMITS.max_run_work:.3g} (CONSENSUS_MAX_RUN_WORK): check a shorter "
                        "horizon T or a larger dt.")
         elif self.work_used + needed > LIMITS.max_session_work:

@@ -253,7 +253,8 @@ def test_check_dt_on_the_step_too_large_preset():
         assert d.status.apply_scheme_button.visible and d.status.apply_scheme_button.label == \
             "Use scheme 'implicit'"
         dt_button = d.status.apply_dt_button
-        assert dt_button.visible and dt_button.label == "Use dt = 3e-05"
+        assert dt_button.visible and dt_button.label == f"Use dt = {check.suggested_dt:.1g}"
+        assert check.suggested_dt < min(trial.dt for trial in check.tried)  # none failed
         d.status.apply_scheme_button.clicks += 1
         assert d.state.scenario.scheme == "implicit"
         # the verdict was about the old scenario: it goes, with the buttons
