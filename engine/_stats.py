@@ -128,10 +128,11 @@ def skewed_interval(count: int, mean: np.ndarray, m2: np.ndarray, m3: np.ndarray
     longer on the side of the skew. The critical value c = t_{n−1} + γ̂²·z(z⁴ + 2z² − 3)/(18n)
     (z the normal quantile) adds to Student's the skewness part of the n⁻¹ term of the
     two-sided Edgeworth expansion of T (Hall, *The Bootstrap and Edgeworth Expansion*,
-    Springer 1992, §2.6: q₂(x) = x{κ(x² − 3)/12 − γ²(x⁴ + 2x² − 3)/18 − (x² + 3)/4}); its
+    Springer 1992, ch. 2: q₂(x) = x{κ(x² − 3)/12 − γ²(x⁴ + 2x² − 3)/18 − (x² + 3)/4}); its
     last part is in Student's quantile, and the kurtosis part, which would only narrow, is
-    left out (its estimate from ~100 skewed values is unreliable). Without skew (γ̂ = 0) this
-    is the t interval. NaN for n < 2; a mean of non-negative values has its lower bound ≥ 0.
+    left out (its estimate from ~100 skewed values is unreliable): a heuristic on top of Hall's
+    interval, chosen by measured coverage (docs/TRUST.md). Without skew (γ̂ = 0) this is the
+    t interval. NaN for n < 2; a mean of non-negative values has its lower bound ≥ 0.
     """
     if count < 2:
         nan = np.full(np.shape(mean), np.nan)

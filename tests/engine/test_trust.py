@@ -650,7 +650,7 @@ if __name__ == "__main__":  # the coverage table of docs/TRUST.md
     for noise in ("common", "independent"):
         t, coverage = interval_coverage(noise, range(n_seeds))
         print(f"noise {noise!r}, {n_seeds} seeds, 100 paths: coverage of E|θ|², components 1, 2")
-        for r in range(1, t.size, 4):
+        for r in [*range(1, t.size, 4), t.size - 1]:
             print(f"  t = {t[r]:4.2f}: " + "  ".join(f"{c:.3f}" for c in coverage[r]))
         late = coverage[1:]
         print(f"  every t > 0: min {late.min(axis=0)}, max {late.max(axis=0)}, "
