@@ -74,8 +74,8 @@ class StepCheck:
     ok : bool  no path diverges at dt or dt/2 and the estimated weak error of the mean curves
         plus two Monte Carlo standard errors is ≤ ``rtol``.
     message : str  one line: "dt looks fine (…)", "dt may be too large (…)" (the estimate is
-        below ``rtol`` but not by two standard errors) or "dt is too large (…)", then what
-        to try.
+        below ``rtol`` but not by two standard errors), "dt is too large (…)" or, where a mean
+        curve is 0 at dt/2 only, "dt could not be checked (…)", then what to try.
     dt, scheme, n_paths, rtol : the step checked, its scheme, the paths re-run, the tolerance.
     weak_order, strong_order : float  the scheme's orders used for the estimates.
     t : (R,)  common record times of the check of dt.
@@ -302,6 +302,8 @@ def _describe(trial: StepTrial, n_paths: int) -> str:
         parts.append(f"weak error ≈ {_percent(trial.weak_error)} ± "
                      f"{_percent(trial.weak_error_se)}")
     diverged = trial.n_diverged_coarse + trial.n_diverged_fine
+    if not diverged and not math.isfinite(trial.weak_error):
+        parts.append("no estimate: a mean curve is 0 at dt/2 but not at dt")
     if diverged:
         parts.append(f"{trial.n_diverged_coarse} of {n_paths} paths diverge at dt = "
                      f"{trial.dt:g}, {trial.n_diverged_fine} at dt/2")
@@ -375,9 +377,12 @@ def check_step(scenario: Scenario, *, n_paths: int = 64, rtol: float = 0.05) -> 
         message = (f"dt looks fine ({found} for the mean curves at dt = {dt:g}, from dt/2 on "
                    f"the same {n_paths} paths; below {rtol:.0%})")
     else:
-        if diverged or head.weak_error > rtol:
-            verdict = f"dt is too large ({found}, above {rtol:.0%})" if not diverged else \
-                f"dt is too large ({found})"
+        if diverged:
+            verdict = f"dt is too large ({found})"
+        elif not math.isfinite(head.weak_error):
+            verdict = f"dt could not be checked ({found})"
+        elif head.weak_error > rtol:
+            verdict = f"dt is too large ({found}, above {rtol:.0%})"
         else:
             verdict = (f"dt may be too large ({found}: up to "
                        f"{_percent(head.weak_error_bound)} within the Monte Carlo error of "
@@ -392,6 +397,8 @@ def check_step(scenario: Scenario, *, n_paths: int = 64, rtol: float = 0.05) -> 
             tested = ", ".join(f"{t.dt:g}" for t in trials)
             tries.append(f"dt ≤ {suggested_dt:g} (no tried step passes: {tested}; expected "
                          f"from the weak order {weak_order:g}, not checked)")
+        if verdict.startswith("dt may be"):
+            tries.append(f"a check with more paths (n_paths = {4 * n_paths})")
         message = f"{verdict}: try {' or '.join(tries)}"
     return StepCheck(
         ok=ok, message=message, dt=dt, scheme=scenario.scheme, n_paths=n_paths, rtol=rtol,
