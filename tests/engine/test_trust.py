@@ -342,7 +342,8 @@ def test_intervals_cover_the_exact_second_moment(noise):
     """300 seeds (2000–2299), 100 paths: at every record with t > 0 (at t = 0 every path is
     x(0)), E|ϑ|² and both component curves are covered in 90–99 % of the seeds (the band is
     ±3 standard errors of a 300-seed share), and 94–96.5 % on average over the records. The
-    Student-t interval fails it: 88–90 % at t = 4 on the second component (measured)."""
+    Student-t interval fails it (measured: down to 86.0 % common, 89.3 % independent, on the
+    first component's curve)."""
     t, coverage = interval_coverage(noise, range(2000, 2300))
     assert t[-1] == pytest.approx(4.0) and t.size == 81
     late = coverage[1:]
@@ -354,8 +355,8 @@ def test_intervals_cover_the_exact_second_moment(noise):
 @pytest.mark.parametrize("noise", ["common", "independent"])
 def test_intervals_cover_at_every_record_over_2000_seeds(noise):
     """The promise of docs/TRUST.md: 93–97 % at every record (t = 0.05 … 4) with 100 paths,
-    over 2,000 seeds (0–1999; the standard error of a share is 0.5 %). Measured 94.2–96.45 %
-    (common) and 94.2–96.35 % (independent); the t interval covered 89.0 % (common, second
+    over 2,000 seeds (0–1999; the standard error of a share is 0.5 %). Measured 94.25–96.45 %
+    (common) and 94.25–96.35 % (independent); the t interval covered 89.0 % (common, first
     component, t = 3.8) and 90.3 % (independent, t = 4) on the first 1,000 of these seeds."""
     _, coverage = interval_coverage(noise, range(2000))
     late = coverage[1:]
@@ -557,7 +558,7 @@ def test_check_step_estimates_the_weak_error_of_the_exact_moment(reference):
     own moment recursion against the SDE's): 8.4 / 5.7 / 4.35 / 2.9 / 2.2 / 1.5 / 0.75 % at
     dt = 0.06 … 0.005. With 2,000 paths the check must say "too large" wherever it exceeds
     5 % and "fine" wherever it is below 2.5 %, and its Richardson estimate must match it
-    within 3 standard errors + 10 % (measured 8.58 ± 0.35 % at dt = 0.06). The raw difference
+    within 3 standard errors + 10 % (measured 8.42 ± 0.27 % at dt = 0.06). The raw difference
     between dt and dt/2, which the check used to judge, is half of it."""
     rtol = 0.05
     judged = {"too large": 0, "fine": 0}
