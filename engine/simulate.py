@@ -676,8 +676,8 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
 def _block_third_moments(traces, ok, counts, acc_trace, acc_gain, n, n_band, split):
     """Per block of the batch, the centred sums of cubes (B, R, 1 + n) of |ϑ|² and the
     component errors and (B, R, N) of the gains, about the blocks' means, from the per-path
-    traces; the traces hold the gains of the first ``n_band`` agents only, so the others' stay
-    0 (their intervals are then the t intervals)."""
+    traces; the traces hold the gains of the first ``n_band`` agents only, so the others' are
+    0 here (and their intervals the t intervals, see :func:`_interval`)."""
     trace_m3 = _stats.block_third_moments(traces, ok, acc_trace[:, :, 1, :], 0, split)
     gain_m3 = np.zeros(acc_gain.shape)
     if n_band:
@@ -706,7 +706,8 @@ def _trust_fields(scenario, total_rel, total_gain, total_dis, n_used, moments, g
     return dict(
         ms_disagreement_ci=_interval(moments, total_dis * scale, np.s_[:, 0], True),
         component_error_ci=_interval(moments, component_sum * scale, np.s_[:, 1:], True),
-        mean_gain_ci=_interval(gain_moments, total_gain * scale, np.s_[:, :], False),
+        mean_gain_ci=_interval(gain_moments, total_gain * scale, np.s_[:, :], False,
+                               skewed=min(scenario.n_agents, MAX_BANDED_AGENTS)),
         disagreement_tail_index=alpha[:, 0].copy(), component_tail_index=alpha[:, 1:].copy(),
         disagreement_top_share=share[:, 0].copy(), component_top_share=share[:, 1:].copy(),
         disagreement_heavy_tailed=heavy[:, 0].copy(), component_heavy_tailed=heavy[:, 1:].copy(),
@@ -715,11 +716,16 @@ def _trust_fields(scenario, total_rel, total_gain, total_dis, n_used, moments, g
     )
 
 
-def _interval(moments, centre, part, nonnegative) -> np.ndarray:
+def _interval(moments, centre, part, nonnegative, skewed: int | None = None) -> np.ndarray:
     """The skewness-corrected interval (engine._stats.skewed_interval) of columns ``part`` of
-    ``moments``, about the plotted mean ``centre`` (its rounding, not the merged mean's)."""
-    return _stats.skewed_interval(moments.count, centre, moments.m2[part], moments.m3[part],
-                                  nonnegative)
+    ``moments``, about the plotted mean ``centre`` (its rounding, not the merged mean's). Only
+    the first ``skewed`` columns (all by default) had their cubes summed: the merge gives the
+    others a between-blocks part alone, so they get no skew (the t interval)."""
+    m3 = moments.m3[part]
+    if skewed is not None:
+        m3 = m3.copy()
+        m3[..., skewed:] = 0.0
+    return _stats.skewed_interval(moments.count, centre, moments.m2[part], m3, nonnegative)
 
 
 def _make_result(scenario, prep, t, total_rel, total_gain, total_disagreement, quantiles,

@@ -88,6 +88,28 @@ def test_intervals_equal_numpy_over_the_sample_paths(scheme, noise):
     assert np.all(result.mean_gain_ci[1, 1:] > result.mean_gain_ci[0, 1:])   # gains do spread
 
 
+def test_gains_beyond_the_banded_agents_keep_the_t_interval():
+    """10 agents: the traces hold the gains of the first 8 (MAX_BANDED_AGENTS), whose
+    intervals are Hall's; agents 8 and 9 have no per-path values to skew-correct and keep the
+    Student-t interval, both against NumPy over all 40 paths kept as sample paths (seed 2)."""
+    scenario = engine.Scenario(adjacency=engine.graphs.ring_graph(10), protocol="undirected",
+                               n_paths=40, n_sample_paths=40, T=0.3, record_every=10,
+                               scheme="euler", seed=2)
+    assert simulate_module.MAX_BANDED_AGENTS == 8
+    result = engine.simulate(scenario)
+    gains = result.sample_gain                                       # (P, R, N)
+    hall = _numpy_interval(gains, False)
+    mean, s = gains.mean(axis=0), gains.std(axis=0, ddof=1)
+    half = scipy.stats.t.ppf(0.975, 39) * s / math.sqrt(40)
+    student = np.stack([mean - half, mean + half])
+    got = result.mean_gain_ci
+    scale = np.abs(mean) + 1e-300
+    assert np.allclose(got[:, :, :8] / scale[:, :8], hall[:, :, :8] / scale[:, :8], atol=1e-12)
+    assert np.allclose(got[:, :, 8:] / scale[:, 8:], student[:, :, 8:] / scale[:, 8:],
+                       atol=1e-12)
+    assert not np.allclose(hall[:, -1, :8], student[:, -1, :8], rtol=1e-3)   # skew matters
+
+
 def test_constant_values_have_intervals_of_rounding_width():
     """Protocol 'none': c_i ≡ c_i(0) = 0.3 on every path, and at t = 0 every path has the same
     |ϑ|². Block-centred sums of squares leave a width at the rounding of the mean (≤ 1e-13
