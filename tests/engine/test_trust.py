@@ -88,6 +88,28 @@ def test_intervals_equal_numpy_over_the_sample_paths(scheme, noise):
     assert np.all(result.mean_gain_ci[1, 1:] > result.mean_gain_ci[0, 1:])   # gains do spread
 
 
+def test_intervals_equal_numpy_beyond_the_exact_quantile_paths():
+    """1,200 paths (above EXACT_QUANTILE_MAX_PATHS: the per-path traces are a batch buffer, not
+    the kept bands), all kept as sample paths through the private ``n_sample`` knob: the
+    third moments summed batch by batch still give NumPy's Hall interval (seed 11)."""
+    import collections
+
+    scenario = _frozen_gains(noise="independent", T=0.5, n_paths=1200, seed=11)
+    assert scenario.n_paths > simulate_module.EXACT_QUANTILE_MAX_PATHS
+    flag = np.zeros(1, dtype=np.uint8)
+    result = collections.deque(simulate_module._simulate_iter(
+        scenario, None, None, False, flag, "normal", n_sample=1200, every_batch=False),
+        maxlen=1)[0]
+    x = result.sample_x
+    theta2 = ((x - x.mean(axis=2, keepdims=True)) ** 2).sum(axis=(2, 3))
+    component = ((x - x[:, :, :1, :]) ** 2).sum(axis=2)
+    for name, values in (("ms_disagreement_ci", theta2), ("component_error_ci", component)):
+        reference = _numpy_interval(values, True)
+        scale = np.abs(reference).max(axis=0, keepdims=True) + 1e-300
+        assert np.allclose(getattr(result, name) / scale, reference / scale, rtol=0,
+                           atol=1e-12), name
+
+
 def test_gains_beyond_the_banded_agents_keep_the_t_interval():
     """10 agents: the traces hold the gains of the first 8 (MAX_BANDED_AGENTS), whose
     intervals are Hall's; agents 8 and 9 have no per-path values to skew-correct and keep the
