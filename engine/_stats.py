@@ -238,6 +238,8 @@ def block_third_moments(traces: np.ndarray, ok: np.ndarray, means: np.ndarray,
     (record ranges through ``split``)."""
     out = np.zeros(means.shape)
     means = np.ascontiguousarray(means, dtype=float)
-    split(lambda lo, hi: _stats_kernels.block_third_moments(traces, ok, means, first_column,
-                                                            lo, hi, out), means.shape[1])
+    record_outer = traces.strides[0] < traces.strides[1]  # the kept bands' view by block
+    split(lambda lo, hi: _stats_kernels.block_third_moments(
+        traces, np.ascontiguousarray(ok), means, first_column, lo, hi, record_outer, out),
+        means.shape[1])
     return out

@@ -676,16 +676,16 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
 def _block_third_moments(traces, ok, counts, acc_trace, acc_gain, n, n_band, split):
     """Per block of the batch, the centred sums of cubes (B, R, 1 + n) of |ϑ|² and the
     component errors and (B, R, N) of the gains, about the blocks' means, from the per-path
-    traces; the traces hold the gains of the first ``n_band`` agents only, so the others' are
-    0 here (and their intervals the t intervals, see :func:`_interval`)."""
-    trace_m3 = _stats.block_third_moments(traces, ok, acc_trace[:, :, 1, :], 0, split)
+    traces in one pass over them; the traces hold the gains of the first ``n_band`` agents
+    only, so the others' are 0 here (and their intervals the t intervals, see
+    :func:`_interval`)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        gain_means = acc_gain[:, :, :n_band] / counts[:, None, None]
+    means = np.concatenate([acc_trace[:, :, 1, :], gain_means], axis=2)
+    cubes = _stats.block_third_moments(traces, ok, means, 0, split)
     gain_m3 = np.zeros(acc_gain.shape)
-    if n_band:
-        with np.errstate(invalid="ignore", divide="ignore"):
-            gain_means = acc_gain[:, :, :n_band] / counts[:, None, None]
-        gain_m3[:, :, :n_band] = _stats.block_third_moments(traces, ok, gain_means, 1 + n,
-                                                            split)
-    return trace_m3, gain_m3
+    gain_m3[:, :, :n_band] = cubes[:, :, 1 + n:]
+    return cubes[:, :, :1 + n], gain_m3
 
 
 def _trust_fields(scenario, total_rel, total_gain, total_dis, n_used, moments, gain_moments,
