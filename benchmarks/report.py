@@ -325,4 +325,12 @@ def results_markdown(data: dict[str, Any]) -> str:
                 "run replaced by a no-op; drawing: one result into every plot's sources. "
                 "Browser: keydown on the γ slider to the next animation frame after the plots "
                 "hold that γ (``benchmarks/app_latency.py``).", "", app_report(s), ""]
+    if "large_network" in secs:
+        from .large_network import format_report as large_network_report
+
+        s = secs["large_network"]
+        out += ["## (9) Large networks: the tamed scheme against Euler at dt/8", "",
+                _run_line(s, m.get("cores")), "",
+                "Undirected ring with chords, undirected protocol, 64 paths, T = 0.5, "
+                "dt = 1e-3 (``benchmarks/large_network.py``).", "", large_network_report(s), ""]
     return "\n".join(out).rstrip() + "\n"

@@ -30,7 +30,7 @@ PROTOCOL_NONE = 3
 
 SCHEME_EULER = 0
 SCHEME_MILSTEIN = 1
-SCHEME_TAMED = 2
+SCHEME_TAMED = 2  # per agent: h f_i/√(1 + h²‖f_i‖²), h ċ_i/√(1 + h²ċ_i²) (engine.schemes)
 SCHEME_IMPLICIT = 3
 
 NOISE_COMMON = 0
@@ -292,16 +292,13 @@ def _disagreement(x, indptr, indices, weights, degree, xi):
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
 def _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
-           protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain, norm2, sigma, quad):
+           protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain, sigma, quad):
     """Closed-loop drift of the paths of a block (arrays (N, ·, lanes)).
 
-    Writes ξ, v = Kξ_i, f = A x_i + B c_iΣ_i v_i, ċ = growth·ξ_iᵀΓξ_i, Σ_i, c_iΣ_i, and the
-    squared norm of the joint drift per lane (used by the tamed scheme) into ``norm2``.
+    Writes ξ, v = Kξ_i, f = A x_i + B c_iΣ_i v_i, ċ = growth·ξ_iᵀΓξ_i, Σ_i and c_iΣ_i.
     """
     n_agents, n, lanes = x.shape
     m = B.shape[1]
-    for lane in range(lanes):
-        norm2[lane] = 0.0
     _disagreement(x, indptr, indices, weights, degree, xi)
     for i in range(n_agents):
         for lane in range(lanes):
@@ -343,7 +340,6 @@ def _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
             for lane in range(lanes):
                 gain[i, lane] = c[i, lane] * sigma_gain[i, lane]
                 cdot[i, lane] = growth * quad[lane]
-                norm2[lane] += cdot[i, lane] * cdot[i, lane]
         for r in range(m):
             for lane in range(lanes):
                 v[i, r, lane] = 0.0
@@ -362,8 +358,6 @@ def _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
                 bar = B[a, r]
                 for lane in range(lanes):
                     f[i, a, lane] += bar * gain[i, lane] * v[i, r, lane]
-            for lane in range(lanes):
-                norm2[lane] += f[i, a, lane] * f[i, a, lane]
 
 
 # ---------------------------------------------------------------- n = 2, m = 1 (the paper's case)
@@ -374,7 +368,7 @@ def _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
 def _drift_n2m1(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
-                protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain, norm2, sigma, quad):
+                protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain, sigma, quad):
     """:func:`_drift` for n = 2 states and m = 1 input: the same outputs."""
     n_agents, _, lanes = x.shape
     p00, p01, p10, p11 = P[0, 0], P[0, 1], P[1, 0], P[1, 1]
@@ -382,8 +376,6 @@ def _drift_n2m1(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degre
     a00, a01, a10, a11 = A[0, 0], A[0, 1], A[1, 0], A[1, 1]
     b0, b1 = B[0, 0], B[1, 0]
     q0, q1 = K[0, 0], K[0, 1]
-    for lane in range(lanes):
-        norm2[lane] = 0.0
     _disagreement(x, indptr, indices, weights, degree, xi)
     for i in range(n_agents):
         for lane in range(lanes):
@@ -424,9 +416,7 @@ def _drift_n2m1(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degre
         else:
             for lane in range(lanes):
                 gain[i, lane] = c[i, lane] * sigma_gain[i, lane]
-                cd = growth * quad[lane]
-                cdot[i, lane] = cd
-                norm2[lane] += cd * cd
+                cdot[i, lane] = growth * quad[lane]
         for lane in range(lanes):
             x0 = x[i, 0, lane]
             x1 = x[i, 1, lane]
@@ -435,20 +425,20 @@ def _drift_n2m1(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degre
             f1 = a10 * x0 + a11 * x1 + b1 * u
             f[i, 0, lane] = f0
             f[i, 1, lane] = f1
-            norm2[lane] += f0 * f0 + f1 * f1
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
-def _explicit_step_n2(x, c, f, cdot, dw, C, C2, dt, scale, milstein):
-    """One Euler (``scale`` 1), tamed (``scale`` 1/(1 + h|drift|)) or Milstein step for n = 2,
-    in place: x_i += h·scale·f_i + C x_i ΔW (+ ½(ΔW² − h) C² x_i), c_i += h·scale·ċ_i."""
+def _explicit_step_n2(x, c, f, cdot, dw, C, C2, dt, scheme):
+    """One Euler, Milstein or tamed step for n = 2, in place: x_i += h_i f_i + C x_i ΔW
+    (+ ½(ΔW² − h) C² x_i for Milstein), c_i += k_i ċ_i, with h_i = k_i = h except for the
+    tamed scheme, h_i = h/√(1 + h²‖f_i‖²) and k_i = h/√(1 + h²ċ_i²) (:data:`SCHEME_TAMED`)."""
     n_agents, _, lanes = x.shape
     common = dw.shape[0] == 1
     c00, c01, c10, c11 = C[0, 0], C[0, 1], C[1, 0], C[1, 1]
     d00, d01, d10, d11 = C2[0, 0], C2[0, 1], C2[1, 0], C2[1, 1]
     for i in range(n_agents):
         j = 0 if common else i
-        if milstein:
+        if scheme == SCHEME_MILSTEIN:
             for lane in range(lanes):
                 x0 = x[i, 0, lane]
                 x1 = x[i, 1, lane]
@@ -458,16 +448,27 @@ def _explicit_step_n2(x, c, f, cdot, dw, C, C2, dt, scale, milstein):
                                       + half * (d00 * x0 + d01 * x1))
                 x[i, 1, lane] = x1 + (dt * f[i, 1, lane] + (c10 * x0 + c11 * x1) * d
                                       + half * (d10 * x0 + d11 * x1))
-                c[i, lane] += dt * scale[lane] * cdot[i, lane]
+                c[i, lane] += dt * cdot[i, lane]
+        elif scheme == SCHEME_TAMED:
+            for lane in range(lanes):
+                x0 = x[i, 0, lane]
+                x1 = x[i, 1, lane]
+                d = dw[j, lane]
+                f0 = f[i, 0, lane]
+                f1 = f[i, 1, lane]
+                cd = cdot[i, lane]
+                h = dt / np.sqrt(1.0 + (dt * dt) * (f0 * f0 + f1 * f1))
+                x[i, 0, lane] = x0 + (h * f0 + (c00 * x0 + c01 * x1) * d)
+                x[i, 1, lane] = x1 + (h * f1 + (c10 * x0 + c11 * x1) * d)
+                c[i, lane] += dt / np.sqrt(1.0 + (dt * cd) * (dt * cd)) * cd
         else:
             for lane in range(lanes):
                 x0 = x[i, 0, lane]
                 x1 = x[i, 1, lane]
                 d = dw[j, lane]
-                h = dt * scale[lane]
-                x[i, 0, lane] = x0 + (h * f[i, 0, lane] + (c00 * x0 + c01 * x1) * d)
-                x[i, 1, lane] = x1 + (h * f[i, 1, lane] + (c10 * x0 + c11 * x1) * d)
-                c[i, lane] += h * cdot[i, lane]
+                x[i, 0, lane] = x0 + (dt * f[i, 0, lane] + (c00 * x0 + c01 * x1) * d)
+                x[i, 1, lane] = x1 + (dt * f[i, 1, lane] + (c10 * x0 + c11 * x1) * d)
+                c[i, lane] += dt * cdot[i, lane]
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
@@ -704,7 +705,8 @@ def simulate_batch(
         norm2 = np.empty(lanes)
         sigma = np.empty(lanes)
         quad = np.empty(lanes)
-        scale = np.ones(lanes)
+        scale = np.ones(lanes)  # the tamed scheme's factors of agent i (1: the others)
+        gscale = np.ones(lanes)
         dw = np.empty((n_noise, lanes))
         spare = np.empty(lanes)
         cx = np.empty((n, lanes))
@@ -790,11 +792,10 @@ def simulate_batch(
                 if n2m1:
                     _drift_n2m1(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights,
                                 degree, protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain,
-                                norm2, sigma, quad)
+                                sigma, quad)
                 else:
                     _drift(x, c, growth, A, B, K, P, Gamma, indptr, indices, weights, degree,
-                           protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain, norm2, sigma,
-                           quad)
+                           protocol, mu, k1, k2, xi, v, f, cdot, sigma_gain, gain, sigma, quad)
                 if k % record_every == 0:
                     # lanes innermost (they vectorise); every per-path sum keeps its order
                     # (components, then agents), every block sum _lane_sum's
@@ -935,12 +936,8 @@ def simulate_batch(
                                 x[i, a, lane] = acc
                             c[i, lane] += dt * cdot[i, lane]
                 else:
-                    if scheme == SCHEME_TAMED:
-                        for lane in range(lanes):
-                            scale[lane] = 1.0 / (1.0 + dt * np.sqrt(norm2[lane]))
                     if n == 2:
-                        _explicit_step_n2(x, c, f, cdot, dw, C, C2, dt, scale,
-                                          scheme == SCHEME_MILSTEIN)
+                        _explicit_step_n2(x, c, f, cdot, dw, C, C2, dt, scheme)
                     # n == 2 runs zero iterations: an else (inline or as a function) measured
                     # 5-8 % slower in every explicit scheme, n = 2 and 3 alike (codegen)
                     for i in range(n_agents if n != 2 else 0):
@@ -952,6 +949,16 @@ def simulate_batch(
                                 cab = C[a, b]
                                 for lane in range(lanes):
                                     cx[a, lane] += cab * x[i, b, lane]
+                        if scheme == SCHEME_TAMED:  # agent i's own factors (SCHEME_TAMED)
+                            for lane in range(lanes):
+                                norm2[lane] = 0.0
+                            for a in range(n):
+                                for lane in range(lanes):
+                                    norm2[lane] += f[i, a, lane] * f[i, a, lane]
+                            for lane in range(lanes):
+                                scale[lane] = 1.0 / np.sqrt(1.0 + (dt * dt) * norm2[lane])
+                                hc = dt * cdot[i, lane]
+                                gscale[lane] = 1.0 / np.sqrt(1.0 + hc * hc)
                         if scheme == SCHEME_MILSTEIN:
                             for a in range(n):
                                 for lane in range(lanes):
@@ -971,7 +978,7 @@ def simulate_batch(
                                     x[i, a, lane] += (dt * scale[lane] * f[i, a, lane]
                                                       + cx[a, lane] * dw[j, lane])
                         for lane in range(lanes):
-                            c[i, lane] += dt * scale[lane] * cdot[i, lane]
+                            c[i, lane] += dt * gscale[lane] * cdot[i, lane]
                 # ---- divergence: Σ x² + Σ c² not finite or above the bound² (NaN fails `<`) ----
                 if (k + 1) % check_every != 0 and k + 1 != n_steps:
                     continue
@@ -1175,3 +1182,4 @@ def histogram_quantiles(hist, n_used, levels, edges, low, high, key0, shift, fir
                 value = edges[idx] * (edges[idx + 1] / edges[idx]) ** frac
                 out[li, r, j] = min(max(value, low[r, j]), high[r, j])
     return None
+

@@ -20,7 +20,7 @@ import scipy.sparse as sp
 from . import paper
 from .errors import ScenarioError
 from .protocols import PROTOCOLS
-from .schemes import DEFAULT_SCHEME, IMPLICIT_MAX_SYSTEM, SCHEMES
+from .schemes import DEFAULT_SCHEME, IMPLICIT_MAX_SYSTEM, LARGE_NETWORK_SCHEME, SCHEMES
 
 NOISE_MODELS = ("common", "independent")
 MAX_STATE_DIM = 20
@@ -329,7 +329,8 @@ class Scenario:
         if self.scheme == "implicit" and N * m > IMPLICIT_MAX_SYSTEM:
             raise ScenarioError("scheme", f"'implicit' solves an (N·m)×(N·m) system each step "
                                           f"and allows N·m ≤ {IMPLICIT_MAX_SYSTEM}; here "
-                                          f"N·m = {N * m}. Use 'tamed' for large networks.")
+                                          f"N·m = {N * m}. Use '{LARGE_NETWORK_SCHEME}' "
+                                          f"(explicit, tamed per agent) for large networks.")
 
     # ---- derived sizes -------------------------------------------------------------------
     @property

@@ -16,8 +16,9 @@ Schemes (h = dt, ΔW common to all agents or one per agent):
 
     euler     x⁺ = x + h f + C̃x ΔW,                          c⁺ = c + h ċ
     milstein  euler + ½ C̃² x (ΔW² − h)
-    tamed     x⁺ = x + h f/(1 + h‖F‖) + C̃x ΔW,               c⁺ = c + h ċ/(1 + h‖F‖),
-              F = (all f_i, all ċ_i) of the path
+    tamed     x_i⁺ = x_i + h f_i/√(1 + h²‖f_i‖²) + C̃x_i ΔW,  c_i⁺ = c_i + h ċ_i/√(1 + h²ċ_i²)
+              (each agent tamed by its own drift; ``tamed_global=True``: the former taming of
+              every f_i and ċ_i by 1/(1 + h‖F‖), F = (all f_i, all ċ_i) of the path)
     implicit  (I − h(I_N⊗A + diag(c∘Σ) L⊗BK)) x⁺ = x + C̃x ΔW  (dense solve of the N·n system),
               c⁺ = c + h ċ(x)
 """
@@ -87,7 +88,7 @@ def closed_loop(x, c, t, *, A, B, K, P, Gamma, W, protocol, gamma, mu, k1, k2):
 
 def reference_run(scenario: engine.Scenario, dW: np.ndarray, *, record_every: int | None = None,
                   gains: engine.ProtocolGains | None = None, x0: np.ndarray | None = None,
-                  ) -> RefRun:
+                  tamed_global: bool = False) -> RefRun:
     """Integrate ``scenario`` on the increments ``dW`` (P, n_steps, n_noise) in plain NumPy."""
     g = gains if gains is not None else engine.protocol_gains(scenario)
     A = np.array(scenario.A)
@@ -142,11 +143,16 @@ def reference_run(scenario: engine.Scenario, dW: np.ndarray, *, record_every: in
                 x_new = (x + h * f + gx * dw
                          + 0.5 * np.einsum("ab,pib->pia", CC, x) * (dw * dw - h))
                 c_new = c + h * cdot
-            elif scenario.scheme == "tamed":
+            elif scenario.scheme == "tamed" and tamed_global:
                 normF = np.sqrt((f ** 2).sum(axis=(1, 2)) + (cdot ** 2).sum(axis=1))
                 scale = 1.0 / (1.0 + h * normF)
                 x_new = x + h * scale[:, None, None] * f + gx * dw
                 c_new = c + h * scale[:, None] * cdot
+            elif scenario.scheme == "tamed":
+                x_scale = 1.0 / np.sqrt(1.0 + h ** 2 * (f ** 2).sum(axis=2))   # (P, N)
+                c_scale = 1.0 / np.sqrt(1.0 + (h * cdot) ** 2)
+                x_new = x + h * x_scale[:, :, None] * f + gx * dw
+                c_new = c + h * c_scale * cdot
             elif scenario.scheme == "implicit":
                 gain = c * Sig  # frozen over the step
                 Mats = eye[None] - h * (base[None] + np.repeat(gain, n, axis=1)[:, :, None]
