@@ -1183,3 +1183,75 @@ def histogram_quantiles(hist, n_used, levels, edges, low, high, key0, shift, fir
                 out[li, r, j] = min(max(value, low[r, j]), high[r, j])
     return None
 
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def accumulate_window_histogram(traces, ok, first_record, last_record, key_low, shift, counts):
+    """Add the paths ``ok`` (B·L,) of ``traces`` (B, R, q, L) to ``counts`` (R, q, W + 2),
+    records [first, last): a histogram of the order keys (:func:`_order_key` of the bits) of
+    a window [key_low, key_low + W·2^shift) per record and quantity (``key_low``, ``shift``
+    (R, q) int64). Bin b + 1 holds the keys key_low + [b·2^shift, (b + 1)·2^shift), bin 0
+    those below the window, bin W + 1 those above. Over a positive range the keys are the
+    exponent and mantissa bits, so the bins are about equally wide in log scale, the finer
+    the narrower the window (HdrHistogram's significant digits, set per record and
+    quantity). A shift and an add per value, like :func:`accumulate_log_histogram`, so the
+    lanes vectorise; counts do not depend on the order of the paths. NaN must not occur
+    among the paths ``ok``."""
+    n_blocks, _, q, lanes = traces.shape
+    n_bins = counts.shape[2]
+    bits = traces.view(np.int64)
+    full = _full_blocks(ok, lanes)
+    index = np.empty(lanes, dtype=np.int64)
+    for r in range(first_record, last_record):  # record outermost: counts[r] stays in cache
+        for j in range(q):
+            k0 = key_low[r, j]
+            s = shift[r, j]
+            for blk in range(n_blocks):
+                if full[blk]:
+                    for lane in range(lanes):
+                        offset = _order_key(bits[blk, r, j, lane]) - k0
+                        index[lane] = min(max((offset >> s) + 1, 0), n_bins - 1)
+                    for lane in range(lanes):
+                        counts[r, j, index[lane]] += 1
+                    continue
+                for lane in range(lanes):
+                    if ok[blk * lanes + lane]:
+                        offset = _order_key(bits[blk, r, j, lane]) - k0
+                        counts[r, j, min(max((offset >> s) + 1, 0), n_bins - 1)] += 1
+    return None
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def window_quantiles(counts, n_used, levels, key_low, shift, low, high, first_record,
+                     last_record, out, width, inside):
+    """Quantiles ``out`` (len(levels), R, q) from the window histograms ``counts`` (R, q,
+    W + 2) of :func:`accumulate_window_histogram` over ``n_used`` values, records [first,
+    last): for level ℓ (ascending) the bin where the count reaches ℓ·(n_used − 1) + ½ (the
+    middle of np.quantile's virtual index), interpolated linearly inside it, clamped to the
+    exact ``low``/``high`` (R, q). ``inside`` (same shape, bool) is False where the level
+    falls below or above the window (``out`` is then not set); ``width`` holds the bin's
+    width in decades (−1 for a bin whose lower edge is not positive)."""
+    _, q, n_bins = counts.shape
+    for r in range(first_record, last_record):
+        for j in range(q):
+            step = np.int64(1) << shift[r, j]
+            before = 0
+            idx = 0
+            for li in range(levels.shape[0]):
+                target = levels[li] * (n_used - 1) + 0.5
+                while idx < n_bins - 1 and before + counts[r, j, idx] < target:
+                    before += counts[r, j, idx]
+                    idx += 1
+                if idx == 0 or idx == n_bins - 1:
+                    inside[li, r, j] = False
+                    continue
+                inside[li, r, j] = True
+                start = key_low[r, j] + (idx - 1) * step
+                stop = start + step
+                lo = _bits_float(np.uint64(start ^ ((start >> 63) & _ORDER_MASK)))
+                hi = _bits_float(np.uint64(stop ^ ((stop >> 63) & _ORDER_MASK)))
+                frac = min(max((target - before) / max(counts[r, j, idx], 1), 0.0), 1.0)
+                value = lo + frac * (hi - lo)
+                out[li, r, j] = min(max(value, low[r, j]), high[r, j])
+                width[li, r, j] = math.log10(hi / lo) if lo > 0.0 else -1.0
+    return None

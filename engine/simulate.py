@@ -56,9 +56,19 @@ HIST_LOW_EXPONENT, HIST_HIGH_EXPONENT = -133, 133
 HIST_KEY0 = (1023 + HIST_LOW_EXPONENT) << (52 - HIST_SHIFT)
 N_BINS = ((HIST_HIGH_EXPONENT - HIST_LOW_EXPONENT) << (52 - HIST_SHIFT)) + 2
 HIST_WIDTH = math.log10(1.25)
-#: Up to this many paths, quantiles are exact (per-path traces kept); beyond, they come from
-#: the histograms (resolution HIST_WIDTH decades) clamped to the exact min/max.
+#: Up to this many paths, quantiles are exact (per-path traces kept). Beyond, the paths of the
+#: first ceil(QUANTILE_PILOT_PATHS / lanes) blocks are kept (exact quantiles while they run,
+#: and at the end when they are every path). Their values then set, per record and quantity,
+#: a window from their PILOT_TAIL to their 1 − PILOT_TAIL quantile, split into FINE_BINS
+#: bins of about equal width in log scale (a window of order keys, see
+#: :func:`engine._kernels.accumulate_window_histogram`), into which every path is counted. A
+#: quantile is interpolated inside its bin: in a converged ensemble as in a spread one, the
+#: window is narrow where the values are, and a bin holds a small share of the paths. The
+#: quarter-octave histograms (HIST_WIDTH decades) serve a level outside the window.
 EXACT_QUANTILE_MAX_PATHS = 1000
+QUANTILE_PILOT_PATHS = 1000
+PILOT_TAIL = 0.05
+FINE_BINS = 1024
 #: Doubles in one batch's buffers (32 MB): with the histograms, what memory a run needs
 #: beyond its results, whatever the number of paths.
 BATCH_MAX_FLOATS = 4_000_000
@@ -437,6 +447,96 @@ def quantiles_of_sorted(ordered: np.ndarray, levels) -> np.ndarray:
     return np.where(g >= 0.5, b - diff * (1.0 - g), a + diff * g)
 
 
+def _key_to_value(keys: np.ndarray) -> np.ndarray:
+    """The doubles whose order keys (:func:`engine._kernels._order_key`) are ``keys``."""
+    keys = np.asarray(keys, dtype=np.int64)
+    return (keys ^ ((keys >> 63) & _kernels._ORDER_MASK)).view(np.float64)
+
+
+def _value_to_key(values: np.ndarray) -> np.ndarray:
+    bits = np.ascontiguousarray(values, dtype=np.float64).view(np.int64)
+    return bits ^ ((bits >> 63) & _kernels._ORDER_MASK)
+
+
+class _FineQuantiles:
+    """Quantiles of more than EXACT_QUANTILE_MAX_PATHS paths in memory independent of their
+    number (see :data:`FINE_BINS`): the pilot's values (R, q, pilot slots, path order, NaN for
+    a path not counted), then a window histogram per record and quantity."""
+
+    def __init__(self, R: int, q: int, lanes: int, n_blocks: int):
+        self.lanes = lanes
+        self.pilot_blocks = min(n_blocks, math.ceil(QUANTILE_PILOT_PATHS / lanes))
+        self.complete_pilot = self.pilot_blocks == n_blocks  # the pilot is every path
+        self.values: np.ndarray | None = np.empty((R, q, self.pilot_blocks * lanes))
+        self.ok = np.zeros(self.pilot_blocks * lanes, dtype=bool)
+        self.blocks_done = 0
+        self.key_low: np.ndarray | None = None
+        self.shift = np.zeros((R, q), dtype=np.int64)
+        self.counts = np.zeros((R, q, FINE_BINS + 2), dtype=np.int32)  # ≤ 1e7 paths
+
+    def add(self, traces: np.ndarray, ok: np.ndarray, first_block: int, split) -> None:
+        """Take a batch's blocks ``traces`` (B, R, q, L), ``ok`` (B·L,) from ``first_block``."""
+        L = self.lanes
+        if self.values is not None:
+            take = max(0, min(traces.shape[0], self.pilot_blocks - first_block))
+            if take:
+                slots = slice(first_block * L, (first_block + take) * L)
+                view = self.values.reshape(*self.values.shape[:2], -1, L)
+                view[:, :, first_block:first_block + take] = traces[:take].transpose(1, 2, 0, 3)
+                self.values[:, :, slots][:, :, ~ok[:take * L]] = np.nan
+                self.ok[slots] = ok[:take * L]
+                self.blocks_done = first_block + take
+            if self.blocks_done < self.pilot_blocks or self.complete_pilot:
+                return
+            self._window_from_pilot(split)
+            traces, ok = traces[take:], ok[take * L:]
+        if self.key_low is not None and traces.shape[0] and ok.any():
+            self._count(traces, ok, split)
+
+    def _count(self, traces, ok, split) -> None:
+        split(lambda first, last: _kernels.accumulate_window_histogram(
+            traces, ok, first, last, self.key_low, self.shift, self.counts), traces.shape[1])
+
+    def _window_from_pilot(self, split) -> None:
+        """Windows from the pilot's PILOT_TAIL and 1 − PILOT_TAIL quantiles, the narrowest
+        shift that fits FINE_BINS bins, and the pilot's counts; its values are dropped."""
+        values = self.values
+        n0 = int(self.ok.sum())
+        self.values = None
+        if n0 == 0:
+            return  # no pilot path survived: the quarter-octave histograms serve
+        kept = values[..., self.ok]  # (R, q, n0), contiguous
+        at = (int(PILOT_TAIL * (n0 - 1)), int(math.ceil((1 - PILOT_TAIL) * (n0 - 1))))
+        ends = np.partition(kept, at, axis=-1)
+        low, high = _value_to_key(ends[..., at[0]]), _value_to_key(ends[..., at[1]])
+        span = (high - low).astype(np.float64)
+        # 2^shift · FINE_BINS > span: the window holds the pilot's central range
+        shift = np.ceil(np.log2(np.maximum(span + 1.0, 1.0) / FINE_BINS))
+        self.shift = np.clip(shift, 0, 62).astype(np.int64)
+        self.key_low = low
+        self._count(kept[None], np.ones(n0, dtype=bool), split)  # one block of n0 lanes
+
+    def quantiles(self, hist, n_used, n_done, low, high, threads) -> tuple[np.ndarray, float]:
+        """Quantiles (3, R, q) and their resolution in decades (the widest bin that holds
+        one, 0 when exact)."""
+        if self.values is not None:
+            return _ensemble_quantiles(self.values, hist, n_used, n_done, low, high,
+                                       threads), 0.0
+        coarse = _quantiles_from_histogram(hist, n_used, low, high, threads)
+        if self.key_low is None or n_used == 0:
+            return coarse, HIST_WIDTH
+        shape = coarse.shape
+        fine, width = np.empty(shape), np.empty(shape)
+        inside = np.zeros(shape, dtype=bool)
+        levels = np.asarray(QUANTILE_LEVELS, dtype=float)
+        _split_over_workers(0, shape[1], threads, min_share=50, work=lambda lo, hi:
+                            _kernels.window_quantiles(self.counts, n_used, levels,
+                                                      self.key_low, self.shift, low, high,
+                                                      lo, hi, fine, width, inside))
+        width = np.where(inside & (width >= 0.0), width, HIST_WIDTH)
+        return np.where(inside, fine, coarse), float(width.max())
+
+
 def _histogram_batch(traces, ok, hist, low, high, split) -> None:
     """Add a batch's non-diverged traces to the histograms, record ranges through
     ``split`` (as the other statistics passes)."""
@@ -565,6 +665,8 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
     exact = np.empty((R, q, n_blocks * L)) if keep_exact else None
     kept = (exact.reshape(R, q, n_blocks, L).transpose(2, 0, 1, 3) if keep_exact else None)
     hist = np.zeros((R, q, 1 if keep_exact else N_BINS), dtype=np.int32)  # ≤ 1e7 paths
+    fine = None if keep_exact else _FineQuantiles(R, q, L, n_blocks)
+    resolution = 0.0
     trace_low = np.full((R, q), np.inf)
     trace_high = np.full((R, q), -np.inf)
     sample_x = np.full((S, R, N, n), np.nan)
@@ -643,6 +745,8 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
             exact[:, :, block * L + bad] = np.nan
         if exact is None and ok.any():
             _histogram_batch(traces, ok, hist, trace_low, trace_high, split)
+        if fine is not None:
+            fine.add(traces, ok, block, split)
         n_done += int(ran.sum())
         n_used += int(ok.sum())
         block += size
@@ -654,8 +758,12 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
         if not (every_batch or complete or cancelled):
             continue  # nobody reads this partial result: build none
         if partial_quantiles or complete or cancelled:
-            quantiles = _ensemble_quantiles(exact, hist, n_used, n_done, trace_low,
-                                            trace_high, threads, last=complete or cancelled)
+            if fine is not None:
+                quantiles, resolution = fine.quantiles(hist, n_used, n_done, trace_low,
+                                                       trace_high, threads)
+            else:
+                quantiles = _ensemble_quantiles(exact, hist, n_used, n_done, trace_low,
+                                                trace_high, threads, last=complete or cancelled)
             if top_at_end and n_used:  # the last result: the kept values are sorted now
                 top.take_sorted(exact[:, :1 + n, :n_used])
         else:
@@ -665,6 +773,7 @@ def _simulate_iter(scenario, cancel, progress, partial_quantiles, flag,
                            diverged_paths, first_divergence, sample_x, sample_gain,
                            sample_sigma_gain, sample_input_norm, complete, cancelled,
                            time.perf_counter() - start, final_disagreement, max_input_norm,
+                           resolution,
                            _trust_fields(scenario, total_rel, total_gain, total_dis, n_used,
                                          moments, gain_moments, top, groups))
         if cancelled:
@@ -703,7 +812,7 @@ def _make_result(scenario, prep, t, total_rel, total_gain, total_disagreement, q
                  n_done, n_used,
                  diverged_paths, first_divergence, sample_x, sample_gain, sample_sigma_gain,
                  sample_input_norm, complete, cancelled, elapsed, final_disagreement,
-                 max_input_norm, trust: dict) -> Result:
+                 max_input_norm, resolution: float, trust: dict) -> Result:
     n = scenario.n_states
     with np.errstate(invalid="ignore", divide="ignore"):
         scale = 1.0 / n_used if n_used else np.nan
@@ -727,8 +836,7 @@ def _make_result(scenario, prep, t, total_rel, total_gain, total_disagreement, q
         diverged_paths=diverged, first_divergence_time=first_divergence,
         complete=complete, cancelled=cancelled, elapsed=elapsed,
         final_disagreement=final_disagreement.copy(), max_input_norm=max_input_norm.copy(),
-        quantile_resolution_decades=0.0 if scenario.n_paths <= EXACT_QUANTILE_MAX_PATHS
-        else HIST_WIDTH,
+        quantile_resolution_decades=resolution,
         **trust,
     )
 

@@ -130,7 +130,9 @@ def test_histogram_quantiles_within_one_bin_of_exact(reference):
     assert n_paths > EXACT_QUANTILE_MAX_PATHS
     scenario = _noisy_scenario(n_paths)
     result = engine.simulate(scenario)
-    assert result.quantile_resolution_decades == HIST_WIDTH == pytest.approx(np.log10(1.25))
+    assert HIST_WIDTH == pytest.approx(np.log10(1.25))
+    # the pilot's equal-count bins (tests/engine/test_quantiles_large.py) are finer
+    assert 0.0 < result.quantile_resolution_decades < HIST_WIDTH
     ref = reference.run(scenario, engine.brownian_increments(scenario, np.arange(n_paths)))
     stats = reference.statistics(ref)
     for name in ("ms_relative_error", "ms_disagreement", "mean_gain"):   # means stay exact
