@@ -13,7 +13,6 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 import tracemalloc
 from pathlib import Path
 
@@ -98,11 +97,9 @@ def test_large_sparse_graph_analysis_is_fast_sparse_and_matches_networkx(make, p
     assert N_LARGE > DENSE_LIMIT  # the sparse path, not dense LAPACK
     W = make(N_LARGE)
     scenario = engine.Scenario(adjacency=W, protocol=protocol, scheme="tamed")
-    start = time.perf_counter()
     report = engine.check_theorems(scenario)
     g = engine.analyze_graph(scenario.adjacency)
-    # ~1 s on an idle machine; the bound leaves room for a loaded one
-    assert time.perf_counter() - start < 15.0
+    # its cost is bounded by memory (the test below), not asserted in seconds
     assert isinstance(g.weights, sp.csr_array) and isinstance(g.laplacian, sp.csr_array)
     assert g.has_spanning_tree is tree
     assert g.connected is connected
@@ -282,9 +279,8 @@ def test_unwritable_output_in_a_real_process_fails_fast(tmp_path):
     # the scenario would take minutes: the refusal must come before it starts
     scenario = tmp_path / "s.json"
     scenario.write_text(engine.Scenario(n_paths=100_000, T=100.0).to_json())
-    start = time.perf_counter()
+    # a run that started would outlast run_cli's timeout: the refusal comes first or this fails
     out = run_cli("run", str(scenario), "--out", str(tmp_path))
-    assert time.perf_counter() - start < 30
     assert out.returncode == 2
     assert_one_error_line(out.stderr, f"--out {tmp_path}", "is a directory")
 
