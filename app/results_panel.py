@@ -24,6 +24,8 @@ from .widgets import alert, callback, html_pane, set_alert
 __all__ = ["ResultsPanel"]
 
 STALE_STYLE = {"opacity": "0.35", "filter": "grayscale(1)"}
+# Explicit values, not {}: an emptied ``styles`` leaves the old inline style in the browser.
+CURRENT_STYLE = {"opacity": "1", "filter": "none"}
 
 
 def _after_this_tick():
@@ -137,7 +139,7 @@ class ResultsPanel(pn.viewable.Viewer):
             set_alert(self.stale_alert, "")
         if stale != self._stale:
             self._stale = stale
-            self.plots_box.styles = STALE_STYLE if stale else {}
+            self.plots_box.styles = STALE_STYLE if stale else CURRENT_STYLE
 
     # ---------------------------------------------------------------- drawing
     @callback

@@ -1,0 +1,36 @@
+"""A lecture never gets stuck: each state a refused input or a failed run leaves behind clears.
+
+Each test drives the page as a user would and reads what the browser shows (the computed
+style of the plots, the editor's edges, the facts and theorem cards), not the server's state.
+"""
+
+from __future__ import annotations
+
+import pytest
+from test_dashboard import open_app
+
+pytestmark = pytest.mark.browser
+
+#: What the user sees of the time plots: their computed opacity and filter.
+JS_LOOK = "(e) => { const s = getComputedStyle(e); return [s.opacity, s.filter]; }"
+
+
+def _plots_look(page) -> list[str]:
+    return page.locator(".plots-box").first.evaluate(JS_LOOK)
+
+
+def test_the_plots_come_back_after_a_failed_run(page, app_server):
+    app = open_app(page, app_server)
+    assert _plots_look(page) == ["1", "none"]
+    page.locator(".preset-noise_too_strong button").click()
+    app.wait(lambda: app.state.preset_key == "noise_too_strong", "the preset", 20)
+    app.wait(lambda: page.locator(".stale-results").is_visible(), "the stale banner", 30)
+    opacity, filt = _plots_look(page)
+    assert float(opacity) < 0.5 and "grayscale" in filt  # dimmed while they are not current
+    page.locator(".preset-step_too_large button").click()
+    app.wait(lambda: app.state.preset_key == "step_too_large", "the next preset", 20)
+    app.wait_idle()
+    app.wait(lambda: not page.locator(".stale-results").is_visible(), "the banner gone", 20)
+    app.wait(lambda: _plots_look(page) == ["1", "none"],
+             f"the plots shown in full again (they look {_plots_look(page)})", 10)
+    assert app.errors() == []
