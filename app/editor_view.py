@@ -26,11 +26,13 @@ from bokeh.plotting import figure
 from .graph_layout import (
     _DOUBLETAP_JS,
     _DRAG_EDGES_JS,
+    _EDGE_TAP_JS,
     _FIT_VIEW_JS,
     _TAP_JS,
     AGENT_COLOR,
     DIRECTED_CAPTION,
     EDGE_COLOR,
+    EDGE_HIT_PX,
     LEADER_COLOR,
     NODE_SIZE,
     SELECTED_COLOR,
@@ -65,6 +67,9 @@ class EditorView:
         edge_r = fig.segment("x0", "y0", "x1", "y1", source=self._edges, line_color="line_color",
                              line_width="line_width", line_dash="line_dash", line_alpha=0.85,
                              name="edge_renderer")
+        # a clicked arrow's row is selected only until Python has removed it: no restyling
+        edge_r.selection_glyph = edge_r.glyph
+        edge_r.nonselection_glyph = edge_r.glyph
         self._arrows = Arrow(source=self._edges, x_start="x_start", y_start="y_start",
                              x_end="x_end", y_end="y_end", line_alpha=0.0,
                              end=VeeHead(size="head_size", fill_color="line_color",
@@ -106,14 +111,14 @@ class EditorView:
                         code=_DRAG_EDGES_JS)
         fig.js_on_event("pan", drag)
         fig.js_on_event("panend", drag)
-        fig.js_on_event("tap", CustomJS(args={"nodes": self._nodes, "pd": self._point_draw},
-                                        code=_TAP_JS))
-        fig.js_on_event("doubletap", CustomJS(
-            args={"nodes": self._nodes, "pd": self._point_draw, "fig": fig, "xr": xr, "yr": yr,
-                  "radius": NODE_SIZE / 2 + 2}, code=_DOUBLETAP_JS))
+        hit = {"nodes": self._nodes, "edges": self._edges, "pd": self._point_draw, "fig": fig,
+               "xr": xr, "yr": yr, "radius": NODE_SIZE / 2 + 2, "tolerance": EDGE_HIT_PX}
+        fig.js_on_event("tap", CustomJS(args=hit, code=_TAP_JS + _EDGE_TAP_JS))
+        fig.js_on_event("doubletap", CustomJS(args=hit, code=_DOUBLETAP_JS + _EDGE_TAP_JS))
 
         self._nodes.on_change("data", self._on_nodes_data)
         self._nodes.selected.on_change("indices", self._on_node_selection)
+        self._edges.selected.on_change("indices", self._on_edge_selection)
         self._figure = fig
 
     def _build_widgets(self) -> None:

@@ -46,7 +46,7 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
     """Draw and edit the weight matrix W of a (directed or undirected) agent network.
 
     Modes: "move" drags nodes; "add edge" taps source then target and toggles the edge;
-    "delete" taps source then target and removes the edge. "Delete node" removes the
+    "delete" removes a clicked arrow, or the edge from a tapped source to a tapped target. "Delete node" removes the
     selected (last tapped) node.
     """
 
@@ -284,12 +284,14 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
             else:
                 tb.active_multi = None
                 tb.active_tap = self._tap
+            self._edges.tags = ["delete"] if self.mode == "delete" else []
         self._pending = None
         self._sync_selection([])
         self._set_selected(None)
         hints = {"move": "move: drag agents; tap one to select it",
                  "add edge": "add edge: tap the sending agent, then the receiving one",
-                 "delete": "delete: tap the sending agent, then the receiving one"}
+                 "delete": "delete: click an arrow, or tap the sending agent, then the "
+                           "receiving one"}
         self._say(hints[self.mode])
 
     def _commit(self, *, message: str | None = None, refit: bool = True,
@@ -393,6 +395,24 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
             return  # the browser clears a move-mode selection itself (see _TAP_JS)
         try:
             self.tap_node(new[-1] if new else None)
+        except Exception as exc:  # noqa: BLE001
+            self._say(f"error: {exc}")
+
+    def _on_edge_selection(self, attr: str, old: list[int], new: list[int]) -> None:
+        """A click on an arrow in delete mode arrives as the selection of its edge's row."""
+        if self._syncing or not new:
+            return
+        data = self._edges.data
+        k = int(new[-1])
+        with self._editing_models():
+            self._edges.selected.indices = []
+        if self.mode != "delete" or not 0 <= k < len(data["source"]):
+            return
+        self._pending = None
+        self._set_selected(None)
+        self._sync_selection([])
+        try:
+            self.remove_edge(int(data["source"][k]), int(data["target"][k]))
         except Exception as exc:  # noqa: BLE001
             self._say(f"error: {exc}")
 

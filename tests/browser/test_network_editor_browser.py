@@ -238,6 +238,45 @@ def test_delete_mode_removes_edge(session: Session) -> None:
     assert session.errors() == []
 
 
+JS_EDGE_POINT = """([s, t, f]) => {
+  const doc = Bokeh.documents[0];
+  const view = Bokeh.index.find_one(doc.get_model_by_name('network_figure'));
+  const d = doc.get_model_by_name('network_edges').data;
+  const col = (c) => Array.from(d instanceof Map ? d.get(c) : d[c]);
+  const k = col('source').findIndex((v, i) => v == s && col('target')[i] == t);
+  const box = view.canvas_view.el.getBoundingClientRect();
+  const x = col('x_start')[k] + f * (col('x_end')[k] - col('x_start')[k]);
+  const y = col('y_start')[k] + f * (col('y_end')[k] - col('y_start')[k]);
+  return [box.left + view.frame.x_scale.compute(x), box.top + view.frame.y_scale.compute(y)];
+}"""
+
+
+def test_clicking_an_arrow_in_delete_mode_removes_it(session: Session) -> None:
+    ed = session.editor
+    page = session.page
+    session.set_mode("add edge")  # outside delete mode a click on an arrow deletes nothing
+    x, y = page.evaluate(JS_EDGE_POINT, [3, 4, 0.5])
+    page.mouse.click(x, y)
+    page.wait_for_timeout(500)
+    assert (3, 4) in session.browser_edges() and ed.weights[4, 3] == 1.0
+    session.set_mode("delete")
+    x, y = page.evaluate(JS_EDGE_POINT, [3, 4, 0.5])
+    page.mouse.click(x + 4, y - 3)  # a few pixels beside the line still hits it
+    session.wait(lambda: (3, 4) not in session.browser_edges(), "edge 3 → 4 removed")
+    assert ed.weights[4, 3] == 0.0
+    assert ed.message == "edge 3 → 4 removed"
+    # one of a reciprocal pair: the other arrow stays
+    x, y = page.evaluate(JS_EDGE_POINT, [2, 3, 0.4])
+    page.mouse.click(x, y)
+    session.wait(lambda: (2, 3) not in session.browser_edges(), "edge 2 → 3 removed")
+    assert (3, 2) in session.browser_edges() and ed.weights[2, 3] == 1.0
+    # a click on an agent is a tap on that agent, not on the arrows that meet there
+    session.click_node(4)
+    session.wait(lambda: ed._pending == 4, "agent 4 pending")
+    assert (4, 5) in session.browser_edges()
+    assert session.errors() == []
+
+
 def drag(session: Session, k: int, dx: float, dy: float) -> None:
     x, y = session.node_xy(k)
     mouse = session.page.mouse
