@@ -56,8 +56,16 @@ def _bar_alphas(on: bool) -> dict[str, float]:
             "background_fill_alpha": 0.75 * a}
 
 
+#: The key line names at most this many groups, and this many agents of each.
+KEY_GROUPS, KEY_MEMBERS = 6, 6
+
+
 def _set_text(nodes) -> str:
-    return "{" + ", ".join(str(k) for k in nodes) + "}"
+    nodes = list(nodes)
+    if len(nodes) <= KEY_MEMBERS:
+        return "{" + ", ".join(str(k) for k in nodes) + "}"
+    head = ", ".join(str(k) for k in nodes[:KEY_MEMBERS - 1])
+    return f"{{{head}, …, {nodes[-1]}}} ({len(nodes)} agents)"
 
 
 class EditorOverlays:
@@ -138,8 +146,10 @@ class EditorOverlays:
                                    ticker=FixedTicker(ticks=[0, 0.5, 1]),
                                    name="node_value_colorbar", **_bar_alphas(False))
         fig.add_layout(self._color_bar)
+        # stretched to the card (its own width would be the unwrapped line's)
         self._root_key = pn.pane.HTML("", visible=False, css_classes=["ne-root-groups"],
-                                      margin=(0, 10), styles={"font-size": "0.85em"})
+                                      margin=(0, 10), sizing_mode="stretch_width",
+                                      styles={"font-size": "0.85em"})
 
     # ------------------------------------------------------------------ columns
     def _overlay_node_columns(self, n: int, normal_fill: list[str]) -> dict[str, list]:
@@ -195,7 +205,10 @@ class EditorOverlays:
             f'<span style="white-space:nowrap"><span style="display:inline-block;width:0.8em;'
             f'height:0.8em;border-radius:50%;background:{ROOT_COLORS[g % len(ROOT_COLORS)]};'
             f'margin-right:3px;vertical-align:-1px"></span>{_set_text(members)}</span>'
-            for g, members in enumerate(self._root_groups))
+            for g, members in enumerate(self._root_groups[:KEY_GROUPS]))
+        more = len(self._root_groups) - KEY_GROUPS
+        if more > 0:
+            chips += f" and {more} more"
         what, why = (("root groups", "no arrow enters a group from outside it") if self.directed
                      else ("separate components", "no link joins two of them"))
         return (f'<div class="root-groups-line"><b>{what}:</b> {chips} '

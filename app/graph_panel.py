@@ -8,9 +8,12 @@ reverse), one button switches the protocol and says why.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import panel as pn
 import param
+from scipy.sparse.csgraph import connected_components
 
 import engine
 
@@ -20,11 +23,37 @@ from .serving import LIMITS
 from .state import ExplorerState
 from .widgets import alert, callback, html_pane, set_alert
 
-__all__ = ["GraphPanel"]
+__all__ = ["GraphPanel", "connected_random_graph"]
+
+#: Seeds the "random" graph preset tries, in order, for a connected graph.
+RANDOM_SEEDS = range(1, 31)
 
 
 def _dense(W) -> np.ndarray:
     return np.asarray(W.toarray() if hasattr(W, "toarray") else W, dtype=float)
+
+
+def connected_random_graph(n: int, seeds=RANDOM_SEEDS,
+                           p: float | None = None) -> tuple[np.ndarray, str]:
+    """An undirected Erdős–Rényi G(n, p) graph, the first of ``seeds`` that is connected, and
+    a sentence saying which it is (or that none was connected, and how many parts this has).
+
+    By default p = max(4/(n-1), 1.5 ln(n)/n): mean degree 4 for small n, and above the
+    connectivity threshold ln(n)/n for large n (at mean degree 4 a 200-agent graph is almost
+    never connected: about n·e⁻⁴ ≈ 4 agents are isolated on average).
+    """
+    if p is None:
+        p = min(1.0, max(4.0 / max(n - 1, 1), 1.5 * math.log(max(n, 2)) / n))
+    what = f"G(N = {n}, p = {p:.3g})"
+    for seed in seeds:
+        W = np.asarray(engine.graphs.random_graph(n, p=p, seed=seed), dtype=float)
+        parts = connected_components(W, directed=False)[0]
+        if parts == 1:
+            return W, (f"Random graph {what}, seed {seed}: the first of seeds {seeds[0]}–"
+                       f"{seeds[-1]} whose graph is connected.")
+    return W, (f"None of seeds {seeds[0]}–{seeds[-1]} gave a connected random graph "
+               f"{what}: this one (seed {seed}) has {parts} separate components, so the agents "
+               "cannot all agree. Add links, or raise N.")
 
 
 def protocol_advice(graph, protocol: str) -> tuple[str, str] | None:
@@ -67,6 +96,8 @@ class GraphPanel(pn.viewable.Viewer):
         self.graph_facts = html_pane("", css_classes=["graph-facts-pane"],
                                      sizing_mode="stretch_width", margin=(0, 10))
         self.graph_error = alert("danger", "graph-error")
+        self.graph_note = alert("info", "graph-note")
+        self._noted = None  # the adjacency graph_note speaks of
         self.advice = alert("info", "protocol-advice")
         self.advice_button = pn.widgets.Button(label="", color="primary", visible=False,
                                                css_classes=["protocol-advice-button"],
@@ -84,7 +115,7 @@ class GraphPanel(pn.viewable.Viewer):
     def __panel__(self):
         return pn.Card(
             self.editor, pn.Row(self.graph_select, self.graph_n, self.graph_apply),
-            self.graph_facts, self.graph_error, self.advice, self.advice_button,
+            self.graph_note, self.graph_facts, self.graph_error, self.advice, self.advice_button,
             title="Communication graph (edit it: add edge / delete modes)",
             sizing_mode="stretch_width", css_classes=["graph-card"], collapsible=False,
             styles={"flex": "1 1 500px"}, min_width=420)
@@ -109,7 +140,13 @@ class GraphPanel(pn.viewable.Viewer):
                                         f"(this server's limit, CONSENSUS_MAX_AGENTS); found "
                                         f"{n}.")
             return
-        W = np.asarray(engine.presets.GRAPHS[self.graph_select.value](int(n)), dtype=float)
+        if self.graph_select.value == "random":
+            W, note = connected_random_graph(int(n))
+        else:
+            W, note = np.asarray(engine.presets.GRAPHS[self.graph_select.value](int(n)),
+                                 dtype=float), ""
+        set_alert(self.graph_note, note)
+        self._noted = W if note else None
         self.editor.set_graph(W, positions=circular_positions(len(W)),
                               directed=not np.allclose(W, W.T))
 
@@ -129,6 +166,10 @@ class GraphPanel(pn.viewable.Viewer):
             return
         self._drawn = adjacency
         W = _dense(adjacency)
+        if self._noted is not None and not (W.shape == self._noted.shape
+                                            and np.array_equal(W, self._noted)):
+            self._noted = None
+            set_alert(self.graph_note, "")  # the note was about another graph
         if W.shape == self.editor.weights.shape and np.array_equal(W, self.editor.weights):
             return
         P = self.state.positions

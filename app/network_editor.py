@@ -46,8 +46,8 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
     """Draw and edit the weight matrix W of a (directed or undirected) agent network.
 
     Modes: "move" drags nodes; "add edge" taps source then target and toggles the edge;
-    "delete" removes a clicked arrow, or the edge from a tapped source to a tapped target. "Delete node" removes the
-    selected (last tapped) node.
+    "delete" removes a clicked arrow, or the edge from a tapped source to a tapped target.
+    "Delete node" removes the selected (last tapped) node.
     """
 
     weights = WeightMatrix(default=np.zeros((0, 0)), doc="""
