@@ -52,8 +52,8 @@ def connected_random_graph(n: int, seeds=RANDOM_SEEDS,
             return W, (f"Random graph {what}, seed {seed}: the first of seeds {seeds[0]}–"
                        f"{seeds[-1]} whose graph is connected.")
     return W, (f"None of seeds {seeds[0]}–{seeds[-1]} gave a connected random graph "
-               f"{what}: this one (seed {seed}) has {parts} separate components, so the agents "
-               "cannot all agree. Add links, or raise N.")
+               f"{what}: this one (seed {seed}) has {parts} separate components (see the graph "
+               "facts for what that means for agreement). Add links, or raise N.")
 
 
 def protocol_advice(graph, protocol: str) -> tuple[str, str] | None:
@@ -98,6 +98,7 @@ class GraphPanel(pn.viewable.Viewer):
         self.graph_error = alert("danger", "graph-error")
         self.graph_note = alert("info", "graph-note")
         self._noted = None  # the adjacency graph_note speaks of
+        self._facts_A = None  # the A the graph facts were written for
         self.advice = alert("info", "protocol-advice")
         self.advice_button = pn.widgets.Button(label="", color="primary", visible=False,
                                                css_classes=["protocol-advice-button"],
@@ -161,6 +162,8 @@ class GraphPanel(pn.viewable.Viewer):
     @callback
     def _on_scenario(self, *events) -> None:
         self._advise()
+        if self.state.scenario.A is not self._facts_A:  # what a split graph means depends on A
+            self._draw_facts()
         adjacency = self.state.scenario.adjacency
         if adjacency is self._drawn:  # a slider move keeps the same (read-only) array
             return
@@ -181,7 +184,7 @@ class GraphPanel(pn.viewable.Viewer):
     def _on_graph(self, *events) -> None:
         s = self.state
         g = s.graph
-        self.graph_facts.object = views.graph_html(g, s.graph_error)
+        self._draw_facts()
         msg = s.errors.get("adjacency", "")
         set_alert(self.graph_error,
                   s.graph_error or (f"The graph cannot be simulated: {msg}" if msg else ""))
@@ -194,6 +197,13 @@ class GraphPanel(pn.viewable.Viewer):
         self.editor.show_root_groups(g.condensation_roots if split else ())
         self._advise()
         self.agent_key.object = self._agent_key_html(g)
+
+    def _draw_facts(self) -> None:
+        s = self.state
+        self._facts_A = s.scenario.A
+        text = views.graph_html(s.graph, s.graph_error, A=s.scenario.A)
+        if self.graph_facts.object != text:
+            self.graph_facts.object = text
 
     def _advise(self) -> None:
         advice = protocol_advice(self.state.graph, self.state.scenario.protocol)

@@ -15,6 +15,7 @@ import atexit
 import logging
 import threading
 import time
+import weakref
 from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -67,6 +68,7 @@ class ResultCache:
         self._items: OrderedDict[object, tuple[object, int, set]] = OrderedDict()
         self._bytes = 0
         self._lock = threading.Lock()
+        self._served: dict[object, weakref.WeakSet] = {}  # owner -> results it got from here
 
     @property
     def nbytes(self) -> int:
@@ -85,7 +87,14 @@ class ResultCache:
             self._items.move_to_end(key)
             if owner is not None:
                 item[2].add(owner)
+                self._served.setdefault(owner, weakref.WeakSet()).add(item[0])
             return item[0]
+
+    def served(self, owner, value) -> bool:
+        """True when ``value`` reached ``owner`` from this cache (not from its own run)."""
+        with self._lock:
+            got = self._served.get(owner)
+            return got is not None and value in got
 
     def put(self, key, value, owner=None) -> bool:
         """Keep ``value``; returns False when it is too large to be kept."""
@@ -109,6 +118,7 @@ class ResultCache:
     def release(self, owner) -> None:
         """``owner`` (a session) is gone: drop what no other session uses."""
         with self._lock:
+            self._served.pop(owner, None)
             for key in list(self._items):
                 value, size, owners = self._items[key]
                 owners.discard(owner)
@@ -119,6 +129,7 @@ class ResultCache:
     def clear(self) -> None:
         with self._lock:
             self._items.clear()
+            self._served.clear()
             self._bytes = 0
 
 

@@ -10,11 +10,16 @@ import panel as pn
 import param
 
 from .jobs import CHECK_PATHS
+from .runner import result_cache
 from .state import ExplorerState
 from .summary import FirstVisitHint, ResultSummary
 from .widgets import alert, callback, html_pane, set_alert
 
 __all__ = ["StatusBar"]
+
+RERUN_TIP = "Run all paths of the current inputs (after a stop, a preview or a failure)"
+RERUN_DONE = ("Nothing to run again: the same inputs and seed give the same numbers. "
+              "New realisation draws new Brownian paths")
 
 
 class StatusBar(pn.viewable.Viewer):
@@ -31,7 +36,8 @@ class StatusBar(pn.viewable.Viewer):
         self.stop_button = pn.widgets.Button(label="Stop", color="warning", width=80,
                                              align="center", css_classes=["stop-button"])
         self.rerun_button = pn.widgets.Button(label="Run again", width=100, align="center",
-                                              css_classes=["rerun-button"])
+                                              css_classes=["rerun-button"],
+                                              description=RERUN_TIP)
         self.reseed_button = pn.widgets.Button(
             label="New realisation", width=140, align="center", css_classes=["reseed-button"],
             description="Run again with the next seed: new Brownian paths (and new random "
@@ -110,11 +116,21 @@ class StatusBar(pn.viewable.Viewer):
                                    (100 if s.result_is_current else 0),
                                    active=running and s.progress == 0)
         kind, text = s.status()
+        if kind == "done" and result_cache.served(id(s), s.result):
+            res = s.result
+            text = (f"Done: {res.n_paths_done} paths, from this server's cache (the same "
+                    f"inputs and seed were run before, in {res.elapsed:.2f} s)")
         markup = f'<span class="status-{kind}">{html.escape(text)}</span>'
         if self.status.object != markup:
             self.status.object = markup
         self.stop_button.disabled = not (running or s.compare_running)
-        self.rerun_button.disabled = self.reseed_button.disabled = not s.runnable
+        # the same inputs and seed give the same numbers: with all of them drawn, only a new
+        # seed (New realisation) shows anything new
+        settled = kind == "done" and s.result is not None and s.result.scenario == s.scenario
+        self.reseed_button.disabled = not s.runnable
+        self.rerun_button.param.update(
+            disabled=not s.runnable or settled,
+            description=RERUN_DONE if settled else RERUN_TIP)
         set_alert(self.run_error_alert, s.run_error if kind == "failed" and s.run_error else "")
 
     @callback

@@ -9,7 +9,9 @@ from __future__ import annotations
 import html
 import math
 
-__all__ = ["graph_html", "theorem_html", "theorem_summary"]
+import numpy as np
+
+__all__ = ["graph_html", "is_hurwitz", "theorem_html", "theorem_summary"]
 
 _TICK = '<span class="ok">✓</span>'
 _CROSS = '<span class="bad">✗</span>'
@@ -87,12 +89,16 @@ def theorem_html(report, *, gamma: float | None = None) -> str:
     for k, v in rows:
         parts.append(f"<tr><th>{k}</th><td>{v}</td></tr>")
     parts.append("</table>")
+    # none applies: those about the current protocol are shown open, with their ✗ in view
+    shown = set(report.applicable) or {
+        th.key for th in report.theorems
+        if any(c.name == "protocol" and c.passed for c in th.conditions)}
     for th in report.theorems:
         mark = _TICK if th.applies else _CROSS
         state = "applies" if th.applies else "does not apply"
         blurb = THEOREM_BLURBS.get(th.key, "")
         parts.append(f'<details class="theorem {"on" if th.applies else "off"}" '
-                     f'data-key="{html.escape(th.key)}"{" open" if th.applies else ""}>')
+                     f'data-key="{html.escape(th.key)}"{" open" if th.key in shown else ""}>')
         parts.append(f"<summary>{mark} <b>{html.escape(th.title)}</b> — {state}"
                      + (f'<div class="blurb">{blurb}</div>' if blurb else "") + "</summary>")
         parts.append('<ul class="conditions">')
@@ -115,8 +121,26 @@ def theorem_html(report, *, gamma: float | None = None) -> str:
     return "".join(parts)
 
 
-def graph_html(graph, error: str = "") -> str:
-    """Facts about the communication graph: spanning tree / connected, V_l, λ2."""
+def is_hurwitz(A) -> bool:
+    """True when every eigenvalue of A has a negative real part (each agent decays alone)."""
+    if A is None:
+        return False
+    A = np.asarray(A, dtype=float)
+    return bool(A.size and np.all(np.isfinite(A)) and np.linalg.eigvals(A).real.max() < 0)
+
+
+def _split_consequence(A) -> str:
+    """What a split graph means for agreement, given the agents' own dynamics A."""
+    if is_hurwitz(A):
+        return ("— but A is Hurwitz, so the agents all decay to 0 anyway (they agree at 0 "
+                "without hearing each other)")
+    return ("— in general they do not all agree (A is not Hurwitz: each group follows its "
+            "own course)")
+
+
+def graph_html(graph, error: str = "", A=None) -> str:
+    """Facts about the communication graph: spanning tree / connected, V_l, λ2. ``A`` (the
+    agents' own dynamics) decides what a split graph means for agreement."""
     if graph is None:
         return f'<div class="graph-facts bad">{html.escape(error or "No graph.")}</div>'
     N = graph.n_agents
@@ -132,12 +156,15 @@ def graph_html(graph, error: str = "") -> str:
             if roots:
                 txt = ", ".join("{" + ", ".join(str(i) for i in r) + "}" for r in roots)
                 items.append(f"<li>{len(roots)} groups hear no one outside themselves: {txt} "
-                             "— they cannot all agree.</li>")
+                             f"{_split_consequence(A)}.</li>")
             items.append(f"<li>{_TICK if graph.connected else _CROSS} weakly connected</li>")
     else:
         ok = graph.connected
         items.append(f'<li class="spanning-tree">{_TICK if ok else _CROSS} '
                      f'{"connected" if ok else "not connected"}</li>')
+        if not ok:
+            items.append(f"<li>the separate components hear nothing of each other "
+                         f"{_split_consequence(A)}.</li>")
     if graph.leader_set:
         leaders = ", ".join(str(i) for i in graph.leader_set)
         items.append(f'<li class="leader-set">leader set V<sub>l</sub> = {{{leaders}}} '
