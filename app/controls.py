@@ -21,7 +21,7 @@ import engine
 from .presets import load_presets
 from .state import SLIDER_FIELDS, ExplorerState
 from .text import as_html
-from .textmatrix import format_matrix, parse_matrix
+from .textmatrix import MatrixTextError, format_matrix, parse_matrix
 from .widgets import alert, callback, html_pane, set_alert
 
 __all__ = ["FIELD_LABELS", "Controls"]
@@ -50,6 +50,8 @@ FIELD_WHY = {
     "dt": "the integrator's time step (T/dt steps)",
     "n_paths": "the number of Monte Carlo sample paths",
     "seed": "the seed of the random streams",
+    "x0_range": "the interval each initial state is drawn from",
+    "x0": "the agents' initial states",
 }
 #: Number boxes: field -> (widget class, label, extra widget arguments).
 NUMBERS = {
@@ -65,12 +67,34 @@ CHOICES = {
     "noise": ("Noise model", ["common", "independent"]),
 }
 MATRICES = {"A": "A (n×n): rows split by ';'", "B": "B (n×m)", "C": "C (n×n), noise diffusion"}
+#: The initial states as text: x(0) (empty: drawn from the range with the seed) and its range.
+STARTS = {"x0": "x(0) (N×n: one row per agent; empty: drawn from the range)",
+          "x0_range": "x(0) range: low, high (each entry uniform)"}
+
+
+def format_range(lo_hi) -> str:
+    return f"{float(lo_hi[0]):g}, {float(lo_hi[1]):g}"
+
+
+def parse_range(text: str) -> tuple[float, float]:
+    """``"low, high"`` (a comma, a space or both between them) as two floats; ValueError."""
+    parts = [p for p in str(text).replace(",", " ").split() if p]
+    try:
+        if len(parts) == 2:
+            return float(parts[0]), float(parts[1])
+    except ValueError:
+        pass
+    raise ValueError("must be two numbers, low and high, e.g. '-2, 2'")
 
 
 def field_value(scenario: engine.Scenario, name: str):
     """What an input shows of ``scenario``: c(0) as one number (the mean of a vector)."""
     if name == "c0":
         return float(np.mean(scenario.c0))
+    if name == "x0":
+        return "" if scenario.x0 is None else format_matrix(scenario.x0)
+    if name == "x0_range":
+        return format_range(scenario.x0_range)
     value = getattr(scenario, name)
     return int(value) if name in ("n_paths", "seed") else value
 
@@ -122,6 +146,10 @@ class Controls(pn.viewable.Viewer):
                                                      value=format_matrix(getattr(sc, name)),
                                                      css_classes=[f"matrix-{name}"],
                                                      sizing_mode="stretch_width")
+        for name, label in STARTS.items():
+            self.inputs[name] = pn.widgets.TextInput(label=label, value=field_value(sc, name),
+                                                     css_classes=[f"input-{name}"],
+                                                     sizing_mode="stretch_width")
         for name, w in self.inputs.items():
             w.param.watch(functools.partial(self._on_input, name), "value")
             css = f"matrix-error-{name}" if name in MATRICES else f"field-error-{name}"
@@ -145,6 +173,8 @@ class Controls(pn.viewable.Viewer):
             html_pane("<b>Agent dynamics</b> (entries split by spaces, rows by ';')",
                       margin=(8, 10, 0, 10)),
             *box("A"), *box("B"), *box("C"),
+            html_pane("<b>Initial states</b>", margin=(8, 10, 0, 10)),
+            *box("x0_range"), *box("x0"),
             title="Advanced", collapsed=True, sizing_mode="stretch_width",
             css_classes=["advanced-card"])
         return pn.Column(
@@ -170,10 +200,30 @@ class Controls(pn.viewable.Viewer):
     def _on_input(self, name, event) -> None:
         if name in MATRICES:
             self.state.set_matrix(name, event.new)
+        elif name == "x0":
+            self._set_x0(event.new)
+        elif name == "x0_range":
+            try:
+                lo_hi = parse_range(event.new)
+            except ValueError as exc:
+                self.state.refuse(name, str(exc))
+                return
+            self.state.set(x0_range=lo_hi)
         elif event.new is None:
             self.state.refuse(name, "must be a number")
         else:
             self.state.set(**{name: event.new})
+
+    def _set_x0(self, text: str) -> None:
+        if not str(text).strip():
+            self.state.set(x0=None)  # drawn from the range again
+            return
+        try:
+            M = parse_matrix(text, "x(0)")
+        except MatrixTextError as exc:
+            self.state.refuse("x0", str(exc))
+            return
+        self.state.set(x0=M)
 
     @callback
     def _on_preset(self, key, event=None) -> None:
