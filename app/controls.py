@@ -87,6 +87,29 @@ def parse_range(text: str) -> tuple[float, float]:
     raise ValueError("must be two numbers, low and high, e.g. '-2, 2'")
 
 
+#: Presets where a larger γ speeds the fall of E|ϑ|² (gains that start too low), and where it
+#: slows it (gains that start near 1); tests/app/test_gamma_caption.py checks both on the engine.
+GAMMA_SPEEDS = ("gamma_speeds_adaptation",)
+GAMMA_SLOWS = ("network_matters", "consensus_not_stability", "effect_of_mu")
+
+
+def gamma_caption(presets) -> str:
+    """What γ does, said honestly: where it speeds the decay, where it slows it, and why."""
+    def names(keys):
+        return ", ".join(f"<i>{as_html(presets[k].label.removeprefix('Teaching: '))}</i>"
+                         for k in keys if k in presets)
+    return ("<details><summary><small>What γ does: it can slow the decay too</small></summary>"
+            "<small>γ makes the gains grow faster (ċ<sub>i</sub> = e<sup>γt</sup> "
+            "ξ<sub>i</sub><sup>T</sup>Γξ<sub>i</sub>). That speeds the decay of E|ϑ|² where the "
+            f"gains start too low ({names(GAMMA_SPEEDS)}). Where they start near 1 "
+            f"({names(GAMMA_SLOWS)}) a larger γ slows it: the gains keep growing, and strong "
+            "coupling over-damps the oscillators' slowest relative motion. Theorem 3.2 "
+            "guarantees the rate δ = 1/λ<sub>max</sub>(P) for the undirected protocol only "
+            "with 1/λ<sub>max</sub>(P) ≤ γ &lt; 3/(2λ<sub>max</sub>(P)) (the window is under "
+            "<i>Which theorem applies?</i>): a floor for the rate, not a speed-up.</small>"
+            "</details>")
+
+
 def field_value(scenario: engine.Scenario, name: str):
     """What an input shows of ``scenario``: c(0) as one number (the mean of a vector)."""
     if name == "c0":
@@ -130,6 +153,8 @@ class Controls(pn.viewable.Viewer):
             w.param.watch(functools.partial(self._on_rest, name), "value_throttled")
             self.sliders[name] = w
         self.live_note = html_pane("", css_classes=["live-note"], margin=(0, 10))
+        self.gamma_help = html_pane(gamma_caption(self.presets), css_classes=["gamma-help"],
+                                    sizing_mode="stretch_width", margin=(0, 10))
         self.inputs: dict[str, pn.widgets.Widget] = {}
         self.field_errors: dict[str, pn.pane.Alert] = {}
         for name, (cls, label, extra) in NUMBERS.items():
@@ -183,7 +208,15 @@ class Controls(pn.viewable.Viewer):
                       css_classes=["preset-list"]),
             self.preset_info,
             html_pane("<h3>Protocol</h3>", margin=(0, 10)),
-            *self.sliders.values(), self.live_note, advanced, sizing_mode="stretch_width")
+            *self._slider_rows(), self.live_note, advanced, sizing_mode="stretch_width")
+
+    def _slider_rows(self) -> list:
+        rows = []
+        for name, w in self.sliders.items():
+            rows.append(w)
+            if name == "gamma":
+                rows.append(self.gamma_help)
+        return rows
 
     # ---------------------------------------------------------------- widget -> state
     @callback
