@@ -28,6 +28,7 @@ from .graph_layout import (
     _DRAG_EDGES_JS,
     _EDGE_TAP_JS,
     _FIT_VIEW_JS,
+    _PRESS_DRAG_JS,
     _TAP_JS,
     AGENT_COLOR,
     DIRECTED_CAPTION,
@@ -115,6 +116,7 @@ class EditorView:
                "xr": xr, "yr": yr, "radius": NODE_SIZE / 2 + 2, "tolerance": EDGE_HIT_PX}
         fig.js_on_event("tap", CustomJS(args=hit, code=_TAP_JS + _EDGE_TAP_JS))
         fig.js_on_event("doubletap", CustomJS(args=hit, code=_DOUBLETAP_JS + _EDGE_TAP_JS))
+        fig.js_on_event("press", CustomJS(args={**hit, "box": self._box}, code=_PRESS_DRAG_JS))
 
         self._nodes.on_change("data", self._on_nodes_data)
         self._nodes.selected.on_change("indices", self._on_node_selection)

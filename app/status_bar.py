@@ -78,10 +78,12 @@ class StatusBar(pn.viewable.Viewer):
         self._on_check()
 
     def __panel__(self):
-        row = pn.Row(self.progress, self.status, self.stop_button, self.rerun_button,
-                     self.reseed_button, self.check_button, self.check_spinner,
-                     self.apply_scheme_button, self.apply_dt_button,
-                     sizing_mode="stretch_width", css_classes=["status-row"])
+        # wraps: at 1024 px a Row pushed "Check dt" past the window's edge
+        row = pn.FlexBox(self.progress, self.status, self.stop_button, self.rerun_button,
+                         self.reseed_button, self.check_button, self.check_spinner,
+                         self.apply_scheme_button, self.apply_dt_button,
+                         flex_wrap="wrap", align_items="center",
+                         sizing_mode="stretch_width", css_classes=["status-row"])
         return pn.Column(self.hint, row, self.summary, self.check_alert, self.notice_alert,
                          self.run_error_alert, self.ui_error_alert, self.divergence_alert,
                          sizing_mode="stretch_width")
@@ -118,8 +120,8 @@ class StatusBar(pn.viewable.Viewer):
         kind, text = s.status()
         if kind == "done" and result_cache.served(id(s), s.result):
             res = s.result
-            text = (f"Done: {res.n_paths_done} paths, from this server's cache (the same "
-                    f"inputs and seed were run before, in {res.elapsed:.2f} s)")
+            text = (f"Done: {res.n_paths_done} paths, from the cache (run before "
+                    f"in {res.elapsed:.2f} s)")
         markup = f'<span class="status-{kind}">{html.escape(text)}</span>'
         if self.status.object != markup:
             self.status.object = markup

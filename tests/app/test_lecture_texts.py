@@ -99,7 +99,7 @@ def test_a_cached_result_says_it_came_from_the_cache(fresh_scenario):
         assert second.result is result_cache.get(fresh_scenario)  # served, not run
         bar2._on_running()
         text = html.unescape(re.sub(r"<[^>]+>", "", bar2.status.object))
-        assert text.startswith("Done: 8 paths, from this server's cache")
+        assert text.startswith("Done: 8 paths, from the cache (run before in ")
         assert f"{second.result.elapsed:.2f} s" in text
     finally:
         first.close()

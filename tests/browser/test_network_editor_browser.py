@@ -287,6 +287,33 @@ def drag(session: Session, k: int, dx: float, dy: float) -> None:
     mouse.up()
 
 
+def test_holding_the_button_before_dragging_still_moves_the_node(session: Session) -> None:
+    """Bokeh turns a button held 300 ms without moving into a press, after which it sends no
+    pan: the node must follow the pointer anyway."""
+    ed = session.editor
+    before = ed.positions.copy()
+    x0, y0 = session.node_xy(5)
+    mouse = session.page.mouse
+    mouse.move(x0, y0)
+    mouse.down()
+    session.page.wait_for_timeout(700)  # held well past Bokeh's 300 ms press threshold
+    mouse.move(x0 + 30, y0 + 20, steps=6)
+    mouse.move(x0 + 60, y0 + 40, steps=6)
+    mouse.up()
+    session.wait(lambda: abs(ed.positions[5, 0] - before[5, 0]) > 1e-6, "python positions")
+    x1, y1 = session.node_xy(5)
+    assert x1 - x0 == pytest.approx(60, abs=3) and y1 - y0 == pytest.approx(40, abs=3)
+    np.testing.assert_allclose(ed.positions[:5], before[:5])
+    edges = session.data("network_edges")
+    k = next(i for i, (s, t) in enumerate(zip(edges["source"], edges["target"], strict=True))
+             if (s, t) == (4, 5))
+    # the arrow into agent 5 was redrawn to its new place (its shaft ends at the node)
+    assert edges["x1"][k] == pytest.approx(ed.positions[5, 0], abs=1e-6)
+    assert edges["y1"][k] == pytest.approx(ed.positions[5, 1], abs=1e-6)
+    assert ed.message == "agent 5 moved"
+    assert session.errors() == []
+
+
 def test_drag_moves_node_and_its_edges(session: Session) -> None:
     ed = session.editor
     before = ed.positions.copy()

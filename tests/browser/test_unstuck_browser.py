@@ -34,3 +34,15 @@ def test_the_plots_come_back_after_a_failed_run(page, app_server):
     app.wait(lambda: _plots_look(page) == ["1", "none"],
              f"the plots shown in full again (they look {_plots_look(page)})", 10)
     assert app.errors() == []
+
+
+def test_the_status_row_fits_a_1024_by_768_window(page, app_server):
+    page.set_viewport_size({"width": 1024, "height": 768})
+    app = open_app(page, app_server)
+    width = page.evaluate("() => document.documentElement.clientWidth")
+    for css in (".run-status", ".stop-button", ".rerun-button", ".reseed-button",
+                ".check-dt-button"):
+        box = page.locator(css).first.bounding_box()
+        assert box is not None and box["width"] > 0, css
+        assert 0 <= box["x"] and box["x"] + box["width"] <= width, (css, box, width)
+    assert app.errors() == []
