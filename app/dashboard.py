@@ -139,6 +139,7 @@ class Dashboard:
         self.presenter = PresenterToggle(self.figs, extra_figures=[self.graph.editor.figure],
                                          on=presenter_from_args(args),
                                          plot=presenter_plot_from_args(args) or "errors")
+        self.presenter.follow(self.story)  # a story step's plot is the one shown large
         self.export = ExportPanel(
             lambda: presenter_figures(self.figs, [self.graph.editor.figure]))
         self.results.relative_column.param.watch(self._on_relative_figures, "objects")

@@ -313,6 +313,14 @@ class PresenterToggle(pn.viewable.Viewer):
         except Exception:  # a view must never break the session
             log.exception("presenter mode could not be switched")
 
+    def follow(self, story) -> None:
+        """Show large the plot a story's step points at (a step on the graph or the theorems
+        keeps the plot shown: the graph is always beside it)."""
+        def on_focus(event) -> None:
+            if event.new in PLOTS and event.new != self.plot:
+                self.plot = event.new
+        story.param.watch(on_focus, ["focus"])
+
     def restyle(self) -> None:
         """Give figures built since (a new relative-state figure) the presenter sizes."""
         if self.figs is not None and self.on:

@@ -205,8 +205,10 @@ class StoryPanel(pn.viewable.Viewer):
         self.leave_button.on_click(self._on_leave)
         self.act_button.on_click(self._on_act)
         self.step_box = pn.Column(self.step_html, self.task_html, self.act_button,
-                                  pn.Row(self.back_button, self.next_button, self.leave_button,
-                                         margin=(4, 5)),
+                                  # wraps: in a narrow sidebar (150 % zoom) a Row cut "Leave"
+                                  pn.FlexBox(self.back_button, self.next_button,
+                                             self.leave_button, flex_wrap="wrap",
+                                             margin=(4, 5)),
                                   visible=False, sizing_mode="stretch_width",
                                   css_classes=["story-box"])
         state.param.watch(self._on_scenario, ["scenario"])

@@ -46,6 +46,7 @@ def page():
     presenter = PresenterToggle(figs, extra_figures=[graph.editor.figure],
                                 on=presenter_from_args(args),
                                 plot=presenter_plot_from_args(args) or "errors")
+    presenter.follow(story)
     # as the dashboard's main items, the status bar and the time plots each in a root with a
     # class (assets/presenter.css finds the template's cards by them)
     views = [pn.Column(StatusBar(state), css_classes=["status-panel"],
