@@ -17,6 +17,7 @@ from .widgets import alert, callback, html_pane, set_alert
 
 __all__ = ["StatusBar"]
 
+WRAP_NARROW = "@media (max-width: 1200px) { :host { flex-wrap: wrap; } }"
 RERUN_TIP = "Run all paths of the current inputs (after a stop, a preview or a failure)"
 RERUN_DONE = ("Nothing to run again: the same inputs and seed give the same numbers. "
               "New realisation draws new Brownian paths")
@@ -78,12 +79,14 @@ class StatusBar(pn.viewable.Viewer):
         self._on_check()
 
     def __panel__(self):
-        # wraps: at 1024 px a Row pushed "Check dt" past the window's edge
-        row = pn.FlexBox(self.progress, self.status, self.stop_button, self.rerun_button,
-                         self.reseed_button, self.check_button, self.check_spinner,
-                         self.apply_scheme_button, self.apply_dt_button,
-                         flex_wrap="wrap", align_items="center",
-                         sizing_mode="stretch_width", css_classes=["status-row"])
+        # wraps in narrow windows only: at 1024 px one line pushed "Check dt" off-screen, and
+        # where one line fits, a wrap coming and going with the text re-lays out the page
+        # (the plots then stopped following a drag)
+        row = pn.Row(self.progress, self.status, self.stop_button, self.rerun_button,
+                     self.reseed_button, self.check_button, self.check_spinner,
+                     self.apply_scheme_button, self.apply_dt_button,
+                     sizing_mode="stretch_width", css_classes=["status-row"],
+                     stylesheets=[WRAP_NARROW])
         return pn.Column(self.hint, row, self.summary, self.check_alert, self.notice_alert,
                          self.run_error_alert, self.ui_error_alert, self.divergence_alert,
                          sizing_mode="stretch_width")
