@@ -21,7 +21,7 @@ import engine
 from .presets import load_presets
 from .state import SLIDER_FIELDS, ExplorerState
 from .text import as_html
-from .textmatrix import format_matrix, parse_matrix
+from .textmatrix import MatrixTextError, format_matrix, parse_matrix
 from .widgets import alert, callback, html_pane, set_alert
 
 __all__ = ["FIELD_LABELS", "Controls"]
@@ -50,6 +50,8 @@ FIELD_WHY = {
     "dt": "the integrator's time step (T/dt steps)",
     "n_paths": "the number of Monte Carlo sample paths",
     "seed": "the seed of the random streams",
+    "x0_range": "the interval each initial state is drawn from",
+    "x0": "the agents' initial states",
 }
 #: Number boxes: field -> (widget class, label, extra widget arguments).
 NUMBERS = {
@@ -65,12 +67,57 @@ CHOICES = {
     "noise": ("Noise model", ["common", "independent"]),
 }
 MATRICES = {"A": "A (n×n): rows split by ';'", "B": "B (n×m)", "C": "C (n×n), noise diffusion"}
+#: The initial states as text: x(0) (empty: drawn from the range with the seed) and its range.
+STARTS = {"x0": "x(0) (N×n: one row per agent; empty: drawn from the range)",
+          "x0_range": "x(0) range: low, high (each entry uniform)"}
+
+
+def format_range(lo_hi) -> str:
+    return f"{float(lo_hi[0]):g}, {float(lo_hi[1]):g}"
+
+
+def parse_range(text: str) -> tuple[float, float]:
+    """``"low, high"`` (a comma, a space or both between them) as two floats; ValueError."""
+    parts = [p for p in str(text).replace(",", " ").split() if p]
+    try:
+        if len(parts) == 2:
+            return float(parts[0]), float(parts[1])
+    except ValueError:
+        pass
+    raise ValueError("must be two numbers, low and high, e.g. '-2, 2'")
+
+
+#: Presets where a larger γ speeds the fall of E|ϑ|² (gains that start too low), and where it
+#: slows it (gains that start near 1); tests/app/test_gamma_caption.py checks both on the engine.
+GAMMA_SPEEDS = ("gamma_speeds_adaptation",)
+GAMMA_SLOWS = ("network_matters", "consensus_not_stability", "effect_of_mu")
+
+
+def gamma_caption(presets) -> str:
+    """What γ does, said honestly: where it speeds the decay, where it slows it, and why."""
+    def names(keys):
+        return ", ".join(f"<i>{as_html(presets[k].label.removeprefix('Teaching: '))}</i>"
+                         for k in keys if k in presets)
+    return ("<details><summary><small>What γ does: it can slow the decay too</small></summary>"
+            "<small>γ makes the gains grow faster (ċ<sub>i</sub> = e<sup>γt</sup> "
+            "ξ<sub>i</sub><sup>T</sup>Γξ<sub>i</sub>). That speeds the decay of E|ϑ|² where the "
+            f"gains start too low ({names(GAMMA_SPEEDS)}). Where they start near 1 "
+            f"({names(GAMMA_SLOWS)}) a larger γ slows it: the gains keep growing, and strong "
+            "coupling over-damps the oscillators' slowest relative motion. Theorem 3.2 "
+            "guarantees the rate δ = 1/λ<sub>max</sub>(P) for the undirected protocol only "
+            "with 1/λ<sub>max</sub>(P) ≤ γ &lt; 3/(2λ<sub>max</sub>(P)) (the window is under "
+            "<i>Which theorem applies?</i>): a floor for the rate, not a speed-up.</small>"
+            "</details>")
 
 
 def field_value(scenario: engine.Scenario, name: str):
     """What an input shows of ``scenario``: c(0) as one number (the mean of a vector)."""
     if name == "c0":
         return float(np.mean(scenario.c0))
+    if name == "x0":
+        return "" if scenario.x0 is None else format_matrix(scenario.x0)
+    if name == "x0_range":
+        return format_range(scenario.x0_range)
     value = getattr(scenario, name)
     return int(value) if name in ("n_paths", "seed") else value
 
@@ -106,6 +153,8 @@ class Controls(pn.viewable.Viewer):
             w.param.watch(functools.partial(self._on_rest, name), "value_throttled")
             self.sliders[name] = w
         self.live_note = html_pane("", css_classes=["live-note"], margin=(0, 10))
+        self.gamma_help = html_pane(gamma_caption(self.presets), css_classes=["gamma-help"],
+                                    sizing_mode="stretch_width", margin=(0, 10))
         self.inputs: dict[str, pn.widgets.Widget] = {}
         self.field_errors: dict[str, pn.pane.Alert] = {}
         for name, (cls, label, extra) in NUMBERS.items():
@@ -121,6 +170,10 @@ class Controls(pn.viewable.Viewer):
             self.inputs[name] = pn.widgets.TextInput(label=label,
                                                      value=format_matrix(getattr(sc, name)),
                                                      css_classes=[f"matrix-{name}"],
+                                                     sizing_mode="stretch_width")
+        for name, label in STARTS.items():
+            self.inputs[name] = pn.widgets.TextInput(label=label, value=field_value(sc, name),
+                                                     css_classes=[f"input-{name}"],
                                                      sizing_mode="stretch_width")
         for name, w in self.inputs.items():
             w.param.watch(functools.partial(self._on_input, name), "value")
@@ -145,6 +198,8 @@ class Controls(pn.viewable.Viewer):
             html_pane("<b>Agent dynamics</b> (entries split by spaces, rows by ';')",
                       margin=(8, 10, 0, 10)),
             *box("A"), *box("B"), *box("C"),
+            html_pane("<b>Initial states</b>", margin=(8, 10, 0, 10)),
+            *box("x0_range"), *box("x0"),
             title="Advanced", collapsed=True, sizing_mode="stretch_width",
             css_classes=["advanced-card"])
         return pn.Column(
@@ -153,7 +208,15 @@ class Controls(pn.viewable.Viewer):
                       css_classes=["preset-list"]),
             self.preset_info,
             html_pane("<h3>Protocol</h3>", margin=(0, 10)),
-            *self.sliders.values(), self.live_note, advanced, sizing_mode="stretch_width")
+            *self._slider_rows(), self.live_note, advanced, sizing_mode="stretch_width")
+
+    def _slider_rows(self) -> list:
+        rows = []
+        for name, w in self.sliders.items():
+            rows.append(w)
+            if name == "gamma":
+                rows.append(self.gamma_help)
+        return rows
 
     # ---------------------------------------------------------------- widget -> state
     @callback
@@ -170,10 +233,30 @@ class Controls(pn.viewable.Viewer):
     def _on_input(self, name, event) -> None:
         if name in MATRICES:
             self.state.set_matrix(name, event.new)
+        elif name == "x0":
+            self._set_x0(event.new)
+        elif name == "x0_range":
+            try:
+                lo_hi = parse_range(event.new)
+            except ValueError as exc:
+                self.state.refuse(name, str(exc))
+                return
+            self.state.set(x0_range=lo_hi)
         elif event.new is None:
             self.state.refuse(name, "must be a number")
         else:
             self.state.set(**{name: event.new})
+
+    def _set_x0(self, text: str) -> None:
+        if not str(text).strip():
+            self.state.set(x0=None)  # drawn from the range again
+            return
+        try:
+            M = parse_matrix(text, "x(0)")
+        except MatrixTextError as exc:
+            self.state.refuse("x0", str(exc))
+            return
+        self.state.set(x0=M)
 
     @callback
     def _on_preset(self, key, event=None) -> None:

@@ -238,6 +238,45 @@ def test_delete_mode_removes_edge(session: Session) -> None:
     assert session.errors() == []
 
 
+JS_EDGE_POINT = """([s, t, f]) => {
+  const doc = Bokeh.documents[0];
+  const view = Bokeh.index.find_one(doc.get_model_by_name('network_figure'));
+  const d = doc.get_model_by_name('network_edges').data;
+  const col = (c) => Array.from(d instanceof Map ? d.get(c) : d[c]);
+  const k = col('source').findIndex((v, i) => v == s && col('target')[i] == t);
+  const box = view.canvas_view.el.getBoundingClientRect();
+  const x = col('x_start')[k] + f * (col('x_end')[k] - col('x_start')[k]);
+  const y = col('y_start')[k] + f * (col('y_end')[k] - col('y_start')[k]);
+  return [box.left + view.frame.x_scale.compute(x), box.top + view.frame.y_scale.compute(y)];
+}"""
+
+
+def test_clicking_an_arrow_in_delete_mode_removes_it(session: Session) -> None:
+    ed = session.editor
+    page = session.page
+    session.set_mode("add edge")  # outside delete mode a click on an arrow deletes nothing
+    x, y = page.evaluate(JS_EDGE_POINT, [3, 4, 0.5])
+    page.mouse.click(x, y)
+    page.wait_for_timeout(500)
+    assert (3, 4) in session.browser_edges() and ed.weights[4, 3] == 1.0
+    session.set_mode("delete")
+    x, y = page.evaluate(JS_EDGE_POINT, [3, 4, 0.5])
+    page.mouse.click(x + 4, y - 3)  # a few pixels beside the line still hits it
+    session.wait(lambda: (3, 4) not in session.browser_edges(), "edge 3 → 4 removed")
+    assert ed.weights[4, 3] == 0.0
+    assert ed.message == "edge 3 → 4 removed"
+    # one of a reciprocal pair: the other arrow stays
+    x, y = page.evaluate(JS_EDGE_POINT, [2, 3, 0.4])
+    page.mouse.click(x, y)
+    session.wait(lambda: (2, 3) not in session.browser_edges(), "edge 2 → 3 removed")
+    assert (3, 2) in session.browser_edges() and ed.weights[2, 3] == 1.0
+    # a click on an agent is a tap on that agent, not on the arrows that meet there
+    session.click_node(4)
+    session.wait(lambda: ed._pending == 4, "agent 4 pending")
+    assert (4, 5) in session.browser_edges()
+    assert session.errors() == []
+
+
 def drag(session: Session, k: int, dx: float, dy: float) -> None:
     x, y = session.node_xy(k)
     mouse = session.page.mouse
@@ -246,6 +285,33 @@ def drag(session: Session, k: int, dx: float, dy: float) -> None:
     mouse.move(x + dx / 2, y + dy / 2, steps=6)
     mouse.move(x + dx, y + dy, steps=6)
     mouse.up()
+
+
+def test_holding_the_button_before_dragging_still_moves_the_node(session: Session) -> None:
+    """Bokeh turns a button held 300 ms without moving into a press, after which it sends no
+    pan: the node must follow the pointer anyway."""
+    ed = session.editor
+    before = ed.positions.copy()
+    x0, y0 = session.node_xy(5)
+    mouse = session.page.mouse
+    mouse.move(x0, y0)
+    mouse.down()
+    session.page.wait_for_timeout(700)  # held well past Bokeh's 300 ms press threshold
+    mouse.move(x0 + 30, y0 + 20, steps=6)
+    mouse.move(x0 + 60, y0 + 40, steps=6)
+    mouse.up()
+    session.wait(lambda: abs(ed.positions[5, 0] - before[5, 0]) > 1e-6, "python positions")
+    x1, y1 = session.node_xy(5)
+    assert x1 - x0 == pytest.approx(60, abs=3) and y1 - y0 == pytest.approx(40, abs=3)
+    np.testing.assert_allclose(ed.positions[:5], before[:5])
+    edges = session.data("network_edges")
+    k = next(i for i, (s, t) in enumerate(zip(edges["source"], edges["target"], strict=True))
+             if (s, t) == (4, 5))
+    # the arrow into agent 5 was redrawn to its new place (its shaft ends at the node)
+    assert edges["x1"][k] == pytest.approx(ed.positions[5, 0], abs=1e-6)
+    assert edges["y1"][k] == pytest.approx(ed.positions[5, 1], abs=1e-6)
+    assert ed.message == "agent 5 moved"
+    assert session.errors() == []
 
 
 def test_drag_moves_node_and_its_edges(session: Session) -> None:
