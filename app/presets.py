@@ -26,11 +26,13 @@ import numpy as np
 
 import engine
 
+from .resources import ASSETS
+
 log = logging.getLogger(__name__)
 
 __all__ = ["PRESET_DIR", "AppPreset", "load_presets"]
 
-PRESET_DIR = Path(__file__).resolve().parent.parent / "assets" / "presets"
+PRESET_DIR = ASSETS / "presets"
 
 
 def _frozen(changes: Mapping[str, Any]) -> Mapping[str, Any]:

@@ -40,11 +40,12 @@ import scipy.sparse as sp
 import engine
 
 from .presets import AppPreset, load_presets
+from .resources import ASSETS
 
 __all__ = ["ACTION_KINDS", "BUTTONS", "FOCI", "STORIES_PATH", "Action", "Step", "Story",
            "StoryError", "delete_edge", "load_stories"]
 
-STORIES_PATH = Path(__file__).resolve().parent.parent / "assets" / "stories.json"
+STORIES_PATH = ASSETS / "stories.json"
 
 #: The views a step can point at.
 FOCI = ("graph", "relative", "errors", "gains", "effort", "comparison", "theorem", "replay")

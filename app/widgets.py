@@ -4,17 +4,15 @@ from __future__ import annotations
 
 import functools
 import logging
-from pathlib import Path
 
 import panel as pn
 
+from .resources import ASSETS
 from .text import as_markdown
 
 log = logging.getLogger(__name__)
 
 __all__ = ["ASSETS", "CSS", "alert", "callback", "html_pane", "set_alert"]
-
-ASSETS = Path(__file__).resolve().parent.parent / "assets"
 
 
 def _read_css() -> str:
