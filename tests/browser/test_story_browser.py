@@ -951,6 +951,7 @@ WALKS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("key", STORY_KEYS)
 def test_walk_the_story(page, story_server, stories, artifacts, key):
     assert key in WALKS, f"story {key!r} of assets/stories.json has no browser walk here"
