@@ -20,3 +20,13 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "browser" in item.path.parts and item.path.parent.name == "browser":
             item.add_marker(pytest.mark.browser)
+
+
+@pytest.fixture
+def restore_threads():
+    """A test that sets numba's thread count leaves it as it found it."""
+    import numba
+
+    before = numba.get_num_threads()
+    yield
+    numba.set_num_threads(before)

@@ -41,13 +41,6 @@ def _noisy(**changes) -> engine.Scenario:
     return presets.paper_directed(T=0.3, dt=1e-3, record_every=10, **changes)
 
 
-@pytest.fixture
-def restore_threads():
-    before = numba.get_num_threads()
-    yield
-    numba.set_num_threads(before)
-
-
 @pytest.mark.parametrize("n_paths", [37, EXACT_QUANTILE_MAX_PATHS + 200])
 @pytest.mark.parametrize("scheme", ["implicit", "euler"])
 def test_thread_count_does_not_change_anything(n_paths, scheme, restore_threads):

@@ -82,13 +82,6 @@ def test_constant_values_have_intervals_of_rounding_width():
     assert np.all(np.diff(result.ms_disagreement_ci[:, 1:], axis=0) > 1e-6)
 
 
-@pytest.fixture
-def restore_threads():
-    before = numba.get_num_threads()
-    yield
-    numba.set_num_threads(before)
-
-
 @pytest.mark.parametrize("n_paths", [37, simulate_module.EXACT_QUANTILE_MAX_PATHS + 200])
 def test_new_statistics_do_not_depend_on_the_thread_count(n_paths, restore_threads):
     if numba.config.NUMBA_NUM_THREADS < 2:
