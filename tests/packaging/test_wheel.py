@@ -28,7 +28,7 @@ pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[2]
 ASSETS = REPO / "assets"
-#: s: the fresh install's numba cache is cold, and the server compiles every scheme before it answers
+#: s: the fresh install's numba cache is cold; the server compiles every scheme before answering
 SERVE_TIMEOUT = 900.0
 #: every file the app reads from assets/ at run time (the README's pictures stay out)
 ASSET_GLOBS = ("*.css", "*.json", "presets/*.json")
