@@ -21,6 +21,7 @@ class ScenarioError(EngineError):
 
     def __init__(self, field: str, message: str):
         self.field = field
+        self.reason = message
         super().__init__(f"`{field}`: {message}")
 
 

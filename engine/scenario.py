@@ -24,6 +24,16 @@ from .schemes import DEFAULT_SCHEME, IMPLICIT_MAX_SYSTEM, SCHEMES
 
 NOISE_MODELS = ("common", "independent")
 MAX_STATE_DIM = 20
+#: Input dimension m allowed (B is n×m, K is m×n).
+MAX_INPUT_DIM = 20
+#: Agents N allowed (a vector over the agents is then at most 8 MB).
+MAX_AGENTS = 1_000_000
+#: Stored weights (nonzeros) of a sparse adjacency.
+MAX_EDGES = 50_000_000
+#: Records of a run (``n_steps // record_every + 1``).
+MAX_RECORDS = 100_000
+#: Doubles a run keeps per record summed over records (means, bands, sample paths): 2 GB.
+MAX_RECORDED_FLOATS = 250_000_000
 #: Longest scenario JSON accepted (a dense 1,000-agent graph is about 4 MB of text).
 MAX_JSON_CHARS = 20_000_000
 _INT_LIMIT = 2**63 - 1
@@ -123,6 +133,7 @@ def _adjacency(value: Any) -> np.ndarray | sp.csr_array:
             and _CHECKED_ADJACENCY.get(id(value)) is value):
         return value  # validated here before and still read-only, so unchanged
     if sp.issparse(value):
+        _check_graph_size(tuple(value.shape), int(value.nnz))
         W = sp.csr_array(value, dtype=float, copy=True)
         W.sum_duplicates()
         W.eliminate_zeros()
@@ -140,6 +151,7 @@ def _adjacency(value: Any) -> np.ndarray | sp.csr_array:
             part.setflags(write=False)
         return W
     W = _matrix("adjacency", value)
+    _check_graph_size(W.shape, 0)
     if W.shape[0] != W.shape[1]:
         raise ScenarioError("adjacency", f"must be a square N×N matrix, found {W.shape}")
     if np.any(W < 0):
@@ -163,17 +175,74 @@ def _adjacency_to_json(W) -> Any:
     return W.tolist()
 
 
+def _check_graph_size(shape: tuple, nnz: int) -> None:
+    if len(shape) == 2 and shape[0] > MAX_AGENTS:
+        raise ScenarioError("adjacency", f"has {shape[0]:,} agents, above the limit of "
+                                         f"{MAX_AGENTS:,}")
+    if nnz > MAX_EDGES:
+        raise ScenarioError("adjacency", f"has {nnz:,} stored weights, above the limit of "
+                                         f"{MAX_EDGES:,}")
+
+
+_COO_KEYS = ("format", "shape", "row", "col", "data")
+
+
+def _coo_part(name: str, value: Any, n: int | None) -> np.ndarray:
+    """``row``/``col`` (indices below ``n``) or ``data`` (``n`` None) of a COO adjacency."""
+    where = f"sparse form's '{name}'"
+    if not isinstance(value, (list, tuple, np.ndarray)):
+        raise ScenarioError("adjacency", f"{where} must be a list, found {_short(value)}")
+    if len(value) > MAX_EDGES:
+        raise ScenarioError("adjacency", f"has {len(value):,} stored weights, above the limit "
+                                         f"of {MAX_EDGES:,}")
+    arr = _as_float_array("adjacency", value)
+    if arr.ndim != 1:
+        raise ScenarioError("adjacency", f"{where} must be a flat list of numbers, found "
+                                         f"shape {arr.shape}")
+    if n is None:
+        return arr
+    bad = ~np.isfinite(arr) | (arr != np.round(arr)) | (arr < 0) | (arr >= n)
+    if np.any(bad):
+        k = int(np.flatnonzero(bad)[0])
+        raise ScenarioError("adjacency", f"{where} must hold integer indices 0 … {n - 1}, "
+                                         f"found {arr[k]:g} at position {k}")
+    return arr.astype(np.int64)
+
+
 def _adjacency_from_json(value: Any) -> Any:
-    if isinstance(value, dict):
-        try:
-            if value.get("format") != "coo":
-                raise ValueError("format must be 'coo'")
-            return sp.csr_array((value["data"], (value["row"], value["col"])),
-                                shape=tuple(value["shape"]))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ScenarioError("adjacency", f"sparse form must be {{'format': 'coo', 'shape',"
-                                             f" 'row', 'col', 'data'}}: {exc}") from exc
-    return value
+    """A dense nested list as it is, or the sparse form ``{'format': 'coo', 'shape': [N, N],
+    'row', 'col', 'data'}`` checked part by part (sizes first) and built as CSR."""
+    if not isinstance(value, dict):
+        return value
+    form = "sparse form must be {'format': 'coo', 'shape': [N, N], 'row', 'col', 'data'}"
+    missing = [k for k in _COO_KEYS if k not in value]
+    extra = sorted(str(k) for k in value if k not in _COO_KEYS)
+    if missing or extra:
+        what = f"missing {missing[0]!r}" if missing else f"unknown key {extra[0][:40]!r}"
+        raise ScenarioError("adjacency", f"{form}: {what}")
+    if value["format"] != "coo":
+        raise ScenarioError("adjacency", f"{form}: 'format' is {_short(value['format'])}")
+    shape = value["shape"]
+    if not isinstance(shape, (list, tuple)) or len(shape) != 2:
+        raise ScenarioError("adjacency", f"{form}: 'shape' must be [N, N], found "
+                                         f"{_short(shape)}")
+    try:
+        rows, cols = (_integer("adjacency", k, low=1, high=MAX_AGENTS) for k in shape)
+    except ScenarioError as exc:
+        raise ScenarioError("adjacency", f"sparse form's 'shape' [N, N]: N {exc.reason}") \
+            from None
+    if rows != cols:
+        raise ScenarioError("adjacency", f"must be a square N×N matrix, found shape "
+                                         f"({rows}, {cols})")
+    lengths = {len(value[k]) if isinstance(value[k], (list, tuple)) else -1
+               for k in ("row", "col", "data")}
+    if len(lengths) > 1:
+        raise ScenarioError("adjacency", f"{form}: 'row', 'col' and 'data' must have the same "
+                                         "length")
+    row = _coo_part("row", value["row"], rows)
+    col = _coo_part("col", value["col"], cols)
+    data = _coo_part("data", value["data"], None)
+    return sp.csr_array((data, (row, col)), shape=(rows, cols))
 
 
 _ARRAY_FIELDS = ("A", "B", "C", "c0", "x0", "K", "Gamma", "P")
@@ -251,6 +320,9 @@ class Scenario:
         if B.shape[0] != n:
             raise ScenarioError("B", f"must have as many rows as A ({n}), found shape "
                                      f"{B.shape}")
+        if B.shape[1] > MAX_INPUT_DIM:
+            raise ScenarioError("B", f"input dimension m must be ≤ {MAX_INPUT_DIM}, found "
+                                     f"{B.shape[1]}")
         C = _matrix("C", self.C)
         if C.shape != (n, n):
             raise ScenarioError("C", f"must have the shape of A ({n}, {n}), found {C.shape}")
@@ -268,7 +340,11 @@ class Scenario:
         set_(self, "mu", _number("mu", self.mu, low=1.0, high=20.0))
         set_(self, "k1", _number("k1", self.k1, low=0.0, low_open=True))
         set_(self, "k2", _number("k2", self.k2, low=0.0, low_open=True))
-        if np.ndim(self.c0) == 0:
+        try:
+            scalar_c0 = np.ndim(self.c0) == 0
+        except ValueError:  # a ragged nested list: refused as an array below
+            scalar_c0 = False
+        if scalar_c0:
             c0 = np.full(N, _number("c0", self.c0, low=0.0, low_open=True))
         else:
             c0 = _matrix("c0", self.c0, ndim=1).copy()
@@ -290,7 +366,7 @@ class Scenario:
             set_(self, "x0", x0)
         try:
             lo, hi = (float(v) for v in self.x0_range)
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:
             raise ScenarioError("x0_range", f"must be a pair (low, high), found "
                                             f"{self.x0_range!r:.80}") from exc
         if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
@@ -310,6 +386,9 @@ class Scenario:
         if self.record_every is not None:
             set_(self, "record_every", _integer("record_every", self.record_every, low=1,
                                                 high=self.n_steps))
+        set_(self, "n_sample_paths", _integer("n_sample_paths", self.n_sample_paths, low=0,
+                                              high=50))
+        self._check_recording()
         set_(self, "noise_scale", _number("noise_scale", self.noise_scale, low=0.0,
                                           high=1e6))
         if self.P is not None:
@@ -330,6 +409,33 @@ class Scenario:
             raise ScenarioError("scheme", f"'implicit' solves an (N·m)×(N·m) system each step "
                                           f"and allows N·m ≤ {IMPLICIT_MAX_SYSTEM}; here "
                                           f"N·m = {N * m}. Use 'tamed' for large networks.")
+
+    def _check_recording(self) -> None:
+        """Refuse a recording whose arrays would exceed :data:`MAX_RECORDS` records or
+        :data:`MAX_RECORDED_FLOATS` doubles, before the run allocates them."""
+        from .simulate import EXACT_QUANTILE_MAX_PATHS, MAX_BANDED_AGENTS, N_BINS, recording_step
+
+        every = recording_step(self)
+        records = self.n_steps // every + 1
+        if records > MAX_RECORDS:
+            raise ScenarioError("record_every", f"the run would keep {records:,} records "
+                                       f"(n_steps // record_every + 1), above the limit of "
+                                       f"{MAX_RECORDS:,}: record less often")
+        N, n = self.n_agents, self.n_states
+        S = min(self.n_sample_paths, self.n_paths)
+        q = 1 + n + min(N, MAX_BANDED_AGENTS)
+        # the per-path values behind exact bands, or the histograms (int32) beyond them
+        bands = (q * self.n_paths if self.n_paths <= EXACT_QUANTILE_MAX_PATHS
+                 else q * N_BINS // 2)
+        floats = records * (N * (n + 1) * (1 + S) + bands)
+        if floats > MAX_RECORDED_FLOATS:
+            without_samples = records * (N * (n + 1) + bands)
+            field = "n_sample_paths" if without_samples <= MAX_RECORDED_FLOATS else "record_every"
+            raise ScenarioError(field, f"{records:,} records of {N:,} agents (n = {n}, "
+                                       f"{S} sample paths, {self.n_paths:,} paths) would keep "
+                                       f"{floats:.3g} doubles, above the limit of "
+                                       f"{MAX_RECORDED_FLOATS:.3g}: record less often, or "
+                                       "keep fewer sample paths")
 
     # ---- derived sizes -------------------------------------------------------------------
     @property
