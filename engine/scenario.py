@@ -509,6 +509,8 @@ class Scenario:
         names = {f.name for f in dataclasses.fields(cls)}
         for key in data:
             if key not in names:
+                if not key or len(str(key)) > 80:
+                    raise ScenarioError("scenario", f"has an unknown key {_short(key)}")
                 raise ScenarioError(str(key), "is not a field of Scenario")
         kwargs = dict(data)
         if "adjacency" in kwargs:
