@@ -28,12 +28,11 @@ def on_server_loaded(server_context) -> None:
 
 
 def on_session_created(session_context) -> None:
-    """Admit the page or record why not (at most so many open, so many per address a minute);
-    ``app/main.py`` then builds the dashboard or a one-line refusal."""
-    from app.serving import gate
+    """Admit the page or record why not (at most so many open, so many per client address,
+    so many per address a minute); ``app/main.py`` then builds the dashboard or a refusal."""
+    from app.serving import client_address, gate
 
-    request = session_context.request
-    gate.session_created(session_context.id, request.remote_ip if request is not None else None)
+    gate.session_created(session_context.id, client_address(session_context.request))
 
 
 def on_session_destroyed(session_context) -> None:

@@ -37,6 +37,7 @@ from .presenter import (
 from .presets import load_presets
 from .replay_panel import ReplayPanel
 from .results_panel import ResultsPanel
+from .serving import LIMITS, gate
 from .share_panel import SharePanel, decode_link
 from .sharing import QUERY_KEY, ShareError, query_value
 from .state import ExplorerState
@@ -149,6 +150,7 @@ class Dashboard:
         if self.served:
             pn.state.on_session_destroyed(self._on_destroyed)
             pn.state.onload(self.share.on_load)
+            self._watch_connection(doc)
 
     def _story_from_link(self, args) -> None:
         """``?story=<preset key>`` opens the page at that story's first step (a lecturer's
@@ -221,7 +223,39 @@ class Dashboard:
     def view_token(self) -> str | None:
         return self.share.view_token()
 
+    # ------------------------------------------------------------------ session lifecycle
+    def _watch_connection(self, doc) -> None:
+        """Stop the runs as soon as the page's websocket closes (Bokeh destroys the session
+        15-32 s later), and close a page whose browser has sent nothing for
+        ``CONSENSUS_IDLE_MINUTES`` (its place goes to another student)."""
+        self._session_id = doc.session_context.id
+        gate.on_disconnect(self._session_id, self.cancel_runs)
+        limit = LIMITS.idle_minutes * 60.0
+        period = int(1000 * min(60.0, max(1.0, limit / 4)))
+        self._idle_check = pn.state.add_periodic_callback(self._check_idle, period=period)
+
+    def cancel_runs(self) -> None:
+        """Every run of this page (simulation, comparison, checks, sweep) stops at its next
+        step check; called from the server's thread when the connection closes."""
+        self.state.cancel_runs()
+        self.sweep.runner.cancel()
+
+    def _check_idle(self) -> None:
+        idle = gate.idle_seconds(self._session_id)
+        if idle < LIMITS.idle_minutes * 60.0:
+            return
+        self._idle_check.stop()
+        self.cancel_runs()
+        log.info("page %s idle for %.0f s: disconnected", self._session_id, idle)
+        self.state.notice = (f"This page was idle for {LIMITS.idle_minutes:g} minutes, so the "
+                             "server closed its connection to give its place to someone else. "
+                             "Reload the page to reconnect.")
+        sid = self._session_id
+        # a moment later, so that the notice reaches the page first
+        pn.state.curdoc.add_timeout_callback(lambda: gate.disconnect(sid), 1000)
+
     def _on_destroyed(self, session_context) -> None:
+        gate.off_disconnect(self._session_id, self.cancel_runs)
         self.sweep.close()
         self.state.close()
 

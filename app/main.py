@@ -10,7 +10,8 @@ if pn.state.served:
     # app_hooks.on_session_created decided whether this page is admitted
     refusal = gate.refusal(pn.state.curdoc.session_context.id)
     if refusal:
-        pn.pane.HTML(f'<p class="refused">{as_html(refusal)}</p>').servable(
+        pn.pane.HTML('<div class="refused"><h2>This page was not opened</h2>'
+                     f'<p>{as_html(refusal)}</p></div>').servable(
             title="Adaptive consensus explorer: busy")
     else:
         # The template adds its parts as ~26 document roots; Bokeh recomputes the document's

@@ -141,6 +141,14 @@ class Runs:
         self.runner.stop()
         self.compare_runner.stop()
 
+    def cancel_runs(self) -> None:
+        """The page's connection is gone (page or browser closed, or idle): every run stops
+        at its kernel's next step check, whatever channel it is on."""
+        self._full_pending = False
+        self._pending_live = None
+        for r in self._runners:
+            r.cancel()
+
     def _on_compare_inputs(self, *events) -> None:
         self.revision += 1
         if self.runnable:

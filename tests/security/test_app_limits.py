@@ -241,3 +241,130 @@ def test_limits_come_from_the_environment_and_bad_values_are_ignored():
     assert limits.cache_mb == Limits().cache_mb
     assert isinstance(limits.max_agents, int)
     assert np.isfinite(limits.max_run_seconds)
+
+
+# ---------------------------------------------------------------- a class on one server
+def test_one_client_holding_its_cap_cannot_lock_out_another_address():
+    now = [0.0]
+    gate = SessionGate(max_sessions=8, per_minute=100, per_client=3, clock=lambda: now[0])
+    # the issue's script: 32 pages from one address
+    held = [k for k in range(32) if gate.admit(f"bot{k}", "10.0.0.66") is None]
+    assert held == [0, 1, 2] and gate.pages_of("10.0.0.66") == 3
+    reason = gate.admit("bot-again", "10.0.0.66")
+    assert "limit per client (3)" in reason and "reload" in reason
+    # every other student still finds a place, up to the total cap
+    students = [gate.admit(f"s{k}", f"10.0.1.{k}") for k in range(5)]
+    assert students == [None] * 5 and gate.open_sessions == 8
+    assert "limit of 8 open pages" in gate.admit("late", "10.0.1.99")
+    gate.release("s0")                      # a student leaves: the place is a student's
+    assert gate.admit("s-next", "10.0.1.50") is None
+    gate.release("bot0")                    # the script closes one page: back to its cap
+    assert gate.admit("bot-more", "10.0.0.66") is None
+    assert "limit per client" in gate.admit("bot-over", "10.0.0.66")
+    assert gate.pages_of("10.0.0.66") == 3 and gate.open_sessions == 8
+
+
+def test_a_closed_page_gives_its_client_a_place_again():
+    gate = SessionGate(max_sessions=10, per_minute=100, per_client=2)
+    assert gate.admit("a", "h1") is None and gate.admit("b", "h1") is None
+    assert "limit per client" in gate.admit("c", "h1")
+    gate.release("c")                       # the refused page goes away: nothing changes
+    assert gate.pages_of("h1") == 2
+    gate.release("a")
+    assert gate.pages_of("h1") == 1 and gate.admit("d", "h1") is None
+
+
+class _Request:
+    def __init__(self, remote_ip, headers=None):
+        self.remote_ip = remote_ip
+        self.headers = headers or {}
+
+
+def test_the_client_behind_a_proxy_is_its_header_only_when_the_operator_trusts_it():
+    from app.serving import client_address
+
+    spoofed = _Request("192.168.0.9", {"X-Forwarded-For": "1.2.3.4, 10.0.0.7"})
+    assert client_address(spoofed, header="") == "192.168.0.9"          # not trusted
+    assert client_address(spoofed, header="X-Forwarded-For") == "10.0.0.7"  # the proxy's entry
+    assert client_address(_Request("192.168.0.9"), header="X-Forwarded-For") == "192.168.0.9"
+    assert client_address(None) is None
+    # behind the proxy, a trusted header tells the students apart; untrusted, they are one
+    gate = SessionGate(max_sessions=50, per_minute=100, per_client=2)
+    students = [_Request("192.168.0.9", {"X-Real-IP": f"10.0.2.{k}"}) for k in range(6)]
+    assert all(gate.admit(f"p{k}", client_address(r, header="X-Real-IP")) is None
+               for k, r in enumerate(students))
+    refused = [gate.admit(f"q{k}", client_address(r, header="")) for k, r in enumerate(students)]
+    assert refused[:2] == [None, None] and all("limit per client" in r for r in refused[2:])
+
+
+def test_idle_time_is_since_the_last_message_and_disconnect_hooks_run_once_each():
+    now = [0.0]
+    gate = SessionGate(max_sessions=5, per_minute=100, clock=lambda: now[0])
+    assert gate.admit("a", "h") is None
+    now[0] = 100.0
+    assert gate.idle_seconds("a") == 100.0  # a page that never sends anything ages too
+    gate.touch("a")
+    now[0] = 130.0
+    assert gate.idle_seconds("a") == 30.0 and gate.idle_seconds("unknown") == 0.0
+    calls = []
+
+    def broken():
+        raise RuntimeError("a page's hook failed")
+
+    gate.on_disconnect("a", broken)
+    gate.on_disconnect("a", lambda: calls.append("a"))
+    gate.on_disconnect("b", lambda: calls.append("b"))
+    gate.connection_lost("a")               # the failing hook does not stop the next one
+    assert calls == ["a"]
+    gate.off_disconnect("a", broken)
+    gate.release("a")
+    gate.connection_lost("a")               # released: nothing left to call
+    assert calls == ["a"]
+
+
+def test_the_class_limits_come_from_the_environment():
+    limits = Limits.from_environment({"CONSENSUS_MAX_PAGES_PER_CLIENT": "2",
+                                      "CONSENSUS_IDLE_MINUTES": "0.5",
+                                      "CONSENSUS_TRUSTED_PROXY_HEADER": " X-Forwarded-For "})
+    assert limits.max_pages_per_client == 2 and limits.idle_minutes == 0.5
+    assert limits.trusted_proxy_header == "X-Forwarded-For"
+    assert Limits.from_environment({}).trusted_proxy_header == ""
+
+
+# ---------------------------------------------------------------- cancel means stop
+def _big_state() -> ExplorerState:
+    """The issue's case: 60,000 paths of the paper's scenario (minutes on two cores)."""
+    s = ExplorerState(engine.Scenario(n_paths=60_000), compare_gammas="0", autorun=False)
+    s.compare_enabled = False
+    s.start()
+    deadline = time.monotonic() + 60
+    while not s.runner.busy:
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    return s
+
+
+def test_a_new_value_stops_the_run_it_replaces_inside_the_kernel():
+    s = _big_state()
+    try:
+        old = s.runner._cancel
+        s.set(n_paths=16)                   # a new value of the same view
+        assert old.is_set()
+        # the 60,000-path run's thread has returned (not only been told to)
+        assert s.wait_idle(30), "the replaced run went on"
+        assert s.result.scenario.n_paths == 16 and s.result.complete
+    finally:
+        s.close()
+
+
+def test_cancel_runs_stops_every_channel_and_keeps_the_page_usable():
+    s = _big_state()
+    try:
+        s.compare_enabled = True            # the comparison too: 60,000 paths at γ = 0
+        tokens = [r._cancel for r in s._runners if r._cancel is not None]
+        s.cancel_runs()
+        assert tokens and all(t.is_set() for t in tokens)
+        assert s.wait_idle(30), "a run went on after the connection closed"
+        assert not s.running
+    finally:
+        s.close()
