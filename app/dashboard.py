@@ -247,12 +247,19 @@ class Dashboard:
         self._idle_check.stop()
         self.cancel_runs()
         log.info("page %s idle for %.0f s: disconnected", self._session_id, idle)
-        self.state.notice = (f"This page was idle for {LIMITS.idle_minutes:g} minutes, so the "
-                             "server closed its connection to give its place to someone else. "
-                             "Reload the page to reconnect.")
+        doc = pn.state.curdoc
         sid = self._session_id
-        # a moment later, so that the notice reaches the page first
-        pn.state.curdoc.add_timeout_callback(lambda: gate.disconnect(sid), 1000)
+
+        def tell() -> None:  # on a document tick: Panel defers a periodic callback's edits
+            with set_curdoc(doc), pn.io.hold(doc):
+                self.state.notice = (
+                    f"This page was idle for {LIMITS.idle_minutes:g} minutes, so the server "
+                    "closed its connection to give its place to someone else. Reload the page "
+                    "to reconnect.")
+            # a moment later, so that the notice reaches the page first
+            doc.add_timeout_callback(lambda: gate.disconnect(sid), 1500)
+
+        doc.add_next_tick_callback(tell)
 
     def _on_destroyed(self, session_context) -> None:
         gate.off_disconnect(self._session_id, self.cancel_runs)

@@ -188,7 +188,6 @@ class SessionGate:
             recent.append((now, session_id))
             self._open.add(session_id)
             self._client[session_id] = client
-            self._seen[session_id] = now
             log.info("page %s admitted for %s (%d open)", session_id, address, len(self._open))
             return None
 
@@ -227,7 +226,8 @@ class SessionGate:
                     self._sockets[session_id].add(socket)
 
     def idle_seconds(self, session_id: str) -> float:
-        """Seconds since the page's browser last sent anything (0 for an unknown page)."""
+        """Seconds since the page's browser last sent anything; 0 before its websocket has
+        connected (Bokeh's unused-session lifetime discards a page that never connects)."""
         with self._lock:
             seen = self._seen.get(session_id)
         return 0.0 if seen is None else self._clock() - seen
@@ -323,6 +323,14 @@ def install() -> None:
     original_message = WSHandler.on_message
     original_close = WSHandler.on_close
 
+    original_open = WSHandler._async_open
+
+    async def _async_open(self, token):
+        result = await original_open(self, token)
+        if self.connection is not None:  # a client that connects and then stays silent
+            gate.touch(self.connection.session.id, self)
+        return result
+
     async def on_message(self, fragment):
         connection = self.connection
         if connection is not None:
@@ -336,6 +344,7 @@ def install() -> None:
         if session is not None and session.connection_count == 0:
             gate.connection_lost(session.id)
 
+    WSHandler._async_open = _async_open
     WSHandler.on_message = on_message
     WSHandler.on_close = on_close
     _INSTALLED = True

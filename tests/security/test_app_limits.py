@@ -302,10 +302,12 @@ def test_idle_time_is_since_the_last_message_and_disconnect_hooks_run_once_each(
     gate = SessionGate(max_sessions=5, per_minute=100, clock=lambda: now[0])
     assert gate.admit("a", "h") is None
     now[0] = 100.0
-    assert gate.idle_seconds("a") == 100.0  # a page that never sends anything ages too
-    gate.touch("a")
+    assert gate.idle_seconds("a") == 0.0    # not connected yet: Bokeh's lifetime applies
+    gate.touch("a")                         # the websocket opens (or a message arrives)
     now[0] = 130.0
     assert gate.idle_seconds("a") == 30.0 and gate.idle_seconds("unknown") == 0.0
+    gate.touch("a")
+    assert gate.idle_seconds("a") == 0.0
     calls = []
 
     def broken():
