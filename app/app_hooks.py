@@ -3,35 +3,34 @@
 from __future__ import annotations
 
 import logging
-import time
 
 log = logging.getLogger(__name__)
 
 
 def on_server_loaded(server_context) -> None:
-    """Install the security headers and the websocket Origin rule, then compile (or load
-    from the numba cache) the engine's kernels before the first page."""
+    """Install the security headers and the websocket Origin rule, the event-loop lag monitor,
+    and start compiling (or loading from the numba cache) every kernel variant the pages use.
+
+    The warm-up runs on a background thread (``app.jobs.KERNELS``): the server answers at
+    once, and a run that arrives before the kernels are ready waits for them, saying so in
+    the page. ``make run`` runs ``python -m engine warm`` first, so that this only loads."""
+    from app import lag_monitor
+    from app.jobs import KERNELS
     from app.serving import install
 
     install()
-    try:
-        import engine
-
-        start = time.perf_counter()
-        scenario = engine.presets.paper_directed(n_paths=2, T=0.05, dt=1e-3)
-        for scheme in engine.SCHEMES:
-            engine.simulate(scenario.replace(scheme=scheme))
-        engine.check_theorems(scenario)
-        log.info("engine warmed in %.1f s", time.perf_counter() - start)
-    except Exception as exc:  # a failed warm-up must not stop the server
-        log.warning("engine warm-up failed: %s", exc)
+    if server_context is not None:  # served: this runs on the server's event loop
+        lag_monitor.install()
+    KERNELS.start()
 
 
 def on_session_created(session_context) -> None:
     """Admit the page or record why not (at most so many open, so many per address a minute);
     ``app/main.py`` then builds the dashboard or a one-line refusal."""
+    from app import lag_monitor
     from app.serving import gate
 
+    lag_monitor.install()  # the loop that serves the pages (once per loop)
     request = session_context.request
     gate.session_created(session_context.id, request.remote_ip if request is not None else None)
 

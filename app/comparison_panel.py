@@ -154,8 +154,10 @@ class ComparisonPanel(pn.viewable.Viewer):
                 rate += (f' <span class="heavy-mark" title="E|ϑ|² is heavy-tailed on '
                          f'{100 * heavy:.0f} % of the fit window: the rate is biased and its '
                          'interval too narrow">heavy tail</span>')
+            # the graph's analysis reused: without it every row re-analyses the graph
+            graph = s.graph if res.scenario.adjacency is s.scenario.adjacency else None
             try:
-                rep = engine.check_theorems(res.scenario)
+                rep = engine.check_theorems(res.scenario, graph=graph)
                 guarantee = (f"δ = {rep.delta:.3g} (Thm 3.2)" if rep.rate_guaranteed else
                              "none")
             except engine.EngineError:

@@ -8,19 +8,26 @@ engine's Python API has none). No Panel, no Bokeh, no page state here.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
+from dataclasses import dataclass
 
 import numpy as np
+from numba.core import event as numba_event
 
 import engine
+from engine import _warm
 
 from .runner import result_cache
 from .serving import LIMITS, Limits
 
-__all__ = ["CHECK_PATHS", "EXACT_MAX_STATES", "INTERACTIVE_WORK", "RunTimeLimit", "check_caps",
-           "check_loadable", "check_work", "comparison_job", "describe_error", "exact_applies",
-           "exact_job", "check_job", "run_to_end", "simulation_job"]
+log = logging.getLogger(__name__)
+
+__all__ = ["CHECK_PATHS", "COMPILING", "EXACT_MAX_STATES", "INTERACTIVE_WORK", "KERNELS",
+           "RunTimeLimit", "Working", "check_caps", "check_loadable", "check_work",
+           "comparison_job", "describe_error", "exact_applies", "exact_job", "check_job",
+           "run_to_end", "simulation_job"]
 
 #: Partial results are sent to the page at most this often (s); the first and the last always.
 #: Each delivery repaints several figures, which is what costs time in the browser.
@@ -53,6 +60,160 @@ def exact_applies(scenario: engine.Scenario | None) -> bool:
 
 class RunTimeLimit(engine.EngineError):
     """A run was stopped by the server's time limit."""
+
+
+#: The page's words while the kernels compile (or load from numba's cache).
+COMPILING = "Compiling the simulation kernels (first run only)…"
+#: A run with nothing new to draw says how long it has been going at least this often (s).
+TICK = 1.0
+
+
+@dataclass(frozen=True)
+class Working:
+    """What a run is doing while it has no (new) result to draw: ``text`` for the status
+    line, ``fraction`` (0–1) for the progress bar or None when unknown."""
+
+    scenario: engine.Scenario
+    text: str
+    fraction: float | None = None
+
+
+class KernelWarmup:
+    """The server's warm-up (:func:`engine._warm.warm`) on a background thread: the server
+    answers at once, and a run that arrives before the kernels are ready waits for them
+    (saying so in the page) instead of compiling on its own."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self.ready = threading.Event()
+        self.done = self.total = 0
+        self.started: float | None = None
+        self.report: _warm.WarmReport | None = None
+
+    def start(self) -> None:
+        """Start the warm-up once per process (later calls do nothing)."""
+        with self._lock:
+            if self._thread is not None:
+                return
+            self.started = time.monotonic()
+            self._thread = threading.Thread(target=self._run, name="kernel-warmup", daemon=True)
+            self._thread.start()
+
+    def run(self) -> None:
+        """Warm in the calling thread (tests, a server that starts the page only afterwards)."""
+        self.start()
+        self.wait()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return self.ready.wait(timeout) if self._thread is not None else True
+
+    @property
+    def pending(self) -> bool:
+        """The warm-up was started and is not finished."""
+        return self._thread is not None and not self.ready.is_set()
+
+    def _progress(self, done: int, total: int, label: str) -> None:
+        self.done, self.total = done, total
+
+    def _run(self) -> None:
+        try:
+            self.report = _warm.warm(progress=self._progress)
+            log.info("engine warmed: %s", self.report.describe())
+        except Exception as exc:  # a failed warm-up must not stop the server: runs compile
+            log.warning("engine warm-up failed: %s: %s", type(exc).__name__, exc)
+        finally:
+            self.ready.set()
+
+    def text(self) -> str:
+        waited = time.monotonic() - (self.started or time.monotonic())
+        step = f"{self.done} of {self.total} variants, " if self.total else ""
+        return f"{COMPILING} {step}{waited:.0f} s"
+
+    def fraction(self) -> float | None:
+        return self.done / self.total if self.total else None
+
+
+KERNELS = KernelWarmup()
+
+
+class _CompileWatch(numba_event.Listener):
+    """numba's compile events (a variant the warm-up missed, compiled by whichever thread
+    calls it first; the others wait for numba's compiler lock): while any compile is going,
+    runs say that they compile rather than just that they run."""
+
+    _lock = threading.Lock()
+    active = 0
+    since: float | None = None
+
+    def on_start(self, ev) -> None:
+        with self._lock:
+            if _CompileWatch.active == 0:
+                _CompileWatch.since = time.monotonic()
+            _CompileWatch.active += 1
+
+    def on_end(self, ev) -> None:
+        with self._lock:
+            _CompileWatch.active = max(0, _CompileWatch.active - 1)
+            if _CompileWatch.active == 0:
+                _CompileWatch.since = None
+
+    @classmethod
+    def compiling_since(cls) -> float | None:
+        """``time.monotonic()`` when the compiles going on began, or None."""
+        return cls.since
+
+
+class _Ticker:
+    """While a run has nothing new to draw for :data:`TICK` seconds, ``emit`` a
+    :class:`Working` saying how long it has been going (or that it compiles, from numba's
+    events in the run's thread), so that a long run is never a silent "Running…"."""
+
+    def __init__(self, scenario, emit):
+        self.scenario, self.emit = scenario, emit
+        self.start = time.monotonic()
+        self.last = self.start
+        self.fraction = 0.0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        threading.Thread(target=self._loop, name="run-ticker", daemon=True).start()
+
+    def emitted(self, fraction: float) -> None:
+        with self._lock:
+            self.last, self.fraction = time.monotonic(), fraction
+
+    def stop(self) -> None:
+        with self._lock:
+            self._stop.set()
+
+    def _loop(self) -> None:
+        while not self._stop.wait(TICK / 4):
+            with self._lock:
+                now = time.monotonic()
+                if self._stop.is_set() or now - self.last < TICK:
+                    continue
+                self.last = now
+                seconds = now - self.start
+                compiling = _CompileWatch.compiling_since()
+                if compiling is not None:
+                    text = f"{COMPILING} {now - compiling:.0f} s"
+                    fraction = None
+                else:
+                    text = (f"Running {self.scenario.n_paths:,} paths… {seconds:.0f} s "
+                            f"(this server stops a run at {LIMITS.max_run_seconds:g} s)")
+                    fraction = self.fraction
+                self.emit(Working(self.scenario, text, fraction))
+
+
+numba_event.register("numba:compile", _CompileWatch())
+
+
+def _wait_for_kernels(scenario, cancel, emit) -> None:
+    """If the server's warm-up is still going, wait for it, saying so every :data:`TICK`."""
+    while KERNELS.pending and not cancel.is_set():
+        if emit is not None:
+            emit(Working(scenario, KERNELS.text(), KERNELS.fraction()))
+        KERNELS.wait(TICK)
 
 
 def check_caps(scenario: engine.Scenario, limits: Limits = LIMITS) -> None:
@@ -102,32 +263,60 @@ def describe_error(exc: BaseException) -> tuple[str | None, str]:
     return None, f"The simulation failed unexpectedly ({type(exc).__name__}: {exc})."
 
 
+class _Deadline:
+    """The server's time limit of one job (a coarse run and then the full one share it),
+    counted from :meth:`start`, once the kernels are ready: it sets the job's cancel flag."""
+
+    def __init__(self, cancel):
+        self.cancel = cancel
+        self.expired = threading.Event()
+        self._timer: threading.Timer | None = None
+
+    def start(self) -> None:
+        if self._timer is None:
+            self._timer = threading.Timer(LIMITS.max_run_seconds, self._expire)
+            self._timer.daemon = True
+            self._timer.start()
+
+    def _expire(self) -> None:
+        self.expired.set()
+        self.cancel.set()
+
+    def close(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+
+
 def run_to_end(scenario, cancel, emit=None, owner=None, interval: float = PARTIAL_INTERVAL,
-               first: bool = True):
+               first: bool = True, deadline: _Deadline | None = None, of=None):
     """Run (or fetch from the cache) one scenario; ``emit`` the first (unless ``first`` is
     False: a coarse picture is already up), some partial and the final result (partials no
-    more often than every ``interval`` seconds: each one repaints the plots).
+    more often than every ``interval`` seconds: each one repaints the plots). While there is
+    nothing new to draw, :class:`Working` notices say what goes on (kernels compiling, the
+    seconds run so far).
 
     Large runs take the engine's background-priority threads; a run still going after the
-    server's time limit is stopped (its last partial result is emitted) with ``RunTimeLimit``.
+    server's time limit (counted once the kernels are ready; ``deadline``, when one job makes
+    several runs) is stopped (its last partial result is emitted) with ``RunTimeLimit``, whose
+    message counts the paths of ``of`` (the scenario asked for; default ``scenario``).
     """
     cached = result_cache.get(scenario, owner)
     if cached is not None:
         if emit is not None:
             emit(cached)
         return cached
+    _wait_for_kernels(scenario, cancel, emit)
+    if cancel.is_set():
+        return None
     last = None
     last_emit = None if first else time.monotonic()
-    timed_out = threading.Event()
-
-    def time_up() -> None:
-        timed_out.set()
-        cancel.set()
-
-    timer = threading.Timer(LIMITS.max_run_seconds, time_up)
-    timer.daemon = True
-    timer.start()
+    of = scenario if of is None else of
+    own = deadline is None
+    deadline = _Deadline(cancel) if own else deadline
+    deadline.start()
+    ticker = _Ticker(of, emit) if emit is not None else None
     priority = "background" if engine.work(scenario) > INTERACTIVE_WORK else "normal"
+
     try:
         for partial in engine.simulate_iter(scenario, cancel=cancel, priority=priority,
                                             max_work=LIMITS.max_run_work):
@@ -135,15 +324,22 @@ def run_to_end(scenario, cancel, emit=None, owner=None, interval: float = PARTIA
             now = time.monotonic()
             final = partial.complete or partial.cancelled
             if emit is not None and (final or last_emit is None or now - last_emit >= interval):
+                if final and ticker is not None:
+                    ticker.stop()  # nothing may follow the final result
                 emit(partial)
                 last_emit = now
+                if ticker is not None:
+                    ticker.emitted(partial.progress)
     finally:
-        timer.cancel()
-    if timed_out.is_set():
-        done = last.n_paths_done if last is not None else 0
+        if own:
+            deadline.close()
+        if ticker is not None:
+            ticker.stop()
+    if deadline.expired.is_set():
+        done = last.n_paths_done if last is not None and scenario is of else 0
         raise RunTimeLimit(f"Stopped after {LIMITS.max_run_seconds:g} s, this server's time "
                            f"limit per run (CONSENSUS_MAX_RUN_SECONDS): {done:,} of "
-                           f"{scenario.n_paths:,} paths were finished. Use fewer paths or a "
+                           f"{of.n_paths:,} paths were finished. Use fewer paths or a "
                            "shorter horizon.")
     if last is not None and last.complete and not last.cancelled:
         result_cache.put(scenario, last, owner)
@@ -160,12 +356,16 @@ def simulation_job(scenario, owner=None, coarse=None, drawn=None):
     threads would otherwise compete with the page's event loop while it sends the picture."""
     def job(cancel, emit):
         if coarse is not None and result_cache.get(scenario, owner) is None:
-            run_to_end(coarse, cancel, emit, owner)
-            if drawn is not None:
-                drawn.wait(COARSE_WAIT)
-            if cancel.is_set():
-                return
-            run_to_end(scenario, cancel, emit, owner, first=False)
+            deadline = _Deadline(cancel)  # one limit for the coarse and the full run
+            try:
+                run_to_end(coarse, cancel, emit, owner, deadline=deadline, of=scenario)
+                if drawn is not None:
+                    drawn.wait(COARSE_WAIT)
+                if cancel.is_set():
+                    return
+                run_to_end(scenario, cancel, emit, owner, first=False, deadline=deadline)
+            finally:
+                deadline.close()
             return
         run_to_end(scenario, cancel, emit, owner)
     return job

@@ -19,6 +19,7 @@ import engine
 from . import plots
 from .jobs import (
     CHECK_PATHS,
+    Working,
     check_job,
     check_work,
     comparison_job,
@@ -91,7 +92,8 @@ class Runs:
             return
         self.work_used += engine.work(target) + (engine.work(preview) if preview is not None
                                                  and not live else 0)
-        self.param.update(run_error="", running=True, live=self._full_pending, progress=0.0)
+        self.param.update(run_error="", running=True, live=self._full_pending, progress=0.0,
+                          activity="")
         if live:
             job = simulation_job(target, id(self))
             if self._schedule is None:
@@ -177,6 +179,14 @@ class Runs:
 
     # ================================================================ results (page thread)
     def _on_result(self, result) -> None:
+        if isinstance(result, Working):  # nothing new to draw: say what the run is doing
+            if result.scenario == self.scenario or result.scenario == self.preview_of(
+                    self.scenario):
+                fraction = self.progress if result.fraction is None else result.fraction
+                self.param.update(activity=result.text, progress=float(min(1.0, fraction)))
+            return
+        if self.activity:
+            self.activity = ""
         gate = self._coarse_gate
         if gate is not None and result.scenario == gate[0]:
             self._coarse_gate = None
@@ -190,7 +200,8 @@ class Runs:
         self.run_error = describe_error(exc)[1]
 
     def _on_run_done(self, cancelled: bool) -> None:
-        self.param.update(running=False, **({"live": False} if not self._full_pending else {}))
+        self.param.update(running=False, activity="",
+                          **({"live": False} if not self._full_pending else {}))
 
     def _on_compare(self, payload) -> None:
         results, fits, fraction, base = payload
@@ -323,6 +334,8 @@ class Runs:
         current = self.result_is_current
         preview = self.preview_of(self.scenario)
         if self.running:  # no path count here: the text changes only when the phase does
+            if self.activity:  # compiling, or a long run's seconds (once a second at most)
+                return "running", self.activity
             if self.live:
                 return "running", (f"Live preview: the first {preview.n_paths:,} of "
                                    f"{total:,} paths…")

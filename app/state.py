@@ -94,6 +94,8 @@ class ExplorerState(Runs, param.Parameterized):
     live = param.Boolean(False, doc="the run in progress is a drag preview (fewer paths)")
     progress = param.Number(0.0, bounds=(0.0, 1.0))
     run_error = param.String("", doc="why the current inputs did not run")
+    activity = param.String("", doc="what the run in progress does while it has nothing new "
+                                    "to draw (compiling the kernels, seconds so far)")
     comparison = param.Dict(default={}, doc="γ -> engine.Result")
     comparison_fits = param.Dict(default={}, doc="γ -> engine.RateFit (or None)")
     comparison_base = param.Parameter(default=None, doc="scenario (γ = 0) the comparison is of")

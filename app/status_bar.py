@@ -63,7 +63,7 @@ class StatusBar(pn.viewable.Viewer):
         self.hint = FirstVisitHint(sizing_mode="stretch_width", margin=(0, 10))
         state.param.watch(self._on_running, ["running", "progress", "compare_running",
                                              "compare_progress", "live", "result", "errors",
-                                             "run_error", "scenario"])
+                                             "run_error", "scenario", "activity"])
         state.param.watch(self._on_messages, ["notice", "ui_error", "result", "scenario",
                                               "errors"])
         state.param.watch(self._on_check, ["step_check", "check_running", "check_error"])

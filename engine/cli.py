@@ -217,17 +217,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def cmd_warm(args: argparse.Namespace) -> int:
     from . import _numba_cache
-    from .schemes import SCHEMES
-    from .simulate import simulate
+    from ._warm import warm
 
-    start = time.perf_counter()
-    base = Scenario(n_paths=2, T=0.01, dt=1e-3)
-    for scheme in SCHEMES:
-        simulate(base.replace(scheme=scheme))
-    where = {"default": "compiled and cached",
-             "temporary": "compiled (cached only until this process exits)",
-             "disabled": "compiled (not cached)"}.get(_numba_cache.cache_status(), "compiled")
-    print(f"numba kernels {where} in {time.perf_counter() - start:.1f} s")
+    report = warm()
+    where = {"default": "", "temporary": " (cached only until this process exits)",
+             "disabled": " (not cached)"}.get(_numba_cache.cache_status(), "")
+    print(f"numba kernels: {report.describe()}{where}")
     return 0
 
 

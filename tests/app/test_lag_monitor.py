@@ -1,0 +1,70 @@
+"""The event-loop lag monitor: a stall is measured, logged with what blocked the loop."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+
+import pytest
+from tornado.ioloop import IOLoop
+
+from app import lag_monitor
+
+
+@pytest.fixture
+def loop():
+    """A Tornado IOLoop running on its own thread, as the server's does."""
+    ready = threading.Event()
+    box = {}
+
+    def serve() -> None:
+        asyncio.set_event_loop(asyncio.new_event_loop())
+        box["loop"] = IOLoop.current()
+        ready.set()
+        box["loop"].start()
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    assert ready.wait(5)
+    yield box["loop"]
+    box["loop"].add_callback(box["loop"].stop)
+    thread.join(5)
+
+
+def _blocking_callback_for_the_test(seconds: float) -> None:
+    time.sleep(seconds)  # time.sleep holds the loop as a long computation would
+
+
+def test_a_blocked_loop_is_a_stall_with_its_stack(loop, caplog):
+    monitor = lag_monitor.install(loop)
+    assert lag_monitor.install(loop) is monitor  # once per loop
+    try:
+        time.sleep(0.5)
+        assert monitor.ticks >= 3  # running, every INTERVAL
+        quiet = monitor.worst
+        since = time.monotonic()
+        with caplog.at_level("WARNING", logger="app.lag_monitor"):
+            loop.add_callback(_blocking_callback_for_the_test, 0.6)
+            time.sleep(1.2)
+        stalls = monitor.stalls(since)
+        assert len(stalls) == 1
+        assert 0.55 <= stalls[0].seconds <= 1.0
+        assert "_blocking_callback_for_the_test" in stalls[0].stack
+        assert lag_monitor.worst_stall(since).seconds == pytest.approx(stalls[0].seconds)
+        assert any("event loop stalled for" in r.message and
+                   "_blocking_callback_for_the_test" in r.message for r in caplog.records)
+        assert quiet < lag_monitor.THRESHOLD
+    finally:
+        monitor.stop()
+
+
+def test_a_short_callback_is_no_stall(loop):
+    monitor = lag_monitor.install(loop)
+    try:
+        since = time.monotonic()
+        loop.add_callback(_blocking_callback_for_the_test, 0.1)
+        time.sleep(0.6)
+        assert monitor.stalls(since) == []
+        assert monitor.worst >= 0.05  # the 0.1 s callback was measured, under the threshold
+    finally:
+        monitor.stop()
