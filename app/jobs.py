@@ -305,9 +305,7 @@ def run_to_end(scenario, cancel, emit=None, owner=None, interval: float = PARTIA
         if emit is not None:
             emit(cached)
         return cached
-    _wait_for_kernels(scenario, cancel, emit)
-    if cancel.is_set():
-        return None
+    _wait_for_kernels(scenario, cancel, emit)  # cancelled meanwhile: the run stops at once
     last = None
     last_emit = None if first else time.monotonic()
     of = scenario if of is None else of

@@ -344,8 +344,9 @@ class Runs:
             return "failed", self.run_error
         if not current:
             return "failed", "Not run yet for these inputs."
-        if res.cancelled:
-            return "stopped", f"Stopped: {res.n_paths_done} / {res.scenario.n_paths} paths"
+        if res.cancelled:  # the coarse ensemble's paths are the first of the full run
+            asked = total if res.scenario == preview else res.scenario.n_paths
+            return "stopped", f"Stopped: {res.n_paths_done} / {asked} paths"
         if res.scenario != self.scenario:
             return "stopped", (f"Preview: the first {res.n_paths_done:,} of {total:,} paths "
                                "(release the slider or press Run again for all of them)")

@@ -13,6 +13,8 @@ Sections (``--only`` takes a name or its number, and may be repeated)::
     7 sweep        engine.sweep on 1 and 2 Dask workers against a plain simulate loop
     8 app          a slider move's app-side cost at N = 6, 100, 400; slider -> repainted
                    plot in headless Chromium beside a trivial Panel round trip; drag rate
+    9 firstpage    a fresh clone's cold `make run` to HTTP 200, first page and every preset's
+                   first result, the worst event-loop stall of a scripted session, 2nd start
 
 Results of every section are kept in ``benchmarks/results.json``; RESULTS.md is rendered
 from all sections stored there, so ``--only`` refreshes one section without losing the others.
@@ -31,6 +33,7 @@ from typing import Any
 from . import c_loop, report, sections, simd_loop
 from .app_bench import app_benchmark
 from .app_bench import format_report as app_report
+from .firstpage import firstpage, firstpage_report
 from .machine import load_average, machine_info
 from .memory import memory
 from .reliability import reliability
@@ -40,7 +43,7 @@ from .sweep_bench import sweep_benchmark
 
 HERE = Path(__file__).resolve().parent
 SECTIONS = ("throughput", "dashboard", "startup", "scaling", "memory", "reliability",
-            "sweep", "app")
+            "sweep", "app", "firstpage")
 
 
 def _section_name(value: str) -> str:
@@ -155,6 +158,9 @@ def main(argv: list[str] | None = None) -> int:
         elif name == "app":
             res = app_benchmark(args.quick, _log)
             _log("\n" + app_report(res) + "\n")
+        elif name == "firstpage":
+            res = firstpage(args.quick, _log)
+            _log("\n" + firstpage_report(res) + "\n")
         else:
             ok, msg = sections.engine_status()
             res = (memory(cfg.memory_paths, cfg.memory_steps, args.quick or

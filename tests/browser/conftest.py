@@ -6,6 +6,10 @@
   per test session, after warming the numba kernels the way ``app/app_hooks.py`` does; each
   browser page is a new session whose server-side ``Dashboard`` is kept in ``app_server.sessions``
   so tests can wait on it deterministically.
+* The server's event loop carries the lag monitor (``app/lag_monitor.py``, installed with the
+  first session, as ``app_hooks.on_session_created`` does): every browser test fails when the
+  loop stalled for more than :data:`MAX_STALL` seconds while it ran (a compile, a simulation or
+  a theorem check on the loop), and says where the loop was.
 """
 
 from __future__ import annotations
@@ -18,6 +22,8 @@ import pytest
 from _support import ARTIFACTS, free_port, wait_for_port
 
 CHROMIUM = Path("/usr/bin/chromium")
+#: s: the longest the server's event loop may stall during a browser test.
+MAX_STALL = 1.0
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
                   "--no-first-run", "--disable-background-networking",
                   "--disable-component-update", "--disable-sync", "--disable-dev-shm-usage"]
@@ -58,14 +64,17 @@ class AppServer:
 def app_server() -> Iterator[AppServer]:
     import panel as pn
 
-    from app import app_hooks
+    from app import app_hooks, lag_monitor
     from app.dashboard import create_app
+    from app.jobs import KERNELS
 
     app_hooks.on_server_loaded(None)  # compile / load the kernels before the first page
+    KERNELS.wait()
     port = free_port()
     server = AppServer(f"http://127.0.0.1:{port}/app", port)
 
     def session():
+        lag_monitor.install()  # this runs on the server's event loop (once per loop)
         template = create_app()
         server.sessions.append(template.dashboard)
         return template
@@ -77,6 +86,20 @@ def app_server() -> Iterator[AppServer]:
     for dash in server.sessions:
         dash.state.close()
     handle.stop()
+
+
+@pytest.fixture(autouse=True)
+def event_loop_never_stalls():
+    """Fail the test if a served event loop stalled over MAX_STALL while it ran."""
+    from app import lag_monitor
+
+    since = time.monotonic()
+    yield
+    worst = lag_monitor.worst_stall(since)
+    if worst is not None and worst.seconds > MAX_STALL:
+        pytest.fail(f"the server's event loop stalled for {worst.seconds:.2f} s during this "
+                    f"test (at most {MAX_STALL:g} s); the loop was in:\n{worst.stack}",
+                    pytrace=False)
 
 
 @pytest.fixture(scope="session")

@@ -5,6 +5,7 @@ starts, so the two do not share the cores (CI once saw no plot data here within 
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import time
@@ -75,3 +76,6 @@ def test_panel_serve_command_serves_the_app(browser):
         out = stop_server(proc)
     assert failure is None, f"{failure}\n--- server log ---\n{out[-3000:]}"
     assert "Traceback" not in out, out[-3000:]
+    # the server's lag monitor logs every stall over 250 ms: none may reach a second
+    stalls = [int(ms) for ms in re.findall(r"event loop stalled for (\d+) ms", out)]
+    assert max(stalls, default=0) <= 1000, out[-3000:]

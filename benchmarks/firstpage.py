@@ -1,0 +1,286 @@
+"""(firstpage) A newcomer's first visit: fresh clone, cold numba cache, `make run`, first page.
+
+``python -m benchmarks --only firstpage`` (or ``python -m benchmarks.firstpage``) clones the
+repository's HEAD into a temporary directory (so numba's cache beside the clone's sources is
+empty), and there, with this interpreter's environment and ``PYTHONPATH`` set to the clone:
+
+1. runs what ``make run`` runs: ``python -m engine warm``, then ``panel serve app``; times the
+   warm-up and the server's first HTTP 200 on /app;
+2. opens the page in headless Chromium: seconds from ``goto`` to the first plotted result
+   (the gains' data source filled in the browser);
+3. clicks every preset in turn: seconds from the click to its run's final status ("Done: …",
+   or the refusal for the SARE preset);
+4. opens a story (``?story=network_matters``) and steps through it, then runs the sweep tab's
+   default grid;
+5. reads the worst event-loop stall the server's lag monitor logged (``app/lag_monitor.py``
+   logs every stall over 250 ms with its stack);
+6. stops the server and starts it again on the same clone: HTTP 200 and first result again.
+
+Not `make run` itself: it would build a new virtual environment (minutes of pip, not what is
+measured); the two commands it runs after that are run as it runs them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+from .machine import REPO
+from .startup import free_port
+
+#: The browser's view of a data source's column (as tests/browser/test_dashboard.py reads it).
+JS_COLUMN = """([name, col]) => {
+  const doc = Bokeh.documents[0];
+  const m = doc && doc.get_model_by_name(name);
+  if (!m) { return null; }
+  const d = m.data;
+  const v = d instanceof Map ? d.get(col) : d[col];
+  return v == null ? null : v.length;
+}"""
+STALL = re.compile(r"event loop stalled for (\d+) ms")
+STATUS = "span[class^='status-']"
+TIMEOUT_S = 600.0
+
+
+def _env(clone: Path) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env.update(PYTHONPATH=str(clone), OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    return env
+
+
+def _http_200(url: str, proc: subprocess.Popen, t0: float, timeout: float) -> float | None:
+    while time.perf_counter() - t0 < timeout and proc.poll() is None:
+        try:
+            with urllib.request.urlopen(url, timeout=30) as resp:  # noqa: S310 - localhost
+                if resp.status == 200:
+                    return time.perf_counter() - t0
+        except (urllib.error.URLError, OSError):
+            pass
+        time.sleep(0.05)
+    return None
+
+
+def _serve(clone: Path, port: int, log_path: Path) -> subprocess.Popen:
+    exe = Path(sys.executable).with_name("panel")
+    cmd = [str(exe), "serve", "app", "--address", "127.0.0.1", "--port", str(port),
+           f"--allow-websocket-origin=127.0.0.1:{port}", "--static-dirs", "assets=./assets"]
+    return subprocess.Popen(cmd, cwd=clone, env=_env(clone), stdout=log_path.open("w"),
+                            stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=20)
+
+
+def _status(page) -> tuple[str, str]:
+    try:
+        loc = page.locator(STATUS).first
+        return (loc.get_attribute("class", timeout=2000) or "", loc.inner_text(timeout=2000))
+    except Exception:
+        return "", ""
+
+
+def _first_result(page, url: str, timeout: float = TIMEOUT_S) -> float | None:
+    t0 = time.perf_counter()
+    page.goto(url, timeout=timeout * 1000)
+    while time.perf_counter() - t0 < timeout:
+        try:
+            if page.evaluate(JS_COLUMN, ["gain_mean", "xs"]):
+                return time.perf_counter() - t0
+        except Exception:
+            pass
+        page.wait_for_timeout(50)
+    return None
+
+
+def _settled(page, before: str, timeout: float) -> tuple[float | None, str]:
+    """Seconds until the status line shows a final state other than ``before``."""
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < timeout:
+        kind, text = _status(page)
+        if kind and "status-running" not in kind and text and text != before:
+            return time.perf_counter() - t0, text
+        page.wait_for_timeout(50)
+    return None, _status(page)[1]
+
+
+def _presets(page, keys: list[str], log) -> list[dict[str, Any]]:
+    rows = []
+    for key in keys:
+        before = _status(page)[1]
+        t0 = time.perf_counter()
+        try:
+            page.locator(f".preset-{key} button").click(timeout=20000)
+            seconds, text = _settled(page, before, 120)
+        except Exception as exc:
+            seconds, text = None, f"{type(exc).__name__}: {exc}"[:200]
+        rows.append({"preset": key, "first_result_s": seconds, "status": text[:120],
+                     "click_to_status_s": time.perf_counter() - t0})
+        log(f"  preset {key}: {seconds if seconds is None else round(seconds, 2)} s  {text[:70]}")
+    return rows
+
+
+def _story(browser, base: str, log) -> dict[str, Any]:
+    page = browser.new_page(viewport={"width": 1400, "height": 900})
+    out: dict[str, Any] = {}
+    try:
+        out["first_result_s"] = _first_result(page, base + "?story=network_matters", 180)
+        steps = 0
+        for _ in range(8):
+            button = page.locator(".story-next button")
+            if button.count() == 0 or button.is_disabled():
+                break
+            before = _status(page)[1]
+            button.click(timeout=10000)
+            _settled(page, before, 30)
+            steps += 1
+        out["steps"] = steps
+    except Exception as exc:
+        out["error"] = f"{type(exc).__name__}: {exc}"[:200]
+    finally:
+        page.close()
+    log(f"  story: {out}")
+    return out
+
+
+def _sweep(page, log) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    try:
+        page.locator(".bk-tab", has_text="Sweep").first.click(timeout=10000)
+        t0 = time.perf_counter()
+        page.locator(".sweep-run button").click(timeout=10000)
+        while time.perf_counter() - t0 < 300:
+            text = page.locator(".sweep-message").first.inner_text(timeout=5000)
+            if re.search(r"\b(done|finished|cells? in)\b", text, re.I):
+                break
+            page.wait_for_timeout(250)
+        out = {"seconds": time.perf_counter() - t0, "message": text[:120]}
+    except Exception as exc:
+        out["error"] = f"{type(exc).__name__}: {exc}"[:200]
+    log(f"  sweep: {out}")
+    return out
+
+
+def _stalls(log_path: Path) -> dict[str, Any]:
+    text = log_path.read_text(errors="replace")
+    stalls = [int(m.group(1)) for m in STALL.finditer(text)]
+    return {"stalls_over_250ms": len(stalls), "worst_stall_ms": max(stalls, default=None)}
+
+
+def _session(clone: Path, label: str, scripted: bool, log, out_dir: Path) -> dict[str, Any]:
+    from playwright.sync_api import sync_playwright
+
+    port = free_port()
+    url = f"http://127.0.0.1:{port}/app"
+    log_path = out_dir / f"server-{label}.log"
+    res: dict[str, Any] = {}
+    t0 = time.perf_counter()
+    proc = _serve(clone, port, log_path)
+    try:
+        res["http_200_s"] = _http_200(url, proc, t0, TIMEOUT_S)
+        if res["http_200_s"] is None:
+            res["error"] = "no HTTP 200"
+            return res
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path="/usr/bin/chromium",
+                                        args=["--headless", "--no-sandbox", "--disable-gpu"])
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            res["first_result_s"] = _first_result(page, url)
+            log(f"  {label}: HTTP 200 {res['http_200_s']:.1f} s, first result "
+                f"{res['first_result_s']} s")
+            if scripted:
+                keys = _preset_keys(clone)
+                _settled(page, "", 120)
+                res["presets"] = _presets(page, keys, log)
+                res["story"] = _story(browser, url, log)
+                res["sweep"] = _sweep(page, log)
+            browser.close()
+    finally:
+        _stop(proc)
+        res.update(_stalls(log_path))
+    return res
+
+
+def _preset_keys(clone: Path) -> list[str]:
+    code = ("import json; from app.presets import load_presets; "
+            "print(json.dumps(list(load_presets())))")
+    done = subprocess.run([sys.executable, "-c", code], cwd=clone, env=_env(clone),
+                          capture_output=True, text=True, timeout=300)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def firstpage(quick: bool, log) -> dict[str, Any]:
+    work = Path(tempfile.mkdtemp(prefix="firstpage-bench-"))
+    clone = work / "clone"
+    res: dict[str, Any] = {"command": "python -m benchmarks --only firstpage"}
+    try:
+        subprocess.run(["git", "clone", "--quiet", "--no-hardlinks", str(REPO), str(clone)],
+                       check=True, timeout=300)
+        t0 = time.perf_counter()
+        warm = subprocess.run([sys.executable, "-m", "engine", "warm"], cwd=clone,
+                              env=_env(clone), capture_output=True, text=True, timeout=3600)
+        res["warm_s"] = time.perf_counter() - t0
+        res["warm_output"] = (warm.stdout + warm.stderr).strip()[-300:]
+        log(f"  cold warm-up: {res['warm_s']:.1f} s: {res['warm_output']}")
+        first = _session(clone, "first", not quick, log, work)
+        first["make_run_to_http_200_s"] = (res["warm_s"] + first["http_200_s"]
+                                           if first.get("http_200_s") else None)
+        res["first_start"] = first
+        t1 = time.perf_counter()
+        again = subprocess.run([sys.executable, "-m", "engine", "warm"], cwd=clone,
+                               env=_env(clone), capture_output=True, text=True, timeout=600)
+        res["second_warm_s"] = time.perf_counter() - t1
+        res["second_warm_output"] = (again.stdout + again.stderr).strip()[-300:]
+        res["second_start"] = _session(clone, "second", False, log, work)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return res
+
+
+def firstpage_report(res: dict[str, Any]) -> str:
+    def f(v) -> str:
+        return "-" if v is None else f"{v:.1f}"
+    first, second = res.get("first_start", {}), res.get("second_start", {})
+    lines = [
+        f"fresh clone, cold cache: `python -m engine warm` {f(res.get('warm_s'))} s, then "
+        f"`panel serve app` to HTTP 200 {f(first.get('http_200_s'))} s "
+        f"(make run to HTTP 200: {f(first.get('make_run_to_http_200_s'))} s)",
+        f"first page to its first plotted result: {f(first.get('first_result_s'))} s",
+    ]
+    for row in first.get("presets", []):
+        lines.append(f"  preset {row['preset']}: first result {f(row['first_result_s'])} s")
+    if first.get("story"):
+        lines.append(f"story: {first['story']}")
+    if first.get("sweep"):
+        lines.append(f"sweep: {first['sweep']}")
+    lines.append(f"worst event-loop stall (scripted session): "
+                 f"{first.get('worst_stall_ms') or 'none over 250'} ms, "
+                 f"{first.get('stalls_over_250ms')} stalls over 250 ms")
+    lines.append(f"second start: warm {f(res.get('second_warm_s'))} s "
+                 f"({res.get('second_warm_output', '')}), HTTP 200 "
+                 f"{f(second.get('http_200_s'))} s, first result "
+                 f"{f(second.get('first_result_s'))} s, worst stall "
+                 f"{second.get('worst_stall_ms') or 'none over 250'} ms")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    result = firstpage("--quick" in sys.argv, lambda msg: print(msg, flush=True))
+    print(json.dumps(result, indent=1, default=str))
+    print(firstpage_report(result))
