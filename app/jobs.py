@@ -8,6 +8,7 @@ engine's Python API has none). No Panel, no Bokeh, no page state here.
 
 from __future__ import annotations
 
+import gc
 import logging
 import threading
 import time
@@ -118,11 +119,17 @@ class KernelWarmup:
 
     def _run(self) -> None:
         try:
+            # the page's modules: imported here, not by the first page on the event loop
+            import app.dashboard  # noqa: F401
+
             self.report = _warm.warm(progress=self._progress)
             log.info("engine warmed: %s", self.report.describe())
         except Exception as exc:  # a failed warm-up must not stop the server: runs compile
             log.warning("engine warm-up failed: %s: %s", type(exc).__name__, exc)
         finally:
+            # what is alive now lives as long as the server: out of the collector's full
+            # passes, which Panel runs on the event loop after every closed page
+            gc.freeze()
             self.ready.set()
 
     def text(self) -> str:

@@ -14,6 +14,7 @@ session; the browser tests' server calls it per session); :func:`worst_stall` an
 from __future__ import annotations
 
 import logging
+import re
 import sys
 import threading
 import time
@@ -22,8 +23,8 @@ from dataclasses import dataclass
 
 log = logging.getLogger(__name__)
 
-__all__ = ["INTERVAL", "THRESHOLD", "LagMonitor", "Stall", "install", "monitors", "stalls",
-           "worst_stall"]
+__all__ = ["INTERVAL", "THRESHOLD", "LagMonitor", "Stall", "computing", "install", "monitors",
+           "parse_log", "stalls", "worst_stall"]
 
 #: Seconds between the monitor's callbacks (its resolution).
 INTERVAL = 0.05
@@ -31,6 +32,39 @@ INTERVAL = 0.05
 THRESHOLD = 0.25
 #: Stalls kept per monitor (the oldest are dropped).
 MAX_KEPT = 100
+
+
+#: A stalled loop's stack holding one of these was computing: compiling, simulating, solving.
+COMPUTING = ("/numba/", "/llvmlite/", "/engine/", "/scipy/", "/numpy/linalg/")
+_ROOT = __file__.rsplit("/app/", 1)[0]
+_LOGGED = re.compile(r"event loop stalled for (\d+) ms; the loop thread was in:\n")
+
+
+def computing(stack: str) -> bool:
+    """Whether a stall's stack shows the loop computing (a compile, a simulation, a SARE solve)
+    or in the project's own code, rather than in Bokeh/Panel's document work (building,
+    serialising or re-indexing a page, which they do on the loop for every session)."""
+    frames = [line for line in stack.splitlines() if line.lstrip().startswith("File ")]
+    ours = bool(frames) and f'"{_ROOT}/' in frames[-1] and "/site-packages/" not in frames[-1]
+    return ours or any(marker in stack for marker in COMPUTING)
+
+
+def parse_log(text: str) -> list[tuple[float, str]]:
+    """``(seconds, stack)`` of every stall a server's log reports (as :class:`LagMonitor`
+    logs them)."""
+    found = []
+    matches = list(_LOGGED.finditer(text))
+    for k, m in enumerate(matches):
+        end = matches[k + 1].start() if k + 1 < len(matches) else len(text)
+        stack = text[m.end():end]
+        lines = stack.splitlines()
+        kept = []
+        for line in lines:  # the stack's lines are indented; the log's next record is not
+            if kept and line and not line.startswith(" "):
+                break
+            kept.append(line)
+        found.append((int(m.group(1)) / 1e3, "\n".join(kept)))
+    return found
 
 
 @dataclass(frozen=True)

@@ -68,3 +68,26 @@ def test_a_short_callback_is_no_stall(loop):
         assert monitor.worst >= 0.05  # the 0.1 s callback was measured, under the threshold
     finally:
         monitor.stop()
+
+
+def test_the_log_gives_the_stalls_back_and_tells_computing_from_document_work(loop, caplog):
+    monitor = lag_monitor.install(loop)
+    try:
+        with caplog.at_level("WARNING", logger="app.lag_monitor"):
+            loop.add_callback(_blocking_callback_for_the_test, 0.4)
+            time.sleep(0.9)
+        text = "\n".join(f"2026-01-01 00:00:00,000 {r.getMessage()}" for r in caplog.records)
+        parsed = lag_monitor.parse_log(text + "\n2026-01-01 00:00:01,000 next record\n")
+        assert len(parsed) == 1
+        seconds, stack = parsed[0]
+        assert 0.35 <= seconds <= 0.8
+        assert "_blocking_callback_for_the_test" in stack and "next record" not in stack
+        # its innermost frame is this project's code: computing on the loop
+        assert lag_monitor.computing(stack)
+    finally:
+        monitor.stop()
+    bokeh = ('  File "/venv/site-packages/bokeh/document/models.py", line 1, in recompute\n'
+             '  File "/venv/site-packages/bokeh/model/util.py", line 2, in collect_models\n')
+    numba = bokeh + '  File "/venv/site-packages/numba/core/dispatcher.py", line 3, in compile\n'
+    assert not lag_monitor.computing(bokeh)
+    assert lag_monitor.computing(numba)

@@ -5,7 +5,6 @@ starts, so the two do not share the cores (CI once saw no plot data here within 
 
 from __future__ import annotations
 
-import re
 import subprocess
 import sys
 import time
@@ -14,6 +13,9 @@ from pathlib import Path
 import pytest
 from _support import REPO, WS_OPEN, free_port, stop_server, wait_for_port
 from test_dashboard import JS_COLUMN
+
+from app import lag_monitor
+from app.lag_monitor import parse_log
 
 pytestmark = pytest.mark.browser
 
@@ -76,6 +78,8 @@ def test_panel_serve_command_serves_the_app(browser):
         out = stop_server(proc)
     assert failure is None, f"{failure}\n--- server log ---\n{out[-3000:]}"
     assert "Traceback" not in out, out[-3000:]
-    # the server's lag monitor logs every stall over 250 ms: none may reach a second
-    stalls = [int(ms) for ms in re.findall(r"event loop stalled for (\d+) ms", out)]
-    assert max(stalls, default=0) <= 1000, out[-3000:]
+    # the server's lag monitor logs every stall over 250 ms with its stack: none computing on
+    # the loop (a compile, a simulation, a theorem check) may reach a second
+    stalls = parse_log(out)
+    computing = [(t, stack) for t, stack in stalls if t > 1.0 and lag_monitor.computing(stack)]
+    assert computing == [], computing[0][1]
