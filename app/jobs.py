@@ -134,7 +134,7 @@ class KernelWarmup:
 
     def text(self) -> str:
         waited = time.monotonic() - (self.started or time.monotonic())
-        step = f"{self.done} of {self.total} variants, " if self.total else ""
+        step = f"warm-up run {self.done} of {self.total}, " if self.total else ""
         return f"{COMPILING} {step}{waited:.0f} s"
 
     def fraction(self) -> float | None:

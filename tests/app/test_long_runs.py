@@ -84,7 +84,7 @@ def test_a_run_during_the_warm_up_says_it_is_compiling_and_then_runs(monkeypatch
             deadline.wait(0.05)
         kind, text = state.status()
         assert kind == "running"
-        assert text.startswith(jobs.COMPILING) and "0 of 3 variants" in text
+        assert text.startswith(jobs.COMPILING) and "warm-up run 0 of 3" in text
         assert state.result is None  # nothing ran: the run waits for the kernels
         warmup.release.set()
         assert state.wait_idle(120)
