@@ -173,8 +173,8 @@ class _CompileWatch(numba_event.Listener):
 
 class _Ticker:
     """While a run has nothing new to draw for :data:`TICK` seconds, ``emit`` a
-    :class:`Working` saying how long it has been going (or that it compiles, from numba's
-    events in the run's thread), so that a long run is never a silent "Running…"."""
+    :class:`Working` saying how long it has been going (or, while numba compiles anything,
+    that the kernels compile), so that a long run is never a silent "Running…"."""
 
     def __init__(self, scenario, emit):
         self.scenario, self.emit = scenario, emit

@@ -199,8 +199,10 @@ class ResultsPanel(pn.viewable.Viewer):
         report = (s.report if scenario == s.scenario or scenario == s.preview_of(s.scenario)
                   else None)
         if report is None:
+            # the graph's analysis reused when the graph is the same (a stale result's γ)
+            graph = s.graph if scenario.adjacency is s.scenario.adjacency else None
             try:
-                report = engine.check_theorems(scenario)
+                report = engine.check_theorems(scenario, graph=graph)
             except engine.EngineError:
                 return None
         return report.delta if report.rate_guaranteed else None
