@@ -233,3 +233,24 @@ def test_the_reference_follows_the_first_gamma_and_the_choice_is_kept(panel):
     assert cmp.compare_view.value == "relative" and "relative to γ = 0.5" in \
         cmp.compare_view.options
     assert state.ui_error == ""
+
+
+def test_the_table_reuses_the_pages_graph_analysis(panel, monkeypatch):
+    """A redraw of the γ table checks each row's theorems on the event loop: with the page's
+    graph analysis, not a fresh one per row (tens of ms each, more at large N)."""
+    import engine.theory
+
+    cmp, state, figs = panel
+    calls = []
+    real = engine.theory.analyze_graph
+    monkeypatch.setattr(engine.theory, "analyze_graph",
+                        lambda *a, **k: calls.append(1) or real(*a, **k))
+    cmp._draw()
+    assert len(state.comparison) >= 2
+    assert all(f"γ = {g:g}</td>" in cmp.compare_table.object for g in state.comparison)
+    assert calls == []
+    # the guarantee column is the report of each row's own scenario
+    for g in state.comparison:
+        rep = engine.check_theorems(state.comparison[g].scenario)
+        want = f"δ = {rep.delta:.3g} (Thm 3.2)" if rep.rate_guaranteed else "none"
+        assert want in cmp.compare_table.object
