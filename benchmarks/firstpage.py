@@ -16,6 +16,9 @@ empty), and there, with this interpreter's environment and ``PYTHONPATH`` set to
    logs every stall over 250 ms with its stack);
 6. stops the server and starts it again on the same clone: HTTP 200 and first result again.
 
+``python -m benchmarks.firstpage --reuse DIR`` measures the same in a checkout whose numba
+cache is already filled (no clone, no cold compile).
+
 Not `make run` itself: it would build a new virtual environment (minutes of pip, not what is
 measured); the two commands it runs after that are run as it runs them.
 """
@@ -48,7 +51,7 @@ JS_COLUMN = """([name, col]) => {
   return v == null ? null : v.length;
 }"""
 STALL = re.compile(r"event loop stalled for (\d+) ms")
-STATUS = "span[class^='status-']"
+STATUS = ", ".join(f"span.status-{k}" for k in ("running", "done", "failed", "stopped", "invalid"))
 TIMEOUT_S = 600.0
 
 
@@ -225,19 +228,24 @@ def _preset_keys(clone: Path) -> list[str]:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def firstpage(quick: bool, log) -> dict[str, Any]:
+def firstpage(quick: bool, log, reuse: Path | None = None) -> dict[str, Any]:
+    """The section; ``reuse`` (a checkout whose numba cache is already filled) skips the clone
+    and its cold warm-up and measures the scripted session there."""
     work = Path(tempfile.mkdtemp(prefix="firstpage-bench-"))
-    clone = work / "clone"
-    res: dict[str, Any] = {"command": "python -m benchmarks --only firstpage"}
+    clone = reuse if reuse is not None else work / "clone"
+    res: dict[str, Any] = {"command": "python -m benchmarks --only firstpage",
+                           "cold": reuse is None}
     try:
-        subprocess.run(["git", "clone", "--quiet", "--no-hardlinks", str(REPO), str(clone)],
-                       check=True, timeout=300)
+        if reuse is None:
+            subprocess.run(["git", "clone", "--quiet", "--no-hardlinks", str(REPO), str(clone)],
+                           check=True, timeout=300)
         t0 = time.perf_counter()
         warm = subprocess.run([sys.executable, "-m", "engine", "warm"], cwd=clone,
                               env=_env(clone), capture_output=True, text=True, timeout=3600)
         res["warm_s"] = time.perf_counter() - t0
         res["warm_output"] = (warm.stdout + warm.stderr).strip()[-300:]
-        log(f"  cold warm-up: {res['warm_s']:.1f} s: {res['warm_output']}")
+        log(f"  {'cold' if reuse is None else 'reused'} warm-up: {res['warm_s']:.1f} s: "
+            f"{res['warm_output']}")
         first = _session(clone, "first", not quick, log, work)
         first["make_run_to_http_200_s"] = (res["warm_s"] + first["http_200_s"]
                                            if first.get("http_200_s") else None)
@@ -281,6 +289,7 @@ def firstpage_report(res: dict[str, Any]) -> str:
 
 
 if __name__ == "__main__":
-    result = firstpage("--quick" in sys.argv, lambda msg: print(msg, flush=True))
+    reuse = Path(sys.argv[sys.argv.index("--reuse") + 1]) if "--reuse" in sys.argv else None
+    result = firstpage("--quick" in sys.argv, lambda msg: print(msg, flush=True), reuse)
     print(json.dumps(result, indent=1, default=str))
     print(firstpage_report(result))

@@ -21,12 +21,14 @@ pytestmark = pytest.mark.browser
 
 #: s: a fresh process loads (or, with a cold cache, compiles: ~22 s idle) the numba kernels
 SERVE_TIMEOUT = 240.0
+#: The status line's span (its class names the kind; another span is "status-message").
+STATUS = ", ".join(f"span.status-{k}" for k in ("running", "done", "failed", "stopped", "invalid"))
 
 
 def _status_text(page) -> str:
     """The status line's text (its span sits in a pane's shadow root, which locators pierce)."""
     try:
-        return page.locator("span[class^='status-']").first.inner_text(timeout=2000)
+        return page.locator(STATUS).first.inner_text(timeout=2000)
     except Exception as exc:  # a diagnostic only: never the failure itself
         return f"(unreadable: {type(exc).__name__})"
 
