@@ -181,9 +181,16 @@ def _sweep(page, log) -> dict[str, Any]:
 
 
 def _stalls(log_path: Path) -> dict[str, Any]:
-    text = log_path.read_text(errors="replace")
-    stalls = [int(m.group(1)) for m in STALL.finditer(text)]
-    return {"stalls_over_250ms": len(stalls), "worst_stall_ms": max(stalls, default=None)}
+    """The stalls the server's lag monitor logged: all of them, and those computing on the
+    loop (a compile, a simulation, our code) apart from Bokeh/Panel's document work."""
+    from app.lag_monitor import computing, parse_log
+
+    stalls = parse_log(log_path.read_text(errors="replace"))
+    busy = [t for t, stack in stalls if computing(stack)]
+    return {"stalls_over_250ms": len(stalls),
+            "worst_stall_ms": round(1e3 * max(t for t, _ in stalls)) if stalls else None,
+            "computing_stalls": len(busy),
+            "worst_computing_stall_ms": round(1e3 * max(busy)) if busy else None}
 
 
 def _session(clone: Path, label: str, scripted: bool, log, out_dir: Path) -> dict[str, Any]:
@@ -257,6 +264,10 @@ def firstpage(quick: bool, log, reuse: Path | None = None) -> dict[str, Any]:
         res["second_warm_output"] = (again.stdout + again.stderr).strip()[-300:]
         res["second_start"] = _session(clone, "second", False, log, work)
     finally:
+        keep = os.environ.get("FIRSTPAGE_LOGS")  # where to keep the servers' logs
+        if keep:
+            for log_file in work.glob("server-*.log"):
+                shutil.copy(log_file, Path(keep) / log_file.name)
         shutil.rmtree(work, ignore_errors=True)
     return res
 
@@ -279,7 +290,9 @@ def firstpage_report(res: dict[str, Any]) -> str:
         lines.append(f"sweep: {first['sweep']}")
     lines.append(f"worst event-loop stall (scripted session): "
                  f"{first.get('worst_stall_ms') or 'none over 250'} ms, "
-                 f"{first.get('stalls_over_250ms')} stalls over 250 ms")
+                 f"{first.get('stalls_over_250ms')} stalls over 250 ms; computing on the "
+                 f"loop: {first.get('computing_stalls')} (worst "
+                 f"{first.get('worst_computing_stall_ms') or '-'} ms)")
     lines.append(f"second start: warm {f(res.get('second_warm_s'))} s "
                  f"({res.get('second_warm_output', '')}), HTTP 200 "
                  f"{f(second.get('http_200_s'))} s, first result "
