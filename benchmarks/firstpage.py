@@ -113,11 +113,14 @@ def _first_result(page, url: str, timeout: float = TIMEOUT_S) -> float | None:
 
 
 def _settled(page, before: str, timeout: float) -> tuple[float | None, str]:
-    """Seconds until the status line shows a final state other than ``before``."""
+    """Seconds until the status line shows a final state other than ``before`` (a finished or
+    stopped run, or a refusal; "Not run yet" is the moment between a load and its run)."""
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < timeout:
         kind, text = _status(page)
-        if kind and "status-running" not in kind and text and text != before:
+        final = ("status-done" in kind or "status-stopped" in kind or
+                 ("status-failed" in kind and not text.startswith("Not run yet")))
+        if final and text and text != before:
             return time.perf_counter() - t0, text
         page.wait_for_timeout(50)
     return None, _status(page)[1]
@@ -144,16 +147,21 @@ def _story(browser, base: str, log) -> dict[str, Any]:
     out: dict[str, Any] = {}
     try:
         out["first_result_s"] = _first_result(page, base + "?story=network_matters", 180)
-        steps = 0
+        steps, seconds = 0, []
         for _ in range(8):
-            button = page.locator(".story-next button")
-            if button.count() == 0 or button.is_disabled():
+            act = page.locator(".story-act button")
+            if act.count() and act.first.is_visible() and act.first.is_enabled():
+                before = _status(page)[1]
+                act.first.click(timeout=10000)
+                seconds.append(_settled(page, before, 60)[0])
+            nxt = page.locator(".story-next button")
+            if nxt.count() == 0 or not nxt.first.is_enabled():
                 break
             before = _status(page)[1]
-            button.click(timeout=10000)
-            _settled(page, before, 30)
+            nxt.first.click(timeout=10000)
+            seconds.append(_settled(page, before, 60)[0])
             steps += 1
-        out["steps"] = steps
+        out.update(steps=steps, step_results_s=seconds)
     except Exception as exc:
         out["error"] = f"{type(exc).__name__}: {exc}"[:200]
     finally:
@@ -165,12 +173,19 @@ def _story(browser, base: str, log) -> dict[str, Any]:
 def _sweep(page, log) -> dict[str, Any]:
     out: dict[str, Any] = {}
     try:
-        page.locator(".bk-tab", has_text="Sweep").first.click(timeout=10000)
+        run = page.locator(".sweep-run button")
+        if not run.first.is_visible():  # the sweep's card starts collapsed
+            page.get_by_text("Sweep: a grid of scenarios on Dask").first.click(timeout=10000)
         t0 = time.perf_counter()
-        page.locator(".sweep-run button").click(timeout=10000)
+        run.first.click(timeout=20000)
+        text = ""
         while time.perf_counter() - t0 < 300:
-            text = page.locator(".sweep-message").first.inner_text(timeout=5000)
-            if re.search(r"\b(done|finished|cells? in)\b", text, re.I):
+            text = page.locator(".sweep-status").first.inner_text(timeout=5000)
+            if text.startswith(("Done:", "Stopped:")):
+                break
+            error = page.locator(".sweep-message").first.inner_text(timeout=5000)
+            if error.strip():
+                text = error
                 break
             page.wait_for_timeout(250)
         out = {"seconds": time.perf_counter() - t0, "message": text[:120]}
@@ -217,7 +232,8 @@ def _session(clone: Path, label: str, scripted: bool, log, out_dir: Path) -> dic
             if scripted:
                 keys = _preset_keys(clone)
                 _settled(page, "", 120)
-                res["presets"] = _presets(page, keys, log)
+                # the page opens on the first preset: it comes last, so every click changes it
+                res["presets"] = _presets(page, keys[1:] + keys[:1], log)
                 res["story"] = _story(browser, url, log)
                 res["sweep"] = _sweep(page, log)
             browser.close()
