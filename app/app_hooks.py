@@ -21,6 +21,9 @@ def on_server_loaded(server_context) -> None:
     install()
     if server_context is not None:  # served: this runs on the server's event loop
         lag_monitor.install()
+        # the page's modules, before the server listens: the first page would import them on
+        # the event loop (and a background import would hold the import lock it waits for)
+        import app.dashboard  # noqa: F401
     KERNELS.start()
 
 

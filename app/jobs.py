@@ -119,9 +119,6 @@ class KernelWarmup:
 
     def _run(self) -> None:
         try:
-            # the page's modules: imported here, not by the first page on the event loop
-            import app.dashboard  # noqa: F401
-
             self.report = _warm.warm(progress=self._progress)
             log.info("engine warmed: %s", self.report.describe())
         except Exception as exc:  # a failed warm-up must not stop the server: runs compile
