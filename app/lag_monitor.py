@@ -36,6 +36,8 @@ MAX_KEPT = 100
 
 #: A stalled loop's stack holding one of these was computing: compiling, simulating, solving.
 COMPUTING = ("/numba/", "/llvmlite/", "/engine/", "/scipy/", "/numpy/linalg/")
+#: A stall in these is Bokeh/Panel building or sending a new session's page on the loop.
+PAGE_BUILD = ("in create_app\n", "in _handle_pull\n", "in server_html_page_for_session\n")
 _ROOT = __file__.rsplit("/app/", 1)[0]
 _LOGGED = re.compile(r"event loop stalled for (\d+) ms; the loop thread was in:\n")
 
@@ -44,6 +46,8 @@ def computing(stack: str) -> bool:
     """Whether a stall's stack shows the loop computing (a compile, a simulation, a SARE solve)
     or in the project's own code, rather than in Bokeh/Panel's document work (building,
     serialising or re-indexing a page, which they do on the loop for every session)."""
+    if any(marker in stack for marker in PAGE_BUILD):
+        return False  # a new session's page, built and sent on the loop (reported, not ours)
     frames = [line for line in stack.splitlines() if line.lstrip().startswith("File ")]
     ours = bool(frames) and f'"{_ROOT}/' in frames[-1] and "/site-packages/" not in frames[-1]
     return ours or any(marker in stack for marker in COMPUTING)

@@ -91,3 +91,10 @@ def test_the_log_gives_the_stalls_back_and_tells_computing_from_document_work(lo
     numba = bokeh + '  File "/venv/site-packages/numba/core/dispatcher.py", line 3, in compile\n'
     assert not lag_monitor.computing(bokeh)
     assert lag_monitor.computing(numba)
+
+
+def test_a_page_build_is_document_work_even_where_it_runs_our_code():
+    stack = ('  File "/repo/app/dashboard.py", line 236, in create_app\n'
+             f'  File "{lag_monitor._ROOT}/app/textmatrix.py", line 69, in format_matrix\n')
+    assert not lag_monitor.computing(stack)
+    assert lag_monitor.computing(stack.replace("in create_app", "in callback"))
