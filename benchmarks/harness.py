@@ -15,6 +15,8 @@ Sections (``--only`` takes a name or its number, and may be repeated)::
                    plot in headless Chromium beside a trivial Panel round trip; drag rate
     9 large_network  the large-network scheme (tamed) against Euler at dt/8 on the same
                    paths at N = 1,000 and 10,000: relative errors, and its cost beside Euler's
+   10 firstpage    a fresh clone's cold `make run` to HTTP 200, first page and every preset's
+                   first result, the worst event-loop stall of a scripted session, 2nd start
 
 Results of every section are kept in ``benchmarks/results.json`` (generated, not tracked);
 RESULTS.md is rendered from all sections stored there, so ``--only`` refreshes one section
@@ -35,6 +37,7 @@ from typing import Any
 from . import c_loop, report, sections, simd_loop
 from .app_bench import app_benchmark
 from .app_bench import format_report as app_report
+from .firstpage import firstpage, firstpage_report
 from .large_network import format_report as large_network_report
 from .large_network import large_network_benchmark
 from .machine import load_average, machine_info
@@ -46,7 +49,7 @@ from .sweep_bench import sweep_benchmark
 
 HERE = Path(__file__).resolve().parent
 SECTIONS = ("throughput", "dashboard", "startup", "scaling", "memory", "reliability",
-            "sweep", "app", "large_network")
+            "sweep", "app", "large_network", "firstpage")
 
 
 def _section_name(value: str) -> str:
@@ -165,6 +168,9 @@ def main(argv: list[str] | None = None) -> int:
         elif name == "large_network":
             res = large_network_benchmark(args.quick, _log)
             _log("\n" + large_network_report(res) + "\n")
+        elif name == "firstpage":
+            res = firstpage(args.quick, _log)
+            _log("\n" + firstpage_report(res) + "\n")
         else:
             ok, msg = sections.engine_status()
             res = (memory(cfg.memory_paths, cfg.memory_steps, args.quick or

@@ -14,16 +14,21 @@ import pytest
 from _support import REPO, WS_OPEN, free_port, stop_server, wait_for_port
 from test_dashboard import JS_COLUMN
 
+from app import lag_monitor
+from app.lag_monitor import parse_log
+
 pytestmark = pytest.mark.browser
 
 #: s: a fresh process loads (or, with a cold cache, compiles: ~22 s idle) the numba kernels
 SERVE_TIMEOUT = 240.0
+#: The status line's span (its class names the kind; another span is "status-message").
+STATUS = ", ".join(f"span.status-{k}" for k in ("running", "done", "failed", "stopped", "invalid"))
 
 
 def _status_text(page) -> str:
     """The status line's text (its span sits in a pane's shadow root, which locators pierce)."""
     try:
-        return page.locator("span[class^='status-']").first.inner_text(timeout=2000)
+        return page.locator(STATUS).first.inner_text(timeout=2000)
     except Exception as exc:  # a diagnostic only: never the failure itself
         return f"(unreadable: {type(exc).__name__})"
 
@@ -75,3 +80,8 @@ def test_panel_serve_command_serves_the_app(browser):
         out = stop_server(proc)
     assert failure is None, f"{failure}\n--- server log ---\n{out[-3000:]}"
     assert "Traceback" not in out, out[-3000:]
+    # the server's lag monitor logs every stall over 250 ms with its stack: none computing on
+    # the loop (a compile, a simulation, a theorem check) may reach a second
+    stalls = parse_log(out)
+    computing = [(t, stack) for t, stack in stalls if t > 1.0 and lag_monitor.computing(stack)]
+    assert computing == [], computing[0][1]
