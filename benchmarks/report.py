@@ -340,7 +340,8 @@ def results_markdown(data: dict[str, Any]) -> str:
         out += ["## (10) A new user's first visit: cold start, first results, event-loop stalls",
                 "", _run_line(s, m.get("cores")), "",
                 "A fresh clone with a cold numba cache: `python -m engine warm`, "
-                "`panel serve app`, one Chromium page through every preset, a story and a sweep, then a second start "
+                "`panel serve app`, one Chromium page through every preset, a story and a "
+                "sweep, then a second start "
                 "(``benchmarks/firstpage.py``; `python -m benchmarks --only firstpage`).", "",
                 firstpage_report(s), ""]
     return "\n".join(out).rstrip() + "\n"
