@@ -319,12 +319,12 @@ def noise_margin(Acl, C):
 
 
 def _random_system(draw):
-    n = draw(st.integers(1, 6), label="n")
-    m = draw(st.integers(1, 3), label="m")
+    n = draw(st.integers(1, 6))
+    m = draw(st.integers(1, 3))
     entries = st.floats(-2.0, 2.0, allow_nan=False, allow_infinity=False)
-    A = draw(hnp.arrays(np.float64, (n, n), elements=entries), label="A")
-    B = draw(hnp.arrays(np.float64, (n, m), elements=entries), label="B")
-    C_dir = draw(hnp.arrays(np.float64, (n, n), elements=entries), label="C direction")
+    A = draw(hnp.arrays(np.float64, (n, n), elements=entries))
+    B = draw(hnp.arrays(np.float64, (n, m), elements=entries))
+    C_dir = draw(hnp.arrays(np.float64, (n, n), elements=entries))
     return A, B, C_dir
 
 
@@ -344,7 +344,7 @@ def certified_systems(draw):
     assume(K0 is not None and np.all(np.isfinite(K0)))
     margin = noise_margin(A - B @ K0, C_dir)
     assume(math.isfinite(margin) and margin > 0)  # C_dir ≠ 0 (and K0 stabilizing)
-    u = draw(st.floats(0.0, 3.0), label="noise / tolerated noise")
+    u = draw(st.floats(0.0, 3.0))
     C = u * margin * C_dir
     certified = False
     for q in (1.0, 1e2, 1e4):
@@ -380,7 +380,7 @@ def stabilizable_systems(draw):
         care_gain(A, B)
     except (np.linalg.LinAlgError, ValueError):
         assume(False)
-    noise = draw(st.floats(0.0, 2.0), label="noise scale")
+    noise = draw(st.floats(0.0, 2.0))
     return A, B, noise * C_dir
 
 
