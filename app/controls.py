@@ -231,6 +231,13 @@ class Controls(pn.viewable.Viewer):
 
     @callback
     def _on_input(self, name, event) -> None:
+        if name in MATRICES or name in STARTS:
+            # a box showing what the state holds changed nothing: no parse, no rounding of
+            # a value typed with more digits than the box shows
+            shown = (format_matrix(getattr(self.state.scenario, name)) if name in MATRICES
+                     else field_value(self.state.scenario, name))
+            if event.new == shown and name not in self.state.errors:
+                return
         if name in MATRICES:
             self.state.set_matrix(name, event.new)
         elif name == "x0":
