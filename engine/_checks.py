@@ -194,19 +194,26 @@ class _Pair:
     floats: dict
 
 
-def _records(scenario: Scenario, n_paths: int) -> int:
+def _steps(scenario: Scenario, dt: float) -> int:
+    """``scenario.replace(dt=dt).n_steps`` without building (and validating) that scenario:
+    its own ``record_every`` may not fit the smaller step."""
+    return max(1, int(round(scenario.T / dt)))
+
+
+def _records(scenario: Scenario, n_paths: int, steps: int) -> int:
     N, n = scenario.n_agents, scenario.n_states
     records = max(2, min(CHECK_RECORDS, CHECK_MAX_FLOATS // (n_paths * N * (n + 1))))
-    return max(1, scenario.n_steps // (records - 1))
+    return max(1, steps // (records - 1))
 
 
 def _compare(scenario: Scenario, dt: float, n_paths: int, rtol: float, factor: float) -> _Pair:
     """Run ``n_paths`` paths at ``dt`` and dt/2 on the same Brownian paths and estimate the
     run at dt's weak error (Richardson, ``factor`` = 2^p/(2^p − 1))."""
-    base = scenario.replace(dt=dt) if dt != scenario.dt else scenario
-    steps = base.n_steps
-    every = _records(base, n_paths)
-    coarse = base.replace(T=steps * dt, n_paths=n_paths, record_every=every, n_sample_paths=0)
+    steps = _steps(scenario, dt)
+    every = _records(scenario, n_paths, steps)
+    # one replace: the check's own recording, never the user's record_every at a new dt
+    coarse = scenario.replace(dt=dt, T=steps * dt, n_paths=n_paths, record_every=every,
+                              n_sample_paths=0)
     fine = coarse.replace(dt=dt / 2, record_every=2 * every)
     if fine.n_steps != 2 * steps:  # pragma: no cover - guarded by T = steps · dt
         raise EngineError("the halved step does not give twice the steps")
@@ -283,8 +290,7 @@ def _next_step(trial: StepTrial, rtol: float, order: float) -> float:
 
 def _work(scenario: Scenario, dt: float, n_paths: int) -> float:
     """Agent-path-steps of checking ``dt``: n_paths paths at dt and at dt/2 (3 runs' worth)."""
-    steps = scenario.replace(dt=dt).n_steps if dt != scenario.dt else scenario.n_steps
-    return 3.0 * scenario.n_agents * n_paths * steps
+    return 3.0 * scenario.n_agents * n_paths * _steps(scenario, dt)
 
 
 def check_work(scenario: Scenario, n_paths: int = 64) -> int:

@@ -693,3 +693,18 @@ if __name__ == "__main__":  # the coverage table of docs/TRUST.md
         late = coverage[1:]
         print(f"  every t > 0: min {late.min(axis=0)}, max {late.max(axis=0)}, "
               f"mean {late.mean(axis=0).round(4)}")
+
+
+def test_smaller_steps_are_checked_whatever_record_every_the_user_set():
+    """The user's record_every = 1 fits dt = 0.05 (401 records) but not dt = 1e-4 (200,001
+    records, above the engine's limit): the check must run the smaller step with its own
+    recording instead of refusing the user's."""
+    scenario = engine.Scenario(A=[[-1.0]], B=[[1.0]], C=[[0.1]],
+                               adjacency=engine.graphs.ring_graph(3), protocol="none",
+                               x0=[[1.0], [0.2], [-0.7]], T=20.0, dt=0.05, scheme="euler",
+                               record_every=1)
+    with pytest.raises(engine.ScenarioError):
+        scenario.replace(dt=1e-4)  # the premise
+    assert engine._checks._work(scenario, 1e-4, 16) == 3 * 3 * 16 * 200_000
+    pair = engine._checks._compare(scenario, 1e-4, 16, 0.05, 2.0)
+    assert pair.trial.dt == 1e-4 and math.isfinite(pair.trial.weak_error)
