@@ -6,7 +6,8 @@ block of paths or of more than :data:`~engine.simulate.EXACT_QUANTILE_MAX_PATHS`
 non-contiguous view (layout 'A') of the exact quantile store for every run in between (the
 page's default 100 paths, a 200-path run). The incremental :func:`~engine.simulate_iter` (the
 page) calls a kernel that :func:`~engine.simulate` does not (the per-batch top values), and
-runs above 1,000 paths use the histogram kernels. A warm-up of 2-path runs through
+runs above 1,000 paths use the histogram kernels, and those past the quantile pilot the
+window's kernels. A warm-up of 2-path runs through
 ``simulate`` compiled only the first of these, so a server's first real run compiled the
 others, for minutes, while serving.
 
@@ -24,14 +25,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _kernels, presets
+from . import _kernels, _stats_kernels, presets
 from ._checks import check_step
 from .protocols import PROTOCOLS
 from .scenario import NOISE_MODELS, Scenario
 from .schemes import SCHEMES
 from .simulate import (
-    EXACT_QUANTILE_MAX_PATHS,
     LANE_CHOICES,
+    QUANTILE_PILOT_PATHS,
     brownian_increments,
     simulate,
     simulate_iter,
@@ -61,7 +62,7 @@ class WarmReport:
 def dispatchers() -> dict[str, object]:
     """The engine's numba dispatchers by name (the kernels a run calls from Python and the
     functions they call; the inlined helpers never get a signature of their own)."""
-    return {name: obj for name, obj in vars(_kernels).items()
+    return {name: obj for module in (_kernels, _stats_kernels) for name, obj in vars(module).items()
             if hasattr(obj, "signatures") and hasattr(obj, "stats")}
 
 
@@ -89,7 +90,8 @@ def warm_scenarios() -> list[tuple[str, Scenario, str]]:
     undirected = presets.paper_undirected()
     one_block = 2
     blocks = 2 * max(LANE_CHOICES) + 1  # several blocks, exact quantiles: layout 'A'
-    many = EXACT_QUANTILE_MAX_PATHS + 1  # histogram quantiles
+    # beyond the pilot blocks: the quantile window's kernels (1,001 paths are all pilot)
+    many = 2 * QUANTILE_PILOT_PATHS + 1
     runs: list[tuple[str, Scenario, str]] = []
     for how in ("iter", "run"):
         for paths in (one_block, blocks, many):

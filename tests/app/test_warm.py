@@ -58,7 +58,7 @@ for s in scenarios:
     first_run(s)
 paper = engine.presets.paper_undirected()
 first_run(paper.replace(n_paths=200))
-first_run(paper.replace(n_paths=1001, T=0.5))
+first_run(paper.replace(n_paths=2001, T=0.5))  # past the quantile pilot
 engine.check_step(paper, n_paths=64)
 after = _warm.kernel_counts()
 print(json.dumps({"report": report.__dict__, "before": before, "after": after,
