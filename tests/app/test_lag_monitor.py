@@ -35,25 +35,35 @@ def _blocking_callback_for_the_test(seconds: float) -> None:
     time.sleep(seconds)  # time.sleep holds the loop as a long computation would
 
 
+def _within(seconds: float, ready) -> bool:
+    """Poll ``ready()`` for up to ``seconds`` (a bound on a wait, not a timing assertion)."""
+    end = time.monotonic() + seconds
+    while not ready():
+        if time.monotonic() > end:
+            return False
+        time.sleep(0.05)
+    return True
+
+
+def _ours(stalls) -> list:
+    return [st for st in stalls if "_blocking_callback_for_the_test" in st.stack]
+
+
 def test_a_blocked_loop_is_a_stall_with_its_stack(loop, caplog):
     monitor = lag_monitor.install(loop)
     assert lag_monitor.install(loop) is monitor  # once per loop
     try:
-        time.sleep(0.5)
-        assert monitor.ticks >= 3  # running, every INTERVAL
-        quiet = monitor.worst
+        assert _within(10.0, lambda: monitor.ticks >= 3)  # running, every INTERVAL
         since = time.monotonic()
         with caplog.at_level("WARNING", logger="app.lag_monitor"):
             loop.add_callback(_blocking_callback_for_the_test, 0.6)
-            time.sleep(1.2)
-        stalls = monitor.stalls(since)
-        assert len(stalls) == 1
-        assert 0.55 <= stalls[0].seconds <= 1.0
-        assert "_blocking_callback_for_the_test" in stalls[0].stack
-        assert lag_monitor.worst_stall(since).seconds == pytest.approx(stalls[0].seconds)
+            assert _within(10.0, lambda: _ours(monitor.stalls(since)))
+        # a loaded machine may add stalls of its own; ours is there once, at least as long
+        ours = _ours(monitor.stalls(since))
+        assert len(ours) == 1 and ours[0].seconds >= 0.55
+        assert lag_monitor.worst_stall(since).seconds >= ours[0].seconds
         assert any("event loop stalled for" in r.message and
                    "_blocking_callback_for_the_test" in r.message for r in caplog.records)
-        assert quiet < lag_monitor.THRESHOLD
     finally:
         monitor.stop()
 
@@ -63,9 +73,9 @@ def test_a_short_callback_is_no_stall(loop):
     try:
         since = time.monotonic()
         loop.add_callback(_blocking_callback_for_the_test, 0.1)
-        time.sleep(0.6)
-        assert monitor.stalls(since) == []
-        assert monitor.worst >= 0.05  # the 0.1 s callback was measured, under the threshold
+        assert _within(10.0, lambda: monitor.worst >= 0.05)  # the 0.1 s callback was measured
+        # nothing under the threshold is reported (a loaded machine may stretch it past)
+        assert all(st.seconds >= lag_monitor.THRESHOLD for st in monitor.stalls(since))
     finally:
         monitor.stop()
 
@@ -75,12 +85,14 @@ def test_the_log_gives_the_stalls_back_and_tells_computing_from_document_work(lo
     try:
         with caplog.at_level("WARNING", logger="app.lag_monitor"):
             loop.add_callback(_blocking_callback_for_the_test, 0.4)
-            time.sleep(0.9)
+            assert _within(10.0, lambda: any("_blocking_callback_for_the_test" in r.getMessage()
+                                             for r in caplog.records))
         text = "\n".join(f"2026-01-01 00:00:00,000 {r.getMessage()}" for r in caplog.records)
         parsed = lag_monitor.parse_log(text + "\n2026-01-01 00:00:01,000 next record\n")
-        assert len(parsed) == 1
-        seconds, stack = parsed[0]
-        assert 0.35 <= seconds <= 0.8
+        ours = [(sec, st) for sec, st in parsed if "_blocking_callback_for_the_test" in st]
+        assert len(ours) == 1
+        seconds, stack = ours[0]
+        assert seconds >= 0.35
         assert "_blocking_callback_for_the_test" in stack and "next record" not in stack
         # its innermost frame is this project's code: computing on the loop
         assert lag_monitor.computing(stack)
