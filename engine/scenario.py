@@ -414,7 +414,15 @@ class Scenario:
     def _check_recording(self) -> None:
         """Refuse a recording whose arrays would exceed :data:`MAX_RECORDS` records or
         :data:`MAX_RECORDED_FLOATS` doubles, before the run allocates them."""
-        from .simulate import EXACT_QUANTILE_MAX_PATHS, MAX_BANDED_AGENTS, N_BINS, recording_step
+        from .simulate import (
+            EXACT_QUANTILE_MAX_PATHS,
+            FINE_BINS,
+            LANE_CHOICES,
+            MAX_BANDED_AGENTS,
+            N_BINS,
+            QUANTILE_PILOT_PATHS,
+            recording_step,
+        )
 
         every = recording_step(self)
         records = self.n_steps // every + 1
@@ -425,9 +433,11 @@ class Scenario:
         N, n = self.n_agents, self.n_states
         S = min(self.n_sample_paths, self.n_paths)
         q = 1 + n + min(N, MAX_BANDED_AGENTS)
-        # the per-path values behind exact bands, or the histograms (int32) beyond them
+        # the per-path values behind exact bands; beyond them the pilot's values, the window's
+        # and the quarter-octave histograms' counts (int32: half a double each)
+        pilot = QUANTILE_PILOT_PATHS + max(LANE_CHOICES)
         bands = (q * self.n_paths if self.n_paths <= EXACT_QUANTILE_MAX_PATHS
-                 else q * N_BINS // 2)
+                 else q * (pilot + (FINE_BINS + 2 + N_BINS) // 2))
         floats = records * (N * (n + 1) * (1 + S) + bands)
         if floats > MAX_RECORDED_FLOATS:
             without_samples = records * (N * (n + 1) + bands)
