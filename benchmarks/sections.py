@@ -85,7 +85,7 @@ def engine_status() -> tuple[bool, str]:
 
 @contextlib.contextmanager
 def kernel_timer() -> Iterator[list[float]]:
-    """Accumulate the seconds spent inside ``engine._kernels.simulate_batch`` calls.
+    """Accumulate the seconds spent inside ``engine.kernels.simulate_batch`` calls.
 
     The engine calls the kernel through its module attribute, so wrapping the attribute for the
     duration of a measurement shows how much of a run is the compiled loop and how much the
@@ -93,7 +93,7 @@ def kernel_timer() -> Iterator[list[float]]:
     """
     spent: list[float] = []
     try:
-        from engine import _kernels
+        from engine import kernels as _kernels
     except Exception:  # noqa: BLE001
         yield spent
         return
@@ -117,7 +117,7 @@ def kernel_timer() -> Iterator[list[float]]:
 
 
 #: The engine's compiled passes, timed separately by :func:`stage_timer` (the engine calls
-#: each through its ``engine._kernels`` module attribute).
+#: each through its ``engine.kernels`` module attribute).
 STAGES = {"simulate_batch": "kernel (steps + in-kernel recording)",
           "accumulate_log_histogram": "quantile histograms",
           "merge_top_values": "top values (tail index)",
@@ -128,7 +128,7 @@ STAGES = {"simulate_batch": "kernel (steps + in-kernel recording)",
 def stage_timer() -> Iterator[dict[str, float]]:
     """Seconds spent in each of the :data:`STAGES` functions while the block runs (summed over
     calls and worker threads, so with 2 threads the sum can exceed the wall time)."""
-    from engine import _kernels
+    from engine import kernels as _kernels
 
     spent = dict.fromkeys(STAGES, 0.0)
     originals = {name: getattr(_kernels, name) for name in STAGES}

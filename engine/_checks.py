@@ -1,7 +1,7 @@
 """Is the time step small enough? :func:`check_step` estimates the run's error from dt and dt/2.
 
 The run at dt draws two normals per step from each path's stream and uses
-ΔW = √(dt/2)(z_1 + z_2) (``substeps=2`` of :func:`engine._kernels.simulate_batch`); the run at
+ΔW = √(dt/2)(z_1 + z_2) (``substeps=2`` of :func:`engine.kernels.batch.simulate_batch`); the run at
 dt/2 uses √(dt/2) z_1 and √(dt/2) z_2 on its two half steps. The coarse increments are thus
 exactly the pairwise sums of the fine ones: both runs follow the same Brownian paths, and what
 differs is the discretisation, up to the Monte Carlo noise of the paths' own differences.

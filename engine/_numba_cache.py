@@ -39,7 +39,7 @@ def _probe() -> int:  # pragma: no cover - never called, only decorated
 def _can_cache() -> bool:
     """Whether numba finds a cache location for a function of this package's directory.
 
-    The probe lives beside ``_kernels.py``, so numba's locators see the same directory (the
+    The probe lives beside the kernel modules, so numba's locators see the same directory (the
     decorator only looks for a location; it does not compile).
     """
     try:
@@ -96,7 +96,7 @@ def ensure_numba_cache() -> str:
     previous = os.environ.get("NUMBA_CACHE_DIR")
     tried = previous or "(unset)"
     why = (f"numba cannot write a cache for the engine's compiled kernels (not in "
-           f"NUMBA_CACHE_DIR={tried}, not in the __pycache__ beside engine/_kernels.py, not in "
+           f"NUMBA_CACHE_DIR={tried}, not in the __pycache__ beside engine/kernels/, not in "
            f"the user cache directory)")
     fix = "Set NUMBA_CACHE_DIR to a writable directory to keep compiled kernels between runs."
     path = _temporary_cache_dir()

@@ -25,7 +25,7 @@ from collections.abc import Callable
 import numpy as np
 import scipy.stats
 
-from . import _kernels, _stats_kernels
+from . import _stats_kernels, kernels
 
 #: Confidence level of every interval of a :class:`~engine.Result`.
 CI_LEVEL = 0.95
@@ -159,7 +159,7 @@ def skewed_interval(count: int, mean: np.ndarray, m2: np.ndarray, m3: np.ndarray
 
 class TopValues:
     """The ``k_store`` largest values per entry of (R, q) seen so far (−inf until filled), kept
-    as (R, q, k_store) min-heaps (``engine._kernels.merge_top_values``)."""
+    as (R, q, k_store) min-heaps (``engine.kernels.passes.merge_top_values``)."""
 
     def __init__(self, k_store: int, shape: tuple[int, int]):
         self.values = np.full(shape + (k_store,), -np.inf)
@@ -167,7 +167,7 @@ class TopValues:
     def add(self, traces: np.ndarray, ok: np.ndarray, split: Split = _whole) -> None:
         """Merge the paths ``ok`` (B·L,) of ``traces`` (B, R, ≥ q, L), columns j < q (record
         ranges through ``split``): a set, the same in any order."""
-        split(lambda lo, hi: _kernels.merge_top_values(traces, ok, lo, hi, self.values),
+        split(lambda lo, hi: kernels.merge_top_values(traces, ok, lo, hi, self.values),
               self.values.shape[0])
 
     def take_sorted(self, ordered: np.ndarray) -> None:
@@ -223,7 +223,7 @@ class GroupSums:
         ``split``)."""
         paths = first_path + np.flatnonzero(ok)
         np.add.at(self.counts, paths % self.counts.shape[0], 1)
-        split(lambda lo, hi: _kernels.accumulate_groups(traces, ok, first_path, column, lo, hi,
+        split(lambda lo, hi: kernels.accumulate_groups(traces, ok, first_path, column, lo, hi,
                                                         self.sums), self.sums.shape[0])
 
     def means(self) -> np.ndarray:

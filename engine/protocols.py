@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .kernels.codes import PROTOCOL_NONE, PROTOCOL_REMARK, PROTOCOL_UNDIRECTED, PROTOCOL_UNIFIED
+
 
 @dataclass(frozen=True)
 class Protocol:
@@ -35,19 +37,19 @@ class Protocol:
 
 PROTOCOLS: dict[str, Protocol] = {
     "unified": Protocol(
-        "unified", 0, "k1 (k2 + σ_i/c_i)^μ",
+        "unified", PROTOCOL_UNIFIED, "k1 (k2 + σ_i/c_i)^μ",
         "Unified directed-graph protocol (Theorem 1 for μ > 1, Theorem 4.1 for μ = 1).",
     ),
     "remark": Protocol(
-        "remark", 1, "k1 (k2 + σ_i)^μ",
+        "remark", PROTOCOL_REMARK, "k1 (k2 + σ_i)^μ",
         "Variant of the remark after Theorem 1 (μ = 3, k1 = k2 = 1 is Li et al. 2015).",
     ),
     "undirected": Protocol(
-        "undirected", 2, "1",
+        "undirected", PROTOCOL_UNDIRECTED, "1",
         "Undirected-graph protocol with e^{γt} in the gain law (Theorems 3.1 and 3.2).",
     ),
     "none": Protocol(
-        "none", 3, "—",
+        "none", PROTOCOL_NONE, "—",
         "No control (u = 0): the uncontrolled baseline, not a protocol of the paper.",
     ),
 }

@@ -25,6 +25,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .kernels.codes import SCHEME_EULER, SCHEME_IMPLICIT, SCHEME_MILSTEIN, SCHEME_TAMED
+
 
 @dataclass(frozen=True)
 class Scheme:
@@ -37,11 +39,13 @@ class Scheme:
 
 
 SCHEMES: dict[str, Scheme] = {
-    "euler": Scheme("euler", 0, 0.5, "Euler–Maruyama (explicit)"),
-    "milstein": Scheme("milstein", 1, 1.0, "Milstein (explicit, commutative noise)"),
-    "tamed": Scheme("tamed", 2, 0.5, "Tamed Euler (explicit, each agent's drift increment "
-                                     "bounded; the scheme for large networks)"),
-    "implicit": Scheme("implicit", 3, 0.5, "Linearly drift-implicit Euler (gains frozen per step)"),
+    "euler": Scheme("euler", SCHEME_EULER, 0.5, "Euler–Maruyama (explicit)"),
+    "milstein": Scheme("milstein", SCHEME_MILSTEIN, 1.0, "Milstein (explicit, commutative noise)"),
+    "tamed": Scheme("tamed", SCHEME_TAMED, 0.5,
+                    "Tamed Euler (explicit, each agent's drift increment bounded; the scheme "
+                    "for large networks)"),
+    "implicit": Scheme("implicit", SCHEME_IMPLICIT, 0.5,
+                       "Linearly drift-implicit Euler (gains frozen per step)"),
 }
 
 #: Largest N·m for which the implicit scheme's dense per-step solve is allowed.

@@ -24,9 +24,10 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
-from . import _kernels, _stats
+from . import _stats, kernels
 from ._gains import protocol_gains
 from .errors import BudgetError
+from .kernels.codes import NOISE_CODES
 from .protocols import PROTOCOLS, ProtocolGains
 from .result import QUANTILE_LEVELS, Result
 from .scenario import Scenario
@@ -61,7 +62,7 @@ HIST_WIDTH = math.log10(1.25)
 #: and at the end when they are every path). Their values then set, per record and quantity,
 #: a window from their PILOT_TAIL to their 1 − PILOT_TAIL quantile, split into FINE_BINS
 #: bins of about equal width in log scale (a window of order keys, see
-#: :func:`engine._kernels.accumulate_window_histogram`), into which every path is counted. A
+#: :func:`engine.kernels.passes.accumulate_window_histogram`), into which every path is counted. A
 #: quantile is interpolated inside its bin: in a converged ensemble as in a spread one, the
 #: window is narrow where the values are, and a bin holds a small share of the paths. The
 #: quarter-octave histograms (HIST_WIDTH decades) serve a level outside the window.
@@ -208,7 +209,7 @@ def brownian_increments(scenario: Scenario, paths) -> np.ndarray:
     """
     key0, key1 = _stream_keys(scenario.seed)
     n_noise = 1 if scenario.noise == "common" else scenario.n_agents
-    normals = _kernels.brownian_normals(key0, key1, np.asarray(paths, dtype=np.int64),
+    normals = kernels.brownian_normals(key0, key1, np.asarray(paths, dtype=np.int64),
                                         scenario.n_steps, n_noise)
     return math.sqrt(scenario.dt) * normals
 
@@ -232,7 +233,7 @@ class _Prepared:
 
 def _prepare(scenario: Scenario, substeps: int = 1) -> _Prepared:
     """Kernel arguments of ``scenario``; ``substeps`` > 1 sums that many normals per step
-    (ΔW of the run at dt/substeps summed, see :func:`engine._kernels.simulate_batch`)."""
+    (ΔW of the run at dt/substeps summed, see :func:`engine.kernels.batch.simulate_batch`)."""
     gains = protocol_gains(scenario)
     A = np.ascontiguousarray(scenario.A, dtype=float)
     B = np.ascontiguousarray(scenario.B, dtype=float)
@@ -255,18 +256,21 @@ def _prepare(scenario: Scenario, substeps: int = 1) -> _Prepared:
     record_every = recording_step(scenario)
     n_records = scenario.n_steps // record_every + 1
     key0, key1 = _stream_keys(scenario.seed)
-    args = (
+    model = kernels.Model(
         A, B, C, C @ C, np.ascontiguousarray(gains.K, dtype=float),
         np.ascontiguousarray(gains.P, dtype=float), np.ascontiguousarray(gains.Gamma, dtype=float),
-        W.indptr.astype(np.int64), W.indices.astype(np.int64), W.data.astype(float), degree,
-        np.ascontiguousarray(laplacian), lu_fill_pattern(laplacian), F, FB, KF, KFB,
-        PROTOCOLS[scenario.protocol].code, SCHEMES[scenario.scheme].code,
-        0 if scenario.noise == "common" else 1,
-        float(scenario.gamma), float(scenario.mu), float(scenario.k1), float(scenario.k2),
-        np.ascontiguousarray(scenario.c0, dtype=float),
-        np.ascontiguousarray(scenario.initial_state(), dtype=float),
-        float(dt), int(scenario.n_steps), int(record_every), key0, key1, int(substeps),
-    )
+        F, FB, KF, KFB)
+    graph = kernels.Graph(W.indptr.astype(np.int64), W.indices.astype(np.int64),
+                          W.data.astype(float), degree, np.ascontiguousarray(laplacian),
+                          lu_fill_pattern(laplacian))
+    law = kernels.Law(PROTOCOLS[scenario.protocol].code, float(scenario.mu),
+                      float(scenario.k1), float(scenario.k2), float(scenario.gamma))
+    # lanes, n_paths_total and n_sample are set per call by _run_blocks
+    run = kernels.Run(SCHEMES[scenario.scheme].code, NOISE_CODES[scenario.noise], float(dt),
+                      int(scenario.n_steps), int(record_every), int(substeps), key0, key1,
+                      np.ascontiguousarray(scenario.c0, dtype=float),
+                      np.ascontiguousarray(scenario.initial_state(), dtype=float), 0, 0, 0)
+    args = (model, graph, law, run)
     return _Prepared(args=args, lanes=block_lanes(scenario), gains=gains, n_records=n_records,
                      record_every=record_every,
                      n_band=min(N, MAX_BANDED_AGENTS))
@@ -324,13 +328,15 @@ def _run_blocks(args, lanes, first_block, size, threads, n_paths, n_sample, acc_
     numbers; it only decides which worker computes which block.
     """
     L = lanes
+    model, graph, law, run_ = args
+    run_ = run_._replace(lanes=int(L), n_paths_total=int(n_paths), n_sample=int(n_sample))
 
     def run(lo: int, hi: int) -> None:
         a, b = lo - first_block, hi - first_block
-        _kernels.simulate_batch(*args, lo, hi - lo, L, n_paths, n_sample, acc_rel[a:b],
-                                acc_gain[a:b], acc_gain_m2[a:b], acc_trace[a:b], traces[a:b],
-                                diverged_step[a * L:b * L], max_input[a * L:b * L], *samples,
-                                flag)
+        out = kernels.Outputs(acc_rel[a:b], acc_gain[a:b], acc_gain_m2[a:b], acc_trace[a:b],
+                              traces[a:b], diverged_step[a * L:b * L], max_input[a * L:b * L],
+                              *samples)
+        kernels.simulate_batch(model, graph, law, run_, lo, hi - lo, out, flag)
 
     _split_over_workers(first_block, first_block + size, threads, run, priority=priority)
 
@@ -380,7 +386,7 @@ _EDGES = _bin_edges()
 def _quantiles_from_histogram(hist: np.ndarray, n_used: int, low: np.ndarray,
                               high: np.ndarray, threads: int = 1) -> np.ndarray:
     """Quantiles (3, R, q) from the histograms (R, q, N_BINS), interpolated geometrically
-    inside bins (:func:`engine._kernels.histogram_quantiles`), ranges of records on the
+    inside bins (:func:`engine.kernels.passes.histogram_quantiles`), ranges of records on the
     worker threads.
 
     ``low``/``high`` (R, q) are the exact minimum and maximum; results are clamped to them, so a
@@ -392,7 +398,7 @@ def _quantiles_from_histogram(hist: np.ndarray, n_used: int, low: np.ndarray,
         return out
     levels = np.asarray(QUANTILE_LEVELS, dtype=float)
     _split_over_workers(0, R, threads, min_share=50, work=lambda lo, hi:
-                        _kernels.histogram_quantiles(hist, n_used, levels, _EDGES, low, high,
+                        kernels.histogram_quantiles(hist, n_used, levels, _EDGES, low, high,
                                                      HIST_KEY0, HIST_SHIFT, lo, hi, out))
     return out
 
@@ -448,14 +454,14 @@ def quantiles_of_sorted(ordered: np.ndarray, levels) -> np.ndarray:
 
 
 def _key_to_value(keys: np.ndarray) -> np.ndarray:
-    """The doubles whose order keys (:func:`engine._kernels._order_key`) are ``keys``."""
+    """The doubles whose order keys (:func:`engine.kernels.passes.order_key`) are ``keys``."""
     keys = np.asarray(keys, dtype=np.int64)
-    return (keys ^ ((keys >> 63) & _kernels._ORDER_MASK)).view(np.float64)
+    return (keys ^ ((keys >> 63) & kernels.ORDER_MASK)).view(np.float64)
 
 
 def _value_to_key(values: np.ndarray) -> np.ndarray:
     bits = np.ascontiguousarray(values, dtype=np.float64).view(np.int64)
-    return bits ^ ((bits >> 63) & _kernels._ORDER_MASK)
+    return bits ^ ((bits >> 63) & kernels.ORDER_MASK)
 
 
 class _FineQuantiles:
@@ -494,7 +500,7 @@ class _FineQuantiles:
             self._count(traces, ok, split)
 
     def _count(self, traces, ok, split) -> None:
-        split(lambda first, last: _kernels.accumulate_window_histogram(
+        split(lambda first, last: kernels.accumulate_window_histogram(
             traces, ok, first, last, self.key_low, self.shift, self.counts), traces.shape[1])
 
     def _window_from_pilot(self, split) -> None:
@@ -530,7 +536,7 @@ class _FineQuantiles:
         inside = np.zeros(shape, dtype=bool)
         levels = np.asarray(QUANTILE_LEVELS, dtype=float)
         _split_over_workers(0, shape[1], threads, min_share=50, work=lambda lo, hi:
-                            _kernels.window_quantiles(self.counts, n_used, levels,
+                            kernels.window_quantiles(self.counts, n_used, levels,
                                                       self.key_low, self.shift, low, high,
                                                       lo, hi, fine, width, inside))
         width = np.where(inside & (width >= 0.0), width, HIST_WIDTH)
@@ -540,7 +546,7 @@ class _FineQuantiles:
 def _histogram_batch(traces, ok, hist, low, high, split) -> None:
     """Add a batch's non-diverged traces to the histograms, record ranges through
     ``split`` (as the other statistics passes)."""
-    split(lambda first, last: _kernels.accumulate_log_histogram(
+    split(lambda first, last: kernels.accumulate_log_histogram(
         traces, ok, first, last, hist, low, high, HIST_KEY0, HIST_SHIFT), traces.shape[1])
 
 

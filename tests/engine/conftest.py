@@ -35,7 +35,7 @@ import scipy.sparse as sp
 import engine
 
 #: A path is declared diverged once its joint norm sqrt(Σ|x_i|² + Σc_i²) reaches this bound or
-#: turns non-finite (engine._kernels.DIVERGENCE_BOUND).
+#: turns non-finite (engine.kernels.codes.DIVERGENCE_BOUND).
 DIVERGENCE_BOUND = 1e50
 
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from engine import _kernels
+from engine.kernels import rng as _rng
 
 EPS = np.finfo(float).eps
 
@@ -19,13 +19,13 @@ EPS = np.finfo(float).eps
 @njit(cache=False)
 def _logs(u, out):
     for k in range(u.shape[0]):
-        out[k] = _kernels._log_unit(u[k])
+        out[k] = _rng.log_unit(u[k])
 
 
 @njit(cache=False)
 def _turns(u, cos_out, sin_out):
     for k in range(u.shape[0]):
-        cos_out[k], sin_out[k] = _kernels._cos_sin_turn(u[k])
+        cos_out[k], sin_out[k] = _rng.cos_sin_turn(u[k])
 
 
 @pytest.fixture(scope="module")
@@ -67,10 +67,10 @@ def test_normals_equal_box_muller_with_numpy_functions():
     """brownian_normals (the kernel's very draws) against Box–Muller evaluated with NumPy on
     the same xoshiro256+ uniforms, recomputed here from the generator's definition."""
     key0, key1 = np.uint64(12345), np.uint64(678)
-    normals = _kernels.brownian_normals(key0, key1, np.array([0, 5]), 64, 1)
+    normals = _rng.brownian_normals(key0, key1, np.array([0, 5]), 64, 1)
     state = np.empty(4, dtype=np.uint64)
     for row, path in enumerate((0, 5)):
-        _kernels.seed_path_state(key0, key1, path, state)
+        _rng.seed_path_state(key0, key1, path, state)
         s = [int(v) for v in state]
         uniforms = []
         mask = (1 << 64) - 1

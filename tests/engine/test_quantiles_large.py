@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import engine
-from engine import _kernels, presets
+from engine import kernels, presets
 
 sim = importlib.import_module("engine.simulate")
 
@@ -101,7 +101,7 @@ def test_window_histogram_counts_equal_numpy():
     ok[-5:] = False
     ok[7] = False
     counts = np.zeros((R, q, W + 2), dtype=np.int32)
-    _kernels.accumulate_window_histogram(traces, ok, 0, R, low, shift, counts)
+    kernels.accumulate_window_histogram(traces, ok, 0, R, low, shift, counts)
     used = traces.transpose(1, 2, 0, 3).reshape(R, q, -1)[:, :, ok]
     for r in range(R):
         for j in range(q):

@@ -167,7 +167,7 @@ def test_bit_binning_equals_the_quarter_octave_of_frexp():
     exact minimum and maximum. Seed 0."""
     import importlib
 
-    from engine import _kernels
+    from engine import kernels
 
     sim = importlib.import_module("engine.simulate")
     rng = np.random.default_rng(0)
@@ -179,7 +179,7 @@ def test_bit_binning_equals_the_quarter_octave_of_frexp():
     traces = v.reshape(1, 1, 1, -1).copy()  # one block of len(v) lanes
     hist = np.zeros((1, 1, sim.N_BINS), np.int32)
     low, high = np.full((1, 1), np.inf), np.full((1, 1), -np.inf)
-    _kernels.accumulate_log_histogram(traces, np.ones(len(v), bool), 0, 1, hist, low, high,
+    kernels.accumulate_log_histogram(traces, np.ones(len(v), bool), 0, 1, hist, low, high,
                                       sim.HIST_KEY0, sim.HIST_SHIFT)
     mantissa, exponent = np.frexp(v)
     with np.errstate(invalid="ignore"):
@@ -200,11 +200,11 @@ def test_bit_binning_equals_the_quarter_octave_of_frexp():
     assert widths.max() == pytest.approx(sim.HIST_WIDTH, rel=1e-12)
     # a second batch, partly unused: counts add, the unused lanes leave no trace
     ok = np.arange(len(v)) % 3 != 0
-    _kernels.accumulate_log_histogram(traces, ok, 0, 1, hist, low, high,
+    kernels.accumulate_log_histogram(traces, ok, 0, 1, hist, low, high,
                                       sim.HIST_KEY0, sim.HIST_SHIFT)
     assert np.array_equal(hist[0, 0], expected + np.bincount(index[ok], minlength=sim.N_BINS))
     fresh_low, fresh_high = np.full((1, 1), np.inf), np.full((1, 1), -np.inf)
-    _kernels.accumulate_log_histogram(traces, ok, 0, 1, np.zeros_like(hist), fresh_low,
+    kernels.accumulate_log_histogram(traces, ok, 0, 1, np.zeros_like(hist), fresh_low,
                                       fresh_high, sim.HIST_KEY0, sim.HIST_SHIFT)
     assert fresh_low[0, 0] == v[ok].min() and fresh_high[0, 0] == v[ok].max()
 
@@ -219,7 +219,7 @@ def test_histogram_quantiles_equal_a_cumulative_count_in_numpy():
     bin, or spread; min/max in the outer bins too."""
     import importlib
 
-    from engine import _kernels
+    from engine import kernels
 
     sim = importlib.import_module("engine.simulate")
     rng = np.random.default_rng(3)
@@ -232,7 +232,7 @@ def test_histogram_quantiles_equal_a_cumulative_count_in_numpy():
     traces = np.moveaxis(values, -1, 0)[None].transpose(0, 2, 3, 1).copy()  # (1, R, q, 700)
     hist = np.zeros((R, q, sim.N_BINS), np.int32)
     low, high = np.full((R, q), np.inf), np.full((R, q), -np.inf)
-    _kernels.accumulate_log_histogram(traces, np.ones(700, bool), 0, R, hist, low, high,
+    kernels.accumulate_log_histogram(traces, np.ones(700, bool), 0, R, hist, low, high,
                                       sim.HIST_KEY0, sim.HIST_SHIFT)
     n = 700
     got = sim._quantiles_from_histogram(hist, n, low, high, threads=2)

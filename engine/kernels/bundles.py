@@ -1,0 +1,128 @@
+"""The typed bundles the integrator takes instead of positional arguments.
+
+NamedTuples of arrays and scalars (numba compiles one specialisation per field types); the
+caller, :mod:`engine.simulate`, builds the first five, and :func:`engine.kernels.batch.new_work`
+allocates a block's scratch arrays.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+
+class Model(NamedTuple):
+    """dx = (A x + B u) dt + C x dW with u_i = c_i Σ_i K ξ_i; F = (I − hA)⁻¹, FB = F B,
+    KF = K F and KFB = K F B for the implicit scheme ((1, 1) zeros otherwise)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    C2: np.ndarray
+    K: np.ndarray
+    P: np.ndarray
+    Gamma: np.ndarray
+    F: np.ndarray
+    FB: np.ndarray
+    KF: np.ndarray
+    KFB: np.ndarray
+
+
+class Graph(NamedTuple):
+    """The weight matrix in CSR form with its row sums; the implicit scheme's dense Laplacian
+    (N, N) and ``lu_pattern``, the entries its elimination can make nonzero."""
+
+    indptr: np.ndarray
+    indices: np.ndarray
+    weights: np.ndarray
+    degree: np.ndarray
+    laplacian: np.ndarray
+    lu_pattern: np.ndarray
+
+
+class Law(NamedTuple):
+    """The gain law: ``protocol`` (a code of :mod:`engine.kernels.codes`), μ, k1, k2 and γ."""
+
+    protocol: int
+    mu: float
+    k1: float
+    k2: float
+    gamma: float
+
+
+class Run(NamedTuple):
+    """The run: scheme and noise codes, the time grid, the random keys, the initial state
+    (``c0`` (N,), ``x0`` (N, n)), the block width and the number of paths and samples."""
+
+    scheme: int
+    noise: int
+    dt: float
+    n_steps: int
+    record_every: int
+    substeps: int
+    key0: np.uint64
+    key1: np.uint64
+    c0: np.ndarray
+    x0: np.ndarray
+    lanes: int
+    n_paths_total: int
+    n_sample: int
+
+
+class Outputs(NamedTuple):
+    """The caller's preallocated outputs (see :func:`engine.kernels.batch.simulate_batch`)."""
+
+    acc_rel: np.ndarray
+    acc_gain: np.ndarray
+    acc_gain_m2: np.ndarray
+    acc_trace: np.ndarray
+    traces: np.ndarray
+    diverged_step: np.ndarray
+    max_input: np.ndarray
+    sample_x: np.ndarray
+    sample_gain: np.ndarray
+    sample_sigma_gain: np.ndarray
+    sample_input_norm: np.ndarray
+
+
+class Work(NamedTuple):
+    """A block's state and scratch arrays (the lanes innermost)."""
+
+    x: np.ndarray  # (N, n, lanes) states
+    c: np.ndarray  # (N, lanes) gains
+    xi: np.ndarray
+    v: np.ndarray
+    f: np.ndarray
+    cdot: np.ndarray
+    sigma_gain: np.ndarray
+    gain: np.ndarray
+    norm2: np.ndarray
+    sigma: np.ndarray
+    quad: np.ndarray
+    scale: np.ndarray  # the tamed scheme's factors of agent i (1: the others)
+    gscale: np.ndarray
+    dw: np.ndarray
+    spare: np.ndarray
+    cx: np.ndarray
+    cxx: np.ndarray
+    rhs: np.ndarray
+    y: np.ndarray
+    M: np.ndarray
+    rhs3: np.ndarray
+    y1: np.ndarray
+    bv: np.ndarray
+    Mv: np.ndarray
+    vb: np.ndarray
+    weight: np.ndarray  # 1: lane counts in the block sums, 0: excluded
+    s0: np.ndarray  # the lanes' xoshiro256+ states
+    s1: np.ndarray
+    s2: np.ndarray
+    s3: np.ndarray
+    state: np.ndarray
+    cos_tmp: np.ndarray
+    rec_total: np.ndarray
+    rec_mean: np.ndarray
+    rec_comp: np.ndarray
+    agent_sum: np.ndarray
+    lane_tmp: np.ndarray
