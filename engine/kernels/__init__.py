@@ -1,5 +1,5 @@
 """Numba kernels of the engine: plain arrays (and NamedTuple bundles of them) in and out, no
-validation; :mod:`engine.simulate` validates and prepares every array.
+validation; :mod:`engine._simulate` validates and prepares every array.
 
 * :mod:`.codes` the protocol, scheme and noise codes (their only definition) and constants;
 * :mod:`.bundles` the typed argument bundles of the integrator;

@@ -7,7 +7,7 @@ are a run-time value, ``run.lanes``: block b holds global paths [b·lanes, (b+1)
 stay a run-time value: with a compile-time trip count LLVM unrolls the lane loops fully before
 its loop vectoriser runs and then cannot prove the arrays distinct, so the code stays scalar.
 Multiples of 16 (4 AVX2 registers × the vectoriser's interleave of 4) leave no scalar
-remainder; ``engine.simulate.block_lanes`` picks the width.
+remainder; ``engine._simulate.block_lanes`` picks the width.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .bundles import Work
+from .bundles import Drift, Explicit, Implicit, Noise, Tally
 from .codes import DIVERGENCE_BOUND, FASTMATH, NOISE_COMMON, SCHEME_IMPLICIT
 from .drift import drift, drift_n2m1
 from .record import clear_block, record_block
@@ -25,53 +25,52 @@ from .steps import explicit_step, implicit_step_dense, implicit_step_m_matrix
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH, inline="always")
 def new_work(n_agents, n, m, lanes, n_noise, scheme, m_matrix):
-    """A block's state and scratch arrays (:class:`engine.kernels.bundles.Work`)."""
+    """A block's scratch bundles (:mod:`engine.kernels.bundles`): Drift, Noise, Explicit,
+    Implicit and Tally."""
     nm = n_agents * m
     na_m = n_agents if m_matrix else 1
     dense = np.empty((nm, nm)) if scheme == SCHEME_IMPLICIT else np.empty((1, 1))
     dense_rhs = np.empty(nm) if scheme == SCHEME_IMPLICIT else np.empty(1)
-    return Work(
-        np.empty((n_agents, n, lanes)), np.empty((n_agents, lanes)),
-        np.empty((n_agents, n, lanes)), np.empty((n_agents, m, lanes)),
-        np.empty((n_agents, n, lanes)), np.empty((n_agents, lanes)),
-        np.empty((n_agents, lanes)), np.empty((n_agents, lanes)),
-        np.empty(lanes), np.empty(lanes), np.empty(lanes), np.ones(lanes), np.ones(lanes),
-        np.empty((n_noise, lanes)), np.empty(lanes), np.empty((n, lanes)), np.empty((n, lanes)),
-        np.empty((n_agents, n)), np.empty((n_agents, m)),
-        dense,
-        np.empty((na_m, n, lanes)), np.empty((na_m, lanes)), np.empty((na_m, lanes)),
-        np.empty((na_m, na_m, lanes)),
-        dense_rhs,
-        np.ones(lanes),
-        np.empty(lanes, dtype=np.uint64), np.empty(lanes, dtype=np.uint64),
-        np.empty(lanes, dtype=np.uint64), np.empty(lanes, dtype=np.uint64),
-        np.empty(4, dtype=np.uint64), np.empty(lanes),
-        np.empty(lanes), np.empty(lanes), np.empty(lanes), np.empty(n_agents), np.empty(lanes),
-    )
+    dr = Drift(np.empty((n_agents, n, lanes)), np.empty((n_agents, m, lanes)),
+               np.empty((n_agents, n, lanes)), np.empty((n_agents, lanes)),
+               np.empty((n_agents, lanes)), np.empty((n_agents, lanes)), np.empty(lanes),
+               np.empty(lanes))
+    nz = Noise(np.empty((n_noise, lanes)), np.empty(lanes), np.empty(lanes),
+               np.empty(lanes, dtype=np.uint64), np.empty(lanes, dtype=np.uint64),
+               np.empty(lanes, dtype=np.uint64), np.empty(lanes, dtype=np.uint64),
+               np.empty(4, dtype=np.uint64))
+    ex = Explicit(np.empty(lanes), np.ones(lanes), np.ones(lanes), np.empty((n, lanes)),
+                  np.empty((n, lanes)))
+    im = Implicit(np.empty((n_agents, n)), np.empty((n_agents, m)), dense, dense_rhs,
+                  np.empty((na_m, n, lanes)), np.empty((na_m, lanes)), np.empty((na_m, lanes)),
+                  np.empty((na_m, na_m, lanes)))
+    ta = Tally(np.ones(lanes), np.empty(lanes), np.empty(lanes), np.empty(lanes),
+               np.empty(lanes), np.empty(n_agents), np.empty(lanes))
+    return dr, nz, ex, im, ta
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH, inline="always")
-def start_paths(w, run, block):
+def start_paths(x, c, nz, run, block):
     """Seed the block's lanes' streams and set their initial state."""
-    n_agents, n, lanes = w.x.shape
+    n_agents, n, lanes = x.shape
     for lane in range(lanes):
         path = block * lanes + lane
-        seed_path_state(run.key0, run.key1, path, w.state)
-        w.s0[lane] = w.state[0]
-        w.s1[lane] = w.state[1]
-        w.s2[lane] = w.state[2]
-        w.s3[lane] = w.state[3]
+        seed_path_state(run.key0, run.key1, path, nz.state)
+        nz.s0[lane] = nz.state[0]
+        nz.s1[lane] = nz.state[1]
+        nz.s2[lane] = nz.state[2]
+        nz.s3[lane] = nz.state[3]
         for i in range(n_agents):
-            w.c[i, lane] = run.c0[i]
+            c[i, lane] = run.c0[i]
             for a in range(n):
-                w.x[i, a, lane] = run.x0[i, a]
+                x[i, a, lane] = run.x0[i, a]
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH, inline="always")
-def draw_increments(w, substeps, sqrt_dt, have_spare):
-    """ΔW of one step into ``w.dw``: per path the very sequence of ``brownian_normals``, the
+def draw_increments(nz, substeps, sqrt_dt, have_spare):
+    """ΔW of one step into ``nz.dw``: per path the very sequence of ``brownian_normals``, the
     ``substeps`` normals of a channel summed. Returns whether a spare normal is left."""
-    dw, spare, cos_tmp = w.dw, w.spare, w.cos_tmp
+    dw, spare, cos_tmp = nz.dw, nz.spare, nz.cos_tmp
     n_noise, lanes = dw.shape
     for j in range(n_noise):
         if have_spare:
@@ -79,7 +78,7 @@ def draw_increments(w, substeps, sqrt_dt, have_spare):
                 dw[j, lane] = sqrt_dt * spare[lane]
             have_spare = False
         else:
-            lane_normals(w.s0, w.s1, w.s2, w.s3, cos_tmp, spare)
+            lane_normals(nz.s0, nz.s1, nz.s2, nz.s3, cos_tmp, spare)
             for lane in range(lanes):
                 dw[j, lane] = sqrt_dt * cos_tmp[lane]
             have_spare = True
@@ -90,7 +89,7 @@ def draw_increments(w, substeps, sqrt_dt, have_spare):
                     dw[j, lane] += sqrt_dt * spare[lane]
                 have_spare = False
             else:
-                lane_normals(w.s0, w.s1, w.s2, w.s3, cos_tmp, spare)
+                lane_normals(nz.s0, nz.s1, nz.s2, nz.s3, cos_tmp, spare)
                 for lane in range(lanes):
                     dw[j, lane] += sqrt_dt * cos_tmp[lane]
                 have_spare = True
@@ -98,10 +97,9 @@ def draw_increments(w, substeps, sqrt_dt, have_spare):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH, inline="always")
-def mark_diverged(w, done, step):
+def mark_diverged(x, c, norm2, done, step):
     """Mark in ``done`` the running lanes whose Σ x² + Σ c² is not finite or above the
     bound² (NaN fails `<`) at ``step``."""
-    x, c, norm2 = w.x, w.c, w.norm2
     n_agents, n, lanes = x.shape
     for lane in range(lanes):
         norm2[lane] = 0.0
@@ -127,9 +125,8 @@ def running_lanes(done, block, lanes, n_paths_total):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH, inline="always")
-def park_diverged(w, done):
+def park_diverged(x, c, done):
     """Reset diverged lanes to a harmless state (x = 0, c = 1) so they stay finite."""
-    x, c = w.x, w.c
     n_agents, n, lanes = x.shape
     for lane in range(lanes):
         if done[lane] >= 0:
@@ -140,10 +137,9 @@ def park_diverged(w, done):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH, inline="always")
-def exclude_diverged(w, done, block, n_paths_total):
+def exclude_diverged(weight, done, block, n_paths_total):
     """Weight 0 for unused slots and newly diverged lanes; True if a lane was newly excluded
     (the block must then be integrated once more)."""
-    weight = w.weight
     lanes = weight.shape[0]
     fresh = False
     for lane in range(lanes):
@@ -168,17 +164,6 @@ def finish_block(out, done, local_block, block, run, stopped):
             out.diverged_step[row] = -3
         else:
             out.diverged_step[row] = -2 if path >= run.n_paths_total else done[lane]
-
-
-@njit(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH, inline="always")
-def step_block(w, model, graph, run, m_matrix):
-    """One step of the chosen scheme on every lane of the block, in place."""
-    if run.scheme == SCHEME_IMPLICIT and m_matrix:
-        implicit_step_m_matrix(w.x, w.c, w.dw, model, graph, run.dt, w)
-    elif run.scheme == SCHEME_IMPLICIT:
-        implicit_step_dense(w.x, w.c, w.dw, model, graph, run.dt, w)
-    else:
-        explicit_step(w.x, w.c, w.dw, model, run.dt, run.scheme, w)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH)
@@ -232,6 +217,8 @@ def simulate_batch(model, graph, law, run, first_block, n_blocks, out, cancel):
     # m = 1 and KFB ≤ 0 (the SARE gains): the implicit matrix I + h|KFB| L diag(gain) is a
     # nonsingular M-matrix, so elimination needs no pivoting and runs across the lanes.
     m_matrix = run.scheme == SCHEME_IMPLICIT and m == 1 and model.KFB[0, 0] <= 0.0
+    scheme, dt, C, C2 = run.scheme, run.dt, model.C, model.C2
+    implicit = scheme == SCHEME_IMPLICIT
     stopped = False
     for local_block in range(n_blocks):
         block = first_block + local_block
@@ -240,8 +227,10 @@ def simulate_batch(model, graph, law, run, first_block, n_blocks, out, cancel):
             for lane in range(lanes):
                 out.diverged_step[local_block * lanes + lane] = -3
             continue
-        w = new_work(n_agents, n, m, lanes, n_noise, run.scheme, m_matrix)
-        exclude_diverged(w, np.full(lanes, -1, dtype=np.int64), block, run.n_paths_total)
+        x = np.empty((n_agents, n, lanes))
+        c = np.empty((n_agents, lanes))
+        dr, nz, ex, im, ta = new_work(n_agents, n, m, lanes, n_noise, scheme, m_matrix)
+        exclude_diverged(ta.weight, np.full(lanes, -1, dtype=np.int64), block, run.n_paths_total)
         # A lane that diverges is excluded from the block sums by integrating the block once
         # more with its weight set to 0 (paths are deterministic): no per-path buffers.
         # The first pass tests for divergence only before each record (every state that
@@ -254,10 +243,7 @@ def simulate_batch(model, graph, law, run, first_block, n_blocks, out, cancel):
             check_every = run.record_every if attempt == 0 else 1
             clear_block(out, local_block, block, lanes, run.n_sample, attempt > 0)
             done = np.full(lanes, -1, dtype=np.int64)  # −1 running, else step of divergence
-            count = 0.0  # the block's counted lanes (weights change only between attempts)
-            for lane in range(lanes):
-                count += w.weight[lane]
-            start_paths(w, run, block)
+            start_paths(x, c, nz, run, block)
             have_spare = False
             rec = 0
             for lane in range(lanes):
@@ -268,25 +254,30 @@ def simulate_batch(model, graph, law, run, first_block, n_blocks, out, cancel):
                     break
                 growth = np.exp(law.gamma * k * run.dt) if law.gamma != 0.0 else 1.0
                 if n2m1:
-                    drift_n2m1(w.x, w.c, growth, model, graph, law, w)
+                    drift_n2m1(x, c, growth, model, graph, law, dr)
                 else:
-                    drift(w.x, w.c, growth, model, graph, law, w)
+                    drift(x, c, growth, model, graph, law, dr)
                 if k % run.record_every == 0:
-                    record_block(out, w, done, count, local_block, block, rec, run.n_sample)
+                    record_block(out, run, x, c, dr, ta, done, local_block, block, rec)
                     rec += 1
                 if k == run.n_steps:
                     break
-                have_spare = draw_increments(w, run.substeps, sqrt_dt, have_spare)
-                step_block(w, model, graph, run, m_matrix)
+                have_spare = draw_increments(nz, run.substeps, sqrt_dt, have_spare)
+                if implicit and m_matrix:
+                    implicit_step_m_matrix(x, c, nz.dw, model, graph, dt, dr, im)
+                elif implicit:
+                    implicit_step_dense(x, c, nz.dw, model, graph, dt, dr, im)
+                else:
+                    explicit_step(x, c, nz.dw, C, C2, dt, scheme, dr, ex)
                 if (k + 1) % check_every != 0 and k + 1 != run.n_steps:
                     continue
-                mark_diverged(w, done, k + 1)
+                mark_diverged(x, c, ta.norm2, done, k + 1)
                 if running_lanes(done, block, lanes, run.n_paths_total) == 0:
                     break  # every path of the block diverged: nothing left to integrate
-                park_diverged(w, done)
+                park_diverged(x, c, done)
             if stopped:
                 break
-            if not exclude_diverged(w, done, block, run.n_paths_total) or attempt == 2:
+            if not exclude_diverged(ta.weight, done, block, run.n_paths_total) or attempt == 2:
                 break
         finish_block(out, done, local_block, block, run, stopped)
     return None

@@ -1,8 +1,8 @@
 """The typed bundles the integrator takes instead of positional arguments.
 
 NamedTuples of arrays and scalars (numba compiles one specialisation per field types); the
-caller, :mod:`engine.simulate`, builds the first five, and :func:`engine.kernels.batch.new_work`
-allocates a block's scratch arrays.
+caller, :mod:`engine._simulate`, builds the first five, and :func:`engine.kernels.batch.new_work`
+allocates a block's scratch bundles.
 """
 
 from __future__ import annotations
@@ -86,41 +86,65 @@ class Outputs(NamedTuple):
     sample_input_norm: np.ndarray
 
 
-class Work(NamedTuple):
-    """A block's state and scratch arrays (the lanes innermost)."""
+# A block's scratch arrays come in small bundles: passing a bundle to an inlined helper
+# increfs every array in it, so each per-step helper gets only the arrays it touches.
 
-    x: np.ndarray  # (N, n, lanes) states
-    c: np.ndarray  # (N, lanes) gains
+
+class Drift(NamedTuple):
+    """The drift's outputs and scratch (arrays (N, ·, lanes) and (lanes,))."""
+
     xi: np.ndarray
     v: np.ndarray
     f: np.ndarray
     cdot: np.ndarray
     sigma_gain: np.ndarray
     gain: np.ndarray
-    norm2: np.ndarray
     sigma: np.ndarray
     quad: np.ndarray
-    scale: np.ndarray  # the tamed scheme's factors of agent i (1: the others)
-    gscale: np.ndarray
+
+
+class Noise(NamedTuple):
+    """The lanes' xoshiro256+ states (s0 … s3), the step's ΔW and the spare normals."""
+
     dw: np.ndarray
     spare: np.ndarray
-    cx: np.ndarray
-    cxx: np.ndarray
-    rhs: np.ndarray
-    y: np.ndarray
-    M: np.ndarray
-    rhs3: np.ndarray
-    y1: np.ndarray
-    bv: np.ndarray
-    Mv: np.ndarray
-    vb: np.ndarray
-    weight: np.ndarray  # 1: lane counts in the block sums, 0: excluded
-    s0: np.ndarray  # the lanes' xoshiro256+ states
+    cos_tmp: np.ndarray
+    s0: np.ndarray
     s1: np.ndarray
     s2: np.ndarray
     s3: np.ndarray
     state: np.ndarray
-    cos_tmp: np.ndarray
+
+
+class Explicit(NamedTuple):
+    """Scratch of the explicit steps (``scale``/``gscale``: the tamed factors, else 1)."""
+
+    norm2: np.ndarray
+    scale: np.ndarray
+    gscale: np.ndarray
+    cx: np.ndarray
+    cxx: np.ndarray
+
+
+class Implicit(NamedTuple):
+    """Scratch of the implicit steps: the dense solve (rhs, y, M, vb) and the lane-wise
+    M-matrix elimination (rhs3, y1, bv, Mv)."""
+
+    rhs: np.ndarray
+    y: np.ndarray
+    M: np.ndarray
+    vb: np.ndarray
+    rhs3: np.ndarray
+    y1: np.ndarray
+    bv: np.ndarray
+    Mv: np.ndarray
+
+
+class Tally(NamedTuple):
+    """The lanes' weights (1: counted in the block sums, 0: excluded) and recording scratch."""
+
+    weight: np.ndarray
+    norm2: np.ndarray
     rec_total: np.ndarray
     rec_mean: np.ndarray
     rec_comp: np.ndarray

@@ -1,7 +1,7 @@
 """The closed-loop drift of a block of paths (arrays (N, ·, lanes), the lanes innermost).
 
-``model`` and ``graph`` are :class:`engine.kernels.bundles.Model` / ``Graph``, ``work`` the
-block's :class:`engine.kernels.bundles.Work`; ``law`` the run's :class:`Law` (protocol, μ, k1, k2).
+``model``, ``graph`` and ``law`` are the bundles of :mod:`engine.kernels.bundles`, ``dr`` the
+block's :class:`~engine.kernels.bundles.Drift` arrays.
 """
 
 from __future__ import annotations
@@ -29,17 +29,18 @@ def _disagreement(x, indptr, indices, weights, degree, xi):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH, inline="always")
-def drift(x, c, growth, model, graph, law, w):
+def drift(x, c, growth, model, graph, law, dr):
     """Closed-loop drift of the paths of a block (arrays (N, ·, lanes)).
 
-    Writes into ``w``: ξ, v = Kξ_i, f = A x_i + B c_iΣ_i v_i, ċ = growth·ξ_iᵀΓξ_i, Σ_i and
+    Writes into ``dr`` (:class:`engine.kernels.bundles.Drift`): ξ, v = Kξ_i,
+    f = A x_i + B c_iΣ_i v_i, ċ = growth·ξ_iᵀΓξ_i, Σ_i and
     c_iΣ_i.
     """
     A, B, K, P, Gamma = model.A, model.B, model.K, model.P, model.Gamma
     indptr, indices, weights, degree = graph.indptr, graph.indices, graph.weights, graph.degree
     protocol, mu, k1, k2 = law.protocol, law.mu, law.k1, law.k2
-    xi, v, f, cdot, sigma_gain, gain = w.xi, w.v, w.f, w.cdot, w.sigma_gain, w.gain
-    sigma, quad = w.sigma, w.quad
+    xi, v, f, cdot, sigma_gain, gain = dr.xi, dr.v, dr.f, dr.cdot, dr.sigma_gain, dr.gain
+    sigma, quad = dr.sigma, dr.quad
     n_agents, n, lanes = x.shape
     m = B.shape[1]
     _disagreement(x, indptr, indices, weights, degree, xi)
@@ -110,13 +111,13 @@ def drift(x, c, growth, model, graph, law, w):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH, inline="always")
-def drift_n2m1(x, c, growth, model, graph, law, w):
+def drift_n2m1(x, c, growth, model, graph, law, dr):
     """:func:`drift` for n = 2 states and m = 1 input: the same outputs."""
     A, B, K, P, Gamma = model.A, model.B, model.K, model.P, model.Gamma
     indptr, indices, weights, degree = graph.indptr, graph.indices, graph.weights, graph.degree
     protocol, mu, k1, k2 = law.protocol, law.mu, law.k1, law.k2
-    xi, v, f, cdot, sigma_gain, gain = w.xi, w.v, w.f, w.cdot, w.sigma_gain, w.gain
-    sigma, quad = w.sigma, w.quad
+    xi, v, f, cdot, sigma_gain, gain = dr.xi, dr.v, dr.f, dr.cdot, dr.sigma_gain, dr.gain
+    sigma, quad = dr.sigma, dr.quad
     n_agents, _, lanes = x.shape
     p00, p01, p10, p11 = P[0, 0], P[0, 1], P[1, 0], P[1, 1]
     g00, g01, g10, g11 = Gamma[0, 0], Gamma[0, 1], Gamma[1, 0], Gamma[1, 1]

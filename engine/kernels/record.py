@@ -85,22 +85,26 @@ def clear_block(out, local_block, block, lanes, n_sample, clear_samples):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH, inline="always")
-def record_block(out, w, done, count, local_block, block, rec, n_sample):
+def record_block(out, run, x, c, dr, ta, done, local_block, block, rec):
     """Record ``rec`` of a block: its sums over the counted lanes, the per-path traces, the
     largest inputs so far and the full state of its sampled paths.
 
     Lanes innermost (they vectorise); every per-path sum keeps its order (components, then
     agents), every block sum :func:`lane_sum`'s.
     """
-    x, c, v, gain, sigma_gain, weight = w.x, w.c, w.v, w.gain, w.sigma_gain, w.weight
-    rec_total, rec_mean, rec_comp, lane_tmp, agent_sum = (w.rec_total, w.rec_mean, w.rec_comp,
-                                                          w.lane_tmp, w.agent_sum)
+    v, gain, sigma_gain, weight = dr.v, dr.gain, dr.sigma_gain, ta.weight
+    rec_total, rec_mean, rec_comp, lane_tmp, agent_sum = (ta.rec_total, ta.rec_mean,
+                                                          ta.rec_comp, ta.lane_tmp, ta.agent_sum)
+    n_sample = run.n_sample
     acc_rel, acc_gain, acc_gain_m2, acc_trace = (out.acc_rel, out.acc_gain, out.acc_gain_m2,
                                                  out.acc_trace)
     traces, max_input = out.traces, out.max_input
     n_agents, n, lanes = x.shape
     m = v.shape[1]
     n_band = traces.shape[2] - 1 - n
+    count = 0.0  # the block's counted lanes, summed in lane order
+    for lane in range(lanes):
+        count += weight[lane]
     for lane in range(lanes):
         rec_total[lane] = 0.0
     for a in range(n):

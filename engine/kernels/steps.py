@@ -88,20 +88,20 @@ def explicit_step_n2(x, c, f, cdot, dw, C, C2, dt, scheme):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH, inline="always")
-def implicit_step_m_matrix(x, c, dw, model, graph, dt, w):
+def implicit_step_m_matrix(x, c, dw, model, graph, dt, dr, im):
     """Linearly implicit Euler step for m = 1 and kfb = K F B ≤ 0, all lanes at once.
 
     Solves (I − h kfb L diag(gain)) v = L (K F r), r_i = x_i + C x_i ΔW, then
     x_i⁺ = F r_i + h gain_i F B v_i and c_i⁺ = c_i + h ċ_i. The matrix is a nonsingular
     M-matrix (a Z-matrix whose eigenvalues have real parts ≥ 1, since L diag(gain) is similar to
     the Laplacian diag(gain) L), so Gaussian elimination without pivoting is stable.
-    ``factor`` and ``pivot`` are (lanes,) scratch arrays of ``w``. ``lu_pattern`` (N, N) marks the
+    ``factor`` and ``pivot`` are (lanes,) scratch arrays of ``dr``. ``lu_pattern`` (N, N) marks the
     entries of L together with the fill-in of its elimination
-    (``engine.simulate.lu_fill_pattern``); the others stay zero throughout and are skipped,
+    (``engine._simulate.lu_fill_pattern``); the others stay zero throughout and are skipped,
     which changes no finite result.
     """
-    cdot, gain, rhs, y, b, M = w.cdot, w.gain, w.rhs3, w.y1, w.bv, w.Mv
-    factor, pivot = w.sigma, w.quad
+    cdot, gain, rhs, y, b, M = dr.cdot, dr.gain, im.rhs3, im.y1, im.bv, im.Mv
+    factor, pivot = dr.sigma, dr.quad
     C, F, FB, KF, kfb = model.C, model.F, model.FB, model.KF, model.KFB[0, 0]
     laplacian, lu_pattern = graph.laplacian, graph.lu_pattern
     n_agents, n, lanes = x.shape
@@ -200,7 +200,7 @@ def implicit_step_m_matrix(x, c, dw, model, graph, dt, w):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH, inline="always")
-def implicit_step_dense(x, c, dw, model, graph, dt, w):
+def implicit_step_dense(x, c, dw, model, graph, dt, dr, im):
     """Linearly implicit Euler step for any m, one lane at a time: solves
     (I − h (L diag(gain)) ⊗ KFB) v = (L ⊗ I) y with y_i = K F r_i, r_i = x_i + C x_i ΔW, by
     Gaussian elimination with partial pivoting, then x_i⁺ = F r_i + h gain_i F B v_i."""
@@ -210,7 +210,7 @@ def implicit_step_dense(x, c, dw, model, graph, dt, w):
     n_noise = dw.shape[0]
     C, F, FB, KF, KFB = model.C, model.F, model.FB, model.KF, model.KFB
     laplacian_dense = graph.laplacian
-    cdot, gain, rhs, y, M, vb = w.cdot, w.gain, w.rhs, w.y, w.M, w.vb
+    cdot, gain, rhs, y, M, vb = dr.cdot, dr.gain, im.rhs, im.y, im.M, im.vb
     for lane in range(lanes):
         for i in range(n_agents):
             d = dw[0, lane] if n_noise == 1 else dw[i, lane]
@@ -249,7 +249,7 @@ def implicit_step_dense(x, c, dw, model, graph, dt, w):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH, inline="always")
-def explicit_step(x, c, dw, model, dt, scheme, w):
+def explicit_step(x, c, dw, C, C2, dt, scheme, dr, ex):
     """One Euler, Milstein or tamed step for any n (see :func:`explicit_step_n2`), in place.
 
     For n = 2 it runs :func:`explicit_step_n2` and then its general loop zero times: an else
@@ -257,8 +257,8 @@ def explicit_step(x, c, dw, model, dt, scheme, w):
     """
     n_agents, n, lanes = x.shape
     n_noise = dw.shape[0]
-    C, C2 = model.C, model.C2
-    f, cdot, norm2, scale, gscale, cx, cxx = w.f, w.cdot, w.norm2, w.scale, w.gscale, w.cx, w.cxx
+    f, cdot = dr.f, dr.cdot
+    norm2, scale, gscale, cx, cxx = ex.norm2, ex.scale, ex.gscale, ex.cx, ex.cxx
     if n == 2:
         explicit_step_n2(x, c, f, cdot, dw, C, C2, dt, scheme)
     for i in range(n_agents if n != 2 else 0):
