@@ -471,7 +471,7 @@ def _recording_pair(model: Model, P: int, S: int, repeats: int
     """Default recording against 2 records on 1 thread, timed in turns; returns both timings,
     the default's record count and each run's breakdown."""
     import engine
-    from engine.simulate import recording_step
+    from engine._simulate import recording_step
 
     sc = crosscheck.engine_scenario_for(model, n_paths=P, n_steps=S, dt=DT, seed=SEED)
     two = sc.replace(record_every=S)
@@ -892,7 +892,7 @@ def scaling(cfg: Config, log: Log) -> dict[str, Any]:
     notes = [f"Graph: {graph_source}; x0 uniform on [-0.1, 0.1] (an explicit step stays stable "
              "for every N), unified protocol mu = 1, dt = 1e-3, record_every = "
              f"{RECORD_EVERY}, numba threads = 1; {cfg.scaling_paths} paths at every N, so "
-             "every N runs the same blocks (engine.simulate.block_lanes: 2 x 32 lanes for 64 "
+             "every N runs the same blocks (engine._simulate.block_lanes: 2 x 32 lanes for 64 "
              "paths) and the exponent compares like with like. With more paths small graphs "
              "get wider blocks and run faster per agent-step (N = 100: about 7 ns with 256 "
              "paths against 9 ns with 64), which raised the exponent fitted in earlier runs "

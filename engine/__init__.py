@@ -14,6 +14,14 @@ from . import graphs, paper, presets
 from ._checks import StepCheck, check_step
 from ._gains import protocol_gains
 from ._moments import exact_second_moment
+from ._simulate import (
+    CancelToken,
+    brownian_increments,
+    check_budget,
+    simulate,
+    simulate_iter,
+    work,
+)
 from ._sweep import sweep
 from ._tails import TailReport, analyze_tails, tail_warnings
 from .errors import BudgetError, EngineError, GraphError, SareError, ScenarioError
@@ -23,14 +31,6 @@ from .result import QUANTILE_LEVELS, Result
 from .riccati import SareSolution, is_mean_square_stable, sare_residual, solve_sare
 from .scenario import NOISE_MODELS, Scenario
 from .schemes import DEFAULT_SCHEME, SCHEMES
-from .simulate import (
-    CancelToken,
-    brownian_increments,
-    check_budget,
-    simulate,
-    simulate_iter,
-    work,
-)
 from .theory import (
     Condition,
     RateFit,

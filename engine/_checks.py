@@ -17,7 +17,6 @@ ones (from the weak order, one significant digit) until one passes or the work b
 from __future__ import annotations
 
 import collections
-import importlib
 import math
 from dataclasses import dataclass
 
@@ -146,7 +145,8 @@ class StepCheck:
 
 
 def _run(scenario: Scenario, substeps: int, n_sample: int):
-    simulate_module = importlib.import_module("engine.simulate")
+    from . import _simulate as simulate_module
+
     flag = np.zeros(1, dtype=np.uint8)
     results = simulate_module._simulate_iter(scenario, None, None, False, flag, "normal",
                                              substeps=substeps, n_sample=n_sample,

@@ -2,7 +2,7 @@
 
 Everything here is merged batch by batch (block by block where the result depends on the order)
 in path order, so it is the same for any thread count or batching, and its memory does not
-grow with the number of paths. Used by :mod:`engine.simulate`; see ``docs/TRUST.md``.
+grow with the number of paths. Used by :mod:`engine._simulate`; see ``docs/TRUST.md``.
 
 * :class:`RunningMoments` — count, mean and centred sums of squares and cubes per record,
   blocks merged with the update of Chan, Golub & LeVeque ("Algorithms for computing the sample

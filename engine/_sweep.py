@@ -223,7 +223,7 @@ def _limit_numba_threads() -> int:
 
 def _run_cell(cell_json: str, metrics: tuple[str, ...], tolerance: float) -> dict[str, float]:
     """Simulate one cell (given as Scenario JSON) and return its metric dict."""
-    from .simulate import simulate
+    from ._simulate import simulate
     from .theory import check_theorems
 
     _limit_numba_threads()
@@ -485,8 +485,8 @@ def _changes(base: dict, point: Mapping[str, Any], graph: str | None) -> dict:
 
 
 def _try_cell(base: dict, point: Mapping[str, Any], graph: str | None) -> Scenario:
+    from ._simulate import protocol_gains
     from .errors import SareError
-    from .simulate import protocol_gains
 
     scenario = Scenario.from_dict(_changes(base, point, graph))
     try:

@@ -154,7 +154,7 @@ def _writing(path: Path, write):
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .simulate import simulate
+    from ._simulate import simulate
 
     scenario = _load(args.scenario)
     out = _writable_file(args.out, "--out")
@@ -248,8 +248,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def cmd_warm(args: argparse.Namespace) -> int:
     from . import _numba_cache
+    from ._simulate import simulate
     from .schemes import SCHEMES
-    from .simulate import simulate
 
     start = time.perf_counter()
     base = Scenario(n_paths=2, T=0.01, dt=1e-3)

@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from . import paper, presets
+from ._simulate import simulate
 from .errors import EngineError
 from .result import Result
 from .riccati import sare_residual
 from .scenario import Scenario
-from .simulate import simulate
 from .theory import check_theorems, fit_rate
 
 REPORT_TIMES = (1.0, 5.0, 10.0)

@@ -105,7 +105,7 @@ class Result:
     final_disagreement: np.ndarray
     max_input_norm: np.ndarray
     quantile_levels: tuple[float, float, float] = QUANTILE_LEVELS
-    quantile_resolution_decades: float = math.log10(1.25)  # engine.simulate.HIST_WIDTH
+    quantile_resolution_decades: float = math.log10(1.25)  # engine._simulate.HIST_WIDTH
     ms_disagreement_ci: np.ndarray | None = None
     component_error_ci: np.ndarray | None = None
     mean_gain_ci: np.ndarray | None = None

@@ -9,7 +9,7 @@ import pytest
 import scipy.sparse as sp
 
 import engine
-from engine.simulate import block_lanes, check_budget, work
+from engine._simulate import block_lanes, check_budget, work
 
 SMALL = engine.Scenario(n_paths=40, T=0.5, dt=1e-3, n_sample_paths=3)
 

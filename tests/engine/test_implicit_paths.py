@@ -69,7 +69,7 @@ def _random_digraph(N, density, seed):
 def test_fill_pattern_holds_every_nonzero_of_the_elimination(seed):
     """The skipped entries of the lane-parallel elimination really stay zero: eliminate
     I + D·L in NumPy (no pivoting, random positive D) and look where the factors are nonzero."""
-    from engine.simulate import lu_fill_pattern
+    from engine._simulate import lu_fill_pattern
 
     rng = np.random.default_rng(100 + seed)
     N = int(rng.integers(2, 14))

@@ -10,15 +10,12 @@ or, at every record and for every band, the NumPy reference's on the same increm
 
 from __future__ import annotations
 
-import importlib
-
 import numpy as np
 import pytest
 
 import engine
+from engine import _simulate as sim
 from engine import kernels, presets
-
-sim = importlib.import_module("engine.simulate")
 
 RANK_TOL = 0.01
 

@@ -3,13 +3,12 @@ the block width.
 
 Comparisons are bit for bit (``np.array_equal``), including the ensemble statistics, whose
 per-block sums the engine merges in block order; only between runs with different block widths
-(:func:`engine.simulate.block_lanes`) do the sums differ, by their rounding.
+(:func:`engine._simulate.block_lanes`) do the sums differ, by their rounding.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import math
 
 import numba
@@ -18,11 +17,9 @@ import pytest
 import scipy.stats
 
 import engine
+from engine import _simulate as simulate_module
 from engine import presets
-from engine.simulate import EXACT_QUANTILE_MAX_PATHS, LANE_CHOICES, block_lanes
-
-#: The module (``engine.simulate`` is also the name of the function).
-simulate_module = importlib.import_module("engine.simulate")
+from engine._simulate import EXACT_QUANTILE_MAX_PATHS, LANE_CHOICES, block_lanes
 
 ARRAYS = ("t", "sample_x", "sample_gain", "sample_sigma_gain", "sample_input_norm",
           "sample_diverged", "ms_relative_error", "ms_disagreement", "mean_gain",
@@ -249,7 +246,7 @@ def test_batch_sizes_share_blocks_evenly_and_skip_the_ramp_when_nobody_watches()
     so no worker waits for another's extra block; without a reader of partial results or
     progress (simulate()) the first batch is already the largest. The numbers do not depend
     on it: the test above compares simulate() with simulate_iter() bit for bit."""
-    from engine.simulate import _BatchSizer
+    from engine._simulate import _BatchSizer
 
     def sizes(sizer, blocks, seconds_per_block):
         out = []

@@ -8,8 +8,8 @@ import pytest
 
 import engine
 from engine import presets
+from engine._simulate import EXACT_QUANTILE_MAX_PATHS, HIST_WIDTH, quantiles_of_sorted
 from engine.result import QUANTILE_LEVELS
-from engine.simulate import EXACT_QUANTILE_MAX_PATHS, HIST_WIDTH, quantiles_of_sorted
 
 QUANTILE_FIELDS = ("disagreement_quantiles", "component_error_quantiles", "gain_quantiles")
 
@@ -165,11 +165,8 @@ def test_bit_binning_equals_the_quarter_octave_of_frexp():
     beyond it) it must put every value in the quarter octave that ``np.frexp`` gives
     (v = m·2^e, m in [0.5, 1): bin 1 + 4·(e − 1 + 133) + ⌊8m − 4⌋, clipped), and find the
     exact minimum and maximum. Seed 0."""
-    import importlib
-
+    from engine import _simulate as sim
     from engine import kernels
-
-    sim = importlib.import_module("engine.simulate")
     rng = np.random.default_rng(0)
     v = np.concatenate([10.0 ** rng.uniform(-45, 45, 200_000), -10.0 ** rng.uniform(-5, 5, 99),
                         [0.0, -0.0, -1.0, np.inf, 1e-40, 1e40, 1.0, 1.25, 1.2499999999999998,
@@ -217,11 +214,8 @@ def test_histogram_quantiles_equal_a_cumulative_count_in_numpy():
     (seed 3) of 700 values, so that ℓ·n is a whole count (a cumulative count meeting it
     exactly, before empty bins, must stop the scan), counts packed into a few bins, in one
     bin, or spread; min/max in the outer bins too."""
-    import importlib
-
+    from engine import _simulate as sim
     from engine import kernels
-
-    sim = importlib.import_module("engine.simulate")
     rng = np.random.default_rng(3)
     R, q = 40, 5
     values = 10.0 ** rng.normal(0, 8, (R, q, 1)) * 10.0 ** rng.normal(0, 1, (R, q, 700))

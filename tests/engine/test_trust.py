@@ -7,7 +7,6 @@ paths (same paths, same increments), closed forms, the moment equation integrate
 
 from __future__ import annotations
 
-import importlib
 import math
 import warnings
 
@@ -18,9 +17,8 @@ import scipy.stats
 from scipy.integrate import solve_ivp
 
 import engine
+from engine import _simulate as simulate_module
 from engine import _stats, presets
-
-simulate_module = importlib.import_module("engine.simulate")
 
 TRUST_ARRAYS = ("ms_disagreement_ci", "component_error_ci", "mean_gain_ci",
                 "disagreement_tail_index", "component_tail_index", "disagreement_top_share",

@@ -165,7 +165,7 @@ def no_simulation(monkeypatch):
     """Fail the test if the CLI starts a simulation (bad input must be refused first)."""
     def refuse(*args, **kwargs):
         raise AssertionError("the CLI simulated before refusing its input")
-    monkeypatch.setattr(sys.modules["engine.simulate"], "simulate", refuse)
+    monkeypatch.setattr(engine._simulate, "simulate", refuse)
     monkeypatch.setattr(sys.modules["engine.reproduce"], "simulate", refuse)
 
 
