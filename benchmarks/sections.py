@@ -85,7 +85,7 @@ def engine_status() -> tuple[bool, str]:
 
 @contextlib.contextmanager
 def kernel_timer() -> Iterator[list[float]]:
-    """Accumulate the seconds spent inside ``engine._kernels.simulate_batch`` calls.
+    """Accumulate the seconds spent inside ``engine.kernels.simulate_batch`` calls.
 
     The engine calls the kernel through its module attribute, so wrapping the attribute for the
     duration of a measurement shows how much of a run is the compiled loop and how much the
@@ -93,7 +93,7 @@ def kernel_timer() -> Iterator[list[float]]:
     """
     spent: list[float] = []
     try:
-        from engine import _kernels
+        from engine import kernels as _kernels
     except Exception:  # noqa: BLE001
         yield spent
         return
@@ -117,7 +117,7 @@ def kernel_timer() -> Iterator[list[float]]:
 
 
 #: The engine's compiled passes, timed separately by :func:`stage_timer` (the engine calls
-#: each through its ``engine._kernels`` module attribute).
+#: each through its ``engine.kernels`` module attribute).
 STAGES = {"simulate_batch": "kernel (steps + in-kernel recording)",
           "accumulate_log_histogram": "quantile histograms",
           "merge_top_values": "top values (tail index)",
@@ -128,7 +128,7 @@ STAGES = {"simulate_batch": "kernel (steps + in-kernel recording)",
 def stage_timer() -> Iterator[dict[str, float]]:
     """Seconds spent in each of the :data:`STAGES` functions while the block runs (summed over
     calls and worker threads, so with 2 threads the sum can exceed the wall time)."""
-    from engine import _kernels
+    from engine import kernels as _kernels
 
     spent = dict.fromkeys(STAGES, 0.0)
     originals = {name: getattr(_kernels, name) for name in STAGES}
@@ -471,7 +471,7 @@ def _recording_pair(model: Model, P: int, S: int, repeats: int
     """Default recording against 2 records on 1 thread, timed in turns; returns both timings,
     the default's record count and each run's breakdown."""
     import engine
-    from engine.simulate import recording_step
+    from engine._simulate import recording_step
 
     sc = crosscheck.engine_scenario_for(model, n_paths=P, n_steps=S, dt=DT, seed=SEED)
     two = sc.replace(record_every=S)
@@ -892,7 +892,7 @@ def scaling(cfg: Config, log: Log) -> dict[str, Any]:
     notes = [f"Graph: {graph_source}; x0 uniform on [-0.1, 0.1] (an explicit step stays stable "
              "for every N), unified protocol mu = 1, dt = 1e-3, record_every = "
              f"{RECORD_EVERY}, numba threads = 1; {cfg.scaling_paths} paths at every N, so "
-             "every N runs the same blocks (engine.simulate.block_lanes: 2 x 32 lanes for 64 "
+             "every N runs the same blocks (engine._simulate.block_lanes: 2 x 32 lanes for 64 "
              "paths) and the exponent compares like with like. With more paths small graphs "
              "get wider blocks and run faster per agent-step (N = 100: about 7 ns with 256 "
              "paths against 9 ns with 64), which raised the exponent fitted in earlier runs "

@@ -2,7 +2,7 @@
 
 numba compiles one machine-code variant per *type signature* of a call, and an array's type
 includes its layout: the kernel's per-path traces are a C-contiguous buffer for runs of one
-block of paths or of more than :data:`~engine.simulate.EXACT_QUANTILE_MAX_PATHS` paths, but a
+block of paths or of more than :data:`~engine._simulate.EXACT_QUANTILE_MAX_PATHS` paths, but a
 non-contiguous view (layout 'A') of the exact quantile store for every run in between (the
 page's default 100 paths, a 200-path run). The incremental :func:`~engine.simulate_iter` (the
 page) calls a kernel that :func:`~engine.simulate` does not (the per-batch top values), and
@@ -19,24 +19,26 @@ m = 1 and a general n), so that after it no run compiles. It is shared by
 
 from __future__ import annotations
 
+import importlib
+import pkgutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from . import _kernels, _stats_kernels, presets
+from . import _stats_kernels, kernels, presets
 from ._checks import check_step
-from .protocols import PROTOCOLS
-from .scenario import NOISE_MODELS, Scenario
-from .schemes import SCHEMES
-from .simulate import (
+from ._simulate import (
     LANE_CHOICES,
     QUANTILE_PILOT_PATHS,
     brownian_increments,
     simulate,
     simulate_iter,
 )
+from .protocols import PROTOCOLS
+from .scenario import NOISE_MODELS, Scenario
+from .schemes import SCHEMES
 
 __all__ = ["WarmReport", "dispatchers", "kernel_counts", "warm", "warm_scenarios"]
 
@@ -62,8 +64,12 @@ class WarmReport:
 def dispatchers() -> dict[str, object]:
     """The engine's numba dispatchers by name (the kernels a run calls from Python and the
     functions they call; the inlined helpers never get a signature of their own)."""
-    return {name: obj for module in (_kernels, _stats_kernels) for name, obj in vars(module).items()
-            if hasattr(obj, "signatures") and hasattr(obj, "stats")}
+    modules = [_stats_kernels, *(importlib.import_module(f"{kernels.__name__}.{info.name}")
+                                 for info in pkgutil.iter_modules(kernels.__path__))]
+    return {f"{module.__name__}.{name}": obj for module in modules
+            for name, obj in vars(module).items()
+            if hasattr(obj, "signatures") and hasattr(obj, "stats")
+            and obj.__module__ == module.__name__}
 
 
 def kernel_counts() -> dict[str, int]:

@@ -154,7 +154,7 @@ def _writing(path: Path, write):
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .simulate import simulate
+    from ._simulate import simulate
 
     scenario = _load(args.scenario)
     out = _writable_file(args.out, "--out")

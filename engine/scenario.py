@@ -414,7 +414,7 @@ class Scenario:
     def _check_recording(self) -> None:
         """Refuse a recording whose arrays would exceed :data:`MAX_RECORDS` records or
         :data:`MAX_RECORDED_FLOATS` doubles, before the run allocates them."""
-        from .simulate import (
+        from ._simulate import (
             EXACT_QUANTILE_MAX_PATHS,
             FINE_BINS,
             LANE_CHOICES,

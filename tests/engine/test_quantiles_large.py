@@ -10,15 +10,12 @@ or, at every record and for every band, the NumPy reference's on the same increm
 
 from __future__ import annotations
 
-import importlib
-
 import numpy as np
 import pytest
 
 import engine
-from engine import _kernels, presets
-
-sim = importlib.import_module("engine.simulate")
+from engine import _simulate as sim
+from engine import kernels, presets
 
 RANK_TOL = 0.01
 
@@ -101,7 +98,7 @@ def test_window_histogram_counts_equal_numpy():
     ok[-5:] = False
     ok[7] = False
     counts = np.zeros((R, q, W + 2), dtype=np.int32)
-    _kernels.accumulate_window_histogram(traces, ok, 0, R, low, shift, counts)
+    kernels.accumulate_window_histogram(traces, ok, 0, R, low, shift, counts)
     used = traces.transpose(1, 2, 0, 3).reshape(R, q, -1)[:, :, ok]
     for r in range(R):
         for j in range(q):

@@ -8,8 +8,8 @@ import pytest
 
 import engine
 from engine import presets
+from engine._simulate import EXACT_QUANTILE_MAX_PATHS, HIST_WIDTH, quantiles_of_sorted
 from engine.result import QUANTILE_LEVELS
-from engine.simulate import EXACT_QUANTILE_MAX_PATHS, HIST_WIDTH, quantiles_of_sorted
 
 QUANTILE_FIELDS = ("disagreement_quantiles", "component_error_quantiles", "gain_quantiles")
 
@@ -165,11 +165,8 @@ def test_bit_binning_equals_the_quarter_octave_of_frexp():
     beyond it) it must put every value in the quarter octave that ``np.frexp`` gives
     (v = m·2^e, m in [0.5, 1): bin 1 + 4·(e − 1 + 133) + ⌊8m − 4⌋, clipped), and find the
     exact minimum and maximum. Seed 0."""
-    import importlib
-
-    from engine import _kernels
-
-    sim = importlib.import_module("engine.simulate")
+    from engine import _simulate as sim
+    from engine import kernels
     rng = np.random.default_rng(0)
     v = np.concatenate([10.0 ** rng.uniform(-45, 45, 200_000), -10.0 ** rng.uniform(-5, 5, 99),
                         [0.0, -0.0, -1.0, np.inf, 1e-40, 1e40, 1.0, 1.25, 1.2499999999999998,
@@ -179,7 +176,7 @@ def test_bit_binning_equals_the_quarter_octave_of_frexp():
     traces = v.reshape(1, 1, 1, -1).copy()  # one block of len(v) lanes
     hist = np.zeros((1, 1, sim.N_BINS), np.int32)
     low, high = np.full((1, 1), np.inf), np.full((1, 1), -np.inf)
-    _kernels.accumulate_log_histogram(traces, np.ones(len(v), bool), 0, 1, hist, low, high,
+    kernels.accumulate_log_histogram(traces, np.ones(len(v), bool), 0, 1, hist, low, high,
                                       sim.HIST_KEY0, sim.HIST_SHIFT)
     mantissa, exponent = np.frexp(v)
     with np.errstate(invalid="ignore"):
@@ -200,11 +197,11 @@ def test_bit_binning_equals_the_quarter_octave_of_frexp():
     assert widths.max() == pytest.approx(sim.HIST_WIDTH, rel=1e-12)
     # a second batch, partly unused: counts add, the unused lanes leave no trace
     ok = np.arange(len(v)) % 3 != 0
-    _kernels.accumulate_log_histogram(traces, ok, 0, 1, hist, low, high,
+    kernels.accumulate_log_histogram(traces, ok, 0, 1, hist, low, high,
                                       sim.HIST_KEY0, sim.HIST_SHIFT)
     assert np.array_equal(hist[0, 0], expected + np.bincount(index[ok], minlength=sim.N_BINS))
     fresh_low, fresh_high = np.full((1, 1), np.inf), np.full((1, 1), -np.inf)
-    _kernels.accumulate_log_histogram(traces, ok, 0, 1, np.zeros_like(hist), fresh_low,
+    kernels.accumulate_log_histogram(traces, ok, 0, 1, np.zeros_like(hist), fresh_low,
                                       fresh_high, sim.HIST_KEY0, sim.HIST_SHIFT)
     assert fresh_low[0, 0] == v[ok].min() and fresh_high[0, 0] == v[ok].max()
 
@@ -217,11 +214,8 @@ def test_histogram_quantiles_equal_a_cumulative_count_in_numpy():
     (seed 3) of 700 values, so that ℓ·n is a whole count (a cumulative count meeting it
     exactly, before empty bins, must stop the scan), counts packed into a few bins, in one
     bin, or spread; min/max in the outer bins too."""
-    import importlib
-
-    from engine import _kernels
-
-    sim = importlib.import_module("engine.simulate")
+    from engine import _simulate as sim
+    from engine import kernels
     rng = np.random.default_rng(3)
     R, q = 40, 5
     values = 10.0 ** rng.normal(0, 8, (R, q, 1)) * 10.0 ** rng.normal(0, 1, (R, q, 700))
@@ -232,7 +226,7 @@ def test_histogram_quantiles_equal_a_cumulative_count_in_numpy():
     traces = np.moveaxis(values, -1, 0)[None].transpose(0, 2, 3, 1).copy()  # (1, R, q, 700)
     hist = np.zeros((R, q, sim.N_BINS), np.int32)
     low, high = np.full((R, q), np.inf), np.full((R, q), -np.inf)
-    _kernels.accumulate_log_histogram(traces, np.ones(700, bool), 0, R, hist, low, high,
+    kernels.accumulate_log_histogram(traces, np.ones(700, bool), 0, R, hist, low, high,
                                       sim.HIST_KEY0, sim.HIST_SHIFT)
     n = 700
     got = sim._quantiles_from_histogram(hist, n, low, high, threads=2)
