@@ -243,6 +243,10 @@ def test_a_preset_loads(page, app_server):
     app.wait(lambda: "undirected" in app.text(".graph-facts-pane"),
              "undirected graph facts", 30)
     app.wait(lambda: "Paper §5: undirected" in app.text(".preset-info"), "the preset's note", 30)
+    # the server may still be inside the preset's update (its views redraw before its run is
+    # submitted), so idle alone is not "done": wait for the preset's own result
+    app.wait(lambda: app.state.result is not None
+             and app.state.result.scenario == app.state.scenario, "the preset's result", 120)
     app.wait_idle()
     assert app.state.result.scenario.protocol == "undirected"
     assert app.errors() == []
