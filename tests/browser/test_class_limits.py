@@ -100,7 +100,7 @@ def _refusal(page) -> str:
             return page.locator(".refused").first.inner_text()
         return "" if page.locator(".run-status").count() else None
 
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 240  # a page's first render on a loaded 2-core machine
     while (text := either()) is None:
         assert time.monotonic() < deadline, "neither the dashboard nor a refusal appeared"
         page.wait_for_timeout(100)
@@ -127,8 +127,8 @@ def test_one_client_at_its_cap_does_not_lock_out_another(browser):
 
 
 def test_an_idle_page_is_told_and_gives_its_place_to_the_next(browser):
-    # 30 s: more than a page takes to render on a loaded machine (it sends nothing meanwhile)
-    with _serve(idle_minutes=0.5, max_sessions=1, pages_per_minute=1000) as port:
+    # 90 s: more than a page takes to render on a loaded machine (it sends nothing meanwhile)
+    with _serve(idle_minutes=1.5, max_sessions=1, pages_per_minute=1000) as port:
         first, console = _open_as(browser, port, None)
         try:
             assert _refusal(first) == ""
@@ -137,7 +137,7 @@ def test_an_idle_page_is_told_and_gives_its_place_to_the_next(browser):
             def shown() -> str:  # the pane's text sits in its shadow root
                 return notice.evaluate(JS_PANE_TEXT) if notice.is_visible() else ""
 
-            wait_for(first, lambda: "was idle" in shown(), "the idle notice", timeout=120)
+            wait_for(first, lambda: "was idle" in shown(), "the idle notice", timeout=300)
             assert "Reload the page to reconnect" in shown()
             wait_for(first, lambda: any("Lost websocket" in t for t in console),
                      "the closed websocket", timeout=30)

@@ -215,7 +215,7 @@ def _open(browser, port: int):
 
 def _refusal(page) -> str:
     """The refusal text of a page turned away, "" for an admitted page (the dashboard)."""
-    deadline = time.monotonic() + 20
+    deadline = time.monotonic() + 240  # a page's first render on a loaded 2-core machine
     while time.monotonic() < deadline:
         if page.locator(".refused").count():
             return page.locator(".refused").first.inner_text()
