@@ -101,19 +101,22 @@ def test_fall_is_the_explorers_ratio(stored):
     assert _sweep.DEFAULT_METRIC == "fall"
 
 
+class StopAfter:
+    """Progress callback and cancel flag in one: set once ``cells`` cells are done."""
+
+    def __init__(self, cells: int):
+        self.cells, self.flag = cells, False
+
+    def __call__(self, done, total):
+        self.flag = self.flag or done >= self.cells
+
+    def is_set(self):
+        return self.flag
+
+
 def test_partial_store_counts_what_is_done(client, tmp_path):
     store = tmp_path / "partial.zarr"
-
-    class StopAfter:
-        flag = False
-
-        def __call__(self, done, total):
-            self.flag = self.flag or done >= 1
-
-        def is_set(self):
-            return self.flag
-
-    stop = StopAfter()
+    stop = StopAfter(1)
     spec = _sweep.SweepSpec.build(BASE.replace(T=2.0), {"gamma": [0.0, 0.5, 1.0, 1.5]},
                                   seeds=12)
     ds = _sweep.run_sweep(spec, client=client, store=store, progress=stop, cancel=stop,
@@ -134,17 +137,7 @@ def test_cells_held_back_by_the_write_interval_reach_the_store_on_stop(client, t
     # finished after it must still be in the store once a stop ends the sweep
     monkeypatch.setattr(_sweep, "STORE_WRITE_SECONDS", 1e9)
     store = tmp_path / "held.zarr"
-
-    class StopAfter:
-        flag = False
-
-        def __call__(self, done, total):
-            self.flag = self.flag or done >= 4
-
-        def is_set(self):
-            return self.flag
-
-    stop = StopAfter()
+    stop = StopAfter(4)
     spec = _sweep.SweepSpec.build(BASE.replace(T=2.0), {"gamma": [0.0, 0.5, 1.0, 1.5]},
                                   seeds=12)
     ds = _sweep.run_sweep(spec, client=client, store=store, progress=stop, cancel=stop,
