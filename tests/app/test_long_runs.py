@@ -9,7 +9,7 @@ import threading
 import pytest
 
 import engine
-from app import jobs
+from app import jobs, runs
 from app.state import ExplorerState
 
 
@@ -28,14 +28,17 @@ def _texts(state) -> list[str]:
 
 
 def _long() -> engine.Scenario:
-    """100 agents × 400 paths × 40,000 steps (1.6e9 agent-path-steps): over 10 s here, far
-    beyond a 4 s limit, while its coarse preview (one path) takes under 2 s."""
+    """100 agents × 4,000 paths × 40,000 steps (1.6e10 agent-path-steps): 400 paths took
+    5.5 s on a quiet 2-core machine, so this is about 55 s, far beyond a 4 s limit on any
+    machine of the kind (a 10× run at 400 paths finished inside the limit on CI)."""
     return engine.Scenario(adjacency=engine.graphs.ring_graph(100), protocol="undirected",
-                           scheme="euler", T=40.0, dt=1e-3, n_paths=400)
+                           scheme="euler", T=40.0, dt=1e-3, n_paths=4000)
 
 
 def test_the_time_limit_stops_a_long_run_and_says_so(monkeypatch):
-    monkeypatch.setattr(jobs, "LIMITS", dataclasses.replace(jobs.LIMITS, max_run_seconds=4.0))
+    limits = dataclasses.replace(jobs.LIMITS, max_run_seconds=4.0, max_run_work=2e10)
+    for module in (jobs, runs):  # both read the caps: the page's check and the job's timer
+        monkeypatch.setattr(module, "LIMITS", limits)
     monkeypatch.setattr(jobs, "TICK", 0.2)
     state = ExplorerState(_long(), compare_enabled=False, autorun=False)
     seen = _texts(state)
@@ -45,9 +48,9 @@ def test_the_time_limit_stops_a_long_run_and_says_so(monkeypatch):
         kind, text = state.status()
         assert kind == "failed", seen
         assert "Stopped after 4 s" in text and "time limit" in text
-        assert "of 400 paths were finished" in text
+        assert "of 4,000 paths were finished" in text
         # while it ran, the status line counted its seconds and named the limit
-        assert any(t.startswith("Running 400 paths…") and "stops a run at 4 s" in t
+        assert any(t.startswith("Running 4,000 paths…") and "stops a run at 4 s" in t
                    for t in seen), seen
     finally:
         state.close()
