@@ -7,6 +7,7 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -56,15 +57,29 @@ def wait_for_port(port: int, timeout: float = 60.0) -> None:
     raise TimeoutError(f"nothing listens on port {port} after {timeout:.0f} s")
 
 
+def start_server(cmd: list[str], **kwargs) -> subprocess.Popen:
+    """Start a server whose output (stdout and stderr) goes to a temporary file, read back by
+    :func:`stop_server`. Not a pipe: nobody reads a pipe while the test runs, and once a loaded
+    server has logged 64 KiB (its event-loop stall warnings carry stacks) its next log call
+    blocks and the server hangs."""
+    log = tempfile.TemporaryFile(mode="w+", encoding="utf-8")
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True, **kwargs)
+    proc.log_file = log
+    return proc
+
+
 def stop_server(proc: subprocess.Popen) -> str:
-    """Terminate a server started with stdout piped (killed if it does not stop); its log."""
+    """Terminate a server started by :func:`start_server` (killed if it does not stop); its
+    log."""
     proc.terminate()
     try:
-        out, _ = proc.communicate(timeout=20)
+        proc.wait(timeout=20)
     except subprocess.TimeoutExpired:
         proc.kill()
-        out, _ = proc.communicate()
-    return out
+        proc.wait()
+    with proc.log_file as log:
+        log.seek(0)
+        return log.read()
 
 
 @contextlib.contextmanager
@@ -76,8 +91,7 @@ def panel_serve(target: str | Path, *options: str, env: dict | None = None) -> I
     exe = Path(sys.executable).with_name("panel")
     cmd = [str(exe), "serve", str(target), *options, "--port", str(port),
            "--address", "127.0.0.1", "--allow-websocket-origin", f"127.0.0.1:{port}"]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, env={**os.environ, **(env or {})})
+    proc = start_server(cmd, cwd=REPO, env={**os.environ, **(env or {})})
     try:
         wait_for_port(port, timeout=120)
         yield port

@@ -5,13 +5,12 @@ starts, so the two do not share the cores (CI once saw no plot data here within 
 
 from __future__ import annotations
 
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
-from _support import REPO, WS_OPEN, free_port, stop_server, wait_for_port
+from _support import REPO, WS_OPEN, free_port, start_server, stop_server, wait_for_port
 from test_dashboard import JS_COLUMN
 
 from app import lag_monitor
@@ -62,8 +61,7 @@ def test_panel_serve_command_serves_the_app(browser):
     exe = Path(sys.executable).with_name("panel")
     cmd = [str(exe), "serve", "app", "--port", str(port), "--address", "127.0.0.1",
            "--allow-websocket-origin", f"127.0.0.1:{port}", "--static-dirs", "assets=./assets"]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
+    proc = start_server(cmd, cwd=REPO)
     failure = page = None
     try:
         wait_for_port(port, timeout=120)

@@ -5,13 +5,21 @@ HTTP server, workers, nannies) faces the network (issue 21, item 4)."""
 from __future__ import annotations
 
 import ipaddress
-import subprocess
 import sys
 from pathlib import Path
 
 import psutil
 import pytest
-from _support import JS_PANE_TEXT, REPO, free_port, open_page, stop_server, wait_for, wait_for_port
+from _support import (
+    JS_PANE_TEXT,
+    REPO,
+    free_port,
+    open_page,
+    start_server,
+    stop_server,
+    wait_for,
+    wait_for_port,
+)
 
 pytestmark = pytest.mark.browser
 
@@ -35,8 +43,7 @@ def test_only_the_page_port_faces_the_network_after_a_sweep(page):
     port = free_port()
     cmd = [str(Path(sys.executable).with_name("panel")), "serve", str(PAGE), "--port", str(port),
            "--address", "0.0.0.0", "--allow-websocket-origin", f"127.0.0.1:{port}"]
-    server = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                              text=True)
+    server = start_server(cmd, cwd=REPO)
     try:
         wait_for_port(port, timeout=120)
         open_page(page, f"http://127.0.0.1:{port}/{PAGE.stem}")

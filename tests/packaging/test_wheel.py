@@ -8,6 +8,7 @@ Offline: ``pip wheel --no-deps --no-build-isolation`` with the test extra's setu
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import json
 import os
@@ -147,8 +148,10 @@ def test_served_page_has_its_css_and_presets(installed, monkeypatch):
     cmd = [installed["python"], "-m", "panel", "serve", app_dir, "--port", port, "--address",
            "127.0.0.1", "--allow-websocket-origin", origin, "--static-dirs",
            f"assets={app_dir / '_assets'}"]
+    # its log in a file, not a pipe: unread, a pipe fills at 64 KiB and blocks the server
+    log = tempfile.TemporaryFile(mode="w+", encoding="utf-8")
     proc = subprocess.Popen([str(c) for c in cmd], cwd=installed["tmp"], env=ENV,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            stdout=log, stderr=subprocess.STDOUT, text=True)
     failure = None
     try:
         _wait_for_port(proc, port)
@@ -166,7 +169,10 @@ def test_served_page_has_its_css_and_presets(installed, monkeypatch):
         pulled = []
         monkeypatch.setattr(pull_doc_reply, "push_to_document",
                             lambda reply, _doc: pulled.append(reply.content["doc"]))
-        pull_session(url=f"{base}/app").close()
+        # on a thread of its own: Bokeh's client runs an event loop, and the main thread has
+        # Playwright's running when the browser tests ran before in the same pytest process
+        with concurrent.futures.ThreadPoolExecutor(1) as pool:
+            pool.submit(lambda: pull_session(url=f"{base}/app").close()).result(SERVE_TIMEOUT)
         shown = _strings(pulled)
         labels = {json.loads(f.read_text())["label"] for f in (ASSETS / "presets").glob("*.json")}
         stories = json.loads((ASSETS / "stories.json").read_text())["stories"]
@@ -178,9 +184,12 @@ def test_served_page_has_its_css_and_presets(installed, monkeypatch):
     finally:
         proc.terminate()
         try:
-            out, _ = proc.communicate(timeout=30)
+            proc.wait(timeout=30)
         except subprocess.TimeoutExpired:
             proc.kill()
-            out, _ = proc.communicate()
+            proc.wait()
+        with log:
+            log.seek(0)
+            out = log.read()
     assert failure is None, f"{failure!r}\n--- server log ---\n{out[-4000:]}"
     assert "Traceback" not in out, out[-4000:]
