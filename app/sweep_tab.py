@@ -305,9 +305,10 @@ class SweepTab(pn.viewable.Viewer):
 
         try:
             client = self._dask_client()
-            with client.as_current():  # engine.sweep's as_completed finds it (this thread only)
-                ds = engine.sweep(grid.base, axes, seeds=grid.seeds, client=client,
-                                  store=store, progress=progress, cancel=cancel)
+            # not client.as_current(): it sets dask's scheduler config process-wide, and two
+            # pages' sweeps restored it out of order, which broke NetCDF export afterwards
+            ds = engine.sweep(grid.base, axes, seeds=grid.seeds, client=client, store=store,
+                              progress=progress, cancel=cancel)
             table, columns = _read_table(store)
             emit(replace(state, table=table, columns=columns, n_done=int(ds.attrs["n_done"]),
                          dataset=ds))

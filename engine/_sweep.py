@@ -593,14 +593,17 @@ def _connect(client, n_cells: int):
                                       f"distributed.Client, found {type(client).__name__}")
     if address:
         try:
-            own = Client(address)  # waits distributed.comm.timeouts.connect (Dask config)
+            # not the process's default client: overlapping sweeps (two pages) would leave
+            # dask's scheduler config at 'dask.distributed' after both closed
+            own = Client(address, set_as_default=False)  # waits comm.timeouts.connect
         except (OSError, TimeoutError) as exc:
             raise ScenarioError("client", f"cannot reach the Dask scheduler at {address!r}: "
                                           f"{exc}") from exc
         with own:
             yield own
         return
-    with local_cluster(min(worker_count(), max(1, n_cells))) as cluster, Client(cluster) as own:
+    with (local_cluster(min(worker_count(), max(1, n_cells))) as cluster,
+          Client(cluster, set_as_default=False) as own):
         yield own
 
 
@@ -651,7 +654,9 @@ def _execute(client, spec, todo, rows, book, progress, cancel, max_task_cells) -
     futures = client.map(_run_cells, [tuple(spec.cells[k].to_json() for k in task)
                                       for task in tasks],
                          metrics=spec.metrics, tolerance=spec.tolerance, key=keys, pure=False)
-    pending = as_completed(futures)
+    # its own client's loop: as_completed would take the default client's, and making
+    # `client` current flips dask's global scheduler config, which overlapping sweeps leak
+    pending = as_completed(futures, loop=client.loop)
     del futures  # as_completed holds them; a task's future is dropped once it is stored
     n_done = spec.n_cells - len(todo)
     wait = 0.001

@@ -16,6 +16,7 @@ import os
 import re
 import time
 
+import dask
 import numpy as np
 import pandas as pd
 import psutil
@@ -394,9 +395,32 @@ def test_close_while_running_frees_the_cluster(scheduler):
     assert left == []
 
 
+def test_a_sweep_leaves_dasks_process_wide_scheduler_alone(scheduler, monkeypatch):
+    """A page's sweep must not make its client dask's process-wide default: two pages' sweeps
+    restored that config out of order and left 'dask.distributed' with no client behind it,
+    and every NetCDF export of the server failed after."""
+    before = dask.config.get("scheduler", None)
+    seen = []
+    real = engine.sweep
+
+    def sweep(*args, **kwargs):  # what the rest of the process sees while a sweep runs
+        seen.append(dask.config.get("scheduler", None))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(engine, "sweep", sweep)
+    tab = make_tab(BASE)
+    run(tab)
+    assert tab.progress.dataset.attrs["complete"] == 1
+    assert seen == [before]
+    back = xr.open_dataset(io.BytesIO(tab._netcdf().getvalue()), engine="scipy")
+    np.testing.assert_array_equal(back["fall"].values, tab.progress.dataset["fall"].values)
+    tab.close()
+
+
 def test_one_session_stopping_leaves_an_identical_sweep_of_another_running(scheduler):
     # equal specs give equal Dask keys: each session's own client cancels only its own wants
     slow = BASE.replace(T=2.0, dt=2e-3, n_paths=40)
+    before = dask.config.get("scheduler", None)
     first, second = make_tab(slow), make_tab(slow)
     for tab in (first, second):
         tab.param.update(x_points=8, y_points=5, seeds=2)
@@ -409,6 +433,12 @@ def test_one_session_stopping_leaves_an_identical_sweep_of_another_running(sched
     assert first.progress.n_done < 80 and "Stopped" in first.status.object
     assert not second.message.visible, second.message.object
     assert second.progress.dataset.attrs["complete"] == 1
+    # two overlapping sweeps leave dask's process-wide scheduler as it was (they left it at
+    # 'dask.distributed' with no client, and every NetCDF export failed after), and an
+    # export of a run still works
+    assert dask.config.get("scheduler", None) == before
+    back = xr.open_dataset(io.BytesIO(second._netcdf().getvalue()), engine="scipy")
+    np.testing.assert_array_equal(back["fall"].values, second.progress.dataset["fall"].values)
     first.close()
     second.close()
 
