@@ -9,6 +9,8 @@ import networkx as nx
 import numpy as np
 import param
 
+import engine
+
 __all__ = ["circular_positions", "edge_geometry", "edge_list", "spring_positions"]
 
 MODES = ("move", "add edge", "delete")
@@ -29,15 +31,7 @@ UNDIRECTED_CAPTION = "undirected: every line is a two-way link, W = Wᵀ"
 
 # --------------------------------------------------------------------------- validation
 def _check_weights(W: Any) -> None:
-    W = np.asarray(W)
-    if W.ndim != 2 or W.shape[0] != W.shape[1]:
-        raise ValueError(f"`weights` must be a square N×N matrix; found shape {W.shape}.")
-    if not np.all(np.isfinite(W)):
-        raise ValueError("All entries of `weights` must be finite.")
-    if np.any(W < 0):
-        raise ValueError("`weights` must be non-negative (W[i, j] ≥ 0).")
-    if np.any(np.diag(W) != 0):
-        raise ValueError("`weights` must have a zero diagonal (no self-loops).")
+    engine.validate_weights(W, "weights")
 
 
 def _check_positions(P: Any) -> None:

@@ -29,10 +29,6 @@ __all__ = ["GraphPanel", "connected_random_graph"]
 RANDOM_SEEDS = range(1, 31)
 
 
-def _dense(W) -> np.ndarray:
-    return np.asarray(W.toarray() if hasattr(W, "toarray") else W, dtype=float)
-
-
 def connected_random_graph(n: int, seeds=RANDOM_SEEDS,
                            p: float | None = None) -> tuple[np.ndarray, str]:
     """An undirected Erdős–Rényi G(n, p) graph, the first of ``seeds`` that is connected, and
@@ -80,7 +76,7 @@ class GraphPanel(pn.viewable.Viewer):
 
     def __init__(self, state: ExplorerState, **params):
         super().__init__(state=state, **params)
-        W = _dense(state.scenario.adjacency)
+        W = engine.graphs.to_dense(state.scenario.adjacency)
         P = state.positions if state.positions is not None and len(state.positions) == len(W) \
             else circular_positions(len(W))
         self.editor = NetworkEditor(weights=W, positions=P, directed=not np.allclose(W, W.T))
@@ -168,7 +164,7 @@ class GraphPanel(pn.viewable.Viewer):
         if adjacency is self._drawn:  # a slider move keeps the same (read-only) array
             return
         self._drawn = adjacency
-        W = _dense(adjacency)
+        W = engine.graphs.to_dense(adjacency)
         if self._noted is not None and not (W.shape == self._noted.shape
                                             and np.array_equal(W, self._noted)):
             self._noted = None

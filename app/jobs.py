@@ -243,6 +243,8 @@ def check_loadable(scenario: engine.Scenario, limits: Limits = LIMITS) -> None:
 
 def describe_error(exc: BaseException) -> tuple[str | None, str]:
     """``(field, plain-language message)`` for an exception raised by the engine."""
+    if isinstance(exc, engine.GraphError):
+        return "adjacency", f"The communication graph is not valid: {exc.reason}"
     if isinstance(exc, engine.ScenarioError):
         text = str(exc)
         prefix = f"`{exc.field}`: "
@@ -256,8 +258,6 @@ def describe_error(exc: BaseException) -> tuple[str | None, str]:
             f"protocol's gains K and Γ cannot be designed. ({exc}) Try a weaker noise "
             "intensity, a more stable A, or a B that actuates the noisy states."
         )
-    if isinstance(exc, engine.GraphError):
-        return "adjacency", f"The communication graph is not valid: {exc}"
     if isinstance(exc, engine.BudgetError):
         return None, (f"Too large for this server: {exc}. The limit per run is set by the "
                       "server's operator (CONSENSUS_MAX_RUN_WORK).")

@@ -38,12 +38,8 @@ __all__ = ["LIVE_WORK", "SLIDER_FIELDS", "ExplorerState", "RunTimeLimit", "check
 SLIDER_FIELDS = ("noise_scale", "gamma", "mu", "k1", "k2")
 
 
-def _dense(W) -> np.ndarray:
-    return W.toarray() if hasattr(W, "toarray") else np.asarray(W)
-
-
 def _same_graph(a, b) -> bool:
-    A, B = _dense(a), _dense(b)
+    A, B = engine.graphs.to_dense(a), engine.graphs.to_dense(b)
     return A.shape == B.shape and np.array_equal(A, B)
 
 
@@ -53,7 +49,7 @@ def fit_sizes(base: engine.Scenario, changes: dict) -> dict:
     out = dict(changes)
     A = np.asarray(out.get("A", base.A))
     B = np.asarray(out.get("B", base.B))
-    N = _dense(out.get("adjacency", base.adjacency)).shape[0]
+    N = engine.graphs.to_dense(out.get("adjacency", base.adjacency)).shape[0]
     n = A.shape[0] if A.ndim == 2 else base.n_states
     m = B.shape[1] if B.ndim == 2 else base.n_inputs
     c0 = np.asarray(out.get("c0", base.c0), dtype=float)
@@ -306,7 +302,7 @@ class ExplorerState(Runs, param.Parameterized):
             graph = memo[1]
         else:
             try:
-                graph = engine.analyze_graph(_dense(adjacency))
+                graph = engine.analyze_graph(engine.graphs.to_dense(adjacency))
                 self._graph_memo = (adjacency, graph)
             except engine.EngineError as exc:
                 graph, graph_error = None, describe_error(exc)[1]

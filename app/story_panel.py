@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import logging
 
-import numpy as np
 import panel as pn
 import param
 from panel.custom import JSComponent
@@ -286,7 +285,7 @@ class StoryPanel(pn.viewable.Viewer):
             return
         action = step.action
         if action.kind == "delete_edge":
-            s.set_graph(_dense(delete_edge(s.scenario.adjacency, *action.edge)),
+            s.set_graph(engine.graphs.to_dense(delete_edge(s.scenario.adjacency, *action.edge)),
                         positions=s.positions)
         elif action.kind == "drag":
             lo, hi = action.target
@@ -375,7 +374,3 @@ class StoryPanel(pn.viewable.Viewer):
     def _on_scenario(self, *events) -> None:
         if self.story is not None:
             self._show()
-
-
-def _dense(W) -> np.ndarray:
-    return np.asarray(W.toarray() if hasattr(W, "toarray") else W, dtype=float)

@@ -24,7 +24,15 @@ from ._simulate import (
 )
 from ._sweep import sweep
 from ._tails import TailReport, analyze_tails, tail_warnings
-from .errors import BudgetError, EngineError, GraphError, SareError, ScenarioError
+from ._validate import validate_weights
+from .errors import (
+    BudgetError,
+    EngineError,
+    GraphError,
+    SareError,
+    SareInputError,
+    ScenarioError,
+)
 from .graphs import GraphAnalysis, analyze_graph, laplacian
 from .protocols import PROTOCOLS, ProtocolGains
 from .result import QUANTILE_LEVELS, Result
@@ -67,6 +75,7 @@ __all__ = [
     "ProtocolGains",
     "Result",
     "SareError",
+    "SareInputError",
     "SareSolution",
     "Scenario",
     "ScenarioError",
@@ -78,6 +87,7 @@ __all__ = [
     "is_mean_square_stable",
     "protocol_gains",
     "sare_residual",
+    "validate_weights",
     "simulate",
     "simulate_iter",
     "solve_sare",

@@ -3,6 +3,12 @@
 Every error the engine raises on purpose derives from :class:`EngineError`, itself a
 ``ValueError``, so callers can catch one type. Messages name the field, what was
 expected and what was found.
+
+Bad input is always a :class:`ScenarioError` naming the field (``engine._validate`` checks every
+matrix and weight matrix). The graph analysis raises its subclass :class:`GraphError`, the SARE
+solver its subclass :class:`SareInputError` (also a :class:`SareError`), so that callers catching
+those keep working; :class:`SareError` itself, without a field, means the equation has no usable
+solution.
 """
 
 from __future__ import annotations
@@ -29,12 +35,19 @@ class SareError(EngineError):
     """The stochastic algebraic Riccati equation has no usable solution.
 
     Raised when (A, B, C) is not mean-square stabilizable, or when a solver fails to reach a
-    symmetric positive definite solution with a small residual.
+    symmetric positive definite solution with a small residual. Malformed solver input is the
+    subclass :class:`SareInputError`.
     """
 
 
-class GraphError(EngineError):
-    """The weight matrix or graph given as the communication topology is invalid."""
+class SareInputError(ScenarioError, SareError):
+    """An argument of the SARE solver (a matrix, ``method``, ``tol``, ``max_iter``) is malformed;
+    ``field`` names it."""
+
+
+class GraphError(ScenarioError):
+    """The weight matrix or graph given as the communication topology (``field`` ``"W"``), or an
+    argument of a graph generator (``"n"``, ``"p"``, ...), is invalid."""
 
 
 class BudgetError(EngineError):

@@ -41,6 +41,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from engine import _validate as _validation
 from engine.errors import GraphError
 
 __all__ = [
@@ -56,6 +57,7 @@ __all__ = [
     "ring_graph",
     "ring_with_chords",
     "star_graph",
+    "to_dense",
     "to_networkx",
 ]
 
@@ -208,96 +210,25 @@ def _from_networkx(G: nx.Graph) -> tuple[sp.csr_array, list[Any]]:
     """Weight matrix (CSR) of a networkx graph: arrow u -> v with weight w gives W[v, u] = w."""
     nodes = _node_order(G)
     if not nodes:
-        raise GraphError("the graph has no nodes: a topology needs at least one agent")
+        raise GraphError("W", "the graph has no nodes: a topology needs at least one agent")
     try:
         # A[u, v] = weight of u -> v (weight 1 when the attribute is missing; parallel edges sum)
         A = nx.to_scipy_sparse_array(G, nodelist=nodes, weight="weight", dtype=float, format="csr")
     except (TypeError, ValueError) as exc:
-        raise GraphError(f"edge weights must be numbers: {exc}") from exc
+        raise GraphError("W", f"edge weights must be numbers: {exc}") from exc
     return sp.csr_array(A.T), nodes
-
-
-def _where(labels: list[Any] | None, i: int, j: int) -> str:
-    if labels is None:
-        return ""
-    if i == j:
-        return f" (node {labels[i]!r})"
-    return f" (arrow {labels[j]!r} -> {labels[i]!r})"
-
-
-def _more(count: int, what: str) -> str:
-    if count <= 1:
-        return ""
-    return f" ({count - 1} more {what} {'entry' if count == 2 else 'entries'})"
-
-
-def _check_values(
-    rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, labels: list[Any] | None
-) -> None:
-    """Raise on the first (row-major) non-finite, then negative, then diagonal entry.
-
-    ``rows, cols, vals`` list entries of W (at least every offending one).
-    """
-    checks = (
-        (~np.isfinite(vals), "is not finite: weights must be finite numbers", "non-finite"),
-        (vals < 0, "is negative: weights must be ≥ 0", "negative"),
-        ((rows == cols) & (vals != 0), ": self loops are not allowed (the diagonal of W must be 0)",
-         "diagonal"),
-    )
-    for mask, message, what in checks:
-        if mask.any():
-            k = np.flatnonzero(mask)
-            order = np.lexsort((cols[k], rows[k]))
-            first = k[order[0]]
-            i, j, v = int(rows[first]), int(cols[first]), float(vals[first])
-            sep = "" if message.startswith(":") else " "
-            raise GraphError(
-                f"W[{i}, {j}] = {v:g}{sep}{message}{_where(labels, i, j)}{_more(k.size, what)}"
-            )
 
 
 def _validate(W: Any) -> tuple[Matrix, list[Any] | None]:
     """Convert ``W`` (array-like, scipy sparse or networkx graph) to a checked float matrix.
 
-    Returns a dense ``ndarray`` or a ``csr_array`` (sparse input) plus the node labels of a
+    Returns a new dense ``ndarray`` or ``csr_array`` (sparse input) plus the node labels of a
     networkx input (None otherwise).
     """
     labels: list[Any] | None = None
     if isinstance(W, nx.Graph):
         W, labels = _from_networkx(W)
-    if sp.issparse(W):
-        if W.ndim != 2 or W.shape[0] != W.shape[1]:
-            raise GraphError(f"W must be a square N×N matrix; found shape {W.shape}")
-        if W.shape[0] == 0:
-            raise GraphError(f"W is empty (shape {W.shape}): a topology needs at least one agent")
-        if np.iscomplexobj(W.data):
-            raise GraphError("W must be real; found complex entries")
-        # a copy: sum_duplicates/eliminate_zeros work in place, and a Scenario's W is read-only
-        A = sp.csr_array(W, dtype=float, copy=True)
-        A.sum_duplicates()
-        coo = A.tocoo()
-        _check_values(coo.row, coo.col, coo.data, labels)
-        A.eliminate_zeros()
-        return A, labels
-    try:
-        A = np.asarray(W)
-        if np.iscomplexobj(A):
-            raise GraphError("W must be real; found complex entries")
-        A = np.array(A, dtype=float)  # a copy: the caller's array is never modified
-    except (TypeError, ValueError) as exc:
-        if isinstance(exc, GraphError):
-            raise
-        raise GraphError(f"W must be a numeric N×N array: {exc}") from exc
-    if A.ndim != 2 or A.shape[0] != A.shape[1]:
-        raise GraphError(f"W must be a square N×N matrix; found shape {A.shape}")
-    if A.shape[0] == 0:
-        raise GraphError(f"W is empty (shape {A.shape}): a topology needs at least one agent")
-    bad = ~np.isfinite(A) | (A < 0)
-    bad[np.diag_indices_from(bad)] |= np.diagonal(A) != 0
-    if bad.any():
-        rows, cols = np.nonzero(bad)
-        _check_values(rows, cols, A[rows, cols], labels)
-    return A, labels
+    return _validation.weights("W", W, labels=labels, error=GraphError), labels
 
 
 def _is_symmetric(A: Matrix) -> bool:
@@ -388,8 +319,9 @@ def to_networkx(W: Any) -> nx.Graph | nx.DiGraph:
 # --------------------------------------------------------------------------------------------
 
 
-def _dense(A: Matrix) -> np.ndarray:
-    return A.toarray() if sp.issparse(A) else np.asarray(A)
+def to_dense(A: Any) -> np.ndarray:
+    """A dense or scipy sparse matrix as a dense float ndarray (no copy of a float ndarray)."""
+    return A.toarray().astype(float, copy=False) if sp.issparse(A) else np.asarray(A, dtype=float)
 
 
 def _lambda_min(Q: Matrix, *, deflate_ones: bool) -> float | None:
@@ -404,7 +336,7 @@ def _lambda_min(Q: Matrix, *, deflate_ones: bool) -> float | None:
     n = Q.shape[0]
     if n <= max(DENSE_LIMIT, 8):
         index = 1 if deflate_ones else 0
-        return float(sla.eigh(_dense(Q), eigvals_only=True, subset_by_index=[index, index])[0])
+        return float(sla.eigh(to_dense(Q), eigvals_only=True, subset_by_index=[index, index])[0])
     Qs = sp.csr_array(Q)
     diag = Qs.diagonal()
     scale = float(np.abs(diag).max()) or 1.0
@@ -427,7 +359,7 @@ def _solve(A: Matrix, b: np.ndarray) -> np.ndarray:
     """
     n = A.shape[0]
     if not sp.issparse(A) or n <= DENSE_LIMIT:
-        return np.linalg.solve(_dense(A), b)
+        return np.linalg.solve(to_dense(A), b)
     As = sp.csc_array(A)
     try:
         ilu = spla.spilu(As, drop_tol=1e-5, fill_factor=20)
@@ -445,11 +377,11 @@ def _sigma_max(B: Matrix) -> float | None:
     if min(B.shape) == 0:
         return 0.0
     if max(B.shape) <= DENSE_LIMIT:
-        return float(np.linalg.norm(_dense(B), 2))
+        return float(np.linalg.norm(to_dense(B), 2))
     Bs = sp.csr_array(B)
     G = Bs.T @ Bs if B.shape[1] <= B.shape[0] else Bs @ Bs.T
     if G.shape[0] <= DENSE_LIMIT:
-        lam = sla.eigh(_dense(G), eigvals_only=True)[-1]
+        lam = sla.eigh(to_dense(G), eigvals_only=True)[-1]
     else:
         try:
             lam = spla.eigsh(sp.csr_array(G), k=1, which="LA", return_eigenvectors=False)[0]
@@ -642,9 +574,9 @@ def _blocks(
 
 def _check_n(n: int, minimum: int, what: str) -> int:
     if isinstance(n, bool) or not isinstance(n, int | np.integer):
-        raise GraphError(f"`n` must be an integer; found {n!r}")
+        raise GraphError("n", f"must be an integer, found {n!r}")
     if n < minimum:
-        raise GraphError(f"`n` must be ≥ {minimum} for a {what}; found {n}")
+        raise GraphError("n", f"must be ≥ {minimum} for a {what}, found {n}")
     return int(n)
 
 
@@ -704,7 +636,7 @@ def random_graph(n: int, p: float, seed: int | None, directed: bool = False) -> 
     """
     n = _check_n(n, 1, "random graph")
     if not (isinstance(p, int | float | np.floating) and 0.0 <= float(p) <= 1.0):
-        raise GraphError(f"`p` must be a probability in [0, 1]; found {p!r}")
+        raise GraphError("p", f"must be a probability in [0, 1], found {p!r}")
     G = nx.gnp_random_graph(n, float(p), seed=seed, directed=directed)
     return _weights_of(G, n)
 
@@ -738,7 +670,7 @@ def ring_with_chords(
     n = _check_n(n, 3, "ring with chords")
     if not 2 <= mean_degree <= n - 1:
         raise GraphError(
-            f"`mean_degree` must lie in [2, n - 1] = [2, {n - 1}]; found {mean_degree}"
+            "mean_degree", f"must lie in [2, n - 1] = [2, {n - 1}], found {mean_degree}"
         )
     G = nx.cycle_graph(n)
     n_chords = int(round(n * (mean_degree - 2) / 2))

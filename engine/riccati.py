@@ -30,13 +30,14 @@ import functools
 import math
 import warnings
 from dataclasses import dataclass
-from typing import Any, NoReturn
+from typing import NoReturn
 
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import SareError
+from . import _validate
+from .errors import SareError, SareInputError
 
 __all__ = [
     "SARE_METHODS",
@@ -109,42 +110,6 @@ class SareSolution:
 # --------------------------------------------------------------------------------------------
 # Validation
 # --------------------------------------------------------------------------------------------
-
-
-def _as_matrix(name: str, value: Any) -> Matrix:
-    """Return ``value`` as a finite real 2-D float array, or raise SareError naming it."""
-    try:
-        arr = np.asarray(value)
-    except Exception as exc:  # ragged nested lists and the like
-        raise SareError(f"`{name}` must be a real 2-dimensional array ({exc})") from None
-    if np.iscomplexobj(arr):
-        raise SareError(f"`{name}` must be real, found complex entries")
-    if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
-        raise SareError(f"`{name}` must be a real numeric array, found dtype {arr.dtype}")
-    if arr.ndim != 2:
-        raise SareError(f"`{name}` must be 2-dimensional, found shape {arr.shape}")
-    if arr.size == 0:
-        raise SareError(f"`{name}` must not be empty, found shape {arr.shape}")
-    arr = np.array(arr, dtype=np.float64)
-    bad = np.argwhere(~np.isfinite(arr))
-    if bad.size:
-        i, j = (int(k) for k in bad[0])
-        raise SareError(f"All entries of `{name}` must be finite, found {arr[i, j]} at ({i}, {j})")
-    return arr
-
-
-def _validate_system(A: ArrayLike, B: ArrayLike, C: ArrayLike) -> tuple[Matrix, Matrix, Matrix]:
-    A = _as_matrix("A", A)
-    n = A.shape[0]
-    if A.shape[1] != n:
-        raise SareError(f"`A` must be square, found shape {A.shape}")
-    B = _as_matrix("B", B)
-    if B.shape[0] != n:
-        raise SareError(f"`B` must have as many rows as `A` ({n}), found {B.shape[0]}")
-    C = _as_matrix("C", C)
-    if C.shape != (n, n):
-        raise SareError(f"`C` must have the shape of `A` ({n}, {n}), found {C.shape}")
-    return A, B, C
 
 
 def _check_stabilizable(A: Matrix, B: Matrix) -> None:
@@ -604,10 +569,8 @@ def sare_residual(A: ArrayLike, B: ArrayLike, C: ArrayLike, P: ArrayLike) -> flo
         ‖R(P)‖_F / (‖AᵀP‖_F + ‖PA‖_F + ‖PBBᵀP‖_F + ‖CᵀPC‖_F + ‖I‖_F) with
         R(P) = AᵀP + PA − PBBᵀP + CᵀPC + I.
     """
-    A, B, C = _validate_system(A, B, C)
-    P = _as_matrix("P", P)
-    if P.shape != A.shape:
-        raise SareError(f"`P` must have the shape of `A` {A.shape}, found {P.shape}")
+    A, B, C = _validate.system(A, B, C, error=SareInputError)
+    P = _validate.square_matrix("P", P, A.shape[0], of="A", error=SareInputError)
     return _residual(A, B, C, P)[1]
 
 
@@ -626,13 +589,8 @@ def is_mean_square_stable(Acl: ArrayLike, C: ArrayLike) -> bool:
     bool
         True iff I⊗Acl + Acl⊗I + C⊗C is Hurwitz (every eigenvalue has Re < 0).
     """
-    Acl = _as_matrix("Acl", Acl)
-    n = Acl.shape[0]
-    if Acl.shape[1] != n:
-        raise SareError(f"`Acl` must be square, found shape {Acl.shape}")
-    C = _as_matrix("C", C)
-    if C.shape != (n, n):
-        raise SareError(f"`C` must have the shape of `Acl` ({n}, {n}), found {C.shape}")
+    Acl = _validate.square_matrix("Acl", Acl, error=SareInputError)
+    C = _validate.square_matrix("C", C, Acl.shape[0], of="Acl", error=SareInputError)
     return _ms_abscissa(Acl, C) < 0.0
 
 
@@ -678,17 +636,18 @@ def solve_sare(
         has residual ≤ max(1e-8, tol) and makes A − BBᵀP mean-square stable with C.
     """
     if method not in SARE_METHODS:
-        raise SareError(f"`method` must be one of {sorted(SARE_METHODS)}, found {method!r}")
+        raise SareInputError("method", f"must be one of {sorted(SARE_METHODS)}, "
+                                       f"found {method!r}")
     if isinstance(tol, bool) or not isinstance(tol, (int, float, np.floating, np.integer)):
-        raise SareError(f"`tol` must be a positive number, found {tol!r}")
+        raise SareInputError("tol", f"must be a positive number, found {tol!r}")
     if not (math.isfinite(tol) and tol > 0):
-        raise SareError(f"`tol` must be a positive finite number, found {tol!r}")
+        raise SareInputError("tol", f"must be a positive finite number, found {tol!r}")
     if max_iter is None:
         max_iter = _DEFAULT_MAX_ITER[method]
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
-        raise SareError(f"`max_iter` must be a positive integer, found {max_iter!r}")
+        raise SareInputError("max_iter", f"must be a positive integer, found {max_iter!r}")
     max_iter = int(max_iter)
-    A, B, C = _validate_system(A, B, C)
+    A, B, C = _validate.system(A, B, C, error=SareInputError)
     _check_stabilizable(A, B)
 
     if method == "newton":

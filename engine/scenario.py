@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from . import paper
+from . import _validate, paper
 from .errors import ScenarioError
 from .protocols import PROTOCOLS
 from .schemes import DEFAULT_SCHEME, IMPLICIT_MAX_SYSTEM, LARGE_NETWORK_SCHEME, SCHEMES
@@ -40,23 +40,11 @@ _INT_LIMIT = 2**63 - 1
 
 
 def _as_float_array(name: str, value: Any) -> np.ndarray:
-    try:
-        return np.array(value, dtype=float)
-    except OverflowError as exc:
-        raise ScenarioError(name, "has an entry too large for a float (above 1e308)") from exc
-    except (TypeError, ValueError) as exc:
-        raise ScenarioError(name, f"must be a numeric array, found {_short(value)}") from exc
+    return _validate.as_float_array(name, value)
 
 
 def _matrix(name: str, value: Any, *, ndim: int = 2) -> np.ndarray:
-    arr = _as_float_array(name, value)
-    if arr.ndim != ndim:
-        raise ScenarioError(name, f"must be {ndim}-dimensional, found shape {arr.shape}")
-    if arr.size == 0:
-        raise ScenarioError(name, "must not be empty")
-    if not np.all(np.isfinite(arr)):
-        bad = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0])
-        raise ScenarioError(name, f"all entries must be finite, found {arr[bad]} at {bad}")
+    arr = _validate.array(name, value, ndim=ndim)
     arr.setflags(write=False)
     return arr
 
@@ -90,15 +78,7 @@ def _integer(name: str, value: Any, *, low: int, high: int = _INT_LIMIT) -> int:
     return v
 
 
-def _short(value: Any) -> str:
-    """``repr(value)`` cut to 80 characters (a huge integer is named by its digit count)."""
-    if isinstance(value, int) and abs(value) > 10**80:
-        return f"an integer of {len(str(abs(value)))} digits"
-    try:
-        text = repr(value)
-    except ValueError:  # an integer beyond Python's digit limit
-        return "a number too long to show"
-    return text if len(text) <= 80 else text[:77] + "..."
+_short = _validate.short
 
 
 def _choice(name: str, value: Any, options) -> str:
@@ -110,9 +90,8 @@ def _choice(name: str, value: Any, options) -> str:
 
 def _symmetric(name: str, value: Any, n: int, definiteness: str, *, strict: bool) -> np.ndarray:
     """An n×n symmetric matrix, positive definite (``strict``) or semidefinite."""
-    M = _matrix(name, value)
-    if M.shape != (n, n):
-        raise ScenarioError(name, f"must have shape ({n}, {n}), found {M.shape}")
+    M = _validate.square_matrix(name, value, n)
+    M.setflags(write=False)
     if not np.allclose(M, M.T, rtol=1e-10, atol=1e-12):
         raise ScenarioError(name, "must be symmetric")
     smallest = np.linalg.eigvalsh(M)[0]
@@ -133,36 +112,14 @@ def _adjacency(value: Any) -> np.ndarray | sp.csr_array:
             and _CHECKED_ADJACENCY.get(id(value)) is value):
         return value  # validated here before and still read-only, so unchanged
     if sp.issparse(value):
-        _check_graph_size(tuple(value.shape), int(value.nnz))
-        W = sp.csr_array(value, dtype=float, copy=True)
-        W.sum_duplicates()
-        W.eliminate_zeros()
-        data = W.data
-        if W.shape[0] != W.shape[1] or W.shape[0] == 0:
-            raise ScenarioError("adjacency", f"must be a square N×N matrix, found {W.shape}")
-        if not np.all(np.isfinite(data)):
-            raise ScenarioError("adjacency", "all weights must be finite")
-        if np.any(data < 0):
-            raise ScenarioError("adjacency", "weights must be ≥ 0 (a negative weight was found)")
-        if np.any(W.diagonal() != 0):
-            i = int(np.flatnonzero(W.diagonal())[0])
-            raise ScenarioError("adjacency", f"W[{i}, {i}] ≠ 0: self loops are not allowed")
+        _check_graph_size(tuple(value.shape), int(value.nnz))  # before any copy is made
+    W = _validate.weights("adjacency", value)
+    if sp.issparse(W):
         for part in (W.data, W.indices, W.indptr):
             part.setflags(write=False)
         return W
-    W = _matrix("adjacency", value)
     _check_graph_size(W.shape, 0)
-    if W.shape[0] != W.shape[1]:
-        raise ScenarioError("adjacency", f"must be a square N×N matrix, found {W.shape}")
-    if np.any(W < 0):
-        i, j = (int(k) for k in np.argwhere(W < 0)[0])
-        raise ScenarioError("adjacency", f"W[{i}, {j}] = {W[i, j]:g} is negative: "
-                                         "weights must be ≥ 0")
-    diag = np.diag(W)
-    if np.any(diag != 0):
-        i = int(np.flatnonzero(diag)[0])
-        raise ScenarioError("adjacency", f"W[{i}, {i}] = {diag[i]:g}: self loops are not "
-                                         "allowed")
+    W.setflags(write=False)
     _CHECKED_ADJACENCY[id(W)] = W
     return W
 
@@ -307,25 +264,16 @@ class Scenario:
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
-        A = _matrix("A", self.A)
+        B = _as_float_array("B", self.B)
+        A, B, C = _validate.system(self.A, B.reshape(-1, 1) if B.ndim == 1 else B, self.C)
+        for M in (A, B, C):
+            M.setflags(write=False)
         n = A.shape[0]
-        if A.shape != (n, n):
-            raise ScenarioError("A", f"must be square, found shape {A.shape}")
         if n > MAX_STATE_DIM:
             raise ScenarioError("A", f"state dimension n must be ≤ {MAX_STATE_DIM}, found {n}")
-        B = _as_float_array("B", self.B)
-        if B.ndim == 1:
-            B = B.reshape(-1, 1)
-        B = _matrix("B", B)
-        if B.shape[0] != n:
-            raise ScenarioError("B", f"must have as many rows as A ({n}), found shape "
-                                     f"{B.shape}")
         if B.shape[1] > MAX_INPUT_DIM:
             raise ScenarioError("B", f"input dimension m must be ≤ {MAX_INPUT_DIM}, found "
                                      f"{B.shape[1]}")
-        C = _matrix("C", self.C)
-        if C.shape != (n, n):
-            raise ScenarioError("C", f"must have the shape of A ({n}, {n}), found {C.shape}")
         set_(self, "A", A)
         set_(self, "B", B)
         set_(self, "C", C)

@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 
 from app.presets import load_presets
 from app.state import ExplorerState
 from app.stories import FOCI, delete_edge, load_stories
 from app.story_panel import FOCUS_SELECTORS, StoryPanel, step_scenario
+from engine.graphs import to_dense
 
 HOSTILE = "<img src=x onerror=alert(1)> *bold* [link](http://x)"
 
@@ -49,14 +49,10 @@ def state(presets):
     s.close()
 
 
-def _dense(W):
-    return np.array(W.toarray() if hasattr(W, "toarray") else W, dtype=float)
-
-
 def _do_as_user(state, action) -> None:
     """What a user does on the page for ``action`` (the editor, a slider)."""
     if action.kind == "delete_edge":
-        state.set_graph(_dense(delete_edge(state.scenario.adjacency, *action.edge)))
+        state.set_graph(to_dense(delete_edge(state.scenario.adjacency, *action.edge)))
     else:
         lo, hi = action.target
         state.set(**{action.field: lo + 0.25 * (hi - lo)})
@@ -116,7 +112,7 @@ def test_delete_edge_step_is_done_after_set_graph_without_that_edge(state, prese
     step = panel.step
     assert step.action.kind == "delete_edge" and step.action.edge == (0, 3)
     assert not panel.done and panel.act_button.visible and not panel.act_button.disabled
-    W = _dense(state.scenario.adjacency)
+    W = to_dense(state.scenario.adjacency)
     assert W[3, 0] > 0
     W[3, 0] = 0.0
     state.set_graph(W)

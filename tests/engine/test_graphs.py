@@ -588,8 +588,10 @@ def test_self_loop_named():
 
 
 def test_shape_errors():
-    with pytest.raises(GraphError, match=re.escape("square N×N matrix; found shape (2, 3)")):
+    with pytest.raises(GraphError, match=re.escape("`W`: must be a square N×N matrix, "
+                                                   "found shape (2, 3)")) as info:
         analyze_graph(np.zeros((2, 3)))
+    assert info.value.field == "W"
     with pytest.raises(GraphError, match=re.escape("found shape (4,)")):
         analyze_graph(np.zeros(4))
     with pytest.raises(GraphError, match="empty"):

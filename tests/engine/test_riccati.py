@@ -485,8 +485,10 @@ def test_bad_input_names_the_matrix(kwargs, name):
 
 
 def test_row_mismatch_message():
-    with pytest.raises(SareError, match=r"`B` must have as many rows as `A` \(2\), found 3"):
+    with pytest.raises(SareError, match=r"`B`: must have as many rows as `A` \(2\), "
+                                        r"found shape \(3, 1\)") as info:
         solve_sare(np.eye(2), np.ones((3, 1)), np.eye(2))
+    assert info.value.field == "B"
 
 
 @pytest.mark.parametrize(
