@@ -31,7 +31,8 @@ UNDIRECTED_CAPTION = "undirected: every line is a two-way link, W = Wᵀ"
 
 # --------------------------------------------------------------------------- validation
 def _check_weights(W: Any) -> None:
-    engine.validate_weights(W, "weights")
+    if np.shape(W) != (0, 0):  # the editor's default, before it is given a graph
+        engine.validate_weights(W, "weights")
 
 
 def _check_positions(P: Any) -> None:

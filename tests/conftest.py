@@ -23,6 +23,19 @@ def pytest_collection_modifyitems(config, items):
 
 
 @pytest.fixture
+def small():
+    """``small(**changes)``: the paper's directed scenario (the Scenario defaults) cut to a run
+    of a fraction of a second (8 paths, T = 1, dt = 0.01), with ``changes`` applied (they may
+    change N: the scenario is built anew, not replaced)."""
+    import engine
+
+    def make(**changes):
+        return engine.Scenario(**{"n_paths": 8, "T": 1.0, "dt": 1e-2, **changes})
+
+    return make
+
+
+@pytest.fixture
 def restore_threads():
     """A test that sets numba's thread count leaves it as it found it."""
     import numba

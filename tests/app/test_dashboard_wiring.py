@@ -19,14 +19,8 @@ def shown(alert) -> str:
     return html.unescape(re.sub(r"\\(.)", r"\1", alert.object)).replace("<br>", "\n")
 
 
-def small(**changes):
-    base = dict(n_paths=8, T=1.0, dt=1e-2)
-    base.update(changes)
-    return engine.presets.paper_directed(**base)
-
-
 @pytest.fixture
-def dash():
+def dash(small):
     tpl = create_app(small())
     d = tpl.dashboard
     d.state.compare_gammas = "0, 0.5, 1"
@@ -286,7 +280,7 @@ def test_an_undirected_graph_offers_the_undirected_protocol(dash):
     assert len(dash.figs.gain_mean.data["xs"]) == 5
 
 
-def test_diverged_simulation_is_reported(dash):
+def test_diverged_simulation_is_reported(small, dash):
     dash.state.load_scenario(small(dt=0.2, T=2.0, scheme="euler"))
     assert dash.state.wait_idle(60)
     assert dash.status.divergence_alert.visible
@@ -331,7 +325,7 @@ def test_node_positions_travel_in_the_link(dash):
     other.state.close()
 
 
-def test_upload_widget(dash):
+def test_upload_widget(small, dash):
     share = dash.share
     before = dash.state.scenario
     files = {"bad.json": b"not a scenario"}

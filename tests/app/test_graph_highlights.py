@@ -24,12 +24,8 @@ from app.state import ExplorerState
 from engine.graphs import ring_graph
 
 
-def small(**changes):
-    return engine.presets.paper_directed(**{"n_paths": 8, "T": 1.0, "dt": 1e-2, **changes})
-
-
 @pytest.fixture
-def dash():
+def dash(small):
     d = create_app(small()).dashboard
     assert d.state.wait_idle(120)
     yield d
@@ -144,7 +140,7 @@ GRAPHS = {
 
 
 @pytest.mark.parametrize("name", list(GRAPHS))
-def test_root_groups_get_one_halo_colour_each(name):
+def test_root_groups_get_one_halo_colour_each(small, name):
     W = np.asarray(GRAPHS[name], dtype=float)
     state = ExplorerState(small(), autorun=False)
     panel = GraphPanel(state)

@@ -9,14 +9,8 @@ import engine
 from app.state import ExplorerState
 
 
-def small(**changes):
-    base = dict(n_paths=8, T=1.0, dt=1e-2)
-    base.update(changes)
-    return engine.presets.paper_directed(**base)
-
-
 @pytest.fixture
-def state():
+def state(small):
     s = ExplorerState(small(), compare_gammas="0, 1")
     assert s.wait_idle(120)
     yield s
@@ -107,7 +101,7 @@ def test_graph_without_spanning_tree(state):
     assert state.wait_idle(60)
 
 
-def test_diverged_paths_are_reported(state):
+def test_diverged_paths_are_reported(small, state):
     state.load_scenario(small(dt=0.2, T=2.0, scheme="euler"))
     assert state.wait_idle(60)
     res = state.result
@@ -116,7 +110,7 @@ def test_diverged_paths_are_reported(state):
     assert f"{res.n_diverged}" in msg and "diverged" in msg and "t = " in msg
 
 
-def test_upload_good_and_bad(state):
+def test_upload_good_and_bad(small, state):
     before = state.scenario
     assert not state.load_json(b"{not json")
     assert "not a valid scenario" in state.upload_error
@@ -150,7 +144,7 @@ def test_a_refused_field_keeps_the_scenario_and_blocks_runs_until_fixed(state):
     assert state.wait_idle(60) and state.result.scenario == state.scenario
 
 
-def test_stop_keeps_partial_results():
+def test_stop_keeps_partial_results(small):
     s = ExplorerState(small(n_paths=4000, T=2.0), compare_gammas="0", autorun=True)
     s.stop()
     assert s.wait_idle(120)
@@ -160,7 +154,7 @@ def test_stop_keeps_partial_results():
     s.close()
 
 
-def test_per_agent_c0_is_kept_until_changed():
+def test_per_agent_c0_is_kept_until_changed(small):
     sc = small(c0=np.linspace(1, 2, 6))
     s = ExplorerState(sc, autorun=False)
     assert np.allclose(s.scenario.c0, np.linspace(1, 2, 6))

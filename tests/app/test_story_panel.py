@@ -112,7 +112,7 @@ def test_delete_edge_step_is_done_after_set_graph_without_that_edge(state, prese
     step = panel.step
     assert step.action.kind == "delete_edge" and step.action.edge == (0, 3)
     assert not panel.done and panel.act_button.visible and not panel.act_button.disabled
-    W = to_dense(state.scenario.adjacency)
+    W = to_dense(state.scenario.adjacency).copy()
     assert W[3, 0] > 0
     W[3, 0] = 0.0
     state.set_graph(W)

@@ -8,6 +8,7 @@ tests/browser/test_security.py.
 from __future__ import annotations
 
 import base64
+import functools
 import json
 import threading
 import time
@@ -23,8 +24,10 @@ from app.sharing import ShareError, decode_view, encode_view
 from app.state import ExplorerState, check_loadable
 
 
-def small(**changes) -> engine.Scenario:
-    return engine.Scenario(**{"n_paths": 16, "T": 0.5, "dt": 1e-3, **changes})
+@pytest.fixture
+def small(small):
+    """The shared quick scenario with more paths and steps: the limits here need some work."""
+    return functools.partial(small, n_paths=16, T=0.5, dt=1e-3)
 
 
 def token(payload) -> str:
@@ -34,7 +37,7 @@ def token(payload) -> str:
 
 
 @pytest.fixture
-def state():
+def state(small):
     s = ExplorerState(small(), compare_gammas="0, 1")
     assert s.wait_idle(120)
     yield s
@@ -54,7 +57,7 @@ def test_a_link_beyond_the_servers_limits_is_refused_with_the_reason(changes, wo
         check_loadable(back)
 
 
-def test_a_graph_above_the_agent_cap_is_refused_by_every_path(state):
+def test_a_graph_above_the_agent_cap_is_refused_by_every_path(small, state):
     W = engine.presets.GRAPHS["ring"](LIMITS.max_agents + 1)
     big = small(adjacency=W)
     with pytest.raises(engine.ScenarioError, match="at most") as info:
@@ -86,7 +89,7 @@ def test_a_deflate_bomb_in_a_link_is_refused_before_it_inflates():
 
 
 # ---------------------------------------------------------------- uploads
-def test_an_oversized_upload_is_refused_with_a_message(state):
+def test_an_oversized_upload_is_refused_with_a_message(small, state):
     before = state.scenario
     text = " " * int(LIMITS.upload_mb * 1e6 + 10) + small().to_json()
     assert not state.load_json(text)
@@ -111,7 +114,7 @@ def test_a_run_above_the_budget_is_refused_with_what_would_fit(state):
     assert state.result is done
 
 
-def test_the_session_budget_is_counted_and_enforced(monkeypatch):
+def test_the_session_budget_is_counted_and_enforced(small, monkeypatch):
     import app.runs as app_runs
 
     monkeypatch.setattr(app_runs, "LIMITS", Limits(max_session_work=3 * engine.work(small())))
@@ -134,7 +137,7 @@ def test_too_many_gammas_are_refused(state):
 
 
 # ---------------------------------------------------------------- fair sharing, cancellation
-def test_a_small_run_in_one_session_is_not_starved_by_a_large_run_in_another():
+def test_a_small_run_in_one_session_is_not_starved_by_a_large_run_in_another(small):
     # session A: about the largest run a page may ask for (tens of seconds on two cores)
     big = engine.Scenario(n_paths=4000, T=160.0, dt=1e-3, scheme="euler")
     assert engine.work(big) <= LIMITS.max_run_work
@@ -170,7 +173,7 @@ def test_closing_a_session_stops_its_run_inside_the_kernel():
 
 
 # ---------------------------------------------------------------- memory
-def test_three_large_scenarios_keep_the_cache_under_its_cap_and_are_released():
+def test_three_large_scenarios_keep_the_cache_under_its_cap_and_are_released(small):
     result_cache.clear()
     states = []
     try:
