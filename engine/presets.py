@@ -14,9 +14,12 @@ just stability (see the claim of ``paper_directed``).
 
 from __future__ import annotations
 
+import json
+import logging
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
@@ -43,6 +46,8 @@ from .paper import (
 from .riccati import solve_sare
 from .scenario import Scenario
 
+log = logging.getLogger(__name__)
+
 __all__ = [
     "GRAPHS",
     "PRESETS",
@@ -60,6 +65,7 @@ __all__ = [
     "gamma_speeds_adaptation",
     "lambda_max_by_noise_scale",
     "line_graph",
+    "load_presets",
     "network_matters",
     "no_spanning_tree",
     "noise_too_strong",
@@ -336,11 +342,81 @@ class Preset:
         if self.variant is not None:
             object.__setattr__(self, "variant", _frozen(self.variant))
 
+    @property
+    def key(self) -> str:
+        """The preset's key in :data:`PRESETS` and :func:`load_presets` (its ``name``)."""
+        return self.name
+
     def build_variant(self) -> Scenario | None:
         """The preset's scenario with :attr:`variant` applied (None without a variant)."""
         if self.variant is None:
             return None
         return self.build().replace(**self.variant)
+
+    @classmethod
+    def from_spec(cls, spec: Any) -> Preset:
+        """A preset from its JSON form, built once here so that a bad one fails now::
+
+            {"key": "...", "label": "Teaching: ...", "explanation": "one line",
+             "claim": "one sentence the engine's numbers bear out",
+             "base": "paper_directed", "changes": {"dt": 0.01},  # or "scenario": {to_dict()}
+             "compare_gammas": "0, 0.5, 1",                      # optional
+             "variant": {"scheme": "implicit"},                  # optional: the contrasting run
+             "variant_label": "implicit scheme"}                 # optional
+
+        Raises KeyError (an unknown base), TypeError or ValueError (a malformed field, or a
+        scenario that does not validate: a ScenarioError).
+        """
+        if not isinstance(spec, dict):
+            raise TypeError(f"must be a JSON object, found {type(spec).__name__}")
+        if "scenario" in spec:
+            data = spec["scenario"]
+
+            def build(**more):
+                scenario = Scenario.from_dict(data)
+                return scenario.replace(**more) if more else scenario
+        else:
+            base = PRESETS[spec["base"]].build
+            changes = dict(spec.get("changes", {}))
+
+            def build(**more):
+                return base(**{**changes, **more})
+        variant = spec.get("variant")
+        if variant is not None and not isinstance(variant, dict):
+            raise TypeError(f"`variant` must be an object of scenario fields, "
+                            f"found {variant!r:.60}")
+        gammas = spec.get("compare_gammas")
+        preset = cls(_text(spec, "key"), _text(spec, "label"), _text(spec, "explanation"),
+                     build, claim=_text(spec, "claim", ""),
+                     compare_gammas=None if gammas is None else str(gammas),
+                     variant=variant, variant_label=_text(spec, "variant_label", ""))
+        preset.build()
+        preset.build_variant()
+        return preset
+
+
+def _text(spec: dict, name: str, default: str | None = None) -> str:
+    value = spec.get(name, default)
+    if not isinstance(value, str):
+        raise TypeError(f"`{name}` must be a string, found {value!r:.60}")
+    return value
+
+
+def load_presets(directory: Path | None = None) -> dict[str, Preset]:
+    """:data:`PRESETS`, then the JSON presets (:meth:`Preset.from_spec`) in ``directory``
+    sorted by file name; a file that does not load is skipped with a log message, never
+    half-loaded."""
+    presets = dict(PRESETS)
+    paths = sorted(directory.glob("*.json")) if directory is not None and directory.is_dir() \
+        else []
+    for path in paths:
+        try:
+            p = Preset.from_spec(json.loads(path.read_text()))
+        except (OSError, KeyError, TypeError, ValueError) as exc:
+            log.warning("preset %s skipped: %s", path.name, exc)
+            continue
+        presets[p.name] = p
+    return presets
 
 
 PRESETS: dict[str, Preset] = {p.name: p for p in [
