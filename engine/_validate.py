@@ -162,14 +162,16 @@ def weights(name: str, value: Any, *, labels: list[Any] | None = None,
         # a copy: sum_duplicates/eliminate_zeros work in place, and a Scenario's W is read-only
         W = sp.csr_array(value, dtype=np.float64, copy=True)
         W.sum_duplicates()
-        coo = W.tocoo()
-        _check_entries(name, coo.row, coo.col, coo.data, labels, error)
+        d = W.data
+        if not (np.isfinite(d).all() and (d >= 0).all() and not W.diagonal().any()):
+            coo = W.tocoo()
+            _check_entries(name, coo.row, coo.col, coo.data, labels, error)
         W.eliminate_zeros()
         return W
     W = as_float_array(name, value, error=error)
     _square_shape(name, W.shape, error)
     bad = ~np.isfinite(W) | (W < 0)
-    bad[np.diag_indices_from(bad)] |= np.diagonal(W) != 0
+    bad.flat[:: W.shape[0] + 1] |= W.flat[:: W.shape[0] + 1] != 0  # the diagonal
     if bad.any():
         rows, cols = np.nonzero(bad)
         _check_entries(name, rows, cols, W[rows, cols], labels, error)
