@@ -25,7 +25,7 @@ from collections.abc import Callable
 import numpy as np
 import scipy.stats
 
-from . import _stats_kernels, kernels
+from . import kernels
 
 #: Confidence level of every interval of a :class:`~engine.Result`.
 CI_LEVEL = 0.95
@@ -231,6 +231,7 @@ class GroupSums:
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.ascontiguousarray((self.sums / self.counts).T)
 
+
 def block_third_moments(traces: np.ndarray, ok: np.ndarray, means: np.ndarray,
                         first_column: int, split: Split = _whole) -> np.ndarray:
     """(B, R, J): per block, Σ over its paths ``ok`` (B·L,) of (v − the block's mean)³ for the
@@ -239,7 +240,7 @@ def block_third_moments(traces: np.ndarray, ok: np.ndarray, means: np.ndarray,
     out = np.zeros(means.shape)
     means = np.ascontiguousarray(means, dtype=float)
     record_outer = traces.strides[0] < traces.strides[1]  # the kept bands' view by block
-    split(lambda lo, hi: _stats_kernels.block_third_moments(
+    split(lambda lo, hi: kernels.block_third_moments(
         traces, np.ascontiguousarray(ok), means, first_column, lo, hi, record_outer, out),
         means.shape[1])
     return out

@@ -109,6 +109,12 @@ def _variables(spec: SweepSpec) -> list[tuple[str, int, int | None]]:
     return out
 
 
+def _theorem_flags(codes: np.ndarray, done: np.ndarray, bit: int) -> np.ndarray:
+    """Bit ``bit`` of a column of bitmasks ``codes`` as booleans, False where not ``done``."""
+    codes = np.where(done, np.nan_to_num(codes, nan=0.0), 0.0).astype(np.int64)
+    return (codes >> bit & 1).astype(bool)
+
+
 def dataset(spec: SweepSpec, table: np.ndarray, elapsed: float | None = None):
     """The Dataset of a table: coordinates (the axes, ``seed``) with long names and units, one
     float variable per metric, one boolean ``applies_<key>`` per theorem, ``done``; the spec
@@ -135,9 +141,8 @@ def dataset(spec: SweepSpec, table: np.ndarray, elapsed: float | None = None):
             data_vars[name] = (spec.dims, values.copy(), {
                 "long_name": metric.description, "units": metric.units})
         else:
-            codes = np.where(done, np.nan_to_num(values, nan=0.0), 0.0).astype(np.int64)
             key = THEOREM_KEYS[bit]
-            data_vars[name] = (spec.dims, (codes >> bit & 1).astype(bool), {
+            data_vars[name] = (spec.dims, _theorem_flags(values, done, bit), {
                 "long_name": f"{THEOREM_TITLES[key]}: every condition holds "
                              f"(engine.check_theorems; False where not computed)",
                 "theorem": key})
@@ -174,6 +179,22 @@ def _open_group(path: Path):
     return zarr.open_group(str(path), mode="r", zarr_format=2)
 
 
+def _checked_spec(path: Path) -> dict:
+    """The spec (as JSON data) of the sweep store at ``path``; a :class:`ScenarioError` on
+    ``store`` when it is no sweep store or one of another format."""
+    try:
+        group = _open_group(path)
+        fmt = group.attrs.get("format")
+        stored = json.loads(group.attrs["spec"]) if fmt == STORE_FORMAT else None
+    except Exception as exc:
+        raise ScenarioError("store", f"{str(path)!r} is not a sweep store "
+                                     f"({type(exc).__name__}: {exc})") from exc
+    if fmt != STORE_FORMAT:
+        raise ScenarioError("store", f"{str(path)!r} is not a sweep store of format "
+                                     f"{STORE_FORMAT!r} (found {fmt!r})")
+    return stored
+
+
 def read_table(path: str | os.PathLike) -> tuple[np.ndarray, tuple[str, ...]] | None:
     """(table, columns) of the store at ``path`` as it is now (``columns``: ``done``, then the
     metrics), or None when there is no store yet; what a live view of a running sweep reads."""
@@ -197,15 +218,7 @@ def open_store(path: str | os.PathLike):
     import xarray as xr
 
     path = Path(path)
-    try:
-        group = _open_group(path)
-        fmt = group.attrs.get("format")
-    except Exception as exc:
-        raise ScenarioError("store", f"{str(path)!r} is not a sweep store "
-                                     f"({type(exc).__name__}: {exc})") from exc
-    if fmt != STORE_FORMAT:
-        raise ScenarioError("store", f"{str(path)!r} is not a sweep store of format "
-                                     f"{STORE_FORMAT!r} (found {fmt!r})")
+    _checked_spec(path)
     with xr.open_zarr(str(path), consolidated=False) as ds:
         ds = ds.load()
     done = ds["done"].values
@@ -264,16 +277,7 @@ class Store:
         if not path.exists():
             return None
         wanted = json.loads(json.dumps(spec.to_dict()))
-        try:
-            group = _open_group(path)
-            fmt = group.attrs.get("format")
-            stored = json.loads(group.attrs["spec"])
-        except Exception as exc:
-            raise ScenarioError("store", f"{str(path)!r} exists but is not a sweep store "
-                                         f"({type(exc).__name__}: {exc})") from exc
-        if fmt != STORE_FORMAT:
-            raise ScenarioError("store", f"{str(path)!r} has format {fmt!r}, expected "
-                                         f"{STORE_FORMAT!r}")
+        stored = _checked_spec(path)
         if stored != wanted:
             diff = ", ".join(spec_differences(stored, wanted)) or "?"
             raise ScenarioError("store", f"{str(path)!r} holds a sweep with a different "
@@ -308,16 +312,18 @@ class Store:
         regions = [tuple(slice(b * c, (b + 1) * c) for b, c in zip(block, self.chunks,
                                                                     strict=True))
                    for block in blocks]
-        done = self.table[..., 0] == 1.0
-        writes = []
-        for name, column, bit in _variables(self.spec):
-            values = self.table[..., column]
-            if bit is not None:
-                codes = np.where(done, np.nan_to_num(values, nan=0.0), 0.0).astype(np.int64)
-                values = (codes >> bit & 1).astype(bool)
-            writes += [(self.arrays[name], region, values[region]) for region in regions]
+        writes, marks = [], []
+        for region in regions:  # only these chunks' rows of the table are read
+            rows = self.table[region]
+            done = rows[..., 0] == 1.0
+            for name, column, bit in _variables(self.spec):
+                values = rows[..., column]
+                if bit is not None:
+                    values = _theorem_flags(values, done, bit)
+                writes.append((self.arrays[name], region, values))
+            marks.append((self.arrays["done"], region, done))
         _write_all(writes)
-        _write_all([(self.arrays["done"], region, done[region]) for region in regions])
+        _write_all(marks)
 
     def finish(self, ds) -> None:
         """Record the returned Dataset's counts (and elapsed time) in the store's attributes

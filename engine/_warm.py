@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _stats_kernels, kernels, presets
+from . import kernels, presets
 from ._checks import check_step
 from ._simulate import (
     LANE_CHOICES,
@@ -64,8 +64,8 @@ class WarmReport:
 def dispatchers() -> dict[str, object]:
     """The engine's numba dispatchers by name (the kernels a run calls from Python and the
     functions they call; the inlined helpers never get a signature of their own)."""
-    modules = [_stats_kernels, *(importlib.import_module(f"{kernels.__name__}.{info.name}")
-                                 for info in pkgutil.iter_modules(kernels.__path__))]
+    modules = [importlib.import_module(f"{kernels.__name__}.{info.name}")
+               for info in pkgutil.iter_modules(kernels.__path__)]
     return {f"{module.__name__}.{name}": obj for module in modules
             for name, obj in vars(module).items()
             if hasattr(obj, "signatures") and hasattr(obj, "stats")

@@ -1,12 +1,13 @@
 """Numba kernels of the engine: plain arrays (and NamedTuple bundles of them) in and out, no
-validation; :mod:`engine._simulate` validates and prepares every array.
+validation; the scenario validates and :mod:`engine._prepare` prepares every array.
 
 * :mod:`.codes` the protocol, scheme and noise codes (their only definition) and constants;
 * :mod:`.bundles` the typed argument bundles of the integrator;
 * :mod:`.rng` per-path random streams and normals; :mod:`.drift` the closed-loop drift;
 * :mod:`.steps` one step of each scheme; :mod:`.record` a block's per-record outputs;
 * :mod:`.batch` the integrator's loop, :func:`simulate_batch`;
-* :mod:`.passes` histograms, quantiles, group sums and top values over recorded traces.
+* :mod:`.passes` histograms, quantiles, group sums, sums of cubes and top values over
+  recorded traces.
 
 Conventions (all float64 unless stated): ``x`` (N, n) agent states, ``c`` (N,) adaptive gains;
 the graph in CSR form of the weight matrix W with row sums ``degree``,
@@ -22,6 +23,7 @@ from .passes import (
                      accumulate_groups,
                      accumulate_log_histogram,
                      accumulate_window_histogram,
+                     block_third_moments,
                      histogram_quantiles,
                      merge_top_values,
                      window_quantiles,
@@ -30,5 +32,5 @@ from .rng import brownian_normals, seed_path_state
 
 __all__ = ["DIVERGENCE_BOUND", "ORDER_MASK", "Graph", "Law", "Model", "Outputs", "Run",
            "accumulate_groups", "accumulate_log_histogram", "accumulate_window_histogram",
-           "brownian_normals", "histogram_quantiles", "merge_top_values", "seed_path_state",
-           "simulate_batch", "window_quantiles"]
+           "block_third_moments", "brownian_normals", "histogram_quantiles", "merge_top_values",
+           "seed_path_state", "simulate_batch", "window_quantiles"]

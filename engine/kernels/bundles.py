@@ -1,8 +1,9 @@
 """The typed bundles the integrator takes instead of positional arguments.
 
 NamedTuples of arrays and scalars (numba compiles one specialisation per field types); the
-caller, :mod:`engine._simulate`, builds the first five, and :func:`engine.kernels.batch.new_work`
-allocates a block's scratch bundles.
+caller builds the first five (:func:`engine._prepare.prepare` the first four, the block runner
+:mod:`engine._blocks` the outputs), and :func:`engine.kernels.batch.new_work` allocates a
+block's scratch bundles.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Passes over the recorded traces after the integration: log and window histograms, their
-quantiles, path-group sums and the top values (each over a range of records, so ranges can run
-on different threads)."""
+quantiles, path-group sums, the blocks' sums of cubes and the top values (each over a range of
+records, so ranges can run on different threads)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .codes import FASTMATH
+from .record import lane_sum
 from .rng import bits_float
 
 #: Flips every bit but the sign of a negative double's bits: the int64 keys then order as the
@@ -237,4 +239,44 @@ def window_quantiles(counts, n_used, levels, key_low, shift, low, high, first_re
                 value = lo + frac * (hi - lo)
                 out[li, r, j] = min(max(value, low[r, j]), high[r, j])
                 width[li, r, j] = math.log10(hi / lo) if lo > 0.0 else -1.0
+    return None
+
+
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH, inline="always")
+def _cube_sum(traces, b, r, column, mean, keep, cubes):
+    """Σ over the lanes ``keep`` of (traces[b, r, column, lane] − mean)³, in
+    :func:`~engine.kernels.record.lane_sum`'s order (``cubes`` (L,) scratch)."""
+    # a select, not a product: the traces of diverged lanes may hold inf or NaN
+    for lane in range(cubes.shape[0]):
+        dev = traces[b, r, column, lane] - mean
+        cubes[lane] = dev * dev * dev if keep[b, lane] else 0.0
+    return lane_sum(cubes)
+
+
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=FASTMATH)
+def block_third_moments(traces, ok, means, first_column, first_record, last_record,
+                        record_outer, out):
+    """``out[b, r, j]`` = Σ over the lanes ``ok`` of block b of
+    (traces[b, r, first_column + j, lane] − means[b, r, j])³, for r in [first, last).
+
+    ``traces`` (B, R, q, L), ``ok`` (B·L,), ``means`` and ``out`` (B, R, J). Each sum depends on
+    the block's paths only (not on threads or batches). ``record_outer`` walks records
+    outermost, in memory order for the kept bands' view (blocks side by side within a record);
+    else blocks outermost, in memory order for a batch buffer."""
+    n_blocks, _, _, lanes = traces.shape
+    n_columns = out.shape[2]
+    keep = ok.reshape(n_blocks, lanes)
+    cubes = np.empty(lanes)
+    if record_outer:
+        for r in range(first_record, last_record):
+            for j in range(n_columns):
+                for b in range(n_blocks):
+                    out[b, r, j] = _cube_sum(traces, b, r, first_column + j, means[b, r, j],
+                                             keep, cubes)
+    else:
+        for b in range(n_blocks):
+            for r in range(first_record, last_record):
+                for j in range(n_columns):
+                    out[b, r, j] = _cube_sum(traces, b, r, first_column + j, means[b, r, j],
+                                             keep, cubes)
     return None

@@ -211,3 +211,30 @@ def reference():
     return SimpleNamespace(run=reference_run, statistics=reference_statistics,
                            closed_loop=closed_loop, rel=relative_difference,
                            DIVERGENCE_BOUND=DIVERGENCE_BOUND)
+
+
+# the sweep tests' shared fixtures (tests/engine/test_sweep.py, test_sweep_store.py)
+
+
+@pytest.fixture(scope="module")
+def client():
+    """A Dask client of a LocalCluster of two worker processes, one per test module."""
+    from distributed import Client
+
+    from engine import _sweep
+
+    with _sweep.local_cluster(2) as cluster, Client(cluster) as dask_client:
+        yield dask_client
+
+
+def _seeds_of(base_seed: int, k: int) -> list[int]:
+    """The seeds a sweep must use: child j of SeedSequence(seed).spawn(k), 31 bits."""
+    children = np.random.SeedSequence(base_seed).spawn(k)
+    return [int(c.generate_state(1, dtype=np.uint32)[0]) >> 1 for c in children]
+
+
+@pytest.fixture(scope="session")
+def seeds_of():
+    """``seeds_of(base_seed, k)``: the k cell seeds derived from ``base_seed`` with NumPy's
+    SeedSequence (not with the sweep's own helpers)."""
+    return _seeds_of

@@ -39,20 +39,6 @@ ALL_VARIABLES = tuple(n for n in ALL_METRICS if n != "theorem") + FLAGS
 REPO = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture(scope="module")
-def client():
-    from distributed import Client
-
-    with _sweep.local_cluster(2) as cluster, Client(cluster) as dask_client:
-        yield dask_client
-
-
-def seeds_of(base_seed: int, k: int) -> list[int]:
-    """The seeds the sweep must use: child j of SeedSequence(seed).spawn(k), 31 bits."""
-    children = np.random.SeedSequence(base_seed).spawn(k)
-    return [int(c.generate_state(1, dtype=np.uint32)[0]) >> 1 for c in children]
-
-
 def reference(cell: engine.Scenario, tolerance: float = TOL) -> dict:
     """The metrics of one cell, from engine.simulate / check_theorems by their definitions."""
     r = engine.simulate(cell)
@@ -135,7 +121,7 @@ def test_one_numba_thread_when_main_imports_numba(tmp_path):
     assert int(done.stdout) == 1
 
 
-def test_cells_bit_identical_to_simulate(client):
+def test_cells_bit_identical_to_simulate(client, seeds_of):
     base = BASE
     axes = {"gamma": [0.0, 1.5], "dt": [1e-3, 0.01]}  # dt = 0.01: some Euler paths diverge
     ds = sweep(base, axes, seeds=2, client=client)
@@ -155,7 +141,7 @@ def test_cells_bit_identical_to_simulate(client):
     assert min(diverged) == 0 < max(diverged)
 
 
-def test_numbers_independent_of_workers_and_order(client):
+def test_numbers_independent_of_workers_and_order(client, seeds_of):
     from distributed import Client
 
     axes = {"gamma": [0.0, 0.5, 1.0], "scheme": ["euler", "implicit"]}
@@ -170,7 +156,7 @@ def test_numbers_independent_of_workers_and_order(client):
     assert_cell(two, {"gamma": 1.0, "scheme": "implicit", "seed": cell.seed}, reference(cell))
 
 
-def test_graph_family_axis(client):
+def test_graph_family_axis(client, seeds_of):
     ds = sweep(BASE, {"n_agents": [4, 7]}, graph="ring", seeds=1, client=client,
                metrics=["ms_ratio", "final_gain", "theorem"])
     assert set(ds.data_vars) == {"ms_ratio", "final_gain", *FLAGS, "done"}
@@ -198,13 +184,14 @@ def test_plan_tasks_batches_small_cells_only():
     assert _sweep.plan_tasks([small] * 5, [1, 3], n_workers=1, max_cells=1) == [[1], [3]]
 
 
-def test_seeds_extend_as_a_prefix():
+def test_seeds_extend_as_a_prefix(seeds_of):
     assert _sweep.derive_seeds(7, 5) == tuple(seeds_of(7, 5))
     assert _sweep.derive_seeds(7, 3) == _sweep.derive_seeds(7, 5)[:3]
     assert len(set(_sweep.derive_seeds(0, 2000))) == 2000
 
 
-def test_default_client_is_a_local_cluster_and_honours_scheduler_address(client, monkeypatch):
+def test_default_client_is_a_local_cluster_and_honours_scheduler_address(client, monkeypatch,
+                                                                          seeds_of):
     import dask
 
     axes = {"gamma": [0.0, 1.0]}

@@ -14,24 +14,11 @@ import pytest
 import xarray as xr
 
 import engine
-from engine import _sweep
+from engine import _sweep, _sweep_store
 from engine._sweep import sweep
 
 BASE = engine.Scenario(T=0.3, n_paths=6, scheme="euler")
 THEOREMS = ("theorem_1", "theorem_4_1", "remark", "theorem_3_1", "theorem_3_2")
-
-
-@pytest.fixture(scope="module")
-def client():
-    from distributed import Client
-
-    with _sweep.local_cluster(2) as cluster, Client(cluster) as dask_client:
-        yield dask_client
-
-
-def seeds_of(base_seed: int, k: int) -> list[int]:
-    children = np.random.SeedSequence(base_seed).spawn(k)
-    return [int(c.generate_state(1, dtype=np.uint32)[0]) >> 1 for c in children]
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +41,7 @@ def test_open_zarr_gives_the_returned_dataset(stored):
     xr.testing.assert_identical(_sweep.open_store(store), ds)
 
 
-def test_store_is_self_describing(stored):
+def test_store_is_self_describing(stored, seeds_of):
     store, axes, _ = stored
     with xr.open_zarr(store) as ds:
         assert set(ds.coords) == {"protocol", "mu", "seed"}
@@ -74,7 +61,7 @@ def test_store_is_self_describing(stored):
         assert spec.scenario == BASE and spec.axes == {k: tuple(v) for k, v in axes.items()}
 
 
-def test_theorem_flags_are_check_theorems_of_each_cell(stored):
+def test_theorem_flags_are_check_theorems_of_each_cell(stored, seeds_of):
     store, axes, _ = stored
     with xr.open_zarr(store) as ds:
         ds = ds.load()
@@ -92,7 +79,7 @@ def test_theorem_flags_are_check_theorems_of_each_cell(stored):
     assert {"theorem_1", "theorem_4_1"} <= seen  # the grid holds flags of both values
 
 
-def test_fall_is_the_explorers_ratio(stored):
+def test_fall_is_the_explorers_ratio(stored, seeds_of):
     _, _, ds = stored
     cell = BASE.replace(protocol="unified", mu=1.0, seed=seeds_of(BASE.seed, 2)[1])
     r = engine.simulate(cell)
@@ -177,3 +164,54 @@ def test_sweep_cluster_listens_on_loopback_only():
     assert len(pids) >= 2, look.seen  # the scheduler's process and a worker's were looked at
     exposed = [s for s in look.seen if not ipaddress.ip_address(s[1]).is_loopback]
     assert not exposed, exposed
+
+
+def test_write_stores_the_chunks_of_the_cells_it_is_given(tmp_path, monkeypatch):
+    """Store.write puts the table's numbers and theorem bits of the chunks holding the given
+    cells into the store, and nothing of the other chunks (chunks of 2 cells here)."""
+    monkeypatch.setattr(_sweep_store, "CHUNK_CELLS", 2)
+    spec = _sweep.SweepSpec.build(BASE, {"gamma": [0.0, 0.5, 1.0, 1.5]}, seeds=2,
+                                  metrics=("fall", "theorem"))
+    book = _sweep_store.Store.create(tmp_path / "s.zarr", spec)
+    assert book.chunks == (1, 2)  # one gamma value per chunk
+    rng = np.random.default_rng(3)
+    falls = rng.uniform(1.0, 9.0, size=(4, 2))
+    codes = rng.integers(0, 2 ** len(THEOREMS), size=(4, 2))
+    book.table[..., 0] = 1.0
+    book.table[..., 1] = falls
+    book.table[..., 2] = codes
+    book.write([2, 7])  # cells (1, 0) and (3, 1): the chunks of gamma 0.5 and 1.5
+    written = np.array([False, True, False, True])
+    ds = _sweep.open_store(tmp_path / "s.zarr")
+    assert np.array_equal(ds["done"].values, np.repeat(written[:, None], 2, axis=1))
+    np.testing.assert_array_equal(ds["fall"].values[written], falls[written])
+    assert np.isnan(ds["fall"].values[~written]).all()
+    for bit, key in enumerate(THEOREMS):
+        flags = ds[f"applies_{key}"].values
+        assert np.array_equal(flags[written], (codes[written] >> bit) % 2 == 1), key
+        assert not flags[~written].any(), key
+
+
+@pytest.mark.parametrize("attrs", [None, {"format": "engine.sweep/1", "spec": "{}"}],
+                         ids=["no-store", "other-format"])
+def test_reading_and_resuming_refuse_what_is_no_store_alike(tmp_path, attrs):
+    """open_store and Store.open (a resume) give the same error on the field ``store``."""
+    import zarr
+
+    path = tmp_path / "x.zarr"
+    if attrs is None:
+        path.mkdir()
+        (path / "notes.txt").write_text("not a store")
+    else:
+        zarr.open_group(str(path), mode="w", zarr_format=2).attrs.update(attrs)
+    spec = _sweep.SweepSpec.build(BASE, {"gamma": [0.0]})
+    errors = []
+    for read in (_sweep.open_store, lambda p: _sweep_store.Store.open(p, spec)):
+        with pytest.raises(engine.ScenarioError) as info:
+            read(path)
+        errors.append(info.value)
+    assert [e.field for e in errors] == ["store", "store"]
+    assert errors[0].reason == errors[1].reason
+    assert "is not a sweep store" in errors[0].reason
+    if attrs is not None:
+        assert "'engine.sweep/1'" in errors[0].reason
