@@ -6,6 +6,11 @@ statistics sequentially and blocks are merged in index order, so results are bit
 any number of threads and any batching. Path p's Brownian increments depend only on (seed, p).
 Blocks run on a shared pool of worker threads (the numba kernel releases the GIL), as many as
 ``numba.get_num_threads()``.
+
+This module is the batch loop; its parts are private modules: :mod:`engine._prepare` (the
+kernel's bundles), :mod:`engine._blocks` (the block runner), :mod:`engine._ensemble` (the
+statistics merged in block order), :mod:`engine._quantiles`, :mod:`engine._assemble` (the
+Result) and :mod:`engine._workers` (threads, cancel flags).
 """
 
 from __future__ import annotations
