@@ -11,27 +11,27 @@ def on_server_loaded(server_context) -> None:
     """Install the security headers and the websocket Origin rule, the event-loop lag monitor,
     and start compiling (or loading from the numba cache) every kernel variant the pages use.
 
-    The warm-up runs on a background thread (``app.jobs.KERNELS``): the server answers at
+    The warm-up runs on a background thread (``app.state.jobs.KERNELS``): the server answers at
     once, and a run that arrives before the kernels are ready waits for them, saying so in
     the page. ``make run`` runs ``python -m engine warm`` first, so that this only loads."""
-    from app import lag_monitor
-    from app.jobs import KERNELS
-    from app.serving import install
+    from app.server import lag_monitor
+    from app.server.serving import install
+    from app.state.jobs import KERNELS
 
     install()
     if server_context is not None:  # served: this runs on the server's event loop
         lag_monitor.install()
         # the page's modules, before the server listens: the first page would import them on
         # the event loop (and a background import would hold the import lock it waits for)
-        import app.dashboard  # noqa: F401
+        import app.components.dashboard  # noqa: F401
     KERNELS.start()
 
 
 def on_session_created(session_context) -> None:
     """Admit the page or record why not (at most so many open, so many per client address,
     so many per address a minute); ``app/main.py`` then builds the dashboard or a refusal."""
-    from app import lag_monitor
-    from app.serving import client_address, gate
+    from app.server import lag_monitor
+    from app.server.serving import client_address, gate
 
     lag_monitor.install()  # the loop that serves the pages (once per loop)
     gate.session_created(session_context.id, client_address(session_context.request))
@@ -39,6 +39,6 @@ def on_session_created(session_context) -> None:
 
 def on_session_destroyed(session_context) -> None:
     """The page is gone: its place is free again."""
-    from app.serving import gate
+    from app.server.serving import gate
 
     gate.release(session_context.id)

@@ -2,9 +2,9 @@
 
 import panel as pn
 
-from app.dashboard import create_app
-from app.serving import gate
-from app.text import as_html
+from app.components.dashboard import create_app
+from app.render.text import as_html
+from app.server.serving import gate
 
 if pn.state.served:
     # app_hooks.on_session_created decided whether this page is admitted

@@ -20,10 +20,9 @@ from bokeh.palettes import Category10_10
 from bokeh.plotting import figure
 from bokeh.resources import INLINE
 
+from app.render import plots
 from engine import EngineError, analyze_graph
 from engine.reproduce import Experiments, load_experiments
-
-from . import plots
 
 COLORS = Category10_10
 

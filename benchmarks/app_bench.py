@@ -28,7 +28,7 @@ _CHILD = r"""
 import json, statistics, sys, time
 import numpy as np
 import engine
-from app.dashboard import create_app
+from app.components.dashboard import create_app
 
 out = {}
 for N in json.loads(sys.argv[1]):

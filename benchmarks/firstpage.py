@@ -12,7 +12,7 @@ empty), and there, with this interpreter's environment and ``PYTHONPATH`` set to
    or the refusal for the SARE preset);
 4. opens a story (``?story=network_matters``) and steps through it, then runs the sweep tab's
    default grid;
-5. reads the worst event-loop stall the server's lag monitor logged (``app/lag_monitor.py``
+5. reads the worst event-loop stall the server's lag monitor logged (``app/server/lag_monitor.py``
    logs every stall over 250 ms with its stack);
 6. stops the server and starts it again on the same clone: HTTP 200 and first result again.
 
@@ -198,7 +198,7 @@ def _sweep(page, log) -> dict[str, Any]:
 def _stalls(log_path: Path) -> dict[str, Any]:
     """The stalls the server's lag monitor logged: all of them, and those computing on the
     loop (a compile, a simulation, our code) apart from Bokeh/Panel's document work."""
-    from app.lag_monitor import computing, parse_log
+    from app.server.lag_monitor import computing, parse_log
 
     stalls = parse_log(log_path.read_text(errors="replace"))
     busy = [t for t, stack in stalls if computing(stack)]
@@ -244,7 +244,7 @@ def _session(clone: Path, label: str, scripted: bool, log, out_dir: Path) -> dic
 
 
 def _preset_keys(clone: Path) -> list[str]:
-    code = ("import json; from app.presets import load_presets; "
+    code = ("import json; from app.state.presets import load_presets; "
             "print(json.dumps(list(load_presets())))")
     done = subprocess.run([sys.executable, "-c", code], cwd=clone, env=_env(clone),
                           capture_output=True, text=True, timeout=300)

@@ -63,10 +63,10 @@ def _big_scenario(limits) -> engine.Scenario:
 
 
 def reliability(quick: bool, log: Callable[[str], None]) -> dict[str, Any]:
-    from app.dashboard import create_app
-    from app.runner import result_cache
-    from app.serving import LIMITS
-    from app.state import ExplorerState
+    from app.components.dashboard import create_app
+    from app.server.serving import LIMITS
+    from app.state.runner import result_cache
+    from app.state.state import ExplorerState
 
     process = psutil.Process()
     moves = [0.1, 0.2, 0.3] if quick else [0.05 * k for k in range(1, 9)]

@@ -10,8 +10,8 @@ import param
 import pytest
 
 import engine
-from app.dashboard import create_app
-from app.sharing import decode_view
+from app.components.dashboard import create_app
+from app.server.sharing import decode_view
 
 
 def shown(alert) -> str:
@@ -377,7 +377,7 @@ def test_a_failing_view_callback_is_said_in_the_page_and_logged(dash, caplog, mo
     def broken(*args, **kwargs):
         raise RuntimeError("boom")
 
-    monkeypatch.setattr("app.plots.gain_mean_lines", broken)
+    monkeypatch.setattr("app.render.plots.gain_mean_lines", broken)
     dash.state.set(gamma=0.3)
     assert dash.state.wait_idle(60)
     assert "Something went wrong" in dash.state.ui_error and "boom" in dash.state.ui_error
@@ -407,7 +407,7 @@ def test_the_sweep_follows_the_scenario_and_a_cell_loads_into_the_explorer(dash)
 
 
 def test_a_graph_size_above_the_limit_is_explained_not_clamped(dash):
-    from app.serving import LIMITS
+    from app.server.serving import LIMITS
 
     g = dash.graph
     before = dash.state.scenario

@@ -12,11 +12,11 @@ from bokeh.document import Document
 from bokeh.models import CustomJS
 from bokeh.plotting import figure
 
-from app.export_panel import EXPORT_JS, FORMATS, ExportPanel, file_stems, name_figures
-from app.figures import TimeFigures
-from app.graph_layout import circular_positions
-from app.network_editor import NetworkEditor
-from app.presenter import presenter_figures
+from app.components.editor.graph_layout import circular_positions
+from app.components.editor.network_editor import NetworkEditor
+from app.components.export_panel import EXPORT_JS, FORMATS, ExportPanel, file_stems, name_figures
+from app.components.presenter import presenter_figures
+from app.render.figures import TimeFigures
 
 
 @pytest.fixture

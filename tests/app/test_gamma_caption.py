@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 import engine
-from app.controls import GAMMA_SLOWS, GAMMA_SPEEDS, Controls, gamma_caption
-from app.presets import load_presets
-from app.state import ExplorerState
+from app.components.controls import GAMMA_SLOWS, GAMMA_SPEEDS, Controls, gamma_caption
+from app.state.presets import load_presets
+from app.state.state import ExplorerState
 
 PRESETS = engine.presets.PRESETS
 

@@ -9,9 +9,9 @@ import networkx as nx
 import numpy as np
 
 import engine
-from app.graph_panel import GraphPanel, connected_random_graph
-from app.network_editor import NetworkEditor
-from app.state import ExplorerState
+from app.components.editor.network_editor import NetworkEditor
+from app.components.graph_panel import GraphPanel, connected_random_graph
+from app.state.state import ExplorerState
 
 
 def _components(W: np.ndarray) -> int:

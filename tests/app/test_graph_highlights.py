@@ -13,14 +13,14 @@ import pytest
 from _graphs import nx_roots
 
 import engine
-from app.dashboard import create_app
-from app.editor_overlays import DEVIATION_PALETTE, EDGE_MARK_COLOR, ROOT_COLORS
-from app.graph_layout import AGENT_COLOR, EDGE_COLOR, LEADER_COLOR, SELECTED_COLOR
-from app.graph_panel import GraphPanel
-from app.network_editor import NetworkEditor
-from app.plot_health import drawable_path
-from app.replay_panel import INTERVAL_MS, REPLAY_SECONDS, SPEEDS, agent_deviation
-from app.state import ExplorerState
+from app.components.dashboard import create_app
+from app.components.editor.editor_overlays import DEVIATION_PALETTE, EDGE_MARK_COLOR, ROOT_COLORS
+from app.components.editor.graph_layout import AGENT_COLOR, EDGE_COLOR, LEADER_COLOR, SELECTED_COLOR
+from app.components.editor.network_editor import NetworkEditor
+from app.components.graph_panel import GraphPanel
+from app.components.replay_panel import INTERVAL_MS, REPLAY_SECONDS, SPEEDS, agent_deviation
+from app.render.plot_health import drawable_path
+from app.state.state import ExplorerState
 from engine.graphs import ring_graph
 
 

@@ -9,7 +9,7 @@ import time
 import pytest
 from tornado.ioloop import IOLoop
 
-from app import lag_monitor
+from app.server import lag_monitor
 
 
 @pytest.fixture
@@ -55,7 +55,7 @@ def test_a_blocked_loop_is_a_stall_with_its_stack(loop, caplog):
     try:
         assert _within(10.0, lambda: monitor.ticks >= 3)  # running, every INTERVAL
         since = time.monotonic()
-        with caplog.at_level("WARNING", logger="app.lag_monitor"):
+        with caplog.at_level("WARNING", logger="app.server.lag_monitor"):
             loop.add_callback(_blocking_callback_for_the_test, 0.6)
             assert _within(10.0, lambda: _ours(monitor.stalls(since)))
         # a loaded machine may add stalls of its own; ours is there once, at least as long
@@ -83,7 +83,7 @@ def test_a_short_callback_is_no_stall(loop):
 def test_the_log_gives_the_stalls_back_and_tells_computing_from_document_work(loop, caplog):
     monitor = lag_monitor.install(loop)
     try:
-        with caplog.at_level("WARNING", logger="app.lag_monitor"):
+        with caplog.at_level("WARNING", logger="app.server.lag_monitor"):
             loop.add_callback(_blocking_callback_for_the_test, 0.4)
             assert _within(10.0, lambda: any("_blocking_callback_for_the_test" in r.getMessage()
                                              for r in caplog.records))

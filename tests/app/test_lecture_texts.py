@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 import engine
-from app import views
-from app.graph_panel import GraphPanel
-from app.runner import result_cache
-from app.state import ExplorerState
-from app.status_bar import StatusBar
-from app.theorem_panel import TheoremPanel
+from app.components.graph_panel import GraphPanel
+from app.components.status_bar import StatusBar
+from app.components.theorem_panel import TheoremPanel
+from app.render import views
+from app.state.runner import result_cache
+from app.state.state import ExplorerState
 
 OSCILLATOR = [[0.0, 1.0], [-1.0, 0.0]]  # eigenvalues ±i: not Hurwitz
 

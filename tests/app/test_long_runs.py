@@ -9,8 +9,8 @@ import threading
 import pytest
 
 import engine
-from app import jobs, runs
-from app.state import ExplorerState
+from app.state import jobs, runs
+from app.state.state import ExplorerState
 
 
 def _texts(state) -> list[str]:

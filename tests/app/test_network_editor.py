@@ -6,7 +6,7 @@ import numpy as np
 import panel as pn
 import pytest
 
-from app.network_editor import (
+from app.components.editor.network_editor import (
     SELECTED_COLOR,
     NetworkEditor,
     circular_positions,

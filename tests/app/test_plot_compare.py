@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 import engine
-from app import plot_compare, plots
-from app.comparison_panel import ComparisonPanel
-from app.figures import TimeFigures
-from app.state import ExplorerState
+from app.components.comparison_panel import ComparisonPanel
+from app.render import plot_compare, plots
+from app.render.figures import TimeFigures
+from app.state.state import ExplorerState
 
 
 def teaching(**changes):

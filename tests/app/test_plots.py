@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import engine
-from app import plot_trust, plots
+from app.render import plot_trust, plots
 
 
 @pytest.fixture(scope="module")
@@ -182,7 +182,7 @@ def diverged():
     """The 'time step too large' preset (explicit Euler, dt = 0.01, seed 0, 100 paths) with
     10 recorded sample paths: 3 of them (1, 4, 9) overflow within t = 0.1, reaching 1e48
     before the engine flags them."""
-    from app.presets import load_presets
+    from app.state.presets import load_presets
 
     sc = load_presets()["step_too_large"].build().replace(n_sample_paths=10)
     res = engine.simulate(sc)

@@ -10,8 +10,7 @@ import numpy as np
 import pytest
 
 from app import presenter as pm
-from app.figures import TimeFigures
-from app.presenter import (
+from app.components.presenter import (
     PLOTS,
     PRESENTER_CSS,
     PresenterToggle,
@@ -20,6 +19,7 @@ from app.presenter import (
     presenter_plot_from_args,
     presenter_styles,
 )
+from app.render.figures import TimeFigures
 
 
 def snapshot(figs) -> dict:
@@ -165,8 +165,8 @@ def test_css_hides_every_other_plot_for_each_choice():
 
 
 def test_extra_figures_scaled_and_restored(figs):
-    from app.graph_layout import NODE_SIZE
-    from app.network_editor import NetworkEditor, circular_positions
+    from app.components.editor.graph_layout import NODE_SIZE
+    from app.components.editor.network_editor import NetworkEditor, circular_positions
 
     editor = NetworkEditor(weights=np.ones((4, 4)) - np.eye(4), positions=circular_positions(4))
     fig = editor._figure

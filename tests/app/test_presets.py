@@ -5,8 +5,8 @@ import json
 import numpy as np
 
 import engine
-from app import plots
-from app.presets import PRESET_DIR, load_presets
+from app.render import plots
+from app.state.presets import PRESET_DIR, load_presets
 
 
 def test_every_preset_builds_a_valid_scenario_with_a_one_line_explanation():

@@ -15,10 +15,10 @@ import pytest
 from bokeh.models import ColumnDataSource
 
 import engine
-from app import plot_trust, plots
-from app.dashboard import create_app
-from app.figures import TimeFigures, assign
-from app.results_panel import ResultsPanel
+from app.components.dashboard import create_app
+from app.components.results_panel import ResultsPanel
+from app.render import plot_trust, plots
+from app.render.figures import TimeFigures, assign
 
 #: The sources drawn from the recorded sample paths only.
 SAMPLE_SOURCES = ("relative_states_x1", "relative_states_x2", "gain_sample", "effort_lines",

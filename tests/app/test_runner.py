@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from app.runner import ResultCache, Runner
+from app.state.runner import ResultCache, Runner
 
 
 class Sink:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import engine
-from app.sharing import ShareError, decode_view, encode_view
+from app.server.sharing import ShareError, decode_view, encode_view
 
 
 def test_round_trip_restores_scenario_layout_and_gammas():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import engine
-from app.state import ExplorerState
+from app.state.state import ExplorerState
 
 
 def small(**changes):

@@ -14,8 +14,8 @@ import pytest
 
 import engine
 from app import stories as st
-from app.presets import load_presets
-from app.stories import StoryError, load_stories
+from app.state.presets import load_presets
+from app.state.stories import StoryError, load_stories
 
 
 @pytest.fixture(scope="module")

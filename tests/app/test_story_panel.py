@@ -11,10 +11,10 @@ import json
 import numpy as np
 import pytest
 
-from app.presets import load_presets
-from app.state import ExplorerState
-from app.stories import FOCI, delete_edge, load_stories
-from app.story_panel import FOCUS_SELECTORS, StoryPanel, step_scenario
+from app.components.story_panel import FOCUS_SELECTORS, StoryPanel, step_scenario
+from app.state.presets import load_presets
+from app.state.state import ExplorerState
+from app.state.stories import FOCI, delete_edge, load_stories
 
 HOSTILE = "<img src=x onerror=alert(1)> *bold* [link](http://x)"
 

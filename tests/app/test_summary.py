@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import engine
-from app.state import ExplorerState
-from app.summary import AGREE, AGREE_NOT, summary_text, verdict
+from app.components.summary import AGREE, AGREE_NOT, summary_text, verdict
+from app.state.state import ExplorerState
 
 
 def test_the_verdict_thresholds():
@@ -55,7 +55,7 @@ def test_guaranteed_rate_only_where_a_theorem_gives_one():
 
 
 def test_the_line_shows_only_the_complete_run_of_the_current_inputs():
-    from app.summary import ResultSummary
+    from app.components.summary import ResultSummary
 
     s = ExplorerState(engine.presets.paper_directed(n_paths=8, T=1.0, dt=1e-2))
     view = ResultSummary(s)

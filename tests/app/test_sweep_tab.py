@@ -24,9 +24,9 @@ import xarray as xr
 
 import engine
 from app import sweep_plot as sp
-from app import sweep_tab
-from app.serving import Limits
-from app.sweep_tab import SweepTab
+from app.components import sweep_tab
+from app.components.sweep_tab import SweepTab
+from app.server.serving import Limits
 
 BASE = engine.Scenario(protocol="undirected", adjacency=engine.presets.undirected_six(),
                        T=0.5, dt=1e-2, n_paths=4)
@@ -228,7 +228,7 @@ def test_server_cluster_listens_on_loopback_only(finished):
 
 
 def test_default_metric_is_the_fall_with_the_explorers_threshold(finished):
-    from app import summary
+    from app.components import summary
 
     assert make_tab().metric == "fall"
     assert engine._sweep.AGREE_FALL == 1 / summary.AGREE  # "the agents agree" in both

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from app.textmatrix import MatrixTextError, format_matrix, parse_matrix, resize_matrix
+from app.render.textmatrix import MatrixTextError, format_matrix, parse_matrix, resize_matrix
 
 
 @pytest.mark.parametrize("text, expected", [

@@ -14,11 +14,11 @@ import pytest
 
 import engine
 from app import jobs as app_jobs
-from app import plot_trust, plots
 from app import runs as app_runs
-from app.dashboard import create_app
-from app.presets import load_presets
-from app.serving import Limits
+from app.components.dashboard import create_app
+from app.render import plot_trust, plots
+from app.server.serving import Limits
+from app.state.presets import load_presets
 
 
 def shown(alert) -> str:

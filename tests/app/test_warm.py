@@ -28,9 +28,9 @@ FIRST = r"""
 import json
 import engine
 from engine import _warm
-from app.presets import load_presets
-from app.runs import LIVE_WORK
-from app.stories import load_stories
+from app.state.presets import load_presets
+from app.state.runs import LIVE_WORK
+from app.state.stories import load_stories
 
 report = _warm.warm()
 before = _warm.kernel_counts()

@@ -9,9 +9,9 @@ import re
 import numpy as np
 
 import engine
-from app.controls import Controls
-from app.sharing import decode_view, encode_view
-from app.state import ExplorerState
+from app.components.controls import Controls
+from app.server.sharing import decode_view, encode_view
+from app.state.state import ExplorerState
 
 
 def shown(alert) -> str:

@@ -6,7 +6,7 @@
   per test session, after warming the numba kernels the way ``app/app_hooks.py`` does; each
   browser page is a new session whose server-side ``Dashboard`` is kept in ``app_server.sessions``
   so tests can wait on it deterministically.
-* The server's event loop carries the lag monitor (``app/lag_monitor.py``, installed with the
+* The server's event loop carries the lag monitor (``app/server/lag_monitor.py``, installed with the
   first session, as ``app_hooks.on_session_created`` does): every browser test fails when the
   loop stalled for more than :data:`MAX_STALL` seconds computing while it ran (a compile, a
   simulation, a theorem check, our own code on the loop), and says where the loop was.
@@ -65,8 +65,8 @@ def app_server() -> Iterator[AppServer]:
     import panel as pn
 
     from app import app_hooks, lag_monitor
-    from app.dashboard import create_app
-    from app.jobs import KERNELS
+    from app.components.dashboard import create_app
+    from app.state.jobs import KERNELS
 
     app_hooks.on_server_loaded(None)  # compile / load the kernels before the first page
     KERNELS.wait()
@@ -95,7 +95,7 @@ def event_loop_never_stalls(request):
     where the loop was. Longer stalls inside Bokeh/Panel's own document work (building,
     serialising, re-indexing a page: done on the loop for every session, not ours to move)
     are reported as warnings; the bench measures them."""
-    from app import lag_monitor
+    from app.server import lag_monitor
 
     since = time.monotonic()
     yield

@@ -1,7 +1,7 @@
 """A page with the export buttons and four real figures, for tests/browser/test_export_browser.py.
 
 ``panel serve tests/browser/export_page.py``: the gains, errors and comparison figures of
-``app.figures.TimeFigures`` filled from one small run, the network editor on the six-agent
+``app.render.figures.TimeFigures`` filled from one small run, the network editor on the six-agent
 graph, and a fifth figure, without a name, that is handed to the exporter but never shown.
 Used as ``--setup`` too (then nothing is built, only the app's security headers installed,
 so the page is served under the dashboard's Content-Security-Policy).
@@ -10,11 +10,11 @@ so the page is served under the dashboard's Content-Security-Policy).
 import panel as pn
 
 import engine
-from app import plots
-from app.export_panel import ExportPanel
-from app.figures import TimeFigures
-from app.network_editor import NetworkEditor
-from app.serving import install
+from app.components.editor.network_editor import NetworkEditor
+from app.components.export_panel import ExportPanel
+from app.render import plots
+from app.render.figures import TimeFigures
+from app.server.serving import install
 
 install()  # the dashboard's headers (CSP) on every response, as under `panel serve app`
 

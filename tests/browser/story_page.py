@@ -2,7 +2,8 @@
 
 ``panel serve tests/browser/story_page.py``: the dashboard's own views (controls, graph,
 theorems, status, time plots, γ comparison, replay) around one ExplorerState, laid out as
-app/dashboard.py lays them out, with the StoryPanel and the PresenterToggle in the sidebar.
+app/components/dashboard.py lays them out, with the StoryPanel and the PresenterToggle in the
+sidebar.
 The focus → view map, the editor's edge highlight and the ``?presenter=1`` flag are wired the
 way the dashboard is to wire them. ``?story=<key>`` starts that story at load.
 
@@ -13,20 +14,20 @@ way the dashboard is to wire them. ``?story=<key>`` starts that story at load.
 
 import panel as pn
 
-from app.comparison_panel import ComparisonPanel
-from app.controls import Controls
-from app.dashboard import OfflineFast, _session_schedule
-from app.figures import TimeFigures
-from app.graph_panel import GraphPanel
-from app.presenter import PresenterToggle, presenter_from_args, presenter_plot_from_args
-from app.presets import load_presets
-from app.replay_panel import ReplayPanel
-from app.results_panel import ResultsPanel
-from app.state import ExplorerState
-from app.status_bar import StatusBar
-from app.story_panel import StoryPanel
-from app.theorem_panel import TheoremPanel
-from app.widgets import CSS
+from app.components.comparison_panel import ComparisonPanel
+from app.components.controls import Controls
+from app.components.dashboard import OfflineFast, _session_schedule
+from app.components.graph_panel import GraphPanel
+from app.components.presenter import PresenterToggle, presenter_from_args, presenter_plot_from_args
+from app.components.replay_panel import ReplayPanel
+from app.components.results_panel import ResultsPanel
+from app.components.status_bar import StatusBar
+from app.components.story_panel import StoryPanel
+from app.components.theorem_panel import TheoremPanel
+from app.components.widgets import CSS
+from app.render.figures import TimeFigures
+from app.state.presets import load_presets
+from app.state.state import ExplorerState
 
 
 def page():

@@ -8,8 +8,8 @@ import panel as pn
 from panel.io.state import set_curdoc
 
 import engine
-from app.sweep_tab import SweepTab
-from app.text import as_markdown
+from app.components.sweep_tab import SweepTab
+from app.render.text import as_markdown
 
 BASE = engine.Scenario(protocol="undirected", adjacency=engine.presets.undirected_six(),
                        T=4.0, dt=1e-3, n_paths=300)

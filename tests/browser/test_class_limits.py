@@ -16,8 +16,8 @@ from _support import WS_OPEN, open_page, panel_serve, wait_for
 from test_dashboard import JS_PANE_TEXT
 
 import engine
-from app.serving import gate
-from app.sharing import QUERY_KEY, encode_view
+from app.server.serving import gate
+from app.server.sharing import QUERY_KEY, encode_view
 
 pytestmark = pytest.mark.browser
 

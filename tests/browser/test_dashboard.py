@@ -396,7 +396,7 @@ def test_play_replays_the_agents_and_moves_the_time_cursor(page, app_server):
 def test_dark_theme_and_readme_screenshot(page, app_server):
     """README picture: the paper's undirected graph with γ in Theorem 3.2's window."""
     import engine
-    from app.sharing import encode_view
+    from app.server.sharing import encode_view
 
     page.set_viewport_size({"width": 1600, "height": 1500})
     token = encode_view(engine.presets.paper_undirected(gamma=0.5))

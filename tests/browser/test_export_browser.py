@@ -1,7 +1,7 @@
-"""The export buttons in Chromium: `panel serve tests/browser/export_page.py` (three figures of
-app.figures filled from a run, the network editor and one figure never shown), served under the
-dashboard's Content-Security-Policy. A click downloads every shown figure: PNGs of the figure's
-size on the page times the device pixel ratio, SVGs that parse as XML and hold the figure's
+"""The export buttons in Chromium: `panel serve tests/browser/export_page.py` (three figures
+of app.render.figures filled from a run, the network editor and one figure never shown), served
+under the dashboard's Content-Security-Policy. A click downloads every shown figure: PNGs of the
+figure's size on the page times the device pixel ratio, SVGs that parse as XML and hold the figure's
 axis labels, one file each or one zip; the figure that is not on the page is named as skipped.
 """
 
@@ -17,7 +17,7 @@ import pytest
 from _support import WS_OPEN, panel_serve
 from PIL import Image
 
-from app.figures import TimeFigures
+from app.render.figures import TimeFigures
 
 PAGE = Path(__file__).with_name("export_page.py")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -170,7 +170,7 @@ def test_the_dashboard_exports_every_figure_and_the_graph(page, app_server):
     """In the real page: one click, one zip, a decodable PNG per figure (graph included)."""
     from test_dashboard import open_app
 
-    from app.presenter import presenter_figures
+    from app.components.presenter import presenter_figures
 
     page.set_viewport_size({"width": 1600, "height": 1000})
     app = open_app(page, app_server)

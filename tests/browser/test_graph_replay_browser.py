@@ -14,8 +14,8 @@ import pytest
 from _graphs import nx_roots
 from test_dashboard import ARTIFACTS, open_app
 
-from app.editor_overlays import DEVIATION_PALETTE, EDGE_MARK_COLOR
-from app.graph_layout import AGENT_COLOR, LEADER_COLOR, SELECTED_COLOR
+from app.components.editor.editor_overlays import DEVIATION_PALETTE, EDGE_MARK_COLOR
+from app.components.editor.graph_layout import AGENT_COLOR, LEADER_COLOR, SELECTED_COLOR
 
 pytestmark = pytest.mark.browser
 

@@ -18,7 +18,7 @@ import panel as pn
 import pytest
 from _support import ARTIFACTS, JS_NODE_XY, JS_TOOLS_FOR_MODE, WS_OPEN
 
-from app.network_editor import NetworkEditor
+from app.components.editor.network_editor import NetworkEditor
 
 pytestmark = pytest.mark.browser
 

@@ -14,8 +14,8 @@ import pytest
 from _support import REPO, WS_OPEN, free_port, stop_server, wait_for_port
 from test_dashboard import JS_COLUMN
 
-from app import lag_monitor
-from app.lag_monitor import parse_log
+from app.server import lag_monitor
+from app.server.lag_monitor import parse_log
 
 pytestmark = pytest.mark.browser
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 from test_dashboard import open_app
 
-from app import plot_trust
+from app.render import plot_trust
 
 pytestmark = pytest.mark.browser
 

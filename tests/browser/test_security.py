@@ -121,7 +121,7 @@ def test_a_link_beyond_the_servers_limits_says_why_and_loads_the_default(page, a
 
 
 def test_an_upload_above_the_size_cap_is_refused_in_the_page(page, app_server, tmp_path):
-    from app.serving import LIMITS
+    from app.server.serving import LIMITS
 
     app = open_app(page, app_server)
     path = tmp_path / "huge.json"

@@ -52,8 +52,8 @@ from _support import (
 )
 
 import engine
-from app.presets import load_presets
-from app.stories import load_stories
+from app.state.presets import load_presets
+from app.state.stories import load_stories
 
 PAGE = Path(__file__).with_name("story_page.py")
 ASSETS = REPO / "assets"

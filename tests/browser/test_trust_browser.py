@@ -100,7 +100,7 @@ def test_heavy_tail_note_median_switch_and_check_dt(page, app_server):
 
 def test_exact_curve_and_rate_interval_in_the_page(page, app_server):
     import engine
-    from app.sharing import encode_view
+    from app.server.sharing import encode_view
 
     sc = engine.presets.paper_directed(protocol="none", noise_scale=0.1, n_paths=50, T=3.0)
     app = open_app(page, app_server, query=f"?s={encode_view(sc)}")
@@ -112,7 +112,7 @@ def test_exact_curve_and_rate_interval_in_the_page(page, app_server):
     app.wait(lambda: not app.state.compare_running, "the comparison", 120)
     app.wait(lambda: "95 % interval" in app.text(".compare-table"), "the rate intervals", 30)
     fit = app.state.comparison_fits[0.0]
-    from app.plot_trust import rate_text
+    from app.render.plot_trust import rate_text
 
     assert rate_text(fit) in app.text(".compare-table")
     block = page.locator(".block-errors")

@@ -96,7 +96,8 @@ def test_wheel_holds_every_module_and_asset(installed):
 
 def test_installed_app_reads_its_assets_from_the_install(installed):
     probe = (
-        "import json, app, engine, app.widgets as w, app.presets as p, app.stories as s\n"
+        "import json, app, engine, app.components.widgets as w, app.state.presets as p,"
+        " app.state.stories as s\n"
         "print(json.dumps({'app': app.__file__, 'engine': engine.__file__,"
         " 'assets': str(w.ASSETS), 'css': w.CSS, 'presets': sorted(p.load_presets()),"
         " 'stories': sorted(s.load_stories())}))\n")

@@ -1,6 +1,6 @@
 """What one session may ask of a shared server: budgets, caps, fair sharing, bounded memory.
 
-These drive the session state (``app.state.ExplorerState``) and the shared result cache
+These drive the session state (``app.state.state.ExplorerState``) and the shared result cache
 directly, as the served page does; the browser paths of the same inputs are in
 tests/browser/test_security.py.
 """
@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 import engine
-from app.runner import result_cache
-from app.serving import LIMITS, Limits, SessionGate
-from app.sharing import ShareError, decode_view, encode_view
-from app.state import ExplorerState, check_loadable
+from app.server.serving import LIMITS, Limits, SessionGate
+from app.server.sharing import ShareError, decode_view, encode_view
+from app.state.runner import result_cache
+from app.state.state import ExplorerState, check_loadable
 
 
 def small(**changes) -> engine.Scenario:
@@ -112,7 +112,7 @@ def test_a_run_above_the_budget_is_refused_with_what_would_fit(state):
 
 
 def test_the_session_budget_is_counted_and_enforced(monkeypatch):
-    import app.runs as app_runs
+    import app.state.runs as app_runs
 
     monkeypatch.setattr(app_runs, "LIMITS", Limits(max_session_work=3 * engine.work(small())))
     s = ExplorerState(small(), compare_gammas="0, 1", autorun=False)
@@ -281,7 +281,7 @@ class _Request:
 
 
 def test_the_client_behind_a_proxy_is_its_header_only_when_the_operator_trusts_it():
-    from app.serving import client_address
+    from app.server.serving import client_address
 
     spoofed = _Request("192.168.0.9", {"X-Forwarded-For": "1.2.3.4, 10.0.0.7"})
     assert client_address(spoofed, header="") == "192.168.0.9"          # not trusted

@@ -1,0 +1,327 @@
+"""Presenter mode: large type, thick lines and the graph beside one large plot, for a projector.
+
+Three parts, each doing one thing:
+
+* :func:`presenter_styles` scales the Bokeh figures of :class:`~app.render.figures.TimeFigures`
+  (fonts, line widths, marker sizes, heights; CSS cannot reach inside a canvas) and restores
+  the exact original values; every renderer is kept.
+* ``assets/presenter.css`` holds the page's rules, written for a body with the classes
+  ``presenter`` and ``presenter-<plot>``; :class:`PresenterBridge`, a small JS component, sets
+  those classes on ``<body>`` and copies the rules that match into every shadow root (Panel
+  renders each model in one, where a document stylesheet does not reach).
+* :class:`PresenterToggle` is the toggle and the choice of the large plot; ``?presenter=1``
+  (:func:`presenter_from_args`) turns it on at load.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from collections.abc import Iterable, Mapping
+
+import panel as pn
+import param
+from bokeh.models import Glyph, GlyphRenderer
+from panel.custom import JSComponent
+
+from app.components.widgets import ASSETS
+from app.server.sharing import query_value
+
+log = logging.getLogger(__name__)
+
+__all__ = ["FONT_SCALE", "LINE_SCALE", "MARKER_SCALE", "PLOTS", "PRESENTER_CSS",
+           "PresenterBridge", "PresenterToggle", "presenter_figures", "presenter_from_args",
+           "presenter_plot_from_args", "presenter_styles"]
+
+FONT_SCALE = 1.5
+LINE_SCALE = 1.75
+MARKER_SCALE = 1.5
+HEIGHT_SCALE = 1.45
+#: The plots one can show large beside the graph (the CSS class is ``block-<plot>`` or, for
+#: the comparison, ``comparison-card``).
+PLOTS = ("errors", "gains", "relative", "comparison")
+_TRUE = ("1", "true", "yes", "on")
+_FONT = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(px|pt|em|rem)\s*$")
+_GLYPH_SLOTS = ("glyph", "selection_glyph", "nonselection_glyph", "hover_glyph", "muted_glyph")
+_LEGEND_SIZES = ("glyph_height", "glyph_width", "label_height", "label_width")
+
+
+def _read(name: str) -> str:
+    try:
+        return (ASSETS / name).read_text()
+    except OSError:
+        log.warning("assets/%s is missing: presenter mode scales the plots only", name)
+        return ""
+
+
+#: The page's presenter rules (see the module docstring).
+PRESENTER_CSS = _read("presenter.css")
+
+
+# --------------------------------------------------------------------------- the figures
+def presenter_figures(figs, extra: Iterable = ()) -> list:
+    """Every figure of a :class:`~app.render.figures.TimeFigures` (relative states included), then
+    the ``extra`` ones."""
+    out = [figs.gains, figs.errors, figs.effort, figs.comparison, figs.agents]
+    out += [fig for fig, _source, _cursor in figs.relative]
+    return out + list(extra)
+
+
+def _font(value, scale: float):
+    if isinstance(value, str):
+        m = _FONT.match(value)
+        if m:
+            size = float(m.group(1)) * scale
+            return f"{size:.4g}{m.group(2)}"
+    return None
+
+
+def _number(value, scale: float, integral: bool = False):
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return int(round(value * scale)) if integral else float(value * scale)
+    return None
+
+
+def _scaled(model) -> dict:
+    """{property: scaled value} of one model (only properties holding plain values)."""
+    out = {}
+    for name in sorted(model.properties()):
+        if not (name.endswith(("text_font_size", "line_width")) or name in _LEGEND_SIZES
+                or name == "size"):
+            continue
+        value = getattr(model, name)
+        if name.endswith("text_font_size"):
+            new = _font(value, FONT_SCALE)
+        elif name.endswith("line_width"):
+            new = _number(value, LINE_SCALE)
+        elif name == "size" and isinstance(model, Glyph):
+            new = _number(value, MARKER_SCALE)
+        elif name in _LEGEND_SIZES:
+            new = _number(value, FONT_SCALE, integral=True)
+        else:
+            continue
+        if new is not None:
+            out[name] = new
+    return out
+
+
+def _models(fig) -> Iterable:
+    yield fig
+    if fig.title is not None:
+        yield fig.title
+    yield from fig.axis
+    yield from fig.legend
+    for renderer in fig.renderers:
+        if isinstance(renderer, GlyphRenderer):
+            for slot in _GLYPH_SLOTS:
+                glyph = getattr(renderer, slot, None)
+                if isinstance(glyph, Glyph):
+                    yield glyph
+    for place in ("center", "above", "below", "left", "right"):
+        yield from getattr(fig, place)
+
+
+def presenter_styles(figs, on: bool, extra: Iterable = ()) -> None:
+    """Presenter sizes on every figure of ``figs`` and ``extra`` (more figures, e.g. the
+    network editor's) when ``on``, or their own sizes back.
+
+    Fonts ×FONT_SCALE, line widths ×LINE_SCALE, markers ×MARKER_SCALE, and the heights of
+    the ``figs`` (not of ``extra``) ×HEIGHT_SCALE.
+    The original values are kept on ``figs`` and put back exactly; calling it again with the
+    same ``on`` changes nothing, except that figures built since (a new relative-state
+    figure) get the presenter sizes too. Renderers are neither added nor removed."""
+    saved: dict = figs.__dict__.setdefault("_presenter_saved", {})
+    if not on:
+        for model, original in saved.values():
+            model.update(**original)
+        saved.clear()
+        return
+    # taller: the time plots, not the extra figures (their panes may have a fixed height)
+    taller = {id(fig) for fig in presenter_figures(figs)}
+    for fig in presenter_figures(figs, extra):
+        for model in _models(fig):
+            if id(model) in saved:
+                continue
+            changes = _scaled(model)
+            if model is fig and id(fig) in taller and isinstance(fig.height, int):
+                changes["height"] = int(round(fig.height * HEIGHT_SCALE))
+            if changes:
+                saved[id(model)] = (model, {k: getattr(model, k) for k in changes})
+                model.update(**changes)
+
+
+# --------------------------------------------------------------------------- the URL flag
+def presenter_from_args(args: Mapping | None) -> bool:
+    """Whether ``?presenter=1`` (or true / yes / on, or a plot name) asks for presenter mode;
+    ``args`` is ``pn.state.session_args`` ({name: [bytes, …]})."""
+    value = query_value(args, "presenter")
+    return value in _TRUE or value in PLOTS
+
+
+def presenter_plot_from_args(args: Mapping | None) -> str | None:
+    """The large plot a link asks for, ``?presenter=gains`` or ``?plot=gains``; None if none
+    (or not one of :data:`PLOTS`)."""
+    for key in ("presenter", "plot"):
+        value = query_value(args, key)
+        if value in PLOTS:
+            return value
+    return None
+
+
+# --------------------------------------------------------------------------- the page
+class PresenterBridge(JSComponent):
+    """Invisible: puts ``presenter`` and ``presenter-<plot>`` on ``<body>`` while ``active``
+    and mirrors the rules of ``css`` that match the body into every shadow root."""
+
+    active = param.Boolean(default=False)  # not `on`: model.on() is the JS event API
+    plot = param.String(default="errors")
+    css = param.String(default="")
+    applied = param.String(default="", doc="browser → server: the body's presenter classes")
+
+    _esm = """
+export function render({ model }) {
+  const inner = new CSSStyleSheet();   // the matching rules, for every shadow root
+  const outer = new CSSStyleSheet();   // the whole file, for the document
+  const roots = new Set();
+  const observers = [];
+  let pending = false;
+  const classes = () => model.active ? ['presenter', 'presenter-' + model.plot] : [];
+  // "body.a.b X, body.c Y" -> "X" when the body has a and b (the rules a shadow root needs)
+  const keep = (rules, have) => {
+    const out = [];
+    for (const rule of rules) {
+      if (rule.media && rule.cssRules) {  // @media: the matching rules inside it
+        const nested = keep(rule.cssRules, have);
+        if (nested.length) {
+          out.push('@media ' + rule.conditionText + ' {' + nested.join('\\n') + '}');
+        }
+        continue;
+      }
+      if (!rule.selectorText) { continue; }
+      const kept = [];
+      for (const sel of rule.selectorText.split(',')) {
+        const m = sel.trim().match(/^body((?:\\.[\\w-]+)*)\\s+(.+)$/);
+        if (!m) { continue; }
+        const need = m[1].split('.').filter((c) => c);
+        if (need.every((c) => have.has(c))) { kept.push(m[2]); }
+      }
+      if (kept.length) { out.push(kept.join(', ') + ' {' + rule.style.cssText + '}'); }
+    }
+    return out;
+  };
+  const rewrite = () => {
+    const parsed = new CSSStyleSheet();
+    parsed.replaceSync(model.css || '');
+    inner.replaceSync(keep(parsed.cssRules, new Set(classes())).join('\\n'));
+  };
+  const adopt = (root) => {
+    if (!root.adoptedStyleSheets.includes(inner)) {
+      root.adoptedStyleSheets = [...root.adoptedStyleSheets, inner];
+    }
+  };
+  const walk = () => {
+    pending = false;
+    const queue = [document];
+    while (queue.length) {
+      const root = queue.shift();
+      for (const el of root.querySelectorAll('*')) {
+        const sr = el.shadowRoot;
+        if (sr && !roots.has(sr)) {
+          roots.add(sr);
+          adopt(sr);
+          const ob = new MutationObserver(schedule);
+          ob.observe(sr, { childList: true, subtree: true });
+          observers.push(ob);
+        }
+        if (sr) { queue.push(sr); }
+      }
+    }
+  };
+  function schedule() {
+    if (!pending && model.active) { pending = true; requestAnimationFrame(walk); }
+  }
+  const apply = () => {
+    for (const c of Array.from(document.body.classList)) {
+      if (c === 'presenter' || c.startsWith('presenter-')) { document.body.classList.remove(c); }
+    }
+    for (const c of classes()) { document.body.classList.add(c); }
+    outer.replaceSync(model.css || '');
+    if (!document.adoptedStyleSheets.includes(outer)) {
+      document.adoptedStyleSheets = [...document.adoptedStyleSheets, outer];
+    }
+    rewrite();
+    if (model.active) { walk(); }
+    window.dispatchEvent(new Event('resize'));  // Bokeh re-lays out the figures
+    model.applied = classes().join(' ');
+  };
+  const bodyObserver = new MutationObserver(schedule);
+  bodyObserver.observe(document.body, { childList: true, subtree: true });
+  model.on('active', apply);
+  model.on('plot', apply);
+  model.on('css', apply);
+  model.on('remove', () => {
+    bodyObserver.disconnect();
+    observers.forEach((ob) => ob.disconnect());
+  });
+  setTimeout(apply, 0);
+  const el = document.createElement('span');
+  el.className = 'presenter-bridge';
+  return el;
+}
+"""
+
+    def __init__(self, **params):
+        params.setdefault("css", PRESENTER_CSS)
+        params.setdefault("width", 0)
+        params.setdefault("height", 0)
+        params.setdefault("margin", 0)
+        super().__init__(**params)
+
+
+class PresenterToggle(pn.viewable.Viewer):
+    """The "Presenter mode" toggle, the choice of the large plot, and what they switch."""
+
+    on = param.Boolean(False, doc="presenter mode is on")
+    plot = param.Selector(default="errors", objects=list(PLOTS),
+                          doc="the plot shown large beside the graph")
+
+    def __init__(self, figs=None, extra_figures: Iterable = (), **params):
+        super().__init__(**params)
+        self.figs = figs
+        self.extra_figures = list(extra_figures)
+        self.toggle = pn.widgets.Toggle.from_param(self.param.on, label="Presenter mode",
+                                                   color="primary",
+                                                   css_classes=["presenter-toggle"],
+                                                   sizing_mode="stretch_width")
+        self.plot_select = pn.widgets.Select.from_param(
+            self.param.plot, label="Large plot", css_classes=["presenter-plot"],
+            sizing_mode="stretch_width")
+        self.bridge = PresenterBridge(active=self.on, plot=self.plot)
+        self.param.watch(self._on_change, ["on", "plot"])
+        if self.on:
+            self._on_change()
+
+    def __panel__(self):
+        return pn.Column(self.toggle, self.plot_select, self.bridge, sizing_mode="stretch_width",
+                         css_classes=["presenter-controls"])
+
+    def _on_change(self, *events) -> None:
+        try:
+            if self.figs is not None:
+                presenter_styles(self.figs, self.on, self.extra_figures)
+            self.bridge.param.update(active=self.on, plot=self.plot)
+        except Exception:  # a view must never break the session
+            log.exception("presenter mode could not be switched")
+
+    def follow(self, story) -> None:
+        """Show large the plot a story's step points at (a step on the graph or the theorems
+        keeps the plot shown: the graph is always beside it)."""
+        def on_focus(event) -> None:
+            if event.new in PLOTS and event.new != self.plot:
+                self.plot = event.new
+        story.param.watch(on_focus, ["focus"])
+
+    def restyle(self) -> None:
+        """Give figures built since (a new relative-state figure) the presenter sizes."""
+        if self.figs is not None and self.on:
+            presenter_styles(self.figs, True, self.extra_figures)
