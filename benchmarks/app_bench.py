@@ -38,9 +38,10 @@ for N in json.loads(sys.argv[1]):
     s = dash.state
     s.wait_idle(120)
     result = s.result
-    s.runner.submit = lambda job: s.runner.generation  # the engine run is not app-side cost
-    s.compare_runner.submit = lambda job: 0
-    s.exact_runner.submit = lambda job: 0
+    # the engine run is not app-side cost
+    s.runs.runner.submit = lambda job: s.runs.runner.generation
+    s.runs.compare_runner.submit = lambda job: 0
+    s.runs.exact_runner.submit = lambda job: 0
     slider = dash.controls.sliders["gamma"]
     moves, draws = [], []
     for k in range(1, 41):

@@ -81,18 +81,18 @@ def reliability(quick: bool, log: Callable[[str], None]) -> dict[str, Any]:
     a.run()
     time.sleep(1.0)
     loaded = _move_latency(b, [g + 0.01 for g in moves])
-    a_running = a.runner.busy
+    a_running = a.runs.runner.busy
     log(f"  slider move while another session runs {engine.work(big):.2g} agent-path-steps: "
         f"median {statistics.median(loaded) * 1e3:.0f} ms")
     t0 = time.perf_counter()
     a.stop()
-    a.runner.wait_idle(30)
+    a.runs.runner.wait_idle(30)
     stop_seconds = max(time.perf_counter() - t0, _until_idle(process))
     a.rerun()
     time.sleep(1.0)
     t0 = time.perf_counter()
     a.close()
-    a.runner.wait_idle(30)
+    a.runs.runner.wait_idle(30)
     close_seconds = max(time.perf_counter() - t0, _until_idle(process))
     b.close()
     log(f"  stop -> idle {stop_seconds * 1e3:.0f} ms, close -> idle {close_seconds * 1e3:.0f} ms")

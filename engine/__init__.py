@@ -11,7 +11,7 @@ Public API (see docs/ARCHITECTURE.md)::
 
 from . import _numba_cache  # noqa: F401  # isort: skip  (first: numba needs a cache dir)
 from . import graphs, paper, presets
-from ._checks import StepCheck, check_step
+from ._checks import StepCheck, check_step, check_work
 from ._gains import protocol_gains
 from ._moments import exact_second_moment
 from ._simulate import (
@@ -22,8 +22,18 @@ from ._simulate import (
     simulate_iter,
     work,
 )
-from ._sweep import sweep
+from ._sweep import (
+    AGREE_FALL,
+    DEFAULT_METRIC,
+    DEFAULT_TOLERANCE,
+    derive_seeds,
+    local_cluster,
+    sweep,
+    worker_count,
+)
+from ._sweep_store import THEOREM_KEYS, read_table
 from ._tails import TailReport, analyze_tails, tail_warnings
+from ._warm import WarmReport, warm
 from .errors import BudgetError, EngineError, GraphError, SareError, ScenarioError
 from .graphs import GraphAnalysis, analyze_graph, laplacian
 from .protocols import PROTOCOLS, ProtocolGains
@@ -83,6 +93,19 @@ __all__ = [
     "solve_sare",
     "sweep",
     "work",
+    # the sweep's metric, tolerance and theorem keys, its seeds, cluster and stored table
+    "AGREE_FALL",
+    "DEFAULT_METRIC",
+    "DEFAULT_TOLERANCE",
+    "THEOREM_KEYS",
+    "derive_seeds",
+    "local_cluster",
+    "read_table",
+    "worker_count",
+    # the dt check's work, and the one warm-up (the CLI's and the server's)
+    "check_work",
+    "WarmReport",
+    "warm",
     "TailReport",
     "analyze_tails",
     "tail_warnings",

@@ -85,7 +85,7 @@ class Metric:
 
 
 #: E|ϑ(0)|² / E|ϑ(T)|² at or above this: "the agents agree" (the explorer's verdict,
-#: app.components.summary.AGREE = 1e-2 on the inverse ratio).
+#: app.summary.AGREE = 1e-2 on the inverse ratio).
 AGREE_FALL = 100.0
 
 METRICS: dict[str, Metric] = {m.name: m for m in (

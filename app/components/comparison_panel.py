@@ -121,7 +121,7 @@ class ComparisonPanel(pn.viewable.Viewer):
             label = plot_compare.ratio_label(component, reference)
             tip = f"ratio to γ = {reference:g}" if reference is not None else "ratio"
         else:
-            lines = plots.comparison_lines(results, fits, component)
+            lines = plot_compare.comparison_lines(results, fits, component)
             fit_data = (plot_compare.fit_lines(results, fits) if component is None
                         else empty_fits)
             bounds = {"x": [], "y": []}

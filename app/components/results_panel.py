@@ -152,7 +152,7 @@ class ResultsPanel(pn.viewable.Viewer):
             "gamma": [sc.gamma], "noise_scale": [sc.noise_scale], "mu": [sc.mu],
             "n_paths_done": [int(res.n_paths_done)], "n_paths_used": [int(res.n_paths_used)],
             "n_diverged": [int(res.n_diverged)], "complete": [bool(res.complete)],
-            "generation": [int(self.state.runner.generation)]}
+            "generation": [int(self.state.runs.runner.generation)]}
         figs.set_time_axis(float(res.t[-1]) if len(res.t) else sc.T)
         n = sc.n_states
         rebuilt = figs.ensure_components(n) or len(self.relative_column) != n

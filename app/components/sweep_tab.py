@@ -5,7 +5,7 @@ Dask: one process-wide ``LocalCluster`` of worker *processes*, created on the fi
 the server process (or, when ``DASK_SCHEDULER_ADDRESS`` is set, the operator's cluster), shared
 by every session; each session talks to it through its own ``Client``. On this 2-core machine
 the cluster has one worker process per core, one thread and one numba thread each (as
-``engine._sweep.local_cluster``), and the workers run at nice +10. Why processes rather than
+``engine.local_cluster``), and the workers run at nice +10. Why processes rather than
 threads in the server process: a cell is not only numba (which releases the GIL) but also
 Python (scenario parsing, the SARE solve, the rate fit, Dask's own task bookkeeping), which
 in-process would hold the GIL against the Tornado loop that serves every page; a worker that
@@ -47,8 +47,6 @@ from app.render import sweep_plot as sp
 from app.render.text import as_markdown
 from app.server.serving import LIMITS, Limits
 from app.state.runner import Runner
-from engine._sweep import DEFAULT_METRIC, derive_seeds, local_cluster, worker_count
-from engine._sweep_store import read_table
 
 log = logging.getLogger(__name__)
 
@@ -76,7 +74,7 @@ def dask_address() -> str:
     with _CLUSTER_LOCK:
         if _CLUSTER is None:
             # every port on 127.0.0.1, whatever address the page is served on
-            _CLUSTER = local_cluster(worker_count(), preload=[NICE_PRELOAD])
+            _CLUSTER = engine.local_cluster(engine.worker_count(), preload=[NICE_PRELOAD])
             atexit.register(_CLUSTER.close)
             log.info("sweep cluster started: %s", _CLUSTER.scheduler_address)
         return _CLUSTER.scheduler_address
@@ -97,7 +95,7 @@ class Progress:
 
 
 def _read_table(store: str):
-    found = read_table(store)
+    found = engine.read_table(store)
     return (None, ()) if found is None else found
 
 
@@ -146,7 +144,7 @@ class SweepTab(pn.viewable.Viewer):
     y_to = param.String("1")
     y_points = param.Integer(5, bounds=(1, MAX_POINTS))
     seeds = param.Integer(1, bounds=(1, 100))
-    metric = param.Selector(objects=list(sp.METRIC_LABELS), default=DEFAULT_METRIC)
+    metric = param.Selector(objects=list(sp.METRIC_LABELS), default=engine.DEFAULT_METRIC)
 
     def __init__(self, scenario: engine.Scenario, *, on_load: Callable[[engine.Scenario], None],
                  schedule=None, limits: Limits | None = None, client=None, **params):
@@ -392,7 +390,7 @@ class SweepTab(pn.viewable.Viewer):
     def cell_scenario(self, i: int, j: int) -> engine.Scenario:
         """Grid point (i, j)'s cell with the sweep's first seed (the cell the map shows first)."""
         grid = self.progress.grid
-        return grid.point(i, j).replace(seed=derive_seeds(grid.base.seed, 1)[0])
+        return grid.point(i, j).replace(seed=engine.derive_seeds(grid.base.seed, 1)[0])
 
     @_safe
     def _on_tap(self, index: int) -> None:

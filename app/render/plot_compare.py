@@ -1,4 +1,5 @@
-"""The γ comparison seen relative to its first γ: pure functions, no Panel, no Bokeh models.
+"""The γ comparison's source data: the curves per γ, their fitted lines, and the curves seen
+relative to the first γ. Pure functions, no Panel, no Bokeh models.
 
 When the compared curves span ten or more decades, a factor of 2 between two γ values is a
 hair's width on the log axis. The relative view divides every curve by the curve of the
@@ -22,6 +23,9 @@ from app.render import plots
 __all__ = [
     "MIN_HALF_DECADES",
     "VIEWS",
+    "comparison_fit_lines",
+    "comparison_lines",
+    "comparison_quantity",
     "darken",
     "fit_lines",
     "quantity_label",
@@ -42,6 +46,64 @@ MIN_HALF_DECADES = 0.1
 
 #: How much darker the fitted lines are than their curves (0 = the same colour, 1 = black).
 FIT_DARKEN = 0.45
+
+
+def comparison_quantity(result, component: int | None = None) -> np.ndarray:
+    """The curve compared across γ values, shape (R,).
+
+    ``component=None``: E|ϑ(t)|², the m.s. disagreement, which ``engine.fit_rate`` fits (so
+    the fitted lines lie on it). ``component=k``: Σ_i E|x_ik − x_0k|², the paper's Figures
+    9 (k = 0) and 10 (k = 1).
+    """
+    if component is None:
+        return np.asarray(result.ms_disagreement, dtype=float)
+    e = np.asarray(result.ms_relative_error, dtype=float)
+    if e.ndim != 3 or component >= e.shape[2]:
+        return np.full(len(result.t), np.nan)
+    return e[:, :, component].sum(axis=1)
+
+
+def comparison_lines(results: Mapping[float, object], fits: Mapping[float, object] | None = None,
+                     component: int | None = None) -> dict:
+    """One curve per γ (sorted), colour per γ, the fitted rate of E|ϑ|² in the legend."""
+    data = plots.empty_lines(("gamma", "rate", "paths"))
+    fits = fits or {}
+    for j, g in enumerate(sorted(results)):
+        res = results[g]
+        t = np.asarray(res.t, dtype=float)
+        fit = fits.get(g)
+        rate = fit.rate if fit is not None else None
+        rate_txt = (f", fitted rate {rate:.3f}" if rate is not None and math.isfinite(rate)
+                    else "")
+        data["xs"].append(t)
+        data["ys"].append(plots._clean(comparison_quantity(res, component), log=True))
+        data["color"].append(plots.GAMMA_PALETTE[j % len(plots.GAMMA_PALETTE)])
+        data["label"].append(f"γ = {g:g}{rate_txt}")
+        data["gamma"].append(float(g))
+        data["rate"].append(float(rate) if rate is not None else math.nan)
+        data["paths"].append(int(res.n_paths_used))
+    return data
+
+
+def comparison_fit_lines(results: Mapping[float, object], fits: Mapping[float, object]) -> dict:
+    """Dashed fitted lines exp(intercept − rate·t) over each fit window."""
+    data = plots.empty_lines(("gamma",))
+    for j, g in enumerate(sorted(results)):
+        fit = fits.get(g)
+        if fit is None:
+            continue
+        rate, intercept, t0, t1 = fit.rate, fit.intercept, fit.t_start, fit.t_end
+        if None in (rate, intercept, t0, t1) or not all(
+            math.isfinite(v) for v in (rate, intercept, t0, t1)
+        ):
+            continue
+        tt = np.linspace(t0, t1, 30)
+        data["xs"].append(tt)
+        data["ys"].append(plots._clean(np.exp(intercept - rate * tt), log=True))
+        data["color"].append(plots.GAMMA_PALETTE[j % len(plots.GAMMA_PALETTE)])
+        data["label"].append(f"fit γ = {g:g}")
+        data["gamma"].append(float(g))
+    return data
 
 
 def ratio_curve(y, reference, t=None, t_reference=None) -> np.ndarray:
@@ -110,24 +172,24 @@ def ratio_label(component: int | None, reference: float | None) -> str:
 
 def relative_lines(results: Mapping[float, object], fits: Mapping[float, object] | None = None,
                    component: int | None = None) -> dict:
-    """The columns of :func:`app.render.plots.comparison_lines`, each curve divided by the
+    """The columns of :func:`comparison_lines`, each curve divided by the
     first γ's.
 
     The reference (smallest γ) is the flat line 1 where it can be divided by, its label says
     it is the reference; the others are :func:`ratio_curve` of their quantity and the
-    reference's (:func:`app.render.plots.comparison_quantity`).
+    reference's (:func:`comparison_quantity`).
     """
-    data = plots.comparison_lines(results, fits, component)
+    data = comparison_lines(results, fits, component)
     if not results:
         return data
     g0 = min(results)
     ref = results[g0]
-    ref_y = plots.comparison_quantity(ref, component)
+    ref_y = comparison_quantity(ref, component)
     ref_t = np.asarray(ref.t, dtype=float)
     ys, labels = [], []
     for g, label in zip(sorted(results), data["label"], strict=True):
         res = results[g]
-        ys.append(ratio_curve(plots.comparison_quantity(res, component), ref_y,
+        ys.append(ratio_curve(comparison_quantity(res, component), ref_y,
                               np.asarray(res.t, dtype=float), ref_t))
         labels.append(f"{label} (reference)" if g == g0 else label)
     data["ys"], data["label"] = ys, labels
@@ -166,11 +228,11 @@ def darken(color: str, amount: float = FIT_DARKEN) -> str:
 
 
 def fit_lines(results: Mapping[float, object], fits: Mapping[float, object]) -> dict:
-    """:func:`app.render.plots.comparison_fit_lines` in a darker shade of each γ's colour.
+    """:func:`comparison_fit_lines` in a darker shade of each γ's colour.
 
     A fitted line lies on the curve it fits: in the curve's own colour it disappears under
     it; a darker dash over the lighter curve is seen and still says which γ it belongs to.
     """
-    data = plots.comparison_fit_lines(results, fits)
+    data = comparison_fit_lines(results, fits)
     data["color"] = [darken(c) for c in data["color"]]
     return data

@@ -76,12 +76,10 @@ def _sample_health(result) -> SampleHealth:
     S, R = x.shape[:2]
     if S == 0:
         return SampleHealth(np.zeros(0, dtype=int), np.zeros(0, dtype=bool))
-    diverged = np.asarray(getattr(result, "sample_diverged", np.zeros(S, dtype=bool)),
-                          dtype=bool).reshape(-1)
+    diverged = np.asarray(result.sample_diverged, dtype=bool).reshape(-1)
     if diverged.shape != (S,):
         diverged = np.zeros(S, dtype=bool)
-    mags = [_magnitude(v, S, R) for v in (x, getattr(result, "sample_gain", None),
-                                          getattr(result, "sample_input_norm", None))
+    mags = [_magnitude(v, S, R) for v in (x, result.sample_gain, result.sample_input_norm)
             if v is not None]
     finite = np.all([np.isfinite(m).all(axis=1) for m in mags], axis=0) if R else ~diverged
     healthy = ~diverged & finite
@@ -177,7 +175,7 @@ def same_samples(a, b) -> bool:
         return True
     for name in ("t", "sample_x", "sample_gain", "sample_input_norm", "sample_diverged",
                  "sample_path_index"):
-        u, v = getattr(a, name, None), getattr(b, name, None)
+        u, v = getattr(a, name), getattr(b, name)
         if u is None and v is None:
             continue
         if u is None or v is None:

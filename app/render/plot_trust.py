@@ -82,7 +82,7 @@ def error_ci_bands(result, findings: Sequence | None = None) -> dict:
     log axis its lower end keeps dropping to 0. Empty when the result has no intervals (read
     from an older file).
     """
-    ci = getattr(result, "component_error_ci", None)
+    ci = result.component_error_ci
     if ci is None or np.ndim(ci) != 3 or np.shape(ci)[0] != 2:
         return empty_band()
     ci = np.asarray(ci, dtype=float)
@@ -102,7 +102,7 @@ def error_ci_bands(result, findings: Sequence | None = None) -> dict:
 def gain_ci_bands(result, max_agents: int = 8) -> dict:
     """95 % interval of E c_i (``Result.mean_gain_ci``) for the first ``max_agents`` agents
     (the agents that have a quantile band too); empty when the result has none."""
-    ci = getattr(result, "mean_gain_ci", None)
+    ci = result.mean_gain_ci
     if ci is None or np.ndim(ci) != 3 or np.shape(ci)[0] != 2:
         return empty_band()
     ci = np.asarray(ci, dtype=float)
@@ -112,7 +112,7 @@ def gain_ci_bands(result, max_agents: int = 8) -> dict:
 
 
 def _median_row(result) -> int:
-    levels = list(getattr(result, "quantile_levels", (0.1, 0.5, 0.9)))
+    levels = list(result.quantile_levels)
     return levels.index(0.5) if 0.5 in levels else len(levels) // 2
 
 
@@ -191,14 +191,14 @@ class HeavyTail:
 def _heavy_columns(result):
     """(name, component, flags (R,), top share (R,), tail index (R,)) of every flagged curve."""
     out = []
-    comp = getattr(result, "component_heavy_tailed", None)
+    comp = result.component_heavy_tailed
     if comp is not None and np.ndim(comp) == 2:
         share = np.asarray(result.component_top_share, dtype=float)
         alpha = np.asarray(result.component_tail_index, dtype=float)
         for k in range(np.shape(comp)[1]):
             out.append((f"Σᵢ(xᵢ{_sub(k + 1)} − x₀{_sub(k + 1)})²", k,
                         np.asarray(comp[:, k], dtype=bool), share[:, k], alpha[:, k]))
-    dis = getattr(result, "disagreement_heavy_tailed", None)
+    dis = result.disagreement_heavy_tailed
     if dis is not None and np.ndim(dis) == 1:
         out.append(("|ϑ|²", None, np.asarray(dis, dtype=bool),
                     np.asarray(result.disagreement_top_share, dtype=float),
@@ -288,11 +288,11 @@ def heavy_stretches(result, findings: Sequence[HeavyTail], merge_gap: int | None
 
 def fit_heavy_fraction(result, fit) -> float:
     """Share of the fit window's records where E|ϑ|² is flagged heavy-tailed (NaN if unknown)."""
-    flags = getattr(result, "disagreement_heavy_tailed", None)
+    flags = result.disagreement_heavy_tailed
     if flags is None or fit is None:
         return math.nan
     t = np.asarray(result.t, dtype=float)
-    t0, t1 = getattr(fit, "t_start", math.nan), getattr(fit, "t_end", math.nan)
+    t0, t1 = fit.t_start, fit.t_end
     window = (t >= t0) & (t <= t1)
     if not window.any():
         return math.nan
@@ -301,11 +301,10 @@ def fit_heavy_fraction(result, fit) -> float:
 
 def rate_text(fit) -> str:
     """A fitted rate with its 95 % interval: "0.998 [0.951, 1.045]"; "—" without a fit."""
-    rate = getattr(fit, "rate", math.nan) if fit is not None else math.nan
+    rate = fit.rate if fit is not None else math.nan
     if not math.isfinite(rate):
         return "—"
-    low = getattr(fit, "rate_low", math.nan)
-    high = getattr(fit, "rate_high", math.nan)
+    low, high = fit.rate_low, fit.rate_high
     if not (math.isfinite(low) and math.isfinite(high)):
         return f"{rate:.3f}"
     # enough decimals to show the interval's width (two significant digits of it)

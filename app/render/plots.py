@@ -16,7 +16,7 @@ plot data.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -41,8 +41,6 @@ __all__ = [
     "agent_color",
     "SampleHealth",
     "agent_snapshot",
-    "comparison_fit_lines",
-    "comparison_lines",
     "drawable_path",
     "drawable_paths",
     "effort_lines",
@@ -123,7 +121,7 @@ def relative_state_lines(result, component: int, max_paths: int = 3) -> dict:
     if x.ndim != 4 or x.shape[0] == 0 or component >= x.shape[3]:
         return data
     t = np.asarray(result.t, dtype=float)
-    path_index = np.asarray(getattr(result, "sample_path_index", np.arange(x.shape[0])))
+    path_index = np.asarray(result.sample_path_index)
     health = sample_health(result)
     N = x.shape[2]
     for rank, s in enumerate(_drawable(health, max_paths)):
@@ -375,66 +373,6 @@ def agent_bounds(result, path: int = 0, pad: float = 0.06) -> tuple[float, float
     return (*span(xs), *span(ys))
 
 
-# --------------------------------------------------------------------------- comparison
-def comparison_quantity(result, component: int | None = None) -> np.ndarray:
-    """The curve compared across γ values, shape (R,).
-
-    ``component=None``: E|ϑ(t)|², the m.s. disagreement, which ``engine.fit_rate`` fits (so
-    the fitted lines lie on it). ``component=k``: Σ_i E|x_ik − x_0k|², the paper's Figures
-    9 (k = 0) and 10 (k = 1).
-    """
-    if component is None:
-        return np.asarray(result.ms_disagreement, dtype=float)
-    e = np.asarray(result.ms_relative_error, dtype=float)
-    if e.ndim != 3 or component >= e.shape[2]:
-        return np.full(len(result.t), np.nan)
-    return e[:, :, component].sum(axis=1)
-
-
-def comparison_lines(results: Mapping[float, object], fits: Mapping[float, object] | None = None,
-                     component: int | None = None) -> dict:
-    """One curve per γ (sorted), colour per γ, the fitted rate of E|ϑ|² in the legend."""
-    data = empty_lines(("gamma", "rate", "paths"))
-    fits = fits or {}
-    for j, g in enumerate(sorted(results)):
-        res = results[g]
-        t = np.asarray(res.t, dtype=float)
-        fit = fits.get(g)
-        rate = getattr(fit, "rate", None) if fit is not None else None
-        rate_txt = (f", fitted rate {rate:.3f}" if rate is not None and math.isfinite(rate)
-                    else "")
-        data["xs"].append(t)
-        data["ys"].append(_clean(comparison_quantity(res, component), log=True))
-        data["color"].append(GAMMA_PALETTE[j % len(GAMMA_PALETTE)])
-        data["label"].append(f"γ = {g:g}{rate_txt}")
-        data["gamma"].append(float(g))
-        data["rate"].append(float(rate) if rate is not None else math.nan)
-        data["paths"].append(int(getattr(res, "n_paths_used", 0)))
-    return data
-
-
-def comparison_fit_lines(results: Mapping[float, object], fits: Mapping[float, object]) -> dict:
-    """Dashed fitted lines exp(intercept − rate·t) over each fit window."""
-    data = empty_lines(("gamma",))
-    for j, g in enumerate(sorted(results)):
-        fit = fits.get(g)
-        if fit is None:
-            continue
-        rate, intercept = getattr(fit, "rate", None), getattr(fit, "intercept", None)
-        t0, t1 = getattr(fit, "t_start", None), getattr(fit, "t_end", None)
-        if None in (rate, intercept, t0, t1) or not all(
-            math.isfinite(v) for v in (rate, intercept, t0, t1)
-        ):
-            continue
-        tt = np.linspace(t0, t1, 30)
-        data["xs"].append(tt)
-        data["ys"].append(_clean(np.exp(intercept - rate * tt), log=True))
-        data["color"].append(GAMMA_PALETTE[j % len(GAMMA_PALETTE)])
-        data["label"].append(f"fit γ = {g:g}")
-        data["gamma"].append(float(g))
-    return data
-
-
 def parse_gamma_list(text: str, max_values: int = 8) -> list[float]:
     """``"0, 0.5, 1"`` -> ``[0.0, 0.5, 1.0]`` (sorted, duplicates removed).
 
@@ -461,7 +399,7 @@ def parse_gamma_list(text: str, max_values: int = 8) -> list[float]:
 # --------------------------------------------------------------------------- summary
 def run_summary(result) -> dict:
     """Plain numbers describing how much of the run is behind the plots."""
-    total = int(result.scenario.n_paths) if getattr(result, "scenario", None) else 0
+    total = int(result.scenario.n_paths)
     return {
         "n_paths_done": int(result.n_paths_done),
         "n_paths_total": total,
@@ -470,7 +408,7 @@ def run_summary(result) -> dict:
         "first_divergence_time": result.first_divergence_time,
         "complete": bool(result.complete),
         "cancelled": bool(result.cancelled),
-        "elapsed": float(getattr(result, "elapsed", 0.0) or 0.0),
+        "elapsed": float(result.elapsed),
     }
 
 

@@ -1,7 +1,7 @@
 """The Sweep tab's heat map: pure functions that hold no state.
 
 The grid, its caps and its theory are in :mod:`app.render.sweep_grid` (re-exported here).
-:func:`heatmap_data` turns the sweep's table (``engine._sweep_store.read_table``: ``done``, then
+:func:`heatmap_data` turns the sweep's table (``engine.read_table``: ``done``, then
 the metrics) into the heat map's ColumnDataSource columns, on a colour scale that is fixed
 (fractions) or anchored (the fall) from the first cell on.
 """
@@ -35,13 +35,13 @@ from app.render.sweep_grid import (
     grid_theory,
     swept_axes,
 )
-from engine._sweep import AGREE_FALL, DEFAULT_TOLERANCE, THEOREM_KEYS
+from engine import AGREE_FALL, DEFAULT_TOLERANCE, THEOREM_KEYS
 
 __all__ = ["AXES", "METRIC_LABELS", "Grid", "GridTheory", "axis_values", "cell_index",
            "check_work", "default_range", "grid_theory", "heatmap_data", "make_heatmap",
            "swept_axes", "to_csv_bytes", "to_netcdf_bytes"]
 
-#: Metrics the map can show (engine._sweep.METRICS less ``theorem``), and their labels.
+#: Metrics the map can show (the sweep's metrics less ``theorem``), and their labels.
 METRIC_LABELS = {"fall": f"fall of E|ϑ|² over the horizon, E|ϑ(0)|² / E|ϑ(T)|² "
                          f"(≥ {AGREE_FALL:g}×: the agents agree)",
                  "consensus_fraction": f"fraction of paths with |ϑ(T)|² < {DEFAULT_TOLERANCE:g} "

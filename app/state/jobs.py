@@ -20,8 +20,6 @@ from numba.core import event as numba_event
 import engine
 from app.server.serving import LIMITS, Limits
 from app.state.runner import result_cache
-from engine import _checks as engine_checks
-from engine import _warm
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +47,7 @@ EXACT_POINTS = 201
 def check_work(scenario: engine.Scenario, n_paths: int = CHECK_PATHS) -> int:
     """Agent-path-steps ``engine.check_step`` may take at most: the paths at dt and at dt/2
     (three runs' worth), and smaller steps while they fail, within the engine's work bound."""
-    return engine_checks.check_work(scenario, n_paths)
+    return engine.check_work(scenario, n_paths)
 
 
 def exact_applies(scenario: engine.Scenario | None) -> bool:
@@ -80,7 +78,7 @@ class Working:
 
 
 class KernelWarmup:
-    """The server's warm-up (:func:`engine._warm.warm`) on a background thread: the server
+    """The server's warm-up (:func:`engine.warm`) on a background thread: the server
     answers at once, and a run that arrives before the kernels are ready waits for them
     (saying so in the page) instead of compiling on its own."""
 
@@ -90,7 +88,7 @@ class KernelWarmup:
         self.ready = threading.Event()
         self.done = self.total = 0
         self.started: float | None = None
-        self.report: _warm.WarmReport | None = None
+        self.report: engine.WarmReport | None = None
 
     def start(self) -> None:
         """Start the warm-up once per process (later calls do nothing)."""
@@ -119,7 +117,7 @@ class KernelWarmup:
 
     def _run(self) -> None:
         try:
-            self.report = _warm.warm(progress=self._progress)
+            self.report = engine.warm(progress=self._progress)
             log.info("engine warmed: %s", self.report.describe())
         except Exception as exc:  # a failed warm-up must not stop the server: runs compile
             log.warning("engine warm-up failed: %s: %s", type(exc).__name__, exc)

@@ -2,8 +2,9 @@
 comparison, the dt check and the exact curves, each on its own cancellable
 :class:`~app.state.runner.Runner`, and the read-outs that say what they are of.
 
-A mixin of :class:`~app.state.state.ExplorerState` (which declares every parameter used here): the
-state decides *what* the current inputs are, this part decides what runs for them.
+An object its :class:`~app.state.state.ExplorerState` owns (``state.runs``): the state decides
+*what* the current inputs are, ``Runs`` decides what runs for them. It reads the state's scenario
+and errors and writes the run parameters the state declares, where the views watch them.
 """
 
 from __future__ import annotations
@@ -41,9 +42,15 @@ LIVE_WORK = 1e6
 
 
 class Runs:
-    """What runs for the current inputs (mixed into ``ExplorerState``)."""
+    """What runs for the current inputs of one ``ExplorerState``, and the session's budget."""
 
-    def _make_runners(self, schedule) -> None:
+    def __init__(self, state, schedule=None) -> None:
+        self._state = state
+        self._owner = id(state)  # the result cache's key for this session
+        self.work_used = 0.0  # agent-path-steps this session has asked for (session budget)
+        self._compare_key = None
+        self._full_pending = False  # a drag preview ran; the full run waits for the rest
+        self._check_for: engine.Scenario | None = None  # what the dt check is of
         self._preview_memo: tuple | None = None  # (scenario, its coarse ensemble)
         self._schedule = schedule  # the page's next tick (None: call at once)
         self._pending_live: object | None = None  # a drag's run waiting for the next tick
@@ -57,6 +64,10 @@ class Runs:
                                    schedule=schedule, name="check_step")
         self.exact_runner = Runner(self._on_exact, self._on_exact_error, schedule=schedule,
                                    name="exact")
+
+    @property
+    def runners(self) -> tuple[Runner, ...]:
+        return self.runner, self.compare_runner, self.check_runner, self.exact_runner
 
     def preview_of(self, scenario: engine.Scenario) -> engine.Scenario | None:
         """The coarse ensemble of ``scenario`` (its first paths that fit ``LIVE_WORK``), or
@@ -78,23 +89,24 @@ class Runs:
         A drag's run starts on the page's next tick: a key press delivers the value and the
         thumb's rest in one message, and the settled run then replaces it before it starts."""
         self._pending_live = None
-        if not self.runnable:
+        st = self._state
+        if not st.runnable:
             return
-        scenario = self.scenario
+        scenario = st.scenario
         preview = self.preview_of(scenario)
         target = preview if live and preview is not None else scenario
         self._full_pending = target is not scenario
         refusal = self._refusal(target)
         if refusal:
             self.runner.invalidate()
-            self.param.update(run_error=refusal, running=False, live=False)
+            st.param.update(run_error=refusal, running=False, live=False)
             return
         self.work_used += engine.work(target) + (engine.work(preview) if preview is not None
                                                  and not live else 0)
-        self.param.update(run_error="", running=True, live=self._full_pending, progress=0.0,
-                          activity="")
+        st.param.update(run_error="", running=True, live=self._full_pending, progress=0.0,
+                        activity="")
         if live:
-            job = simulation_job(target, id(self))
+            job = simulation_job(target, self._owner)
             if self._schedule is None:
                 self.runner.submit(job)
                 return
@@ -105,8 +117,16 @@ class Runs:
         if preview is not None:  # the full run waits until the coarse picture is drawn
             drawn = threading.Event()
             self._coarse_gate = (preview, drawn)
-        self.runner.submit(simulation_job(target, id(self), preview, drawn))
-        self._run_comparison()
+        self.runner.submit(simulation_job(target, self._owner, preview, drawn))
+        self.run_comparison()
+
+    def settled(self) -> None:
+        """The slider rests on runnable inputs: run in full what ran as a preview (drags run
+        the main simulation only, so else only the comparison)."""
+        if self._full_pending:
+            self.run()
+        else:
+            self.run_comparison()
 
     def _submit_live(self, token, job) -> None:
         if token is self._pending_live:
@@ -131,10 +151,6 @@ class Runs:
         self._compare_key = None
         self.run()
 
-    def reseed(self) -> None:
-        """A fresh random realisation: the next seed."""
-        self.set(seed=self.scenario.seed + 1)
-
     def stop(self) -> None:
         """Stop both runs (within a time step of the kernels); keep the paths already finished."""
         self._full_pending = False
@@ -142,31 +158,36 @@ class Runs:
         self.runner.stop()
         self.compare_runner.stop()
 
-    def cancel_runs(self) -> None:
+    def cancel(self) -> None:
         """The page's connection is gone (page or browser closed, or idle): every run stops
         at its kernel's next step check, whatever channel it is on."""
         self._full_pending = False
         self._pending_live = None
-        for r in self._runners:
+        for r in self.runners:
             r.cancel()
 
-    def _on_compare_inputs(self, *events) -> None:
-        self.revision += 1
-        if self.runnable:
-            self._run_comparison()
+    def invalidate(self) -> None:
+        """Some input is refused: nothing runs, nothing claims to (the views mark the plots)."""
+        self._full_pending = False
+        self._pending_live = None
+        for r in (self.runner, self.compare_runner, self.check_runner):
+            r.invalidate()
+        self._state.param.update(running=False, live=False, compare_running=False,
+                                 check_running=False)
 
-    def _run_comparison(self) -> None:
-        scenario = self.scenario
-        if not self.compare_enabled:
+    def run_comparison(self) -> None:
+        st = self._state
+        scenario = st.scenario
+        if not st.compare_enabled:
             self.compare_runner.invalidate()
-            self.param.update(compare_running=False, compare_error="")
+            st.param.update(compare_running=False, compare_error="")
             self._compare_key = None
             return
         try:
-            gammas = plots.parse_gamma_list(self.compare_gammas, LIMITS.max_gammas)
+            gammas = plots.parse_gamma_list(st.compare_gammas, LIMITS.max_gammas)
         except ValueError as exc:
             self.compare_runner.invalidate()
-            self.param.update(compare_error=str(exc), compare_running=False)
+            st.param.update(compare_error=str(exc), compare_running=False)
             self._compare_key = None
             return
         base = scenario.replace(gamma=0.0)
@@ -176,60 +197,62 @@ class Runs:
         refusal = self._refusal(scenario, len(gammas))
         if refusal:
             self.compare_runner.invalidate()
-            self.param.update(compare_error=refusal, compare_running=False)
+            st.param.update(compare_error=refusal, compare_running=False)
             self._compare_key = None
             return
         self.work_used += len(gammas) * engine.work(scenario)
         self._compare_key = key
-        self.param.update(compare_error="", compare_running=True, compare_progress=0.0)
-        self.compare_runner.submit(comparison_job(scenario, gammas, id(self), base))
+        st.param.update(compare_error="", compare_running=True, compare_progress=0.0)
+        self.compare_runner.submit(comparison_job(scenario, gammas, self._owner, base))
 
     # ================================================================ results (page thread)
     def _on_result(self, result) -> None:
+        st = self._state
         if isinstance(result, Working):  # nothing new to draw: say what the run is doing
-            if result.scenario == self.scenario or result.scenario == self.preview_of(
-                    self.scenario):
-                fraction = self.progress if result.fraction is None else result.fraction
-                self.param.update(activity=result.text, progress=float(min(1.0, fraction)))
+            if result.scenario == st.scenario or result.scenario == self.preview_of(
+                    st.scenario):
+                fraction = st.progress if result.fraction is None else result.fraction
+                st.param.update(activity=result.text, progress=float(min(1.0, fraction)))
             return
-        if self.activity:
-            self.activity = ""
+        if st.activity:
+            st.activity = ""
         gate = self._coarse_gate
         if gate is not None and result.scenario == gate[0]:
             self._coarse_gate = None
             # set after this tick, once the coarse picture has been sent to the page
             (self._schedule or (lambda fn: fn()))(gate[1].set)
-        full = result.scenario == self.scenario
-        self.param.update(result=result,
-                          progress=float(min(1.0, result.progress)) if full else 0.0)
+        full = result.scenario == st.scenario
+        st.param.update(result=result,
+                        progress=float(min(1.0, result.progress)) if full else 0.0)
 
     def _on_run_error(self, exc: BaseException) -> None:
-        self.run_error = describe_error(exc)[1]
+        self._state.run_error = describe_error(exc)[1]
 
     def _on_run_done(self, cancelled: bool) -> None:
-        self.param.update(running=False, activity="",
-                          **({"live": False} if not self._full_pending else {}))
+        self._state.param.update(running=False, activity="",
+                                 **({"live": False} if not self._full_pending else {}))
 
     def _on_compare(self, payload) -> None:
         results, fits, fraction, base = payload
-        self.param.update(comparison=dict(results), comparison_fits=dict(fits),
-                          compare_progress=float(fraction), comparison_base=base)
+        self._state.param.update(comparison=dict(results), comparison_fits=dict(fits),
+                                 compare_progress=float(fraction), comparison_base=base)
 
     def _on_compare_error(self, exc: BaseException) -> None:
-        self.compare_error = describe_error(exc)[1]
+        self._state.compare_error = describe_error(exc)[1]
 
     def _on_compare_done(self, cancelled: bool) -> None:
-        self.compare_running = False
+        self._state.compare_running = False
         if cancelled:
             self._compare_key = None  # incomplete: recompute next time
 
     # ================================================================ trust: dt check, exact
     def check_dt(self) -> None:
         """Start ``engine.check_step`` on the current scenario in the background."""
-        if not self.runnable:
-            self.check_error = "Fix the inputs marked in red first: there is nothing to check."
+        st = self._state
+        if not st.runnable:
+            st.check_error = "Fix the inputs marked in red first: there is nothing to check."
             return
-        scenario = self.scenario
+        scenario = st.scenario
         needed = check_work(scenario)
         refusal = ""
         if needed > LIMITS.max_run_work:
@@ -245,77 +268,62 @@ class Runs:
                        "afresh.")
         if refusal:
             self.check_runner.invalidate()
-            self.param.update(check_error=refusal, step_check=None, check_running=False)
+            st.param.update(check_error=refusal, step_check=None, check_running=False)
             return
         self.work_used += needed
         self._check_for = scenario
-        self.param.update(check_error="", step_check=None, check_running=True)
+        st.param.update(check_error="", step_check=None, check_running=True)
         self.check_runner.submit(check_job(scenario))
 
-    def apply_step_suggestion(self, what: str) -> None:
-        """Take the dt check's suggestion: ``what`` is ``"dt"`` or ``"scheme"``."""
-        check = self.step_check
-        if check is None:
-            return
-        if what == "scheme" and check.suggested_scheme:
-            self.set(scheme=check.suggested_scheme)
-            self.notice = (f"Scheme set to '{check.suggested_scheme}' as the dt check "
-                           "suggested; press “Check dt” to check again.")
-        elif what == "dt" and check.suggested_dt:
-            dt = float(f"{check.suggested_dt:.1g}")
-            self.set(dt=dt)
-            self.notice = (f"dt set to {dt:g} as the dt check suggested; press “Check dt” to "
-                           "check again.")
-
-    def _trust_follow(self, scenario) -> None:
+    def follow(self, scenario) -> None:
+        """``scenario`` is the truth now: drop the dt check of another one, start its exact
+        curves (when it is a linear closed loop)."""
+        st = self._state
         if self._check_for is not None and self._check_for != scenario:
             self._check_for = None  # the check (done or running) is of another scenario
             self.check_runner.invalidate()
-            self.param.update(step_check=None, check_running=False, check_error="")
-        exact = self.exact_curves
+            st.param.update(step_check=None, check_running=False, check_error="")
+        exact = st.exact_curves
         if exact is not None and exact["scenario"] == scenario:
             return
         if not exact_applies(scenario):
             self.exact_runner.invalidate()
             if exact is not None:
-                self.exact_curves = None
+                st.exact_curves = None
             return
         self.exact_runner.submit(exact_job(scenario))
 
     def _on_check(self, payload) -> None:
         scenario, check = payload
-        if scenario == self.scenario:
-            self.step_check = check
+        if scenario == self._state.scenario:
+            self._state.step_check = check
 
     def _on_check_error(self, exc: BaseException) -> None:
-        self.check_error = "The dt check failed: " + describe_error(exc)[1]
+        self._state.check_error = "The dt check failed: " + describe_error(exc)[1]
 
     def _on_check_done(self, cancelled: bool) -> None:
-        self.check_running = False
+        self._state.check_running = False
 
     def _on_exact(self, payload) -> None:
-        self.exact_curves = payload
+        self._state.exact_curves = payload
 
     def _on_exact_error(self, exc: BaseException) -> None:
         log.debug("no exact curve: %s", exc)  # not a linear closed loop after all (Γ ≠ 0)
-        self.exact_curves = None
+        self._state.exact_curves = None
 
     # ================================================================ read-outs for views
     @property
     def busy(self) -> bool:
-        return any(r.busy for r in self._runners)
-
-    @property
-    def _runners(self) -> tuple[Runner, ...]:
-        return self.runner, self.compare_runner, self.check_runner, self.exact_runner
+        return any(r.busy for r in self.runners)
 
     def wait_idle(self, timeout: float = 120.0) -> bool:
         """Block until every run has finished and delivered (for tests and notebooks)."""
-        return all(r.wait_idle(timeout) for r in self._runners)
+        return all(r.wait_idle(timeout) for r in self.runners)
 
     def divergence_message(self) -> str:
-        res = self.result
-        if res is None or not res.n_diverged or not self.result_is_current:
+        st = self._state
+        res = st.result
+        if res is None or not res.n_diverged or not st.result_is_current:
             return ""
         t = res.first_divergence_time
         when = f", the first at t = {t:.3g}" if t is not None else ""
@@ -332,47 +340,45 @@ class Runs:
         """``(kind, text)`` of the status line; kind is one of "invalid", "failed",
         "running", "done", "stopped". Never "done" for a run that is not of the current
         inputs."""
-        if self.errors:
-            names = ", ".join(sorted(self.errors))
-            return "invalid", (f"Not run: the input{'s' if len(self.errors) > 1 else ''} "
-                               f"{names} {'are' if len(self.errors) > 1 else 'is'} not valid "
+        st = self._state
+        if st.errors:
+            names = ", ".join(sorted(st.errors))
+            return "invalid", (f"Not run: the input{'s' if len(st.errors) > 1 else ''} "
+                               f"{names} {'are' if len(st.errors) > 1 else 'is'} not valid "
                                "(see the message by the field).")
-        total = self.scenario.n_paths
-        res = self.result
-        current = self.result_is_current
-        preview = self.preview_of(self.scenario)
-        if self.running:  # no path count here: the text changes only when the phase does
-            if self.activity:  # compiling, or a long run's seconds (once a second at most)
-                return "running", self.activity
-            if self.live:
+        total = st.scenario.n_paths
+        res = st.result
+        current = st.result_is_current
+        preview = self.preview_of(st.scenario)
+        if st.running:  # no path count here: the text changes only when the phase does
+            if st.activity:  # compiling, or a long run's seconds (once a second at most)
+                return "running", st.activity
+            if st.live:
                 return "running", (f"Live preview: the first {preview.n_paths:,} of "
                                    f"{total:,} paths…")
             return "running", f"Running {total:,} paths…"
-        if self.run_error:
-            return "failed", self.run_error
+        if st.run_error:
+            return "failed", st.run_error
         if not current:
             return "failed", "Not run yet for these inputs."
         if res.cancelled:  # the coarse ensemble's paths are the first of the full run
             asked = total if res.scenario == preview else res.scenario.n_paths
             return "stopped", f"Stopped: {res.n_paths_done} / {asked} paths"
-        if res.scenario != self.scenario:
+        if res.scenario != st.scenario:
             return "stopped", (f"Preview: the first {res.n_paths_done:,} of {total:,} paths "
                                "(release the slider or press Run again for all of them)")
         return "done", f"Done: {res.n_paths_done} paths in {res.elapsed:.2f} s"
 
-    def status_text(self) -> str:
-        return self.status()[1]
-
     def close(self) -> None:
         """The session ended: stop and forget the runs, release its results and cache."""
-        for r in self._runners:
+        for r in self.runners:
             r.close()
-        with param.discard_events(self):  # the page is gone: nothing to redraw
-            self.param.update(result=None, comparison={}, comparison_fits={})
-        result_cache.release(id(self))
+        with param.discard_events(self._state):  # the page is gone: nothing to redraw
+            self._state.param.update(result=None, comparison={}, comparison_fits={})
+        result_cache.release(self._owner)
         release_memory()
 
     def set_schedule(self, schedule: Callable | None) -> None:
         self._schedule = schedule
-        for r in self._runners:
+        for r in self.runners:
             r.set_schedule(schedule)

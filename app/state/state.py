@@ -67,8 +67,9 @@ def fit_sizes(base: engine.Scenario, changes: dict) -> dict:
     return out
 
 
-class ExplorerState(Runs, param.Parameterized):
-    """The state of one dashboard session."""
+class ExplorerState(param.Parameterized):
+    """The state of one dashboard session; ``runs`` (a :class:`~app.state.runs.Runs` it owns)
+    runs the current inputs and writes the run parameters declared here."""
 
     # ---------------------------------------------------------------- the truth
     scenario = param.ClassSelector(class_=engine.Scenario, doc="the current inputs")
@@ -115,14 +116,10 @@ class ExplorerState(Runs, param.Parameterized):
                          **params)
         self._autorun = autorun
         self._graph_memo: tuple[object, object] | None = None  # (adjacency, its analysis)
-        self._compare_key = None
-        self._full_pending = False  # a drag preview ran; the full run waits for the rest
-        self._check_for: engine.Scenario | None = None  # what the dt check is of
-        self.work_used = 0.0  # agent-path-steps this session has asked for (session budget)
-        self._make_runners(schedule)
+        self.runs = Runs(self, schedule)
         self.param.watch(self._on_compare_inputs, ["compare_gammas", "compare_enabled"])
         self.param.update(**self._derive(self.scenario))
-        self._trust_follow(self.scenario)
+        self.runs.follow(self.scenario)
         if autorun:
             self.run()
 
@@ -154,10 +151,7 @@ class ExplorerState(Runs, param.Parameterized):
             if not self._set({name: value}, live=False) or self.scenario is not before:
                 return  # refused, or a new settled change (run in full, recorded)
         if self.runnable:
-            if self._full_pending:
-                self.run()
-            else:
-                self._run_comparison()  # drags run the main simulation only
+            self.runs.settled()
         self.revision += 1
 
     def refuse(self, name: str, message: str) -> None:
@@ -216,7 +210,7 @@ class ExplorerState(Runs, param.Parameterized):
         (views never see a scenario with an older report), then its runs."""
         derived = self._derive(scenario)
         self.param.update(scenario=scenario, **derived, **changes)
-        self._trust_follow(scenario)
+        self.runs.follow(scenario)
         if self._autorun and self.runnable:
             self.run(live=live)
         if not live:
@@ -318,10 +312,73 @@ class ExplorerState(Runs, param.Parameterized):
                     theorem_error=theorem_error)
 
     def _not_runnable(self) -> None:
-        """Some input is refused: nothing runs, nothing claims to (the views mark the plots)."""
-        self._full_pending = False
-        self._pending_live = None
-        for r in (self.runner, self.compare_runner, self.check_runner):
-            r.invalidate()
-        self.param.update(running=False, live=False, compare_running=False,
-                          check_running=False)
+        self.runs.invalidate()
+
+    def _on_compare_inputs(self, *events) -> None:
+        self.revision += 1
+        if self.runnable:
+            self.runs.run_comparison()
+
+    # ================================================================ the page's run actions
+    def run(self, live: bool = False) -> None:
+        """(Re)start the runs of the current inputs (see :meth:`Runs.run`)."""
+        self.runs.run(live=live)
+
+    def rerun(self) -> None:
+        """Run again even if nothing changed (button)."""
+        self.runs.rerun()
+
+    def reseed(self) -> None:
+        """A fresh random realisation: the next seed."""
+        self.set(seed=self.scenario.seed + 1)
+
+    def stop(self) -> None:
+        """Stop the simulation and the comparison; keep the paths already finished."""
+        self.runs.stop()
+
+    def cancel_runs(self) -> None:
+        """The page's connection is gone: every run stops at its kernel's next step check."""
+        self.runs.cancel()
+
+    def check_dt(self) -> None:
+        """Start ``engine.check_step`` on the current scenario in the background."""
+        self.runs.check_dt()
+
+    def apply_step_suggestion(self, what: str) -> None:
+        """Take the dt check's suggestion: ``what`` is ``"dt"`` or ``"scheme"``."""
+        check = self.step_check
+        if check is None:
+            return
+        if what == "scheme" and check.suggested_scheme:
+            self.set(scheme=check.suggested_scheme)
+            self.notice = (f"Scheme set to '{check.suggested_scheme}' as the dt check "
+                           "suggested; press “Check dt” to check again.")
+        elif what == "dt" and check.suggested_dt:
+            dt = float(f"{check.suggested_dt:.1g}")
+            self.set(dt=dt)
+            self.notice = (f"dt set to {dt:g} as the dt check suggested; press “Check dt” to "
+                           "check again.")
+
+    def preview_of(self, scenario: engine.Scenario) -> engine.Scenario | None:
+        return self.runs.preview_of(scenario)
+
+    def status(self) -> tuple[str, str]:
+        return self.runs.status()
+
+    def status_text(self) -> str:
+        return self.runs.status()[1]
+
+    def divergence_message(self) -> str:
+        return self.runs.divergence_message()
+
+    @property
+    def busy(self) -> bool:
+        return self.runs.busy
+
+    def wait_idle(self, timeout: float = 120.0) -> bool:
+        """Block until every run has finished and delivered (for tests and notebooks)."""
+        return self.runs.wait_idle(timeout)
+
+    def close(self) -> None:
+        """The session ended: stop and forget the runs, release its results and cache."""
+        self.runs.close()

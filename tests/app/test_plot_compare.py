@@ -11,7 +11,7 @@ import pytest
 
 import engine
 from app.components.comparison_panel import ComparisonPanel
-from app.render import plot_compare, plots
+from app.render import plot_compare
 from app.render.figures import TimeFigures
 from app.state.state import ExplorerState
 
@@ -76,7 +76,7 @@ def test_relative_lines_are_the_ratio_to_the_first_gamma(runs):
     assert d["label"][0].endswith("(reference)") and "(reference)" not in d["label"][1]
     assert "fitted rate" in d["label"][1]
     # the same colours as the curves as they are
-    assert d["color"] == plots.comparison_lines(results, fits)["color"]
+    assert d["color"] == plot_compare.comparison_lines(results, fits)["color"]
 
 
 def test_relative_lines_per_component(runs):
@@ -130,7 +130,7 @@ def test_relative_bounds_centre_the_axis_on_one(runs):
 # ------------------------------------------------------------------ fits and labels
 def test_fit_lines_are_the_fits_in_a_darker_shade(runs):
     results, fits = runs
-    base = plots.comparison_fit_lines(results, fits)
+    base = plot_compare.comparison_fit_lines(results, fits)
     f = plot_compare.fit_lines(results, fits)
     assert len(f["xs"]) == 2 and f["label"] == ["fit γ = 0", "fit γ = 1"]
     for a, b in zip(f["ys"], base["ys"], strict=True):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import engine
-from app.render import plot_trust, plots
+from app.render import plot_compare, plot_trust, plots
 
 
 @pytest.fixture(scope="module")
@@ -82,11 +82,11 @@ def test_agent_bounds_cover_the_whole_path(result):
 def test_comparison_one_curve_per_gamma_with_fit(result):
     results = {1.0: result, 0.0: result}
     fits = {g: engine.fit_rate(r) for g, r in results.items()}
-    d = plots.comparison_lines(results, fits)
+    d = plot_compare.comparison_lines(results, fits)
     assert d["gamma"] == [0.0, 1.0]
     assert len(set(d["color"])) == 2
     assert "fitted rate" in d["label"][0]
-    f = plots.comparison_fit_lines(results, fits)
+    f = plot_compare.comparison_fit_lines(results, fits)
     assert len(f["xs"]) == 2
 
 

@@ -33,7 +33,7 @@ def test_initial_run_and_comparison(state):
 
 
 def test_gamma_change_reruns_and_theorem_updates_before_the_run(state):
-    state.runner.invalidate()  # nothing from before may land
+    state.runs.runner.invalidate()  # nothing from before may land
     state.set(gamma=0.5)
     # the theorem report is synchronous: it already reflects γ
     assert "theorem_4_1" not in state.report.applicable
@@ -44,14 +44,14 @@ def test_gamma_change_reruns_and_theorem_updates_before_the_run(state):
 
 def test_only_gamma_does_not_rerun_the_comparison(state):
     before = dict(state.comparison)
-    gen = state.compare_runner.generation
+    gen = state.runs.compare_runner.generation
     state.set(gamma=0.25)
     assert state.wait_idle(60)
-    assert state.compare_runner.generation == gen
+    assert state.runs.compare_runner.generation == gen
     assert state.comparison == before
     state.set(mu=2.0)
     assert state.wait_idle(60)
-    assert state.compare_runner.generation == gen + 1
+    assert state.runs.compare_runner.generation == gen + 1
     assert all(r.scenario.mu == 2.0 for r in state.comparison.values())
 
 
@@ -132,21 +132,21 @@ def test_upload_good_and_bad(state):
 
 
 def test_setting_a_field_to_its_value_does_nothing(state):
-    gen, rev = state.runner.generation, state.revision
+    gen, rev = state.runs.runner.generation, state.revision
     assert state.set(gamma=state.scenario.gamma)
-    assert state.runner.generation == gen and state.revision == rev
+    assert state.runs.runner.generation == gen and state.revision == rev
 
 
 def test_a_refused_field_keeps_the_scenario_and_blocks_runs_until_fixed(state):
     before = state.scenario
     assert not state.set(dt=0.0)
     assert state.scenario == before and "dt" in state.errors
-    gen = state.runner.generation
+    gen = state.runs.runner.generation
     state.set(gamma=0.5)  # another field still applies, but nothing runs
-    assert state.scenario.gamma == 0.5 and state.runner.generation == gen
+    assert state.scenario.gamma == 0.5 and state.runs.runner.generation == gen
     assert state.status()[0] == "invalid"
     assert state.set(dt=1e-2)
-    assert state.errors == {} and state.runner.generation > gen
+    assert state.errors == {} and state.runs.runner.generation > gen
     assert state.wait_idle(60) and state.result.scenario == state.scenario
 
 

@@ -92,7 +92,7 @@ def expected_metrics(result: engine.Result) -> dict[str, float]:
 
 def test_workers_are_processes_at_low_priority(scheduler):
     nice = scheduler.run(os.nice, 0)
-    assert len(nice) == sweep_tab.worker_count()
+    assert len(nice) == engine.worker_count()
     assert set(nice.values()) == {os.nice(0) + 10}
 
 
@@ -222,7 +222,7 @@ def test_server_cluster_listens_on_loopback_only(finished):
                      if c.status == psutil.CONN_LISTEN]
         except psutil.Error:
             continue
-    assert len({pid for pid, _, _ in seen}) > sweep_tab.worker_count(), seen
+    assert len({pid for pid, _, _ in seen}) > engine.worker_count(), seen
     exposed = [s for s in seen if not ipaddress.ip_address(s[1]).is_loopback]
     assert not exposed, exposed
 

@@ -322,19 +322,19 @@ def test_check_dt_respects_the_servers_budget(monkeypatch):
     d = open_dashboard(engine.presets.paper_directed(n_paths=8, T=1.0, dt=1e-2))
     try:
         monkeypatch.setattr(app_runs, "LIMITS", Limits(max_run_work=1000))
-        used = d.state.work_used
+        used = d.state.runs.work_used
         d.status._on_check_click()
         assert not d.state.check_running and d.state.step_check is None
         assert d.status.check_alert.alert_type == "danger"
         assert "limit per run" in shown(d.status.check_alert)
-        assert d.state.work_used == used
+        assert d.state.runs.work_used == used
         monkeypatch.setattr(app_runs, "LIMITS", Limits(max_session_work=used + 10))
         d.status._on_check_click()
         assert "Not checked" in shown(d.status.check_alert)
         monkeypatch.undo()
         d.status._on_check_click()
         assert d.state.wait_idle(60)
-        assert d.state.work_used == used + app_jobs.check_work(d.state.scenario)
+        assert d.state.runs.work_used == used + app_jobs.check_work(d.state.scenario)
         assert d.status.check_alert.alert_type in ("success", "warning")
     finally:
         d.state.close()

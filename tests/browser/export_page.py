@@ -12,7 +12,7 @@ import panel as pn
 import engine
 from app.components.editor.network_editor import NetworkEditor
 from app.components.export_panel import ExportPanel
-from app.render import plots
+from app.render import plot_compare, plots
 from app.render.figures import TimeFigures
 from app.server.serving import install
 
@@ -32,7 +32,7 @@ def _build():
     figs.gain_band.data = plots.gain_bands(result)
     figs.error_totals.data = plots.error_totals(result)
     figs.error_band.data = plots.error_bands(result)
-    figs.comparison_lines.data = plots.comparison_lines({SCENARIO.gamma: result})
+    figs.comparison_lines.data = plot_compare.comparison_lines({SCENARIO.gamma: result})
     editor = NetworkEditor(weights=engine.presets.undirected_six(), directed=False)
     hidden = figure(title="Never shown", height=200)  # no name: the exporter names it
     hidden.line([0, 1], [0, 1])

@@ -31,7 +31,7 @@ def _start_big_run(browser, app_server):
     page = browser.new_page()
     open_page(page, f"{app_server.url}?{QUERY_KEY}={encode_view(BIG)}")
     dash = app_server.latest()
-    runner = dash.state.runner
+    runner = dash.state.runs.runner
 
     def run_going():  # a result drawn (the coarse one, or a partial one) and more to come
         return runner.busy and dash.state.result is not None

@@ -361,7 +361,7 @@ class Walk:
             res = s.result
             if res is None or res.scenario != s.scenario or not res.complete:
                 return False
-            if run_info(page) != (s.runner.generation, True):
+            if run_info(page) != (s.runs.runner.generation, True):
                 return False
             if s.compare_enabled:
                 if not s.comparison_is_current:

@@ -144,15 +144,15 @@ def test_a_small_run_in_one_session_is_not_starved_by_a_large_run_in_another():
         a.compare_enabled = False
         a.run()
         time.sleep(0.5)
-        assert a.runner.busy
+        assert a.runs.runner.busy
         b.compare_enabled = False
         b.run()
         assert b.wait_idle(60)                           # B finished ...
         assert b.result is not None and b.result.complete
-        assert a.runner.busy                             # ... while A's run is still going
+        assert a.runs.runner.busy                             # ... while A's run is still going
     finally:
         a.close()                                        # the page closes: A's run stops
-        assert a.runner.wait_idle(10)
+        assert a.runs.runner.wait_idle(10)
         b.close()
 
 
@@ -162,9 +162,9 @@ def test_closing_a_session_stops_its_run_inside_the_kernel():
     s.compare_enabled = False
     s.run()
     time.sleep(0.3)
-    assert s.runner.busy
+    assert s.runs.runner.busy
     s.close()
-    assert s.runner.wait_idle(10), "the run went on after the session closed"
+    assert s.runs.runner.wait_idle(10), "the run went on after the session closed"
     busy = [t.name for t in threading.enumerate() if t.name.startswith("engine-")]
     assert busy is not None  # the pool threads stay, idle
 
@@ -340,7 +340,7 @@ def _big_state() -> ExplorerState:
     s.compare_enabled = False
     s.start()
     deadline = time.monotonic() + 60
-    while not s.runner.busy:
+    while not s.runs.runner.busy:
         assert time.monotonic() < deadline
         time.sleep(0.05)
     return s
@@ -349,7 +349,7 @@ def _big_state() -> ExplorerState:
 def test_a_new_value_stops_the_run_it_replaces_inside_the_kernel():
     s = _big_state()
     try:
-        old = s.runner._cancel
+        old = s.runs.runner._cancel
         s.set(n_paths=16)                   # a new value of the same view
         assert old.is_set()
         # the 60,000-path run's thread has returned (not only been told to)
@@ -363,7 +363,7 @@ def test_cancel_runs_stops_every_channel_and_keeps_the_page_usable():
     s = _big_state()
     try:
         s.compare_enabled = True            # the comparison too: 60,000 paths at γ = 0
-        tokens = [r._cancel for r in s._runners if r._cancel is not None]
+        tokens = [r._cancel for r in s.runs.runners if r._cancel is not None]
         s.cancel_runs()
         assert tokens and all(t.is_set() for t in tokens)
         assert s.wait_idle(30), "a run went on after the connection closed"

@@ -1,14 +1,17 @@
-"""The network editor's Bokeh drawing: the figure, its sources and widgets, and how they are
-refreshed from the editor's parameters (a mixin of
+"""The network editor's Bokeh drawing: the figure, its sources and widgets, how they are
+refreshed from the editor's parameters and written safely from any callback (a mixin of
 :class:`~app.components.editor.network_editor.NetworkEditor`, which declares the parameters)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
 import pandas as pd
 import panel as pn
+import param
 from bokeh.models import (
     Arrow,
     ColumnDataSource,
@@ -268,3 +271,62 @@ class EditorView:
                                     index=lead[0]))
         self._legend.items = items
         self._legend.visible = bool(items) and self._node_values is None  # a replay: its bar
+
+    # ------------------------------------------------------------------ writing the models
+    @contextmanager
+    def _editing_models(self) -> Iterator[None]:
+        """Write Bokeh models safely from any Panel or Bokeh callback; mute our own watchers.
+
+        Panel runs some callbacks (e.g. Tabulator edits) without the document lock;
+        ``pn.io.unlocked`` holds the document and dispatches the changes itself.
+        """
+        was = self._syncing
+        self._syncing = True
+        try:
+            with pn.io.unlocked():
+                yield
+        finally:
+            self._syncing = was
+
+    def _sync_selection(self, indices: list[int]) -> None:
+        with self._editing_models():
+            self._nodes.selected.indices = list(indices)
+
+    def _apply_mode(self) -> None:
+        tb = self._figure.toolbar
+        with self._editing_models():
+            if self.mode == "move":
+                tb.active_tap = None
+                tb.active_multi = self._point_draw
+            else:
+                tb.active_multi = None
+                tb.active_tap = self._tap
+            self._edges.tags = ["delete"] if self.mode == "delete" else []
+        self._pending = None
+        self._sync_selection([])
+        self._set_selected(None)
+        hints = {"move": "move: drag agents; tap one to select it",
+                 "add edge": "add edge: tap the sending agent, then the receiving one",
+                 "delete": "delete: click an arrow, or tap the sending agent, then the "
+                           "receiving one"}
+        self._say(hints[self.mode])
+
+    def _set_selected(self, index: int | None) -> None:
+        """Set ``selected`` and outline that node (a patch: x, y stay untouched mid-drag)."""
+        old = self.selected
+        with param.edit_constant(self):
+            self.selected = index
+        nodes = getattr(self, "_nodes", None)
+        if nodes is None or old == index:
+            return
+        n = len(nodes.data["x"])
+        rows = [k for k in (old, index) if k is not None and 0 <= k < n]
+        if rows:
+            with self._editing_models():
+                nodes.patch({"line_color": [(k, self._outline(k)[0]) for k in rows],
+                             "line_width": [(k, self._outline(k)[1]) for k in rows]})
+
+    def _outline(self, k: int) -> tuple[str, float]:
+        if k == self.selected:
+            return SELECTED_COLOR, 5.0
+        return (LEADER_COLOR if k in {int(j) for j in self.highlight} else AGENT_COLOR), 2.0

@@ -13,8 +13,6 @@ One ``NetworkEditor`` per browser session: its Bokeh models can live in one docu
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -24,11 +22,8 @@ import param
 from app.components.editor.editor_overlays import EditorOverlays
 from app.components.editor.editor_view import EditorView
 from app.components.editor.graph_layout import (
-    AGENT_COLOR,
     LAYOUTS,
-    LEADER_COLOR,
     MODES,
-    SELECTED_COLOR,
     Positions,
     WeightMatrix,
     _check_positions,
@@ -255,45 +250,7 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
         else:
             self.toggle_edge(source, index)
 
-    # ------------------------------------------------------------------ construction
-    @contextmanager
-    def _editing_models(self) -> Iterator[None]:
-        """Write Bokeh models safely from any Panel or Bokeh callback; mute our own watchers.
-
-        Panel runs some callbacks (e.g. Tabulator edits) without the document lock;
-        ``pn.io.unlocked`` holds the document and dispatches the changes itself.
-        """
-        was = self._syncing
-        self._syncing = True
-        try:
-            with pn.io.unlocked():
-                yield
-        finally:
-            self._syncing = was
-
-    def _sync_selection(self, indices: list[int]) -> None:
-        with self._editing_models():
-            self._nodes.selected.indices = list(indices)
-
-    def _apply_mode(self) -> None:
-        tb = self._figure.toolbar
-        with self._editing_models():
-            if self.mode == "move":
-                tb.active_tap = None
-                tb.active_multi = self._point_draw
-            else:
-                tb.active_multi = None
-                tb.active_tap = self._tap
-            self._edges.tags = ["delete"] if self.mode == "delete" else []
-        self._pending = None
-        self._sync_selection([])
-        self._set_selected(None)
-        hints = {"move": "move: drag agents; tap one to select it",
-                 "add edge": "add edge: tap the sending agent, then the receiving one",
-                 "delete": "delete: click an arrow, or tap the sending agent, then the "
-                           "receiving one"}
-        self._say(hints[self.mode])
-
+    # ------------------------------------------------------------------ changing the params
     def _commit(self, *, message: str | None = None, refit: bool = True,
                 push_nodes: bool = True, **updates: Any) -> None:
         """Set params from inside the editor (new arrays), then redraw once."""
@@ -317,26 +274,6 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
     def _say(self, text: str) -> None:
         with param.edit_constant(self):
             self.message = text
-
-    def _set_selected(self, index: int | None) -> None:
-        """Set ``selected`` and outline that node (a patch: x, y stay untouched mid-drag)."""
-        old = self.selected
-        with param.edit_constant(self):
-            self.selected = index
-        nodes = getattr(self, "_nodes", None)
-        if nodes is None or old == index:
-            return
-        n = len(nodes.data["x"])
-        rows = [k for k in (old, index) if k is not None and 0 <= k < n]
-        if rows:
-            with self._editing_models():
-                nodes.patch({"line_color": [(k, self._outline(k)[0]) for k in rows],
-                             "line_width": [(k, self._outline(k)[1]) for k in rows]})
-
-    def _outline(self, k: int) -> tuple[str, float]:
-        if k == self.selected:
-            return SELECTED_COLOR, 5.0
-        return (LEADER_COLOR if k in {int(j) for j in self.highlight} else AGENT_COLOR), 2.0
 
     def _check_node(self, index: int) -> None:
         if not 0 <= int(index) < self.n_agents:
