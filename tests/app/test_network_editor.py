@@ -6,8 +6,8 @@ import numpy as np
 import panel as pn
 import pytest
 
+from app.components.editor.graph_layout import SELECTED_COLOR
 from app.components.editor.network_editor import (
-    SELECTED_COLOR,
     NetworkEditor,
     circular_positions,
     edge_geometry,
