@@ -9,7 +9,7 @@ import re
 import numpy as np
 import pytest
 
-from app import presenter as pm
+from app.components import presenter as pm
 from app.components.presenter import (
     PLOTS,
     PRESENTER_CSS,

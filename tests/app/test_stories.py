@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import engine
-from app import stories as st
+from app.state import stories as st
 from app.state.presets import load_presets
 from app.state.stories import StoryError, load_stories
 

@@ -23,9 +23,9 @@ import pytest
 import xarray as xr
 
 import engine
-from app import sweep_plot as sp
 from app.components import sweep_tab
 from app.components.sweep_tab import SweepTab
+from app.render import sweep_plot as sp
 from app.server.serving import Limits
 
 BASE = engine.Scenario(protocol="undirected", adjacency=engine.presets.undirected_six(),

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 
 import engine
-from app import jobs as app_jobs
-from app import runs as app_runs
 from app.components.dashboard import create_app
 from app.render import plot_trust, plots
 from app.server.serving import Limits
+from app.state import jobs as app_jobs
+from app.state import runs as app_runs
 from app.state.presets import load_presets
 
 

@@ -64,8 +64,9 @@ class AppServer:
 def app_server() -> Iterator[AppServer]:
     import panel as pn
 
-    from app import app_hooks, lag_monitor
+    from app import app_hooks
     from app.components.dashboard import create_app
+    from app.server import lag_monitor
     from app.state.jobs import KERNELS
 
     app_hooks.on_server_loaded(None)  # compile / load the kernels before the first page
