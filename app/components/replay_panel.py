@@ -10,6 +10,7 @@ import panel as pn
 import param
 
 from app.components.explain import explain
+from app.components.js import read_js
 from app.components.widgets import callback
 from app.render import plots
 from app.render.figures import TimeFigures, assign
@@ -25,11 +26,7 @@ SPEEDS = {"0.5×": 0.5, "1×": 1.0, "2×": 2.0, "4×": 4.0}
 DEVIATION_LABEL = "|xᵢ(t) − x̄(t)| / largest on this path"
 
 # A new interval takes effect in the browser at the next Play: restart a running player.
-_RESTART_JS = """
-const view = Bokeh.index.find_one(source);
-if (view == null || source.direction === 0) { return; }
-if (source.direction > 0) { view.play_animation(); } else { view.reverse_animation(); }
-"""
+_RESTART_JS = read_js("replay_restart.js")
 
 
 def replay_timing(n_records: int, speed: float) -> tuple[int, int]:

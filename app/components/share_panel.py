@@ -17,6 +17,7 @@ import param
 
 import engine
 from app.components.history import HistoryBridge
+from app.components.js import read_js
 from app.components.widgets import alert, callback, html_pane, set_alert
 from app.server.serving import LIMITS
 from app.server.sharing import QUERY_KEY, ShareError, decode_view, encode_view
@@ -31,14 +32,7 @@ __all__ = ["SharePanel", "decode_link"]
 #: pressing an arrow key repeatedly makes one history entry, not one per key.
 URL_DELAY = 0.4
 
-COPY_JS = """
-const text = box.value;
-function done(ok) { button.label = ok ? 'Copied' : 'Select and copy (Ctrl+C)';
-                    setTimeout(() => { button.label = 'Copy link'; }, 1500); }
-if (navigator.clipboard && window.isSecureContext) {
-  navigator.clipboard.writeText(text).then(() => done(true), () => done(false));
-} else { done(false); }
-"""
+COPY_JS = read_js("copy_link.js")
 
 
 def decode_link(value: str):

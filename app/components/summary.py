@@ -12,6 +12,7 @@ import param
 from panel.custom import JSComponent
 
 import engine
+from app.components.js import read_js
 from app.components.widgets import callback, html_pane
 from app.render import plot_trust
 from app.render.text import as_html
@@ -109,32 +110,7 @@ class ResultSummary(pn.viewable.Viewer):
 class FirstVisitHint(JSComponent):
     """What to do first, until the visitor closes it (remembered in the browser's storage)."""
 
-    _esm = """
-const KEY = 'consensus-explorer-hint-closed';
-export function render({ model }) {
-  // (Panel's own container of this component has the class first-visit-hint)
-  const host = document.createElement('div');
-  const el = document.createElement('div');
-  host.appendChild(el);
-  let closed = false;
-  try { closed = window.localStorage.getItem(KEY) === '1'; } catch (e) { /* no storage */ }
-  if (closed) { el.className = 'hint-box closed'; return host; }
-  el.className = 'hint-box';
-  el.innerHTML = '<b>New here?</b> Drag a slider on the left (γ, the noise) and the plots ' +
-    'below follow while you drag. Edit the graph: <i>delete</i>, then click an arrow. ' +
-    'Or pick a <i>Story</i> at the top left for a guided tour.';
-  const close = document.createElement('button');
-  close.className = 'hint-close';
-  close.title = 'Close this hint';
-  close.textContent = '×';
-  close.addEventListener('click', () => {
-    try { window.localStorage.setItem(KEY, '1'); } catch (e) { /* no storage */ }
-    el.className = 'hint-box closed';
-  });
-  el.appendChild(close);
-  return host;
-}
-"""
+    _esm = read_js("first_visit_hint.js")
     _stylesheets = ["""
 .hint-box { background: #eef5fc; border-left: 4px solid #1f77b4; padding: 6px 32px 6px
   10px; position: relative; font-size: 14px; line-height: 1.4; }

@@ -9,6 +9,8 @@ import networkx as nx
 import numpy as np
 import param
 
+from app.components.js import read_js
+
 __all__ = ["circular_positions", "edge_geometry", "edge_list", "spring_positions"]
 
 MODES = ("move", "add edge", "delete")
@@ -148,141 +150,28 @@ def _free_spot(positions: np.ndarray, box: dict[str, list[float]]) -> np.ndarray
     return cand[int(np.argmax(score))]
 
 
-_FIT_VIEW_JS = """
-const get = (d, k) => (d instanceof Map ? d.get(k) : d[k]);
-const w = fig.inner_width, h = fig.inner_height;
-if (!(w > 0 && h > 0)) { return; }
-const d = box.data;
-const x0 = get(d, 'x0')[0], x1 = get(d, 'x1')[0], y0 = get(d, 'y0')[0], y1 = get(d, 'y1')[0];
-const cx = (x0 + x1) / 2, cy = (y0 + y1) / 2;
-let hx = (x1 - x0) / 2, hy = (y1 - y0) / 2;
-if (hx / hy < w / h) { hx = hy * w / h; } else { hy = hx * h / w; }
-xr.setv({start: cx - hx, end: cx + hx});
-yr.setv({start: cy - hy, end: cy + hy});
-"""
+_FIT_VIEW_JS = read_js("editor_fit_view.js")
 
-_DRAG_EDGES_JS = """
-const get = (d, k) => (d instanceof Map ? d.get(k) : d[k]);
-const nd = nodes.data, ed = edges.data;
-const nx = get(nd, 'x'), ny = get(nd, 'y');
-const S = get(ed, 'source'), T = get(ed, 'target'), off = get(ed, 'offset');
-const c = {};
-for (const k of ['x0', 'y0', 'x1', 'y1', 'x_start', 'y_start', 'x_end', 'y_end']) {
-  c[k] = get(ed, k);
-}
-const gap = get(box.data, 'gap')[0];
-for (let k = 0; k < S.length; k++) {
-  const s = S[k], t = T[k];
-  if (s >= nx.length || t >= nx.length) { continue; }
-  const dx = nx[t] - nx[s], dy = ny[t] - ny[s];
-  const L = Math.max(Math.hypot(dx, dy), 1e-12);
-  const ux = dx / L, uy = dy / L;
-  const px = -uy * off[k], py = ux * off[k];
-  const ax = nx[s] + px, ay = ny[s] + py, bx = nx[t] + px, by = ny[t] + py;
-  const g = Math.min(gap, 0.45 * L);
-  c.x0[k] = ax; c.y0[k] = ay; c.x1[k] = bx; c.y1[k] = by;
-  c.x_start[k] = ax; c.y_start[k] = ay; c.x_end[k] = bx - ux * g; c.y_end[k] = by - uy * g;
-}
-edges.change.emit();
-"""
+_DRAG_EDGES_JS = read_js("editor_drag_edges.js")
 
 # Move mode: Bokeh turns a button held 300 ms before moving into a "press" and sends no pan
 # after it, so PointDrawTool would not move the node. From a press on a node, follow the
 # pointer here (the edges as while dragging) and hand the new data to Python on release.
-_PRESS_DRAG_JS = """
-if (!pd.active) { return; }
-const view = Bokeh.index.find_one(fig);
-if (view == null) { return; }
-const g = (d, k) => (d instanceof Map ? d.get(k) : d[k]);
-const fx = view.frame.x_scale, fy = view.frame.y_scale;
-const px = g(nodes.data, 'x'), py = g(nodes.data, 'y');
-let hit = null, best = radius;
-for (let k = 0; k < px.length; k++) {
-  const d = Math.hypot(fx.compute(px[k]) - cb_obj.sx, fy.compute(py[k]) - cb_obj.sy);
-  if (d <= best) { best = d; hit = k; }
-}
-if (hit === null) { return; }
-const redraw_edges = () => {
-""" + _DRAG_EDGES_JS + """
-};
-const canvas = view.canvas_view.el;
-const move = (e) => {
-  const r = canvas.getBoundingClientRect();
-  const xs = g(nodes.data, 'x'), ys = g(nodes.data, 'y');
-  xs[hit] = fx.invert(e.clientX - r.left);
-  ys[hit] = fy.invert(e.clientY - r.top);
-  nodes.change.emit();
-  redraw_edges();
-};
-const up = (e) => {
-  document.removeEventListener('pointermove', move, true);
-  document.removeEventListener('pointerup', up, true);
-  move(e);
-  const d = nodes.data;
-  const copy = d instanceof Map ? new Map(d) : Object.assign({}, d);
-  for (const k of ['x', 'y']) {
-    const c = g(d, k);
-    const fresh = Array.from(c);
-    if (copy instanceof Map) { copy.set(k, fresh); } else { copy[k] = fresh; }
-  }
-  nodes.data = copy;
-};
-document.addEventListener('pointermove', move, true);
-document.addEventListener('pointerup', up, true);
-"""
+_PRESS_DRAG_JS = read_js("editor_press_drag.js").replace("\n/* editor_drag_edges.js */\n",
+                                                        _DRAG_EDGES_JS)
 
 # Move mode: a tap's selection is handed to Python (which marks the node), then cleared, so
 # that a later drag moves one node only (PointDrawTool drags every selected point).
-_TAP_JS = """
-if (pd.active && nodes.selected.indices.length) { nodes.selected.indices = []; }
-"""
+_TAP_JS = read_js("editor_tap.js")
 
 # Delete mode (the edges' tags hold "delete"): a tap off every agent but within EDGE_HIT_PX of
 # an arrow selects that arrow's row of the edges, which Python removes. Bokeh's own segment
 # hit test allows 2 px; the arrow runs from the sender to its head, short of the receiver.
-_EDGE_TAP_JS = """
-if (edges.tags.includes('delete')) {
-  const g = (d, k) => (d instanceof Map ? d.get(k) : d[k]);
-  const px = g(nodes.data, 'x'), py = g(nodes.data, 'y');
-  const sx = fig.inner_width / (xr.end - xr.start), sy = fig.inner_height / (yr.end - yr.start);
-  const tx = cb_obj.x, ty = cb_obj.y;
-  let on_node = false;
-  for (let k = 0; k < px.length; k++) {
-    if (Math.hypot((px[k] - tx) * sx, (py[k] - ty) * sy) <= radius) { on_node = true; }
-  }
-  const ed = edges.data;
-  const x0 = g(ed, 'x_start'), y0 = g(ed, 'y_start'), x1 = g(ed, 'x_end'), y1 = g(ed, 'y_end');
-  let best = null, dmin = tolerance;
-  for (let k = 0; !on_node && k < x0.length; k++) {
-    const ax = x0[k] * sx, ay = y0[k] * sy, bx = x1[k] * sx, by = y1[k] * sy;
-    const qx = tx * sx, qy = ty * sy, dx = bx - ax, dy = by - ay;
-    const L2 = dx * dx + dy * dy;
-    const u = L2 > 0 ? Math.max(0, Math.min(1, ((qx - ax) * dx + (qy - ay) * dy) / L2)) : 0;
-    const d = Math.hypot(qx - ax - u * dx, qy - ay - u * dy);
-    if (d <= dmin) { dmin = d; best = k; }
-  }
-  if (best !== null) { edges.selected.indices = [best]; }
-}
-"""
+_EDGE_TAP_JS = read_js("editor_edge_tap.js")
 
 # Bokeh turns a second tap within 300 ms (anywhere) into a double tap, which TapTool and
 # PointDrawTool ignore; do what a tap would have done, so quick source/target taps work.
-_DOUBLETAP_JS = """
-const get = (d, k) => (d instanceof Map ? d.get(k) : d[k]);
-const nx = get(nodes.data, 'x'), ny = get(nodes.data, 'y');
-const kx = fig.inner_width / (xr.end - xr.start), ky = fig.inner_height / (yr.end - yr.start);
-let hit = null, best = radius;
-for (let k = 0; k < nx.length; k++) {
-  const d = Math.hypot((nx[k] - cb_obj.x) * kx, (ny[k] - cb_obj.y) * ky);
-  if (d <= best) { best = d; hit = k; }
-}
-if (hit === null) {
-  if (!pd.active) { nodes.selected.indices = []; }
-} else {
-  nodes.selected.indices = [hit];
-  if (pd.active) { nodes.selected.indices = []; }
-}
-"""
+_DOUBLETAP_JS = read_js("editor_doubletap.js")
 
 
 # --------------------------------------------------------------------------- the widget

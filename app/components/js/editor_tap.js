@@ -1,0 +1,2 @@
+
+if (pd.active && nodes.selected.indices.length) { nodes.selected.indices = []; }

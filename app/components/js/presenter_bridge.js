@@ -1,0 +1,90 @@
+
+export function render({ model }) {
+  const inner = new CSSStyleSheet();   // the matching rules, for every shadow root
+  const outer = new CSSStyleSheet();   // the whole file, for the document
+  const roots = new Set();
+  const observers = [];
+  let pending = false;
+  const classes = () => model.active ? ['presenter', 'presenter-' + model.plot] : [];
+  // "body.a.b X, body.c Y" -> "X" when the body has a and b (the rules a shadow root needs)
+  const keep = (rules, have) => {
+    const out = [];
+    for (const rule of rules) {
+      if (rule.media && rule.cssRules) {  // @media: the matching rules inside it
+        const nested = keep(rule.cssRules, have);
+        if (nested.length) {
+          out.push('@media ' + rule.conditionText + ' {' + nested.join('\n') + '}');
+        }
+        continue;
+      }
+      if (!rule.selectorText) { continue; }
+      const kept = [];
+      for (const sel of rule.selectorText.split(',')) {
+        const m = sel.trim().match(/^body((?:\.[\w-]+)*)\s+(.+)$/);
+        if (!m) { continue; }
+        const need = m[1].split('.').filter((c) => c);
+        if (need.every((c) => have.has(c))) { kept.push(m[2]); }
+      }
+      if (kept.length) { out.push(kept.join(', ') + ' {' + rule.style.cssText + '}'); }
+    }
+    return out;
+  };
+  const rewrite = () => {
+    const parsed = new CSSStyleSheet();
+    parsed.replaceSync(model.css || '');
+    inner.replaceSync(keep(parsed.cssRules, new Set(classes())).join('\n'));
+  };
+  const adopt = (root) => {
+    if (!root.adoptedStyleSheets.includes(inner)) {
+      root.adoptedStyleSheets = [...root.adoptedStyleSheets, inner];
+    }
+  };
+  const walk = () => {
+    pending = false;
+    const queue = [document];
+    while (queue.length) {
+      const root = queue.shift();
+      for (const el of root.querySelectorAll('*')) {
+        const sr = el.shadowRoot;
+        if (sr && !roots.has(sr)) {
+          roots.add(sr);
+          adopt(sr);
+          const ob = new MutationObserver(schedule);
+          ob.observe(sr, { childList: true, subtree: true });
+          observers.push(ob);
+        }
+        if (sr) { queue.push(sr); }
+      }
+    }
+  };
+  function schedule() {
+    if (!pending && model.active) { pending = true; requestAnimationFrame(walk); }
+  }
+  const apply = () => {
+    for (const c of Array.from(document.body.classList)) {
+      if (c === 'presenter' || c.startsWith('presenter-')) { document.body.classList.remove(c); }
+    }
+    for (const c of classes()) { document.body.classList.add(c); }
+    outer.replaceSync(model.css || '');
+    if (!document.adoptedStyleSheets.includes(outer)) {
+      document.adoptedStyleSheets = [...document.adoptedStyleSheets, outer];
+    }
+    rewrite();
+    if (model.active) { walk(); }
+    window.dispatchEvent(new Event('resize'));  // Bokeh re-lays out the figures
+    model.applied = classes().join(' ');
+  };
+  const bodyObserver = new MutationObserver(schedule);
+  bodyObserver.observe(document.body, { childList: true, subtree: true });
+  model.on('active', apply);
+  model.on('plot', apply);
+  model.on('css', apply);
+  model.on('remove', () => {
+    bodyObserver.disconnect();
+    observers.forEach((ob) => ob.disconnect());
+  });
+  setTimeout(apply, 0);
+  const el = document.createElement('span');
+  el.className = 'presenter-bridge';
+  return el;
+}
