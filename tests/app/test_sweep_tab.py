@@ -24,10 +24,10 @@ import pytest
 import xarray as xr
 
 import engine
-from app import sweep_plot as sp
-from app import sweep_tab
-from app.serving import Limits
-from app.sweep_tab import SweepTab
+from app.components import sweep_tab
+from app.components.sweep_tab import SweepTab
+from app.render import sweep_plot as sp
+from app.server.serving import Limits
 
 BASE = engine.Scenario(protocol="undirected", adjacency=engine.presets.undirected_six(),
                        T=0.5, dt=1e-2, n_paths=4)
@@ -93,7 +93,7 @@ def expected_metrics(result: engine.Result) -> dict[str, float]:
 
 def test_workers_are_processes_at_low_priority(scheduler):
     nice = scheduler.run(os.nice, 0)
-    assert len(nice) == sweep_tab.worker_count()
+    assert len(nice) == engine.worker_count()
     assert set(nice.values()) == {os.nice(0) + 10}
 
 
@@ -223,13 +223,13 @@ def test_server_cluster_listens_on_loopback_only(finished):
                      if c.status == psutil.CONN_LISTEN]
         except psutil.Error:
             continue
-    assert len({pid for pid, _, _ in seen}) > sweep_tab.worker_count(), seen
+    assert len({pid for pid, _, _ in seen}) > engine.worker_count(), seen
     exposed = [s for s in seen if not ipaddress.ip_address(s[1]).is_loopback]
     assert not exposed, exposed
 
 
 def test_default_metric_is_the_fall_with_the_explorers_threshold(finished):
-    from app import summary
+    from app.components import summary
 
     assert make_tab().metric == "fall"
     assert engine._sweep.AGREE_FALL == 1 / summary.AGREE  # "the agents agree" in both

@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 
 import engine
-from app import jobs as app_jobs
-from app import plot_trust, plots
-from app import runs as app_runs
-from app.dashboard import create_app
-from app.presets import load_presets
-from app.serving import Limits
+from app.components.dashboard import create_app
+from app.render import plot_trust, plots
+from app.server.serving import Limits
+from app.state import jobs as app_jobs
+from app.state import runs as app_runs
+from app.state.presets import load_presets
 
 
 def shown(alert) -> str:
@@ -322,19 +322,19 @@ def test_check_dt_respects_the_servers_budget(monkeypatch):
     d = open_dashboard(engine.presets.paper_directed(n_paths=8, T=1.0, dt=1e-2))
     try:
         monkeypatch.setattr(app_runs, "LIMITS", Limits(max_run_work=1000))
-        used = d.state.work_used
+        used = d.state.runs.work_used
         d.status._on_check_click()
         assert not d.state.check_running and d.state.step_check is None
         assert d.status.check_alert.alert_type == "danger"
         assert "limit per run" in shown(d.status.check_alert)
-        assert d.state.work_used == used
+        assert d.state.runs.work_used == used
         monkeypatch.setattr(app_runs, "LIMITS", Limits(max_session_work=used + 10))
         d.status._on_check_click()
         assert "Not checked" in shown(d.status.check_alert)
         monkeypatch.undo()
         d.status._on_check_click()
         assert d.state.wait_idle(60)
-        assert d.state.work_used == used + app_jobs.check_work(d.state.scenario)
+        assert d.state.runs.work_used == used + app_jobs.check_work(d.state.scenario)
         assert d.status.check_alert.alert_type in ("success", "warning")
     finally:
         d.state.close()

@@ -1,7 +1,7 @@
 """A page with the export buttons and four real figures, for tests/browser/test_export_browser.py.
 
 ``panel serve tests/browser/export_page.py``: the gains, errors and comparison figures of
-``app.figures.TimeFigures`` filled from one small run, the network editor on the six-agent
+``app.render.figures.TimeFigures`` filled from one small run, the network editor on the six-agent
 graph, and a fifth figure, without a name, that is handed to the exporter but never shown.
 Used as ``--setup`` too (then nothing is built, only the app's security headers installed,
 so the page is served under the dashboard's Content-Security-Policy).
@@ -10,11 +10,11 @@ so the page is served under the dashboard's Content-Security-Policy).
 import panel as pn
 
 import engine
-from app import plots
-from app.export_panel import ExportPanel
-from app.figures import TimeFigures
-from app.network_editor import NetworkEditor
-from app.serving import install
+from app.components.editor.network_editor import NetworkEditor
+from app.components.export_panel import ExportPanel
+from app.render import plot_compare, plots
+from app.render.figures import TimeFigures
+from app.server.serving import install
 
 install()  # the dashboard's headers (CSP) on every response, as under `panel serve app`
 
@@ -32,7 +32,7 @@ def _build():
     figs.gain_band.data = plots.gain_bands(result)
     figs.error_totals.data = plots.error_totals(result)
     figs.error_band.data = plots.error_bands(result)
-    figs.comparison_lines.data = plots.comparison_lines({SCENARIO.gamma: result})
+    figs.comparison_lines.data = plot_compare.comparison_lines({SCENARIO.gamma: result})
     editor = NetworkEditor(weights=engine.presets.undirected_six(), directed=False)
     hidden = figure(title="Never shown", height=200)  # no name: the exporter names it
     hidden.line([0, 1], [0, 1])

@@ -1,6 +1,6 @@
 """What one session may ask of a shared server: budgets, caps, fair sharing, bounded memory.
 
-These drive the session state (``app.state.ExplorerState``) and the shared result cache
+These drive the session state (``app.state.state.ExplorerState``) and the shared result cache
 directly, as the served page does; the browser paths of the same inputs are in
 tests/browser/test_security.py.
 """
@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 
 import engine
-from app.runner import result_cache
-from app.serving import LIMITS, Limits, SessionGate
-from app.sharing import ShareError, decode_view, encode_view
-from app.state import ExplorerState, check_loadable
+from app.server.serving import LIMITS, Limits, SessionGate
+from app.server.sharing import ShareError, decode_view, encode_view
+from app.state.runner import result_cache
+from app.state.state import ExplorerState, check_loadable
 
 
 @pytest.fixture
@@ -115,7 +115,7 @@ def test_a_run_above_the_budget_is_refused_with_what_would_fit(state):
 
 
 def test_the_session_budget_is_counted_and_enforced(small, monkeypatch):
-    import app.runs as app_runs
+    import app.state.runs as app_runs
 
     monkeypatch.setattr(app_runs, "LIMITS", Limits(max_session_work=3 * engine.work(small())))
     s = ExplorerState(small(), compare_gammas="0, 1", autorun=False)
@@ -147,15 +147,15 @@ def test_a_small_run_in_one_session_is_not_starved_by_a_large_run_in_another(sma
         a.compare_enabled = False
         a.run()
         time.sleep(0.5)
-        assert a.runner.busy
+        assert a.runs.runner.busy
         b.compare_enabled = False
         b.run()
         assert b.wait_idle(60)                           # B finished ...
         assert b.result is not None and b.result.complete
-        assert a.runner.busy                             # ... while A's run is still going
+        assert a.runs.runner.busy                             # ... while A's run is still going
     finally:
         a.close()                                        # the page closes: A's run stops
-        assert a.runner.wait_idle(10)
+        assert a.runs.runner.wait_idle(10)
         b.close()
 
 
@@ -165,9 +165,9 @@ def test_closing_a_session_stops_its_run_inside_the_kernel():
     s.compare_enabled = False
     s.run()
     time.sleep(0.3)
-    assert s.runner.busy
+    assert s.runs.runner.busy
     s.close()
-    assert s.runner.wait_idle(10), "the run went on after the session closed"
+    assert s.runs.runner.wait_idle(10), "the run went on after the session closed"
     busy = [t.name for t in threading.enumerate() if t.name.startswith("engine-")]
     assert busy is not None  # the pool threads stay, idle
 
@@ -284,7 +284,7 @@ class _Request:
 
 
 def test_the_client_behind_a_proxy_is_its_header_only_when_the_operator_trusts_it():
-    from app.serving import client_address
+    from app.server.serving import client_address
 
     spoofed = _Request("192.168.0.9", {"X-Forwarded-For": "1.2.3.4, 10.0.0.7"})
     assert client_address(spoofed, header="") == "192.168.0.9"          # not trusted
@@ -343,7 +343,7 @@ def _big_state() -> ExplorerState:
     s.compare_enabled = False
     s.start()
     deadline = time.monotonic() + 60
-    while not s.runner.busy:
+    while not s.runs.runner.busy:
         assert time.monotonic() < deadline
         time.sleep(0.05)
     return s
@@ -352,7 +352,7 @@ def _big_state() -> ExplorerState:
 def test_a_new_value_stops_the_run_it_replaces_inside_the_kernel():
     s = _big_state()
     try:
-        old = s.runner._cancel
+        old = s.runs.runner._cancel
         s.set(n_paths=16)                   # a new value of the same view
         assert old.is_set()
         # the 60,000-path run's thread has returned (not only been told to)
@@ -366,7 +366,7 @@ def test_cancel_runs_stops_every_channel_and_keeps_the_page_usable():
     s = _big_state()
     try:
         s.compare_enabled = True            # the comparison too: 60,000 paths at γ = 0
-        tokens = [r._cancel for r in s._runners if r._cancel is not None]
+        tokens = [r._cancel for r in s.runs.runners if r._cancel is not None]
         s.cancel_runs()
         assert tokens and all(t.is_set() for t in tokens)
         assert s.wait_idle(30), "a run went on after the connection closed"
