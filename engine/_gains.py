@@ -24,12 +24,13 @@ def _cached_sare(A: bytes, B: bytes, C: bytes, n: int, m: int):
     return solve_sare(A_, B_, C_)
 
 
-def protocol_gains(scenario: Scenario) -> ProtocolGains:
+def protocol_gains(scenario: Scenario, *, require_sare: bool = False) -> ProtocolGains:
     """P, K = −BᵀP and Γ = PBBᵀP of a scenario (user overrides take precedence).
 
     P solves the SARE AᵀP + PA − PBBᵀP + C̃ᵀPC̃ + I = 0 with C̃ = noise_scale · C. Raises
     :class:`SareError` when it has no stabilizing solution, except for protocol ``"none"``,
-    which needs no gains (P = I, K = 0, Γ = 0 are then used for the read-outs).
+    which needs no gains (P = I, K = 0, Γ = 0 are then used for the read-outs), unless
+    ``require_sare`` (then it raises for every protocol).
     """
     A, B, C = scenario.A, scenario.B, scenario.noise_matrix
     n, m = scenario.n_states, scenario.n_inputs
@@ -43,7 +44,7 @@ def protocol_gains(scenario: Scenario) -> ProtocolGains:
                                     np.ascontiguousarray(B, float).tobytes(),
                                     np.ascontiguousarray(C, float).tobytes(), n, m)
         except SareError:
-            if scenario.protocol != "none":
+            if require_sare or scenario.protocol != "none":
                 raise
             return ProtocolGains(P=np.eye(n), K=np.zeros((m, n)), Gamma=np.zeros((n, n)),
                                  sare_residual=None, from_sare=False)

@@ -118,7 +118,8 @@ def check_theorems(scenario: Scenario, graph: GraphAnalysis | None = None) -> Th
     """
     graph = graph if graph is not None else analyze_graph(scenario.adjacency)
     try:
-        gains = protocol_gains(scenario.replace(protocol="unified"))
+        # the SARE's verdict whatever the protocol, without re-validating a copy of it
+        gains = protocol_gains(scenario, require_sare=True)
         sare_ok, sare_message = True, (
             f"SARE solved (relative residual {gains.sare_residual:.1e})"
             if gains.sare_residual is not None else "P supplied by the user")

@@ -165,11 +165,14 @@ class Controls(pn.viewable.Viewer):
                                                   value=getattr(sc, name),
                                                   css_classes=[f"input-{name}"],
                                                   sizing_mode="stretch_width")
+        #: the matrix each box was last found to show: a slider move parses no box
+        self._shown_matrix: dict[str, np.ndarray] = {}
         for name, label in MATRICES.items():
             self.inputs[name] = pn.widgets.TextInput(label=label,
                                                      value=format_matrix(getattr(sc, name)),
                                                      css_classes=[f"matrix-{name}"],
                                                      sizing_mode="stretch_width")
+            self._shown_matrix[name] = getattr(sc, name)
         for name, label in STARTS.items():
             self.inputs[name] = pn.widgets.TextInput(label=label, value=field_value(sc, name),
                                                      css_classes=[f"input-{name}"],
@@ -285,12 +288,15 @@ class Controls(pn.viewable.Viewer):
                 continue  # keep what the user typed beside its message
             if name in MATRICES:
                 M = getattr(sc, name)
+                if np.array_equal(self._shown_matrix[name], M):
+                    continue  # the box shows this matrix already (n ≤ 20: a cheap compare)
                 try:
                     same = np.array_equal(parse_matrix(w.value, name), M)
                 except ValueError:
                     same = False
                 if not same:
                     w.value = format_matrix(M)
+                self._shown_matrix[name] = M
             elif w.value != field_value(sc, name):
                 w.value = field_value(sc, name)
         proto = engine.PROTOCOLS[sc.protocol]
