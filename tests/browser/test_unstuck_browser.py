@@ -20,19 +20,21 @@ def _plots_look(page) -> list[str]:
 
 
 def test_the_plots_come_back_after_a_failed_run(page, app_server):
+    # waits of 120 s: each step is a page redraw and a SARE check, which took over 30 s in a
+    # CI run on a loaded 2-core machine (it takes about 5 s on a quiet one)
     app = open_app(page, app_server)
     assert _plots_look(page) == ["1", "none"]
     page.locator(".preset-noise_too_strong button").click()
-    app.wait(lambda: app.state.preset_key == "noise_too_strong", "the preset", 20)
-    app.wait(lambda: page.locator(".stale-results").is_visible(), "the stale banner", 30)
+    app.wait(lambda: app.state.preset_key == "noise_too_strong", "the preset", 120)
+    app.wait(lambda: page.locator(".stale-results").is_visible(), "the stale banner", 120)
     opacity, filt = _plots_look(page)
     assert float(opacity) < 0.5 and "grayscale" in filt  # dimmed while they are not current
     page.locator(".preset-step_too_large button").click()
-    app.wait(lambda: app.state.preset_key == "step_too_large", "the next preset", 20)
+    app.wait(lambda: app.state.preset_key == "step_too_large", "the next preset", 120)
     app.wait_idle()
-    app.wait(lambda: not page.locator(".stale-results").is_visible(), "the banner gone", 20)
+    app.wait(lambda: not page.locator(".stale-results").is_visible(), "the banner gone", 120)
     app.wait(lambda: _plots_look(page) == ["1", "none"],
-             f"the plots shown in full again (they look {_plots_look(page)})", 10)
+             f"the plots shown in full again (they look {_plots_look(page)})", 120)
     assert app.errors() == []
 
 
