@@ -10,6 +10,7 @@ import numpy as np
 
 from . import kernels
 from ._workers import split_over_workers
+from .kernels.bundles import Extremes, Window, WindowOut
 from .result import QUANTILE_LEVELS
 
 #: Quantile histograms: a quarter octave per bin, [2^e·(1 + k/4), 2^e·(1 + (k+1)/4)), found
@@ -64,8 +65,9 @@ def _quantiles_from_histogram(hist: np.ndarray, n_used: int, low: np.ndarray,
         return out
     levels = np.asarray(QUANTILE_LEVELS, dtype=float)
     first, stop = (0, R) if records is None else records
+    extremes = Extremes(low, high)
     split_over_workers(first, stop, threads, min_share=50, work=lambda lo, hi:
-                        kernels.histogram_quantiles(hist, n_used, levels, _EDGES, low, high,
+                        kernels.histogram_quantiles(hist, n_used, levels, _EDGES, extremes,
                                                      HIST_KEY0, HIST_SHIFT, lo, hi, out))
     return out
 
@@ -201,10 +203,11 @@ class _FineQuantiles:
         fine, width = np.empty(shape), np.empty(shape)
         inside = np.zeros(shape, dtype=bool)
         levels = np.asarray(QUANTILE_LEVELS, dtype=float)
+        window = Window(self.key_low, self.shift)
+        extremes, result = Extremes(low, high), WindowOut(fine, width, inside)
         split_over_workers(0, shape[1], threads, min_share=50, work=lambda lo, hi:
-                            kernels.window_quantiles(self.counts, n_used, levels,
-                                                      self.key_low, self.shift, low, high,
-                                                      lo, hi, fine, width, inside))
+                            kernels.window_quantiles(self.counts, n_used, levels, window,
+                                                      extremes, lo, hi, result))
         width = np.where(inside & (width >= 0.0), width, HIST_WIDTH)
         # the quarter-octave quantiles only of the records where a level left the window
         outside = np.flatnonzero(~inside.all(axis=(0, 2)))

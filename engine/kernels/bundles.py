@@ -151,3 +151,30 @@ class Tally(NamedTuple):
     rec_comp: np.ndarray
     agent_sum: np.ndarray
     lane_tmp: np.ndarray
+
+
+# The quantile passes (:mod:`engine.kernels.passes`) take the same few arrays in bundles.
+
+
+class Extremes(NamedTuple):
+    """The exact minimum and maximum (R, q) of the recorded values (quantiles are clamped)."""
+
+    low: np.ndarray
+    high: np.ndarray
+
+
+class Window(NamedTuple):
+    """A window histogram's lowest order key and bin width as a shift, per record and quantity
+    (R, q) int64 (see :func:`engine.kernels.passes.accumulate_window_histogram`)."""
+
+    key_low: np.ndarray
+    shift: np.ndarray
+
+
+class WindowOut(NamedTuple):
+    """Window quantiles (levels, R, q), each bin's width in decades, and whether the level
+    fell inside the window (``values`` is not set where it did not)."""
+
+    values: np.ndarray
+    width: np.ndarray
+    inside: np.ndarray

@@ -144,14 +144,16 @@ def merge_top_values(traces, ok, first_record, last_record, top):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def histogram_quantiles(hist, n_used, levels, edges, low, high, key0, shift, first_record,
+def histogram_quantiles(hist, n_used, levels, edges, extremes, key0, shift, first_record,
                         last_record, out):
     """Quantiles ``out`` (len(levels), R, q) of the histograms ``hist`` (R, q, bins) of
     ``n_used`` values, records [first, last): for level ℓ (ascending) the first bin whose
     cumulative count reaches ℓ·n_used, interpolated geometrically between its ``edges`` by
-    the share of the count it still needs, clamped to the exact ``low``/``high`` (R, q).
-    The scan starts at the bin of ``low`` (none below it holds a value)."""
+    the share of the count it still needs, clamped to the exact ``extremes`` (a
+    :class:`~engine.kernels.bundles.Extremes`). The scan starts at the bin of the minimum
+    (none below it holds a value)."""
     _, q, n_bins = hist.shape
+    low, high = extremes.low, extremes.high
     low_bits = low.view(np.int64)
     for r in range(first_record, last_record):
         for j in range(q):
@@ -207,16 +209,20 @@ def accumulate_window_histogram(traces, ok, first_record, last_record, key_low, 
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def window_quantiles(counts, n_used, levels, key_low, shift, low, high, first_record,
-                     last_record, out, width, inside):
-    """Quantiles ``out`` (len(levels), R, q) from the window histograms ``counts`` (R, q,
-    W + 2) of :func:`accumulate_window_histogram` over ``n_used`` values, records [first,
-    last): for level ℓ (ascending) the bin where the count reaches ℓ·(n_used − 1) + ½ (the
-    middle of np.quantile's virtual index), interpolated linearly inside it, clamped to the
-    exact ``low``/``high`` (R, q). ``inside`` (same shape, bool) is False where the level
-    falls below or above the window (``out`` is then not set); ``width`` holds the bin's
-    width in decades (−1 for a bin whose lower edge is not positive)."""
+def window_quantiles(counts, n_used, levels, window, extremes, first_record, last_record,
+                     result):
+    """Quantiles ``result.values`` (len(levels), R, q) from the window histograms ``counts``
+    (R, q, W + 2) of :func:`accumulate_window_histogram` over ``n_used`` values, records
+    [first, last), for the ``window`` (a :class:`~engine.kernels.bundles.Window`): for level ℓ
+    (ascending) the bin where the count reaches ℓ·(n_used − 1) + ½ (the middle of
+    np.quantile's virtual index), interpolated linearly inside it, clamped to the exact
+    ``extremes``. ``result.inside`` (same shape, bool) is False where the level falls below or
+    above the window (``values`` is then not set); ``result.width`` holds the bin's width in
+    decades (−1 for a bin whose lower edge is not positive)."""
     _, q, n_bins = counts.shape
+    key_low, shift = window.key_low, window.shift
+    low, high = extremes.low, extremes.high
+    out, width, inside = result.values, result.width, result.inside
     for r in range(first_record, last_record):
         for j in range(q):
             step = np.int64(1) << shift[r, j]

@@ -13,6 +13,7 @@ import pytest
 
 from engine import _quantiles as sim
 from engine import kernels
+from engine.kernels.bundles import Extremes, Window, WindowOut
 from engine.result import QUANTILE_LEVELS
 
 
@@ -51,10 +52,10 @@ def test_fine_quantiles_are_the_window_ones_inside_and_the_coarse_ones_outside(s
     window, width = np.empty(shape), np.empty(shape)
     inside = np.zeros(shape, dtype=bool)
     levels = np.asarray(QUANTILE_LEVELS, dtype=float)
-    kernels.window_quantiles(fine.counts, n_used, levels, fine.key_low, fine.shift, low, high,
-                             0, shape[1], window, width, inside)
+    kernels.window_quantiles(fine.counts, n_used, levels, Window(fine.key_low, fine.shift),
+                             Extremes(low, high), 0, shape[1], WindowOut(window, width, inside))
     coarse = np.full(shape, np.nan)
-    kernels.histogram_quantiles(hist, n_used, levels, sim._bin_edges(), low, high,
+    kernels.histogram_quantiles(hist, n_used, levels, sim._bin_edges(), Extremes(low, high),
                                 sim.HIST_KEY0, sim.HIST_SHIFT, 0, shape[1], coarse)
     expected = np.where(inside, window, coarse)
     expected_width = np.where(inside & (width >= 0.0), width, sim.HIST_WIDTH).max()
