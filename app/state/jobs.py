@@ -20,6 +20,7 @@ from numba.core import event as numba_event
 import engine
 from app.server.serving import LIMITS, Limits
 from app.state.runner import result_cache
+from app.state.scheduler import PREVIEW_WORK, SCHEDULER
 
 log = logging.getLogger(__name__)
 
@@ -297,12 +298,14 @@ def run_to_end(scenario, cancel, emit=None, owner=None, interval: float = PARTIA
     nothing new to draw, :class:`Working` notices say what goes on (kernels compiling, the
     seconds run so far).
 
-    Large runs take the engine's background-priority threads; a run still going after the
+    Every batch is one slice of :data:`~app.state.scheduler.SCHEDULER` (``owner``'s queue;
+    a run of at most ``PREVIEW_WORK`` goes first). Large runs take the engine's
+    background-priority threads; a run still going after the
     server's time limit (counted once the kernels are ready; ``deadline``, when one job makes
     several runs) is stopped (its last partial result is emitted) with ``RunTimeLimit``, whose
     message counts the paths of ``of`` (the scenario asked for; default ``scenario``).
     """
-    cached = result_cache.get(scenario, owner)
+    cached = result_cache.lookup(scenario, owner)
     if cached is not None:
         if emit is not None:
             emit(cached)
@@ -317,9 +320,17 @@ def run_to_end(scenario, cancel, emit=None, owner=None, interval: float = PARTIA
     ticker = _Ticker(of, emit) if emit is not None else None
     priority = "background" if engine.work(scenario) > INTERACTIVE_WORK else "normal"
 
+    urgent = engine.work(scenario) <= PREVIEW_WORK
+    page = owner if owner is not None else cancel
+    runs = engine.simulate_iter(scenario, cancel=cancel, priority=priority,
+                                max_work=LIMITS.max_run_work)
     try:
-        for partial in engine.simulate_iter(scenario, cancel=cancel, priority=priority,
-                                            max_work=LIMITS.max_run_work):
+        while True:
+            # one batch per slice; cancelled while waiting: the batch stops at its first step
+            with SCHEDULER.slice(page, cancel, urgent):
+                partial = next(runs, None)
+            if partial is None:
+                break
             last = partial
             now = time.monotonic()
             final = partial.complete or partial.cancelled
@@ -331,6 +342,7 @@ def run_to_end(scenario, cancel, emit=None, owner=None, interval: float = PARTIA
                 if ticker is not None:
                     ticker.emitted(partial.progress)
     finally:
+        runs.close()
         if own:
             deadline.close()
         if ticker is not None:

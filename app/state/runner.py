@@ -68,6 +68,7 @@ class ResultCache:
         self._bytes = 0
         self._lock = threading.Lock()
         self._served: dict[object, weakref.WeakSet] = {}  # owner -> results it got from here
+        self.hits = self.misses = 0
 
     @property
     def nbytes(self) -> int:
@@ -77,6 +78,34 @@ class ResultCache:
     def __len__(self) -> int:
         with self._lock:
             return len(self._items)
+
+    def lookup(self, key, owner=None):
+        """:meth:`get`, counted in :attr:`hits` / :attr:`misses` (a run asking for its result:
+        the cache's hit rate, logged every :data:`LOG_EVERY` lookups)."""
+        value = self.get(key, owner)
+        with self._lock:
+            if value is None:
+                self.misses += 1
+            else:
+                self.hits += 1
+            lookups = self.hits + self.misses
+        if lookups % LOG_EVERY == 0:
+            log.info("result cache: %s", self.describe())
+        return value
+
+    @property
+    def hit_rate(self) -> float:
+        """Hits per counted lookup (NaN before the first)."""
+        with self._lock:
+            lookups = self.hits + self.misses
+            return self.hits / lookups if lookups else float("nan")
+
+    def describe(self) -> str:
+        with self._lock:
+            hits, lookups = self.hits, self.hits + self.misses
+            entries, mb = len(self._items), self._bytes / 1e6
+        rate = f"{100 * hits / lookups:.0f} %" if lookups else "n/a"
+        return f"{hits:,} hits of {lookups:,} lookups ({rate}), {entries} results, {mb:.1f} MB"
 
     def get(self, key, owner=None):
         with self._lock:
@@ -130,7 +159,11 @@ class ResultCache:
             self._items.clear()
             self._served.clear()
             self._bytes = 0
+            self.hits = self.misses = 0
 
+
+#: The cache's hit rate is logged (INFO) after every this many counted lookups.
+LOG_EVERY = 100
 
 result_cache = ResultCache(LIMITS.cache_mb * 1e6)
 

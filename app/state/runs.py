@@ -30,6 +30,7 @@ from app.state.jobs import (
     simulation_job,
 )
 from app.state.runner import Runner, result_cache
+from app.state.scheduler import PREVIEW_WORK, SCHEDULER
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +39,7 @@ __all__ = ["LIVE_WORK", "Runs"]
 #: The coarse ensemble: at most this many agent-path-steps, the first paths of the full run
 #: (path p's noise depends only on (seed, p)). While a slider is dragged only it runs, for
 #: each position under the thumb; a settled change runs it first, then every path.
-LIVE_WORK = 1e6
+LIVE_WORK = PREVIEW_WORK
 
 
 class Runs:
@@ -376,6 +377,8 @@ class Runs:
         with param.discard_events(self._state):  # the page is gone: nothing to redraw
             self._state.param.update(result=None, comparison={}, comparison_fits={})
         result_cache.release(self._owner)
+        SCHEDULER.forget(self._owner)
+        log.info("page closed; result cache: %s", result_cache.describe())
         release_memory()
 
     def set_schedule(self, schedule: Callable | None) -> None:
