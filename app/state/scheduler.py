@@ -60,6 +60,13 @@ class Scheduler:
         with self._cond:
             return len(self._waiting)
 
+    def since(self, count: int) -> list[tuple[object, bool]]:
+        """``(page, urgent)`` of the slices handed out after the first ``count`` (compare
+        with an earlier :attr:`slices`), oldest first, as far as :attr:`handed` reaches."""
+        with self._cond:
+            newer = self.slices - count
+            return list(self.handed)[-newer:] if newer > 0 else []
+
     def _pick(self) -> _Ticket:
         return min(self._waiting, key=lambda t: (not t.urgent, self._served.get(t.page, 0),
                                                  t.seq))
