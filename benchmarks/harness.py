@@ -17,6 +17,8 @@ Sections (``--only`` takes a name or its number, and may be repeated)::
                    paths at N = 1,000 and 10,000: relative errors, and its cost beside Euler's
    10 firstpage    a fresh clone's cold `make run` to HTTP 200, first page and every preset's
                    first result, the worst event-loop stall of a scripted session, 2nd start
+   11 class        30 simulated students and a lecturer (in-process pages): slider -> result
+                   against a page alone, RSS, the result cache's hit rate; a flood of links
 
 Results of every section are kept in ``benchmarks/results.json`` (generated, not tracked);
 RESULTS.md is rendered from all sections stored there, so ``--only`` refreshes one section
@@ -37,6 +39,8 @@ from typing import Any
 from . import c_loop, report, sections, simd_loop
 from .app_bench import app_benchmark
 from .app_bench import format_report as app_report
+from .class_sim import class_benchmark
+from .class_sim import format_report as class_report
 from .firstpage import firstpage, firstpage_report
 from .large_network import format_report as large_network_report
 from .large_network import large_network_benchmark
@@ -49,7 +53,7 @@ from .sweep_bench import sweep_benchmark
 
 HERE = Path(__file__).resolve().parent
 SECTIONS = ("throughput", "dashboard", "startup", "scaling", "memory", "reliability",
-            "sweep", "app", "large_network", "firstpage")
+            "sweep", "app", "large_network", "firstpage", "class")
 
 
 def _section_name(value: str) -> str:
@@ -171,6 +175,9 @@ def main(argv: list[str] | None = None) -> int:
         elif name == "firstpage":
             res = firstpage(args.quick, _log)
             _log("\n" + firstpage_report(res) + "\n")
+        elif name == "class":
+            res = class_benchmark(args.quick, _log)
+            _log("\n" + class_report(res) + "\n")
         else:
             ok, msg = sections.engine_status()
             res = (memory(cfg.memory_paths, cfg.memory_steps, args.quick or

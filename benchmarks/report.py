@@ -344,4 +344,13 @@ def results_markdown(data: dict[str, Any]) -> str:
                 "sweep, then a second start "
                 "(``benchmarks/firstpage.py``; `python -m benchmarks --only firstpage`).", "",
                 firstpage_report(s), ""]
+    if "class" in secs:
+        from .class_sim import format_report as class_report
+
+        s = secs["class"]
+        out += ["## (11) A class on one server: 30 students, a lecturer, a flood of links", "",
+                _run_line(s, m.get("cores")), "",
+                "In-process pages (the app's state objects and runners, no websocket), one "
+                "scheduler slice per batch (``benchmarks/class_sim.py``; "
+                "`python -m benchmarks --only class`).", "", class_report(s), ""]
     return "\n".join(out).rstrip() + "\n"

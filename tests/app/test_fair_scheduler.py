@@ -163,7 +163,7 @@ def test_page_b_runs_within_one_slice_of_page_a_s_queue_of_large_runs(clean_cach
         # atomic with the history's length), then B: not A's whole queue (2 waiting)
         assert a_before_b <= 1, handed[:b_slices[0] + 1]
         # while B runs, A takes one slice between B's (round robin), not several
-        for first, second in zip(b_slices, b_slices[1:]):
+        for first, second in zip(b_slices, b_slices[1:], strict=False):
             assert second - first <= 2, handed
         _same_numbers(box["result"], engine.simulate(small))
         assert runner_b.wait_idle(1)
