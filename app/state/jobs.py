@@ -327,7 +327,7 @@ def run_to_end(scenario, cancel, emit=None, owner=None, interval: float = PARTIA
     try:
         while True:
             # one batch per slice; cancelled while waiting: the batch stops at its first step
-            with SCHEDULER.slice(page, cancel, urgent):
+            with SCHEDULER.slice(page, cancel, urgent, lane=priority):
                 partial = next(runs, None)
             if partial is None:
                 break

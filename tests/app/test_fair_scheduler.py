@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import engine
-from app.state.jobs import run_to_end, simulation_job
+from app.state.jobs import INTERACTIVE_WORK, run_to_end, simulation_job
 from app.state.runner import Runner, result_cache
 from app.state.scheduler import SCHEDULER, Scheduler
 
@@ -87,7 +87,8 @@ def test_a_preview_goes_before_any_large_slice():
 def test_the_scheduler_records_what_it_handed_out():
     scheduler = Scheduler()
     _queue_then_release(scheduler, [("A", False), ("B", True)])
-    assert list(scheduler.handed) == [("holder", False), ("B", True), ("A", False)]
+    assert list(scheduler.handed) == [("holder", False, "normal"), ("B", True, "normal"),
+                                      ("A", False, "normal")]
     assert scheduler.slices == 3
 
 
@@ -103,7 +104,38 @@ def test_a_run_cancelled_while_it_waits_leaves_the_queue_without_a_slice():
     assert order == [("A", False)] and scheduler.waiting == 0
     release.set()
     holder.join(JOIN)
-    assert [page for page, _ in scheduler.handed] == ["holder"]
+    assert [page for page, *_ in scheduler.handed] == ["holder"]
+
+
+def test_an_interactive_slice_does_not_wait_behind_a_background_one():
+    scheduler = Scheduler()
+    release = threading.Event()
+    got = threading.Event()
+
+    def hold():
+        with scheduler.slice("big", lane="background"):
+            got.set()
+            release.wait(JOIN)
+
+    holder = threading.Thread(target=hold, daemon=True)
+    holder.start()
+    assert got.wait(JOIN)
+    order = []
+    queued = _one_slice(scheduler, "big", order)  # nothing of the normal lane runs: at once
+    queued.join(JOIN)
+    assert order == [("big", True)]
+    order.clear()
+    t = threading.Thread(target=lambda: order.append(
+        scheduler.acquire("other", lane="background")), daemon=True)
+    t.start()
+    _wait_for(lambda: scheduler.waiting == 1, "the second background slice queued")
+    release.set()  # it waited for the lane's slot, and gets it now
+    t.join(JOIN)
+    holder.join(JOIN)
+    assert order == [True]
+    scheduler.release("background")
+    with pytest.raises(ValueError, match="lane"):
+        scheduler.acquire("x", lane="fast")
 
 
 # ---------------------------------------------------------------- real runs through the pool
@@ -130,19 +162,19 @@ def clean_cache():
 
 
 def test_page_b_runs_within_one_slice_of_page_a_s_queue_of_large_runs(clean_cache):
-    """Three large runs of page A take turns; page B's run (two slices or more, not a
-    preview) gets a slice right after A's running one, and its numbers are those of a run
-    alone."""
+    """Three large runs of page A take turns; page B's run (large too: the same lane, and
+    several slices) gets a slice right after A's running one, and its numbers are those of a
+    run alone."""
     big = engine.Scenario(n_paths=20_000, T=10.0, dt=1e-3, seed=3)
-    small = engine.Scenario(n_paths=64, T=10.0, dt=1e-3, seed=5)
-    assert engine.work(small) > 1e6  # not a preview: it waits its turn like any run
+    small = engine.Scenario(n_paths=1_000, T=10.0, dt=1e-3, seed=5)
+    assert engine.work(small) > INTERACTIVE_WORK  # A's lane: it waits its turn like A's runs
     sink_a, sink_b = _Sink(), _Sink()
     runners = [sink_a.runner(f"A{k}") for k in range(3)]
     for k, r in enumerate(runners):
         r.submit(simulation_job(big.replace(seed=10 + k), owner="page-A"))
     try:
         start = SCHEDULER.slices
-        _wait_for(lambda: sum(p == "page-A" for p, _ in SCHEDULER.since(start)) >= 4
+        _wait_for(lambda: sum(p == "page-A" for p, *_ in SCHEDULER.since(start)) >= 4
                   and SCHEDULER.waiting >= 2, "A's three runs queued")
         runner_b = sink_b.runner("B")
         box = {}
@@ -156,9 +188,9 @@ def test_page_b_runs_within_one_slice_of_page_a_s_queue_of_large_runs(clean_cach
         tb.start()
         tb.join(JOIN)
         handed = SCHEDULER.since(before)
-        b_slices = [i for i, (p, _) in enumerate(handed) if p == "page-B"]
+        b_slices = [i for i, (p, *_) in enumerate(handed) if p == "page-B"]
         assert b_slices, handed
-        a_before_b = sum(p == "page-A" for p, _ in handed[:b_slices[0]])
+        a_before_b = sum(p == "page-A" for p, *_ in handed[:b_slices[0]])
         # at most A's slice that was about to be handed as B started (B's setup is not
         # atomic with the history's length), then B: not A's whole queue (2 waiting)
         assert a_before_b <= 1, handed[:b_slices[0] + 1]
@@ -181,7 +213,7 @@ def test_cancel_stops_a_page_s_queued_and_running_work(clean_cache):
     for k, r in enumerate(runners):
         r.submit(simulation_job(big.replace(seed=20 + k), owner="page-C"))
     start = SCHEDULER.slices
-    _wait_for(lambda: sum(p == "page-C" for p, _ in SCHEDULER.since(start)) >= 3
+    _wait_for(lambda: sum(p == "page-C" for p, *_ in SCHEDULER.since(start)) >= 3
               and SCHEDULER.waiting >= 2, "C's runs queued and running")
     for r in runners:
         r.cancel()
