@@ -300,10 +300,11 @@ def run_to_end(scenario, cancel, emit=None, owner=None, interval: float = PARTIA
 
     Every batch is one slice of :data:`~app.state.scheduler.SCHEDULER` (``owner``'s queue;
     a run of at most ``PREVIEW_WORK`` goes first). Large runs take the engine's
-    background-priority threads; a run still going after the
-    server's time limit (counted once the kernels are ready; ``deadline``, when one job makes
-    several runs) is stopped (its last partial result is emitted) with ``RunTimeLimit``, whose
-    message counts the paths of ``of`` (the scenario asked for; default ``scenario``).
+    background-priority threads and the scheduler's background lane; a run still going after
+    the server's time limit (counted once the kernels are ready, waiting for slices included;
+    ``deadline``, when one job makes several runs) is stopped (its last partial result is
+    emitted) with ``RunTimeLimit``, whose message counts the paths of ``of`` (the scenario
+    asked for; default ``scenario``).
     """
     cached = result_cache.lookup(scenario, owner)
     if cached is not None:
@@ -319,7 +320,6 @@ def run_to_end(scenario, cancel, emit=None, owner=None, interval: float = PARTIA
     deadline.start()
     ticker = _Ticker(of, emit) if emit is not None else None
     priority = "background" if engine.work(scenario) > INTERACTIVE_WORK else "normal"
-
     urgent = engine.work(scenario) <= PREVIEW_WORK
     page = owner if owner is not None else cancel
     runs = engine.simulate_iter(scenario, cancel=cancel, priority=priority,
