@@ -11,8 +11,10 @@ from typing import Protocol as TypingProtocol
 import numba
 import numpy as np
 
-#: OS niceness of the background pool's threads: large runs yield the cores to interactive ones.
+#: Nice levels the background pool's threads add to the process's own (at most 19): large
+#: runs yield the cores to interactive ones, also in a server that was started niced.
 BACKGROUND_NICENESS = 10
+MAX_NICENESS = 19
 #: Large runs that progress side by side on the background pool (more wait for a thread).
 BACKGROUND_RUNS = 4
 PRIORITIES = ("normal", "background")
@@ -75,10 +77,19 @@ _POOLS: dict[str, ThreadPoolExecutor] = {}
 _POOL_LOCK = threading.Lock()
 
 
+def background_niceness(current: int) -> int:
+    """The niceness of a background thread of a process at niceness ``current``: relative,
+    since an unprivileged process cannot set a niceness below its own (10 under ``nice -n 15``
+    would be refused, leaving both pools at 15)."""
+    return min(MAX_NICENESS, current + BACKGROUND_NICENESS)
+
+
 def _lower_priority() -> None:
     # per-thread niceness (Linux): the OS scheduler then gives interactive runs the cores first
     try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), BACKGROUND_NICENESS)
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid,
+                       background_niceness(os.getpriority(os.PRIO_PROCESS, tid)))
     except (AttributeError, OSError):  # not Linux, or not permitted: plain sharing then
         pass
 

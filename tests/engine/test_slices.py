@@ -2,6 +2,9 @@
 workers: the app's scheduler) gives the same numbers as a run alone, bit for bit, whatever
 the batch sizes and however the slices of several runs interleave."""
 
+import os
+import threading
+
 import numpy as np
 import pytest
 
@@ -68,3 +71,19 @@ def test_different_slicings_give_the_same_numbers(random_batches):
         results.append(last)
     _assert_same(results[0], results[1])
     _assert_same(results[0], engine.simulate(scenario))
+
+
+
+def test_background_threads_are_niced_below_the_process_even_when_it_is_niced():
+    """A large run yields the cores to interactive ones only if its threads really are of
+    lower priority; a server started with ``nice`` must not leave both pools level."""
+    from engine import _workers
+
+    engine.simulate(engine.Scenario(n_paths=64, T=0.5, dt=1e-2), priority="background")
+    pool = _workers._pool("background")
+    tids = {pool.submit(threading.get_native_id).result() for _ in range(8)}
+    own = os.getpriority(os.PRIO_PROCESS, 0)
+    assert {os.getpriority(os.PRIO_PROCESS, tid) for tid in tids} == {min(19, own + 10)}
+    normal = _workers._pool("normal").submit(threading.get_native_id).result()
+    assert os.getpriority(os.PRIO_PROCESS, normal) == own
+    assert own < 19  # else the test shows nothing: run it from a shell of niceness < 19
