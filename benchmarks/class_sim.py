@@ -12,7 +12,8 @@ coarse preview or the whole result, what is drawn first) and ``full`` (every pat
 * class: 30 students walk one story (each step loaded, then two γ moves on the slider's
   0.1 grid) with think times of 2–8 s, while the lecturer moves γ every 3 s;
 * flood: one client holds 4 pages and replaces one every 3 s by a new link of the largest
-  run the server takes (a fresh seed each, so never cached); another page moves γ.
+  run the server takes (a fresh seed each, so never cached); another page moves γ; then the
+  same with the scheduler's slots unbounded (every slice at once: what the OS alone does).
 
     python -m benchmarks --only class        # --quick: 8 students, shorter
 """
@@ -251,6 +252,16 @@ def class_benchmark(quick: bool, log: Callable[[str], None]) -> dict[str, Any]:
     victim_first, victim_full = _columns(flood["victim"])
     log(f"  flood: victim first {statistics.median(victim_first) * 1e3:.0f} ms, full "
         f"{statistics.median(victim_full) * 1e3:.0f} ms")
+    # the same flood with every slice granted at once: the cores shared by the OS alone
+    slots = SCHEDULER.slots
+    SCHEDULER.slots = 10_000
+    try:
+        unfair = _flood(moves, 0.01, 4, log)
+    finally:
+        SCHEDULER.slots = slots
+    unfair_first, unfair_full = _columns(unfair["victim"])
+    log(f"  flood, no scheduler: victim first {statistics.median(unfair_first) * 1e3:.0f} ms, "
+        f"full {statistics.median(unfair_full) * 1e3:.0f} ms")
     rss.stop()
     return {
         "students": students, "story": STORY, "think_s": [2.0, 8.0],
@@ -266,6 +277,7 @@ def class_benchmark(quick: bool, log: Callable[[str], None]) -> dict[str, Any]:
         "flood": {"first": _summary(victim_first), "full": _summary(victim_full),
                   "links_opened": flood["links_opened"], "pages_held": 4,
                   "largest_work": flood["largest_work"]},
+        "flood_unscheduled": {"first": _summary(unfair_first), "full": _summary(unfair_full)},
     }
 
 
@@ -286,7 +298,9 @@ def format_report(res: dict[str, Any]) -> str:
             res["students_latency"]),
         row("a page alone (before the flood)", res["idle"]),
         row(f"a page while one client floods {res['flood']['pages_held']} pages of the "
-            "largest link", res["flood"]), "",
+            "largest link", res["flood"]),
+        *([row("the same flood, every slice granted at once (the OS shares the cores)",
+               res["flood_unscheduled"])] if "flood_unscheduled" in res else []), "",
         f"- Lecturer among the class / alone, first result (medians): "
         f"{res['lecturer']['first']['median_s'] / res['alone']['first']['median_s']:.2f}×; "
         f"full: {res['lecturer']['full']['median_s'] / res['alone']['full']['median_s']:.2f}×.",
