@@ -240,3 +240,33 @@ def test_a_second_page_s_identical_scenario_is_a_cache_hit(clean_cache):
     # a different seed is another scenario: a miss
     run_to_end(scenario.replace(seed=9), engine.CancelToken(), owner="page-2")
     assert (result_cache.hits, result_cache.misses) == (1, 2)
+
+
+def test_closing_a_page_empties_its_queue(clean_cache):
+    """A page running a large simulation and its γ comparison (two runs in its queue) is
+    closed: both leave the scheduler, and it hands that page no slice afterwards."""
+    from app.state.state import ExplorerState
+
+    big = engine.Scenario(n_paths=20_000, T=10.0, dt=1e-3, seed=31)
+    other = _Sink().runner("other")  # another page keeps the lane busy meanwhile
+    other.submit(simulation_job(big.replace(seed=32), owner="page-other"))
+    state = ExplorerState(big, compare_gammas="0, 0.5, 1", autorun=True)
+    page = id(state)
+    try:
+        start = SCHEDULER.slices
+        _wait_for(lambda: sum(p == page for p, *_ in SCHEDULER.since(start)) >= 2
+                  and state.runs.compare_runner.busy, "the page's runs under way")
+        closed = SCHEDULER.slices
+        state.close()
+        assert state.wait_idle(JOIN)
+        assert all(not r.busy for r in state.runs.runners)
+        # each of its two runs may be handed one slice as the cancel lands (its batch then
+        # stops at the first step), not more
+        after = sum(p == page for p, *_ in SCHEDULER.since(closed))
+        assert after <= 2
+        idle = SCHEDULER.slices
+        other.wait_idle(0.5)  # the other page's run goes on: slices keep being handed out
+        assert not any(p == page for p, *_ in SCHEDULER.since(idle))
+    finally:
+        other.close()
+        assert other.wait_idle(JOIN)
