@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import contextlib
 import os
-import socket
-import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
+
+from _servers import free_port, start_server, stop_server, wait_for_port
+
+__all__ = ["ARTIFACTS", "JS_NODE_XY", "JS_PANE_TEXT", "JS_TOOLS_FOR_MODE", "REPO", "WS_OPEN",
+           "free_port", "open_page", "our_tracebacks", "panel_serve", "readme_image",
+           "start_server", "stop_server", "wait_for", "wait_for_port"]
 
 REPO = Path(__file__).resolve().parents[2]
 #: Screenshots of the browser tests (git-ignored).
@@ -36,50 +39,6 @@ JS_NODE_XY = """(k) => {
   return [box.left + view.frame.x_scale.compute(col('x')[k]),
           box.top + view.frame.y_scale.compute(col('y')[k])];
 }"""
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def wait_for_port(port: int, timeout: float = 60.0) -> None:
-    """Block until something accepts connections on 127.0.0.1:``port``."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
-            return
-        except OSError:
-            time.sleep(0.1)
-    raise TimeoutError(f"nothing listens on port {port} after {timeout:.0f} s")
-
-
-def start_server(cmd: list[str], **kwargs) -> subprocess.Popen:
-    """Start a server whose output (stdout and stderr) goes to a temporary file, read back by
-    :func:`stop_server`. Not a pipe: nobody reads a pipe while the test runs, and once a loaded
-    server has logged 64 KiB (its event-loop stall warnings carry stacks) its next log call
-    blocks and the server hangs."""
-    log = tempfile.TemporaryFile(mode="w+", encoding="utf-8")
-    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True, **kwargs)
-    proc.log_file = log
-    return proc
-
-
-def stop_server(proc: subprocess.Popen) -> str:
-    """Terminate a server started by :func:`start_server` (killed if it does not stop); its
-    log."""
-    proc.terminate()
-    try:
-        proc.wait(timeout=20)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-    with proc.log_file as log:
-        log.seek(0)
-        return log.read()
 
 
 @contextlib.contextmanager

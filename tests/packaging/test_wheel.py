@@ -13,17 +13,16 @@ import functools
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import sysconfig
 import tempfile
-import time
 import urllib.request
 import venv
 from pathlib import Path
 
 import pytest
+from _servers import free_port, start_server, stop_server, wait_for_port
 
 pytestmark = pytest.mark.slow
 
@@ -113,24 +112,6 @@ def test_installed_app_reads_its_assets_from_the_install(installed):
     assert out["stories"] == sorted(json.loads((ASSETS / "stories.json").read_text())["stories"])
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def _wait_for_port(proc: subprocess.Popen, port: int) -> None:
-    deadline = time.monotonic() + SERVE_TIMEOUT
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, "the server exited"
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
-            return
-        except OSError:
-            time.sleep(0.5)
-    raise TimeoutError(f"nothing listens on port {port} after {SERVE_TIMEOUT:.0f} s")
-
-
 def _strings(obj) -> set[str]:
     """Every string in a JSON document (a button's label, a select's options ...)."""
     if isinstance(obj, str):
@@ -144,18 +125,15 @@ def test_served_page_has_its_css_and_presets(installed, monkeypatch):
     from bokeh.protocol.messages.pull_doc_reply import pull_doc_reply
 
     app_dir = installed["site"] / "app"
-    port = _free_port()
+    port = free_port()
     origin = f"127.0.0.1:{port}"
     cmd = [installed["python"], "-m", "panel", "serve", app_dir, "--port", port, "--address",
            "127.0.0.1", "--allow-websocket-origin", origin, "--static-dirs",
            f"assets={app_dir / '_assets'}"]
-    # its log in a file, not a pipe: unread, a pipe fills at 64 KiB and blocks the server
-    log = tempfile.TemporaryFile(mode="w+", encoding="utf-8")
-    proc = subprocess.Popen([str(c) for c in cmd], cwd=installed["tmp"], env=ENV,
-                            stdout=log, stderr=subprocess.STDOUT, text=True)
+    proc = start_server(cmd, cwd=installed["tmp"], env=ENV)
     failure = None
     try:
-        _wait_for_port(proc, port)
+        wait_for_port(port, timeout=SERVE_TIMEOUT, proc=proc, poll=0.5)
         base = f"http://{origin}"
         # the first answer waits for the server's warm-up (a cold compile) on its event loop
         with urllib.request.urlopen(f"{base}/assets/style.css", timeout=SERVE_TIMEOUT) as r:
@@ -183,14 +161,6 @@ def test_served_page_has_its_css_and_presets(installed, monkeypatch):
     except (Exception, pytest.fail.Exception) as exc:
         failure = exc  # reported with the server's log
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        with log:
-            log.seek(0)
-            out = log.read()
+        out = stop_server(proc, timeout=30)
     assert failure is None, f"{failure!r}\n--- server log ---\n{out[-4000:]}"
     assert "Traceback" not in out, out[-4000:]
