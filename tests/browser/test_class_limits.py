@@ -127,8 +127,9 @@ def test_one_client_at_its_cap_does_not_lock_out_another(browser):
 
 
 def test_an_idle_page_is_told_and_gives_its_place_to_the_next(browser):
-    # 90 s: more than a page takes to render on a loaded machine (it sends nothing meanwhile)
-    with _serve(idle_minutes=1.5, max_sessions=1, pages_per_minute=1000) as port:
+    # 30 s (checked every 7.5 s). A render slower than that on a loaded machine still passes:
+    # the page has its document (pulled at the websocket's open) and shows the notice after it
+    with _serve(idle_minutes=0.5, max_sessions=1, pages_per_minute=1000) as port:
         first, console = _open_as(browser, port, None)
         try:
             assert _refusal(first) == ""
