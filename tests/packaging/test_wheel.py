@@ -28,7 +28,7 @@ pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[2]
 ASSETS = REPO / "assets"
-#: s: the fresh install's numba cache is cold; the server compiles every scheme before answering
+#: s: a kernel variant the suite has not compiled yet is compiled by the server before it answers
 SERVE_TIMEOUT = 900.0
 #: every file the app reads from assets/ at run time (the README's pictures stay out)
 ASSET_GLOBS = ("*.css", "*.json", "presets/*.json")
@@ -80,7 +80,25 @@ def _install(tmp: Path) -> dict:
     (site / "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     _run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "-q",
           "--target", site, wheel], cwd=tmp)
+    _reuse_numba_cache(site)
     return {"tmp": tmp, "python": python, "site": site, "wheel": wheel}
+
+
+def _reuse_numba_cache(site: Path) -> None:
+    """Give the installed engine the kernels the suite has compiled already (numba's cache
+    beside each source, valid while the source's mtime and size match): the served page then
+    loads them instead of compiling every variant once more. A compile from nothing is
+    tests/app/test_warm.py's and tests/security/test_engine_inputs.py's to check."""
+    for cached in (REPO / "engine").rglob("__pycache__/*.nb[ic]"):
+        target = site / cached.relative_to(REPO)
+        if target.parent.parent.is_dir():
+            target.parent.mkdir(exist_ok=True)
+            shutil.copy2(cached, target)
+    for source in (REPO / "engine").rglob("*.py"):
+        target = site / source.relative_to(REPO)
+        if target.is_file() and target.read_bytes() == source.read_bytes():
+            stat = source.stat()
+            os.utime(target, ns=(stat.st_atime_ns, stat.st_mtime_ns))
 
 
 def test_wheel_holds_every_module_and_asset(installed):
@@ -135,7 +153,7 @@ def test_served_page_has_its_css_and_presets(installed, monkeypatch):
     try:
         wait_for_port(port, timeout=SERVE_TIMEOUT, proc=proc, poll=0.5)
         base = f"http://{origin}"
-        # the first answer waits for the server's warm-up (a cold compile) on its event loop
+        # the first answer may wait for the server's warm-up (a compile) on its event loop
         with urllib.request.urlopen(f"{base}/assets/style.css", timeout=SERVE_TIMEOUT) as r:
             assert r.read().decode() == (ASSETS / "style.css").read_text()
         with urllib.request.urlopen(f"{base}/app", timeout=SERVE_TIMEOUT) as r:
