@@ -13,23 +13,22 @@ import functools
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import sysconfig
 import tempfile
-import time
 import urllib.request
 import venv
 from pathlib import Path
 
 import pytest
+from _servers import free_port, start_server, stop_server, wait_for_port
 
 pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[2]
 ASSETS = REPO / "assets"
-#: s: the fresh install's numba cache is cold; the server compiles every scheme before answering
+#: s: a kernel variant the suite has not compiled yet is compiled by the server before it answers
 SERVE_TIMEOUT = 900.0
 #: every file the app reads from assets/ at run time (the README's pictures stay out)
 ASSET_GLOBS = ("*.css", "*.json", "presets/*.json")
@@ -81,7 +80,25 @@ def _install(tmp: Path) -> dict:
     (site / "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     _run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "-q",
           "--target", site, wheel], cwd=tmp)
+    _reuse_numba_cache(site)
     return {"tmp": tmp, "python": python, "site": site, "wheel": wheel}
+
+
+def _reuse_numba_cache(site: Path) -> None:
+    """Give the installed engine the kernels the suite has compiled already (numba's cache
+    beside each source, valid while the source's mtime and size match): the served page then
+    loads them instead of compiling every variant once more. A compile from nothing is
+    tests/app/test_warm.py's and tests/security/test_engine_inputs.py's to check."""
+    for cached in (REPO / "engine").rglob("__pycache__/*.nb[ic]"):
+        target = site / cached.relative_to(REPO)
+        if target.parent.parent.is_dir():
+            target.parent.mkdir(exist_ok=True)
+            shutil.copy2(cached, target)
+    for source in (REPO / "engine").rglob("*.py"):
+        target = site / source.relative_to(REPO)
+        if target.is_file() and target.read_bytes() == source.read_bytes():
+            stat = source.stat()
+            os.utime(target, ns=(stat.st_atime_ns, stat.st_mtime_ns))
 
 
 def test_wheel_holds_every_module_and_asset(installed):
@@ -113,24 +130,6 @@ def test_installed_app_reads_its_assets_from_the_install(installed):
     assert out["stories"] == sorted(json.loads((ASSETS / "stories.json").read_text())["stories"])
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def _wait_for_port(proc: subprocess.Popen, port: int) -> None:
-    deadline = time.monotonic() + SERVE_TIMEOUT
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, "the server exited"
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
-            return
-        except OSError:
-            time.sleep(0.5)
-    raise TimeoutError(f"nothing listens on port {port} after {SERVE_TIMEOUT:.0f} s")
-
-
 def _strings(obj) -> set[str]:
     """Every string in a JSON document (a button's label, a select's options ...)."""
     if isinstance(obj, str):
@@ -144,20 +143,17 @@ def test_served_page_has_its_css_and_presets(installed, monkeypatch):
     from bokeh.protocol.messages.pull_doc_reply import pull_doc_reply
 
     app_dir = installed["site"] / "app"
-    port = _free_port()
+    port = free_port()
     origin = f"127.0.0.1:{port}"
     cmd = [installed["python"], "-m", "panel", "serve", app_dir, "--port", port, "--address",
            "127.0.0.1", "--allow-websocket-origin", origin, "--static-dirs",
            f"assets={app_dir / '_assets'}"]
-    # its log in a file, not a pipe: unread, a pipe fills at 64 KiB and blocks the server
-    log = tempfile.TemporaryFile(mode="w+", encoding="utf-8")
-    proc = subprocess.Popen([str(c) for c in cmd], cwd=installed["tmp"], env=ENV,
-                            stdout=log, stderr=subprocess.STDOUT, text=True)
+    proc = start_server(cmd, cwd=installed["tmp"], env=ENV)
     failure = None
     try:
-        _wait_for_port(proc, port)
+        wait_for_port(port, timeout=SERVE_TIMEOUT, proc=proc, poll=0.5)
         base = f"http://{origin}"
-        # the first answer waits for the server's warm-up (a cold compile) on its event loop
+        # the first answer may wait for the server's warm-up (a compile) on its event loop
         with urllib.request.urlopen(f"{base}/assets/style.css", timeout=SERVE_TIMEOUT) as r:
             assert r.read().decode() == (ASSETS / "style.css").read_text()
         with urllib.request.urlopen(f"{base}/app", timeout=SERVE_TIMEOUT) as r:
@@ -183,14 +179,6 @@ def test_served_page_has_its_css_and_presets(installed, monkeypatch):
     except (Exception, pytest.fail.Exception) as exc:
         failure = exc  # reported with the server's log
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        with log:
-            log.seek(0)
-            out = log.read()
+        out = stop_server(proc, timeout=30)
     assert failure is None, f"{failure!r}\n--- server log ---\n{out[-4000:]}"
     assert "Traceback" not in out, out[-4000:]
