@@ -99,6 +99,31 @@ def drag_rate(url: str, handle_css: str, source_name: str, info_name: str,
     return {"url": url, **res}
 
 
+def profiled(url: str, handle_css: str, source_name: str, info_name: str,
+             value_column: str, n: int = 8, seconds: float = 3.0, *,
+             load_timeout_s: float = 180.0, top: int = 15) -> dict[str, Any]:
+    """Where the browser's time goes, in one page: ``n`` key steps with the long tasks of
+    each (``long_ms``: their sum from keydown to the quiet after; ``longest_ms``) and the JS
+    profiler's ``top`` entries by self time (``profile``); then one ``seconds`` drag with
+    its long tasks (``drag_long_ms``, each task) and the drag's counts (``drag``)."""
+    with _page() as page:
+        handle = probes.open_probe(page, url, handle_css, source_name, info_name, value_column,
+                                   timeout_ms=load_timeout_s * 1000)
+        steps = probes.profiled_steps(page, handle, source_name, n, top=top)
+        probes.install_longtasks(page)
+        res = probes.drag(page, handle, source_name, seconds)
+        drag_tasks = probes.long_tasks_between(page, res["t_down"], res["t_up"])
+    for key in ("plotted_values", "thumb_values"):
+        res.pop(key)
+    per_update = [d / max(res["source_changes"], 1) for d in [sum(drag_tasks)]]
+    return {"url": url, "paint_ms": probes.summarize([s["paint_ms"] for s in steps["samples"]]),
+            "long_ms": probes.summarize(steps["long_ms"]),
+            "longest_ms": probes.summarize(steps["longest_ms"]),
+            "profile": steps["profile"], "drag": res,
+            "drag_long_ms": probes.summarize(drag_tasks),
+            "drag_long_ms_per_update": per_update[0]}
+
+
 def trivial_round_trip(n: int = 30) -> dict[str, Any]:
     """``slider_to_plot`` against the trivial app (served here, in this process)."""
     with probes.serve_trivial() as url:

@@ -192,6 +192,7 @@ class ResultsPanel(pn.viewable.Viewer):
         if figs.errors_paths.text != paths_txt:
             figs.errors_paths.text = paths_txt
         self._set_errors_caption()
+        figs.fit_y_ranges()
 
     def _guaranteed_delta(self, scenario) -> float | None:
         s = self.state
@@ -221,6 +222,7 @@ class ResultsPanel(pn.viewable.Viewer):
         assign(self.figs.error_totals, plot_trust.error_main_lines(res, median=median))
         assign(self.figs.error_means, plot_trust.error_mean_lines(res) if median else
                plots.empty_lines(("component",)))
+        self.figs.fit_y_ranges()
 
     def _show_heavy_note(self, res, findings) -> None:
         # The note is an HTML pane: each change re-lays out the plots around it. So it is
@@ -249,6 +251,7 @@ class ResultsPanel(pn.viewable.Viewer):
                plot_trust.exact_error_lines(exact["t"], exact["component_error"]) if key is not None
                else plots.empty_lines(("component",)))
         self._set_errors_caption()
+        self.figs.fit_y_ranges()
 
     @callback
     def _on_exact(self, *events) -> None:

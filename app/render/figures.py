@@ -121,6 +121,8 @@ class TimeFigures:
         self.x_range = Range1d(0.0, 10.0, reset_start=0.0, reset_end=10.0)
         self.cursors: list[Span] = []
         self.relative: list[tuple[object, ColumnDataSource, Span]] = []
+        # (figure, the sources its y range fits, log axis): see fit_y_ranges
+        self._y_fits: list[tuple[object, tuple[ColumnDataSource, ...], bool]] = []
 
         # what the plotted data belongs to (set before the plot sources in the same tick)
         self.run_info = _source("run_info", {"gamma": [], "noise_scale": [], "mu": [],
@@ -134,7 +136,10 @@ class TimeFigures:
         self.gain_sample = _source("gain_sample", plots.empty_lines(("agent",)))
         f = make_figure(y_label="cᵢ(t)", x_range=self.x_range, name="gains_figure",
                         webgl=False, height=HEIGHT + 24)
+        f.y_range = Range1d(0.0, 1.0)
         self.gain_ci = _source("gain_ci", plots.empty_band())
+        self._y_fits.append((f, (self.gain_band, self.gain_ci, self.gain_mean,
+                                 self.gain_sample), False))
         f.patches("xs", "ys", source=self.gain_band, fill_color="color", fill_alpha=0.15,
                   line_alpha=0.0, legend_label="10–90 % of paths")
         self.gain_ci_renderer = _ci_patches(f, self.gain_ci)
@@ -171,8 +176,8 @@ class TimeFigures:
         f.patches("xs", "ys", source=self.error_band, fill_color="color", fill_alpha=0.12,
                   line_alpha=0.0, legend_label="10–90 % of paths")
         self.error_ci_renderer = _ci_patches(f, self.error_ci)
-        agents_r = f.multi_line("xs", "ys", source=self.error_agents, line_color="color",
-                                line_width=1, line_alpha=0.55, line_dash="dash")
+        f.multi_line("xs", "ys", source=self.error_agents, line_color="color", line_width=1,
+                     line_alpha=0.55, line_dash="dash")
         means_r = f.multi_line("xs", "ys", source=self.error_means, line_color="color",
                                line_width=1.5, line_dash="dashed")
         tot_r = f.multi_line("xs", "ys", source=self.error_totals, line_color="color",
@@ -189,8 +194,9 @@ class TimeFigures:
         # An interval of a mean of squares may reach 0 (-∞ on this axis, drawn at LOG_FLOOR),
         # and one agent's error may start near 0 (an agent that starts where agent 0 does:
         # 1e-33 set the axis): the y range follows the sums, the thin lines run off the bottom.
-        f.y_range.renderers = [r for r in f.renderers if r not in (self.error_ci_renderer,
-                                                                   heavy_r, agents_r)]
+        f.y_range = Range1d(1e-3, 1.0)
+        self._y_fits.append((f, (self.error_band, self.error_totals, self.error_means,
+                                 self.error_exact, self.error_rate), True))
         _legend_below(f)  # many entries: below the plot, not over the curves
         f.add_tools(HoverTool(renderers=[tot_r], tooltips=[("", "@label"), ("t", "$x{0.00}"),
                                                            ("value", "$y{0.00e}")],
@@ -205,6 +211,8 @@ class TimeFigures:
         self.effort_lines = _source("effort_lines", plots.empty_lines(("agent",)))
         f = make_figure(y_label="|uᵢ(t)|", y_axis_type="log", x_range=self.x_range,
                         name="effort_figure", webgl=False)
+        f.y_range = Range1d(1e-3, 1.0)
+        self._y_fits.append((f, (self.effort_lines,), True))
         f.multi_line("xs", "ys", source=self.effort_lines, line_color="color", line_width=1.5)
         self.effort = f
         self._add_cursor(f)
@@ -267,6 +275,21 @@ class TimeFigures:
         if self.x_range.reset_end != t_end:
             self.x_range.update(start=0.0, end=t_end, reset_start=0.0, reset_end=t_end)
 
+    def fit_y_ranges(self) -> None:
+        """Fit the gains' and errors' y axes to their sources' data (no change, no repaint).
+
+        Set here, in the same document patch as the data, rather than by a DataRange1d in the
+        browser: that fitted itself after the first paint and so painted each update twice.
+        """
+        for fig, sources, log in self._y_fits:
+            bounds = plots.y_bounds([src.data for src in sources], log=log)
+            if bounds is None:
+                continue
+            yr = fig.y_range
+            if (yr.start, yr.end, yr.reset_start, yr.reset_end) != (*bounds, *bounds):
+                yr.update(start=bounds[0], end=bounds[1], reset_start=bounds[0],
+                          reset_end=bounds[1])
+
     def _add_cursor(self, fig) -> None:
         span = _cursor()
         fig.add_layout(span)
@@ -279,8 +302,9 @@ class TimeFigures:
             return False
         # keep the existing ones, add or drop at the end
         while len(self.relative) > n:
-            _fig, _src, span = self.relative.pop()
+            fig, _src, span = self.relative.pop()
             self.cursors.remove(span)
+            self._y_fits = [fit for fit in self._y_fits if fit[0] is not fig]
         while len(self.relative) < n:
             k = len(self.relative)
             src = _source(f"relative_states_x{k + 1}",
@@ -288,6 +312,8 @@ class TimeFigures:
             sub = plots._sub(k + 1)
             fig = make_figure(y_label=f"xᵢ{sub}(t) − x₀{sub}(t)", x_range=self.x_range,
                               name=f"relative_states_figure_x{k + 1}")
+            fig.y_range = Range1d(-1.0, 1.0)
+            self._y_fits.append((fig, (src,), False))
             fig.multi_line("xs", "ys", source=src, line_color="color", line_alpha="alpha",
                            line_width=1.5, line_dash="dash")
             span = _cursor()

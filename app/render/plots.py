@@ -59,6 +59,7 @@ __all__ = [
     "same_data",
     "same_samples",
     "sample_health",
+    "y_bounds",
 ]
 
 # Category10 without the grey, then Dark2: distinguishable on light and dark backgrounds.
@@ -394,6 +395,35 @@ def parse_gamma_list(text: str, max_values: int = 8) -> list[float]:
     if len(values) > max_values:
         raise ValueError(f"At most {max_values} γ values at once, got {len(values)}.")
     return values
+
+
+# --------------------------------------------------------------------------- axes
+def y_bounds(datas: Sequence[dict], log: bool = False,
+             pad: float = 0.05) -> tuple[float, float] | None:
+    """The y range that fits every finite value of the sources' ``ys`` (lists of lines or
+    patches) or ``y`` columns, ``pad`` of its span added on each side (on a log axis in
+    decades, and only positive values above :data:`LOG_FLOOR` count); None if there is none.
+
+    Set from the server with the data, so the browser paints an update once: a DataRange1d
+    repainted each plot a second time once it had fitted itself to the new data.
+    """
+    lo, hi = math.inf, -math.inf
+    for data in datas:
+        cols = data.get("ys", None)
+        cols = cols if cols is not None else [data.get("y", [])]
+        for col in cols:
+            v = np.asarray(col, dtype=float).ravel()
+            v = v[np.isfinite(v) & (v > 10 * LOG_FLOOR)] if log else v[np.isfinite(v)]
+            if v.size:
+                lo, hi = min(lo, float(v.min())), max(hi, float(v.max()))
+    if not lo <= hi:
+        return None
+    if log:
+        a, b = math.log10(lo), math.log10(hi)
+        span = b - a if b > a else 1.0
+        return 10.0 ** (a - pad * span), 10.0 ** (b + pad * span)
+    span = hi - lo if hi > lo else max(abs(hi), 1.0)
+    return lo - pad * span, hi + pad * span
 
 
 # --------------------------------------------------------------------------- summary

@@ -252,7 +252,8 @@ def drag(page, handle, source: str, seconds: float = 3.0, *, tail_ms: float = 30
                 matching.append(c["plotted"])
     thumbs = [t["v"] for t in rec["thumbs"]]
     final_plotted = painted[-1]["plotted"] if painted else None
-    return {"seconds": duration, "source_changes": len(during), "distinct": len(distinct),
+    return {"seconds": duration, "t_down": t_down, "t_up": t_up,
+            "source_changes": len(during), "distinct": len(distinct),
             "distinct_per_s": len(distinct) / duration, "matching": len(matching),
             "matching_per_s": len(matching) / duration,
             "thumb_distinct": len({round(v, 9) for v in thumbs}),
@@ -312,3 +313,95 @@ def serve_trivial() -> Iterator[str]:
         yield f"http://127.0.0.1:{port}/trivial"
     finally:
         server.stop()
+
+
+# -- where the browser's time goes: long tasks and the JS profiler (additive) ---------------
+
+#: Records every long task (> 50 ms on the main thread) in ``window.__lt`` as {t, d} (ms).
+JS_LONGTASKS = """() => {
+  if (window.__lt) { return true; }
+  window.__lt = [];
+  try {
+    new PerformanceObserver((list) => {
+      for (const e of list.getEntries()) { window.__lt.push({t: e.startTime, d: e.duration}); }
+    }).observe({type: 'longtask', buffered: true});
+  } catch (e) { return false; }
+  return true;
+}"""
+
+#: Long tasks that started in [t0, t1] (browser clock, ms).
+JS_LONGTASKS_BETWEEN = """([t0, t1]) => (window.__lt || []).filter((e) => e.t >= t0 && e.t <= t1)"""
+
+
+def install_longtasks(page) -> bool:
+    return bool(page.evaluate(JS_LONGTASKS))
+
+
+def long_tasks_between(page, t0: float, t1: float) -> list[float]:
+    """Durations (ms) of the long tasks that started between ``t0`` and ``t1``."""
+    return [e["d"] for e in page.evaluate(JS_LONGTASKS_BETWEEN, [t0, t1])]
+
+
+def start_profiler(page, interval_us: int = 200):
+    """A CDP session with Chromium's sampling JS profiler running; pass it to ``stop_profiler``."""
+    cdp = page.context.new_cdp_session(page)
+    cdp.send("Profiler.enable")
+    cdp.send("Profiler.setSamplingInterval", {"interval": interval_us})
+    cdp.send("Profiler.start")
+    return cdp
+
+
+def stop_profiler(cdp, top: int = 15) -> list[dict[str, Any]]:
+    """Stop the profiler; its ``top`` entries by self time: ``function``, ``where``
+    (file:line), ``self_ms``, ``share`` (of the sampled time, idle excluded)."""
+    prof = cdp.send("Profiler.stop")["profile"]
+    cdp.detach()
+    nodes = {n["id"]: n["callFrame"] for n in prof["nodes"]}
+    parent = {c: n["id"] for n in prof["nodes"] for c in n.get("children", [])}
+
+    def where(cf) -> str:
+        url = (cf.get("url") or "").rsplit("/", 1)[-1].split("?")[0]
+        return f"{url}:{cf.get('lineNumber', -1) + 1}" if url else ""
+
+    def named(node_id) -> str:
+        cf = nodes[node_id]
+        return f"{cf.get('functionName') or '(anonymous)'} {where(cf)}".strip()
+
+    self_us: dict[tuple[str, str], float] = {}
+    for node_id, dt in zip(prof.get("samples", []), prof.get("timeDeltas", []), strict=False):
+        cf = nodes.get(node_id)
+        if cf is None:
+            continue
+        name = cf.get("functionName") or "(anonymous)"
+        # a built-in (no script of its own) is named with the script functions that called it
+        chain, up = [], node_id
+        while up in parent and len(chain) < 3:
+            up = parent[up]
+            if where(nodes[up]):
+                chain.append(named(up))
+        via = where(cf) or " < ".join(chain)
+        self_us[(name, via)] = self_us.get((name, via), 0.0) + max(dt, 0)
+    busy = {k: v for k, v in self_us.items() if k[0] not in ("(idle)", "(program)")}
+    total = sum(busy.values()) or 1.0
+    rows = sorted(busy.items(), key=lambda kv: -kv[1])[:top]
+    return [{"function": k[0], "where": k[1], "self_ms": round(v / 1e3, 1),
+             "share": round(v / total, 3)} for k, v in rows]
+
+
+def profiled_steps(page, handle, source: str, n: int = 5, *, settle_ms: float = 300,
+                   top: int = 15) -> dict[str, Any]:
+    """``step_latencies`` for ``n`` key steps, with long tasks recorded and the JS profiler
+    running: ``long_ms`` (the sum of the long tasks of each step, from its keydown to the
+    quiet after it), ``longest_ms`` per step, and the profile's ``top`` entries."""
+    install_longtasks(page)
+    cdp = start_profiler(page)
+    per_step, longest, samples = [], [], []
+    for _ in range(n):
+        t0 = page.evaluate("() => performance.now()")
+        samples += step_latencies(page, handle, source, 1, settle_ms=settle_ms)
+        t1 = page.evaluate("() => performance.now()")
+        tasks = long_tasks_between(page, t0, t1)
+        per_step.append(sum(tasks))
+        longest.append(max(tasks, default=0.0))
+    return {"long_ms": per_step, "longest_ms": longest, "samples": samples,
+            "profile": stop_profiler(cdp, top)}
