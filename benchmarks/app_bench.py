@@ -74,14 +74,14 @@ def browser(quick: bool) -> dict[str, Any]:
     from . import app_latency as lat
 
     sys.path.insert(0, str(REPO / "tests" / "browser"))
-    from _support import free_port, stop_server, wait_for_port  # noqa: PLC0415
+    from _support import free_port, start_server, stop_server, wait_for_port  # noqa: PLC0415
 
     port = free_port()
     exe = Path(sys.executable).with_name("panel")
-    server = subprocess.Popen(
+    # stop_server reads back the log of a server started by start_server
+    server = start_server(
         [str(exe), "serve", "app", "--port", str(port), "--address", "127.0.0.1",
-         f"--allow-websocket-origin=127.0.0.1:{port}"], cwd=REPO,
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+         f"--allow-websocket-origin=127.0.0.1:{port}"], cwd=REPO)
     try:
         wait_for_port(port, timeout=120)
         url = f"http://127.0.0.1:{port}/app"
@@ -90,9 +90,16 @@ def browser(quick: bool) -> dict[str, Any]:
         page = lat.slider_to_plot(url, n=n, **lat.DASHBOARD)
         trivial_drag = lat.trivial_drag_rate(3.0)
         drag = lat.drag_rate(url, seconds=3.0, **lat.DASHBOARD)
+        # where the browser's time goes: long tasks and the JS profiler, both pages
+        with lat.probes.serve_trivial() as turl:
+            trivial_prof = lat.profiled(turl, lat.probes.TRIVIAL_HANDLE,
+                                        lat.probes.TRIVIAL_SOURCE, lat.probes.TRIVIAL_SOURCE,
+                                        lat.probes.TRIVIAL_COLUMN, n=5, top=6)
+        prof = lat.profiled(url, n=5, top=10, **lat.DASHBOARD)
     finally:
         stop_server(server)
-    return {"trivial": trivial, "page": page, "trivial_drag": trivial_drag, "drag": drag}
+    return {"trivial": trivial, "page": page, "trivial_drag": trivial_drag, "drag": drag,
+            "trivial_profile": trivial_prof, "profile": prof}
 
 
 def app_benchmark(quick: bool, log) -> dict[str, Any]:
@@ -148,7 +155,39 @@ def format_report(res: dict[str, Any]) -> str:
         f"({'met' if page['median'] <= 200 or diff <= 80 else 'missed'}); ≥ 4 repaints/s "
         f"while dragging ({'met' if drag['distinct_per_s'] >= 4 else 'missed'}).",
     ]
+    if "profile" in b:
+        lines += ["", *_profile_report(b["profile"], b["trivial_profile"])]
     return "\n".join(lines)
+
+
+def _profile_report(prof: dict[str, Any], trivial: dict[str, Any]) -> list[str]:
+    """The browser's long tasks per update and the JS profile's top entries."""
+    def ms(summary: dict[str, Any], key: str = "median") -> str:
+        return f"{summary[key]:.0f} ms" if summary.get("n") else "none"
+
+    lines = [
+        "Long tasks (main-thread tasks over 50 ms, PerformanceObserver), 5 key steps and one "
+        "3 s drag with Chromium's JS profiler running:", "",
+        "| | dashboard | trivial app |", "|---|---|---|",
+        f"| long tasks per key step, summed (median / max) | {ms(prof['long_ms'])} / "
+        f"{ms(prof['long_ms'], 'max')} | {ms(trivial['long_ms'])} / "
+        f"{ms(trivial['long_ms'], 'max')} |",
+        f"| longest task of a key step (median) | {ms(prof['longest_ms'])} | "
+        f"{ms(trivial['longest_ms'])} |",
+        f"| long tasks during the drag: count, median | {prof['drag_long_ms'].get('n', 0)}, "
+        f"{ms(prof['drag_long_ms'])} | {trivial['drag_long_ms'].get('n', 0)}, "
+        f"{ms(trivial['drag_long_ms'])} |",
+        f"| long-task time per plotted update during the drag | "
+        f"{prof['drag_long_ms_per_update']:.0f} ms | "
+        f"{trivial['drag_long_ms_per_update']:.0f} ms |", "",
+        "The dashboard's profile, top entries by self time (a built-in is named with the "
+        "script functions that called it):", "", "| self time | share | function | where |",
+        "|---|---|---|---|"]
+    for row in prof["profile"]:
+        where = row["where"].replace("|", "/")
+        lines.append(f"| {row['self_ms']:.0f} ms | {100 * row['share']:.1f} % | "
+                     f"`{row['function']}` | {where} |")
+    return lines
 
 
 if __name__ == "__main__":
