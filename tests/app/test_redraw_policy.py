@@ -198,3 +198,70 @@ def test_sample_health_is_computed_once_per_result(runs):
     other = dataclasses.replace(full, sample_diverged=diverged)  # a new result: recomputed
     assert not plots.sample_health(other).sound.any()
     assert plots.sample_health(full).sound.all()
+
+
+# -- the y axes come with the data: one paint per update ---------------------------------
+
+def _finite(cols, log=False):
+    v = np.concatenate([np.asarray(c, dtype=float).ravel() for c in cols] or [np.zeros(0)])
+    v = v[np.isfinite(v)]
+    return v[v > 1e-290] if log else v
+
+
+def test_the_time_plots_y_ranges_are_set_with_the_data_and_fit_it(dash, runs):
+    # A DataRange1d fits itself in the browser after the first paint, which repaints the plot:
+    # each update was painted twice. The ranges are Range1d, set from the server.
+    from bokeh.models import Range1d
+
+    _coarse, full = runs
+    dash.state.result = full
+    figs = dash.figs
+    # the errors axis: the sums, their band and the guides; not one agent's thin lines
+    ys = _finite([*figs.error_totals.data["ys"], *figs.error_band.data["ys"],
+                  *figs.error_exact.data["ys"], figs.error_rate.data["y"]], log=True)
+    lo, hi = np.log10(ys.min()), np.log10(ys.max())
+    yr = figs.errors.y_range
+    assert isinstance(yr, Range1d)
+    assert np.log10(yr.start) == pytest.approx(lo - 0.05 * (hi - lo))
+    assert np.log10(yr.end) == pytest.approx(hi + 0.05 * (hi - lo))
+    assert (yr.reset_start, yr.reset_end) == (yr.start, yr.end)
+    agents = _finite(figs.error_agents.data["ys"], log=True)
+    assert agents.min() < yr.start  # an agent's line near 0 does not set the axis
+    # the gains axis: every gain curve, band and interval, linear padding
+    g = _finite([*figs.gain_band.data["ys"], *figs.gain_ci.data["ys"],
+                 *figs.gain_mean.data["ys"], *figs.gain_sample.data["ys"]])
+    span = g.max() - g.min()
+    assert isinstance(figs.gains.y_range, Range1d)
+    assert figs.gains.y_range.start == pytest.approx(g.min() - 0.05 * span)
+    assert figs.gains.y_range.end == pytest.approx(g.max() + 0.05 * span)
+    for fig, src, _c in figs.relative:
+        r = _finite(src.data["ys"])
+        assert isinstance(fig.y_range, Range1d)
+        assert fig.y_range.start < r.min() and r.max() < fig.y_range.end
+    e = _finite(figs.effort_lines.data["ys"], log=True)
+    assert figs.effort.y_range.start < e.min() and e.max() < figs.effort.y_range.end
+
+
+def test_the_same_result_again_moves_no_axis(dash, runs):
+    _coarse, full = runs
+    dash.state.result = full
+    figs = dash.figs
+    moved = []
+    for fig in (figs.errors, figs.gains, figs.effort, *[f for f, _s, _c in figs.relative]):
+        for attr in ("start", "end"):
+            fig.y_range.on_change(attr, lambda a, old, new: moved.append(a))
+    dash.state.result = dataclasses.replace(full)
+    assert moved == []
+
+
+def test_y_bounds_against_hand_computed_ranges():
+    lines = {"xs": [np.arange(3.0)] * 2, "ys": [np.array([1.0, np.nan, 3.0]),
+                                               np.array([-1.0, 2.0, np.inf])]}
+    assert plots.y_bounds([lines]) == pytest.approx((-1.0 - 0.2, 3.0 + 0.2))
+    # log: decades, and the floor that stands for 0 on a log axis does not count
+    band = {"ys": [np.array([plots.LOG_FLOOR, 1e-2, 1e2, -5.0])]}
+    lo, hi = plots.y_bounds([band], log=True)
+    assert (np.log10(lo), np.log10(hi)) == pytest.approx((-2.2, 2.2))
+    assert plots.y_bounds([{"x": [1.0], "y": [4.0]}]) == pytest.approx((3.8, 4.2))
+    assert plots.y_bounds([{"xs": [], "ys": []}, {"x": [], "y": []}]) is None
+    assert plots.y_bounds([{"ys": [np.array([0.0, -1.0])]}], log=True) is None
