@@ -17,7 +17,7 @@ import engine
 from app.components.explain import explain
 from app.components.widgets import alert, callback, html_pane, set_alert
 from app.render import plot_trust, plots
-from app.render.figures import TimeFigures, assign, set_renderer_visible
+from app.render.figures import TimeFigures, assign, hatched, set_renderer_visible
 from app.state.state import ExplorerState
 
 __all__ = ["ResultsPanel"]
@@ -168,14 +168,15 @@ class ResultsPanel(pn.viewable.Viewer):
                 assign(src, plots.relative_state_lines(res, k))
             assign(figs.gain_sample, plots.gain_sample_lines(res))
             assign(figs.effort_lines, plots.effort_lines(res))
+        final = self._is_final(res)
         assign(figs.gain_band, plots.gain_bands(res))
-        assign(figs.gain_ci, plot_trust.gain_ci_bands(res))
+        assign(figs.gain_ci, hatched(plot_trust.gain_ci_bands(res), final))
         assign(figs.gain_mean, plots.gain_mean_lines(res))
         assign(figs.error_band, plots.error_bands(res))
         assign(figs.error_agents, plots.error_agent_lines(res))
         self._draw_error_curves(res)
         findings = plot_trust.heavy_tails(res)
-        assign(figs.error_ci, plot_trust.error_ci_bands(res, findings))
+        assign(figs.error_ci, hatched(plot_trust.error_ci_bands(res, findings), final))
         assign(figs.error_heavy, plot_trust.heavy_stretches(res, findings))
         self._show_heavy_note(res, findings)
         self._draw_exact(res)
@@ -229,12 +230,15 @@ class ResultsPanel(pn.viewable.Viewer):
         # shown once when a partial or coarse result first finds a heavy tail and otherwise
         # changes only with a final result (all paths of the current inputs, or stopped), not
         # with every coarse picture of a drag.
-        s = self.state
-        final = res.cancelled or (res.complete and res.scenario == s.scenario)
+        final = self._is_final(res)
         text = plot_trust.heavy_tail_note(findings)
         if final or (text and not self.heavy_alert.visible):
             set_alert(self.heavy_alert, text)
         self.median_toggle.color = "warning" if findings else "default"
+
+    def _is_final(self, res) -> bool:
+        """All paths of the current inputs, or a stopped run: not a preview or a partial."""
+        return bool(res.cancelled or (res.complete and res.scenario == self.state.scenario))
 
     def _draw_exact(self, res=None) -> None:
         res = self.state.result if res is None else res

@@ -22,9 +22,11 @@ from bokeh.plotting import figure
 
 from app.render import plot_trust, plots
 
-__all__ = ["TimeFigures", "assign", "make_figure", "set_renderer_visible"]
+__all__ = ["CI_HATCH", "TimeFigures", "assign", "hatched", "make_figure",
+           "set_renderer_visible"]
 
 TOOLS = "pan,wheel_zoom,box_zoom,reset,save"
+CI_HATCH = "/"
 HEIGHT = 270
 
 
@@ -65,9 +67,10 @@ def _corner_label(fig, name: str) -> Label:
 
 
 def _ci_patches(fig, source: ColumnDataSource):
-    """The 95 % intervals of the means: hatched and outlined, unlike the quantile bands."""
+    """The 95 % intervals of the means: hatched and outlined, unlike the quantile bands
+    (column ``hatch``: a preview's are outlined only, see ``hatched``)."""
     return fig.patches("xs", "ys", source=source, fill_color="color", fill_alpha=0.22,
-                       hatch_pattern="/", hatch_color="color", hatch_alpha=0.55,
+                       hatch_pattern="hatch", hatch_color="color", hatch_alpha=0.55,
                        hatch_scale=8, line_color="color", line_alpha=0.7, line_width=0.8,
                        legend_label=plot_trust.CI_LABEL)
 
@@ -79,6 +82,13 @@ def _legend_below(fig) -> None:
                   label_height=14, glyph_height=14, margin=2, padding=4, spacing=0,
                   label_text_font_size="11px", background_fill_alpha=0.6)
     fig.add_layout(legend, "below")
+
+
+def hatched(data: dict, final: bool) -> dict:
+    """``data`` of a 95 % interval source with its ``hatch`` column: hatched for a final
+    result only. The browser builds each hatch pattern anew on every paint, so a drag's
+    previews (several a second) are drawn without it."""
+    return {**data, "hatch": [CI_HATCH if final else " "] * len(data["xs"])}
 
 
 def assign(source: ColumnDataSource, data: dict) -> bool:
@@ -137,7 +147,7 @@ class TimeFigures:
         f = make_figure(y_label="cᵢ(t)", x_range=self.x_range, name="gains_figure",
                         webgl=False, height=HEIGHT + 24)
         f.y_range = Range1d(0.0, 1.0)
-        self.gain_ci = _source("gain_ci", plots.empty_band())
+        self.gain_ci = _source("gain_ci", hatched(plots.empty_band(), True))
         self._y_fits.append((f, (self.gain_band, self.gain_ci, self.gain_mean,
                                  self.gain_sample), False))
         f.patches("xs", "ys", source=self.gain_band, fill_color="color", fill_alpha=0.15,
@@ -156,7 +166,7 @@ class TimeFigures:
 
         # ensemble m.s. relative errors (log axis)
         self.error_band = _source("error_band", plots.empty_band())
-        self.error_ci = _source("error_ci", plots.empty_band())
+        self.error_ci = _source("error_ci", hatched(plots.empty_band(), True))
         self.error_agents = _source("error_agents", plots.empty_lines(("agent", "component",
                                                                        "dash")))
         # the thick curves: the means, or the medians when the median switch is on

@@ -265,3 +265,19 @@ def test_y_bounds_against_hand_computed_ranges():
     assert plots.y_bounds([{"x": [1.0], "y": [4.0]}]) == pytest.approx((3.8, 4.2))
     assert plots.y_bounds([{"xs": [], "ys": []}, {"x": [], "y": []}]) is None
     assert plots.y_bounds([{"ys": [np.array([0.0, -1.0])]}], log=True) is None
+
+
+def test_a_previews_intervals_are_not_hatched_the_final_results_are(dash, runs):
+    # the browser builds a hatch pattern anew on each paint: a drag's previews go without
+    from app.render.figures import CI_HATCH
+
+    coarse, full = runs
+    assert coarse.scenario != dash.state.scenario  # the coarse ensemble: fewer paths
+    figs = dash.figs
+    dash.state.result = coarse
+    for src in (figs.gain_ci, figs.error_ci):
+        assert len(src.data["xs"]) > 0 and set(src.data["hatch"]) == {" "}
+    dash.state.result = full
+    for src in (figs.gain_ci, figs.error_ci):
+        assert set(src.data["hatch"]) == {CI_HATCH}
+        assert len(src.data["hatch"]) == len(src.data["xs"])
