@@ -223,7 +223,6 @@ class ResultsPanel(pn.viewable.Viewer):
         assign(self.figs.error_totals, plot_trust.error_main_lines(res, median=median))
         assign(self.figs.error_means, plot_trust.error_mean_lines(res) if median else
                plots.empty_lines(("component",)))
-        self.figs.fit_y_ranges()
 
     def _show_heavy_note(self, res, findings) -> None:
         # The note is an HTML pane: each change re-lays out the plots around it. So it is
@@ -255,16 +254,17 @@ class ResultsPanel(pn.viewable.Viewer):
                plot_trust.exact_error_lines(exact["t"], exact["component_error"]) if key is not None
                else plots.empty_lines(("component",)))
         self._set_errors_caption()
-        self.figs.fit_y_ranges()
 
     @callback
     def _on_exact(self, *events) -> None:
         self._draw_exact()
+        self.figs.fit_y_ranges()
 
     @callback
     def _on_error_view(self, *events) -> None:
         if self.state.result is not None:
             self._draw_error_curves(self.state.result)
+            self.figs.fit_y_ranges()
 
     @callback
     def _on_ci_toggle(self, *events) -> None:

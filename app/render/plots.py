@@ -407,17 +407,16 @@ def y_bounds(datas: Sequence[dict], log: bool = False,
     Set from the server with the data, so the browser paints an update once: a DataRange1d
     repainted each plot a second time once it had fitted itself to the new data.
     """
-    lo, hi = math.inf, -math.inf
+    parts = []
     for data in datas:
         cols = data.get("ys", None)
-        cols = cols if cols is not None else [data.get("y", [])]
-        for col in cols:
-            v = np.asarray(col, dtype=float).ravel()
-            v = v[np.isfinite(v) & (v > 10 * LOG_FLOOR)] if log else v[np.isfinite(v)]
-            if v.size:
-                lo, hi = min(lo, float(v.min())), max(hi, float(v.max()))
-    if not lo <= hi:
+        parts += [np.asarray(c, dtype=float).ravel()
+                  for c in (cols if cols is not None else [data.get("y", [])])]
+    v = np.concatenate(parts) if parts else np.zeros(0)
+    v = v[np.isfinite(v) & (v > 10 * LOG_FLOOR)] if log else v[np.isfinite(v)]
+    if not v.size:
         return None
+    lo, hi = float(v.min()), float(v.max())
     if log:
         a, b = math.log10(lo), math.log10(hi)
         span = b - a if b > a else 1.0
