@@ -15,6 +15,7 @@ not enter them. The browser-side probes are in tests/browser/_latency.py (one co
 tests/browser/test_latency_probe.py); this module loads that file by path.
 
     .venv/bin/python -m benchmarks.app_latency [URL]   # the trivial floor, and URL if given
+    .venv/bin/python -m benchmarks.app_latency --profile URL   # long tasks + JS profile
 """
 
 from __future__ import annotations
@@ -139,6 +140,13 @@ def trivial_drag_rate(seconds: float = 3.0) -> dict[str, Any]:
 
 
 def main(argv: list[str]) -> None:
+    if argv[:1] == ["--profile"]:  # long tasks and the JS profile, beside the trivial app
+        with probes.serve_trivial() as turl:
+            out = {"trivial": profiled(turl, probes.TRIVIAL_HANDLE, probes.TRIVIAL_SOURCE,
+                                       probes.TRIVIAL_SOURCE, probes.TRIVIAL_COLUMN, n=6)}
+        out["page"] = profiled(argv[1], n=6, **DASHBOARD)
+        print(json.dumps(out, indent=1))
+        return
     out: dict[str, Any] = {"trivial": trivial_round_trip(), "trivial_drag": trivial_drag_rate()}
     if argv:
         out["page"] = slider_to_plot(argv[0], **DASHBOARD)
