@@ -22,9 +22,11 @@ from bokeh.plotting import figure
 
 from app.render import plot_trust, plots
 
-__all__ = ["TimeFigures", "assign", "make_figure", "set_renderer_visible"]
+__all__ = ["CI_HATCH", "TimeFigures", "assign", "hatched", "make_figure",
+           "set_renderer_visible"]
 
 TOOLS = "pan,wheel_zoom,box_zoom,reset,save"
+CI_HATCH = "/"
 HEIGHT = 270
 
 
@@ -65,9 +67,10 @@ def _corner_label(fig, name: str) -> Label:
 
 
 def _ci_patches(fig, source: ColumnDataSource):
-    """The 95 % intervals of the means: hatched and outlined, unlike the quantile bands."""
+    """The 95 % intervals of the means: hatched and outlined, unlike the quantile bands
+    (column ``hatch``: a preview's are outlined only, see ``hatched``)."""
     return fig.patches("xs", "ys", source=source, fill_color="color", fill_alpha=0.22,
-                       hatch_pattern="/", hatch_color="color", hatch_alpha=0.55,
+                       hatch_pattern="hatch", hatch_color="color", hatch_alpha=0.55,
                        hatch_scale=8, line_color="color", line_alpha=0.7, line_width=0.8,
                        legend_label=plot_trust.CI_LABEL)
 
@@ -79,6 +82,13 @@ def _legend_below(fig) -> None:
                   label_height=14, glyph_height=14, margin=2, padding=4, spacing=0,
                   label_text_font_size="11px", background_fill_alpha=0.6)
     fig.add_layout(legend, "below")
+
+
+def hatched(data: dict, final: bool) -> dict:
+    """``data`` of a 95 % interval source with its ``hatch`` column: hatched for a final
+    result only. The browser builds each hatch pattern anew on every paint, so a drag's
+    previews (several a second) are drawn without it."""
+    return {**data, "hatch": [CI_HATCH if final else " "] * len(data["xs"])}
 
 
 def assign(source: ColumnDataSource, data: dict) -> bool:
@@ -121,6 +131,8 @@ class TimeFigures:
         self.x_range = Range1d(0.0, 10.0, reset_start=0.0, reset_end=10.0)
         self.cursors: list[Span] = []
         self.relative: list[tuple[object, ColumnDataSource, Span]] = []
+        # (figure, the sources its y range fits, log axis): see fit_y_ranges
+        self._y_fits: list[tuple[object, tuple[ColumnDataSource, ...], bool]] = []
 
         # what the plotted data belongs to (set before the plot sources in the same tick)
         self.run_info = _source("run_info", {"gamma": [], "noise_scale": [], "mu": [],
@@ -134,7 +146,10 @@ class TimeFigures:
         self.gain_sample = _source("gain_sample", plots.empty_lines(("agent",)))
         f = make_figure(y_label="cᵢ(t)", x_range=self.x_range, name="gains_figure",
                         webgl=False, height=HEIGHT + 24)
-        self.gain_ci = _source("gain_ci", plots.empty_band())
+        f.y_range = Range1d(0.0, 1.0)
+        self.gain_ci = _source("gain_ci", hatched(plots.empty_band(), True))
+        self._y_fits.append((f, (self.gain_band, self.gain_ci, self.gain_mean,
+                                 self.gain_sample), False))
         f.patches("xs", "ys", source=self.gain_band, fill_color="color", fill_alpha=0.15,
                   line_alpha=0.0, legend_label="10–90 % of paths")
         self.gain_ci_renderer = _ci_patches(f, self.gain_ci)
@@ -151,7 +166,7 @@ class TimeFigures:
 
         # ensemble m.s. relative errors (log axis)
         self.error_band = _source("error_band", plots.empty_band())
-        self.error_ci = _source("error_ci", plots.empty_band())
+        self.error_ci = _source("error_ci", hatched(plots.empty_band(), True))
         self.error_agents = _source("error_agents", plots.empty_lines(("agent", "component",
                                                                        "dash")))
         # the thick curves: the means, or the medians when the median switch is on
@@ -171,8 +186,8 @@ class TimeFigures:
         f.patches("xs", "ys", source=self.error_band, fill_color="color", fill_alpha=0.12,
                   line_alpha=0.0, legend_label="10–90 % of paths")
         self.error_ci_renderer = _ci_patches(f, self.error_ci)
-        agents_r = f.multi_line("xs", "ys", source=self.error_agents, line_color="color",
-                                line_width=1, line_alpha=0.55, line_dash="dash")
+        f.multi_line("xs", "ys", source=self.error_agents, line_color="color", line_width=1,
+                     line_alpha=0.55, line_dash="dash")
         means_r = f.multi_line("xs", "ys", source=self.error_means, line_color="color",
                                line_width=1.5, line_dash="dashed")
         tot_r = f.multi_line("xs", "ys", source=self.error_totals, line_color="color",
@@ -189,8 +204,9 @@ class TimeFigures:
         # An interval of a mean of squares may reach 0 (-∞ on this axis, drawn at LOG_FLOOR),
         # and one agent's error may start near 0 (an agent that starts where agent 0 does:
         # 1e-33 set the axis): the y range follows the sums, the thin lines run off the bottom.
-        f.y_range.renderers = [r for r in f.renderers if r not in (self.error_ci_renderer,
-                                                                   heavy_r, agents_r)]
+        f.y_range = Range1d(1e-3, 1.0)
+        self._y_fits.append((f, (self.error_band, self.error_totals, self.error_means,
+                                 self.error_exact, self.error_rate), True))
         _legend_below(f)  # many entries: below the plot, not over the curves
         f.add_tools(HoverTool(renderers=[tot_r], tooltips=[("", "@label"), ("t", "$x{0.00}"),
                                                            ("value", "$y{0.00e}")],
@@ -205,6 +221,8 @@ class TimeFigures:
         self.effort_lines = _source("effort_lines", plots.empty_lines(("agent",)))
         f = make_figure(y_label="|uᵢ(t)|", y_axis_type="log", x_range=self.x_range,
                         name="effort_figure", webgl=False)
+        f.y_range = Range1d(1e-3, 1.0)
+        self._y_fits.append((f, (self.effort_lines,), True))
         f.multi_line("xs", "ys", source=self.effort_lines, line_color="color", line_width=1.5)
         self.effort = f
         self._add_cursor(f)
@@ -267,6 +285,21 @@ class TimeFigures:
         if self.x_range.reset_end != t_end:
             self.x_range.update(start=0.0, end=t_end, reset_start=0.0, reset_end=t_end)
 
+    def fit_y_ranges(self) -> None:
+        """Fit the gains' and errors' y axes to their sources' data (no change, no repaint).
+
+        Set here, in the same document patch as the data, rather than by a DataRange1d in the
+        browser: that fitted itself after the first paint and so painted each update twice.
+        """
+        for fig, sources, log in self._y_fits:
+            bounds = plots.y_bounds([src.data for src in sources], log=log)
+            if bounds is None:
+                continue
+            yr = fig.y_range
+            if (yr.start, yr.end, yr.reset_start, yr.reset_end) != (*bounds, *bounds):
+                yr.update(start=bounds[0], end=bounds[1], reset_start=bounds[0],
+                          reset_end=bounds[1])
+
     def _add_cursor(self, fig) -> None:
         span = _cursor()
         fig.add_layout(span)
@@ -279,8 +312,9 @@ class TimeFigures:
             return False
         # keep the existing ones, add or drop at the end
         while len(self.relative) > n:
-            _fig, _src, span = self.relative.pop()
+            fig, _src, span = self.relative.pop()
             self.cursors.remove(span)
+            self._y_fits = [fit for fit in self._y_fits if fit[0] is not fig]
         while len(self.relative) < n:
             k = len(self.relative)
             src = _source(f"relative_states_x{k + 1}",
@@ -288,6 +322,8 @@ class TimeFigures:
             sub = plots._sub(k + 1)
             fig = make_figure(y_label=f"xᵢ{sub}(t) − x₀{sub}(t)", x_range=self.x_range,
                               name=f"relative_states_figure_x{k + 1}")
+            fig.y_range = Range1d(-1.0, 1.0)
+            self._y_fits.append((fig, (src,), False))
             fig.multi_line("xs", "ys", source=src, line_color="color", line_alpha="alpha",
                            line_width=1.5, line_dash="dash")
             span = _cursor()
