@@ -3,12 +3,13 @@ and, on the network editor's graph, each agent's distance from the agents' avera
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import panel as pn
 import param
+from bokeh.models import ColumnDataSource
+from panel.custom import JSComponent
 
+from app.components.editor.editor_overlays import DEVIATION_PALETTE, _bar_alphas, _label_color
 from app.components.explain import explain
 from app.components.js import read_js
 from app.components.widgets import callback
@@ -17,25 +18,14 @@ from app.render.figures import TimeFigures, assign
 from app.render.plot_health import drawable_path, sample_health
 from app.state.state import ExplorerState
 
-__all__ = ["DEVIATION_LABEL", "SPEEDS", "ReplayPanel", "agent_deviation", "replay_timing"]
+__all__ = ["DEVIATION_LABEL", "REPLAY_SECONDS", "SPEEDS", "ReplayPanel", "ReplayPlayer",
+           "agent_deviation", "replay_columns"]
 
-#: Shortest interval between frames (ms) and the whole replay's length at 1× (s).
-INTERVAL_MS = 40
+#: The whole replay's length at 1× (s).
 REPLAY_SECONDS = 15
 SPEEDS = {"0.5×": 0.5, "1×": 1.0, "2×": 2.0, "4×": 4.0}
 DEVIATION_LABEL = "|xᵢ(t) − x̄(t)| / largest on this path"
-
-# A new interval takes effect in the browser at the next Play: restart a running player.
-_RESTART_JS = read_js("replay_restart.js")
-
-
-def replay_timing(n_records: int, speed: float) -> tuple[int, int]:
-    """``(step, interval_ms)`` that play ``n_records`` in REPLAY_SECONDS / ``speed``: the
-    fewest records per frame that keep a frame at least INTERVAL_MS long."""
-    frames = max(1, n_records - 1)
-    length_ms = 1000.0 * REPLAY_SECONDS / speed
-    step = max(1, math.ceil(frames * INTERVAL_MS / length_ms))
-    return step, max(INTERVAL_MS, round(length_ms * step / frames))
+_LABELS = [_label_color(c) for c in DEVIATION_PALETTE]
 
 
 def agent_deviation(result, path: int = 0) -> np.ndarray:
@@ -59,6 +49,56 @@ def agent_deviation(result, path: int = 0) -> np.ndarray:
     return dev / top if top > 0 else np.where(np.isfinite(dev), 0.0, np.nan)
 
 
+def replay_columns(result, path: int = 0) -> tuple[dict, dict, int]:
+    """What the page needs to play the replayed path without the server:
+    ``({"t": (R,)}, {"px", "py", "dev": (R·N,) record-major}, sound records)``. ``px, py``
+    are :func:`~app.render.plots.agent_snapshot`'s points at each record (NaN past the
+    path's sound part), ``dev`` is :func:`agent_deviation`."""
+    x = np.asarray(result.sample_x, dtype=float)
+    t = np.asarray(result.t, dtype=float)
+    chosen = drawable_path(result, path) if x.ndim == 4 and x.shape[1] else None
+    if chosen is None:
+        empty = np.zeros(0)
+        return {"t": t}, {"px": empty, "py": empty, "dev": empty}, 0
+    R, N, n = x.shape[1], x.shape[2], x.shape[3]
+    k = int(sample_health(result).lengths[chosen])
+    xs = x[chosen]
+    px = xs[:, :, 0] if n >= 2 else np.broadcast_to(t[:, None], (R, N))
+    py = xs[:, :, 1] if n >= 2 else xs[:, :, 0]
+    px, py = np.array(px, dtype=float), np.array(py, dtype=float)
+    for a in (px, py):
+        a[k:] = np.nan
+        a[~np.isfinite(a)] = np.nan
+    dev = agent_deviation(result, path)
+    if dev.shape != (R, N):
+        dev = np.full((R, N), np.nan)
+    return {"t": t}, {"px": px.ravel(), "py": py.ravel(), "dev": dev.ravel()}, k
+
+
+class ReplayPlayer(JSComponent):
+    """The player's buttons, scrub bar and time, animated in the page (replay_player.js):
+    each frame is drawn from the ``replay_path`` / ``replay_times`` sources with no message
+    to the server. ``value`` is the record the page rests on: the browser sets it on a pause,
+    a step, a scrub's release and at the end; Python may set it (the page then shows it)."""
+
+    value = param.Integer(default=0, doc="the record shown while not playing")
+    start = param.Integer(default=0, constant=True)
+    end = param.Integer(default=1, doc="the last record")
+    seconds = param.Number(default=REPLAY_SECONDS, doc="length of a whole replay (s)")
+    label = param.String(default="t = 0", doc="the time shown while not playing")
+    agents = param.Integer(default=0, doc="N of the replayed path")
+    sound = param.Integer(default=0, doc="records of the path before it diverged")
+    normal_fill = param.List(default=[], doc="the graph nodes' fill outside a replay")
+    normal_label = param.List(default=[], doc="their label colours")
+    palette = param.List(default=list(DEVIATION_PALETTE), constant=True)
+    palette_label = param.List(default=_LABELS, constant=True)
+    value_label = param.String(default=DEVIATION_LABEL, constant=True)
+    bar_on = param.Dict(default=_bar_alphas(True), constant=True)
+    bar_off = param.Dict(default=_bar_alphas(False), constant=True)
+
+    _esm = read_js("replay_player.js")
+
+
 class ReplayPanel(pn.viewable.Viewer):
     """Player, speed and the agents' plane; the graph's nodes coloured while it plays."""
 
@@ -70,13 +110,7 @@ class ReplayPanel(pn.viewable.Viewer):
         super().__init__(state=state, **params)
         self.figs = figs
         self.editor = editor  # a NetworkEditor whose nodes show the deviation (or None)
-        self.player = pn.widgets.Player(start=0, end=1, value=0, interval=INTERVAL_MS, step=2,
-                                        loop_policy="once", show_loop_controls=False,
-                                        show_value=False, width=420, label="t = 0",
-                                        visible_buttons=["first", "previous", "reverse",
-                                                         "pause", "play", "next", "last"],
-                                        css_classes=["agents-player"])
-        self.player.jscallback(interval=_RESTART_JS)
+        self.player = ReplayPlayer(width=420, height=80, css_classes=["agents-player"])
         self.player.param.watch(self._draw, "value")
         self.speed_widget = pn.widgets.RadioButtonGroup.from_param(
             self.param.speed, options=SPEEDS, label="speed",
@@ -88,11 +122,17 @@ class ReplayPanel(pn.viewable.Viewer):
             "path (light: at the average; dark purple: farthest).",
             css_classes=["replay-graph-note"], margin=(0, 10), styles={"font-size": "0.85em"})
         self.agents_pane = pn.pane.Bokeh(figs.agents, sizing_mode="stretch_width")
-        # carries the run_info source (what the plotted data belongs to) into the document
-        figs.agents.renderers[0].tags = [figs.run_info]
+        # the replayed path, sent once per result: the page plays it without the server
+        self.path_source = ColumnDataSource({"px": [], "py": [], "dev": []}, name="replay_path")
+        self.times_source = ColumnDataSource({"t": []}, name="replay_times")
+        # carries run_info (what the plotted data belongs to) and the path into the document
+        figs.agents.renderers[0].tags = [figs.run_info, self.path_source, self.times_source]
         self._paths = None  # the result whose sample path is replayed
         self._deviation = np.zeros((0, 0))  # agent_deviation of it
         state.param.watch(self._on_result, ["result"])
+        if editor is not None:
+            editor.param.watch(self._on_nodes, ["highlight", "weights"])
+            self._on_nodes()
         if state.result is not None:
             self._on_result()
 
@@ -103,11 +143,12 @@ class ReplayPanel(pn.viewable.Viewer):
 
     @callback
     def _on_speed(self, *events) -> None:
-        self._set_timing()
+        self.player.seconds = REPLAY_SECONDS / self.speed
 
-    def _set_timing(self) -> None:
-        step, interval = replay_timing(self.player.end + 1, self.speed)
-        self.player.param.update(step=step, interval=interval)
+    @callback
+    def _on_nodes(self, *events) -> None:
+        fill = self.editor._normal_fill()
+        self.player.param.update(normal_fill=fill, normal_label=[_label_color(c) for c in fill])
 
     @callback
     def _on_result(self, *events) -> None:
@@ -123,12 +164,17 @@ class ReplayPanel(pn.viewable.Viewer):
         x0, x1, y0, y1 = plots.agent_bounds(res)
         self.figs.agents.x_range.update(start=x0, end=x1)
         self.figs.agents.y_range.update(start=y0, end=y1)
+        times, path, sound = replay_columns(res)
+        self.times_source.data = times
+        self.path_source.data = path
         R = len(res.t)
-        at_end = self.player.value >= self.player.end
-        self.player.end = max(1, R - 1)
-        self._set_timing()
-        if at_end or self.player.value > self.player.end:
-            self.player.value = self.player.end
+        x = np.asarray(res.sample_x)
+        player = self.player
+        at_end = player.value >= player.end
+        player.param.update(end=max(1, R - 1), sound=sound,
+                            agents=int(x.shape[2]) if x.ndim == 4 else 0)
+        if at_end or player.value > player.end:
+            player.value = player.end
         self._draw()
 
     @callback

@@ -18,7 +18,7 @@ from app.components.editor.editor_overlays import DEVIATION_PALETTE, EDGE_MARK_C
 from app.components.editor.graph_layout import AGENT_COLOR, EDGE_COLOR, LEADER_COLOR, SELECTED_COLOR
 from app.components.editor.network_editor import NetworkEditor
 from app.components.graph_panel import GraphPanel
-from app.components.replay_panel import INTERVAL_MS, REPLAY_SECONDS, SPEEDS, agent_deviation
+from app.components.replay_panel import REPLAY_SECONDS, SPEEDS, agent_deviation
 from app.render.plot_health import drawable_path
 from app.state.state import ExplorerState
 from engine.graphs import ring_graph
@@ -101,16 +101,31 @@ def test_the_selection_outline_stays_while_the_replay_colours(dash):
 def test_speed_sets_the_replays_length_and_the_player_shows_t(dash):
     player = dash.replay.player
     assert dash.replay.speed == 1.0
-    frames = player.end - player.start
     for label, speed in SPEEDS.items():
         dash.replay.speed_widget.value = speed
-        seconds = math.ceil(frames / player.step) * player.interval / 1000
-        assert player.interval >= INTERVAL_MS, label
-        assert seconds == pytest.approx(REPLAY_SECONDS / speed, rel=0.1), label
+        assert player.seconds == pytest.approx(REPLAY_SECONDS / speed), label
     res = dash.state.result
     player.value = 37
     assert player.label == f"t = {res.t[37]:.2f} of {res.t[-1]:.2f}"
     assert dash.figs.agents_time.text == f"t = {res.t[37]:.2f}"
+
+
+def test_the_page_gets_the_whole_path_to_play(dash):
+    """The sources the page plays from hold, at every record, what the server draws there:
+    the agents' points (agent_snapshot) and the nodes' deviation (plain NumPy)."""
+    res, player, replay = dash.state.result, dash.replay.player, dash.replay
+    x = np.asarray(res.sample_x[0], dtype=float)
+    R, N = x.shape[0], x.shape[1]
+    np.testing.assert_array_equal(replay.times_source.data["t"], res.t)
+    px = np.asarray(replay.path_source.data["px"]).reshape(R, N)
+    py = np.asarray(replay.path_source.data["py"]).reshape(R, N)
+    dev = np.asarray(replay.path_source.data["dev"]).reshape(R, N)
+    np.testing.assert_array_equal(px, x[:, :, 0])
+    np.testing.assert_array_equal(py, x[:, :, 1])
+    np.testing.assert_allclose(dev, expected_deviation(res), rtol=1e-12, atol=1e-14)
+    assert (player.end, player.agents, player.sound) == (R - 1, N, R)
+    normal = nodes(dash, "fill_color")
+    assert player.normal_fill == normal and len(player.palette) == len(DEVIATION_PALETTE)
 
 
 def test_a_result_of_another_size_is_not_drawn_on_the_graph():

@@ -1,0 +1,240 @@
+// The agents' replay, played in the page: each animation frame draws the sample path sent
+// once in the `replay_path` / `replay_times` sources (the agents' plane, the time cursors,
+// the graph's node colours) with {sync: false}, so no frame goes to the server. Only a
+// pause, a step button, a scrub's release or the end sets `model.value` (one message).
+
+const TRAIL = 40;  // records behind the point, as app.render.plots.agent_snapshot draws them
+
+export function render({ model, view }) {
+  const style = document.createElement('style');
+  style.textContent = `
+    .rp { display: flex; flex-direction: column; gap: 4px; font-family: inherit; }
+    .rp-title { font-size: 0.95em; min-height: 1.2em; }
+    .rp-buttons { display: flex; gap: 3px; }
+    .rp-buttons button { min-width: 34px; height: 28px; border: 1px solid #bbb; border-radius: 4px;
+                         background: #fff; cursor: pointer; font-size: 13px; }
+    .rp-buttons button:hover { background: #f0f0f0; }
+    .rp-buttons button.on { background: #e0e8f5; border-color: #4a7bd0; }
+    .rp-scrub { width: 100%; }`;
+  const root = document.createElement('div');
+  root.className = 'rp';
+  const title = document.createElement('div');
+  title.className = 'pn-player-title rp-title';
+  const scrub = document.createElement('input');
+  scrub.type = 'range';
+  scrub.className = 'rp-scrub';
+  scrub.min = '0';
+  scrub.step = '1';
+  scrub.setAttribute('aria-label', 'replayed time');
+  const bar = document.createElement('div');
+  bar.className = 'rp-buttons';
+  const buttons = {};
+  for (const [cls, text, tip] of [['first', '⏮', 'first record'], ['previous', '◀︎|', 'one record back'],
+      ['reverse', '◀', 'play backwards'], ['pause', '⏸', 'pause'], ['play', '▶', 'play'],
+      ['next', '|▶︎', 'one record on'], ['last', '⏭', 'last record']]) {
+    const b = document.createElement('button');
+    b.className = cls;
+    b.type = 'button';
+    b.textContent = text;
+    b.title = tip;
+    b.setAttribute('aria-label', tip);
+    bar.appendChild(b);
+    buttons[cls] = b;
+  }
+  root.append(style, title, scrub, bar);
+
+  // ---------------------------------------------------------------- the page's models
+  const doc = () => view.model.document;
+  const named = (name) => {
+    const d = doc();
+    try { return d == null ? null : d.get_model_by_name(name); } catch (e) { return null; }
+  };
+  const col = (src, c) => { const d = src.data; return d instanceof Map ? d.get(c) : d[c]; };
+  const setColumns = (src, cols) => {
+    const d = src.data;
+    let out;
+    if (d instanceof Map) {
+      out = new Map(d);
+      for (const k of Object.keys(cols)) { out.set(k, cols[k]); }
+    } else {
+      out = Object.assign({}, d, cols);
+    }
+    src.setv({ data: out }, { sync: false });
+  };
+  const cursors = () => {
+    const d = doc();
+    return d == null ? [] : Array.from(d.all_models).filter((m) => m.name === 'time_cursor');
+  };
+  const legendOf = (fig) => (fig == null ? null
+    : fig.center.find((m) => m.constructor.__name__ === 'Legend') || null);
+
+  // ---------------------------------------------------------------- one frame
+  const fmt = (v) => v.toFixed(2);
+  const records = () => model.end + 1;
+
+  function drawNodes(r, show) {
+    const nodes = named('network_nodes');
+    if (nodes == null) { return; }
+    const N = model.agents;
+    const n = col(nodes, 'x').length;
+    const normal = model.normal_fill, normalLabel = model.normal_label;
+    if (normal.length !== n) { return; }
+    const dev = col(named('replay_path'), 'dev');
+    let values = null;
+    if (show && n === N && (r + 1) * N <= dev.length) {
+      values = [];
+      for (let i = 0; i < N; i++) {
+        const v = dev[r * N + i];
+        values.push(Number.isFinite(v) ? Math.min(1, Math.max(0, v)) : NaN);
+      }
+      if (!values.some(Number.isFinite)) { values = null; }
+    }
+    const pal = model.palette, labels = model.palette_label, m = pal.length;
+    const fill = [], label = [], shown = [];
+    for (let k = 0; k < n; k++) {
+      const v = values == null ? NaN : values[k];
+      if (Number.isFinite(v)) {
+        const j = Math.min(m - 1, Math.max(0, Math.floor(v * m)));
+        fill.push(pal[j]); label.push(labels[j]); shown.push(v);
+      } else {
+        fill.push(normal[k]); label.push(normalLabel[k]); shown.push(NaN);
+      }
+    }
+    setColumns(nodes, { fill_color: fill, label_color: label, value: shown });
+    const on = values != null;
+    const cb = named('node_value_colorbar');
+    if (cb != null) { cb.setv({ title: model.value_label, ...(on ? model.bar_on : model.bar_off) }, { sync: false }); }
+    const legend = legendOf(named('network_figure'));
+    if (legend != null) { legend.setv({ visible: legend.items.length > 0 && !on }, { sync: false }); }
+  }
+
+  // p: a fractional record while it plays (points and cursor between two records), a whole
+  // record when it stops (then exactly what the server draws for that record)
+  function drawAt(p) {
+    const path = named('replay_path'), times = named('replay_times');
+    if (path == null || times == null) { return false; }
+    const t = col(times, 't'), px = col(path, 'px'), py = col(path, 'py');
+    const N = model.agents, R = records(), k = model.sound;
+    if (t.length !== R || px.length !== R * N || R < 1) { return false; }
+    const r = Math.max(0, Math.min(R - 1, Math.floor(p)));
+    const f = r + 1 < R ? Math.max(0, p - r) : 0;
+    const lerp = (a, b) => (f > 0 && Number.isFinite(a) && Number.isFinite(b) ? a + f * (b - a) : a);
+    const points = named('agent_points'), trails = named('agent_trails');
+    if (points != null && col(points, 'x').length === N) {
+      const x = [], y = [];
+      for (let i = 0; i < N; i++) {
+        const a = r * N + i, b = Math.min(R - 1, r + 1) * N + i;
+        x.push(lerp(px[a], px[b]));
+        y.push(lerp(py[a], py[b]));
+      }
+      setColumns(points, { x, y });
+    }
+    if (trails != null && col(trails, 'xs').length === N) {
+      const lo = Math.max(0, r - TRAIL), hi = Math.min(r + 1, k);
+      const xs = [], ys = [];
+      for (let i = 0; i < N; i++) {
+        const m = Math.max(0, hi - lo), tx = new Float64Array(m), ty = new Float64Array(m);
+        for (let j = 0; j < m; j++) { tx[j] = px[(lo + j) * N + i]; ty[j] = py[(lo + j) * N + i]; }
+        xs.push(tx); ys.push(ty);
+      }
+      setColumns(trails, { xs, ys });
+    }
+    const tr = lerp(t[r], t[Math.min(R - 1, r + 1)]);
+    const show = 0 < p && p < R - 1;
+    for (const span of cursors()) { span.setv({ location: tr, visible: show }, { sync: false }); }
+    const label = named('agents_time_label');
+    if (label != null) { label.setv({ text: `t = ${fmt(tr)}` }, { sync: false }); }
+    title.textContent = `t = ${fmt(tr)} of ${fmt(t[R - 1])}`;
+    drawNodes(r, 0 < r && r < R - 1);
+    scrub.value = String(r);
+    return true;
+  }
+
+  // ---------------------------------------------------------------- the clock
+  let playing = 0;  // +1 forwards, -1 backwards, 0 stopped
+  let pos = model.value;  // the record (fractional while playing) the page shows
+  let p0 = 0, t0 = 0, raf = null;
+  const stats = window.replayStats = window.replayStats || {};
+  const perMs = () => model.end / Math.max(1e-9, model.seconds) / 1000;
+  const mark = () => {
+    buttons.play.classList.toggle('on', playing > 0);
+    buttons.reverse.classList.toggle('on', playing < 0);
+  };
+
+  function tick(now) {
+    if (!playing) { return; }
+    const p = p0 + playing * Math.max(0, now - t0) * perMs();
+    if ((playing > 0 && p >= model.end) || (playing < 0 && p <= 0)) {
+      pos = playing > 0 ? model.end : 0;
+      stats.ended = performance.now();
+      stop();
+      return;
+    }
+    pos = p;
+    if (drawAt(p)) { stats.frames += 1; }
+    stats.last = now;
+    raf = requestAnimationFrame(tick);
+  }
+
+  function play(direction) {
+    if (model.end < 1) { return; }
+    if (direction > 0 && pos >= model.end) { pos = 0; }
+    if (direction < 0 && pos <= 0) { pos = model.end; }
+    cancelAnimationFrame(raf);
+    playing = direction;
+    p0 = pos;
+    t0 = performance.now();
+    Object.assign(stats, { started: t0, from: pos, direction, seconds: model.seconds,
+                           end: model.end, frames: 0, ended: null, last: null });
+    mark();
+    raf = requestAnimationFrame(tick);
+  }
+
+  function settle(r) {  // stop on record r and tell the server (one message)
+    pos = Math.max(0, Math.min(model.end, r));
+    drawAt(pos);
+    if (model.value !== pos) { model.value = pos; }
+  }
+
+  function stop() {
+    cancelAnimationFrame(raf);
+    playing = 0;
+    mark();
+    settle(Math.round(pos));
+  }
+
+  const go = (r) => { if (playing) { cancelAnimationFrame(raf); playing = 0; mark(); } settle(r); };
+  buttons.play.addEventListener('click', () => play(1));
+  buttons.reverse.addEventListener('click', () => play(-1));
+  buttons.pause.addEventListener('click', () => { if (playing) { stop(); } });
+  buttons.first.addEventListener('click', () => go(0));
+  buttons.last.addEventListener('click', () => go(model.end));
+  buttons.previous.addEventListener('click', () => go(Math.round(pos) - 1));
+  buttons.next.addEventListener('click', () => go(Math.round(pos) + 1));
+  scrub.addEventListener('input', () => {  // drawn in the page while the thumb moves
+    if (playing) { cancelAnimationFrame(raf); playing = 0; mark(); }
+    pos = Number(scrub.value);
+    drawAt(pos);
+  });
+  scrub.addEventListener('change', () => settle(Number(scrub.value)));
+
+  // ---------------------------------------------------------------- the server's changes
+  const rebase = () => { p0 = pos; t0 = performance.now(); };
+  model.on('value', () => {  // set by Python (a test, a story): show it, keep playing from it
+    if (Math.round(pos) === model.value && !playing) { return; }
+    if (model.value !== Math.round(pos)) {
+      pos = model.value;
+      if (playing) { rebase(); } else { drawAt(pos); }
+    }
+  });
+  model.on('seconds', () => { if (playing) { rebase(); stats.seconds = model.seconds; } });
+  model.on('end', () => {
+    scrub.max = String(model.end);
+    if (pos > model.end) { pos = model.end; if (playing) { rebase(); } }
+  });
+  model.on('label', () => { if (!playing) { title.textContent = model.label; } });
+  scrub.max = String(model.end);
+  scrub.value = String(model.value);
+  title.textContent = model.label;
+  return root;
+}
