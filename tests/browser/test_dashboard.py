@@ -383,9 +383,9 @@ def test_play_replays_the_agents_and_moves_the_time_cursor(page, app_server):
     app.wait(lambda: app.dash.replay.player.value == 0, "the player at the start", 10)
     start = app.column("agent_points", "x")
     page.locator(".agents-player button.play").click()
-    app.wait(lambda: app.dash.replay.player.value > 20, "the player to advance", 30)
-    page.locator(".agents-player button.pause").click()
-    app.wait(lambda: app.column("agent_points", "x") != start, "agents to move", 10)
+    app.wait(lambda: app.column("agent_points", "x") != start, "agents to move", 30)
+    page.locator(".agents-player button.pause").click()  # the page plays; a pause tells the server
+    app.wait(lambda: app.dash.replay.player.value > 0, "the paused record on the server", 20)
     r = app.dash.replay.player.value
     assert 0 < r < app.dash.replay.player.end
     assert app.dash.figs.agents_time.text.startswith("t = ")

@@ -7,8 +7,6 @@ its arrow highlighted. Screenshots in test-artifacts/graph_replay_*.png."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 from _graphs import nx_roots
@@ -32,21 +30,6 @@ JS_DATA = """(name) => {
 }"""
 
 JS_BAR_ALPHA = """() => Bokeh.documents[0].get_model_by_name('node_value_colorbar').scale_alpha"""
-
-JS_PLAYER = """(prop) => {
-  for (const m of Bokeh.documents[0].all_models) {
-    if (m.css_classes && m.css_classes.includes('agents-player')) { return m[prop]; }
-  }
-  return null;
-}"""
-
-# the intervals of the timers the page starts from now on (the player's frame timer)
-JS_SPY_TIMERS = """() => {
-  window.__intervals = [];
-  const start = window.setInterval;
-  window.setInterval = (fn, ms, ...rest) => { window.__intervals.push(ms);
-                                              return start(fn, ms, ...rest); };
-}"""
 
 JS_SCROLL_TO = """(name) => {
   const doc = Bokeh.documents[0];
@@ -77,13 +60,12 @@ def test_replay_colours_the_graph_and_root_groups_are_highlighted(page, app_serv
     res = app.state.result
     dev = deviation(res)
 
-    # ---- the speed control sets the player's step/interval on the server
+    # ---- the speed control sets the length of a whole replay on the server
     page.locator(".agents-card").scroll_into_view_if_needed()
+    player = app.dash.replay.player
     page.locator(".replay-speed button", has_text="2×").click()
     app.wait(lambda: app.dash.replay.speed == 2.0, "speed 2× on the server", 10)
-    player = app.dash.replay.player
-    seconds = math.ceil(player.end / player.step) * player.interval / 1000
-    assert seconds == pytest.approx(7.5, rel=0.1)
+    assert player.seconds == pytest.approx(7.5)
     page.locator(".replay-speed button", has_text="1×").click()
     app.wait(lambda: app.dash.replay.speed == 1.0, "speed 1× on the server", 10)
 
@@ -91,14 +73,12 @@ def test_replay_colours_the_graph_and_root_groups_are_highlighted(page, app_serv
     page.locator(".agents-player button.first").click()
     app.wait(lambda: player.value == 0, "the player at the start", 10)
     page.locator(".agents-player button.play").click()
-    app.wait(lambda: player.value > 40, "the player to advance", 30)
     seen = []
     app.wait(lambda: seen.append(nodes()["fill_color"]) or len(set(map(tuple, seen))) >= 3,
-             "the node colours to change while it plays", 20)
+             "the node colours to change while it plays (in the page)", 20)
     page.locator(".agents-player button.pause").click()
-    page.wait_for_timeout(400)
+    app.wait(lambda: 0 < player.value < player.end, "the paused record on the server", 20)
     r = int(player.value)
-    assert 0 < r < player.end
 
     def matches():
         d = nodes()
@@ -123,19 +103,14 @@ def test_replay_colours_the_graph_and_root_groups_are_highlighted(page, app_serv
     page.locator(".graph-card").screenshot(path=str(ARTIFACTS / "graph_replay_nodes.png"),
                                            animations="disabled")
 
-    # ---- 4× while it plays: the running player takes the new interval and plays to the end,
-    # where the nodes get their normal look again
+    # ---- 4× while it plays: the page keeps playing, faster, to the end, where the nodes
+    # get their normal look again
     page.locator(".agents-card").scroll_into_view_if_needed()
     page.locator(".agents-player button.play").click()
-    app.wait(lambda: player.value > r, "the player to play on", 20)
-    page.evaluate(JS_SPY_TIMERS)
     page.locator(".replay-speed button", has_text="4×").click()
     app.wait(lambda: app.dash.replay.speed == 4.0, "4× on the server", 10)
-    fast = player.interval
-    app.wait(lambda: page.evaluate("() => window.__intervals").count(fast) >= 1,
-             f"the running player's timer restarted at {fast} ms", 10)
-    assert page.evaluate(JS_PLAYER, "interval") == fast
-    assert page.evaluate(JS_PLAYER, "direction") == 1  # still playing
+    app.wait(lambda: page.evaluate("() => window.replayStats.seconds") == 3.75,
+             "the playing page at 4×", 10)
     app.wait(lambda: player.value == player.end, "the replay to reach its end", 60)
     app.wait(lambda: nodes()["fill_color"] == normal, "the normal node colours", 20)
     app.wait(lambda: page.evaluate(JS_BAR_ALPHA) == 0, "the colour bar hidden", 10)
