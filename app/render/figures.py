@@ -105,7 +105,8 @@ def set_renderer_visible(fig, renderer, visible: bool) -> None:
 
 def _cursor() -> Span:
     return Span(location=0.0, dimension="height", line_color="#888888", line_dash="dashed",
-                line_width=1.5, visible=False, name="time_cursor")
+                line_width=1.5, visible=False, name="time_cursor",
+                level="overlay")  # a moved cursor repaints only the overlay canvas
 
 
 class TimeFigures:

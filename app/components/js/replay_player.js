@@ -108,6 +108,9 @@ export function render({ model, view }) {
     if (legend != null) { legend.setv({ visible: legend.items.length > 0 && !on }, { sync: false }); }
   }
 
+  // what the last frame drew (a record's nodes and trails are drawn once)
+  const drawn = { nodes: null, trails: null };
+
   // p: a fractional record while it plays (points and cursor between two records), a whole
   // record when it stops (then exactly what the server draws for that record)
   function drawAt(p) {
@@ -129,7 +132,9 @@ export function render({ model, view }) {
       }
       setColumns(points, { x, y });
     }
-    if (trails != null && col(trails, 'xs').length === N) {
+    const trailKey = `${r} ${px.length}`;
+    if (trails != null && col(trails, 'xs').length === N && trailKey !== drawn.trails) {
+      drawn.trails = trailKey;
       const lo = Math.max(0, r - TRAIL), hi = Math.min(r + 1, k);
       const xs = [], ys = [];
       for (let i = 0; i < N; i++) {
@@ -145,7 +150,8 @@ export function render({ model, view }) {
     const label = named('agents_time_label');
     if (label != null) { label.setv({ text: `t = ${fmt(tr)}` }, { sync: false }); }
     title.textContent = `t = ${fmt(tr)} of ${fmt(t[R - 1])}`;
-    drawNodes(r, 0 < r && r < R - 1);
+    const key = `${r} ${0 < r && r < R - 1} ${px.length}`;
+    if (key !== drawn.nodes) { drawNodes(r, 0 < r && r < R - 1); drawn.nodes = key; }
     scrub.value = String(r);
     return true;
   }
@@ -171,7 +177,10 @@ export function render({ model, view }) {
       return;
     }
     pos = p;
+    const d0 = performance.now();
     if (drawAt(p)) { stats.frames += 1; }
+    stats.draw_ms += performance.now() - d0;
+    if (stats.last != null) { stats.max_gap_ms = Math.max(stats.max_gap_ms, now - stats.last); }
     stats.last = now;
     raf = requestAnimationFrame(tick);
   }
@@ -185,7 +194,8 @@ export function render({ model, view }) {
     p0 = pos;
     t0 = performance.now();
     Object.assign(stats, { started: t0, from: pos, direction, seconds: model.seconds,
-                           end: model.end, frames: 0, ended: null, last: null });
+                           end: model.end, frames: 0, ended: null, last: null,
+                           draw_ms: 0, max_gap_ms: 0 });
     mark();
     raf = requestAnimationFrame(tick);
   }
