@@ -78,8 +78,8 @@ def test_a_paused_frame_is_the_python_reference(page, app_server):
         assert shown["cursors"] and all(c == [t[r], True] for c in shown["cursors"])
         assert shown["label"] == f"t = {t[r]:.2f}"
     check(shown, r)
-    app.wait(lambda: player.value == r, f"the server at the paused record {r}", 20)
-    assert app.dash.figs.agents_time.text == f"t = {t[r]:.2f}"
+    app.wait(lambda: player.value == r and app.dash.figs.agents_time.text == f"t = {t[r]:.2f}",
+             f"the server at the paused record {r}", 20)
     # a scrub's release: the page draws the record, the server rests on it
     scrub = page.locator(".agents-player input.rp-scrub")
     scrub.evaluate("(s) => { s.value = '120'; s.dispatchEvent(new Event('input')); }")
