@@ -17,6 +17,8 @@ Sections (``--only`` takes a name or its number, and may be repeated)::
                    paths at N = 1,000 and 10,000: relative errors, and its cost beside Euler's
    10 firstpage    a fresh clone's cold `make run` to HTTP 200, first page and every preset's
                    first result, the worst event-loop stall of a scripted session, 2nd start
+   11 replay       the agents' replay in headless Chromium: each speed's length by the page's
+                   clock, frames per second, websocket frames sent while it plays
 
 Results of every section are kept in ``benchmarks/results.json`` (generated, not tracked);
 RESULTS.md is rendered from all sections stored there, so ``--only`` refreshes one section
@@ -43,13 +45,15 @@ from .large_network import large_network_benchmark
 from .machine import load_average, machine_info
 from .memory import memory
 from .reliability import reliability
+from .replay_bench import format_report as replay_report
+from .replay_bench import replay_benchmark
 from .startup import startup
 from .sweep_bench import format_report as sweep_report
 from .sweep_bench import sweep_benchmark
 
 HERE = Path(__file__).resolve().parent
 SECTIONS = ("throughput", "dashboard", "startup", "scaling", "memory", "reliability",
-            "sweep", "app", "large_network", "firstpage")
+            "sweep", "app", "large_network", "firstpage", "replay")
 
 
 def _section_name(value: str) -> str:
@@ -171,6 +175,9 @@ def main(argv: list[str] | None = None) -> int:
         elif name == "firstpage":
             res = firstpage(args.quick, _log)
             _log("\n" + firstpage_report(res) + "\n")
+        elif name == "replay":
+            res = replay_benchmark(args.quick, _log)
+            _log("\n" + replay_report(res) + "\n")
         else:
             ok, msg = sections.engine_status()
             res = (memory(cfg.memory_paths, cfg.memory_steps, args.quick or

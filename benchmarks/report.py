@@ -344,4 +344,14 @@ def results_markdown(data: dict[str, Any]) -> str:
                 "sweep, then a second start "
                 "(``benchmarks/firstpage.py``; `python -m benchmarks --only firstpage`).", "",
                 firstpage_report(s), ""]
+    if "replay" in secs:
+        from .replay_bench import format_report as replay_report
+
+        s = secs["replay"]
+        out += ["## (11) The agents' replay, played in the page", "",
+                _run_line(s, m.get("cores")), "",
+                "One whole replay of the default scenario (T = 10) per speed in headless "
+                "Chromium, timed by the page's own clock "
+                "(``benchmarks/replay_bench.py``; `python -m benchmarks --only replay`).", "",
+                replay_report(s), ""]
     return "\n".join(out).rstrip() + "\n"

@@ -74,11 +74,11 @@ export function render({ model, view }) {
 
   function drawNodes(r, show) {
     const nodes = named('network_nodes');
-    if (nodes == null) { return; }
+    if (nodes == null) { return false; }
     const N = model.agents;
     const n = col(nodes, 'x').length;
     const normal = model.normal_fill, normalLabel = model.normal_label;
-    if (normal.length !== n) { return; }
+    if (normal.length !== n) { return false; }
     const dev = col(named('replay_path'), 'dev');
     let values = null;
     if (show && n === N && (r + 1) * N <= dev.length) {
@@ -100,14 +100,25 @@ export function render({ model, view }) {
         fill.push(normal[k]); label.push(normalLabel[k]); shown.push(NaN);
       }
     }
+    // while playing, the graph is repainted only when a node's colour changes (its colour
+    // bar's layout is measured on every repaint); a stop draws the exact values
+    const same = (a, b) => b != null && a.length === b.length && a.every((c, i) => c === b[i]);
+    if (playing && same(fill, col(nodes, 'fill_color')) && same(label, col(nodes, 'label_color'))) {
+      return false;
+    }
     setColumns(nodes, { fill_color: fill, label_color: label, value: shown });
     const on = values != null;
     const cb = named('node_value_colorbar');
     if (cb != null) { cb.setv({ title: model.value_label, ...(on ? model.bar_on : model.bar_off) }, { sync: false }); }
     const legend = legendOf(named('network_figure'));
-    if (legend != null) { legend.setv({ visible: legend.items.length > 0 && !on }, { sync: false }); }
+    if (legend != null) {
+      const items = legendHeld != null && legendHeld[0] === legend ? legendHeld[1] : legend.items;
+      legend.setv({ visible: items.length > 0 && !on }, { sync: false });
+    }
+    return true;
   }
 
+  let legendHeld = null;  // while playing: [the graph's legend, its items, the empty list]
   // what the last frame drew (a record's nodes and trails are drawn once)
   const drawn = { nodes: null, trails: null };
 
@@ -151,7 +162,7 @@ export function render({ model, view }) {
     if (label != null) { label.setv({ text: `t = ${fmt(tr)}` }, { sync: false }); }
     title.textContent = `t = ${fmt(tr)} of ${fmt(t[R - 1])}`;
     const key = `${r} ${0 < r && r < R - 1} ${px.length}`;
-    if (key !== drawn.nodes) { drawNodes(r, 0 < r && r < R - 1); drawn.nodes = key; }
+    if (key !== drawn.nodes && drawNodes(r, 0 < r && r < R - 1)) { drawn.nodes = key; }
     scrub.value = String(r);
     return true;
   }
@@ -185,6 +196,22 @@ export function render({ model, view }) {
     raf = requestAnimationFrame(tick);
   }
 
+  // The graph's legend re-renders its DOM on every change of the node source it refers to
+  // (and it is hidden while the nodes are coloured): while playing it holds no items.
+  const holdLegend = () => {
+    const legend = legendOf(named('network_figure'));
+    if (legend == null || legendHeld != null || legend.items.length === 0) { return; }
+    const empty = [];
+    legendHeld = [legend, legend.items, empty];
+    legend.setv({ items: empty }, { sync: false });
+  };
+  const releaseLegend = () => {
+    if (legendHeld == null) { return; }
+    const [legend, items, empty] = legendHeld;
+    legendHeld = null;
+    if (legend.items === empty) { legend.setv({ items }, { sync: false }); }  // else: the server's
+  };
+
   function play(direction) {
     if (model.end < 1) { return; }
     if (direction > 0 && pos >= model.end) { pos = 0; }
@@ -197,10 +224,12 @@ export function render({ model, view }) {
                            end: model.end, frames: 0, ended: null, last: null,
                            draw_ms: 0, max_gap_ms: 0 });
     mark();
+    holdLegend();
     raf = requestAnimationFrame(tick);
   }
 
   function settle(r) {  // stop on record r and tell the server (one message)
+    releaseLegend();
     pos = Math.max(0, Math.min(model.end, r));
     drawAt(pos);
     if (model.value !== pos) { model.value = pos; }
