@@ -4,7 +4,8 @@
 scenario (T = 10): one whole replay at each speed, timed by the page's own clock
 (``window.replayStats``, performance.now() at Play and at the end), the frames it drew per
 second, the longest gap between two frames, its JavaScript time per frame, and the websocket
-frames the page sent while it played (a Bokeh message is 3 frames). Targets: 1× in
+frames the page sent while it played (a Bokeh message is 3 frames), and Chromium's CPU time
+per drawn frame (/proc, through psutil: what a frame costs whatever the load). Targets: 1× in
 15 ± 1 s, ≥ 30 frames a second, no message per frame.
 """
 
@@ -34,6 +35,33 @@ def _load(name: str):
     return mod
 
 
+#: The page's first run is complete (its last result is drawn).
+JS_COMPLETE = """() => { const d = Bokeh.documents[0] && Bokeh.documents[0]
+  .get_model_by_name('run_info'); if (!d) return false;
+  const c = d.data instanceof Map ? d.data.get('complete') : d.data.complete;
+  return c.length > 0 && c[0] == true; }"""
+
+
+def _chromium_cpu() -> dict[str, float]:
+    """CPU seconds (user + system) so far of this process's Chromium processes: the
+    renderers and all of them. Unlike frames per second, this hardly depends on the load."""
+    import psutil
+
+    out = {"renderer": 0.0, "all": 0.0}
+    for p in psutil.Process().children(recursive=True):
+        try:
+            cmd = " ".join(p.cmdline())
+            if "chrom" not in cmd:
+                continue
+            t = p.cpu_times()
+        except (psutil.NoSuchProcess, psutil.AccessDenied):
+            continue
+        out["all"] += t.user + t.system
+        if "--type=renderer" in cmd:
+            out["renderer"] += t.user + t.system
+    return out
+
+
 def _replays(url: str, quick: bool) -> list[dict[str, Any]]:
     from playwright.sync_api import sync_playwright
 
@@ -55,17 +83,26 @@ def _replays(url: str, quick: bool) -> list[dict[str, Any]]:
                 ".get_model_by_name('replay_times'); if (!d) return 0;"
                 " const c = d.data instanceof Map ? d.data.get('t') : d.data.t;"
                 " return c.length; }") > 1, "the first result in the page", 300)
+            support.wait_for(page, lambda: page.evaluate(JS_COMPLETE), "the complete run", 300)
+            page.wait_for_timeout(2000)
             page.locator(".agents-card").scroll_into_view_if_needed()
             for label in SPEEDS[:1] if quick else SPEEDS:
                 page.locator(".replay-speed button", has_text=label).click()
                 page.wait_for_timeout(1000)
+                cpu0 = _chromium_cpu()
                 stats = replay.play_to_the_end(page, 120, sent)
+                cpu1 = _chromium_cpu()
+                frames = max(1, stats["frames"])
                 rows.append({"speed": label, "length_s": stats["length_s"],
                              "expected_s": stats["seconds"], "records": stats["end"] + 1,
                              "frames": stats["frames"], "frames_per_s": stats["frames_per_s"],
                              "max_gap_ms": stats["max_gap_ms"],
                              "js_ms_per_frame": stats["draw_ms"] / max(1, stats["frames"]),
-                             "ws_frames_sent": stats["sent"]})
+                             "ws_frames_sent": stats["sent"],
+                             "renderer_cpu_ms_per_frame":
+                                 1e3 * (cpu1["renderer"] - cpu0["renderer"]) / frames,
+                             "chromium_cpu_ms_per_frame":
+                                 1e3 * (cpu1["all"] - cpu0["all"]) / frames})
         finally:
             browser.close()
     return rows
@@ -106,11 +143,14 @@ def format_report(res: dict[str, Any]) -> str:
     if res.get("skipped"):
         return f"replay skipped: {res['skipped']}"
     head = ("speed", "length s", "expected s", "records", "frames", "frames/s", "max gap ms",
-            "JS ms/frame", "ws frames sent")
+            "JS ms/frame", "renderer CPU ms/frame", "Chromium CPU ms/frame", "ws frames sent")
     lines = [" | ".join(head), " | ".join("---" for _ in head)]
     for r in res["rows"]:
         lines.append(" | ".join([r["speed"], f"{r['length_s']:.2f}", f"{r['expected_s']:g}",
                                  str(r["records"]), str(r["frames"]),
                                  f"{r['frames_per_s']:.1f}", f"{r['max_gap_ms']:.0f}",
-                                 f"{r['js_ms_per_frame']:.1f}", str(r["ws_frames_sent"])]))
+                                 f"{r['js_ms_per_frame']:.1f}",
+                                 f"{r.get('renderer_cpu_ms_per_frame', float('nan')):.1f}",
+                                 f"{r.get('chromium_cpu_ms_per_frame', float('nan')):.1f}",
+                                 str(r["ws_frames_sent"])]))
     return "\n".join(lines + [""] + [f"- {n}" for n in res.get("notes", [])])

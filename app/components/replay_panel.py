@@ -1,5 +1,9 @@
 """One sample path replayed in the agents' state plane, with a time cursor in the time plots
-and, on the network editor's graph, each agent's distance from the agents' average."""
+and, on the network editor's graph, each agent's distance from the agents' average.
+
+The page plays it (:class:`ReplayPlayer`, ``js/replay_player.js``) from the whole path, sent
+once per result in the ``replay_path`` / ``replay_times`` sources: no frame is a server round
+trip. Python draws the record the player rests on (``player.value``), the same values."""
 
 from __future__ import annotations
 

@@ -61,10 +61,42 @@ export function render({ model, view }) {
     }
     src.setv({ data: out }, { sync: false });
   };
+  // The time cursors, each with its figure's element: while playing, only the cursors of
+  // figures on screen move (each moved cursor repaints its figure's overlay canvas), and a
+  // figure scrolled into view gets its cursor at once; a stop moves them all.
+  let cursorList = null;  // [[span, element], ...], found again after a stop
+  const onScreen = new WeakMap();
+  const observer = typeof IntersectionObserver === 'undefined' ? null
+    : new IntersectionObserver((entries) => {
+      for (const e of entries) { onScreen.set(e.target, e.isIntersecting); }
+      if (playing) { moveCursors(lastCursor, false); }
+    });
   const cursors = () => {
+    if (cursorList != null) { return cursorList; }
     const d = doc();
-    return d == null ? [] : Array.from(d.all_models).filter((m) => m.name === 'time_cursor');
+    cursorList = [];
+    if (d == null) { return cursorList; }
+    for (const m of d.all_models) {
+      if (!Array.isArray(m.center)) { continue; }
+      for (const span of m.center) {
+        if (span.name !== 'time_cursor') { continue; }
+        const v = window.Bokeh && window.Bokeh.index ? window.Bokeh.index.find_one(m) : null;
+        const el = v != null ? v.el : null;
+        if (el != null && observer != null) { observer.observe(el); }
+        cursorList.push([span, el]);
+      }
+    }
+    return cursorList;
   };
+  let lastCursor = null;  // [t, visible] of the last frame
+  function moveCursors(at, all) {
+    if (at == null) { return; }
+    for (const [span, el] of cursors()) {
+      if (all || el == null || onScreen.get(el) !== false) {
+        span.setv({ location: at[0], visible: at[1] }, { sync: false });
+      }
+    }
+  }
   const legendOf = (fig) => (fig == null ? null
     : fig.center.find((m) => m.constructor.__name__ === 'Legend') || null);
 
@@ -157,9 +189,14 @@ export function render({ model, view }) {
     }
     const tr = lerp(t[r], t[Math.min(R - 1, r + 1)]);
     const show = 0 < p && p < R - 1;
-    for (const span of cursors()) { span.setv({ location: tr, visible: show }, { sync: false }); }
+    lastCursor = [tr, show];
+    moveCursors(lastCursor, !playing);
     const label = named('agents_time_label');
-    if (label != null) { label.setv({ text: `t = ${fmt(tr)}` }, { sync: false }); }
+    // a new text re-lays the agents' figure out: while playing the time is in the title only
+    if (label != null) {
+      label.setv(playing ? { visible: false } : { text: `t = ${fmt(tr)}`, visible: true },
+                 { sync: false });
+    }
     title.textContent = `t = ${fmt(tr)} of ${fmt(t[R - 1])}`;
     const key = `${r} ${0 < r && r < R - 1} ${px.length}`;
     if (key !== drawn.nodes && drawNodes(r, 0 < r && r < R - 1)) { drawn.nodes = key; }
@@ -230,6 +267,7 @@ export function render({ model, view }) {
 
   function settle(r) {  // stop on record r and tell the server (one message)
     releaseLegend();
+    cursorList = null;
     pos = Math.max(0, Math.min(model.end, r));
     drawAt(pos);
     if (model.value !== pos) { model.value = pos; }
@@ -268,6 +306,7 @@ export function render({ model, view }) {
   });
   model.on('seconds', () => { if (playing) { rebase(); stats.seconds = model.seconds; } });
   model.on('end', () => {
+    cursorList = null;  // a new result: its figures may be new
     scrub.max = String(model.end);
     if (pos > model.end) { pos = model.end; if (playing) { rebase(); } }
   });
