@@ -9,10 +9,10 @@ export function render({ model, view }) {
   const style = document.createElement('style');
   style.textContent = `
     .rp { display: flex; flex-direction: column; gap: 4px; font-family: inherit; }
-    .rp-title { font-size: 0.95em; min-height: 1.2em; }
+    .rp-title { font-size: 0.95em; min-height: 1.2em; padding-left: 4px; }
     .rp-buttons { display: flex; gap: 3px; }
     .rp-buttons button { min-width: 34px; height: 28px; border: 1px solid #bbb; border-radius: 4px;
-                         background: #fff; cursor: pointer; font-size: 13px; }
+                         background: #fff; cursor: pointer; font-size: 13px; font-weight: bold; }
     .rp-buttons button:hover { background: #f0f0f0; }
     .rp-buttons button.on { background: #e0e8f5; border-color: #4a7bd0; }
     .rp-scrub { width: 100%; }`;
@@ -29,9 +29,10 @@ export function render({ model, view }) {
   const bar = document.createElement('div');
   bar.className = 'rp-buttons';
   const buttons = {};
-  for (const [cls, text, tip] of [['first', '⏮', 'first record'], ['previous', '◀︎|', 'one record back'],
-      ['reverse', '◀', 'play backwards'], ['pause', '⏸', 'pause'], ['play', '▶', 'play'],
-      ['next', '|▶︎', 'one record on'], ['last', '⏭', 'last record']]) {
+  // glyphs every font has (Chromium's headless fonts lack the media-control ones)
+  for (const [cls, text, tip] of [['first', '|◀◀', 'first record'], ['previous', '◀|', 'one record back'],
+      ['reverse', '◀', 'play backwards'], ['pause', '||', 'pause'], ['play', '▶', 'play'],
+      ['next', '|▶', 'one record on'], ['last', '▶▶|', 'last record']]) {
     const b = document.createElement('button');
     b.className = cls;
     b.type = 'button';
