@@ -25,7 +25,7 @@ from bokeh.models import Glyph, GlyphRenderer
 from panel.custom import JSComponent
 
 from app.components.js import read_js
-from app.components.widgets import ASSETS
+from app.components.widgets import ASSETS, invisible
 from app.server.sharing import query_value
 
 log = logging.getLogger(__name__)
@@ -182,11 +182,7 @@ class PresenterBridge(JSComponent):
     _esm = read_js("presenter_bridge.js")
 
     def __init__(self, **params):
-        params.setdefault("css", PRESENTER_CSS)
-        params.setdefault("width", 0)
-        params.setdefault("height", 0)
-        params.setdefault("margin", 0)
-        super().__init__(**params)
+        super().__init__(**invisible(params, PRESENTER_CSS))
 
 
 class PresenterToggle(pn.viewable.Viewer):

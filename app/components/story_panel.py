@@ -27,7 +27,7 @@ from panel.custom import JSComponent
 import engine
 from app.components.controls import FIELD_LABELS
 from app.components.js import read_js
-from app.components.widgets import ASSETS, CSS, alert, callback, set_alert
+from app.components.widgets import ASSETS, CSS, alert, callback, invisible, set_alert
 from app.render.text import as_html
 from app.state.state import ExplorerState
 from app.state.stories import Story, delete_edge, load_stories
@@ -97,11 +97,7 @@ class StoryFocus(JSComponent):
     _esm = read_js("story_focus.js")
 
     def __init__(self, **params):
-        params.setdefault("css", STORY_CSS)
-        params.setdefault("width", 0)
-        params.setdefault("height", 0)
-        params.setdefault("margin", 0)
-        super().__init__(**params)
+        super().__init__(**invisible(params, STORY_CSS))
 
 
 class StoryPanel(pn.viewable.Viewer):

@@ -12,7 +12,7 @@ from app.server.resources import ASSETS
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ASSETS", "CSS", "alert", "callback", "html_pane", "set_alert"]
+__all__ = ["ASSETS", "CSS", "alert", "callback", "html_pane", "invisible", "set_alert"]
 
 
 def _read_css() -> str:
@@ -30,6 +30,12 @@ def html_pane(obj: str = "", **kwargs) -> pn.pane.HTML:
     """An HTML pane for markup *we* write; user text goes through
     ``app.render.text.as_html`` first."""
     return pn.pane.HTML(obj, stylesheets=[CSS], **kwargs)
+
+
+def invisible(params: dict, css: str) -> dict:
+    """``params`` of a zero-size bridge component (a JSComponent that only runs its script),
+    with the stylesheet ``css`` it applies unless one is given."""
+    return {"css": css, "width": 0, "height": 0, "margin": 0, **params}
 
 
 def alert(kind: str, css: str, **kwargs) -> pn.pane.Alert:
