@@ -30,7 +30,8 @@ from app.server.sharing import query_value
 
 log = logging.getLogger(__name__)
 
-__all__ = ["FONT_SCALE", "LINE_SCALE", "MARKER_SCALE", "PLOTS", "PRESENTER_CSS",
+__all__ = ["ABOVE_THE_PLOT", "FONT_SCALE", "LINE_SCALE", "MARKER_SCALE", "MIN_PLOT_HEIGHT",
+           "PLOTS", "PRESENTER_CSS", "fit_height", "large_figures",
            "PresenterBridge", "PresenterToggle", "presenter_figures", "presenter_from_args",
            "presenter_plot_from_args", "presenter_styles"]
 
@@ -38,6 +39,11 @@ FONT_SCALE = 1.5
 LINE_SCALE = 1.75
 MARKER_SCALE = 1.5
 HEIGHT_SCALE = 1.45
+#: The large plot's height leaves this much of the window (px) to the header, the run's
+#: status and the plot's heading above it, so the whole plot is on the first screen.
+ABOVE_THE_PLOT = 230
+#: ... but it is never made lower than this (px).
+MIN_PLOT_HEIGHT = 200
 #: The plots one can show large beside the graph (the CSS class is ``block-<plot>`` or, for
 #: the comparison, ``comparison-card``).
 PLOTS = ("errors", "gains", "relative", "comparison")
@@ -151,6 +157,31 @@ def presenter_styles(figs, on: bool, extra: Iterable = ()) -> None:
                 model.update(**changes)
 
 
+def large_figures(figs, plot: str) -> list:
+    """The figures of ``figs`` that presenter mode shows large for ``plot`` (every
+    relative-state figure for "relative")."""
+    if plot == "relative":
+        return [fig for fig, _source, _cursor in figs.relative]
+    return [getattr(figs, plot)]
+
+
+def fit_height(figs, plot: str, window_height: int) -> None:
+    """Make the large ``plot``'s figures no taller than ``window_height`` (the browser
+    window's, CSS px) allows below :data:`ABOVE_THE_PLOT`: between :data:`MIN_PLOT_HEIGHT`
+    and their presenter height. Call after ``presenter_styles(figs, True)``; presenter off
+    puts the original heights back as before."""
+    saved: dict = figs.__dict__.get("_presenter_saved", {})
+    for fig in presenter_figures(figs):
+        if id(fig) not in saved or "height" not in saved[id(fig)][1]:
+            continue
+        full = int(round(saved[id(fig)][1]["height"] * HEIGHT_SCALE))
+        height = full
+        if window_height > 0 and any(fig is big for big in large_figures(figs, plot)):
+            height = min(full, max(MIN_PLOT_HEIGHT, window_height - ABOVE_THE_PLOT))
+        if fig.height != height:
+            fig.height = height
+
+
 # --------------------------------------------------------------------------- the URL flag
 def presenter_from_args(args: Mapping | None) -> bool:
     """Whether ``?presenter=1`` (or true / yes / on, or a plot name) asks for presenter mode;
@@ -178,6 +209,7 @@ class PresenterBridge(JSComponent):
     plot = param.String(default="errors")
     css = param.String(default="")
     applied = param.String(default="", doc="browser → server: the body's presenter classes")
+    window_height = param.Integer(default=0, doc="browser → server: the window's inner height")
 
     _esm = read_js("presenter_bridge.js")
 
@@ -205,6 +237,7 @@ class PresenterToggle(pn.viewable.Viewer):
             sizing_mode="stretch_width")
         self.bridge = PresenterBridge(active=self.on, plot=self.plot)
         self.param.watch(self._on_change, ["on", "plot"])
+        self.bridge.param.watch(self._on_change, ["window_height"])
         if self.on:
             self._on_change()
 
@@ -216,6 +249,8 @@ class PresenterToggle(pn.viewable.Viewer):
         try:
             if self.figs is not None:
                 presenter_styles(self.figs, self.on, self.extra_figures)
+                if self.on:
+                    fit_height(self.figs, self.plot, self.bridge.window_height)
             self.bridge.param.update(active=self.on, plot=self.plot)
         except Exception:  # a view must never break the session
             log.exception("presenter mode could not be switched")
@@ -232,3 +267,4 @@ class PresenterToggle(pn.viewable.Viewer):
         """Give figures built since (a new relative-state figure) the presenter sizes."""
         if self.figs is not None and self.on:
             presenter_styles(self.figs, True, self.extra_figures)
+            fit_height(self.figs, self.plot, self.bridge.window_height)

@@ -182,3 +182,30 @@ def test_extra_figures_scaled_and_restored(figs):
     after = {m.id: repr(m.properties_with_values(include_defaults=True))
              for m in fig.references() if not hasattr(m, "data")}
     assert after == before and fig.renderers == renderers
+
+
+@pytest.mark.parametrize("plot", ["errors", "gains", "relative"])
+def test_a_short_window_fits_the_large_plot_and_off_puts_every_height_back(figs, plot):
+    """A 150 % zoom of 720 px is 480 px: the large plot gets the window's height less what is
+    above it (never under MIN_PLOT_HEIGHT); the other plots keep their presenter height; a
+    tall window keeps the presenter height; off restores the original heights exactly."""
+    original = {id(f): f.height for f in presenter_figures(figs)}
+    toggle = PresenterToggle(figs, plot=plot)
+    toggle.bridge.window_height = 480
+    toggle.on = True
+    large = {id(f) for f in pm.large_figures(figs, plot)}
+    assert large
+    for fig in presenter_figures(figs):
+        full = round(original[id(fig)] * pm.HEIGHT_SCALE)
+        expected = (min(full, max(pm.MIN_PLOT_HEIGHT, 480 - pm.ABOVE_THE_PLOT))
+                    if id(fig) in large else full)
+        assert fig.height == expected, fig.name
+        if id(fig) in large:
+            assert fig.height + pm.ABOVE_THE_PLOT <= 480 < full + pm.ABOVE_THE_PLOT
+    toggle.bridge.window_height = 2000  # a tall window: the full presenter height again
+    assert all(fig.height == round(original[id(fig)] * pm.HEIGHT_SCALE)
+               for fig in presenter_figures(figs))
+    toggle.bridge.window_height = 300  # never under the minimum
+    assert all(fig.height == pm.MIN_PLOT_HEIGHT for fig in pm.large_figures(figs, plot))
+    toggle.on = False
+    assert {id(f): f.height for f in presenter_figures(figs)} == original

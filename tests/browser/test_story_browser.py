@@ -1009,5 +1009,21 @@ def test_presenter_mode_at_1280x720_and_150_percent(browser, served):
     for sel in (".graph-card", ".block-errors"):
         box = probe(page, sel)[3]
         assert box[2] > 250 and box[0] >= 0 and box[0] + box[2] <= 854, (sel, box)
+    # the large plot whole on the first screen, sized to the window, beside the open sidebar
+    sidebar_hidden = "document.getElementById('sidebar').classList.contains('hidden')"
+    assert not page.evaluate(sidebar_hidden)
+    whole = """() => { const doc = Bokeh.documents[0];
+      const v = Bokeh.index.find_one(doc.get_model_by_name('errors_figure'));
+      const r = v.el.getBoundingClientRect();
+      return [r.top, r.bottom, r.height, window.scrollY, window.innerHeight]; }"""
+    wait_for(page, lambda: (lambda f: f[0] >= 0 and f[1] <= f[4] and f[2] >= 190)(
+        page.evaluate(whole)), "the errors plot whole in the 480 px window", timeout=60)
+    for sel in (".rerun-button", ".reseed-button"):  # nothing cut at the window's edge
+        box = page.locator(f"{sel} button").first.bounding_box()
+        assert box is not None and box["x"] + box["width"] <= 853 + 1, (sel, box)
     page.screenshot(path=str(ARTIFACTS / "presenter-150.png"), animations="disabled")
+    page.locator("#sidebar-button").click()  # the template's button closes it, and opens it
+    wait_for(page, lambda: page.evaluate(sidebar_hidden), "the sidebar closed")
+    page.locator("#sidebar-button").click()
+    wait_for(page, lambda: not page.evaluate(sidebar_hidden), "the sidebar open again")
     ctx.close()

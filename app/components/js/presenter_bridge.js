@@ -60,6 +60,12 @@ export function render({ model }) {
   function schedule() {
     if (!pending && model.active) { pending = true; requestAnimationFrame(walk); }
   }
+  const measure = () => {
+    if (model.window_height !== window.innerHeight) { model.window_height = window.innerHeight; }
+  };
+  let resizeTimer = null;
+  const onResize = () => { clearTimeout(resizeTimer); resizeTimer = setTimeout(measure, 200); };
+  window.addEventListener('resize', onResize);
   const apply = () => {
     for (const c of Array.from(document.body.classList)) {
       if (c === 'presenter' || c.startsWith('presenter-')) { document.body.classList.remove(c); }
@@ -71,6 +77,7 @@ export function render({ model }) {
     }
     rewrite();
     if (model.active) { walk(); }
+    measure();
     window.dispatchEvent(new Event('resize'));  // Bokeh re-lays out the figures
     model.applied = classes().join(' ');
   };
@@ -81,6 +88,7 @@ export function render({ model }) {
   model.on('css', apply);
   model.on('remove', () => {
     bodyObserver.disconnect();
+    window.removeEventListener('resize', onResize);
     observers.forEach((ob) => ob.disconnect());
   });
   setTimeout(apply, 0);
