@@ -6,7 +6,10 @@ from app.components.dashboard import create_app
 from app.render.text import as_html
 from app.server.serving import gate
 
-if pn.state.served:
+# Bokeh names a served script's module bokeh_app_<id>. That is the test `pn.state.served` makes,
+# but through inspect.stack(), which resolves every loaded module's file: on the event loop, for
+# every page.
+if __name__.startswith("bokeh_app_"):
     # app_hooks.on_session_created decided whether this page is admitted
     refusal = gate.refusal(pn.state.curdoc.session_context.id)
     if refusal:
