@@ -129,7 +129,8 @@ class Dashboard:
         self.comparison = ComparisonPanel(self.state, self.figs)
         self.replay = ReplayPanel(self.state, self.figs, editor=self.graph.editor)
         self.share = SharePanel(self.state, served=self.served)
-        self.sweep = SweepTab(self.state.scenario, on_load=self._load_cell, schedule=schedule)
+        self._schedule = schedule
+        self._sweep: SweepTab | None = None  # built when its card is first opened
         self.state.param.watch(self._on_scenario_for_sweep, ["scenario"])
         self.story = StoryPanel(self.state, presets)
         self.story.param.watch(self._on_story_edge, ["highlight_edge"])
@@ -180,8 +181,24 @@ class Dashboard:
         """A story's "delete this edge" step: that arrow highlighted on the graph."""
         self.graph.editor.highlight_edge(event.new)
 
+    @property
+    def sweep(self) -> SweepTab:
+        """The sweep tab, built on first use (its card starts collapsed: most pages never
+        open it, and its widgets and heat map were a tenth of every page's build)."""
+        if self._sweep is None:
+            self._sweep = SweepTab(self.state.scenario, on_load=self._load_cell,
+                                   schedule=self._schedule)
+        return self._sweep
+
     def _on_scenario_for_sweep(self, event) -> None:
-        self.sweep.scenario = event.new
+        if self._sweep is not None:
+            self._sweep.scenario = event.new
+
+    @callback
+    def _on_sweep_card(self, event) -> None:
+        """The sweep's card opened for the first time: its content replaces the placeholder."""
+        if not event.new and self._sweep is None:
+            self._sweep_card.objects = [self.sweep]
 
     def _on_preset_for_story(self, event) -> None:
         """Another preset (or a link, an upload, a sweep cell) ends the story in progress."""
@@ -198,8 +215,11 @@ class Dashboard:
                          flex_wrap="wrap", css_classes=["top-row"])
         # Separate roots in the template, not one Column: a change that re-lays out one root
         # (an HTML pane's new text does) then repaints only that root's plots.
-        sweep = pn.Card(self.sweep, title="Sweep: a grid of scenarios on Dask",
+        sweep = pn.Card(pn.pane.HTML("Building the sweep…"),
+                        title="Sweep: a grid of scenarios on Dask",
                         collapsed=True, sizing_mode="stretch_width", css_classes=["sweep-card"])
+        self._sweep_card = sweep
+        sweep.param.watch(self._on_sweep_card, "collapsed")
         # the status bar and the time plots each in a root with a class: presenter mode
         # (assets/presenter.css) finds the template's cards by them
         self.main_items = [
@@ -236,7 +256,8 @@ class Dashboard:
         """Every run of this page (simulation, comparison, checks, sweep) stops at its next
         step check; called from the server's thread when the connection closes."""
         self.state.cancel_runs()
-        self.sweep.runner.cancel()
+        if self._sweep is not None:
+            self._sweep.runner.cancel()
 
     def _check_idle(self) -> None:
         idle = gate.idle_seconds(self._session_id)
@@ -261,7 +282,8 @@ class Dashboard:
 
     def _on_destroyed(self, session_context) -> None:
         gate.off_disconnect(self._session_id, self.cancel_runs)
-        self.sweep.close()
+        if self._sweep is not None:
+            self._sweep.close()
         self.state.close()
 
 
