@@ -4,6 +4,7 @@ import panel as pn
 
 from app.components.dashboard import create_app
 from app.render.text import as_html
+from app.server.resources import use_local_panel_dist
 from app.server.serving import gate
 
 # Bokeh names a served script's module bokeh_app_<id>. That is the test `pn.state.served` makes,
@@ -17,6 +18,7 @@ if __name__.startswith("bokeh_app_"):
                      f'<p>{as_html(refusal)}</p></div>').servable(
             title="Adaptive consensus explorer: busy")
     else:
+        use_local_panel_dist(pn.state.curdoc)
         # The template adds its parts as ~26 document roots; Bokeh recomputes the document's
         # model graph after each one unless the model set is frozen. One recompute instead of
         # 26 takes ~0.6 s off every page load (benchmarks/RESULTS.md, section 3).
