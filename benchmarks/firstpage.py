@@ -257,7 +257,7 @@ def firstpage(quick: bool, log, reuse: Path | None = None) -> dict[str, Any]:
     work = Path(tempfile.mkdtemp(prefix="firstpage-bench-"))
     clone = reuse if reuse is not None else work / "clone"
     res: dict[str, Any] = {"command": "python -m benchmarks --only firstpage",
-                           "cold": reuse is None}
+                           "cold": reuse is None, "load_at_start": os.getloadavg()}
     try:
         if reuse is None:
             subprocess.run(["git", "clone", "--quiet", "--no-hardlinks", str(REPO), str(clone)],
@@ -280,6 +280,7 @@ def firstpage(quick: bool, log, reuse: Path | None = None) -> dict[str, Any]:
         res["second_warm_output"] = (again.stdout + again.stderr).strip()[-300:]
         res["second_start"] = _session(clone, "second", False, log, work)
     finally:
+        res["load_at_end"] = os.getloadavg()  # these figures are only as quiet as the machine
         keep = os.environ.get("FIRSTPAGE_LOGS")  # where to keep the servers' logs
         if keep:
             for log_file in work.glob("server-*.log"):
@@ -292,7 +293,11 @@ def firstpage_report(res: dict[str, Any]) -> str:
     def f(v) -> str:
         return "-" if v is None else f"{v:.1f}"
     first, second = res.get("first_start", {}), res.get("second_start", {})
+    def load(key) -> str:
+        return "/".join(f"{v:.1f}" for v in res.get(key, ())) or "-"
     lines = [
+        f"load average (1/5/15 min) at start {load('load_at_start')}, at end "
+        f"{load('load_at_end')}",
         f"fresh clone, cold cache: `python -m engine warm` {f(res.get('warm_s'))} s, then "
         f"`panel serve app` to HTTP 200 {f(first.get('http_200_s'))} s "
         f"(make run to HTTP 200: {f(first.get('make_run_to_http_200_s'))} s)",
