@@ -53,6 +53,8 @@ JS_COLUMN = """([name, col]) => {
 STALL = re.compile(r"event loop stalled for (\d+) ms")
 STATUS = ", ".join(f"span.status-{k}" for k in ("running", "done", "failed", "stopped", "invalid"))
 TIMEOUT_S = 600.0
+#: Status texts of a run that has not finished (or not started) yet.
+UNSETTLED = ("Not run yet", "Running", "Compiling", "Waiting")
 
 
 def _env(clone: Path) -> dict[str, str]:
@@ -118,8 +120,12 @@ def _settled(page, before: str, timeout: float) -> tuple[float | None, str]:
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < timeout:
         kind, text = _status(page)
-        final = ("status-done" in kind or "status-stopped" in kind or
-                 ("status-failed" in kind and not text.startswith("Not run yet")))
+        # class and text are two reads: the text must say it is final too (a class read just
+        # before a new run's text once passed "Running 100 paths…" as a result)
+        final = (("status-done" in kind and text.startswith("Done")) or
+                 ("status-stopped" in kind and text.startswith(("Stopped", "Preview"))) or
+                 (("status-failed" in kind or "status-invalid" in kind)
+                  and not text.startswith(UNSETTLED)))
         if final and text and text != before:
             return time.perf_counter() - t0, text
         page.wait_for_timeout(50)
