@@ -50,6 +50,14 @@ JS_COLUMN = """([name, col]) => {
   const v = d instanceof Map ? d.get(col) : d[col];
   return v == null ? null : v.length;
 }"""
+#: A Panel pane's visible text, less its shadow root's stylesheets (tests/browser/_support.py).
+JS_PANE_TEXT = """(e) => {
+  const root = e.shadowRoot;
+  if (!root) { return e.innerText; }
+  return Array.from(root.children)
+    .filter((c) => !['STYLE', 'LINK'].includes(c.tagName))
+    .map((c) => c.innerText).join('\\n');
+}"""
 STALL = re.compile(r"event loop stalled for (\d+) ms")
 STATUS = ", ".join(f"span.status-{k}" for k in ("running", "done", "failed", "stopped", "invalid"))
 TIMEOUT_S = 600.0
@@ -176,6 +184,11 @@ def _story(browser, base: str, log) -> dict[str, Any]:
     return out
 
 
+def _pane_text(page, css: str) -> str:
+    """A Panel pane's text: it sits in the element's shadow root, which inner_text skips."""
+    return (page.locator(css).first.evaluate(JS_PANE_TEXT, timeout=5000) or "").strip()
+
+
 def _sweep(page, log) -> dict[str, Any]:
     out: dict[str, Any] = {}
     try:
@@ -186,10 +199,10 @@ def _sweep(page, log) -> dict[str, Any]:
         run.first.click(timeout=20000)
         text = ""
         while time.perf_counter() - t0 < 300:
-            text = page.locator(".sweep-status").first.inner_text(timeout=5000)
+            text = _pane_text(page, ".sweep-status")
             if text.startswith(("Done:", "Stopped:")):
                 break
-            error = page.locator(".sweep-message").first.inner_text(timeout=5000)
+            error = _pane_text(page, ".sweep-message")
             if error.strip():
                 text = error
                 break
