@@ -50,9 +50,19 @@ JS_COLUMN = """([name, col]) => {
   const v = d instanceof Map ? d.get(col) : d[col];
   return v == null ? null : v.length;
 }"""
+#: A Panel pane's visible text, less its shadow root's stylesheets (tests/browser/_support.py).
+JS_PANE_TEXT = """(e) => {
+  const root = e.shadowRoot;
+  if (!root) { return e.innerText; }
+  return Array.from(root.children)
+    .filter((c) => !['STYLE', 'LINK'].includes(c.tagName))
+    .map((c) => c.innerText).join('\\n');
+}"""
 STALL = re.compile(r"event loop stalled for (\d+) ms")
 STATUS = ", ".join(f"span.status-{k}" for k in ("running", "done", "failed", "stopped", "invalid"))
 TIMEOUT_S = 600.0
+#: Status texts of a run that has not finished (or not started) yet.
+UNSETTLED = ("Not run yet", "Running", "Compiling", "Waiting")
 
 
 def _env(clone: Path) -> dict[str, str]:
@@ -118,8 +128,12 @@ def _settled(page, before: str, timeout: float) -> tuple[float | None, str]:
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < timeout:
         kind, text = _status(page)
-        final = ("status-done" in kind or "status-stopped" in kind or
-                 ("status-failed" in kind and not text.startswith("Not run yet")))
+        # class and text are two reads: the text must say it is final too (a class read just
+        # before a new run's text once passed "Running 100 paths…" as a result)
+        final = (("status-done" in kind and text.startswith("Done")) or
+                 ("status-stopped" in kind and text.startswith(("Stopped", "Preview"))) or
+                 (("status-failed" in kind or "status-invalid" in kind)
+                  and not text.startswith(UNSETTLED)))
         if final and text and text != before:
             return time.perf_counter() - t0, text
         page.wait_for_timeout(50)
@@ -170,6 +184,11 @@ def _story(browser, base: str, log) -> dict[str, Any]:
     return out
 
 
+def _pane_text(page, css: str) -> str:
+    """A Panel pane's text: it sits in the element's shadow root, which inner_text skips."""
+    return (page.locator(css).first.evaluate(JS_PANE_TEXT, timeout=5000) or "").strip()
+
+
 def _sweep(page, log) -> dict[str, Any]:
     out: dict[str, Any] = {}
     try:
@@ -180,10 +199,10 @@ def _sweep(page, log) -> dict[str, Any]:
         run.first.click(timeout=20000)
         text = ""
         while time.perf_counter() - t0 < 300:
-            text = page.locator(".sweep-status").first.inner_text(timeout=5000)
+            text = _pane_text(page, ".sweep-status")
             if text.startswith(("Done:", "Stopped:")):
                 break
-            error = page.locator(".sweep-message").first.inner_text(timeout=5000)
+            error = _pane_text(page, ".sweep-message")
             if error.strip():
                 text = error
                 break
@@ -257,7 +276,7 @@ def firstpage(quick: bool, log, reuse: Path | None = None) -> dict[str, Any]:
     work = Path(tempfile.mkdtemp(prefix="firstpage-bench-"))
     clone = reuse if reuse is not None else work / "clone"
     res: dict[str, Any] = {"command": "python -m benchmarks --only firstpage",
-                           "cold": reuse is None}
+                           "cold": reuse is None, "load_at_start": os.getloadavg()}
     try:
         if reuse is None:
             subprocess.run(["git", "clone", "--quiet", "--no-hardlinks", str(REPO), str(clone)],
@@ -280,6 +299,7 @@ def firstpage(quick: bool, log, reuse: Path | None = None) -> dict[str, Any]:
         res["second_warm_output"] = (again.stdout + again.stderr).strip()[-300:]
         res["second_start"] = _session(clone, "second", False, log, work)
     finally:
+        res["load_at_end"] = os.getloadavg()  # these figures are only as quiet as the machine
         keep = os.environ.get("FIRSTPAGE_LOGS")  # where to keep the servers' logs
         if keep:
             for log_file in work.glob("server-*.log"):
@@ -292,7 +312,11 @@ def firstpage_report(res: dict[str, Any]) -> str:
     def f(v) -> str:
         return "-" if v is None else f"{v:.1f}"
     first, second = res.get("first_start", {}), res.get("second_start", {})
+    def load(key) -> str:
+        return "/".join(f"{v:.1f}" for v in res.get(key, ())) or "-"
     lines = [
+        f"load average (1/5/15 min) at start {load('load_at_start')}, at end "
+        f"{load('load_at_end')}",
         f"fresh clone, cold cache: `python -m engine warm` {f(res.get('warm_s'))} s, then "
         f"`panel serve app` to HTTP 200 {f(first.get('http_200_s'))} s "
         f"(make run to HTTP 200: {f(first.get('make_run_to_http_200_s'))} s)",
