@@ -1,10 +1,31 @@
 """Probes of the in-page replay (app/components/js/replay_player.js), shared by
 tests/browser/test_replay_in_page_browser.py and benchmarks/replay_bench.py: the page's own
-clock of one replay (``window.replayStats``) and the websocket frames the page sends."""
+clock of one replay (``window.replayStats``) and the websocket frames the page sends; the
+NumPy reference of the agents' deviation and its colour (tests/browser/test_graph_replay_browser.py
+too)."""
 
 from __future__ import annotations
 
 import time
+
+import numpy as np
+
+from app.components.editor.editor_overlays import DEVIATION_PALETTE
+
+
+# The reference the replay's colours are checked against (plain NumPy, the page's palette).
+def deviation(result) -> np.ndarray:
+    """(R, N) |x_i − mean_j x_j| / its largest value on path 0, in plain NumPy."""
+    x = np.asarray(result.sample_x[0], dtype=float)
+    assert np.all(np.isfinite(x))
+    d = np.sqrt(((x - x.mean(axis=1)[:, None, :]) ** 2).sum(axis=2))
+    return d / d.max()
+
+
+def colour(v: float) -> str:
+    n = len(DEVIATION_PALETTE)
+    return DEVIATION_PALETTE[min(n - 1, int(v * n))]
+
 
 #: What the player recorded of its last replay: performance.now() at Play (`started`) and at
 #: the end (`ended`), the record it started `from`, `frames` drawn, `seconds` per whole replay.

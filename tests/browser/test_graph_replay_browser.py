@@ -10,9 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from _graphs import nx_roots
+from _replay_probe import colour, deviation
 from test_dashboard import ARTIFACTS, open_app
 
-from app.components.editor.editor_overlays import DEVIATION_PALETTE, EDGE_MARK_COLOR
+from app.components.editor.editor_overlays import EDGE_MARK_COLOR
 from app.components.editor.graph_layout import AGENT_COLOR, LEADER_COLOR, SELECTED_COLOR
 
 pytestmark = pytest.mark.browser
@@ -35,19 +36,6 @@ JS_SCROLL_TO = """(name) => {
   const doc = Bokeh.documents[0];
   Bokeh.index.find_one(doc.get_model_by_name(name)).el.scrollIntoView({block: 'center'});
 }"""
-
-
-def deviation(result) -> np.ndarray:
-    """(R, N) |x_i − mean_j x_j| / its largest value on path 0, in plain NumPy."""
-    x = np.asarray(result.sample_x[0], dtype=float)
-    assert np.all(np.isfinite(x))
-    d = np.sqrt(((x - x.mean(axis=1)[:, None, :]) ** 2).sum(axis=2))
-    return d / d.max()
-
-
-def colour(v: float) -> str:
-    n = len(DEVIATION_PALETTE)
-    return DEVIATION_PALETTE[min(n - 1, int(v * n))]
 
 
 def test_replay_colours_the_graph_and_root_groups_are_highlighted(page, app_server):

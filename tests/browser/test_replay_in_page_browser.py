@@ -10,26 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _replay_probe import JS_CLICK_AND_READ, SentFrames, play_to_the_end
+from _replay_probe import JS_CLICK_AND_READ, SentFrames, colour, deviation, play_to_the_end
 from test_dashboard import open_app
 
-from app.components.editor.editor_overlays import DEVIATION_PALETTE
 from app.components.replay_panel import REPLAY_SECONDS
 
 pytestmark = pytest.mark.browser
-
-
-def deviation(result) -> np.ndarray:
-    """(R, N) |x_i − mean_j x_j| / its largest value on path 0, in plain NumPy."""
-    x = np.asarray(result.sample_x[0], dtype=float)
-    assert np.all(np.isfinite(x))
-    d = np.sqrt(((x - x.mean(axis=1)[:, None, :]) ** 2).sum(axis=2))
-    return d / d.max()
-
-
-def colour(v: float) -> str:
-    n = len(DEVIATION_PALETTE)
-    return DEVIATION_PALETTE[min(n - 1, int(v * n))]
 
 
 def floats(values) -> np.ndarray:
