@@ -171,12 +171,13 @@ def fit_height(figs, plot: str, window_height: int) -> None:
     and their presenter height. Call after ``presenter_styles(figs, True)``; presenter off
     puts the original heights back as before."""
     saved: dict = figs.__dict__.get("_presenter_saved", {})
+    large = {id(fig) for fig in large_figures(figs, plot)}
     for fig in presenter_figures(figs):
         if id(fig) not in saved or "height" not in saved[id(fig)][1]:
             continue
         full = int(round(saved[id(fig)][1]["height"] * HEIGHT_SCALE))
         height = full
-        if window_height > 0 and any(fig is big for big in large_figures(figs, plot)):
+        if window_height > 0 and id(fig) in large:
             height = min(full, max(MIN_PLOT_HEIGHT, window_height - ABOVE_THE_PLOT))
         if fig.height != height:
             fig.height = height

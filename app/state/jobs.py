@@ -319,8 +319,9 @@ def run_to_end(scenario, cancel, emit=None, owner=None, interval: float = PARTIA
     deadline = _Deadline(cancel) if own else deadline
     deadline.start()
     ticker = _Ticker(of, emit) if emit is not None else None
-    priority = "background" if engine.work(scenario) > INTERACTIVE_WORK else "normal"
-    urgent = engine.work(scenario) <= PREVIEW_WORK
+    work = engine.work(scenario)
+    priority = "background" if work > INTERACTIVE_WORK else "normal"
+    urgent = work <= PREVIEW_WORK
     page = owner if owner is not None else cancel
     runs = engine.simulate_iter(scenario, cancel=cancel, priority=priority,
                                 max_work=LIMITS.max_run_work)
