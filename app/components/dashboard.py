@@ -196,8 +196,9 @@ class Dashboard:
 
     @callback
     def _on_sweep_card(self, event) -> None:
-        """The sweep's card opened for the first time: its content replaces the placeholder."""
-        if not event.new and self._sweep is None:
+        """The sweep's card opened for the first time: its content replaces the placeholder
+        (also when something built the tab before the card opened)."""
+        if not event.new and self.sweep not in self._sweep_card.objects:
             self._sweep_card.objects = [self.sweep]
 
     def _on_preset_for_story(self, event) -> None:

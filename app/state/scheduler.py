@@ -60,7 +60,7 @@ class Scheduler:
         self._served: dict[tuple[str, object], int] = {}  # (lane, page) -> its last turn
         self._turn = itertools.count(1)
         self._seq = itertools.count()
-        self.handed: deque[tuple[object, bool]] = deque(maxlen=HISTORY)
+        self.handed: deque[tuple[object, bool, str]] = deque(maxlen=HISTORY)
         self.slices = 0
 
     @property

@@ -115,3 +115,21 @@ def test_the_sweep_is_built_when_its_card_first_opens(small):
         if dash._sweep is not None:
             dash._sweep.close()
 
+
+
+def test_a_sweep_built_before_its_card_opens_still_fills_the_card(small):
+    """Reading ``dash.sweep`` first (a test, a loaded cell) builds the tab; opening the card
+    afterwards must still show it, not keep the placeholder."""
+    tpl = create_app(small())
+    dash = tpl.dashboard
+    try:
+        card = dash._sweep_card
+        sweep = dash.sweep  # built while the card is still collapsed
+        assert not card.select(pn.widgets.Button)
+        card.collapsed = False
+        assert len(card.objects) == 1 and _holds(card, sweep.run_button)
+        assert dash.sweep is sweep
+    finally:
+        dash.state.close()
+        if dash._sweep is not None:
+            dash._sweep.close()
