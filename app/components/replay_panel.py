@@ -151,7 +151,7 @@ class ReplayPanel(pn.viewable.Viewer):
 
     @callback
     def _on_nodes(self, *events) -> None:
-        fill = self.editor._normal_fill()
+        fill = self.editor.view.normal_fill()
         self.player.param.update(normal_fill=fill, normal_label=[_label_color(c) for c in fill])
 
     @callback

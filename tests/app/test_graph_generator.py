@@ -63,10 +63,10 @@ def test_the_key_line_of_many_components_stays_short():
     editor = NetworkEditor(weights=W, directed=False)
     groups = [tuple(range(190)), *[(k,) for k in range(190, 199)]]
     editor.show_root_groups(groups)
-    key = editor._root_key.object
+    key = editor.view.overlays.root_key.object
     text = re.sub(r"<[^>]+>", "", key)
     assert "{0, 1, 2, 3, 4, …, 189} (190 agents)" in text
     assert "and 4 more" in text  # 10 groups, 6 named
     assert "{194}" in text and "{195}" not in text
     assert len(text) < 200
-    assert editor._root_key.sizing_mode == "stretch_width"  # wraps inside the card
+    assert editor.view.overlays.root_key.sizing_mode == "stretch_width"  # wraps inside the card

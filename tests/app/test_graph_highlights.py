@@ -47,7 +47,7 @@ def palette_color(v: float) -> str:
 
 
 def nodes(dash, col):
-    return list(dash.editor._nodes.data[col])
+    return list(dash.editor.view.nodes.data[col])
 
 
 # ----------------------------------------------------------------------------- replay
@@ -66,7 +66,8 @@ def test_replay_colours_the_nodes_by_the_deviation_and_restores_them(dash):
         got = np.array(nodes(dash, "value"), dtype=float)
         np.testing.assert_allclose(got, dev[r], rtol=1e-12, atol=1e-14)
         assert nodes(dash, "fill_color") == [palette_color(v) for v in dev[r]]
-        assert dash.editor._color_bar.scale_alpha == 1 and not dash.editor._legend.visible
+        view = dash.editor.view
+        assert view.overlays.color_bar.scale_alpha == 1 and not view.legend.visible
         if r == peak:  # the farthest agent of the whole path: the bar's dark end
             assert max(nodes(dash, "value")) == pytest.approx(1.0, abs=1e-12)
             assert DEVIATION_PALETTE[-1] in nodes(dash, "fill_color")
@@ -79,7 +80,8 @@ def test_replay_colours_the_nodes_by_the_deviation_and_restores_them(dash):
         player.value = r
         assert nodes(dash, "fill_color") == normal
         assert all(math.isnan(v) for v in nodes(dash, "value"))
-        assert dash.editor._color_bar.scale_alpha == 0 and dash.editor._legend.visible
+        view = dash.editor.view
+        assert view.overlays.color_bar.scale_alpha == 0 and view.legend.visible
 
 
 def test_the_selection_outline_stays_while_the_replay_colours(dash):
@@ -130,11 +132,11 @@ def test_the_page_gets_the_whole_path_to_play(dash):
 
 def test_a_result_of_another_size_is_not_drawn_on_the_graph():
     editor = NetworkEditor(weights=np.ones((3, 3)) - np.eye(3))
-    before = list(editor._nodes.data["fill_color"])
+    before = list(editor.view.nodes.data["fill_color"])
     editor.show_node_values(np.array([0.1, 0.2, 0.3, 0.4]), "x")
-    assert list(editor._nodes.data["fill_color"]) == before
+    assert list(editor.view.nodes.data["fill_color"]) == before
     editor.show_node_values(np.array([0.0, np.nan, 1.0]), "x")
-    assert list(editor._nodes.data["fill_color"]) == [DEVIATION_PALETTE[0], before[1],
+    assert list(editor.view.nodes.data["fill_color"]) == [DEVIATION_PALETTE[0], before[1],
                                                       DEVIATION_PALETTE[-1]]
 
 
@@ -162,10 +164,10 @@ def test_root_groups_get_one_halo_colour_each(small, name):
     editor = panel.editor
     editor.set_graph(W, directed=not np.allclose(W, W.T))
     roots = nx_roots(W)
-    halo = list(editor._nodes.data["halo_color"])
-    alpha = np.asarray(editor._nodes.data["halo_alpha"])
+    halo = list(editor.view.nodes.data["halo_color"])
+    alpha = np.asarray(editor.view.nodes.data["halo_alpha"])
     if len(roots) == 1:  # a spanning tree: no halo, no key
-        assert np.all(alpha == 0) and not editor._root_key.visible
+        assert np.all(alpha == 0) and not editor.view.overlays.root_key.visible
         return
     in_root = set().union(*roots)
     assert {k for k in range(len(W)) if alpha[k] > 0} == in_root
@@ -173,8 +175,8 @@ def test_root_groups_get_one_halo_colour_each(small, name):
     assert all(len(c) == 1 for c in colours)  # one colour per group
     firsts = [c.pop() for c in colours]
     assert len(set(firsts)) == min(len(roots), len(ROOT_COLORS))
-    key = editor._root_key.object
-    assert editor._root_key.visible
+    key = editor.view.overlays.root_key.object
+    assert editor.view.overlays.root_key.visible
     for g in roots:
         assert "{" + ", ".join(map(str, sorted(g))) + "}" in key
     assert ("root groups:" if not np.allclose(W, W.T) else "separate components:") in key
@@ -183,19 +185,20 @@ def test_root_groups_get_one_halo_colour_each(small, name):
 def test_the_halo_goes_when_the_spanning_tree_comes_back():
     state = ExplorerState(engine.presets.no_spanning_tree(n_paths=8, T=1.0), autorun=False)
     editor = GraphPanel(state).editor
-    assert list(editor._nodes.data["root_group"]) == [0, 0, 0, 1, -1, -1]
-    assert "root groups:</b>" in editor._root_key.object
-    assert ">{0, 1, 2}<" in editor._root_key.object and ">{3}<" in editor._root_key.object
+    assert list(editor.view.nodes.data["root_group"]) == [0, 0, 0, 1, -1, -1]
+    assert "root groups:</b>" in editor.view.overlays.root_key.object
+    key = editor.view.overlays.root_key
+    assert ">{0, 1, 2}<" in key.object and ">{3}<" in key.object
     editor.toggle_edge(0, 3)  # 0 → 3: agent 3 hears the root cycle again
     assert state.graph.has_spanning_tree
-    assert set(editor._nodes.data["halo_alpha"]) == {0.0} and not editor._root_key.visible
+    assert set(editor.view.nodes.data["halo_alpha"]) == {0.0} and not key.visible
     editor.toggle_edge(0, 3)
-    assert list(editor._nodes.data["root_group"]) == [0, 0, 0, 1, -1, -1]
+    assert list(editor.view.nodes.data["root_group"]) == [0, 0, 0, 1, -1, -1]
 
 
 # ----------------------------------------------------------------------------- edge mark
 def marked(editor) -> list[tuple[int, int]]:
-    d = editor._edges.data
+    d = editor.view.edges.data
     rows = [k for k, c in enumerate(d["line_color"]) if c == EDGE_MARK_COLOR]
     for k in rows:
         assert d["line_dash"][k] == "dashed" and d["line_width"][k] > 5
@@ -264,9 +267,9 @@ def test_past_a_divergence_the_nodes_keep_their_normal_look(dash):
     np.testing.assert_allclose(dev[:50], ref / ref.max(), rtol=1e-12)
     assert np.all(np.isnan(dev[50:]))
     editor = dash.editor
-    normal = list(editor._nodes.data["fill_color"])
+    normal = list(editor.view.nodes.data["fill_color"])
     editor.show_node_values(dev[60], "x")
-    assert list(editor._nodes.data["fill_color"]) == normal
-    assert editor._color_bar.scale_alpha == 0  # nothing coloured: no bar either
+    assert list(editor.view.nodes.data["fill_color"]) == normal
+    assert editor.view.overlays.color_bar.scale_alpha == 0  # nothing coloured: no bar either
     editor.show_node_values(dev[20], "x")
-    assert list(editor._nodes.data["fill_color"]) == [palette_color(v) for v in dev[20]]
+    assert list(editor.view.nodes.data["fill_color"]) == [palette_color(v) for v in dev[20]]

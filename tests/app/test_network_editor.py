@@ -34,16 +34,16 @@ def editor() -> NetworkEditor:
 def tap(ed: NetworkEditor, *nodes: int | None) -> None:
     """What a TapTool/PointDrawTool tap does to the node source's selection."""
     for k in nodes:
-        ed._nodes.selected.indices = [] if k is None else [k]
+        ed.view.nodes.selected.indices = [] if k is None else [k]
 
 
 def edges_in_source(ed: NetworkEditor) -> set[tuple[int, int]]:
-    d = ed._edges.data
+    d = ed.view.edges.data
     return {(int(s), int(t)) for s, t in zip(d["source"], d["target"], strict=True)}
 
 
 def test_construction_fills_sources(editor: NetworkEditor) -> None:
-    nodes, edges = editor._nodes, editor._edges
+    nodes, edges = editor.view.nodes, editor.view.edges
     assert nodes.name == "network_nodes" and edges.name == "network_edges"
     assert len(nodes.data["x"]) == 6
     assert list(nodes.data["label"]) == [str(k) for k in range(6)]
@@ -51,16 +51,16 @@ def test_construction_fills_sources(editor: NetworkEditor) -> None:
                                editor.positions)
     # one row per W[i, j] > 0, drawn j → i
     assert edges_in_source(editor) == {(0, 1), (1, 2), (2, 0), (2, 3), (3, 2), (3, 4), (4, 5)}
-    assert len(editor._table.value) == 7
-    assert set(editor._table.value.columns) == {"from", "to", "weight"}
+    assert len(editor.view.table.value) == 7
+    assert set(editor.view.table.value.columns) == {"from", "to", "weight"}
     assert editor.positions.shape == (6, 2)
     leader, agent = nodes.data["fill_color"][0], nodes.data["fill_color"][5]
     assert leader != agent
-    assert [it.label.value for it in editor._legend.items] == ["agent", "leader set V_l"]
+    assert [it.label.value for it in editor.view.legend.items] == ["agent", "leader set V_l"]
 
 
 def test_arrow_points_from_sender_to_receiver(editor: NetworkEditor) -> None:
-    d = editor._edges.data
+    d = editor.view.edges.data
     k = [i for i, (s, t) in enumerate(zip(d["source"], d["target"], strict=True))
          if (s, t) == (4, 5)][0]
     p4, p5 = editor.positions[4], editor.positions[5]
@@ -72,7 +72,7 @@ def test_arrow_points_from_sender_to_receiver(editor: NetworkEditor) -> None:
 
 
 def test_reciprocal_edges_are_drawn_apart(editor: NetworkEditor) -> None:
-    d = editor._edges.data
+    d = editor.view.edges.data
     rows = {(int(s), int(t)): k for k, (s, t) in enumerate(zip(d["source"], d["target"],
                                                                 strict=True))}
     a, b = rows[(2, 3)], rows[(3, 2)]
@@ -92,7 +92,7 @@ def test_directed_taps_toggle_W_target_source(editor: NetworkEditor) -> None:
     assert editor.weights[0, 4] == 1.0 and editor.weights[4, 0] == 0.0
     assert editor.message == "edge 4 → 0 added"
     assert (4, 0) in edges_in_source(editor)
-    assert editor._nodes.selected.indices == []
+    assert editor.view.nodes.selected.indices == []
     tap(editor, 4, 0)  # same pair again: toggled off
     assert editor.weights[0, 4] == 0.0
     assert editor.message == "edge 4 → 0 removed"
@@ -142,13 +142,13 @@ def test_taps_in_move_mode_only_select(editor: NetworkEditor) -> None:
 
 def test_selected_node_is_outlined(editor: NetworkEditor) -> None:
     tap(editor, 3)
-    colors = editor._nodes.data["line_color"]
-    assert colors[3] == SELECTED_COLOR and editor._nodes.data["line_width"][3] > 2
-    x_before = list(editor._nodes.data["x"])
+    colors = editor.view.nodes.data["line_color"]
+    assert colors[3] == SELECTED_COLOR and editor.view.nodes.data["line_width"][3] > 2
+    x_before = list(editor.view.nodes.data["x"])
     tap(editor, 4)
-    colors = editor._nodes.data["line_color"]
+    colors = editor.view.nodes.data["line_color"]
     assert colors[4] == SELECTED_COLOR and colors[3] != SELECTED_COLOR
-    assert list(editor._nodes.data["x"]) == x_before  # outlining patches colours only
+    assert list(editor.view.nodes.data["x"]) == x_before  # outlining patches colours only
 
 
 def test_add_node(editor: NetworkEditor) -> None:
@@ -159,7 +159,7 @@ def test_add_node(editor: NetworkEditor) -> None:
     np.testing.assert_array_equal(editor.weights[:6, :6], six_node_W())
     others = editor.positions[:6]
     assert np.min(np.linalg.norm(others - editor.positions[6], axis=1)) > 0.3
-    assert len(editor._nodes.data["x"]) == 7
+    assert len(editor.view.nodes.data["x"]) == 7
     assert "agent 6 added" in editor.message
 
 
@@ -173,7 +173,7 @@ def test_delete_selected_node_reindexes(editor: NetworkEditor) -> None:
     np.testing.assert_array_equal(editor.positions, positions[keep])
     assert editor.highlight == [0, 1, 2]
     assert editor.selected is None
-    assert len(editor._nodes.data["x"]) == 5 and len(editor._table.value) == 4
+    assert len(editor.view.nodes.data["x"]) == 5 and len(editor.view.table.value) == 4
     # the old edge 4 → 5 is now 3 → 4
     assert editor.weights[4, 3] == 0.5
 
@@ -191,39 +191,39 @@ def test_delete_without_selection_says_so(editor: NetworkEditor) -> None:
 
 
 def test_pointdraw_backspace_deletion_is_a_node_deletion(editor: NetworkEditor) -> None:
-    d = dict(editor._nodes.data)
+    d = dict(editor.view.nodes.data)
     keep = [0, 1, 2, 3, 5]
-    editor._nodes.data = {k: [v[i] for i in keep] for k, v in d.items()}
+    editor.view.nodes.data = {k: [v[i] for i in keep] for k, v in d.items()}
     assert editor.weights.shape == (5, 5)
     assert "agent 4 deleted" in editor.message
 
 
 def test_table_edit_updates_W(editor: NetworkEditor) -> None:
-    df = editor._table.value.copy()
+    df = editor.view.table.value.copy()
     row = df.index[(df["from"] == 4) & (df["to"] == 5)][0]
     df.loc[row, "weight"] = 3.0
-    editor._table.value = df
+    editor.view.table.value = df
     assert editor.weights[5, 4] == 3.0
     assert "weight 3" in editor.message
 
 
 def test_table_weight_zero_removes_edge(editor: NetworkEditor) -> None:
-    df = editor._table.value.copy()
+    df = editor.view.table.value.copy()
     df.loc[(df["from"] == 0) & (df["to"] == 1), "weight"] = 0.0
-    editor._table.value = df
+    editor.view.table.value = df
     assert editor.weights[1, 0] == 0.0
     assert editor.message == "edge 0 → 1 removed"
-    assert len(editor._table.value) == 6
+    assert len(editor.view.table.value) == 6
 
 
 def test_table_negative_weight_rejected_and_reverted(editor: NetworkEditor) -> None:
     before = editor.weights
-    df = editor._table.value.copy()
+    df = editor.view.table.value.copy()
     df.loc[(df["from"] == 3) & (df["to"] == 4), "weight"] = -2.0
-    editor._table.value = df
+    editor.view.table.value = df
     assert editor.weights is before
     assert "rejected" in editor.message
-    reverted = editor._table.value
+    reverted = editor.view.table.value
     assert float(reverted.loc[(reverted["from"] == 3) & (reverted["to"] == 4), "weight"].iloc[0]) \
         == 1.0
 
@@ -231,9 +231,9 @@ def test_table_negative_weight_rejected_and_reverted(editor: NetworkEditor) -> N
 def test_table_edit_undirected_is_symmetric() -> None:
     W = six_node_W()
     ed = NetworkEditor(weights=np.maximum(W, W.T), directed=False)
-    df = ed._table.value.copy()
+    df = ed.view.table.value.copy()
     df.loc[(df["from"] == 2) & (df["to"] == 3), "weight"] = 5.0
-    ed._table.value = df
+    ed.view.table.value = df
     assert ed.weights[2, 3] == ed.weights[3, 2] == 5.0
 
 
@@ -258,14 +258,14 @@ def test_weights_always_a_new_object(editor: NetworkEditor) -> None:
 
 
 def test_arrows_only_when_directed(editor: NetworkEditor) -> None:
-    assert editor._arrows.visible
-    assert editor._arrows.source is editor._edges
+    assert editor.view.arrows.visible
+    assert editor.view.arrows.source is editor.view.edges
     editor.directed = False
-    assert not editor._arrows.visible
-    assert "undirected" in editor._caption.object
+    assert not editor.view.arrows.visible
+    assert "undirected" in editor.view.caption.object
     editor.directed = True
-    assert editor._arrows.visible
-    assert "receives from" in editor._caption.object
+    assert editor.view.arrows.visible
+    assert "receives from" in editor.view.caption.object
 
 
 def test_switching_to_undirected_symmetrises(editor: NetworkEditor) -> None:
@@ -280,7 +280,7 @@ def test_external_weights_with_new_size_relayouts(editor: NetworkEditor) -> None
     W[1, 0] = W[2, 1] = W[3, 2] = 1.0
     editor.weights = W
     np.testing.assert_allclose(editor.positions, circular_positions(4))
-    assert len(editor._nodes.data["x"]) == 4
+    assert len(editor.view.nodes.data["x"]) == 4
     assert edges_in_source(editor) == {(0, 1), (1, 2), (2, 3)}
 
 
@@ -308,7 +308,7 @@ def test_set_graph(editor: NetworkEditor) -> None:
     assert editor.directed is False  # inferred: A is symmetric
     assert editor.weights.shape == (3, 3) and editor.positions.shape == (3, 2)
     assert editor.highlight == []
-    assert not editor._legend.visible
+    assert not editor.view.legend.visible
     P = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
     W = np.zeros((3, 3))
     W[1, 0] = 1.0
@@ -316,7 +316,7 @@ def test_set_graph(editor: NetworkEditor) -> None:
     assert editor.directed is True
     np.testing.assert_array_equal(editor.positions, P)
     editor.set_graph(W, directed=False, highlight=[1])
-    assert editor.highlight == [1] and editor._legend.visible
+    assert editor.highlight == [1] and editor.view.legend.visible
     assert editor.weights[0, 1] == editor.weights[1, 0] == 1.0
     with pytest.raises(ValueError, match="positions"):
         editor.set_graph(W, positions=np.zeros((2, 2)))
@@ -333,14 +333,14 @@ def test_invalid_weights_are_refused(editor: NetworkEditor, bad: np.ndarray) -> 
 
 
 def test_drag_end_updates_positions_and_edges(editor: NetworkEditor) -> None:
-    data = dict(editor._nodes.data)
+    data = dict(editor.view.nodes.data)
     x = np.array(data["x"], dtype=float)
     x[5] += 0.4
     data["x"] = x
-    editor._nodes.data = data  # what PointDrawTool sends at the end of a drag
+    editor.view.nodes.data = data  # what PointDrawTool sends at the end of a drag
     assert editor.positions[5, 0] == pytest.approx(x[5])
     assert editor.message == "agent 5 moved"
-    d = editor._edges.data
+    d = editor.view.edges.data
     k = [i for i, t in enumerate(d["target"]) if t == 5][0]
     assert d["x1"][k] == pytest.approx(x[5])
 
@@ -355,11 +355,11 @@ def test_relayout_is_deterministic(editor: NetworkEditor) -> None:
 
 
 def test_mode_switches_the_active_tool(editor: NetworkEditor) -> None:
-    tb = editor._figure.toolbar
-    assert tb.active_multi is editor._point_draw and tb.active_tap is None
+    tb = editor.figure.toolbar
+    assert tb.active_multi is editor.view.point_draw and tb.active_tap is None
     editor.mode = "add edge"
-    assert tb.active_tap is editor._tap and tb.active_multi is None
-    assert not editor._point_draw.add
+    assert tb.active_tap is editor.view.tap and tb.active_multi is None
+    assert not editor.view.point_draw.add
 
 
 def test_pure_helpers() -> None:

@@ -169,7 +169,7 @@ def test_extra_figures_scaled_and_restored(figs):
     from app.components.editor.network_editor import NetworkEditor, circular_positions
 
     editor = NetworkEditor(weights=np.ones((4, 4)) - np.eye(4), positions=circular_positions(4))
-    fig = editor._figure
+    fig = editor.figure
     before = {m.id: repr(m.properties_with_values(include_defaults=True))
               for m in fig.references() if not hasattr(m, "data")}
     renderers = list(fig.renderers)

@@ -1,6 +1,5 @@
-"""What the network editor draws over its graph for other views (a mixin of
-:class:`~app.components.editor.network_editor.NetworkEditor`, beside
-:class:`~app.components.editor.editor_view.EditorView`):
+"""What the network editor draws over its graph for other views (:class:`Overlays`, owned by
+the editor's :class:`~app.components.editor.editor_view.EditorView`):
 
 * node values in [0, 1] (the replay's deviation from the agents' average) as the nodes' fill,
   with a colour bar saying what the colour means;
@@ -23,8 +22,7 @@ import panel as pn
 from bokeh.models import ColorBar, FixedTicker, LinearColorMapper
 from bokeh.palettes import Purples256
 
-__all__ = ["DEVIATION_PALETTE", "EDGE_MARK_COLOR", "ROOT_COLORS", "EditorOverlays",
-           "value_color"]
+__all__ = ["DEVIATION_PALETTE", "EDGE_MARK_COLOR", "ROOT_COLORS", "Overlays", "value_color"]
 
 #: Node fill for a value v in [0, 1]: light (v = 0, at the average) to dark purple (v = 1).
 #: Purple is none of the editor's other colours (agent blue, leader red, selection amber).
@@ -69,92 +67,78 @@ def _set_text(nodes) -> str:
     return f"{{{head}, …, {nodes[-1]}}} ({len(nodes)} agents)"
 
 
-class EditorOverlays:
-    """Node values, root-group halos and one highlighted edge (mixed into NetworkEditor)."""
+class Overlays:
+    """The overlays' state (node values, root groups, the marked edge), their two models (the
+    colour bar and the key line) and the source columns they add; the view patches them in."""
 
-    # ------------------------------------------------------------------ public API
-    def show_node_values(self, values: Any = None, label: str = "") -> None:
-        """Fill node i by ``values[i]`` in [0, 1] (NaN: its normal look); ``None`` restores
-        every node's normal look. ``label`` titles the colour bar. Values of another length
-        than N (a result of an earlier graph) are not drawn."""
-        if values is not None:
-            values = np.clip(np.asarray(values, dtype=float).ravel(), 0.0, 1.0)
-            if len(values) != self.n_agents or not np.any(np.isfinite(values)):
-                values = None
-        old = self._node_values
-        if values is None and old is None:
-            return
-        if values is not None and old is not None and old.shape == values.shape \
-                and np.array_equal(old, values, equal_nan=True) and label == self._values_label:
-            return
-        self._node_values, self._values_label = values, label
-        self._patch_nodes(("fill_color", "label_color", "value"))
-        with self._editing_models():
-            # shown by its alphas: a ColorBar made visible later is laid out in the wrong
-            # place (seen in Chromium with Bokeh 3.9)
-            self._color_bar.update(title=label, **_bar_alphas(values is not None))
-            self._legend.visible = bool(self._legend.items) and values is None
+    def __init__(self) -> None:
+        self.values: np.ndarray | None = None
+        self.label = ""
+        self.groups: tuple[tuple[int, ...], ...] = ()
+        self._groups_of: tuple = ((), None)  # (groups, directed) the key line shows
+        self.edge_mark: tuple[int, int] | None = None
+        self._mark_seen = False
+        mapper = LinearColorMapper(palette=list(DEVIATION_PALETTE), low=0.0, high=1.0)
+        # top left: the legend's corner, and the legend is hidden while values are shown
+        self.color_bar = ColorBar(color_mapper=mapper, location="top_left",
+                                  orientation="horizontal", width=150, height=8,
+                                  title="", title_text_font_size="10px",
+                                  title_text_font_style="normal",
+                                  major_label_text_font_size="9px", padding=4,
+                                  ticker=FixedTicker(ticks=[0, 0.5, 1]),
+                                  name="node_value_colorbar", **_bar_alphas(False))
+        # stretched to the card (its own width would be the unwrapped line's)
+        self.root_key = pn.pane.HTML("", visible=False, css_classes=["ne-root-groups"],
+                                     margin=(0, 10), sizing_mode="stretch_width",
+                                     styles={"font-size": "0.85em"})
 
-    def show_root_groups(self, groups: Any = ()) -> None:
-        """Draw a halo in one colour per group (tuples of node indices) and the key line
-        "root groups: {0, 1, 2}, {3}"; an empty ``groups`` removes both."""
-        groups = tuple(tuple(int(k) for k in g) for g in (groups or ()))
-        if (groups, self.directed) == self._root_key_of:
-            return
-        self._root_groups, self._root_key_of = groups, (groups, self.directed)
-        self._patch_nodes(("halo_color", "halo_alpha", "root_group"))
-        self._root_key.param.update(object=self._root_key_html(), visible=bool(groups))
-
-    def highlight_edge(self, edge: tuple[int, int] | None) -> None:
-        """Draw the arrow ``edge = (source, target)`` thick, orange and dashed until it is
-        deleted or ``highlight_edge(None)``; an edge not (yet) in the graph is drawn once it
-        is there."""
-        mark = None if edge is None else (int(edge[0]), int(edge[1]))
-        if mark == self._edge_mark:
-            return
-        self._edge_mark, self._edge_mark_seen = mark, False
-        with self._editing_models():
-            self._edges.data = self._edge_data()
-
-    @property
-    def highlighted_edge(self) -> tuple[int, int] | None:
-        """The edge drawn highlighted (None: none)."""
-        return self._edge_mark
-
-    # ------------------------------------------------------------------ models
-    def _init_overlays(self) -> None:
-        self._node_values: np.ndarray | None = None
-        self._values_label = ""
-        self._root_groups: tuple[tuple[int, ...], ...] = ()
-        self._root_key_of: tuple = ((), None)  # (groups, directed) the key line shows
-        self._edge_mark: tuple[int, int] | None = None
-        self._edge_mark_seen = False
-
-    def _build_overlays(self, fig, node_r, node_size: int) -> None:
-        halo = fig.scatter("x", "y", source=self._nodes, size=node_size + HALO_SIZE_EXTRA,
+    def draw_on(self, fig, nodes, node_size: int) -> None:
+        """Add the halos (a second scatter on the node source) and the colour bar to ``fig``."""
+        halo = fig.scatter("x", "y", source=nodes, size=node_size + HALO_SIZE_EXTRA,
                            fill_color="halo_color", fill_alpha="halo_alpha",
                            line_color="halo_color", line_alpha="halo_alpha", line_width=3,
                            name="root_halo_renderer", level="underlay")
         halo.selection_glyph = halo.glyph
         halo.nonselection_glyph = halo.glyph
-        mapper = LinearColorMapper(palette=list(DEVIATION_PALETTE), low=0.0, high=1.0)
-        # top left: the legend's corner, and the legend is hidden while values are shown
-        self._color_bar = ColorBar(color_mapper=mapper, location="top_left",
-                                   orientation="horizontal", width=150, height=8,
-                                   title="", title_text_font_size="10px",
-                                   title_text_font_style="normal",
-                                   major_label_text_font_size="9px", padding=4,
-                                   ticker=FixedTicker(ticks=[0, 0.5, 1]),
-                                   name="node_value_colorbar", **_bar_alphas(False))
-        fig.add_layout(self._color_bar)
-        # stretched to the card (its own width would be the unwrapped line's)
-        self._root_key = pn.pane.HTML("", visible=False, css_classes=["ne-root-groups"],
-                                      margin=(0, 10), sizing_mode="stretch_width",
-                                      styles={"font-size": "0.85em"})
+        fig.add_layout(self.color_bar)
+
+    # ------------------------------------------------------------------ state changes
+    def set_values(self, values: Any, label: str, n: int) -> bool:
+        """Take node values in [0, 1] (``None``: none); False when nothing changed. Values of
+        another length than ``n`` (a result of an earlier graph) count as none."""
+        if values is not None:
+            values = np.clip(np.asarray(values, dtype=float).ravel(), 0.0, 1.0)
+            if len(values) != n or not np.any(np.isfinite(values)):
+                values = None
+        old = self.values
+        if values is None and old is None:
+            return False
+        if values is not None and old is not None and old.shape == values.shape \
+                and np.array_equal(old, values, equal_nan=True) and label == self.label:
+            return False
+        self.values, self.label = values, label
+        return True
+
+    def set_groups(self, groups: Any, directed: bool) -> bool:
+        """Take the root groups (tuples of node indices); False when nothing changed."""
+        groups = tuple(tuple(int(k) for k in g) for g in (groups or ()))
+        if (groups, directed) == self._groups_of:
+            return False
+        self.groups, self._groups_of = groups, (groups, directed)
+        self.root_key.param.update(object=self._key_html(directed), visible=bool(groups))
+        return True
+
+    def set_mark(self, edge: tuple[int, int] | None) -> bool:
+        """Take the edge to draw marked (None: none); False when nothing changed."""
+        mark = None if edge is None else (int(edge[0]), int(edge[1]))
+        if mark == self.edge_mark:
+            return False
+        self.edge_mark, self._mark_seen = mark, False
+        return True
 
     # ------------------------------------------------------------------ columns
-    def _overlay_node_columns(self, n: int, normal_fill: list[str]) -> dict[str, list]:
-        values = self._node_values
+    def node_columns(self, n: int, normal_fill: list[str]) -> dict[str, list]:
+        values = self.values
         if values is not None and len(values) != n:
             values = None
         fill = list(normal_fill)
@@ -164,24 +148,25 @@ class EditorOverlays:
                 if np.isfinite(v):
                     fill[k], shown[k] = value_color(v), float(v)
         halo, alpha, group = ["#ffffff"] * n, [0.0] * n, [-1] * n
-        for g, members in enumerate(self._root_groups):
+        for g, members in enumerate(self.groups):
             for k in members:
                 if 0 <= k < n:
                     halo[k], alpha[k], group[k] = ROOT_COLORS[g % len(ROOT_COLORS)], 0.45, g
         return {"fill_color": fill, "label_color": [_label_color(c) for c in fill],
                 "value": shown, "halo_color": halo, "halo_alpha": alpha, "root_group": group}
 
-    def _overlay_edge_columns(self, pairs: list[tuple[int, int]], base_width: np.ndarray,
-                              edge_color: str) -> dict[str, Any]:
-        mark = self._edge_mark
+    def edge_columns(self, pairs: list[tuple[int, int]], base_width: np.ndarray,
+                     edge_color: str, directed: bool) -> dict[str, Any]:
+        """The edges' style columns; a marked edge that was drawn and is gone ends the mark."""
+        mark = self.edge_mark
         hit = [False] * len(pairs)
         if mark is not None:
-            keys = {mark} if self.directed else {mark, mark[::-1]}
+            keys = {mark} if directed else {mark, mark[::-1]}
             hit = [p in keys for p in pairs]
             if any(hit):
-                self._edge_mark_seen = True
-            elif self._edge_mark_seen:  # it was drawn and has been deleted: done
-                self._edge_mark, self._edge_mark_seen = None, False
+                self._mark_seen = True
+            elif self._mark_seen:  # it was drawn and has been deleted: done
+                self.edge_mark, self._mark_seen = None, False
         return {"line_color": [EDGE_MARK_COLOR if h else edge_color for h in hit],
                 "line_dash": ["dashed" if h else "solid" for h in hit],
                 "line_width": np.where(hit, EDGE_MARK_WIDTH, base_width).astype(float)
@@ -189,28 +174,18 @@ class EditorOverlays:
                 "head_size": [18 if h else 12 for h in hit],
                 "highlighted": hit}
 
-    def _patch_nodes(self, columns: tuple[str, ...]) -> None:
-        """Replace only ``columns`` of the node source (x, y stay untouched mid-drag)."""
-        n = len(self._nodes.data["x"])
-        if n != self.n_agents:
-            return
-        normal = self._normal_fill()
-        cols = self._overlay_node_columns(n, normal)
-        with self._editing_models():
-            self._nodes.patch({c: [(slice(0, n), cols[c])] for c in columns})
-
-    def _root_key_html(self) -> str:
-        if not self._root_groups:
+    def _key_html(self, directed: bool) -> str:
+        if not self.groups:
             return ""
         chips = ", ".join(
             f'<span style="white-space:nowrap"><span style="display:inline-block;width:0.8em;'
             f'height:0.8em;border-radius:50%;background:{ROOT_COLORS[g % len(ROOT_COLORS)]};'
             f'margin-right:3px;vertical-align:-1px"></span>{_set_text(members)}</span>'
-            for g, members in enumerate(self._root_groups[:KEY_GROUPS]))
-        more = len(self._root_groups) - KEY_GROUPS
+            for g, members in enumerate(self.groups[:KEY_GROUPS]))
+        more = len(self.groups) - KEY_GROUPS
         if more > 0:
             chips += f" and {more} more"
-        what, why = (("root groups", "no arrow enters a group from outside it") if self.directed
+        what, why = (("root groups", "no arrow enters a group from outside it") if directed
                      else ("separate components", "no link joins two of them"))
         return (f'<div class="root-groups-line"><b>{what}:</b> {chips} '
                 f'<span style="color:#666">(no spanning tree: {why})</span></div>')

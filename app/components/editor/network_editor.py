@@ -19,7 +19,6 @@ import numpy as np
 import panel as pn
 import param
 
-from app.components.editor.editor_overlays import EditorOverlays
 from app.components.editor.editor_view import EditorView
 from app.components.editor.graph_layout import (
     LAYOUTS,
@@ -37,7 +36,7 @@ from app.components.editor.graph_layout import (
 
 __all__ = ["NetworkEditor", "circular_positions", "edge_list", "edge_geometry"]
 
-class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
+class NetworkEditor(pn.viewable.Viewer):
     """Draw and edit the weight matrix W of a (directed or undirected) agent network.
 
     Modes: "move" drags nodes; "add edge" taps source then target and toggles the edge;
@@ -75,21 +74,22 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
             params["weights"] = np.maximum(W, W.T)
         super().__init__(**params)
         self._pending: int | None = None
-        self._syncing = False  # True while Python writes Bokeh models
         self._internal = False  # True while the editor sets its own params
-        self._legend_key: tuple | None = None
-        self._build_plot()
-        self._build_widgets()
+        #: the Bokeh drawing (sources, figure, table): it reads this editor's params
+        self.view = EditorView(self)
         self._apply_mode()
-        self._refresh(refit=True)
+        self.view.refresh(refit=True)
         self.param.watch(self._on_graph_params, ["weights", "positions", "directed", "highlight"])
         self.param.watch(lambda _e: self._apply_mode(), ["mode"])
+
+    def __panel__(self) -> pn.viewable.Viewable:
+        return self.view.layout
 
     # ------------------------------------------------------------------ public API
     @property
     def figure(self):
         """The Bokeh figure the graph is drawn in (presenter mode restyles it)."""
-        return self._figure
+        return self.view.figure
 
     @property
     def n_agents(self) -> int:
@@ -171,7 +171,7 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
             old = self.weights[target, source]
             self._say(f"weight {weight:g} rejected for edge {source} {arrow} {target}: weights "
                       f"must be ≥ 0 (kept {old:g})")
-            self._refresh_table()
+            self.view.refresh_table()
             return False
         W = self.weights.copy()
         W[target, source] = weight
@@ -187,7 +187,7 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
         n = self.n_agents
         W = np.zeros((n + 1, n + 1))
         W[:n, :n] = self.weights
-        spot = _free_spot(self.positions, self._box.data)
+        spot = _free_spot(self.positions, self.view.box.data)
         P = np.vstack([self.positions, spot[None, :]])
         self._commit(weights=W, positions=P, message=f"agent {n} added (no edges yet)",
                      refit=False)
@@ -217,6 +217,28 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
              else circular_positions(self.n_agents))
         self._commit(positions=P, message=f"{layout} layout applied")
 
+    def show_node_values(self, values: Any = None, label: str = "") -> None:
+        """Fill node i by ``values[i]`` in [0, 1] (NaN: its normal look); ``None`` restores
+        every node's normal look. ``label`` titles the colour bar. Values of another length
+        than N (a result of an earlier graph) are not drawn."""
+        self.view.show_node_values(values, label)
+
+    def show_root_groups(self, groups: Any = ()) -> None:
+        """Draw a halo in one colour per group (tuples of node indices) and the key line
+        "root groups: {0, 1, 2}, {3}"; an empty ``groups`` removes both."""
+        self.view.show_root_groups(groups)
+
+    def highlight_edge(self, edge: tuple[int, int] | None) -> None:
+        """Draw the arrow ``edge = (source, target)`` thick, orange and dashed until it is
+        deleted or ``highlight_edge(None)``; an edge not (yet) in the graph is drawn once it
+        is there."""
+        self.view.highlight_edge(edge)
+
+    @property
+    def highlighted_edge(self) -> tuple[int, int] | None:
+        """The edge drawn highlighted (None: none)."""
+        return self.view.overlays.edge_mark
+
     def tap_node(self, index: int | None) -> None:
         """What a tap on agent ``index`` (None: empty space) does in the current mode."""
         if index is not None:
@@ -238,11 +260,11 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
             role = "receives from it" if self.directed else "is the other end"
             verb = "delete" if self.mode == "delete" else "toggle"
             self._say(f"{verb} edge from agent {index}: now tap the agent that {role}")
-            self._sync_selection([index])
+            self.view.select([index])
             return
         source, self._pending = self._pending, None
         self._set_selected(None)
-        self._sync_selection([])
+        self.view.select([])
         if source == index:
             self._say("edge cancelled")
         elif self.mode == "delete":
@@ -257,7 +279,7 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
         for key in ("weights", "positions"):
             if key in updates:
                 updates[key] = np.array(updates[key], dtype=float)
-        n_before = len(self._nodes.data["x"])
+        n_before = len(self.view.nodes.data["x"])
         self._internal = True
         try:
             self.param.update(**updates)
@@ -266,8 +288,8 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
         if self.n_agents != n_before:  # indices shifted: forget any selection
             self._pending = None
             self._set_selected(None)
-            self._sync_selection([])
-        self._refresh(refit=refit, push_nodes=push_nodes)
+            self.view.select([])
+        self.view.refresh(refit=refit, push_nodes=push_nodes)
         if message is not None:
             self._say(message)
 
@@ -317,7 +339,7 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
         if len(self.positions) != len(W):
             fixes["positions"] = circular_positions(len(W))
             refit = True
-        if "weights" in names and len(self._nodes.data["x"]) != len(W):
+        if "weights" in names and len(self.view.nodes.data["x"]) != len(W):
             refit = True
         if "weights" in names:
             self._pending = None
@@ -325,7 +347,7 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
 
     def _on_node_selection(self, attr: str, old: list[int], new: list[int]) -> None:
         """Taps arrive here as changes of ``network_nodes.selected.indices``."""
-        if self._syncing:
+        if self.view.syncing:
             return
         new = [int(k) for k in new if 0 <= int(k) < self.n_agents]
         if self.mode == "move" and not new:
@@ -337,17 +359,16 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
 
     def _on_edge_selection(self, attr: str, old: list[int], new: list[int]) -> None:
         """A click on an arrow in delete mode arrives as the selection of its edge's row."""
-        if self._syncing or not new:
+        if self.view.syncing or not new:
             return
-        data = self._edges.data
+        data = self.view.edges.data
         k = int(new[-1])
-        with self._editing_models():
-            self._edges.selected.indices = []
+        self.view.clear_edge_selection()
         if self.mode != "delete" or not 0 <= k < len(data["source"]):
             return
         self._pending = None
         self._set_selected(None)
-        self._sync_selection([])
+        self.view.select([])
         try:
             self.remove_edge(int(data["source"][k]), int(data["target"][k]))
         except Exception as exc:  # noqa: BLE001
@@ -355,9 +376,9 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
 
     def _on_nodes_data(self, attr: str, old: Any, new: Any) -> None:
         """A node drag (PointDrawTool) ended in the browser."""
-        if self._syncing:
+        if self.view.syncing:
             return
-        data = self._nodes.data
+        data = self.view.nodes.data
         index = [int(k) for k in data["index"]]
         n = self.n_agents
         if len(index) != n:  # PointDrawTool deletes selected points on Backspace
@@ -365,14 +386,14 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
             if len(index) == n - 1 and len(missing) == 1:
                 self.delete_node(missing[0])
             else:
-                self._refresh()
+                self.view.refresh()
             return
         pos = np.column_stack([np.asarray(data["x"], dtype=float),
                                np.asarray(data["y"], dtype=float)])
         order = np.argsort(index)
         pos = pos[order]
         if not np.all(np.isfinite(pos)):
-            self._refresh()
+            self.view.refresh()
             return
         moved = np.flatnonzero(np.any(np.abs(pos - self.positions) > 1e-12, axis=1))
         if len(moved) == 0:
@@ -383,7 +404,7 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
 
     def _on_table_value(self, event: param.parameterized.Event) -> None:
         """Weight edits in the table (frontend edits or a new ``value``)."""
-        if self._syncing:
+        if self.view.syncing:
             return
         df = event.new
         try:
@@ -397,10 +418,30 @@ class NetworkEditor(EditorOverlays, EditorView, pn.viewable.Viewer):
                     changes.append((s, t, w))
         except Exception as exc:  # noqa: BLE001
             self._say(f"table edit ignored: {exc}")
-            self._refresh_table()
+            self.view.refresh_table()
             return
         if not changes:
-            self._refresh_table()
+            self.view.refresh_table()
             return
         for s, t, w in changes:
             self.set_weight(s, t, w)
+
+    # ------------------------------------------------------------------ mode and selection
+    def _apply_mode(self) -> None:
+        self.view.apply_mode(self.mode)
+        self._pending = None
+        self.view.select([])
+        self._set_selected(None)
+        hints = {"move": "move: drag agents; tap one to select it",
+                 "add edge": "add edge: tap the sending agent, then the receiving one",
+                 "delete": "delete: click an arrow, or tap the sending agent, then the "
+                           "receiving one"}
+        self._say(hints[self.mode])
+
+    def _set_selected(self, index: int | None) -> None:
+        """Set ``selected`` and redraw the old and new selected node's outline."""
+        old = self.selected
+        with param.edit_constant(self):
+            self.selected = index
+        if old != index:
+            self.view.outline_rows([old, index])
