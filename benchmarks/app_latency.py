@@ -16,6 +16,7 @@ tests/browser/test_latency_probe.py); this module loads that file by path.
 
     .venv/bin/python -m benchmarks.app_latency [URL]   # the trivial floor, and URL if given
     .venv/bin/python -m benchmarks.app_latency --profile URL   # long tasks + JS profile
+    .venv/bin/python -m benchmarks.app_latency --ab URL [ROUNDS]   # paint patch on / off
 """
 
 from __future__ import annotations
@@ -102,27 +103,84 @@ def drag_rate(url: str, handle_css: str, source_name: str, info_name: str,
 
 def profiled(url: str, handle_css: str, source_name: str, info_name: str,
              value_column: str, n: int = 8, seconds: float = 3.0, *,
-             load_timeout_s: float = 180.0, top: int = 15) -> dict[str, Any]:
+             load_timeout_s: float = 180.0, top: int = 15,
+             unpatched: bool = False) -> dict[str, Any]:
     """Where the browser's time goes, in one page: ``n`` key steps with the long tasks of
     each (``long_ms``: their sum from keydown to the quiet after; ``longest_ms``) and the JS
     profiler's ``top`` entries by self time (``profile``); then one ``seconds`` drag with
-    its long tasks (``drag_long_ms``, each task) and the drag's counts (``drag``)."""
+    its long tasks (``drag_long_ms``, each task) and the drag's counts (``drag``).
+
+    Also the page's ``census`` (figures, axes, legends, DOM nodes) and ``paints``: each
+    figure's paints and their time over the key steps and over the drag. ``unpatched`` takes
+    app/components/js/paint_patch.js off once the page is loaded (``patched``: was it on)."""
     with _page() as page:
         handle = probes.open_probe(page, url, handle_css, source_name, info_name, value_column,
                                    timeout_ms=load_timeout_s * 1000)
+        patched = probes.unpatch(page) if unpatched else None
+        census = probes.census(page)
+        probes.count_paints(page)
         steps = probes.profiled_steps(page, handle, source_name, n, top=top)
+        step_paints = probes.paints(page)
         probes.install_longtasks(page)
+        probes.count_paints(page)
         res = probes.drag(page, handle, source_name, seconds)
+        drag_paints = probes.paints(page)
         drag_tasks = probes.long_tasks_between(page, res["t_down"], res["t_up"])
     for key in ("plotted_values", "thumb_values"):
         res.pop(key)
-    per_update = [d / max(res["source_changes"], 1) for d in [sum(drag_tasks)]]
-    return {"url": url, "paint_ms": probes.summarize([s["paint_ms"] for s in steps["samples"]]),
+    return {"url": url, "unpatched": unpatched, "patched": patched, "census": census,
+            "paint_ms": probes.summarize([s["paint_ms"] for s in steps["samples"]]),
             "long_ms": probes.summarize(steps["long_ms"]),
             "longest_ms": probes.summarize(steps["longest_ms"]),
             "profile": steps["profile"], "drag": res,
             "drag_long_ms": probes.summarize(drag_tasks),
-            "drag_long_ms_per_update": per_update[0]}
+            "drag_long_ms_per_update": sum(drag_tasks) / max(res["source_changes"], 1),
+            "paints_per_step": {k: {"n": v["n"] / max(n, 1), "ms": v["ms"] / max(n, 1)}
+                                for k, v in step_paints.items()},
+            "paints_drag": drag_paints}
+
+
+def _brief(r: dict[str, Any]) -> dict[str, Any]:
+    """The figures of one ``profiled`` run, rounded, for the A/B table."""
+    def rd(x):
+        return None if x is None else round(float(x), 1)
+    step_paint_ms = sum(v["ms"] for v in r["paints_per_step"].values())
+    return {"key_step_paint_ms": rd(r["paint_ms"].get("median")),
+            "long_ms_per_step": rd(r["long_ms"].get("median")),
+            "longest_ms_median": rd(r["longest_ms"].get("median")),
+            "longest_ms_max": rd(r["longest_ms"].get("max")),
+            "drag_repaints_per_s": rd(r["drag"]["distinct_per_s"]),
+            "drag_source_changes": r["drag"]["source_changes"],
+            "drag_long_median": rd(r["drag_long_ms"].get("median")),
+            "drag_long_max": rd(r["drag_long_ms"].get("max")),
+            "drag_long_ms_per_update": rd(r["drag_long_ms_per_update"]),
+            "figure_paint_ms_per_step": rd(step_paint_ms),
+            "top": [f"{e['self_ms']} ms {e['function']} {e['where'][:60]}"
+                    for e in r["profile"][:6]]}
+
+
+def ab(url: str, rounds: int = 2, n: int = 5) -> dict[str, Any]:
+    """Interleaved, ``rounds`` times: the trivial app, the page with the paint patch, the
+    page without it (the same server: the patch is taken off in the browser)."""
+    out: dict[str, list] = {"trivial": [], "patched": [], "unpatched": [], "load": []}
+    with probes.serve_trivial() as turl:
+        for _ in range(rounds):
+            out["load"].append(_load())
+            out["trivial"].append(_brief(profiled(turl, probes.TRIVIAL_HANDLE,
+                                                  probes.TRIVIAL_SOURCE, probes.TRIVIAL_SOURCE,
+                                                  probes.TRIVIAL_COLUMN, n=n)))
+            for key in ("patched", "unpatched"):
+                run = profiled(url, n=n, unpatched=key == "unpatched", **DASHBOARD)
+                out.setdefault("census", run["census"])
+                out.setdefault(f"paints_per_step_{key}", run["paints_per_step"])
+                out[key].append(_brief(run))
+            out["load"].append(_load())
+    return out
+
+
+def _load() -> float:
+    import os
+    return round(os.getloadavg()[0], 2)
 
 
 def trivial_round_trip(n: int = 30) -> dict[str, Any]:
@@ -140,6 +198,10 @@ def trivial_drag_rate(seconds: float = 3.0) -> dict[str, Any]:
 
 
 def main(argv: list[str]) -> None:
+    if argv[:1] == ["--ab"]:  # the paint patch on and off, interleaved, beside the trivial app
+        rounds = int(argv[2]) if len(argv) > 2 else 2
+        print(json.dumps(ab(argv[1], rounds), indent=1))
+        return
     if argv[:1] == ["--profile"]:  # long tasks and the JS profile, beside the trivial app
         with probes.serve_trivial() as turl:
             out = {"trivial": profiled(turl, probes.TRIVIAL_HANDLE, probes.TRIVIAL_SOURCE,

@@ -296,10 +296,17 @@ def _free_port() -> int:
 @contextlib.contextmanager
 def serve_trivial() -> Iterator[str]:
     """Serve ``trivial_app`` on a free 127.0.0.1 port (threaded); yields the page URL."""
+    with serve_app(trivial_app, "trivial") as url:
+        yield url
+
+
+@contextlib.contextmanager
+def serve_app(app, name: str) -> Iterator[str]:
+    """Serve the Panel app ``app`` (a callable) at ``/name`` on a free 127.0.0.1 port."""
     import panel as pn
 
     port = _free_port()
-    server = pn.serve({"trivial": trivial_app}, port=port, address="127.0.0.1",
+    server = pn.serve({name: app}, port=port, address="127.0.0.1",
                       threaded=True, show=False,
                       websocket_origin=[f"127.0.0.1:{port}", f"localhost:{port}"])
     try:
@@ -310,7 +317,7 @@ def serve_trivial() -> Iterator[str]:
                 break
             except OSError:
                 time.sleep(0.05)
-        yield f"http://127.0.0.1:{port}/trivial"
+        yield f"http://127.0.0.1:{port}/{name}"
     finally:
         server.stop()
 
@@ -405,3 +412,68 @@ def profiled_steps(page, handle, source: str, n: int = 5, *, settle_ms: float = 
         longest.append(max(tasks, default=0.0))
     return {"long_ms": per_step, "longest_ms": longest, "samples": samples,
             "profile": stop_profiler(cdp, top)}
+
+
+# -- what the page holds and what repaints per update (additive) -----------------------------
+
+#: Counts of the page's Bokeh models by type, its DOM nodes (shadow trees included) and the
+#: names of its figures.
+JS_CENSUS = """() => {
+  const c = {}; let models = 0; const figures = [];
+  for (const doc of Bokeh.documents) {
+    for (const m of doc.all_models) {
+      c[m.type] = (c[m.type] || 0) + 1; models++;
+      if (m.type === 'Figure' || m.type === 'Plot') { figures.push(m.name || m.id); }
+    }
+  }
+  let dom = 0, shadows = 0;
+  const walk = (root) => { for (const el of root.querySelectorAll('*')) {
+    dom++; if (el.shadowRoot) { shadows++; walk(el.shadowRoot); } } };
+  walk(document);
+  const axes = Object.keys(c).filter((k) => k.endsWith('Axis'))
+    .reduce((s, k) => s + c[k], 0);
+  return {figures, models, dom_nodes: dom, shadow_roots: shadows, axes,
+          legends: c.Legend || 0, legend_items: c.LegendItem || 0, grids: c.Grid || 0,
+          renderers: c.GlyphRenderer || 0, sources: c.ColumnDataSource || 0};
+}"""
+
+#: Wraps Bokeh's PlotView.paint to count each figure's paints and their time in ``__paints``.
+JS_COUNT_PAINTS = """() => {
+  if (window.__paints) { for (const k in window.__paints) { delete window.__paints[k]; }
+                         return true; }
+  const out = window.__paints = {};
+  const cls = Bokeh.Models.get('Figure') || Bokeh.Models.get('Plot');
+  const PV = cls && cls.prototype.default_view;
+  if (!PV) { return false; }
+  const paint = PV.prototype.paint;
+  PV.prototype.paint = function (...args) {
+    const t0 = performance.now(); const r = paint.apply(this, args);
+    const k = this.model.name || this.model.id; const o = out[k] = out[k] || {n: 0, ms: 0};
+    o.n++; o.ms += performance.now() - t0; return r;
+  };
+  return true;
+}"""
+
+#: Takes app/components/js/paint_patch.js off again (for an A/B in one server); True if it was on.
+JS_UNPATCH = """() => {
+  const p = Bokeh.require('core/dom').InlineStyleSheet.prototype;
+  if (p._update_unpatched === undefined) { return false; }
+  p._update = p._update_unpatched; return true;
+}"""
+
+
+def census(page) -> dict[str, Any]:
+    return page.evaluate(JS_CENSUS)
+
+
+def count_paints(page) -> bool:
+    """Start (or reset) the per-figure paint counts; read them with :func:`paints`."""
+    return bool(page.evaluate(JS_COUNT_PAINTS))
+
+
+def paints(page) -> dict[str, dict[str, float]]:
+    return page.evaluate("() => JSON.parse(JSON.stringify(window.__paints || {}))")
+
+
+def unpatch(page) -> bool:
+    return bool(page.evaluate(JS_UNPATCH))

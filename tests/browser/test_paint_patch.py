@@ -1,0 +1,101 @@
+"""app/components/js/paint_patch.js: Bokeh stops rewriting a stylesheet to the text it holds.
+
+Bokeh 3.9 rewrites each renderer's position stylesheet on every paint; each rewrite dirties
+the shadow tree's style, and the next guide's computed-style read forces a style and layout
+pass. Asserted on the DOM (which <style> texts a repaint rewrote), not on timings: with the
+patch a repaint with unchanged geometry rewrites none, without it (taken off in the same
+page) the same repaint rewrites them, and a changed text is still written.
+"""
+
+from __future__ import annotations
+
+import pytest
+from _latency import count_paints, paints, serve_app, unpatch
+
+pytestmark = pytest.mark.browser
+
+#: Observes every shadow root for rewritten <style> texts; ``window.__restyled`` counts those
+#: of the guides (axes, grids, legend, title, toolbar), not of a glyph, whose box follows
+#: its data.
+JS_WATCH_STYLES = """() => {
+  window.__restyled = 0;
+  const roots = [document];
+  const walk = (r) => { for (const el of r.querySelectorAll('*')) {
+    if (el.shadowRoot) { roots.push(el.shadowRoot); walk(el.shadowRoot); } } };
+  walk(document);
+  const isStyle = (n) => n != null && n.nodeName === 'STYLE';
+  for (const r of roots) {
+    if (r.host && r.host.classList.contains('bk-GlyphRenderer')) { continue; }
+    new MutationObserver((ms) => { for (const m of ms) {
+      if (isStyle(m.target) || isStyle(m.target.parentNode)) { window.__restyled++; } } })
+      .observe(r, {childList: true, subtree: true, characterData: true});
+  }
+  return roots.length;
+}"""
+
+#: New y values in the fixed ranges (the geometry of every guide stays), then two frames.
+JS_REDRAW = """(k) => new Promise((done) => {
+  const src = Bokeh.documents[0].get_model_by_name('patch_probe');
+  const x = [0, 0.25, 0.5, 0.75, 1];
+  src.data = {x, y: x.map((v) => 0.5 + 0.4 * Math.sin(3 * v + k))};
+  requestAnimationFrame(() => requestAnimationFrame(() => done(window.__restyled)));
+})"""
+
+
+def _app():
+    import panel as pn
+    from bokeh.models import ColumnDataSource, Range1d
+    from bokeh.plotting import figure
+
+    from app.components.paint_patch import PaintPatch
+
+    src = ColumnDataSource({"x": [0.0, 1.0], "y": [0.2, 0.8]}, name="patch_probe")
+    fig = figure(height=250, width=400, x_range=Range1d(0, 1), y_range=Range1d(0, 1),
+                 title="probe")
+    fig.line("x", "y", source=src, legend_label="a line")
+    return pn.Column(PaintPatch(), pn.pane.Bokeh(fig))
+
+
+@pytest.fixture(scope="module")
+def url():
+    with serve_app(_app, "patch") as u:
+        yield u
+
+
+def _open(page, url):
+    page.goto(url)
+    page.wait_for_function(
+        "() => window.Bokeh && Bokeh.documents.length"
+        " && Bokeh.documents[0].get_model_by_name('patch_probe')"
+        " && Bokeh.require('core/dom').InlineStyleSheet.prototype._update_unpatched"
+        " !== undefined", timeout=60_000)
+    page.wait_for_timeout(300)  # the first layout's paints are over
+
+
+def test_a_repaint_with_unchanged_geometry_rewrites_no_stylesheet(page, url):
+    _open(page, url)
+    assert count_paints(page)
+    assert page.evaluate(JS_WATCH_STYLES) > 1  # the figure's shadow trees are watched
+    for k in range(3):
+        assert page.evaluate(JS_REDRAW, k) == 0
+    assert sum(v["n"] for v in paints(page).values()) >= 3  # it did repaint
+    # the same page with the patch off: the same repaints rewrite the position sheets
+    assert unpatch(page)
+    count_paints(page)
+    restyled = page.evaluate(JS_REDRAW, 5)
+    assert restyled > 0
+    assert sum(v["n"] for v in paints(page).values()) >= 1
+
+
+def test_a_changed_stylesheet_text_is_still_written(page, url):
+    _open(page, url)
+    out = page.evaluate("""() => {
+      const dom = Bokeh.require('core/dom');
+      const sheet = new dom.InlineStyleSheet('p { color: red; }');
+      const node = sheet.el.firstChild;
+      sheet.replace('p { color: red; }');
+      const same = sheet.el.firstChild === node;
+      sheet.replace('p { color: blue; }');
+      return {same, text: sheet.el.textContent, cleared: (sheet.clear(), sheet.el.textContent)};
+    }""")
+    assert out == {"same": True, "text": "p { color: blue; }", "cleared": ""}
