@@ -281,3 +281,27 @@ def test_a_previews_intervals_are_not_hatched_the_final_results_are(dash, runs):
     for src in (figs.gain_ci, figs.error_ci):
         assert set(src.data["hatch"]) == {CI_HATCH}
         assert len(src.data["hatch"]) == len(src.data["xs"])
+
+
+def _model_ids(dash) -> set[str]:
+    figs = dash.figs
+    ids = set()
+    for f in (figs.gains, figs.errors, figs.effort, *[f for f, _s, _c in figs.relative]):
+        ids |= {m.id for m in f.references()}
+    return ids
+
+
+def test_a_delivery_creates_no_model_and_drops_none(dash, runs):
+    # A new renderer, legend item or figure is a new view in the browser (built, laid out
+    # and painted from scratch): a delivery changes data and ranges only.
+    coarse, full = runs
+    dash.state.result = full
+    figs = dash.figs
+    before = _model_ids(dash)
+    legend_items = [len(f.legend[0].items) for f in (figs.gains, figs.errors)]
+    other = engine.simulate(full.scenario.replace(seed=full.scenario.seed + 2, n_paths=16))
+    for res in (coarse, other, full):
+        dash.state.result = res
+        assert _model_ids(dash) == before
+    assert [len(f.legend[0].items) for f in (figs.gains, figs.errors)] == legend_items
+    assert dash.state.wait_idle(60)
