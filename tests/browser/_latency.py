@@ -457,8 +457,10 @@ JS_COUNT_PAINTS = """() => {
 #: Takes app/components/js/paint_patch.js off again (for an A/B in one server); True if it was on.
 JS_UNPATCH = """() => {
   const p = Bokeh.require('core/dom').InlineStyleSheet.prototype;
-  if (p._update_unpatched === undefined) { return false; }
-  p._update = p._update_unpatched; return true;
+  const v = Bokeh.require('core/visuals/visual').VisualProperties.prototype;
+  if (p._update_unpatched === undefined || v._get_css_value_unpatched === undefined) {
+    return false; }
+  p._update = p._update_unpatched; v._get_css_value = v._get_css_value_unpatched; return true;
 }"""
 
 

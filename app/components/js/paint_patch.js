@@ -15,8 +15,22 @@ export function patchStyleSheets() {
   return true;
 }
 
+// Every line, fill, text and hatch value a guide paints is first looked up as a --bk-* CSS
+// variable (a getComputedStyle per value). This page defines none (tests/app/test_paint_patch
+// checks the app's CSS, and neither Bokeh's nor Panel's defines one): the lookup is always ''.
+export function patchCssLookups() {
+  const visual = window.Bokeh && window.Bokeh.require && window.Bokeh.require('core/visuals/visual');
+  const proto = visual && visual.VisualProperties && visual.VisualProperties.prototype;
+  if (!proto) { return false; }
+  if (proto._get_css_value_unpatched === undefined) {
+    proto._get_css_value_unpatched = proto._get_css_value;
+    proto._get_css_value = function () { return ''; };
+  }
+  return true;
+}
+
 export function render({ model }) {
-  model.patched = patchStyleSheets();
+  model.patched = patchStyleSheets() && patchCssLookups();
   const el = document.createElement('span');
   el.className = 'paint-patch';
   return el;

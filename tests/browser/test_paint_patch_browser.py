@@ -1,4 +1,5 @@
-"""app/components/js/paint_patch.js: Bokeh stops rewriting a stylesheet to the text it holds.
+"""app/components/js/paint_patch.js: Bokeh stops rewriting a stylesheet to the text it holds
+and skips the --bk-* CSS lookups that nothing on the page defines.
 
 Bokeh 3.9 rewrites each renderer's position stylesheet on every paint; each rewrite dirties
 the shadow tree's style, and the next guide's computed-style read forces a style and layout
@@ -85,6 +86,33 @@ def test_a_repaint_with_unchanged_geometry_rewrites_no_stylesheet(page, url):
     restyled = page.evaluate(JS_REDRAW, 5)
     assert restyled > 0
     assert sum(v["n"] for v in paints(page).values()) >= 1
+
+
+#: Every custom property named --bk-* that any element (shadow trees included) computes.
+JS_BK_VARIABLES = """() => {
+  const found = new Set(); let n = 0;
+  const walk = (root) => { for (const el of root.querySelectorAll('*')) {
+    n++;
+    for (const name of getComputedStyle(el)) {
+      if (name.startsWith('--bk-')) { found.add(name); } }
+    if (el.shadowRoot) { walk(el.shadowRoot); } } };
+  walk(document);
+  return {n, found: [...found]};
+}"""
+
+
+def test_the_css_lookups_the_patch_skips_are_empty_on_the_page(page, url):
+    # the patch answers '' for every --bk-* lookup of a line, fill, text or hatch value:
+    # what the unpatched lookup returns, as long as nothing defines such a variable
+    _open(page, url)
+    out = page.evaluate(JS_BK_VARIABLES)
+    assert out["n"] > 50 and out["found"] == []
+    skipped = page.evaluate("""() => {
+      const v = Bokeh.require('core/visuals/visual').VisualProperties.prototype;
+      return [v._get_css_value.call({}, 'line-color'),
+              v._get_css_value_unpatched !== undefined];
+    }""")
+    assert skipped == ["", True]
 
 
 def test_a_changed_stylesheet_text_is_still_written(page, url):
