@@ -111,7 +111,9 @@ def _replays(url: str, quick: bool) -> list[dict[str, Any]]:
 def replay_benchmark(quick: bool, log) -> dict[str, Any]:
     from .machine import load_average
 
-    sys.path.insert(0, str(REPO / "tests" / "browser"))
+    for sub in ("tests", "tests/browser"):  # tests/browser/_support imports tests/_servers
+        if str(REPO / sub) not in sys.path:
+            sys.path.insert(0, str(REPO / sub))
     from _support import free_port, start_server, stop_server, wait_for_port  # noqa: PLC0415
 
     log("(11) replay: one whole replay per speed in Chromium, timed by the page")
