@@ -1,12 +1,17 @@
-"""(11) replay: the agents' replay played in the page (#20, item 2), in headless Chromium.
+"""(12) replay: the agents' replay played in the page (#20, item 2), in headless Chromium.
 
 ``panel serve app`` (the served page, with its Content-Security-Policy) on the default
 scenario (T = 10): one whole replay at each speed, timed by the page's own clock
-(``window.replayStats``, performance.now() at Play and at the end), the frames it drew per
-second, the longest gap between two frames, its JavaScript time per frame, and the websocket
-frames the page sent while it played (a Bokeh message is 3 frames), and Chromium's CPU time
-per drawn frame (/proc, through psutil: what a frame costs whatever the load). Targets: 1× in
-15 ± 1 s, ≥ 30 frames a second, no message per frame.
+(``window.replayStats``, performance.now() at Play and at the end); the frames painted per
+second (the agents' figure's own paints, counted on its PlotView, beside the browser's
+requestAnimationFrame frames), the frames the player drew, the longest gap between two
+frames, its JavaScript time per frame, the main thread's long tasks, the websocket frames
+the page sent while it played (a Bokeh message is 3 frames), and Chromium's CPU time per
+painted frame (/proc, through psutil). Targets: 1× in 15 ± 1 s, ≥ 30 painted frames a
+second, no message per frame.
+
+``python -m benchmarks.replay_bench OLD_TREE`` is the A/B: the replays of an exported older
+commit (``git archive C | tar -x -C OLD_TREE``) and of this checkout, interleaved.
 """
 
 from __future__ import annotations
@@ -34,6 +39,32 @@ def _load(name: str):
     spec.loader.exec_module(mod)
     return mod
 
+
+#: Counts, from Play on, the browser's animation frames (a requestAnimationFrame loop: the
+#: frames the main thread was free to show) and the agents' figure's own paints (its
+#: PlotView's paint, wrapped on the instance), and the main thread's long tasks (> 50 ms).
+JS_COUNT = """() => {
+  const fig = Bokeh.documents[0].get_model_by_name('agents_figure');
+  const v = Bokeh.index.find_one(fig);
+  const P = window.__replayPaints = {raf: 0, paints: 0, long_ms: 0, long: 0, on: true};
+  const name = typeof v._actual_paint === 'function' ? '_actual_paint' : 'paint';
+  if (!v.__counted) {
+    const paint = v[name];
+    v[name] = function (...a) { if (window.__replayPaints.on) { window.__replayPaints.paints += 1; }
+                                return paint.apply(this, a); };
+    v.__counted = true;
+  }
+  const loop = () => { if (P.on) { P.raf += 1; requestAnimationFrame(loop); } };
+  requestAnimationFrame(loop);
+  if (window.PerformanceObserver && !window.__replayLong) {
+    window.__replayLong = new PerformanceObserver((l) => { for (const e of l.getEntries()) {
+      window.__replayPaints.long += 1; window.__replayPaints.long_ms += e.duration; } });
+    try { window.__replayLong.observe({type: 'longtask'}); } catch (e) { }
+  }
+  return name;
+}"""
+JS_COUNT_STOP = """() => { const P = window.__replayPaints; P.on = false;
+  return Object.assign({}, P); }"""
 
 #: The page's first run is complete (its last result is drawn).
 JS_COMPLETE = """() => { const d = Bokeh.documents[0] && Bokeh.documents[0]
@@ -89,13 +120,21 @@ def _replays(url: str, quick: bool) -> list[dict[str, Any]]:
             for label in SPEEDS[:1] if quick else SPEEDS:
                 page.locator(".replay-speed button", has_text=label).click()
                 page.wait_for_timeout(1000)
+                page.locator(".agents-player button.first").click()
+                page.wait_for_timeout(300)
+                page.evaluate(JS_COUNT)
                 cpu0 = _chromium_cpu()
-                stats = replay.play_to_the_end(page, 120, sent)
+                stats = replay.play_from_here(page, 120, sent)
                 cpu1 = _chromium_cpu()
-                frames = max(1, stats["frames"])
+                counts = page.evaluate(JS_COUNT_STOP)
+                frames = max(1, counts["paints"])
+                length = stats["length_s"]
                 rows.append({"speed": label, "length_s": stats["length_s"],
                              "expected_s": stats["seconds"], "records": stats["end"] + 1,
-                             "frames": stats["frames"], "frames_per_s": stats["frames_per_s"],
+                             "frames": stats["frames"], "frames_per_s": counts["paints"] / length,
+                             "drawn_per_s": stats["frames_per_s"],
+                             "raf_per_s": counts["raf"] / length, "paints": counts["paints"],
+                             "long_tasks_ms_per_s": counts["long_ms"] / length,
                              "max_gap_ms": stats["max_gap_ms"],
                              "js_ms_per_frame": stats["draw_ms"] / max(1, stats["frames"]),
                              "ws_frames_sent": stats["sent"],
@@ -108,51 +147,99 @@ def _replays(url: str, quick: bool) -> list[dict[str, Any]]:
     return rows
 
 
-def replay_benchmark(quick: bool, log) -> dict[str, Any]:
-    from .machine import load_average
+def _serve_and_replay(tree: Path, quick: bool) -> list[dict[str, Any]]:
+    """``panel serve app`` of the source tree ``tree`` (this checkout, or an export of another
+    commit for an A/B run), and its replays."""
+    import os
 
     for sub in ("tests", "tests/browser"):  # tests/browser/_support imports tests/_servers
         if str(REPO / sub) not in sys.path:
             sys.path.insert(0, str(REPO / sub))
     from _support import free_port, start_server, stop_server, wait_for_port  # noqa: PLC0415
 
-    log("(11) replay: one whole replay per speed in Chromium, timed by the page")
-    load0 = load_average()
     port = free_port()
     exe = Path(sys.executable).with_name("panel")
+    env = {**os.environ, "PYTHONPATH": str(tree)}
     server = start_server(
         [str(exe), "serve", "app", "--port", str(port), "--address", "127.0.0.1",
-         f"--allow-websocket-origin=127.0.0.1:{port}"], cwd=REPO)
-    t0 = time.perf_counter()
+         f"--allow-websocket-origin=127.0.0.1:{port}"], cwd=tree, env=env)
     try:
-        wait_for_port(port, timeout=120)
-        rows = _replays(f"http://127.0.0.1:{port}/app", quick)
-    except (subprocess.SubprocessError, OSError, AssertionError, TimeoutError) as exc:
-        return {"skipped": f"the replay could not be measured: {exc}", "rows": []}
+        wait_for_port(port, timeout=300)
+        return _replays(f"http://127.0.0.1:{port}/app", quick)
     finally:
         stop_server(server)
+
+
+def replay_benchmark(quick: bool, log) -> dict[str, Any]:
+    from .machine import load_average
+
+    log("(12) replay: one whole replay per speed in Chromium, timed by the page")
+    load0 = load_average()
+    t0 = time.perf_counter()
+    try:
+        rows = _serve_and_replay(REPO, quick)
+    except (subprocess.SubprocessError, OSError, AssertionError, TimeoutError) as exc:
+        return {"skipped": f"the replay could not be measured: {exc}", "rows": []}
     one = next((r for r in rows if r["speed"] == "1×"), None)
     notes = [f"load average {load0} at the start, {load_average()} at the end; "
              f"{time.perf_counter() - t0:.0f} s"]
     if one:
         lo, hi = TARGETS["one_x_s"]
         notes.append(f"1×: {one['length_s']:.2f} s (target {lo:g}-{hi:g} s), "
-                     f"{one['frames_per_s']:.1f} frames/s (target ≥ {TARGETS['frames_per_s']:g})")
+                     f"{one['frames_per_s']:.1f} painted frames/s of the agents' figure "
+                     f"(target ≥ {TARGETS['frames_per_s']:g})")
     return {"rows": rows, "targets": TARGETS, "notes": notes}
+
+
+def ab(old: Path, rounds: int, quick: bool) -> str:
+    """A/B in one sitting: ``rounds`` times the old tree's replays, then this checkout's
+    (interleaved, so both see the same load); a table of every run with the load."""
+    from .machine import load_average
+
+    head = ("run", "code", "load (1 min)", "speed", "length s", "painted frames/s",
+            "rAF frames/s", "JS ms/frame", "long tasks ms/s", "renderer CPU ms/frame",
+            "ws frames sent")
+    lines = [" | ".join(head), " | ".join("---" for _ in head)]
+    for k in range(rounds):
+        for name, tree in (("old", old), ("new", REPO)):
+            load = load_average().split()[0]
+            for r in _serve_and_replay(tree, quick):
+                lines.append(" | ".join([str(k + 1), name, load, r["speed"],
+                                         f"{r['length_s']:.2f}", f"{r['frames_per_s']:.1f}",
+                                         f"{r['raf_per_s']:.1f}", f"{r['js_ms_per_frame']:.1f}",
+                                         f"{r['long_tasks_ms_per_s']:.0f}",
+                                         f"{r['renderer_cpu_ms_per_frame']:.1f}",
+                                         str(r["ws_frames_sent"])]))
+                print(lines[-1], flush=True)
+    return "\n".join(lines)
 
 
 def format_report(res: dict[str, Any]) -> str:
     if res.get("skipped"):
         return f"replay skipped: {res['skipped']}"
-    head = ("speed", "length s", "expected s", "records", "frames", "frames/s", "max gap ms",
+    head = ("speed", "length s", "expected s", "records", "frames drawn", "painted frames/s",
+            "rAF frames/s", "max gap ms",
             "JS ms/frame", "renderer CPU ms/frame", "Chromium CPU ms/frame", "ws frames sent")
     lines = [" | ".join(head), " | ".join("---" for _ in head)]
     for r in res["rows"]:
         lines.append(" | ".join([r["speed"], f"{r['length_s']:.2f}", f"{r['expected_s']:g}",
                                  str(r["records"]), str(r["frames"]),
-                                 f"{r['frames_per_s']:.1f}", f"{r['max_gap_ms']:.0f}",
+                                 f"{r['frames_per_s']:.1f}",
+                                 f"{r.get('raf_per_s', float('nan')):.1f}",
+                                 f"{r['max_gap_ms']:.0f}",
                                  f"{r['js_ms_per_frame']:.1f}",
                                  f"{r.get('renderer_cpu_ms_per_frame', float('nan')):.1f}",
                                  f"{r.get('chromium_cpu_ms_per_frame', float('nan')):.1f}",
                                  str(r["ws_frames_sent"])]))
     return "\n".join(lines + [""] + [f"- {n}" for n in res.get("notes", [])])
+
+
+if __name__ == "__main__":
+    import argparse
+
+    ap = argparse.ArgumentParser(description="A/B of the replay: an exported old tree and this one")
+    ap.add_argument("old", type=Path, help="an export of the old commit (git archive C | tar -x)")
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--quick", action="store_true", help="1× only")
+    a = ap.parse_args()
+    print(ab(a.old.resolve(), a.rounds, a.quick))

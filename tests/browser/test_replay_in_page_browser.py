@@ -4,13 +4,25 @@ the page sends no websocket frame per drawn frame (at most a few for play and th
 pause the page's own drawing of the record it rests on (read in the same task as the click,
 before the server can answer) equals the Python reference: the nodes' deviation
 (plain NumPy on result.sample_x), their palette colours, the agents' points and the time
-cursors; the server then rests on the same record. A scrub's release does the same."""
+cursors; the server then rests on the same record. A scrub's release does the same.
+
+What the frame rate relies on: a frame at the record the page already shows changes no
+source (no repaint), and a frame writes no renderer's position stylesheet whose text is the
+same (Bokeh rewrites it on every paint: the page then recomputes its styles at the paint's
+next CSS read), while a resized figure's stylesheets still follow it."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from _replay_probe import JS_CLICK_AND_READ, SentFrames, colour, deviation, play_to_the_end
+from _replay_probe import (
+    JS_CLICK_AND_READ,
+    JS_STATS,
+    SentFrames,
+    colour,
+    deviation,
+    play_to_the_end,
+)
 from test_dashboard import open_app
 
 from app.components.replay_panel import REPLAY_SECONDS
@@ -61,7 +73,8 @@ def test_a_paused_frame_is_the_python_reference(page, app_server):
         assert shown["nodes"]["fill_color"] == [colour(v) for v in dev[r]]
         np.testing.assert_array_equal(floats(shown["points"]["x"]), x[r, :, 0])
         np.testing.assert_array_equal(floats(shown["points"]["y"]), x[r, :, 1])
-        assert shown["cursors"] and all(c == [t[r], True] for c in shown["cursors"])
+        assert shown["cursors"] and all(c == [t[r], True] for c in shown["cursors"]), (
+            shown["cursors"], t[r])
         assert shown["label"] == f"t = {t[r]:.2f}"
     check(shown, r)
     app.wait(lambda: player.value == r and app.dash.figs.agents_time.text == f"t = {t[r]:.2f}",
@@ -79,4 +92,104 @@ def test_a_paused_frame_is_the_python_reference(page, app_server):
     player.value = 200  # Panel sends it on the server's event loop
     app.wait(lambda: page.locator(".agents-player .pn-player-title").inner_text()
              == f"t = {t[200]:.2f} of {t[-1]:.2f}", "the page at record 200", 20)
+    assert app.errors() == []
+
+
+#: Counts, from now on, the change signals of the sources a frame draws and the document's
+#: changes of the time cursors.
+JS_COUNT_CHANGES = """() => {
+  const doc = Bokeh.documents[0];
+  const n = window.__changes = {};
+  for (const name of ['agent_points', 'agent_trails', 'network_nodes']) {
+    n[name] = 0;
+    const src = doc.get_model_by_name(name);
+    src.change.connect(() => { window.__changes[name] += 1; });
+    src.properties.data.change.connect(() => { window.__changes[name] += 1; });
+  }
+  n.cursors = 0;
+  for (const m of doc.all_models) {
+    if (m.name === 'time_cursor') { m.change.connect(() => { window.__changes.cursors += 1; }); }
+  }
+  return true;
+}"""
+JS_READ_CHANGES = "() => Object.assign({}, window.__changes)"
+JS_SCRUB_TO = "(s, v) => { s.value = String(v); s.dispatchEvent(new Event('input')); }"
+
+
+def test_a_frame_at_the_shown_record_touches_no_source(page, app_server):
+    app = open_app(page, app_server)
+    res = app.state.result
+    x = np.asarray(res.sample_x[0], dtype=float)
+    page.locator(".agents-card").scroll_into_view_if_needed()
+    scrub = page.locator(".agents-player input.rp-scrub")
+    scrub.evaluate(JS_SCRUB_TO, 120)
+    page.evaluate(JS_COUNT_CHANGES)
+    scrub.evaluate(JS_SCRUB_TO, 120)  # the same record again: nothing to draw
+    assert page.evaluate(JS_READ_CHANGES) == {"agent_points": 0, "agent_trails": 0,
+                                              "network_nodes": 0, "cursors": 0}
+    scrub.evaluate(JS_SCRUB_TO, 121)  # the next one: every part moves, drawn in place
+    moved = page.evaluate(JS_READ_CHANGES)
+    assert moved["agent_points"] >= 1 and moved["agent_trails"] >= 1 and moved["cursors"] >= 1
+    assert moved["network_nodes"] >= 1
+    points = page.evaluate("""() => { const d = Bokeh.documents[0]
+      .get_model_by_name('agent_points').data; const c = (k) => d instanceof Map ? d.get(k) : d[k];
+      return [Array.from(c('x')), Array.from(c('y'))]; }""")
+    np.testing.assert_array_equal(points[0], x[121, :, 0])
+    np.testing.assert_array_equal(points[1], x[121, :, 1])
+    assert app.errors() == []
+
+
+#: Watches the agents' figure's renderers' position stylesheets: the writes that left the
+#: text as it was (`same`), the others (`changed`), and the texts.
+JS_WATCH_STYLES = """() => {
+  const fig = Bokeh.documents[0].get_model_by_name('agents_figure');
+  const views = Array.from(Bokeh.index.find_one(fig).renderer_views.values())
+    .filter((v) => v.position != null && v.position.el != null);
+  const w = window.__styles = {same: 0, changed: 0, els: views.map((v) => v.position.el)};
+  const text = (nodes) => Array.from(nodes, (n) => n.textContent).join('');
+  const obs = new MutationObserver((records) => {
+    for (const r of records) {
+      const same = r.type === 'childList' && text(r.removedNodes) === text(r.addedNodes);
+      window.__styles[same ? 'same' : 'changed'] += 1;
+    }
+  });
+  for (const el of w.els) {
+    obs.observe(el, {childList: true, characterData: true, subtree: true});
+  }
+  return w.els.length;
+}"""
+JS_STYLES = """() => ({same: window.__styles.same, changed: window.__styles.changed,
+                     texts: window.__styles.els.map((e) => e.textContent)})"""
+
+
+def test_a_frame_rewrites_no_unchanged_stylesheet_and_a_resize_still_moves_them(page, app_server):
+    app = open_app(page, app_server)
+    page.locator(".agents-card").scroll_into_view_if_needed()
+    player = app.dash.replay.player
+    page.locator(".agents-player button.first").click()
+    app.wait(lambda: player.value == 0, "the player at the start", 10)
+    assert page.evaluate(JS_WATCH_STYLES) > 0
+    before = page.evaluate(JS_STYLES)
+    page.locator(".agents-player button.play").click()
+    page.wait_for_timeout(1500)
+    page.locator(".agents-player button.pause").click()
+    page.wait_for_timeout(300)
+    during = page.evaluate(JS_STATS)
+    assert during["frames"] > 5, during  # it painted while it played
+    after = page.evaluate(JS_STYLES)
+    assert after["same"] == 0, after
+    # a narrower page: the renderers' stylesheets follow the figure's new size
+    size = page.viewport_size
+    page.set_viewport_size({"width": size["width"] - 300, "height": size["height"]})
+    app.wait(lambda: page.evaluate(JS_STYLES)["changed"] > after["changed"],
+             "the stylesheets after a resize", 20)
+    page.wait_for_timeout(500)
+    resized = page.evaluate(JS_STYLES)
+
+    def widths(texts):
+        return [float(t.split("width:")[1].split("px")[0]) for t in texts if "width:" in t]
+    assert widths(resized["texts"]) and widths(before["texts"])
+    assert max(widths(resized["texts"])) < max(widths(before["texts"])), (before, resized)
+    assert resized["same"] == 0, resized
+    page.set_viewport_size(size)
     assert app.errors() == []

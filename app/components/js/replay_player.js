@@ -46,9 +46,18 @@ export function render({ model, view }) {
 
   // ---------------------------------------------------------------- the page's models
   const doc = () => view.model.document;
+  // the models a frame draws, looked up once (a lookup walks the document's models); a model
+  // no longer in the page's document is looked up again
+  const models = new Map();
   const named = (name) => {
     const d = doc();
-    try { return d == null ? null : d.get_model_by_name(name); } catch (e) { return null; }
+    if (d == null) { return null; }
+    const m = models.get(name);
+    if (m != null && m.document === d) { return m; }
+    let found = null;
+    try { found = d.get_model_by_name(name); } catch (e) { found = null; }
+    if (found != null) { models.set(name, found); } else { models.delete(name); }
+    return found;
   };
   const col = (src, c) => { const d = src.data; return d instanceof Map ? d.get(c) : d[c]; };
   const setColumns = (src, cols) => {
@@ -61,6 +70,16 @@ export function render({ model, view }) {
       out = Object.assign({}, d, cols);
     }
     src.setv({ data: out }, { sync: false });
+  };
+  // A frame's columns of the same length go into the source's own data, with one change
+  // signal: its renderers redraw, and its view's indices (the rows) are not recomputed.
+  const fillColumns = (src, cols) => {
+    const d = src.data;
+    for (const k of Object.keys(cols)) {
+      if (d instanceof Map) { d.set(k, cols[k]); } else { d[k] = cols[k]; }
+    }
+    stats.changes = (stats.changes || 0) + 1;
+    src.change.emit();
   };
   // The time cursors, each with its figure's element: while playing, only the cursors of
   // figures on screen move (each moved cursor repaints its figure's overlay canvas), and a
@@ -100,6 +119,33 @@ export function render({ model, view }) {
   }
   const legendOf = (fig) => (fig == null ? null
     : fig.center.find((m) => m.constructor.__name__ === 'Legend') || null);
+
+  // Bokeh (3.9) rewrites the text of each renderer's position <style> on every paint, even
+  // when it is the same; each rewrite makes the next CSS-variable read of the paint (several
+  // per renderer) recompute the page's styles. The same text is now not written again.
+  let stylesQuiet = false;
+  function quietStyles() {
+    const fig = stylesQuiet ? null : named('agents_figure');
+    const v = fig != null && window.Bokeh && window.Bokeh.index ? window.Bokeh.index.find_one(fig) : null;
+    if (v == null || v.renderer_views == null) { return; }
+    for (const rv of v.renderer_views.values()) {
+      let proto = rv.position == null ? null : Object.getPrototypeOf(rv.position);
+      while (proto != null && !Object.prototype.hasOwnProperty.call(proto, '_update')) {
+        proto = Object.getPrototypeOf(proto);
+      }
+      if (proto == null || typeof proto._update !== 'function') { continue; }
+      if (!proto._update.sameTextSkipped) {
+        const write = proto._update;
+        const skip = function (css) {
+          if (this.el == null || this.el.textContent !== css) { write.call(this, css); }
+        };
+        skip.sameTextSkipped = true;
+        proto._update = skip;
+      }
+      stylesQuiet = true;
+      return;
+    }
+  }
 
   // ---------------------------------------------------------------- one frame
   const fmt = (v) => v.toFixed(2);
@@ -153,13 +199,14 @@ export function render({ model, view }) {
 
   let legendHeld = null;  // while playing: [the graph's legend, its items, the empty list]
   // what the last frame drew (a record's nodes and trails are drawn once)
-  const drawn = { nodes: null, trails: null };
+  const drawn = { nodes: null, trails: null, points: null };
 
   // p: a fractional record while it plays (points and cursor between two records), a whole
   // record when it stops (then exactly what the server draws for that record)
   function drawAt(p) {
     const path = named('replay_path'), times = named('replay_times');
     if (path == null || times == null) { return false; }
+    quietStyles();
     const t = col(times, 't'), px = col(path, 'px'), py = col(path, 'py');
     const N = model.agents, R = records(), k = model.sound;
     if (t.length !== R || px.length !== R * N || R < 1) { return false; }
@@ -168,13 +215,17 @@ export function render({ model, view }) {
     const lerp = (a, b) => (f > 0 && Number.isFinite(a) && Number.isFinite(b) ? a + f * (b - a) : a);
     const points = named('agent_points'), trails = named('agent_trails');
     if (points != null && col(points, 'x').length === N) {
-      const x = [], y = [];
-      for (let i = 0; i < N; i++) {
-        const a = r * N + i, b = Math.min(R - 1, r + 1) * N + i;
-        x.push(lerp(px[a], px[b]));
-        y.push(lerp(py[a], py[b]));
+      const key = `${p} ${px.length}`;
+      if (key !== drawn.points) {
+        drawn.points = key;
+        const x = new Array(N), y = new Array(N);
+        for (let i = 0; i < N; i++) {
+          const a = r * N + i, b = Math.min(R - 1, r + 1) * N + i;
+          x[i] = lerp(px[a], px[b]);
+          y[i] = lerp(py[a], py[b]);
+        }
+        fillColumns(points, { x, y });
       }
-      setColumns(points, { x, y });
     }
     const trailKey = `${r} ${px.length}`;
     if (trails != null && col(trails, 'xs').length === N && trailKey !== drawn.trails) {
@@ -186,7 +237,7 @@ export function render({ model, view }) {
         for (let j = 0; j < m; j++) { tx[j] = px[(lo + j) * N + i]; ty[j] = py[(lo + j) * N + i]; }
         xs.push(tx); ys.push(ty);
       }
-      setColumns(trails, { xs, ys });
+      fillColumns(trails, { xs, ys });
     }
     const tr = lerp(t[r], t[Math.min(R - 1, r + 1)]);
     const show = 0 < p && p < R - 1;
@@ -198,10 +249,11 @@ export function render({ model, view }) {
       label.setv(playing ? { visible: false } : { text: `t = ${fmt(tr)}`, visible: true },
                  { sync: false });
     }
-    title.textContent = `t = ${fmt(tr)} of ${fmt(t[R - 1])}`;
+    const text = `t = ${fmt(tr)} of ${fmt(t[R - 1])}`;
+    if (title.textContent !== text) { title.textContent = text; }
     const key = `${r} ${0 < r && r < R - 1} ${px.length}`;
     if (key !== drawn.nodes && drawNodes(r, 0 < r && r < R - 1)) { drawn.nodes = key; }
-    scrub.value = String(r);
+    if (scrub.value !== String(r)) { scrub.value = String(r); }
     return true;
   }
 
