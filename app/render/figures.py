@@ -270,14 +270,17 @@ class TimeFigures:
                         tools="pan,wheel_zoom,reset,save", x_range=Range1d(-1, 1),
                         webgl=False)
         f.y_range = Range1d(-1, 1)
+        # the moving parts on the overlay canvas: a replay's frame repaints them, not the
+        # axes and grids of the primary canvas (as the time cursors do)
         f.multi_line("xs", "ys", source=self.agent_trails, line_color="color", line_width=2,
-                     line_alpha=0.5)
+                     line_alpha=0.5, level="overlay")
         f.scatter("x", "y", source=self.agent_points, fill_color="color", line_color="white",
-                  size=16)
+                  size=16, level="overlay")
         f.add_layout(LabelSet(x="x", y="y", text="label", source=self.agent_points,
                               text_font_size="10px", text_color="white", text_align="center",
-                              text_baseline="middle"))
+                              text_baseline="middle", level="overlay"))
         self.agents_time = _corner_label(f, name="agents_time_label")
+        self.agents_time.level = "overlay"  # above the agents, as before
         self.agents = f
 
     def set_time_axis(self, t_end: float) -> None:

@@ -7,9 +7,10 @@ before the server can answer) equals the Python reference: the nodes' deviation
 cursors; the server then rests on the same record. A scrub's release does the same.
 
 What the frame rate relies on: a frame at the record the page already shows changes no
-source (no repaint), and a frame writes no renderer's position stylesheet whose text is the
-same (Bokeh rewrites it on every paint: the page then recomputes its styles at the paint's
-next CSS read), while a resized figure's stylesheets still follow it."""
+source (no repaint); a frame repaints the agents' overlay canvas only (the agents are drawn
+there), not its axes and grids; and a frame writes no renderer's position stylesheet with
+the same text (Bokeh rewrites it on every paint: the page then recomputes its styles at the
+paint's next CSS read), while a resized figure's stylesheets still follow it."""
 
 from __future__ import annotations
 
@@ -158,17 +159,29 @@ JS_WATCH_STYLES = """() => {
   }
   return w.els.length;
 }"""
+#: Counts the agents' figure's paints of its primary canvas (axes, grids) and its overlays.
+JS_COUNT_LAYERS = """() => {
+  const v = Bokeh.index.find_one(Bokeh.documents[0].get_model_by_name('agents_figure'));
+  const n = window.__layers = {primary: 0, overlays: 0};
+  for (const [layer, name] of [['primary', '_paint_primary'], ['overlays', '_paint_overlays']]) {
+    const paint = v[name];
+    v[name] = function (...a) { n[layer] += 1; return paint.apply(this, a); };
+  }
+  return true;
+}"""
 JS_STYLES = """() => ({same: window.__styles.same, changed: window.__styles.changed,
                      texts: window.__styles.els.map((e) => e.textContent)})"""
 
 
-def test_a_frame_rewrites_no_unchanged_stylesheet_and_a_resize_still_moves_them(page, app_server):
+def test_a_frame_repaints_the_overlay_only_and_rewrites_no_unchanged_stylesheet(page, app_server):
     app = open_app(page, app_server)
     page.locator(".agents-card").scroll_into_view_if_needed()
     player = app.dash.replay.player
     page.locator(".agents-player button.first").click()
     app.wait(lambda: player.value == 0, "the player at the start", 10)
+    page.wait_for_timeout(500)
     assert page.evaluate(JS_WATCH_STYLES) > 0
+    page.evaluate(JS_COUNT_LAYERS)
     before = page.evaluate(JS_STYLES)
     page.locator(".agents-player button.play").click()
     page.wait_for_timeout(1500)
@@ -178,6 +191,9 @@ def test_a_frame_rewrites_no_unchanged_stylesheet_and_a_resize_still_moves_them(
     assert during["frames"] > 5, during  # it painted while it played
     after = page.evaluate(JS_STYLES)
     assert after["same"] == 0, after
+    # the moving agents are on the overlay canvas: the axes and grids were not repainted
+    layers = page.evaluate("() => Object.assign({}, window.__layers)")
+    assert layers["overlays"] > 5 and layers["primary"] == 0, layers
     # a narrower page: the renderers' stylesheets follow the figure's new size
     size = page.viewport_size
     page.set_viewport_size({"width": size["width"] - 300, "height": size["height"]})
