@@ -116,7 +116,7 @@ def _replays(url: str, quick: bool) -> list[dict[str, Any]]:
                 " return c.length; }") > 1, "the first result in the page", 300)
             support.wait_for(page, lambda: page.evaluate(JS_COMPLETE), "the complete run", 300)
             page.wait_for_timeout(2000)
-            page.locator(".agents-card").scroll_into_view_if_needed()
+            page.locator(".agents-card").scroll_into_view_if_needed(timeout=120_000)
             for label in SPEEDS[:1] if quick else SPEEDS:
                 page.locator(".replay-speed button", has_text=label).click()
                 page.wait_for_timeout(1000)
@@ -203,7 +203,13 @@ def ab(old: Path, rounds: int, quick: bool) -> str:
     for k in range(rounds):
         for name, tree in (("old", old), ("new", REPO)):
             load = load_average().split()[0]
-            for r in _serve_and_replay(tree, quick):
+            try:
+                rows = _serve_and_replay(tree, quick)
+            except Exception as exc:  # noqa: BLE001 - one failed run (a loaded page) is a row
+                lines.append(f"{k + 1} | {name} | {load} | failed: {type(exc).__name__}")
+                print(lines[-1], flush=True)
+                continue
+            for r in rows:
                 lines.append(" | ".join([str(k + 1), name, load, r["speed"],
                                          f"{r['length_s']:.2f}", f"{r['frames_per_s']:.1f}",
                                          f"{r['raf_per_s']:.1f}", f"{r['js_ms_per_frame']:.1f}",
