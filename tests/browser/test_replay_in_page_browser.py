@@ -10,7 +10,8 @@ What the frame rate relies on: a frame at the record the page already shows chan
 source (no repaint); a frame repaints the agents' overlay canvas only (the agents are drawn
 there), not its axes and grids; and a frame writes no renderer's position stylesheet with
 the same text (Bokeh rewrites it on every paint: the page then recomputes its styles at the
-paint's next CSS read), while a resized figure's stylesheets still follow it."""
+paint's next CSS read; the page's PaintPatch, app/components/js/paint_patch.js, skips such a
+write), while a resized figure's stylesheets still follow it."""
 
 from __future__ import annotations
 

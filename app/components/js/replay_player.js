@@ -120,33 +120,6 @@ export function render({ model, view }) {
   const legendOf = (fig) => (fig == null ? null
     : fig.center.find((m) => m.constructor.__name__ === 'Legend') || null);
 
-  // Bokeh (3.9) rewrites the text of each renderer's position <style> on every paint, even
-  // when it is the same; each rewrite makes the next CSS-variable read of the paint (several
-  // per renderer) recompute the page's styles. The same text is now not written again.
-  let stylesQuiet = false;
-  function quietStyles() {
-    const fig = stylesQuiet ? null : named('agents_figure');
-    const v = fig != null && window.Bokeh && window.Bokeh.index ? window.Bokeh.index.find_one(fig) : null;
-    if (v == null || v.renderer_views == null) { return; }
-    for (const rv of v.renderer_views.values()) {
-      let proto = rv.position == null ? null : Object.getPrototypeOf(rv.position);
-      while (proto != null && !Object.prototype.hasOwnProperty.call(proto, '_update')) {
-        proto = Object.getPrototypeOf(proto);
-      }
-      if (proto == null || typeof proto._update !== 'function') { continue; }
-      if (!proto._update.sameTextSkipped) {
-        const write = proto._update;
-        const skip = function (css) {
-          if (this.el == null || this.el.textContent !== css) { write.call(this, css); }
-        };
-        skip.sameTextSkipped = true;
-        proto._update = skip;
-      }
-      stylesQuiet = true;
-      return;
-    }
-  }
-
   // ---------------------------------------------------------------- one frame
   const fmt = (v) => v.toFixed(2);
   const records = () => model.end + 1;
@@ -206,7 +179,6 @@ export function render({ model, view }) {
   function drawAt(p) {
     const path = named('replay_path'), times = named('replay_times');
     if (path == null || times == null) { return false; }
-    quietStyles();
     const t = col(times, 't'), px = col(path, 'px'), py = col(path, 'py');
     const N = model.agents, R = records(), k = model.sound;
     if (t.length !== R || px.length !== R * N || R < 1) { return false; }
