@@ -42,9 +42,14 @@ run: warm
 lint: install
 	$(VENV)/bin/ruff check .
 
+# pytest-xdist: one worker per core, each test file whole on one worker (its module-scoped
+# servers start once); WORKERS=0 runs the suite in this process.
+WORKERS ?= 2
+PYTEST  := $(PY) -m pytest -n $(WORKERS) --dist loadfile
+
 test: install chromium
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest
+	$(PYTEST)
 
 # The README's pictures (assets/screenshot.png, story.png, presenter.png) from the browser
 # tests that take them; a plain `make test` writes its screenshots to test-artifacts/ only.
@@ -53,7 +58,7 @@ screenshots: install chromium
 	  tests/browser/test_story_browser.py -k "readme or network_matters or presenter"
 
 test-fast: install
-	$(PY) -m pytest -m "not browser and not slow"
+	$(PYTEST) -m "not browser and not slow"
 
 # The bench extras (sdeint, psutil, jax: the JAX peer is measured) and gcc for the SIMD C
 # reference (glibc's libmvec comes with libc6-dev); apt only when gcc is missing and we are root.
