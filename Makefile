@@ -42,9 +42,9 @@ run: warm
 lint: install
 	$(VENV)/bin/ruff check .
 
-# pytest-xdist: one worker per core, each test file whole on one worker (its module-scoped
-# servers start once); WORKERS=0 runs the suite in this process.
-WORKERS ?= 2
+# WORKERS=2: pytest-xdist workers, each test file whole on one (its module-scoped servers
+# start once). 0 (one process) until a clean-clone run shows the browser tests hold with two.
+WORKERS ?= 0
 PYTEST  := $(PY) -m pytest -n $(WORKERS) --dist loadfile
 
 test: install chromium
