@@ -24,6 +24,10 @@ def on_server_loaded(server_context) -> None:
         # the page's modules, before the server listens: the first page would import them on
         # the event loop (and a background import would hold the import lock it waits for)
         import app.components.dashboard  # noqa: F401
+        from app.components import page
+
+        # every page is then built on a worker thread before Bokeh's loop-side build
+        page.install(server_context.application_context.application)
     KERNELS.start()
 
 

@@ -3,7 +3,11 @@ card is opened (issue 22: the page build held the loop for seconds under load)."
 
 from __future__ import annotations
 
+import asyncio
+import gc
 import inspect
+import threading
+import time
 import weakref
 
 import panel as pn
@@ -133,3 +137,81 @@ def test_a_sweep_built_before_its_card_opens_still_fills_the_card(small):
         dash.state.close()
         if dash._sweep is not None:
             dash._sweep.close()
+
+
+def test_a_served_page_is_built_off_the_event_loop_which_keeps_running(monkeypatch):
+    """``panel serve app``'s order: the application's ``on_session_created`` handlers (awaited on
+    the loop), then ``initialize_document`` (app/main.py, synchronous on the loop). The page is
+    built by the first, on another thread, while the loop keeps ticking; main.py builds nothing
+    more. The loop's worst gap is bounded by a fraction of the build's own CPU time (a build on
+    the loop would stall it for at least all of it)."""
+    from panel.io.application import Application as PanelApplication
+
+    from app.components import page
+
+    builds = []
+    real = page.build_page
+
+    def recording(doc):
+        t0 = time.thread_time()
+        real(doc)
+        builds.append((threading.get_ident(), time.thread_time() - t0))
+
+    monkeypatch.setattr(page, "build_page", recording)
+    dashboards = []
+    real_app = dashboard_module.create_app
+
+    def create_app(*args, **kwargs):
+        template = real_app(*args, **kwargs)
+        dashboards.append(template.dashboard)
+        return template
+
+    monkeypatch.setattr(dashboard_module, "create_app", create_app)
+    application = PanelApplication(DirectoryHandler(filename=str(ASSETS.parent / "app")))
+    page.install(application)
+    page.install(application)  # once
+    assert sum(isinstance(h, page.PrebuildHandler) for h in application.handlers) == 1
+    sid = "page-build-off-loop"
+    doc = Document()
+    context = BokehSessionContext(sid, None, doc)
+    context._request = _Request()
+    doc._session_context = weakref.ref(context)
+    gate.session_created(sid, "127.0.0.1")
+    gaps = []
+
+    async def session():
+        done = asyncio.Event()
+
+        async def ticker():
+            while not done.is_set():
+                t = time.monotonic()
+                await asyncio.sleep(0.005)
+                gaps.append(time.monotonic() - t - 0.005)
+
+        tick = asyncio.ensure_future(ticker())
+        await asyncio.sleep(0.02)
+        await application.on_session_created(context)
+        done.set()
+        await tick
+        return threading.get_ident()
+
+    # as the server is once warm (app.state.jobs freezes the warm heap): a full collection,
+    # which holds the GIL, then scans this page's objects, not every module's
+    gc.collect()
+    gc.freeze()
+    try:
+        loop_thread = asyncio.run(session())
+        with set_curdoc(doc):
+            application.initialize_document(doc)
+        assert len(builds) == 1, "the page was built more than once (or never)"
+        thread, cpu = builds[0]
+        assert thread != loop_thread
+        assert page.is_built(doc) and doc.title == "Adaptive consensus explorer"
+        assert len(doc.roots) > 5
+        assert cpu > 0.05 and len(gaps) > 3
+        assert max(gaps) < 0.5 * cpu, (max(gaps), cpu)
+    finally:
+        gc.unfreeze()
+        for dash in dashboards:
+            dash.state.close()
+        gate.release(sid)
