@@ -21,6 +21,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import panel as pn
 from bokeh.application.handlers.handler import Handler
+from bokeh.settings import settings
 from panel.io.resources import LOCAL_DIST
 from panel.io.state import set_curdoc
 
@@ -86,7 +87,16 @@ def _build_off_loop(application, doc) -> None:
         prefix(doc)
     with set_curdoc(doc):
         build_page(doc)
+        if settings.perform_document_validation():
+            # Bokeh validates the document after app/main.py, on the loop (a walk of every
+            # model's properties): done here instead, and that one call made a no-op
+            doc.validate()
+            doc.validate = _validated
     setattr(doc, _BUILT, True)
+
+
+def _validated() -> None:
+    """A prebuilt document's ``validate``: it was validated off the loop."""
 
 
 class PrebuildHandler(Handler):

@@ -21,6 +21,7 @@ from panel.io.state import set_curdoc
 import app.components.dashboard as dashboard_module
 from app.components.dashboard import create_app
 from app.components.sweep_tab import SweepTab
+from app.server import batching
 from app.server.resources import ASSETS
 from app.server.serving import gate
 
@@ -215,3 +216,42 @@ def test_a_served_page_is_built_off_the_event_loop_which_keeps_running(monkeypat
         for dash in dashboards:
             dash.state.close()
         gate.release(sid)
+
+
+def _reachable(doc) -> set[str]:
+    """Every model id reachable from the document's roots (Bokeh's own walk, done afresh)."""
+    return {m.id for root in doc.roots for m in root.references()}
+
+
+@pytest.fixture
+def counted(monkeypatch):
+    """``counted(doc)``: a list that grows by one at every recompute of ``doc``'s graph."""
+    def count(doc):
+        calls = []
+        real = doc.models.recompute
+
+        def recompute():
+            calls.append(1)
+            real()
+
+        monkeypatch.setattr(doc.models, "recompute", recompute)
+        return calls
+    return count
+
+
+def test_a_preset_switch_recomputes_the_page_graph_once(served_page, counted):
+    dash, doc = served_page()
+    unbatched = counted(doc)
+    with set_curdoc(doc):  # Panel updates the models at once for its current document only
+        dash.controls._on_preset("network_matters")
+    assert len(unbatched) > 1  # what the batching is for: one walk per model-valued change
+    calls = counted(doc)
+    with set_curdoc(doc), batching.coalesced(doc):
+        dash.controls._on_preset("no_spanning_tree")
+        assert doc.callbacks.hold_value == "combine"
+    assert len(calls) == 1
+    assert doc.callbacks.hold_value is None  # the held events were released
+    # the graph is what a fresh walk finds, and every model in it knows its document
+    assert set(doc.models._models) == _reachable(doc)
+    assert all(m.document is doc for m in doc.models)
+    assert dash.state.preset_key == "no_spanning_tree"

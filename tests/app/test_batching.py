@@ -1,0 +1,60 @@
+"""A served page's document changes are batched: one model-graph recompute and one patch per
+callback (app/server/batching.py; issue 22: a preset switch re-walked the whole page's model
+graph dozens of times on the event loop)."""
+
+from __future__ import annotations
+
+from bokeh.document import Document
+from bokeh.document.events import ModelChangedEvent
+from bokeh.models import Div
+from bokeh.protocol import Protocol
+from bokeh.protocol.messages.patch_doc import patch_doc
+from bokeh.server.session import ServerSession
+
+from app.server import batching
+
+
+def test_coalesced_keeps_an_enclosing_hold():
+    doc = Document()
+    doc.add_root(Div(text="a"))
+    doc.hold("combine")
+    with batching.coalesced(doc):
+        pass
+    assert doc.callbacks.hold_value == "combine"  # not released by the inner block
+    doc.unhold()
+
+
+def test_a_browser_patch_and_a_session_callback_run_batched(monkeypatch):
+    monkeypatch.setattr(batching, "_INSTALLED", False)
+    monkeypatch.setattr(patch_doc, "apply_to_document", patch_doc.apply_to_document)
+    # Bokeh's own takes the session's lock (async); what it wraps is what is checked here
+    monkeypatch.setattr(ServerSession, "with_document_locked",
+                        lambda self, func, *args, **kwargs: func(*args, **kwargs))
+    batching.install()
+    source = Document()
+    div = Div(text="before")
+    source.add_root(div)
+    served = Document.from_json(source.to_json())
+    seen = []
+    real_apply = served.apply_json_patch
+
+    def apply_json_patch(*args, **kwargs):  # a click's Python callbacks run in here
+        seen.append((served.callbacks.hold_value, served.models._freeze_count))
+        return real_apply(*args, **kwargs)
+
+    monkeypatch.setattr(served, "apply_json_patch", apply_json_patch)
+    message = Protocol().create("PATCH-DOC", [ModelChangedEvent(source, div, "text", "after")])
+    message.apply_to_document(served)
+    assert seen == [("combine", 1)]
+    assert served.roots[0].text == "after"
+    assert served.callbacks.hold_value is None and served.models._freeze_count == 0
+
+    class Session:  # what the wrapper reads of a ServerSession
+        document = served
+
+    inside = []
+    ServerSession.with_document_locked(
+        Session(), lambda: inside.append((served.callbacks.hold_value,
+                                          served.models._freeze_count)))
+    assert inside == [("combine", 1)]
+    assert served.callbacks.hold_value is None and served.models._freeze_count == 0
