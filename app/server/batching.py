@@ -9,16 +9,24 @@ the end of the block. :func:`install` wraps the two ways the loop changes a sess
 and a browser's patch (a click, a slider: ``patch_doc.apply_to_document``) -- in a hold
 (events combined, sent once at the end) and a freeze, the hold outermost, so that the graph is
 recomputed (new models attached) before the held events are serialised.
+
+It also serialises a page's whole document for the browser's first pull (``PULL-DOC-REPLY``,
+every model of the page) on a worker thread, with the session's document lock held as Bokeh
+holds it: nothing on the loop changes the document meanwhile, and the loop keeps serving.
 """
 
 from __future__ import annotations
 
+import asyncio
 import functools
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 
 __all__ = ["coalesced", "install"]
 
 _INSTALLED = False
+#: Serialises the documents that browsers pull (one at a time: they share the GIL anyway).
+PULLS = ThreadPoolExecutor(max_workers=1, thread_name_prefix="doc-pull")
 
 
 @contextmanager
@@ -42,7 +50,7 @@ def install() -> None:
     if _INSTALLED:
         return
     from bokeh.protocol.messages.patch_doc import patch_doc
-    from bokeh.server.session import ServerSession
+    from bokeh.server.session import ServerSession, _needs_document_lock
 
     original_locked = ServerSession.with_document_locked
 
@@ -62,6 +70,14 @@ def install() -> None:
         with coalesced(doc):
             return original_apply(self, doc, setter)
 
+    @_needs_document_lock
+    def _handle_pull(self, message, connection):
+        # an awaitable: Bokeh's lock wrapper awaits it with the lock still held
+        return asyncio.get_running_loop().run_in_executor(
+            PULLS, connection.protocol.create, "PULL-DOC-REPLY", message.header["msgid"],
+            self.document)
+
     ServerSession.with_document_locked = with_document_locked
+    ServerSession._handle_pull = _handle_pull
     patch_doc.apply_to_document = apply_to_document
     _INSTALLED = True

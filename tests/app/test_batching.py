@@ -4,12 +4,16 @@ graph dozens of times on the event loop)."""
 
 from __future__ import annotations
 
+import asyncio
+import threading
+
 from bokeh.document import Document
 from bokeh.document.events import ModelChangedEvent
 from bokeh.models import Div
 from bokeh.protocol import Protocol
 from bokeh.protocol.messages.patch_doc import patch_doc
 from bokeh.server.session import ServerSession
+from tornado.ioloop import IOLoop
 
 from app.server import batching
 
@@ -58,3 +62,35 @@ def test_a_browser_patch_and_a_session_callback_run_batched(monkeypatch):
                                           served.models._freeze_count)))
     assert inside == [("combine", 1)]
     assert served.callbacks.hold_value is None and served.models._freeze_count == 0
+
+
+def test_a_pulled_document_is_serialised_off_the_loop(monkeypatch):
+    monkeypatch.setattr(batching, "_INSTALLED", False)
+    for name in ("with_document_locked", "_handle_pull"):
+        monkeypatch.setattr(ServerSession, name, getattr(ServerSession, name))
+    monkeypatch.setattr(patch_doc, "apply_to_document", patch_doc.apply_to_document)
+    batching.install()
+    doc = Document()
+    doc.add_root(Div(text="pulled"))
+    threads = []
+    real = doc.to_json
+
+    def to_json(*args, **kwargs):
+        threads.append(threading.get_ident())
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(doc, "to_json", to_json)
+
+    class Connection:
+        protocol = Protocol()
+
+    async def pull():
+        connection = Connection()
+        connection.session = ServerSession("pull-test", doc, io_loop=IOLoop.current())
+        reply = await ServerSession.pull(Protocol().create("PULL-DOC-REQ"), connection)
+        return threading.get_ident(), reply
+
+    loop_thread, reply = asyncio.run(pull())
+    assert reply.msgtype == "PULL-DOC-REPLY"
+    assert [r["attributes"]["text"] for r in reply.content["doc"]["roots"]] == ["pulled"]
+    assert len(threads) == 1 and threads[0] != loop_thread
