@@ -25,6 +25,9 @@ from contextlib import contextmanager
 __all__ = ["coalesced", "install"]
 
 _INSTALLED = False
+_TRACKING = False
+#: Set on a document's model manager when its graph was invalidated (see :func:`coalesced`).
+_INVALIDATED = "_consensus_invalidated"
 #: Serialises the documents that browsers pull (one at a time: they share the GIL anyway).
 PULLS = ThreadPoolExecutor(max_workers=1, thread_name_prefix="doc-pull")
 
@@ -32,16 +35,50 @@ PULLS = ThreadPoolExecutor(max_workers=1, thread_name_prefix="doc-pull")
 @contextmanager
 def coalesced(doc):
     """Hold ``doc``'s change events and freeze its model graph for the block (nestable: an
-    enclosing hold is kept, Bokeh's freeze is counted)."""
+    enclosing hold is kept, an enclosing block recomputes). The graph is recomputed at the end
+    only if the block changed it (a model-valued property or the roots): most callbacks
+    (a status line, a progress tick) change none, and a walk of the page costs what the
+    batching saves."""
+    _track_invalidations()
+    models = doc.models
     held = doc.callbacks.hold_value
     if held is None:
         doc.hold("combine")
+    roots = [r.id for r in doc.roots]
+    outer = getattr(models, _INVALIDATED, False)
+    setattr(models, _INVALIDATED, False)
+    models._push_freeze()
     try:
-        with doc.models.freeze():
-            yield
+        yield
     finally:
-        if held is None:
-            doc.unhold()
+        if not hasattr(doc, "_roots"):  # the block destroyed the document (a discarded session)
+            models._freeze_count -= 1
+        else:
+            changed = getattr(models, _INVALIDATED, False) or [r.id for r in doc.roots] != roots
+            setattr(models, _INVALIDATED, outer or changed)  # an enclosing block's walk
+            if changed:
+                models._pop_freeze()  # recomputes when no other freeze is left
+            else:
+                models._freeze_count -= 1
+            if held is None:
+                doc.unhold()
+
+
+def _track_invalidations() -> None:
+    """Mark a model manager whose graph was invalidated (Bokeh recomputes it unless frozen)."""
+    global _TRACKING
+    if _TRACKING:
+        return
+    from bokeh.document.models import DocumentModelManager
+
+    original = DocumentModelManager.invalidate
+
+    def invalidate(self) -> None:
+        setattr(self, _INVALIDATED, True)
+        original(self)
+
+    DocumentModelManager.invalidate = invalidate
+    _TRACKING = True
 
 
 def install() -> None:

@@ -18,6 +18,30 @@ from tornado.ioloop import IOLoop
 from app.server import batching
 
 
+def test_a_block_that_changes_no_model_reference_walks_nothing(monkeypatch):
+    doc = Document()
+    div = Div(text="a")
+    doc.add_root(div)
+    calls = []
+    real = doc.models.recompute
+    monkeypatch.setattr(doc.models, "recompute", lambda: (calls.append(1), real()))
+    with batching.coalesced(doc):
+        div.text = "b"  # a string: no model reachable changes
+    assert calls == [] and doc.models._freeze_count == 0
+    with batching.coalesced(doc):
+        doc.add_root(Div(text="c"))  # a root: the graph changes
+    assert calls == [1]
+    assert {m.id for r in doc.roots for m in r.references()} == set(doc.models._models)
+    with batching.coalesced(doc):
+        div.styles = {"color": "red"}
+        div.stylesheets = [":host { color: red; }"]
+        with batching.coalesced(doc):  # nested: the outer block walks, once
+            div.tags = [Div(text="tagged")]
+        assert calls == [1]
+    assert calls == [1, 1]
+    assert doc.models.get_by_id(div.tags[0].id) is div.tags[0]
+
+
 def test_coalesced_keeps_an_enclosing_hold():
     doc = Document()
     doc.add_root(Div(text="a"))
