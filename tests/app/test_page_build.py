@@ -255,3 +255,45 @@ def test_a_preset_switch_recomputes_the_page_graph_once(served_page, counted):
     assert set(doc.models._models) == _reachable(doc)
     assert all(m.document is doc for m in doc.models)
     assert dash.state.preset_key == "no_spanning_tree"
+
+
+def test_a_slider_patch_from_the_browser_reaches_the_state_when_batched(served_page,
+                                                                        monkeypatch):
+    """The browser's slider message, applied as the server applies it (session lock, Panel's
+    debounced change callback on the loop) with the batching installed: the state follows."""
+    from bokeh.document.events import ModelChangedEvent
+    from bokeh.protocol import Protocol
+    from bokeh.protocol.messages.patch_doc import patch_doc
+    from bokeh.server.session import ServerSession
+    from tornado.ioloop import IOLoop
+
+    monkeypatch.setattr(batching, "_INSTALLED", False)
+    for name in ("with_document_locked", "_handle_pull"):
+        monkeypatch.setattr(ServerSession, name, getattr(ServerSession, name))
+    monkeypatch.setattr(patch_doc, "apply_to_document", patch_doc.apply_to_document)
+    batching.install()
+    dash, doc = served_page()
+    slider = dash.controls.sliders["gamma"]
+    model = next(iter(slider._models.values()))[0]
+    assert dash.state.scenario.gamma != 0.2
+
+    class Connection:
+        protocol = Protocol()
+
+        def ok(self, message):
+            return None
+
+    async def move():
+        connection = Connection()
+        connection.session = ServerSession("slider", doc, io_loop=IOLoop.current())
+        pn.state._thread_id_[doc] = threading.get_ident()  # as Panel's initialize_document
+        message = Protocol().create("PATCH-DOC", [ModelChangedEvent(doc, model, "value", 0.2)])
+        await ServerSession.patch(message, connection)
+        for _ in range(200):
+            if dash.state.scenario.gamma == 0.2:
+                return
+            await asyncio.sleep(0.05)
+
+    asyncio.run(move())
+    assert slider.value == 0.2
+    assert dash.state.scenario.gamma == 0.2
