@@ -3,7 +3,11 @@ card is opened (issue 22: the page build held the loop for seconds under load)."
 
 from __future__ import annotations
 
+import asyncio
+import gc
 import inspect
+import threading
+import time
 import weakref
 
 import panel as pn
@@ -17,6 +21,7 @@ from panel.io.state import set_curdoc
 import app.components.dashboard as dashboard_module
 from app.components.dashboard import create_app
 from app.components.sweep_tab import SweepTab
+from app.server import batching
 from app.server.resources import ASSETS
 from app.server.serving import gate
 
@@ -133,3 +138,162 @@ def test_a_sweep_built_before_its_card_opens_still_fills_the_card(small):
         dash.state.close()
         if dash._sweep is not None:
             dash._sweep.close()
+
+
+def test_a_served_page_is_built_off_the_event_loop_which_keeps_running(monkeypatch):
+    """``panel serve app``'s order: the application's ``on_session_created`` handlers (awaited on
+    the loop), then ``initialize_document`` (app/main.py, synchronous on the loop). The page is
+    built by the first, on another thread, while the loop keeps ticking; main.py builds nothing
+    more. The loop's worst gap is bounded by a fraction of the build's own CPU time (a build on
+    the loop would stall it for at least all of it)."""
+    from panel.io.application import Application as PanelApplication
+
+    from app.components import page
+
+    builds = []
+    real = page.build_page
+
+    def recording(doc):
+        t0 = time.thread_time()
+        real(doc)
+        builds.append((threading.get_ident(), time.thread_time() - t0))
+
+    monkeypatch.setattr(page, "build_page", recording)
+    dashboards = []
+    real_app = dashboard_module.create_app
+
+    def create_app(*args, **kwargs):
+        template = real_app(*args, **kwargs)
+        dashboards.append(template.dashboard)
+        return template
+
+    monkeypatch.setattr(dashboard_module, "create_app", create_app)
+    application = PanelApplication(DirectoryHandler(filename=str(ASSETS.parent / "app")))
+    page.install(application)
+    page.install(application)  # once
+    assert sum(isinstance(h, page.PrebuildHandler) for h in application.handlers) == 1
+    sid = "page-build-off-loop"
+    doc = Document()
+    context = BokehSessionContext(sid, None, doc)
+    context._request = _Request()
+    doc._session_context = weakref.ref(context)
+    gate.session_created(sid, "127.0.0.1")
+    gaps = []
+
+    async def session():
+        done = asyncio.Event()
+
+        async def ticker():
+            while not done.is_set():
+                t = time.monotonic()
+                await asyncio.sleep(0.005)
+                gaps.append(time.monotonic() - t - 0.005)
+
+        tick = asyncio.ensure_future(ticker())
+        await asyncio.sleep(0.02)
+        await application.on_session_created(context)
+        done.set()
+        await tick
+        return threading.get_ident()
+
+    # as the server is once warm (app.state.jobs freezes the warm heap): a full collection,
+    # which holds the GIL, then scans this page's objects, not every module's
+    gc.collect()
+    gc.freeze()
+    try:
+        loop_thread = asyncio.run(session())
+        with set_curdoc(doc):
+            application.initialize_document(doc)
+        assert len(builds) == 1, "the page was built more than once (or never)"
+        thread, cpu = builds[0]
+        assert thread != loop_thread
+        assert page.is_built(doc) and doc.title == "Adaptive consensus explorer"
+        assert len(doc.roots) > 5
+        assert cpu > 0.05 and len(gaps) > 3
+        assert max(gaps) < 0.5 * cpu, (max(gaps), cpu)
+    finally:
+        gc.unfreeze()
+        for dash in dashboards:
+            dash.state.close()
+        gate.release(sid)
+
+
+def _reachable(doc) -> set[str]:
+    """Every model id reachable from the document's roots (Bokeh's own walk, done afresh)."""
+    return {m.id for root in doc.roots for m in root.references()}
+
+
+@pytest.fixture
+def counted(monkeypatch):
+    """``counted(doc)``: a list that grows by one at every recompute of ``doc``'s graph."""
+    def count(doc):
+        calls = []
+        real = doc.models.recompute
+
+        def recompute():
+            calls.append(1)
+            real()
+
+        monkeypatch.setattr(doc.models, "recompute", recompute)
+        return calls
+    return count
+
+
+def test_a_preset_switch_recomputes_the_page_graph_once(served_page, counted):
+    dash, doc = served_page()
+    unbatched = counted(doc)
+    with set_curdoc(doc):  # Panel updates the models at once for its current document only
+        dash.controls._on_preset("network_matters")
+    assert len(unbatched) > 1  # what the batching is for: one walk per model-valued change
+    calls = counted(doc)
+    with set_curdoc(doc), batching.coalesced(doc):
+        dash.controls._on_preset("no_spanning_tree")
+        assert doc.callbacks.hold_value == "combine"
+    assert len(calls) == 1
+    assert doc.callbacks.hold_value is None  # the held events were released
+    # the graph is what a fresh walk finds, and every model in it knows its document
+    assert set(doc.models._models) == _reachable(doc)
+    assert all(m.document is doc for m in doc.models)
+    assert dash.state.preset_key == "no_spanning_tree"
+
+
+def test_a_slider_patch_from_the_browser_reaches_the_state_when_batched(served_page,
+                                                                        monkeypatch):
+    """The browser's slider message, applied as the server applies it (session lock, Panel's
+    debounced change callback on the loop) with the batching installed: the state follows."""
+    from bokeh.document.events import ModelChangedEvent
+    from bokeh.protocol import Protocol
+    from bokeh.protocol.messages.patch_doc import patch_doc
+    from bokeh.server.session import ServerSession
+    from tornado.ioloop import IOLoop
+
+    monkeypatch.setattr(batching, "_INSTALLED", False)
+    for name in ("with_document_locked", "_handle_pull"):
+        monkeypatch.setattr(ServerSession, name, getattr(ServerSession, name))
+    monkeypatch.setattr(patch_doc, "apply_to_document", patch_doc.apply_to_document)
+    batching.install()
+    dash, doc = served_page()
+    slider = dash.controls.sliders["gamma"]
+    model = next(iter(slider._models.values()))[0]
+    assert dash.state.scenario.gamma != 0.2
+
+    class Connection:
+        protocol = Protocol()
+
+        def ok(self, message):
+            return None
+
+    async def move():
+        connection = Connection()
+        connection.session = ServerSession("slider", doc, io_loop=IOLoop.current())
+        pn.state._thread_id_[doc] = threading.get_ident()  # as Panel's initialize_document
+        message = Protocol().create("PATCH-DOC", [ModelChangedEvent(doc, model, "value", 0.2)])
+        await ServerSession.patch(message, connection)
+        for _ in range(200):
+            if dash.state.scenario.gamma == 0.2:
+                return
+            await asyncio.sleep(0.05)
+
+    asyncio.run(move())
+    assert slider.value == 0.2
+    assert dash.state.scenario.gamma == 0.2
