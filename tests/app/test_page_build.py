@@ -144,8 +144,8 @@ def test_a_served_page_is_built_off_the_event_loop_which_keeps_running(monkeypat
     """``panel serve app``'s order: the application's ``on_session_created`` handlers (awaited on
     the loop), then ``initialize_document`` (app/main.py, synchronous on the loop). The page is
     built by the first, on another thread, while the loop keeps ticking; main.py builds nothing
-    more. The loop's worst gap is bounded by a fraction of the build's own CPU time (a build on
-    the loop would stall it for at least all of it)."""
+    more. The loop's ticks go on inside the build's window (a build on the loop runs none there:
+    that is the stall); counted, not timed, so that a loaded machine cannot fail it."""
     from panel.io.application import Application as PanelApplication
 
     from app.components import page
@@ -154,9 +154,9 @@ def test_a_served_page_is_built_off_the_event_loop_which_keeps_running(monkeypat
     real = page.build_page
 
     def recording(doc):
-        t0 = time.thread_time()
+        t0, c0 = time.monotonic(), time.thread_time()
         real(doc)
-        builds.append((threading.get_ident(), time.thread_time() - t0))
+        builds.append((threading.get_ident(), time.thread_time() - c0, t0, time.monotonic()))
 
     monkeypatch.setattr(page, "build_page", recording)
     dashboards = []
@@ -178,16 +178,15 @@ def test_a_served_page_is_built_off_the_event_loop_which_keeps_running(monkeypat
     context._request = _Request()
     doc._session_context = weakref.ref(context)
     gate.session_created(sid, "127.0.0.1")
-    gaps = []
+    ticks = []
 
     async def session():
         done = asyncio.Event()
 
         async def ticker():
             while not done.is_set():
-                t = time.monotonic()
                 await asyncio.sleep(0.005)
-                gaps.append(time.monotonic() - t - 0.005)
+                ticks.append(time.monotonic())
 
         tick = asyncio.ensure_future(ticker())
         await asyncio.sleep(0.02)
@@ -205,12 +204,14 @@ def test_a_served_page_is_built_off_the_event_loop_which_keeps_running(monkeypat
         with set_curdoc(doc):
             application.initialize_document(doc)
         assert len(builds) == 1, "the page was built more than once (or never)"
-        thread, cpu = builds[0]
+        thread, cpu, start, end = builds[0]
         assert thread != loop_thread
         assert page.is_built(doc) and doc.title == "Adaptive consensus explorer"
         assert len(doc.roots) > 5
-        assert cpu > 0.05 and len(gaps) > 3
-        assert max(gaps) < 0.5 * cpu, (max(gaps), cpu)
+        assert cpu > 0.05
+        during = sum(start < t < end for t in ticks)
+        assert during >= 3, f"the loop ticked {during} times during a {end - start:.2f} s build"
+
     finally:
         gc.unfreeze()
         for dash in dashboards:
