@@ -30,7 +30,7 @@ from app.server.serving import gate
 
 log = logging.getLogger(__name__)
 
-__all__ = ["BUILDS", "PrebuildHandler", "build_page", "install", "is_built"]
+__all__ = ["BUILDS", "PrebuildHandler", "build_page", "install", "is_built", "use_local_panel_dist"]
 
 #: Builds one page at a time: two builds at once would only share the GIL, and Panel's
 #: per-server registries are then touched by one thread besides the loop's.
@@ -38,7 +38,7 @@ BUILDS = ThreadPoolExecutor(max_workers=1, thread_name_prefix="page-build")
 _BUILT = "_consensus_page_built"
 
 
-def _use_local_panel_dist(doc) -> None:
+def use_local_panel_dist(doc) -> None:
     """Name Panel's bundled stylesheets by this server's ``static/extensions/panel/`` route in
     the models of ``doc`` (call it before building the page).
 
@@ -66,7 +66,7 @@ def build_page(doc) -> None:
                      f'<p>{as_html(refusal)}</p></div>').servable(
             title="Adaptive consensus explorer: busy")
         return
-    _use_local_panel_dist(doc)
+    use_local_panel_dist(doc)
     # The template adds its parts as ~26 document roots; Bokeh recomputes the document's
     # model graph after each one unless the model set is frozen (RESULTS.md, section 3).
     with doc.models.freeze():

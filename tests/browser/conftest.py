@@ -66,6 +66,7 @@ def app_server() -> Iterator[AppServer]:
 
     from app import app_hooks
     from app.components.dashboard import create_app
+    from app.components.page import use_local_panel_dist
     from app.server import lag_monitor
     from app.state.jobs import KERNELS
 
@@ -76,6 +77,8 @@ def app_server() -> Iterator[AppServer]:
 
     def session():
         lag_monitor.install()  # this runs on the server's event loop (once per loop)
+        # as app/main.py: a session built for a late websocket must not name Panel's CDN
+        use_local_panel_dist(pn.state.curdoc)
         template = create_app()
         server.sessions.append(template.dashboard)
         return template

@@ -2,7 +2,7 @@
 
 `panel serve app` with a 100 ms unused-session lifetime: the session made for the page's
 request expires before its websocket connects, and Bokeh builds a new one for the websocket.
-Panel renders no HTML for that one, so without ``app.components.page._use_local_panel_dist``
+Panel renders no HTML for that one, so without ``app.components.page.use_local_panel_dist``
 its models name cdn.holoviz.org (Panel issue #7073): the CSP blocks hundreds of stylesheet
 loads, and a closed network could not serve them anyway. A busy server meets the same with its
 default lifetime.
