@@ -19,10 +19,13 @@ from __future__ import annotations
 
 import asyncio
 import functools
+import logging
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 
 __all__ = ["coalesced", "install"]
+
+log = logging.getLogger(__name__)
 
 _INSTALLED = False
 _TRACKING = False
@@ -86,9 +89,19 @@ def install() -> None:
     global _INSTALLED
     if _INSTALLED:
         return
+    from bokeh.document.models import DocumentModelManager
     from bokeh.protocol.messages.patch_doc import patch_doc
     from bokeh.server.session import ServerSession, _needs_document_lock
 
+    # Bokeh's private parts this leans on (checked on 3.9): without them, serve unbatched
+    needed = [(ServerSession, "with_document_locked"), (ServerSession, "_handle_pull"),
+              (patch_doc, "apply_to_document"), (DocumentModelManager, "_push_freeze"),
+              (DocumentModelManager, "_pop_freeze"), (DocumentModelManager, "invalidate")]
+    missing = [f"{owner.__name__}.{name}" for owner, name in needed if not hasattr(owner, name)]
+    if missing:
+        log.warning("this Bokeh has no %s: pages' changes are not batched", ", ".join(missing))
+        _INSTALLED = True
+        return
     original_locked = ServerSession.with_document_locked
 
     def with_document_locked(self, func, *args, **kwargs):

@@ -118,3 +118,15 @@ def test_a_pulled_document_is_serialised_off_the_loop(monkeypatch):
     assert reply.msgtype == "PULL-DOC-REPLY"
     assert [r["attributes"]["text"] for r in reply.content["doc"]["roots"]] == ["pulled"]
     assert len(threads) == 1 and threads[0] != loop_thread
+
+
+def test_a_bokeh_without_the_private_parts_serves_unbatched(monkeypatch, caplog):
+    # another Bokeh may lack what install() wraps: the server must still start, unpatched
+    monkeypatch.setattr(batching, "_INSTALLED", False)
+    monkeypatch.delattr(ServerSession, "_handle_pull")
+    locked, apply = ServerSession.with_document_locked, patch_doc.apply_to_document
+    with caplog.at_level("WARNING", logger=batching.__name__):
+        batching.install()
+    assert "ServerSession._handle_pull" in caplog.text
+    assert ServerSession.with_document_locked is locked
+    assert patch_doc.apply_to_document is apply
