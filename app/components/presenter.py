@@ -30,8 +30,8 @@ from app.server.sharing import query_value
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ABOVE_THE_PLOT", "FONT_SCALE", "LINE_SCALE", "MARKER_SCALE", "MIN_PLOT_HEIGHT",
-           "PLOTS", "PRESENTER_CSS", "fit_height", "large_figures",
+__all__ = ["ABOVE_EXTRA", "ABOVE_THE_PLOT", "FONT_SCALE", "LINE_SCALE", "MARKER_SCALE",
+           "MIN_PLOT_HEIGHT", "PLOTS", "PRESENTER_CSS", "fit_height", "large_figures",
            "PresenterBridge", "PresenterToggle", "presenter_figures", "presenter_from_args",
            "presenter_plot_from_args", "presenter_styles"]
 
@@ -42,11 +42,16 @@ HEIGHT_SCALE = 1.45
 #: The large plot's height leaves this much of the window (px) to the header, the run's
 #: status and the plot's heading above it, so the whole plot is on the first screen.
 ABOVE_THE_PLOT = 230
+#: ... and this much more for a view with a row of inputs above its figure (the γ list,
+#: the replay's player).
+ABOVE_EXTRA = {"comparison": 90, "replay": 110}
 #: ... but it is never made lower than this (px).
 MIN_PLOT_HEIGHT = 200
-#: The plots one can show large beside the graph (the CSS class is ``block-<plot>`` or, for
-#: the comparison, ``comparison-card``).
-PLOTS = ("errors", "gains", "relative", "comparison")
+#: The views one can show large beside the graph: the time plots (CSS class ``block-<plot>``),
+#: the comparison, the replay and the theorems (a story step may point at each).
+PLOTS = ("errors", "gains", "relative", "effort", "comparison", "replay", "theorem")
+#: The figure of a view whose TimeFigures attribute has another name (the theorems: none).
+_FIGURE_OF = {"replay": "agents", "theorem": None}
 _TRUE = ("1", "true", "yes", "on")
 _FONT = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(px|pt|em|rem)\s*$")
 _GLYPH_SLOTS = ("glyph", "selection_glyph", "nonselection_glyph", "hover_glyph", "muted_glyph")
@@ -162,14 +167,18 @@ def large_figures(figs, plot: str) -> list:
     relative-state figure for "relative")."""
     if plot == "relative":
         return [fig for fig, _source, _cursor in figs.relative]
-    return [getattr(figs, plot)]
+    name = _FIGURE_OF.get(plot, plot)
+    return [] if name is None else [getattr(figs, name)]
 
 
-def fit_height(figs, plot: str, window_height: int) -> None:
+def fit_height(figs, plot: str, window_height: int, extra: Iterable = ()) -> None:
     """Make the large ``plot``'s figures no taller than ``window_height`` (the browser
-    window's, CSS px) allows below :data:`ABOVE_THE_PLOT`: between :data:`MIN_PLOT_HEIGHT`
-    and their presenter height. Call after ``presenter_styles(figs, True)``; presenter off
-    puts the original heights back as before."""
+    window's, CSS px) allows below :data:`ABOVE_THE_PLOT` (and the view's
+    :data:`ABOVE_EXTRA`): between :data:`MIN_PLOT_HEIGHT`
+    and their presenter height. The ``extra`` figures (the graph's drawing, shown beside or
+    below the large plot) get no more than the window less :data:`ABOVE_THE_PLOT` either.
+    Call after ``presenter_styles(figs, True, extra)``; presenter off puts the original
+    heights back as before."""
     saved: dict = figs.__dict__.get("_presenter_saved", {})
     large = {id(fig) for fig in large_figures(figs, plot)}
     for fig in presenter_figures(figs):
@@ -178,7 +187,17 @@ def fit_height(figs, plot: str, window_height: int) -> None:
         full = int(round(saved[id(fig)][1]["height"] * HEIGHT_SCALE))
         height = full
         if window_height > 0 and id(fig) in large:
-            height = min(full, max(MIN_PLOT_HEIGHT, window_height - ABOVE_THE_PLOT))
+            above = ABOVE_THE_PLOT + ABOVE_EXTRA.get(plot, 0)
+            height = min(full, max(MIN_PLOT_HEIGHT, window_height - above))
+        if fig.height != height:
+            fig.height = height
+    for fig in extra:
+        entry = saved.get(id(fig))
+        if entry is None or not isinstance(fig.height, int):
+            continue  # presenter_styles saved it: presenter off restores its height
+        own = entry[1].setdefault("height", fig.height)
+        height = own if window_height <= 0 else min(
+            own, max(MIN_PLOT_HEIGHT, window_height - ABOVE_THE_PLOT))
         if fig.height != height:
             fig.height = height
 
@@ -251,7 +270,8 @@ class PresenterToggle(pn.viewable.Viewer):
             if self.figs is not None:
                 presenter_styles(self.figs, self.on, self.extra_figures)
                 if self.on:
-                    fit_height(self.figs, self.plot, self.bridge.window_height)
+                    fit_height(self.figs, self.plot, self.bridge.window_height,
+                               self.extra_figures)
             self.bridge.param.update(active=self.on, plot=self.plot)
         except Exception:  # a view must never break the session
             log.exception("presenter mode could not be switched")
@@ -268,4 +288,4 @@ class PresenterToggle(pn.viewable.Viewer):
         """Give figures built since (a new relative-state figure) the presenter sizes."""
         if self.figs is not None and self.on:
             presenter_styles(self.figs, True, self.extra_figures)
-            fit_height(self.figs, self.plot, self.bridge.window_height)
+            fit_height(self.figs, self.plot, self.bridge.window_height, self.extra_figures)

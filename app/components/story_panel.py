@@ -153,7 +153,7 @@ class StoryPanel(pn.viewable.Viewer):
                                   # wraps: in a narrow sidebar (150 % zoom) a Row cut "Leave"
                                   pn.FlexBox(self.back_button, self.next_button,
                                              self.leave_button, flex_wrap="wrap",
-                                             margin=(4, 5)),
+                                             margin=(4, 5), css_classes=["story-nav"]),
                                   visible=False, sizing_mode="stretch_width",
                                   css_classes=["story-box"])
         state.param.watch(self._on_scenario, ["scenario"])

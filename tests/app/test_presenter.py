@@ -7,6 +7,7 @@ from __future__ import annotations
 import re
 
 import numpy as np
+import param
 import pytest
 
 from app.components import presenter as pm
@@ -209,3 +210,98 @@ def test_a_short_window_fits_the_large_plot_and_off_puts_every_height_back(figs,
     assert all(fig.height == pm.MIN_PLOT_HEIGHT for fig in pm.large_figures(figs, plot))
     toggle.on = False
     assert {id(f): f.height for f in presenter_figures(figs)} == original
+
+
+# ------------------------------------------------------------- the view a story step shows
+#: Where a story step's focus is drawn (the views' own classes), and the main card holding it.
+_VIEW = {"errors": (".block-errors", ".results-panel"), "gains": (".block-gains", ".results-panel"),
+         "relative": (".block-relative", ".results-panel"),
+         "effort": (".block-effort", ".results-panel"),
+         "comparison": (".comparison-card", ".comparison-card"),
+         "replay": (".agents-card", ".agents-card"), "theorem": (".theorem-card", ".top-row")}
+
+
+def hidden_by_css(css: str, body: set[str]) -> list[str]:
+    """The selectors (without their ``body.…`` part) that ``css`` sets to ``display: none``
+    for a body with the classes ``body``, read the way PresenterBridge reads them (the rules
+    inside @media blocks included)."""
+    text = re.sub(r"/\*.*?\*/", "", css, flags=re.S)
+    text = re.sub(r"@media[^{]*\{", "", text)  # a media block's rules count as plain rules
+    out = []
+    for selectors, style in re.findall(r"([^{}]+)\{([^{}]*)\}", text):
+        if not re.search(r"display:\s*none", style):
+            continue
+        for sel in selectors.split(","):
+            m = re.match(r"^\s*body((?:\.[\w-]+)*)\s+(.+?)\s*$", sel)
+            if m and set(filter(None, m.group(1).split("."))) <= body:
+                out.append(m.group(2))
+    return out
+
+
+def view_hidden(view: str, hidden: list[str]) -> bool:
+    own, card = _VIEW[view]
+    for sel in hidden:
+        if sel in (own, f"#main > .card-margin:has({card})"):
+            return True
+        if own.startswith(".block-") and (sel == ".plot-block" or (
+                sel.startswith(".plot-block:not(") and sel != f".plot-block:not({own})")):
+            return True
+    return False
+
+
+def test_every_view_a_story_step_points_at_is_the_one_shown_large():
+    """A story's step on the effort, the replay or the theorems once left the large plot as
+    it was and the view hidden (presenter.css hid the agents' and the theorems' cards, and
+    'effort' was no choice): each focus of assets/stories.json but the graph (always shown)
+    becomes the large view, and the CSS shows it and hides every other one."""
+    from app.state.presets import load_presets
+    from app.state.stories import load_stories
+
+    class Story(param.Parameterized):
+        focus = param.String("")
+
+    focuses = {step.focus for story in load_stories(presets=load_presets()).values()
+               for step in story.steps} - {"graph"}
+    assert {"effort", "replay", "theorem", "errors"} <= focuses
+    for focus in sorted(focuses):
+        story, toggle = Story(), PresenterToggle(on=True)
+        toggle.follow(story)
+        story.focus = focus
+        assert toggle.plot == focus and toggle.bridge.plot == focus
+        hidden = hidden_by_css(PRESENTER_CSS, {"presenter", f"presenter-{focus}"})
+        assert not view_hidden(focus, hidden), (focus, hidden)
+        for other in set(_VIEW) - {focus}:
+            assert view_hidden(other, hidden), (focus, other)
+
+
+@pytest.mark.parametrize("plot", sorted(set(PLOTS) - {"relative"}))
+def test_each_large_view_has_its_figure_sized_to_the_window(figs, plot):
+    toggle = PresenterToggle(figs, plot=plot)
+    toggle.bridge.window_height = 480
+    toggle.on = True
+    large = pm.large_figures(figs, plot)
+    assert large == ([] if plot == "theorem" else
+                     [figs.agents if plot == "replay" else getattr(figs, plot)])
+    above = pm.ABOVE_THE_PLOT + pm.ABOVE_EXTRA.get(plot, 0)
+    for fig in large:
+        assert fig.height == max(pm.MIN_PLOT_HEIGHT, 480 - above), fig.name
+
+
+def test_the_graph_drawing_fits_a_short_window_too(figs):
+    """At 150 % zoom (480 px) the graph's 360 px drawing ran past the window's bottom on a
+    story step about the graph: in presenter mode it gets the window less ABOVE_THE_PLOT,
+    a tall window its own height, and off puts its height back."""
+    from app.components.editor.network_editor import NetworkEditor, circular_positions
+
+    fig = NetworkEditor(weights=np.ones((4, 4)) - np.eye(4),
+                        positions=circular_positions(4))._figure
+    own = fig.height
+    toggle = PresenterToggle(figs, extra_figures=[fig])
+    toggle.bridge.window_height = 480
+    toggle.on = True
+    assert fig.height == max(pm.MIN_PLOT_HEIGHT, 480 - pm.ABOVE_THE_PLOT) < own
+    toggle.bridge.window_height = 2000
+    assert fig.height == own
+    toggle.bridge.window_height = 480
+    toggle.on = False
+    assert fig.height == own

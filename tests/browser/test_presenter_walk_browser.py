@@ -27,6 +27,7 @@ test-artifacts/presenter-walk-<size>.png.
 from __future__ import annotations
 
 import pytest
+from _support import ARTIFACTS
 from test_dashboard import open_app
 from test_story_browser import VIEWS
 
@@ -109,6 +110,9 @@ class Lecturer:
         self.worst = None  # (room, where) of the tightest moment so far
         self.seen = 0
         self.failures: list[str] = []
+        ARTIFACTS.mkdir(exist_ok=True)
+        self.log = ARTIFACTS / f"presenter-walk-{size}.log"
+        self.log.write_text("")
 
     # ---------------------------------------------------------------- waiting on the session
     def settled(self, where: str) -> None:
@@ -183,6 +187,8 @@ class Lecturer:
             if not self.failures:
                 self.shot(where, force=True)
             self.failures.append(f"{where}: " + "; ".join(found))
+            with self.log.open("a") as out:  # to follow a long walk as it goes
+                out.write(self.failures[-1] + "\n")
         assert self.app.errors() == [], f"{where}: {self.app.errors()}"
         self.seen += 1
         if self._room is not None and (self.worst is None or self._room < self.worst[0]):
@@ -190,9 +196,6 @@ class Lecturer:
             self.shot(where)
 
     def shot(self, where: str, force: bool = False) -> None:
-        from _support import ARTIFACTS
-
-        ARTIFACTS.mkdir(exist_ok=True)
         suffix = "-failed" if force else ""
         self.page.screenshot(path=str(ARTIFACTS / f"presenter-walk-{self.size}{suffix}.png"),
                              animations="disabled")
