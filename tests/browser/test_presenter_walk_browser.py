@@ -26,6 +26,9 @@ test-artifacts/presenter-walk-<size>.png.
 
 from __future__ import annotations
 
+import dataclasses
+
+import numpy as np
 import pytest
 from _support import ARTIFACTS
 from test_dashboard import open_app
@@ -46,8 +49,9 @@ SIZES = {
 FIGURES = {"errors": "errors_figure", "gains": "gains_figure", "effort": "effort_figure",
            "comparison": "comparison_figure", "relative": "relative_states_figure_x1",
            "graph": "network_figure", "replay": "agents_figure", "theorem": None}
-#: Final statuses: a result, or the plain refusal of inputs that cannot run.
-FINAL = ("done", "invalid")
+#: Final statuses: a result, or the refusal of inputs that cannot run (invalid inputs, a
+#: SARE with no solution: "failed" with its message, never "Not run yet").
+FINAL = ("done", "invalid", "failed")
 STORY_BUTTONS = (".story-back", ".story-next", ".story-leave")
 
 #: [left, top, right, bottom, rendered] of a named figure's view, or null.
@@ -99,6 +103,23 @@ JS_STATUS_BUTTONS = """() => {
 JS_GREY = """(e) => { const s = getComputedStyle(e); return [s.opacity, s.filter]; }"""
 
 
+def changed(state) -> str:
+    """Which fields of the scenario differ from the plotted result's (a stuck status)."""
+    res = state.result
+    if res is None:
+        return "no result"
+    fields = [f.name for f in dataclasses.fields(state.scenario)
+              if not _same(getattr(state.scenario, f.name), getattr(res.scenario, f.name))]
+    return f"the scenario differs from the result's in {fields}"
+
+
+def _same(a, b) -> bool:
+    try:
+        return bool(np.array_equal(a, b)) if hasattr(a, "shape") else bool(a == b)
+    except (TypeError, ValueError):
+        return a is b
+
+
 class Lecturer:
     """One presenter-mode page of the dashboard and what it must show after each move."""
 
@@ -121,11 +142,12 @@ class Lecturer:
         # the status is read across threads: a scenario just committed is "not run yet"
         # for an instant before its run starts, so wait for a final status, not for idle
         try:
-            app.wait(lambda: not state.busy and state.status()[0] in FINAL,
+            app.wait(lambda: not state.busy and state.status()[0] in FINAL
+                     and (state.status()[0] != "failed" or bool(state.run_error)),
                      f"{where}: a final status", 120)
         except AssertionError:
             raise AssertionError(f"{where}: the run never reached a final status, it says "
-                                 f"{state.status()}") from None
+                                 f"{state.status()}; {changed(state)}") from None
         kind, text = state.status()
         app.wait(lambda: app.text(".run-status").startswith(text[:12]),
                  f"{where}: the status line {text!r} in the page", 30)
