@@ -80,6 +80,17 @@ export function render({ model }) {
     measure();
     window.dispatchEvent(new Event('resize'));  // Bokeh re-lays out the figures
     model.applied = classes().join(' ');
+    // a story step that switches the large view scrolled to it while it was still hidden
+    if (model.active) { requestAnimationFrame(() => requestAnimationFrame(refocus)); }
+  };
+  const refocus = () => {
+    const queue = [document];
+    while (queue.length) {
+      const root = queue.shift();
+      const el = root.querySelector('.story-focus');
+      if (el) { el.scrollIntoView({ block: 'start' }); return; }
+      for (const e of root.querySelectorAll('*')) { if (e.shadowRoot) queue.push(e.shadowRoot); }
+    }
   };
   const bodyObserver = new MutationObserver(schedule);
   bodyObserver.observe(document.body, { childList: true, subtree: true });
