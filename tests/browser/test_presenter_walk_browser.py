@@ -137,20 +137,22 @@ class Lecturer:
 
     # ---------------------------------------------------------------- waiting on the session
     def settled(self, where: str) -> None:
-        """The session's runs finished with a final status, and the page shows it."""
+        """The session's runs finished with a final status, and the page shows that status."""
         app, state = self.app, self.dash.state
-        # the status is read across threads: a scenario just committed is "not run yet"
-        # for an instant before its run starts, so wait for a final status, not for idle
+
+        def final() -> bool:
+            # read across threads: for an instant after a commit the status is the previous
+            # one (a SARE failure, "not run yet"), so the page must agree with it too
+            kind, text = state.status()
+            if state.busy or kind not in FINAL or (kind == "failed" and not state.run_error):
+                return False
+            return app.text(".run-status").startswith(text[:12])
         try:
-            app.wait(lambda: not state.busy and state.status()[0] in FINAL
-                     and (state.status()[0] != "failed" or bool(state.run_error)),
-                     f"{where}: a final status", 120)
+            app.wait(final, f"{where}: a final status", 120)
         except AssertionError:
-            raise AssertionError(f"{where}: the run never reached a final status, it says "
-                                 f"{state.status()}; {changed(state)}") from None
-        kind, text = state.status()
-        app.wait(lambda: app.text(".run-status").startswith(text[:12]),
-                 f"{where}: the status line {text!r} in the page", 30)
+            raise AssertionError(f"{where}: the run never reached a final status shown in the "
+                                 f"page: the session says {state.status()}, the page "
+                                 f"{app.text('.run-status')!r}; {changed(state)}") from None
         assert not app.text(".run-status").startswith("Running"), where
 
     # ---------------------------------------------------------------- what the lecturer sees
