@@ -83,12 +83,24 @@ export function render({ model }) {
     // a story step that switches the large view scrolled to it while it was still hidden
     if (model.active) { requestAnimationFrame(() => requestAnimationFrame(refocus)); }
   };
+  // only the main area scrolls (scrollIntoView also scrolled the window: the sidebar, with
+  // the story's buttons, went up out of sight)
+  const scrollTo = (el) => {
+    for (let n = el.parentNode || el.host; n; n = n.parentNode || n.host) {
+      if (n === document.body || n === document.documentElement) { return; }
+      if (n instanceof Element && n.scrollHeight > n.clientHeight + 1
+          && /(auto|scroll)/.test(getComputedStyle(n).overflowY)) {
+        n.scrollTop += el.getBoundingClientRect().top - n.getBoundingClientRect().top - 6;
+        return;
+      }
+    }
+  };
   const refocus = () => {
     const queue = [document];
     while (queue.length) {
       const root = queue.shift();
       const el = root.querySelector('.story-focus');
-      if (el) { el.scrollIntoView({ block: 'start' }); return; }
+      if (el) { scrollTo(el); return; }
       for (const e of root.querySelectorAll('*')) { if (e.shadowRoot) queue.push(e.shadowRoot); }
     }
   };
