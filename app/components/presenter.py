@@ -43,8 +43,8 @@ HEIGHT_SCALE = 1.45
 #: status and the plot's heading above it, so the whole plot is on the first screen.
 ABOVE_THE_PLOT = 230
 #: ... and this much more for a view with a row of inputs above its figure (the γ list,
-#: the replay's player).
-ABOVE_EXTRA = {"comparison": 90, "replay": 110}
+#: the replay's player, the graph's mode buttons).
+ABOVE_EXTRA = {"comparison": 100, "replay": 110, "graph": 50}
 #: ... but it is never made lower than this (px).
 MIN_PLOT_HEIGHT = 200
 #: The views one can show large beside the graph: the time plots (CSS class ``block-<plot>``),
@@ -197,7 +197,7 @@ def fit_height(figs, plot: str, window_height: int, extra: Iterable = ()) -> Non
             continue  # presenter_styles saved it: presenter off restores its height
         own = entry[1].setdefault("height", fig.height)
         height = own if window_height <= 0 else min(
-            own, max(MIN_PLOT_HEIGHT, window_height - ABOVE_THE_PLOT))
+            own, max(MIN_PLOT_HEIGHT, window_height - ABOVE_THE_PLOT - ABOVE_EXTRA["graph"]))
         if fig.height != height:
             fig.height = height
 

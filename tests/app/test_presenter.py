@@ -299,7 +299,8 @@ def test_the_graph_drawing_fits_a_short_window_too(figs):
     toggle = PresenterToggle(figs, extra_figures=[fig])
     toggle.bridge.window_height = 480
     toggle.on = True
-    assert fig.height == max(pm.MIN_PLOT_HEIGHT, 480 - pm.ABOVE_THE_PLOT) < own
+    above = pm.ABOVE_THE_PLOT + pm.ABOVE_EXTRA["graph"]
+    assert fig.height == max(pm.MIN_PLOT_HEIGHT, 480 - above) < own
     toggle.bridge.window_height = 2000
     assert fig.height == own
     toggle.bridge.window_height = 480

@@ -165,13 +165,17 @@ class Lecturer:
         if self.dash.presenter.bridge.applied.split()[:1] != ["presenter"]:
             out.append(f"presenter classes not applied: {presenter.bridge.applied!r}")
         name = FIGURES[focus]
-        box = (page.evaluate(JS_FIGURE, name) if name else
-               page.evaluate(JS_ELEMENT, VIEWS[focus]))
+        state = self.dash.state
+        view = VIEWS[focus]
+        if state.status()[0] != "done" and focus not in ("graph", "theorem", "replay"):
+            # refused inputs: no plot of them to show; the refusal must be in sight instead
+            name, view = None, ".run-status"
+        box = (page.evaluate(JS_FIGURE, name) if name else page.evaluate(JS_ELEMENT, view))
         if box is None or not box[4]:
             out.append(f"the {focus} view is not shown")
         else:
             left, top, right, bottom = box[:4]
-            if name is None:  # a card taller than the window: its top must be on screen
+            if name is None:  # a card (or message) taller than the window: its top on screen
                 bottom = min(bottom, top + 100)
             if left < -1 or top < -1 or right > self.width + 1 or bottom > self.height + 1:
                 out.append(f"the {focus} view is not whole in the "
@@ -190,7 +194,6 @@ class Lecturer:
         for text, left, right, cut in page.evaluate(JS_STATUS_BUTTONS):
             if cut or left < -1 or right > self.width + 1:
                 out.append(f"status button {text!r} cut: {left:.0f}–{right:.0f} px, text cut {cut}")
-        state = self.dash.state
         if state.result_is_current:
             grey = page.locator(".plots-box").first.evaluate(JS_GREY)
             if grey != ["1", "none"]:

@@ -99,7 +99,9 @@ export function render({ model }) {
     const queue = [document];
     while (queue.length) {
       const root = queue.shift();
-      const el = root.querySelector('.story-focus');
+      // the view (StoryFocus's own zero-size element may carry the class too)
+      const el = Array.from(root.querySelectorAll('.story-focus'))
+        .find((e) => e.getBoundingClientRect().height > 0);
       if (el) { scrollTo(el); return; }
       for (const e of root.querySelectorAll('*')) { if (e.shadowRoot) queue.push(e.shadowRoot); }
     }
