@@ -44,7 +44,7 @@ HEIGHT_SCALE = 1.45
 ABOVE_THE_PLOT = 230
 #: ... and this much more for a view with a row of inputs above its figure (the γ list,
 #: the replay's player, the graph's mode buttons).
-ABOVE_EXTRA = {"comparison": 100, "replay": 110, "graph": 50}
+ABOVE_EXTRA = {"comparison": 100, "replay": 110, "relative": 40, "graph": 50}
 #: ... but it is never made lower than this (px).
 MIN_PLOT_HEIGHT = 200
 #: The views one can show large beside the graph: the time plots (CSS class ``block-<plot>``),

@@ -198,11 +198,12 @@ def test_a_short_window_fits_the_large_plot_and_off_puts_every_height_back(figs,
     assert large
     for fig in presenter_figures(figs):
         full = round(original[id(fig)] * pm.HEIGHT_SCALE)
-        expected = (min(full, max(pm.MIN_PLOT_HEIGHT, 480 - pm.ABOVE_THE_PLOT))
+        above = pm.ABOVE_THE_PLOT + pm.ABOVE_EXTRA.get(plot, 0)
+        expected = (min(full, max(pm.MIN_PLOT_HEIGHT, 480 - above))
                     if id(fig) in large else full)
         assert fig.height == expected, fig.name
         if id(fig) in large:
-            assert fig.height + pm.ABOVE_THE_PLOT <= 480 < full + pm.ABOVE_THE_PLOT
+            assert fig.height + above <= 480 < full + above
     toggle.bridge.window_height = 2000  # a tall window: the full presenter height again
     assert all(fig.height == round(original[id(fig)] * pm.HEIGHT_SCALE)
                for fig in presenter_figures(figs))

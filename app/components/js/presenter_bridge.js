@@ -81,7 +81,8 @@ export function render({ model }) {
     window.dispatchEvent(new Event('resize'));  // Bokeh re-lays out the figures
     model.applied = classes().join(' ');
     // a story step that switches the large view scrolled to it while it was still hidden
-    if (model.active) { requestAnimationFrame(() => requestAnimationFrame(refocus)); }
+    // (and again while the shown card is laid out: its first layout moves it)
+    if (model.active) { [50, 300, 900].forEach((ms) => setTimeout(refocus, ms)); }
   };
   // only the main area scrolls (scrollIntoView also scrolled the window: the sidebar, with
   // the story's buttons, went up out of sight)
