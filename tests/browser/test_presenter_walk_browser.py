@@ -281,11 +281,13 @@ class Lecturer:
 #: At 150 % two moments still fail (see the walk's log in test-artifacts): a step's view is not
 #: scrolled up past the status panel's long message, so the theorems' card of "noise too
 #: strong" step 1 starts at y=417 (under the SARE message) and a relative-state figure of
-#: "time step too large" step 4 ends at 532 of 480 (under the divergence note). Marked, not
-#: skipped: the walk runs and its failures are reported.
-OPEN_AT_150 = pytest.mark.xfail(reason="#20: two views at 150 % zoom still end below the "
-                                       "window (theorems under the SARE message, relative "
-                                       "states under the divergence note)", strict=False)
+#: "time step too large" step 4 ends at 532 of 480 (under the divergence note); after the
+#: stories, the "time step too large" preset's comparison ends at 553, and the "noise too
+#: strong" preset's refusal is scrolled above the window (y=-51). Marked, not skipped: the
+#: walk runs and its failures are reported.
+OPEN_AT_150 = pytest.mark.xfail(reason="#20: four moments at 150 % zoom still put the view "
+                                       "outside the window (under or past the status "
+                                       "panel's long message)", strict=False)
 
 
 @pytest.mark.parametrize("size", [pytest.param(k, marks=OPEN_AT_150) if k == "150pct" else k
