@@ -80,6 +80,32 @@ export function render({ model }) {
     measure();
     window.dispatchEvent(new Event('resize'));  // Bokeh re-lays out the figures
     model.applied = classes().join(' ');
+    // a story step that switches the large view scrolled to it while it was still hidden
+    // (and again while the shown card is laid out: its first layout moves it)
+    if (model.active) { [50, 300, 900].forEach((ms) => setTimeout(refocus, ms)); }
+  };
+  // only the main area scrolls (scrollIntoView also scrolled the window: the sidebar, with
+  // the story's buttons, went up out of sight)
+  const scrollTo = (el) => {
+    for (let n = el.parentNode || el.host; n; n = n.parentNode || n.host) {
+      if (n === document.body || n === document.documentElement) { return; }
+      if (n instanceof Element && n.scrollHeight > n.clientHeight + 1
+          && /(auto|scroll)/.test(getComputedStyle(n).overflowY)) {
+        n.scrollTop += el.getBoundingClientRect().top - n.getBoundingClientRect().top - 6;
+        return;
+      }
+    }
+  };
+  const refocus = () => {
+    const queue = [document];
+    while (queue.length) {
+      const root = queue.shift();
+      // the view (StoryFocus's own zero-size element may carry the class too)
+      const el = Array.from(root.querySelectorAll('.story-focus'))
+        .find((e) => e.getBoundingClientRect().height > 0);
+      if (el) { scrollTo(el); return; }
+      for (const e of root.querySelectorAll('*')) { if (e.shadowRoot) queue.push(e.shadowRoot); }
+    }
   };
   const bodyObserver = new MutationObserver(schedule);
   bodyObserver.observe(document.body, { childList: true, subtree: true });
