@@ -42,14 +42,16 @@ run: warm
 lint: install
 	$(VENV)/bin/ruff check .
 
-# WORKERS=2: pytest-xdist workers, each test file whole on one (its module-scoped servers
-# start once). 0 (one process) until a clean-clone run shows the browser tests hold with two.
-WORKERS ?= 0
+# The tests that drive no browser run on WORKERS pytest-xdist workers, each test file whole
+# on one (its module-scoped fixtures start once); the browser tests then run in one process,
+# as each page's server, Chromium and the lag monitor's 1 s stall check want a core each.
+WORKERS ?= 2
 PYTEST  := $(PY) -m pytest -n $(WORKERS) --dist loadfile
 
 test: install chromium
 	$(VENV)/bin/ruff check .
-	$(PYTEST)
+	$(PYTEST) -m "not browser"
+	$(PY) -m pytest -m browser
 
 # The README's pictures (assets/screenshot.png, story.png, presenter.png) from the browser
 # tests that take them; a plain `make test` writes its screenshots to test-artifacts/ only.

@@ -4,11 +4,13 @@ Bokeh recomputes a document's whole model graph (every model reachable from its 
 after each property change whose old or new value holds a model, which a Panel pane's update
 does (its stylesheets): a preset switch made dozens of such changes, each a walk of thousands
 of models, all on the event loop (issue 22). Bokeh's ``doc.models.freeze()`` defers that walk to
-the end of the block. :func:`install` wraps the two ways the loop changes a session's document
--- a session callback (next tick, timeout, periodic: ``ServerSession.with_document_locked``)
-and a browser's patch (a click, a slider: ``patch_doc.apply_to_document``) -- in a hold
-(events combined, sent once at the end) and a freeze, the hold outermost, so that the graph is
-recomputed (new models attached) before the held events are serialised.
+the end of the block. :func:`install` wraps a browser's patch (a click, a slider:
+``patch_doc.apply_to_document``) in a hold (events combined, sent once at the end) and a freeze,
+the hold outermost, so that the graph is recomputed (new models attached) before the held
+events are serialised. Session callbacks (next tick, timeout, periodic) are not wrapped: held
+there, a run's last status never reached the page (tests/browser/test_dashboard.py's bad
+matrix entry stayed at "Running 100 paths…"); the page's own deliveries hold the document
+themselves (``pn.io.hold``).
 
 It also serialises a page's whole document for the browser's first pull (``PULL-DOC-REPLY``,
 every model of the page) on a worker thread, with the session's document lock held as Bokeh
@@ -18,7 +20,6 @@ holds it: nothing on the loop changes the document meanwhile, and the loop keeps
 from __future__ import annotations
 
 import asyncio
-import functools
 import logging
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -94,7 +95,7 @@ def install() -> None:
     from bokeh.server.session import ServerSession, _needs_document_lock
 
     # Bokeh's private parts this leans on (checked on 3.9): without them, serve unbatched
-    needed = [(ServerSession, "with_document_locked"), (ServerSession, "_handle_pull"),
+    needed = [(ServerSession, "_handle_pull"),
               (patch_doc, "apply_to_document"), (DocumentModelManager, "_push_freeze"),
               (DocumentModelManager, "_pop_freeze"), (DocumentModelManager, "invalidate")]
     missing = [f"{owner.__name__}.{name}" for owner, name in needed if not hasattr(owner, name)]
@@ -102,18 +103,6 @@ def install() -> None:
         log.warning("this Bokeh has no %s: pages' changes are not batched", ", ".join(missing))
         _INSTALLED = True
         return
-    original_locked = ServerSession.with_document_locked
-
-    def with_document_locked(self, func, *args, **kwargs):
-        doc = self.document
-
-        @functools.wraps(func)
-        def batched(*a, **kw):
-            with coalesced(doc):
-                return func(*a, **kw)
-
-        return original_locked(self, batched, *args, **kwargs)
-
     original_apply = patch_doc.apply_to_document
 
     def apply_to_document(self, doc, setter=None):
@@ -127,7 +116,6 @@ def install() -> None:
             PULLS, connection.protocol.create, "PULL-DOC-REPLY", message.header["msgid"],
             self.document)
 
-    ServerSession.with_document_locked = with_document_locked
     ServerSession._handle_pull = _handle_pull
     patch_doc.apply_to_document = apply_to_document
     _INSTALLED = True

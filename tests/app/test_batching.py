@@ -52,7 +52,7 @@ def test_coalesced_keeps_an_enclosing_hold():
     doc.unhold()
 
 
-def test_a_browser_patch_and_a_session_callback_run_batched(monkeypatch):
+def test_a_browser_patch_runs_batched_and_a_session_callback_does_not(monkeypatch):
     monkeypatch.setattr(batching, "_INSTALLED", False)
     monkeypatch.setattr(patch_doc, "apply_to_document", patch_doc.apply_to_document)
     # Bokeh's own takes the session's lock (async); what it wraps is what is checked here
@@ -84,7 +84,8 @@ def test_a_browser_patch_and_a_session_callback_run_batched(monkeypatch):
     ServerSession.with_document_locked(
         Session(), lambda: inside.append((served.callbacks.hold_value,
                                           served.models._freeze_count)))
-    assert inside == [("combine", 1)]
+    # held there, a run's last status never reached the page (see batching's docstring)
+    assert inside == [(None, 0)]
     assert served.callbacks.hold_value is None and served.models._freeze_count == 0
 
 
@@ -124,9 +125,8 @@ def test_a_bokeh_without_the_private_parts_serves_unbatched(monkeypatch, caplog)
     # another Bokeh may lack what install() wraps: the server must still start, unpatched
     monkeypatch.setattr(batching, "_INSTALLED", False)
     monkeypatch.delattr(ServerSession, "_handle_pull")
-    locked, apply = ServerSession.with_document_locked, patch_doc.apply_to_document
+    apply = patch_doc.apply_to_document
     with caplog.at_level("WARNING", logger=batching.__name__):
         batching.install()
     assert "ServerSession._handle_pull" in caplog.text
-    assert ServerSession.with_document_locked is locked
     assert patch_doc.apply_to_document is apply
