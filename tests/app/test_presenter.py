@@ -295,7 +295,7 @@ def test_the_graph_drawing_fits_a_short_window_too(figs):
     from app.components.editor.network_editor import NetworkEditor, circular_positions
 
     fig = NetworkEditor(weights=np.ones((4, 4)) - np.eye(4),
-                        positions=circular_positions(4))._figure
+                        positions=circular_positions(4)).figure
     own = fig.height
     toggle = PresenterToggle(figs, extra_figures=[fig])
     toggle.bridge.window_height = 480
