@@ -36,10 +36,8 @@ class _Request:
     protocol, host, uri, path = "http", "127.0.0.1", "/app", "/app"
 
 
-@pytest.fixture
-def served_page(monkeypatch):
-    """``build()``: one page of the ``app`` directory built as ``panel serve app`` builds it
-    (Bokeh's directory handler running app/main.py in a session's document); its Dashboard."""
+def _record_dashboards(monkeypatch) -> list:
+    """The Dashboard of every page ``create_app`` builds from now on, in order."""
     built = []
     real = dashboard_module.create_app
 
@@ -49,6 +47,14 @@ def served_page(monkeypatch):
         return template
 
     monkeypatch.setattr(dashboard_module, "create_app", recording)
+    return built
+
+
+@pytest.fixture
+def served_page(monkeypatch):
+    """``build()``: one page of the ``app`` directory built as ``panel serve app`` builds it
+    (Bokeh's directory handler running app/main.py in a session's document); its Dashboard."""
+    built = _record_dashboards(monkeypatch)
     application = Application(DirectoryHandler(filename=str(ASSETS.parent / "app")))
     sessions = []
 
@@ -159,15 +165,7 @@ def test_a_served_page_is_built_off_the_event_loop_which_keeps_running(monkeypat
         builds.append((threading.get_ident(), time.thread_time() - c0, t0, time.monotonic()))
 
     monkeypatch.setattr(page, "build_page", recording)
-    dashboards = []
-    real_app = dashboard_module.create_app
-
-    def create_app(*args, **kwargs):
-        template = real_app(*args, **kwargs)
-        dashboards.append(template.dashboard)
-        return template
-
-    monkeypatch.setattr(dashboard_module, "create_app", create_app)
+    dashboards = _record_dashboards(monkeypatch)
     application = PanelApplication(DirectoryHandler(filename=str(ASSETS.parent / "app")))
     page.install(application)
     page.install(application)  # once
