@@ -300,10 +300,6 @@ def install() -> None:
     from bokeh.server.views.ws import WSHandler
     from tornado import web
 
-    from app.server import batching
-
-    batching.install()  # a callback's document changes: one graph recompute, one patch
-
     original_defaults = web.RequestHandler.set_default_headers
 
     def set_default_headers(self) -> None:

@@ -21,7 +21,6 @@ from panel.io.state import set_curdoc
 import app.components.dashboard as dashboard_module
 from app.components.dashboard import create_app
 from app.components.sweep_tab import SweepTab
-from app.server import batching
 from app.server.resources import ASSETS
 from app.server.serving import gate
 
@@ -215,84 +214,3 @@ def test_a_served_page_is_built_off_the_event_loop_which_keeps_running(monkeypat
         for dash in dashboards:
             dash.state.close()
         gate.release(sid)
-
-
-def _reachable(doc) -> set[str]:
-    """Every model id reachable from the document's roots (Bokeh's own walk, done afresh)."""
-    return {m.id for root in doc.roots for m in root.references()}
-
-
-@pytest.fixture
-def counted(monkeypatch):
-    """``counted(doc)``: a list that grows by one at every recompute of ``doc``'s graph."""
-    def count(doc):
-        calls = []
-        real = doc.models.recompute
-
-        def recompute():
-            calls.append(1)
-            real()
-
-        monkeypatch.setattr(doc.models, "recompute", recompute)
-        return calls
-    return count
-
-
-def test_a_preset_switch_recomputes_the_page_graph_once(served_page, counted):
-    dash, doc = served_page()
-    unbatched = counted(doc)
-    with set_curdoc(doc):  # Panel updates the models at once for its current document only
-        dash.controls._on_preset("network_matters")
-    assert len(unbatched) > 1  # what the batching is for: one walk per model-valued change
-    calls = counted(doc)
-    with set_curdoc(doc), batching.coalesced(doc):
-        dash.controls._on_preset("no_spanning_tree")
-        assert doc.callbacks.hold_value == "combine"
-    assert len(calls) == 1
-    assert doc.callbacks.hold_value is None  # the held events were released
-    # the graph is what a fresh walk finds, and every model in it knows its document
-    assert set(doc.models._models) == _reachable(doc)
-    assert all(m.document is doc for m in doc.models)
-    assert dash.state.preset_key == "no_spanning_tree"
-
-
-def test_a_slider_patch_from_the_browser_reaches_the_state_when_batched(served_page,
-                                                                        monkeypatch):
-    """The browser's slider message, applied as the server applies it (session lock, Panel's
-    debounced change callback on the loop) with the batching installed: the state follows."""
-    from bokeh.document.events import ModelChangedEvent
-    from bokeh.protocol import Protocol
-    from bokeh.protocol.messages.patch_doc import patch_doc
-    from bokeh.server.session import ServerSession
-    from tornado.ioloop import IOLoop
-
-    monkeypatch.setattr(batching, "_INSTALLED", False)
-    for name in ("with_document_locked", "_handle_pull"):
-        monkeypatch.setattr(ServerSession, name, getattr(ServerSession, name))
-    monkeypatch.setattr(patch_doc, "apply_to_document", patch_doc.apply_to_document)
-    batching.install()
-    dash, doc = served_page()
-    slider = dash.controls.sliders["gamma"]
-    model = next(iter(slider._models.values()))[0]
-    assert dash.state.scenario.gamma != 0.2
-
-    class Connection:
-        protocol = Protocol()
-
-        def ok(self, message):
-            return None
-
-    async def move():
-        connection = Connection()
-        connection.session = ServerSession("slider", doc, io_loop=IOLoop.current())
-        pn.state._thread_id_[doc] = threading.get_ident()  # as Panel's initialize_document
-        message = Protocol().create("PATCH-DOC", [ModelChangedEvent(doc, model, "value", 0.2)])
-        await ServerSession.patch(message, connection)
-        for _ in range(200):
-            if dash.state.scenario.gamma == 0.2:
-                return
-            await asyncio.sleep(0.05)
-
-    asyncio.run(move())
-    assert slider.value == 0.2
-    assert dash.state.scenario.gamma == 0.2
