@@ -171,6 +171,13 @@ def large_figures(figs, plot: str) -> list:
     return [] if name is None else [getattr(figs, name)]
 
 
+def _fitted(height: int, window_height: int, extra_above: int) -> int:
+    """``height``, lowered to what the window leaves below the view's heading, never under
+    :data:`MIN_PLOT_HEIGHT`."""
+    above = ABOVE_THE_PLOT + extra_above
+    return min(height, max(MIN_PLOT_HEIGHT, window_height - above))
+
+
 def fit_height(figs, plot: str, window_height: int, extra: Iterable = ()) -> None:
     """Make the large ``plot``'s figures no taller than ``window_height`` (the browser
     window's, CSS px) allows below :data:`ABOVE_THE_PLOT` (and the view's
@@ -187,8 +194,7 @@ def fit_height(figs, plot: str, window_height: int, extra: Iterable = ()) -> Non
         full = int(round(saved[id(fig)][1]["height"] * HEIGHT_SCALE))
         height = full
         if window_height > 0 and id(fig) in large:
-            above = ABOVE_THE_PLOT + ABOVE_EXTRA.get(plot, 0)
-            height = min(full, max(MIN_PLOT_HEIGHT, window_height - above))
+            height = _fitted(full, window_height, ABOVE_EXTRA.get(plot, 0))
         if fig.height != height:
             fig.height = height
     for fig in extra:
@@ -196,8 +202,8 @@ def fit_height(figs, plot: str, window_height: int, extra: Iterable = ()) -> Non
         if entry is None or not isinstance(fig.height, int):
             continue  # presenter_styles saved it: presenter off restores its height
         own = entry[1].setdefault("height", fig.height)
-        height = own if window_height <= 0 else min(
-            own, max(MIN_PLOT_HEIGHT, window_height - ABOVE_THE_PLOT - ABOVE_EXTRA["graph"]))
+        height = own if window_height <= 0 else _fitted(own, window_height,
+                                                         ABOVE_EXTRA["graph"])
         if fig.height != height:
             fig.height = height
 
