@@ -23,6 +23,7 @@ from app.components.comparison_panel import ComparisonPanel
 from app.components.controls import Controls
 from app.components.export_panel import ExportPanel
 from app.components.graph_panel import GraphPanel
+from app.components.paint_patch import PaintPatch
 from app.components.presenter import (
     PresenterToggle,
     presenter_figures,
@@ -223,8 +224,12 @@ class Dashboard:
         sweep.param.watch(self._on_sweep_card, "collapsed")
         # the status bar and the time plots each in a root with a class: presenter mode
         # (assets/presenter.css) finds the template's cards by them
+        # Bokeh renders the roots in order: the paint patch in the first one is installed
+        # before any figure paints (in the results panel, a page's first paints went unpatched)
+        self.paint_patch = PaintPatch()
         self.main_items = [
-            pn.Column(self.status, css_classes=["status-panel"], sizing_mode="stretch_width"),
+            pn.Column(self.paint_patch, self.status, css_classes=["status-panel"],
+                      sizing_mode="stretch_width"),
             top,
             pn.Column(self.results, css_classes=["results-panel"], sizing_mode="stretch_width"),
             # replay under the plots its cursors move (top row: presenter.css would hide graph)

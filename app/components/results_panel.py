@@ -15,7 +15,6 @@ from panel.io.state import set_curdoc
 
 import engine
 from app.components.explain import explain
-from app.components.paint_patch import PaintPatch
 from app.components.widgets import alert, callback, html_pane, set_alert
 from app.render import plot_trust, plots
 from app.render.figures import TimeFigures, assign, hatched, set_renderer_visible
@@ -85,8 +84,7 @@ class ResultsPanel(pn.viewable.Viewer):
         state.param.watch(self._on_stale, ["result", "scenario", "errors", "running",
                                            "run_error", "live"])
         self.plots_box = self._build_plots()
-        self.paint_patch = PaintPatch()
-        self.layout = pn.Column(self.paint_patch, self.stale_alert, self.plots_box,
+        self.layout = pn.Column(self.stale_alert, self.plots_box,
                                 sizing_mode="stretch_width")
         self._on_ci_toggle()
         if state.result is not None:

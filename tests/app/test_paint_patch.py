@@ -34,12 +34,31 @@ def test_the_pattern_finds_a_definition():
     assert not BK_VARIABLE.search('const global_css_prefix = "--bk-";')
 
 
-def test_the_results_panel_carries_the_patch():
+def test_the_page_carries_the_patch_in_a_root_before_every_figure():
+    """Bokeh renders a page's roots in order: the patch, in a root before any figure's, is
+    installed before the first paint (in the results panel, the page's first paints of the
+    editor's figure and the time plots went through the unpatched lookups)."""
+    import panel as pn
+    from bokeh.document import Document
+    from bokeh.models import Plot
+    from panel.io.state import set_curdoc
+
     from app.components.dashboard import create_app
 
-    dash = create_app().dashboard
+    doc = Document()
+    with set_curdoc(doc):
+        template = create_app()
+        template.server_doc(doc)
     try:
-        patches = [o for o in dash.results.layout.objects if isinstance(o, PaintPatch)]
-        assert len(patches) == 1
+        def holds(root, kind) -> bool:
+            return any(isinstance(m, kind) for m in root.references())
+
+        patch_model = next(m for m in doc.models  # the ReactiveESM model of the patch's module
+                           if "patchCssLookups" in str(getattr(m, "esm", "")))
+        first_patch = next(k for k, r in enumerate(doc.roots) if patch_model in r.references())
+        first_plot = next(k for k, r in enumerate(doc.roots) if holds(r, Plot))
+        assert first_patch < first_plot, (first_patch, first_plot)
+        assert sum(isinstance(o, PaintPatch) for o in template.dashboard.main_items[0]) == 1
+        assert pn.state.curdoc is not doc
     finally:
-        dash.state.close()
+        template.dashboard.state.close()

@@ -127,3 +127,44 @@ def test_a_changed_stylesheet_text_is_still_written(page, url):
       return {same, text: sheet.el.textContent, cleared: (sheet.clear(), sheet.el.textContent)};
     }""")
     assert out == {"same": True, "text": "p { color: blue; }", "cleared": ""}
+
+
+#: Before any page script runs: when Bokeh arrives, count every --bk-* lookup that goes
+#: through Bokeh's own (unpatched) function, i.e. every lookup made before the patch.
+JS_COUNT_UNPATCHED = """(() => {
+  window.__unpatched_lookups = 0;
+  let bokeh;
+  Object.defineProperty(window, 'Bokeh', {configurable: true, get: () => bokeh, set: (v) => {
+    bokeh = v;
+    const proto = v && v.require && v.require('core/visuals/visual').VisualProperties.prototype;
+    if (proto && !proto.__counted) {
+      const own = proto._get_css_value;
+      proto._get_css_value = function (...args) {
+        window.__unpatched_lookups++; return own.apply(this, args); };
+      proto.__counted = true;
+    }
+  }});
+})()"""
+
+
+def test_the_dashboard_paints_nothing_before_the_patch(page, app_server):
+    # the patch sits in the page's first root: the editor's figure and the time plots paint
+    # their first frames through it too (from the results panel, the first paints did not)
+    from _support import JS_PANE_TEXT, open_page
+
+    page.add_init_script(JS_COUNT_UNPATCHED)
+    open_page(page, app_server.url)
+    status = page.locator(".run-status").first
+    page.wait_for_function(
+        "() => window.Bokeh && Bokeh.documents.length"
+        " && Bokeh.documents[0].get_model_by_name('gain_mean')"
+        " && Bokeh.require('core/visuals/visual').VisualProperties.prototype"
+        "._get_css_value_unpatched !== undefined", timeout=120_000)
+    deadline = 120
+    while not status.evaluate(JS_PANE_TEXT).startswith("Done") and deadline > 0:
+        page.wait_for_timeout(100)
+        deadline -= 0.1
+    page.wait_for_timeout(500)  # the result's paints are over
+    assert page.evaluate("() => Bokeh.require('core/visuals/visual').VisualProperties"
+                         ".prototype.__counted") is True  # the counter was installed
+    assert page.evaluate("() => window.__unpatched_lookups") == 0

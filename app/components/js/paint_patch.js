@@ -29,8 +29,11 @@ export function patchCssLookups() {
   return true;
 }
 
+// At import: the module loads with the page's first root, before any figure has painted.
+const installedAtImport = patchStyleSheets() && patchCssLookups();
+
 export function render({ model }) {
-  model.patched = patchStyleSheets() && patchCssLookups();
+  model.patched = installedAtImport || (patchStyleSheets() && patchCssLookups());
   const el = document.createElement('span');
   el.className = 'paint-patch';
   return el;
