@@ -460,6 +460,8 @@ JS_UNPATCH = """() => {
   const v = Bokeh.require('core/visuals/visual').VisualProperties.prototype;
   if (p._update_unpatched === undefined || v._get_css_value_unpatched === undefined) {
     return false; }
+  const view = Bokeh.require('models/layouts/layout_dom').LayoutDOMView.prototype;
+  if (view._unbatch !== undefined) { view._unbatch(); }
   p._update = p._update_unpatched; v._get_css_value = v._get_css_value_unpatched; return true;
 }"""
 

@@ -52,7 +52,7 @@ def _app():
 
     src = ColumnDataSource({"x": [0.0, 1.0], "y": [0.2, 0.8]}, name="patch_probe")
     fig = figure(height=250, width=400, x_range=Range1d(0, 1), y_range=Range1d(0, 1),
-                 title="probe")
+                 title="probe", name="patch_probe_figure")
     fig.line("x", "y", source=src, legend_label="a line")
     return pn.Column(PaintPatch(), pn.pane.Bokeh(fig))
 
@@ -113,6 +113,34 @@ def test_the_css_lookups_the_patch_skips_are_empty_on_the_page(page, url):
               v._get_css_value_unpatched !== undefined];
     }""")
     assert skipped == ["", True]
+
+
+#: Re-lays out the page's first root (what a child's new text, visible or class does), then
+#: two frames; the <style> writes of that re-layout (JS_WATCH_STYLES counts them).
+JS_RELAYOUT = """() => new Promise((done) => {
+  window.__restyled = 0;
+  const root = Bokeh.documents[0].roots()[0];
+  Bokeh.index.find_one(root).invalidate_layout();
+  requestAnimationFrame(() => requestAnimationFrame(() => done(window.__restyled)));
+})"""
+
+
+def test_a_relayout_with_unchanged_geometry_rewrites_no_stylesheet(page, url):
+    _open(page, url)
+    assert page.evaluate(JS_WATCH_STYLES) > 1
+    assert page.evaluate(JS_RELAYOUT) == 0
+    # a changed text inside a re-layout still lands: the probe's figure gets a new height
+    grown = page.evaluate("""() => new Promise((done) => {
+      const fig = Bokeh.documents[0].get_model_by_name('patch_probe_figure');
+      fig.height = 321;
+      requestAnimationFrame(() => requestAnimationFrame(() => done(
+        Math.round(Bokeh.index.find_one(fig).el.getBoundingClientRect().height))));
+    })""")
+    assert grown == 321
+    # the same re-layout with the batching off writes the sheets (cleared, then refilled)
+    page.evaluate("() => Bokeh.require('models/layouts/layout_dom').LayoutDOMView"
+                  ".prototype._unbatch()")
+    assert page.evaluate(JS_RELAYOUT) > 0
 
 
 def test_a_changed_stylesheet_text_is_still_written(page, url):

@@ -29,11 +29,57 @@ export function patchCssLookups() {
   return true;
 }
 
+// A re-layout (LayoutDOMView.update_layout, run for a root on any child's text, visible or
+// class change) clears every view's :host sheet and writes it again: two writes per sheet even
+// when the text ends the same, each dirtying the style of its shadow tree. During one
+// update_layout the sheets' writes are kept, and at its end only a changed text is written.
+// Nothing inside update_layout measures the DOM (compute_layout, after it, does).
+export function patchLayoutWrites() {
+  const dom = window.Bokeh && window.Bokeh.require && window.Bokeh.require('core/dom');
+  const mod = window.Bokeh && window.Bokeh.require('models/layouts/layout_dom');
+  const sheet = dom && dom.InlineStyleSheet && dom.InlineStyleSheet.prototype;
+  const view = mod && mod.LayoutDOMView && mod.LayoutDOMView.prototype;
+  if (!sheet || !view || sheet._update_unpatched === undefined) { return false; }
+  if (view._update_layout_unbatched === undefined) {
+    const css = Object.getOwnPropertyDescriptor(sheet, 'css');
+    const held = new Map();  // sheet -> its text at the end of the layout so far
+    let depth = 0;
+    const write = sheet._update;  // the same-text skip above
+    sheet._update_unheld = write;
+    sheet._update = function (text) {
+      if (depth > 0) { held.set(this, text); } else { write.call(this, text); }
+    };
+    Object.defineProperty(sheet, 'css', {
+      configurable: true,
+      get() { return held.has(this) ? held.get(this) : css.get.call(this); },
+    });
+    const update = view.update_layout;
+    view._update_layout_unbatched = update;
+    view.update_layout = function () {
+      depth++;
+      try { update.call(this); } finally {
+        if (--depth === 0) {
+          const writes = [...held];
+          held.clear();
+          for (const [s, text] of writes) { write.call(s, text); }
+        }
+      }
+    };
+    view._unbatch = () => {
+      view.update_layout = update; sheet._update = write;
+      Object.defineProperty(sheet, 'css', css);
+      delete view._update_layout_unbatched;
+    };
+  }
+  return true;
+}
+
 // At import: the module loads with the page's first root, before any figure has painted.
-const installedAtImport = patchStyleSheets() && patchCssLookups();
+const installedAtImport = patchStyleSheets() && patchCssLookups() && patchLayoutWrites();
 
 export function render({ model }) {
-  model.patched = installedAtImport || (patchStyleSheets() && patchCssLookups());
+  model.patched = installedAtImport
+    || (patchStyleSheets() && patchCssLookups() && patchLayoutWrites());
   const el = document.createElement('span');
   el.className = 'paint-patch';
   return el;
