@@ -73,6 +73,16 @@ class SharePanel(pn.viewable.Viewer):
             sizing_mode="stretch_width", css_classes=["upload-scenario"])
         self._uploaded: dict = {}
         self.upload.param.watch(self._on_upload, "value")
+        # FilePond (the drop zone's library) runs a frame loop from its load: the page parks it
+        # (js/paint_patch.js) until the drop zone is asked for, and the zone is added then
+        self.open_upload = pn.widgets.Button(name="Open a scenario file…", button_type="light",
+                                             sizing_mode="stretch_width",
+                                             css_classes=["open-upload"])
+        self.open_upload.on_click(self._show_upload)
+        self.open_upload.js_on_click(code="const f = window.__consensusFilePond;"
+                                          " if (f) { f.resume(); }")
+        self.upload_slot = pn.Column(self.open_upload, sizing_mode="stretch_width",
+                                     margin=0)
         self.upload_error = alert("danger", "upload-error")
         self.history = HistoryBridge()
         self.history.param.watch(self._on_history, ["popped"])
@@ -87,8 +97,7 @@ class SharePanel(pn.viewable.Viewer):
         return pn.Card(
             pn.Row(self.link_box, self.copy_button, sizing_mode="stretch_width"),
             pn.Row(self.download_scenario, self.download_csv, sizing_mode="stretch_width"),
-            html_pane("<small>Open a scenario file:</small>", margin=(4, 10, 0, 10)),
-            self.upload, self.upload_error, self.history,
+            self.upload_slot, self.upload_error, self.history,
             title="Share & export", collapsed=False, sizing_mode="stretch_width",
             css_classes=["share-card"])
 
@@ -174,6 +183,14 @@ class SharePanel(pn.viewable.Viewer):
         self._uploaded = dict(files)
         if fresh:
             self.state.load_json(fresh[-1])
+
+    @callback
+    def _show_upload(self, event=None) -> None:
+        """The drop zone, in place of the button that asks for it."""
+        self.upload_slot.objects = [
+            html_pane("<small>Drop a scenario .json file here, or browse:</small>",
+                      margin=(4, 10, 0, 10)),
+            self.upload]
 
     @callback
     def _on_upload_error(self, *events) -> None:

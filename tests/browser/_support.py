@@ -13,7 +13,7 @@ from _servers import free_port, start_server, stop_server, wait_for_port
 
 __all__ = ["ARTIFACTS", "JS_NODE_XY", "JS_PANE_TEXT", "JS_TOOLS_FOR_MODE", "REPO", "WS_OPEN",
            "free_port", "open_page", "our_tracebacks", "panel_serve", "readme_image",
-           "start_server", "stop_server", "wait_for", "wait_for_port"]
+           "start_server", "stop_server", "upload_input", "wait_for", "wait_for_port"]
 
 REPO = Path(__file__).resolve().parents[2]
 #: Screenshots of the browser tests (git-ignored).
@@ -80,6 +80,16 @@ def open_page(page, url: str) -> list[str]:
     page.goto(url, timeout=120_000)
     wait_for(page, lambda: any(WS_OPEN in t for t in console), "the websocket")
     return dialogs
+
+
+def upload_input(page):
+    """The scenario drop zone's file input, once the share card's "Open a scenario file…"
+    button has added the drop zone to the page (as a user does)."""
+    box = page.locator(".upload-scenario input[type=file]")
+    if not box.count():
+        page.locator(".open-upload button").click()
+        box.first.wait_for(state="attached", timeout=30_000)
+    return box.first
 
 
 def our_tracebacks(log: str) -> list[str]:

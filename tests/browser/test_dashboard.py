@@ -28,6 +28,7 @@ from _support import (
     REPO,
     WS_OPEN,
     readme_image,
+    upload_input,
 )
 
 pytestmark = pytest.mark.browser
@@ -177,6 +178,26 @@ def test_page_loads_without_console_errors(page, app_server):
     app.shot("dashboard_top")
     app.shot("dashboard_plots", page.locator(".plots-box"))
     app.shot("dashboard_theorems", page.locator(".theorem-card"))
+    assert app.errors() == []
+
+
+#: Animation frames the page requests in ``ms`` milliseconds.
+JS_FRAMES_REQUESTED = """(ms) => new Promise((done) => {
+  const raf = window.requestAnimationFrame; let n = 0;
+  window.requestAnimationFrame = function (cb) { n++; return raf.call(window, cb); };
+  setTimeout(() => { window.requestAnimationFrame = raf; done(n); }, ms);
+})"""
+
+
+def test_an_idle_page_requests_no_animation_frames(page, app_server):
+    # FilePond, the scenario drop zone's library, repaints on every frame while it is on the
+    # page: the drop zone is added only when "Open a scenario file…" asks for it
+    app = open_app(page, app_server)
+    app.wait_idle()
+    page.wait_for_timeout(1000)  # the result's paints are over
+    assert page.evaluate(JS_FRAMES_REQUESTED, 2000) == 0
+    upload_input(page)  # the drop zone, now on the page, runs its frame loop
+    assert page.evaluate(JS_FRAMES_REQUESTED, 2000) > 20
     assert app.errors() == []
 
 
@@ -358,14 +379,14 @@ def test_download_and_upload_a_scenario(page, app_server, tmp_path):
     before = app.state.scenario
     bad = tmp_path / "bad.json"
     bad.write_text('{"gamma": "fast"}')
-    page.locator(".upload-scenario input[type=file]").set_input_files(str(bad))
+    upload_input(page).set_input_files(str(bad))
     app.wait(lambda: page.locator(".upload-error").is_visible(), "the upload error", 20)
     assert "not a valid scenario" in app.text(".upload-error")
     assert app.state.scenario == before
     # a good file loads
     good = tmp_path / "good.json"
     good.write_text(engine.presets.paper_undirected(gamma=0.5, n_paths=20).to_json())
-    page.locator(".upload-scenario input[type=file]").set_input_files(str(good))
+    upload_input(page).set_input_files(str(good))
     app.wait(lambda: app.state.scenario.n_paths == 20, "the uploaded scenario", 20)
     app.wait(lambda: not page.locator(".upload-error").is_visible(), "the error to go", 20)
     app.wait_idle()

@@ -7,6 +7,7 @@ and reads what the page shows (status line, alerts, theorem headline, link box, 
 from __future__ import annotations
 
 import pytest
+from _support import upload_input
 from test_dashboard import open_app
 
 pytestmark = pytest.mark.browser
@@ -66,7 +67,7 @@ def test_an_empty_upload_replaces_the_previous_error(page, app_server, tmp_path)
     bad, empty = tmp_path / "bad.json", tmp_path / "empty.json"
     bad.write_text("{not json")
     empty.write_text("")
-    upload = page.locator(".upload-scenario input[type=file]")
+    upload = upload_input(page)
     upload.set_input_files(str(bad))
     app.wait(lambda: "not a valid scenario" in app.text(".upload-error"), "the upload error", 20)
     upload.set_input_files(str(empty))

@@ -17,7 +17,7 @@ import urllib.request
 import zlib
 
 import pytest
-from _support import panel_serve
+from _support import panel_serve, upload_input
 from test_dashboard import LOAD_TIMEOUT, WS_OPEN, open_app
 
 import engine
@@ -85,7 +85,7 @@ def test_markup_in_an_uploaded_file_is_shown_as_text(page, app_server, tmp_path,
     path = tmp_path / "hostile.json"
     path.write_text(json.dumps(data))
     before = app.state.scenario
-    page.locator(".upload-scenario input[type=file]").set_input_files(str(path))
+    upload_input(page).set_input_files(str(path))
     shows_literally(app, ".upload-error")
     assert app.state.scenario == before
     page.wait_for_timeout(500)
@@ -127,7 +127,7 @@ def test_an_upload_above_the_size_cap_is_refused_in_the_page(page, app_server, t
     path = tmp_path / "huge.json"
     path.write_text(" " * int(LIMITS.upload_mb * 1.5e6) + "{}")
     before = app.state.scenario
-    page.locator(".upload-scenario input[type=file]").set_input_files(str(path))
+    upload_input(page).set_input_files(str(path))
     # the drop zone says the file is too large; nothing reaches the server
     page.locator(".upload-scenario").get_by_text(re.compile("too large", re.I)).first.wait_for(
         timeout=20_000)

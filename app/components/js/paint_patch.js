@@ -74,12 +74,43 @@ export function patchLayoutWrites() {
   return true;
 }
 
+// FilePond (the scenario drop zone's library) starts a frame loop when its script loads and
+// keeps it for the page's life, so an idle page repaints 60 times a second. Its loop is parked
+// here until a drop zone is put on the page (the share card's button calls resume()).
+export function parkFilePond() {
+  if (window.__consensusFilePond !== undefined) { return true; }
+  const raf = window.requestAnimationFrame.bind(window);
+  const seen = new WeakMap();
+  const isPainter = (cb) => {  // FilePond's tick: it runs the painter's readers and writers
+    if (typeof cb !== 'function') { return false; }
+    let known = seen.get(cb);
+    if (known === undefined) {
+      const text = Function.prototype.toString.call(cb);
+      known = text.includes('readers') && text.includes('writers');
+      seen.set(cb, known);
+    }
+    return known;
+  };
+  const filepond = {on: false, parked: null};
+  filepond.resume = () => {
+    filepond.on = true;
+    if (filepond.parked) { const cb = filepond.parked; filepond.parked = null; raf(cb); }
+  };
+  window.__consensusFilePond = filepond;
+  window.requestAnimationFrame = function (cb) {
+    if (!filepond.on && isPainter(cb)) { filepond.parked = cb; return 0; }
+    return raf(cb);
+  };
+  return true;
+}
+
 // At import: the module loads with the page's first root, before any figure has painted.
-const installedAtImport = patchStyleSheets() && patchCssLookups() && patchLayoutWrites();
+const installedAtImport = patchStyleSheets() && patchCssLookups() && patchLayoutWrites()
+  && parkFilePond();
 
 export function render({ model }) {
   model.patched = installedAtImport
-    || (patchStyleSheets() && patchCssLookups() && patchLayoutWrites());
+    || (patchStyleSheets() && patchCssLookups() && patchLayoutWrites() && parkFilePond());
   const el = document.createElement('span');
   el.className = 'paint-patch';
   return el;
