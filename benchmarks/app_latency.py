@@ -17,6 +17,7 @@ tests/browser/test_latency_probe.py); this module loads that file by path.
     .venv/bin/python -m benchmarks.app_latency [URL]   # the trivial floor, and URL if given
     .venv/bin/python -m benchmarks.app_latency --profile URL   # long tasks + JS profile
     .venv/bin/python -m benchmarks.app_latency --ab URL [ROUNDS]   # paint patch on / off
+    .venv/bin/python -m benchmarks.app_latency --idle URL [SECONDS]   # an idle page's CPU
 """
 
 from __future__ import annotations
@@ -178,6 +179,67 @@ def ab(url: str, rounds: int = 2, n: int = 5) -> dict[str, Any]:
     return out
 
 
+def _cpu_of_tree(marker: bytes) -> float:
+    """CPU seconds (user + system) used so far by the browser whose command line holds
+    ``marker`` and every process under it (renderers, GPU, utility)."""
+    import glob
+    import os
+
+    procs = {}
+    for d in glob.glob("/proc/[0-9]*"):
+        try:
+            with open(f"{d}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            with open(f"{d}/cmdline", "rb") as f:
+                cmd = f.read()
+        except OSError:
+            continue
+        procs[int(d[6:])] = (int(fields[1]), int(fields[11]) + int(fields[12]), cmd)
+    tree = {pid for pid, (_, _, cmd) in procs.items() if marker in cmd and b"--type=" not in cmd}
+    grown = True
+    while grown:
+        new = {pid for pid, (ppid, _, _) in procs.items() if ppid in tree} - tree
+        tree |= new
+        grown = bool(new)
+    return sum(procs[pid][1] for pid in tree) / os.sysconf("SC_CLK_TCK")
+
+
+def idle_cpu(url: str, seconds: float = 10.0) -> dict[str, Any]:
+    """The browser's CPU while one dashboard page sits idle after its first result, with
+    FilePond's frame loop parked (as served) and then resumed in the same page."""
+    import os
+    import time
+
+    from playwright.sync_api import sync_playwright
+
+    marker = f"--user-agent=idle-cpu-{os.getpid()}"
+    out: dict[str, Any] = {"seconds": seconds}
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=probes.CHROMIUM,
+                                     args=[*probes.CHROMIUM_FLAGS, marker], headless=True)
+        try:
+            page = browser.new_context(viewport=probes.VIEWPORT).new_page()
+            page.goto(url, timeout=120_000)
+            page.wait_for_function("""() => {
+              const doc = window.Bokeh && Bokeh.documents[0];
+              const info = doc && doc.get_model_by_name('run_info');
+              const d = info && info.data;
+              const done = d && (d instanceof Map ? d.get('complete') : d.complete);
+              return done != null && done.length > 0 && done[0];
+            }""", timeout=120_000)
+            time.sleep(3)  # the result's paints are over
+            for arm in ("parked", "resumed"):
+                if arm == "resumed":
+                    page.evaluate("() => window.__consensusFilePond.resume()")
+                c0 = _cpu_of_tree(marker.encode())
+                time.sleep(seconds)
+                out[f"{arm}_cpu_s"] = round(_cpu_of_tree(marker.encode()) - c0, 3)
+            out["load"] = _load()
+        finally:
+            browser.close()
+    return out
+
+
 def _load() -> float:
     import os
     return round(os.getloadavg()[0], 2)
@@ -201,6 +263,9 @@ def main(argv: list[str]) -> None:
     if argv[:1] == ["--ab"]:  # the paint patch on and off, interleaved, beside the trivial app
         rounds = int(argv[2]) if len(argv) > 2 else 2
         print(json.dumps(ab(argv[1], rounds), indent=1))
+        return
+    if argv[:1] == ["--idle"]:  # an idle page's browser CPU, FilePond's loop parked / resumed
+        print(json.dumps(idle_cpu(argv[1], float(argv[2]) if len(argv) > 2 else 10.0)))
         return
     if argv[:1] == ["--profile"]:  # long tasks and the JS profile, beside the trivial app
         with probes.serve_trivial() as turl:
