@@ -273,14 +273,25 @@ class PresenterToggle(pn.viewable.Viewer):
 
     def _on_change(self, *events) -> None:
         try:
-            if self.figs is not None:
-                presenter_styles(self.figs, self.on, self.extra_figures)
-                if self.on:
-                    fit_height(self.figs, self.plot, self.bridge.window_height,
-                               self.extra_figures)
-            self.bridge.param.update(active=self.on, plot=self.plot)
+            self._style()
         except Exception:  # a view must never break the session
             log.exception("presenter mode could not be switched")
+        try:  # the page's classes follow even if the figures could not be restyled
+            self.bridge.param.update(active=self.on, plot=self.plot)
+        except Exception:
+            log.exception("presenter mode could not be switched")
+
+    def _style(self) -> None:
+        """The figures' presenter sizes, written as the network editor writes its models:
+        Panel runs a click that comes while another change of the page is pending (a
+        story picked and started at once, the page's own reports) without the document
+        lock, where Bokeh refuses a model's change made outside ``pn.io.unlocked``."""
+        if self.figs is None:
+            return
+        with pn.io.unlocked():
+            presenter_styles(self.figs, self.on, self.extra_figures)
+            if self.on:
+                fit_height(self.figs, self.plot, self.bridge.window_height, self.extra_figures)
 
     def follow(self, story) -> None:
         """Show large the plot a story's step points at (a step on the graph or the theorems
@@ -292,6 +303,5 @@ class PresenterToggle(pn.viewable.Viewer):
 
     def restyle(self) -> None:
         """Give figures built since (a new relative-state figure) the presenter sizes."""
-        if self.figs is not None and self.on:
-            presenter_styles(self.figs, True, self.extra_figures)
-            fit_height(self.figs, self.plot, self.bridge.window_height, self.extra_figures)
+        if self.on:
+            self._style()

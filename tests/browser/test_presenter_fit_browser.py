@@ -1,8 +1,11 @@
 """Presenter mode on the dashboard itself (#20): at 1280×720 the large plot is whole on the
 first screen even when its heavy-tail note is up (the default scenario has one), a story
-step's plot is the one shown large, and at 150 % zoom the story's buttons are not cut."""
+step's plot is the one shown large (also when the story is started in the moment it is
+picked), and at 150 % zoom the story's buttons are not cut."""
 
 from __future__ import annotations
+
+import logging
 
 import pytest
 from test_dashboard import open_app
@@ -42,6 +45,42 @@ def test_a_story_step_shows_its_plot_large(page, app_server):
     app.wait(lambda: page.locator(".block-relative").first.is_visible()
              and not page.locator(".block-errors").first.is_visible(),
              "the relative states shown instead of the errors", 20)
+    assert app.errors() == []
+
+
+#: Picks a story in the page's select and presses Start in the same task: the click reaches
+#: the server while the select's change is still pending (Panel debounces it), and Panel
+#: then runs the click's callbacks without the document lock.
+JS_PICK_AND_START = """([select, start, title]) => {
+  const option = Array.from(select.options).find((o) => o.textContent === title);
+  select.value = option.value;
+  select.dispatchEvent(new Event('change'));
+  start.click();
+}"""
+
+
+def test_a_story_started_as_it_is_picked_shows_its_plot_large(page, app_server, caplog):
+    # In the full browser run (cc8, cc9) such a click, run unlocked, had the presenter's
+    # figure heights refused by Bokeh, and the step's view was never switched in the page.
+    page.set_viewport_size({"width": 1280, "height": 720})
+    app = open_app(page, app_server, query="?presenter=1")
+    story, presenter = app.dash.story, app.dash.presenter
+    key = "gamma_speeds_adaptation"
+    focus = story.stories[key].steps[0].focus
+    assert focus == "gains" and presenter.plot != focus
+    select = page.locator(".story-select select").element_handle()
+    start = page.locator(".story-start button").element_handle()
+    with caplog.at_level(logging.ERROR, logger="app.components.presenter"):
+        page.evaluate(JS_PICK_AND_START, [select, start, story.stories[key].title])
+        app.wait(lambda: story.active and story.story_key == key, "the story started", 30)
+        app.wait(lambda: presenter.bridge.applied == f"presenter presenter-{focus}",
+                 f"the page's presenter classes for {focus!r} (it has "
+                 f"{presenter.bridge.applied!r})", 20)
+        app.wait(lambda: page.locator(f".block-{focus}").first.is_visible()
+                 and not page.locator(".block-errors").first.is_visible(),
+                 f"the {focus} plot shown instead of the errors", 20)
+    refused = [r.getMessage() for r in caplog.records if r.name == presenter.__module__]
+    assert refused == []
     assert app.errors() == []
 
 
