@@ -137,6 +137,8 @@ def _replays(url: str, quick: bool) -> list[dict[str, Any]]:
                              "long_tasks_ms_per_s": counts["long_ms"] / length,
                              "max_gap_ms": stats["max_gap_ms"],
                              "js_ms_per_frame": stats["draw_ms"] / max(1, stats["frames"]),
+                             "paint_ms_per_frame":
+                                 stats.get("paint_ms", 0.0) / max(1, stats["frames"]),
                              "ws_frames_sent": stats["sent"],
                              "renderer_cpu_ms_per_frame":
                                  1e3 * (cpu1["renderer"] - cpu0["renderer"]) / frames,
@@ -225,7 +227,8 @@ def format_report(res: dict[str, Any]) -> str:
         return f"replay skipped: {res['skipped']}"
     head = ("speed", "length s", "expected s", "records", "frames drawn", "painted frames/s",
             "rAF frames/s", "max gap ms",
-            "JS ms/frame", "renderer CPU ms/frame", "Chromium CPU ms/frame", "ws frames sent")
+            "JS ms/frame", "paint ms/frame", "renderer CPU ms/frame", "Chromium CPU ms/frame",
+            "ws frames sent")
     lines = [" | ".join(head), " | ".join("---" for _ in head)]
     for r in res["rows"]:
         lines.append(" | ".join([r["speed"], f"{r['length_s']:.2f}", f"{r['expected_s']:g}",
@@ -234,6 +237,7 @@ def format_report(res: dict[str, Any]) -> str:
                                  f"{r.get('raf_per_s', float('nan')):.1f}",
                                  f"{r['max_gap_ms']:.0f}",
                                  f"{r['js_ms_per_frame']:.1f}",
+                                 f"{r.get('paint_ms_per_frame', float('nan')):.1f}",
                                  f"{r.get('renderer_cpu_ms_per_frame', float('nan')):.1f}",
                                  f"{r.get('chromium_cpu_ms_per_frame', float('nan')):.1f}",
                                  str(r["ws_frames_sent"])]))

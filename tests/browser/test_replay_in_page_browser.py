@@ -8,7 +8,8 @@ cursors; the server then rests on the same record. A scrub's release does the sa
 
 What the frame rate relies on: a frame at the record the page already shows changes no
 source (no repaint); a frame repaints the agents' overlay canvas only (the agents are drawn
-there), not its axes and grids; and a frame writes no renderer's position stylesheet with
+there), not its axes and grids; every frame drawn is painted before the next is drawn (none
+is replaced unseen); and a frame writes no renderer's position stylesheet with
 the same text (Bokeh rewrites it on every paint: the page then recomputes its styles at the
 paint's next CSS read; the page's PaintPatch, app/components/js/paint_patch.js, skips such a
 write), while a resized figure's stylesheets still follow it."""
@@ -170,6 +171,22 @@ JS_COUNT_LAYERS = """() => {
   }
   return true;
 }"""
+#: Counts the changes of the agents' points and, of them, those replaced by the next change
+#: before the agents' figure painted them (`unpainted`: a frame drawn and never shown).
+JS_COUNT_UNPAINTED = """() => {
+  const doc = Bokeh.documents[0];
+  const v = Bokeh.index.find_one(doc.get_model_by_name('agents_figure'));
+  const w = window.__shown = {changes: 0, unpainted: 0, paints: 0, pending: false};
+  const paint = v._paint_overlays;
+  v._paint_overlays = function (...a) { w.paints += 1; w.pending = false;
+                                        return paint.apply(this, a); };
+  doc.get_model_by_name('agent_points').change.connect(() => {
+    if (w.pending) { w.unpainted += 1; }
+    w.changes += 1;
+    w.pending = true;
+  });
+  return true;
+}"""
 JS_STYLES = """() => ({same: window.__styles.same, changed: window.__styles.changed,
                      texts: window.__styles.els.map((e) => e.textContent)})"""
 
@@ -183,6 +200,7 @@ def test_a_frame_repaints_the_overlay_only_and_rewrites_no_unchanged_stylesheet(
     page.wait_for_timeout(500)
     assert page.evaluate(JS_WATCH_STYLES) > 0
     page.evaluate(JS_COUNT_LAYERS)
+    page.evaluate(JS_COUNT_UNPAINTED)
     before = page.evaluate(JS_STYLES)
     page.locator(".agents-player button.play").click()
     page.wait_for_timeout(1500)
@@ -195,6 +213,10 @@ def test_a_frame_repaints_the_overlay_only_and_rewrites_no_unchanged_stylesheet(
     # the moving agents are on the overlay canvas: the axes and grids were not repainted
     layers = page.evaluate("() => Object.assign({}, window.__layers)")
     assert layers["overlays"] > 5 and layers["primary"] == 0, layers
+    # every frame drawn was painted before the next one was drawn (Bokeh's paint throttle
+    # alone let every other frame be replaced unseen)
+    shown = page.evaluate("() => Object.assign({}, window.__shown)")
+    assert shown["changes"] > 5 and shown["unpainted"] == 0, shown
     # a narrower page: the renderers' stylesheets follow the figure's new size
     size = page.viewport_size
     page.set_viewport_size({"width": size["width"] - 300, "height": size["height"]})

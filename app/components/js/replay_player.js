@@ -4,6 +4,10 @@
 // pause, a step button, a scrub's release or the end sets `model.value` (one message).
 
 const TRAIL = 40;  // records behind the point, as app.render.plots.agent_snapshot draws them
+// while playing, the graph's node colours are redrawn at most every GRAPH_EVERY frames: a
+// colour change repaints the whole graph (its edges, nodes and labels), the costliest paint
+// of a frame; a stop draws the exact colours of the record it rests on
+const GRAPH_EVERY = 2;
 
 export function render({ model, view }) {
   const style = document.createElement('style');
@@ -84,7 +88,7 @@ export function render({ model, view }) {
   // The time cursors, each with its figure's element: while playing, only the cursors of
   // figures on screen move (each moved cursor repaints its figure's overlay canvas), and a
   // figure scrolled into view gets its cursor at once; a stop moves them all.
-  let cursorList = null;  // [[span, element], ...], found again after a stop
+  let cursorList = null;  // [[span, element, figure view], ...], found again after a stop
   const onScreen = new WeakMap();
   const observer = typeof IntersectionObserver === 'undefined' ? null
     : new IntersectionObserver((entries) => {
@@ -103,7 +107,7 @@ export function render({ model, view }) {
         const v = window.Bokeh && window.Bokeh.index ? window.Bokeh.index.find_one(m) : null;
         const el = v != null ? v.el : null;
         if (el != null && observer != null) { observer.observe(el); }
-        cursorList.push([span, el]);
+        cursorList.push([span, el, v]);
       }
     }
     return cursorList;
@@ -117,6 +121,42 @@ export function render({ model, view }) {
       }
     }
   }
+  // Bokeh paints a changed figure through a throttle (at most once per 1/60 s, in the
+  // animation frame after the request): a frame drawn in one animation frame was painted in
+  // the next, and the next frame's request then found the throttle closed, so a figure was
+  // painted every other frame. While playing, the player paints the figures it drives at
+  // the end of the frame that changed them, once each.
+  const held = new Map();  // a figure's PlotView -> its own throttled_paint
+  const dirty = new Set();
+  const holdPaint = (v) => {
+    if (v == null || held.has(v) || typeof v.throttled_paint !== 'function'
+        || typeof v.repaint !== 'function') { return; }
+    held.set(v, v.throttled_paint);
+    v.throttled_paint = () => { dirty.add(v); return Promise.resolve(); };
+  };
+  // a figure whose overlay only changed (the agents, a time cursor) cannot have changed its
+  // layout: it is painted without the layout check (which measures every axis's tick labels)
+  const overlayOnly = (v) => !v._invalidate_all && v._invalidated_painters instanceof Set
+    && Array.from(v._invalidated_painters).every((r) => r.model.level === 'overlay');
+  const flushPaints = () => {
+    for (const v of dirty) {
+      if (v.is_destroyed) { continue; }
+      if (typeof v.paint === 'function' && overlayOnly(v)) { v.paint(); } else { v.repaint(); }
+    }
+    dirty.clear();
+  };
+  const releasePaints = () => {
+    for (const [v, own] of held) { v.throttled_paint = own; }
+    held.clear();
+    flushPaints();
+  };
+  const viewOf = (m) => (m != null && window.Bokeh && window.Bokeh.index
+    ? window.Bokeh.index.find_one(m) : null);
+  const holdPaints = () => {
+    holdPaint(viewOf(named('agents_figure')));
+    holdPaint(viewOf(named('network_figure')));
+    for (const [, , v] of cursors()) { holdPaint(v); }
+  };
   const legendOf = (fig) => (fig == null ? null
     : fig.center.find((m) => m.constructor.__name__ === 'Legend') || null);
 
@@ -224,7 +264,11 @@ export function render({ model, view }) {
     const text = `t = ${fmt(tr)} of ${fmt(t[R - 1])}`;
     if (title.textContent !== text) { title.textContent = text; }
     const key = `${r} ${0 < r && r < R - 1} ${px.length}`;
-    if (key !== drawn.nodes && drawNodes(r, 0 < r && r < R - 1)) { drawn.nodes = key; }
+    const graphDue = !playing || ticks - graphTick >= GRAPH_EVERY;
+    if (key !== drawn.nodes && graphDue && drawNodes(r, 0 < r && r < R - 1)) {
+      drawn.nodes = key;
+      graphTick = ticks;
+    }
     if (scrub.value !== String(r)) { scrub.value = String(r); }
     return true;
   }
@@ -233,6 +277,7 @@ export function render({ model, view }) {
   let playing = 0;  // +1 forwards, -1 backwards, 0 stopped
   let pos = model.value;  // the record (fractional while playing) the page shows
   let p0 = 0, t0 = 0, raf = null;
+  let ticks = 0, graphTick = -GRAPH_EVERY;  // frames played, and the last that drew the graph
   const stats = window.replayStats = window.replayStats || {};
   const perMs = () => model.end / Math.max(1e-9, model.seconds) / 1000;
   const mark = () => {
@@ -250,9 +295,13 @@ export function render({ model, view }) {
       return;
     }
     pos = p;
+    ticks += 1;
     const d0 = performance.now();
     if (drawAt(p)) { stats.frames += 1; }
-    stats.draw_ms += performance.now() - d0;
+    const d1 = performance.now();
+    flushPaints();
+    stats.draw_ms += d1 - d0;
+    stats.paint_ms += performance.now() - d1;
     if (stats.last != null) { stats.max_gap_ms = Math.max(stats.max_gap_ms, now - stats.last); }
     stats.last = now;
     raf = requestAnimationFrame(tick);
@@ -284,13 +333,15 @@ export function render({ model, view }) {
     t0 = performance.now();
     Object.assign(stats, { started: t0, from: pos, direction, seconds: model.seconds,
                            end: model.end, frames: 0, ended: null, last: null,
-                           draw_ms: 0, max_gap_ms: 0 });
+                           draw_ms: 0, paint_ms: 0, max_gap_ms: 0 });
     mark();
     holdLegend();
+    holdPaints();
     raf = requestAnimationFrame(tick);
   }
 
   function settle(r) {  // stop on record r and tell the server (one message)
+    releasePaints();
     releaseLegend();
     cursorList = null;
     pos = Math.max(0, Math.min(model.end, r));
@@ -305,7 +356,8 @@ export function render({ model, view }) {
     settle(Math.round(pos));
   }
 
-  const go = (r) => { if (playing) { cancelAnimationFrame(raf); playing = 0; mark(); } settle(r); };
+  const halt = () => { cancelAnimationFrame(raf); playing = 0; mark(); releasePaints(); };
+  const go = (r) => { if (playing) { halt(); } settle(r); };
   buttons.play.addEventListener('click', () => play(1));
   buttons.reverse.addEventListener('click', () => play(-1));
   buttons.pause.addEventListener('click', () => { if (playing) { stop(); } });
@@ -314,7 +366,7 @@ export function render({ model, view }) {
   buttons.previous.addEventListener('click', () => go(Math.round(pos) - 1));
   buttons.next.addEventListener('click', () => go(Math.round(pos) + 1));
   scrub.addEventListener('input', () => {  // drawn in the page while the thumb moves
-    if (playing) { cancelAnimationFrame(raf); playing = 0; mark(); }
+    if (playing) { halt(); }
     pos = Number(scrub.value);
     drawAt(pos);
   });
@@ -336,6 +388,7 @@ export function render({ model, view }) {
     if (pos > model.end) { pos = model.end; if (playing) { rebase(); } }
   });
   model.on('label', () => { if (!playing) { title.textContent = model.label; } });
+  model.on('remove', () => { if (playing) { halt(); } });
   scrub.max = String(model.end);
   scrub.value = String(model.value);
   title.textContent = model.label;
