@@ -5,7 +5,8 @@ scenario (T = 10): one whole replay at each speed, timed by the page's own clock
 (``window.replayStats``, performance.now() at Play and at the end); the frames painted per
 second (the agents' figure's own paints, counted on its PlotView, beside the browser's
 requestAnimationFrame frames), the frames the player drew, the longest gap between two
-frames, its JavaScript time per frame, the main thread's long tasks, the websocket frames
+frames, its JavaScript time per frame (drawing, and the figures' paints it makes at the end
+of a frame), the main thread's long tasks, the websocket frames
 the page sent while it played (a Bokeh message is 3 frames), and Chromium's CPU time per
 painted frame (/proc, through psutil). Targets: 1× in 15 ± 1 s, ≥ 30 painted frames a
 second, no message per frame.
