@@ -5,7 +5,8 @@ scenario (T = 10): one whole replay at each speed, timed by the page's own clock
 (``window.replayStats``, performance.now() at Play and at the end); the frames painted per
 second (the agents' figure's own paints, counted on its PlotView, beside the browser's
 requestAnimationFrame frames), the frames the player drew, the longest gap between two
-frames, its JavaScript time per frame, the main thread's long tasks, the websocket frames
+frames, its JavaScript time per frame (drawing, and the figures' paints it makes at the end
+of a frame), the main thread's long tasks, the websocket frames
 the page sent while it played (a Bokeh message is 3 frames), and Chromium's CPU time per
 painted frame (/proc, through psutil). Targets: 1× in 15 ± 1 s, ≥ 30 painted frames a
 second, no message per frame.
@@ -137,6 +138,8 @@ def _replays(url: str, quick: bool) -> list[dict[str, Any]]:
                              "long_tasks_ms_per_s": counts["long_ms"] / length,
                              "max_gap_ms": stats["max_gap_ms"],
                              "js_ms_per_frame": stats["draw_ms"] / max(1, stats["frames"]),
+                             "paint_ms_per_frame":
+                                 stats.get("paint_ms", 0.0) / max(1, stats["frames"]),
                              "ws_frames_sent": stats["sent"],
                              "renderer_cpu_ms_per_frame":
                                  1e3 * (cpu1["renderer"] - cpu0["renderer"]) / frames,
@@ -225,7 +228,8 @@ def format_report(res: dict[str, Any]) -> str:
         return f"replay skipped: {res['skipped']}"
     head = ("speed", "length s", "expected s", "records", "frames drawn", "painted frames/s",
             "rAF frames/s", "max gap ms",
-            "JS ms/frame", "renderer CPU ms/frame", "Chromium CPU ms/frame", "ws frames sent")
+            "JS ms/frame", "paint ms/frame", "renderer CPU ms/frame", "Chromium CPU ms/frame",
+            "ws frames sent")
     lines = [" | ".join(head), " | ".join("---" for _ in head)]
     for r in res["rows"]:
         lines.append(" | ".join([r["speed"], f"{r['length_s']:.2f}", f"{r['expected_s']:g}",
@@ -234,6 +238,7 @@ def format_report(res: dict[str, Any]) -> str:
                                  f"{r.get('raf_per_s', float('nan')):.1f}",
                                  f"{r['max_gap_ms']:.0f}",
                                  f"{r['js_ms_per_frame']:.1f}",
+                                 f"{r.get('paint_ms_per_frame', float('nan')):.1f}",
                                  f"{r.get('renderer_cpu_ms_per_frame', float('nan')):.1f}",
                                  f"{r.get('chromium_cpu_ms_per_frame', float('nan')):.1f}",
                                  str(r["ws_frames_sent"])]))
