@@ -9,16 +9,18 @@ log = logging.getLogger(__name__)
 
 def on_server_loaded(server_context) -> None:
     """Install the security headers and the websocket Origin rule, the event-loop lag monitor,
-    and start compiling (or loading from the numba cache) every kernel variant the pages use.
+    one model-graph walk per browser event (``app/server/one_walk.py``), and start compiling
+    (or loading from the numba cache) every kernel variant the pages use.
 
     The warm-up runs on a background thread (``app.state.jobs.KERNELS``): the server answers at
     once, and a run that arrives before the kernels are ready waits for them, saying so in
     the page. ``make run`` runs ``python -m engine warm`` first, so that this only loads."""
-    from app.server import lag_monitor
+    from app.server import lag_monitor, one_walk
     from app.server.serving import install
     from app.state.jobs import KERNELS
 
     install()
+    one_walk.install()  # one walk of a page's model graph per browser event
     if server_context is not None:  # served: this runs on the server's event loop
         lag_monitor.install()
         # the page's modules, before the server listens: the first page would import them on

@@ -58,6 +58,13 @@ JS_PANE_TEXT = """(e) => {
     .filter((c) => !['STYLE', 'LINK'].includes(c.tagName))
     .map((c) => c.innerText).join('\\n');
 }"""
+#: Milliseconds from the navigation's start to the end of the page's HTML response.
+JS_HTML_END = """() => {
+  const [nav] = performance.getEntriesByType('navigation');
+  return nav ? nav.responseEnd : null;
+}"""
+#: Whether the page's Bokeh document is in the browser (booted, pulled, its roots built).
+JS_DOC = "() => !!(window.Bokeh && Bokeh.documents.length && Bokeh.documents[0].roots().length)"
 STALL = re.compile(r"event loop stalled for (\d+) ms")
 STATUS = ", ".join(f"span.status-{k}" for k in ("running", "done", "failed", "stopped", "invalid"))
 TIMEOUT_S = 600.0
@@ -109,12 +116,27 @@ def _status(page) -> tuple[str, str]:
         return "", ""
 
 
-def _first_result(page, url: str, timeout: float = TIMEOUT_S) -> float | None:
+def _first_result(page, url: str, timeout: float = TIMEOUT_S,
+                  parts: dict | None = None) -> float | None:
+    """Seconds from ``goto`` to the first plotted result; ``parts`` gets where they went:
+    the page's HTML (its response's end), the document in the browser (Bokeh booted and the
+    websocket's pull done), the first status of a finished run, the first result drawn."""
     t0 = time.perf_counter()
     page.goto(url, timeout=timeout * 1000)
+    if parts is not None:
+        try:
+            parts["html_s"] = page.evaluate(JS_HTML_END) / 1e3
+        except Exception:
+            pass
+        parts["goto_s"] = time.perf_counter() - t0
     while time.perf_counter() - t0 < timeout:
         try:
+            if parts is not None and "document_s" not in parts and page.evaluate(JS_DOC):
+                parts["document_s"] = time.perf_counter() - t0
             if page.evaluate(JS_COLUMN, ["gain_mean", "xs"]):
+                if parts is not None:
+                    parts["drawn_s"] = time.perf_counter() - t0
+                    parts["status"] = _status(page)[1][:80]
                 return time.perf_counter() - t0
         except Exception:
             pass
@@ -140,9 +162,10 @@ def _settled(page, before: str, timeout: float) -> tuple[float | None, str]:
     return None, _status(page)[1]
 
 
-def _presets(page, keys: list[str], log) -> list[dict[str, Any]]:
+def _presets(page, keys: list[str], log, mark) -> list[dict[str, Any]]:
     rows = []
     for key in keys:
+        mark(f"preset {key}")
         before = _status(page)[1]
         t0 = time.perf_counter()
         try:
@@ -156,13 +179,15 @@ def _presets(page, keys: list[str], log) -> list[dict[str, Any]]:
     return rows
 
 
-def _story(browser, base: str, log) -> dict[str, Any]:
+def _story(browser, base: str, log, mark) -> dict[str, Any]:
+    mark("story: open")
     page = browser.new_page(viewport={"width": 1400, "height": 900})
     out: dict[str, Any] = {}
     try:
         out["first_result_s"] = _first_result(page, base + "?story=network_matters", 180)
         steps, seconds = 0, []
-        for _ in range(8):
+        for step in range(8):
+            mark(f"story: step {step + 1}")
             act = page.locator(".story-act button")
             if act.count() and act.first.is_visible() and act.first.is_enabled():
                 before = _status(page)[1]
@@ -214,17 +239,23 @@ def _sweep(page, log) -> dict[str, Any]:
     return out
 
 
-def _stalls(log_path: Path) -> dict[str, Any]:
-    """The stalls the server's lag monitor logged: all of them, and those computing on the
-    loop (a compile, a simulation, our code) apart from Bokeh/Panel's document work."""
+def _stalls(log_path: Path, phases=()) -> dict[str, Any]:
+    """The stalls the server's lag monitor logged: all of them, those computing on the loop
+    (a compile, a simulation, our code) apart from Bokeh/Panel's document work, and per kind
+    of work (``benchmarks/stall_kinds.py``)."""
     from app.server.lag_monitor import computing, parse_log
 
-    stalls = parse_log(log_path.read_text(errors="replace"))
+    from .stall_kinds import read_stalls, summary
+
+    text = log_path.read_text(errors="replace")
+    stalls = parse_log(text)
     busy = [t for t, stack in stalls if computing(stack)]
     return {"stalls_over_250ms": len(stalls),
             "worst_stall_ms": round(1e3 * max(t for t, _ in stalls)) if stalls else None,
+            "stalls_sum_ms": round(1e3 * sum(t for t, _ in stalls)),
             "computing_stalls": len(busy),
-            "worst_computing_stall_ms": round(1e3 * max(busy)) if busy else None}
+            "worst_computing_stall_ms": round(1e3 * max(busy)) if busy else None,
+            "stall_kinds": summary(read_stalls(text), phases)}
 
 
 def _session(clone: Path, label: str, scripted: bool, log, out_dir: Path) -> dict[str, Any]:
@@ -234,6 +265,12 @@ def _session(clone: Path, label: str, scripted: bool, log, out_dir: Path) -> dic
     url = f"http://127.0.0.1:{port}/app"
     log_path = out_dir / f"server-{label}.log"
     res: dict[str, Any] = {}
+    phases: list[tuple[float, str]] = []
+
+    def mark(what: str) -> None:  # when each part of the script began (epoch s, as the log)
+        phases.append((time.time(), what))
+
+    mark("start")
     t0 = time.perf_counter()
     proc = _serve(clone, port, log_path)
     try:
@@ -245,20 +282,26 @@ def _session(clone: Path, label: str, scripted: bool, log, out_dir: Path) -> dic
             browser = p.chromium.launch(executable_path="/usr/bin/chromium",
                                         args=["--headless", "--no-sandbox", "--disable-gpu"])
             page = browser.new_page(viewport={"width": 1400, "height": 900})
-            res["first_result_s"] = _first_result(page, url)
+            mark("first page")
+            res["first_result_parts"] = parts = {}
+            res["first_result_s"] = _first_result(page, url, parts=parts)
             log(f"  {label}: HTTP 200 {res['http_200_s']:.1f} s, first result "
                 f"{res['first_result_s']} s")
             if scripted:
                 keys = _preset_keys(clone)
                 _settled(page, "", 120)
                 # the page opens on the first preset: it comes last, so every click changes it
-                res["presets"] = _presets(page, keys[1:] + keys[:1], log)
-                res["story"] = _story(browser, url, log)
+                res["presets"] = _presets(page, keys[1:] + keys[:1], log, mark)
+                res["story"] = _story(browser, url, log, mark)
+                mark("sweep")
                 res["sweep"] = _sweep(page, log)
             browser.close()
     finally:
         _stop(proc)
-        res.update(_stalls(log_path))
+        mark("stopped")
+        res["phases"] = phases
+        (out_dir / f"phases-{label}.json").write_text(json.dumps(phases))
+        res.update(_stalls(log_path, phases))
     return res
 
 
@@ -270,9 +313,11 @@ def _preset_keys(clone: Path) -> list[str]:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def firstpage(quick: bool, log, reuse: Path | None = None) -> dict[str, Any]:
+def firstpage(quick: bool, log, reuse: Path | None = None,
+              keep: Path | None = None) -> dict[str, Any]:
     """The section; ``reuse`` (a checkout whose numba cache is already filled) skips the clone
-    and its cold warm-up and measures the scripted session there."""
+    and its cold warm-up and measures the scripted session there; ``keep`` (a directory, or
+    ``$FIRSTPAGE_LOGS``) keeps the servers' logs and the script's phases."""
     work = Path(tempfile.mkdtemp(prefix="firstpage-bench-"))
     clone = reuse if reuse is not None else work / "clone"
     res: dict[str, Any] = {"command": "python -m benchmarks --only firstpage",
@@ -300,10 +345,12 @@ def firstpage(quick: bool, log, reuse: Path | None = None) -> dict[str, Any]:
         res["second_start"] = _session(clone, "second", False, log, work)
     finally:
         res["load_at_end"] = os.getloadavg()  # these figures are only as quiet as the machine
-        keep = os.environ.get("FIRSTPAGE_LOGS")  # where to keep the servers' logs
+        keep = keep or (Path(os.environ["FIRSTPAGE_LOGS"]) if os.environ.get("FIRSTPAGE_LOGS")
+                        else None)
         if keep:
-            for log_file in work.glob("server-*.log"):
-                shutil.copy(log_file, Path(keep) / log_file.name)
+            keep.mkdir(parents=True, exist_ok=True)
+            for kept in [*work.glob("server-*.log"), *work.glob("phases-*.json")]:
+                shutil.copy(kept, keep / kept.name)
         shutil.rmtree(work, ignore_errors=True)
     return res
 
@@ -338,11 +385,27 @@ def firstpage_report(res: dict[str, Any]) -> str:
                  f"{f(second.get('http_200_s'))} s, first result "
                  f"{f(second.get('first_result_s'))} s, worst stall "
                  f"{second.get('worst_stall_ms') or 'none over 250'} ms")
+    for label, start in (("first", first), ("second", second)):
+        parts = start.get("first_result_parts") or {}
+        if parts:
+            lines.append(f"{label} start, page open to first result: HTML "
+                         f"{f(parts.get('html_s'))} s, goto returned {f(parts.get('goto_s'))} s, "
+                         f"document in the browser {f(parts.get('document_s'))} s, first result "
+                         f"drawn {f(parts.get('drawn_s'))} s")
+    kinds = first.get("stall_kinds") or {}
+    if kinds:
+        lines.append(f"stalls by kind (scripted session; sum {first.get('stalls_sum_ms')} ms):")
+        for kind, k in kinds.items():
+            lines.append(f"  {kind}: {k['n']}, worst {k['worst_ms']} ms, sum {k['total_ms']} ms"
+                         f" (worst in {k['worst_phase']}, via {k['worst_ours']})")
     return "\n".join(lines)
 
 
 if __name__ == "__main__":
-    reuse = Path(sys.argv[sys.argv.index("--reuse") + 1]) if "--reuse" in sys.argv else None
-    result = firstpage("--quick" in sys.argv, lambda msg: print(msg, flush=True), reuse)
+    def _arg(name: str) -> Path | None:
+        return Path(sys.argv[sys.argv.index(name) + 1]) if name in sys.argv else None
+
+    result = firstpage("--quick" in sys.argv, lambda msg: print(msg, flush=True),
+                       _arg("--reuse"), _arg("--keep"))
     print(json.dumps(result, indent=1, default=str))
     print(firstpage_report(result))

@@ -38,6 +38,7 @@ from app.components.sweep_tab import SweepTab
 from app.components.theorem_panel import TheoremPanel
 from app.components.widgets import CSS, callback
 from app.render.figures import TimeFigures
+from app.server.one_walk import one_walk
 from app.server.serving import LIMITS, gate
 from app.server.sharing import QUERY_KEY, ShareError, query_value
 from app.state.jobs import describe_error
@@ -70,7 +71,7 @@ def _session_schedule():
 
     def schedule(fn):
         def callback():
-            with set_curdoc(doc), pn.io.hold(doc):
+            with set_curdoc(doc), one_walk(doc):
                 fn()
         doc.add_next_tick_callback(callback)
 
@@ -271,7 +272,7 @@ class Dashboard:
         sid = self._session_id
 
         def tell() -> None:  # on a document tick: Panel defers a periodic callback's edits
-            with set_curdoc(doc), pn.io.hold(doc):
+            with set_curdoc(doc), one_walk(doc):
                 self.state.notice = (
                     f"This page was idle for {LIMITS.idle_minutes:g} minutes, so the server "
                     "closed its connection to give its place to someone else. Reload the page "

@@ -19,6 +19,7 @@ from app.components.paint_patch import PaintPatch
 from app.components.widgets import alert, callback, html_pane, set_alert
 from app.render import plot_trust, plots
 from app.render.figures import TimeFigures, assign, hatched, set_renderer_visible
+from app.server.one_walk import one_walk
 from app.state.state import ExplorerState
 
 __all__ = ["ResultsPanel"]
@@ -38,7 +39,7 @@ def _after_this_tick():
 
     def later(fn) -> None:
         def run() -> None:
-            with set_curdoc(doc), pn.io.hold(doc):
+            with set_curdoc(doc), one_walk(doc):
                 fn()
         doc.add_next_tick_callback(run)
 

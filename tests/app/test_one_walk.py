@@ -1,0 +1,114 @@
+"""One browser event, one walk of the page's model graph (app/server/one_walk.py, issue 22).
+
+A served page (app/main.py in a session's document, as ``panel serve app`` builds it) gets a
+preset's click through Panel's own handler of a button's event: Bokeh must walk the document's
+model graph (``doc.models.recompute``) once for it, not once per changed property, and every
+change must still reach the browser, serialised after that walk.
+"""
+
+from __future__ import annotations
+
+import threading
+import weakref
+
+import pytest
+from bokeh.application import Application
+from bokeh.application.handlers.directory import DirectoryHandler
+from bokeh.document import Document
+from bokeh.events import ButtonClick
+from bokeh.models import Column, Div
+from bokeh.server.contexts import BokehSessionContext
+from panel.io.state import set_curdoc, state
+
+import app.components.dashboard as dashboard_module
+from app.server import one_walk
+from app.server.resources import ASSETS
+from app.server.serving import gate
+
+
+class _Request:
+    arguments: dict = {}
+    headers: dict = {}
+    cookies: dict = {}
+    remote_ip = "127.0.0.1"
+    protocol, host, uri, path = "http", "127.0.0.1", "/app", "/app"
+
+
+@pytest.fixture
+def page(monkeypatch):
+    """(dashboard, doc): one served page, built as app/main.py builds it."""
+    built = []
+    real = dashboard_module.create_app
+
+    def recording(*args, **kwargs):
+        template = real(*args, **kwargs)
+        built.append(template.dashboard)
+        return template
+
+    monkeypatch.setattr(dashboard_module, "create_app", recording)
+    one_walk.install()
+    doc = Document()
+    context = BokehSessionContext("one-walk", None, doc)
+    context._request = _Request()
+    doc._session_context = weakref.ref(context)
+    gate.session_created("one-walk", "127.0.0.1")
+    with set_curdoc(doc):
+        Application(DirectoryHandler(filename=str(ASSETS.parent / "app"))).initialize_document(doc)
+    yield built[-1], doc
+    for d in built:
+        d.state.close()
+    gate.release("one-walk")
+
+
+def _count_walks(doc, monkeypatch) -> list:
+    walks = []
+    real = doc.models.recompute
+
+    def counting():
+        walks.append(1)
+        return real()
+
+    monkeypatch.setattr(doc.models, "recompute", counting)
+    return walks
+
+
+def _click(button, doc) -> None:
+    model = next(m for m, _parent in button._models.values() if m.document is doc)
+    with set_curdoc(doc):
+        button._process_bokeh_event(doc, ButtonClick(model))
+
+
+def test_a_preset_click_walks_the_model_graph_once(page, monkeypatch):
+    dash, doc = page
+    assert one_walk.installed()
+    key = "paper_undirected"
+    assert dash.state.preset_key != key
+    button = next(b for b in dash.controls.preset_buttons if f"preset-{key}" in b.css_classes)
+    sent = []
+    doc.on_change(sent.append)
+    walks = _count_walks(doc, monkeypatch)
+    _click(button, doc)
+    assert dash.state.preset_key == key  # the click was handled
+    assert sent, "the click's changes never left the document"
+    assert len(walks) == 1
+
+
+def test_the_changes_leave_after_the_walk(monkeypatch):
+    """Frozen, a new model is attached to the document only by the walk at the end (a change
+    set on it before has no event of its own): the change that adds it must be sent after the
+    walk, when the new model is the document's and is serialised whole, as it is then."""
+    doc = Document()
+    root = Column(children=[])
+    doc.add_root(root)
+    doc._session_context = weakref.ref(BokehSessionContext("one-walk-2", None, doc))
+    monkeypatch.setitem(state._connected, doc, True)  # a browser is connected
+    monkeypatch.setitem(state._thread_id_, doc, threading.get_ident())  # served on this thread
+    sent = []
+    doc.on_change(lambda event: sent.append((event, doc.models.get_by_id(div.id))))
+    with set_curdoc(doc), one_walk.one_walk(doc):
+        div = Div(text="old")
+        root.children = [div]
+        div.text = "new"
+        assert sent == []  # held until the update is over
+    [(event, known)] = [(e, k) for e, k in sent if getattr(e, "attr", None) == "children"]
+    assert known is div  # the walk was done when the change went out
