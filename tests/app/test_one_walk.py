@@ -112,3 +112,18 @@ def test_the_changes_leave_after_the_walk(monkeypatch):
         assert sent == []  # held until the update is over
     [(event, known)] = [(e, k) for e, k in sent if getattr(e, "attr", None) == "children"]
     assert known is div  # the walk was done when the change went out
+
+
+def test_a_change_delivered_on_the_next_tick_walks_the_graph_once(page, monkeypatch):
+    """The page's own next-tick callbacks (a run's results, a story's step, a sweep cell
+    loaded: ``Dashboard``'s schedule) are one walk each, as a browser event is."""
+    dash, doc = page
+    ticks = []
+    monkeypatch.setattr(doc, "add_next_tick_callback", ticks.append)
+    key = "paper_undirected"
+    dash._schedule(lambda: dash.controls._on_preset(key))
+    [tick] = ticks
+    walks = _count_walks(doc, monkeypatch)
+    tick()
+    assert dash.state.preset_key == key
+    assert len(walks) == 1
