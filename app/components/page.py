@@ -22,6 +22,7 @@ from concurrent.futures import ThreadPoolExecutor
 import panel as pn
 from bokeh.application.handlers.handler import Handler
 from bokeh.settings import settings
+from panel.io import server as panel_server
 from panel.io.resources import LOCAL_DIST
 from panel.io.state import set_curdoc
 
@@ -36,6 +37,8 @@ __all__ = ["BUILDS", "PrebuildHandler", "build_page", "install", "is_built", "us
 #: per-server registries are then touched by one thread besides the loop's.
 BUILDS = ThreadPoolExecutor(max_workers=1, thread_name_prefix="page-build")
 _BUILT = "_consensus_page_built"
+_CSS = "_consensus_css_dist_url"
+_PATCH_MODEL_CSS = panel_server.patch_model_css
 
 
 def use_local_panel_dist(doc) -> None:
@@ -87,6 +90,7 @@ def _build_off_loop(application, doc) -> None:
         prefix(doc)
     with set_curdoc(doc):
         build_page(doc)
+        _patch_css_here(doc)
         if settings.perform_document_validation():
             # Bokeh validates the document after app/main.py, on the loop (a walk of every
             # model's properties): done here instead, and that one call made a no-op
@@ -97,6 +101,26 @@ def _build_off_loop(application, doc) -> None:
 
 def _validated() -> None:
     """A prebuilt document's ``validate``: it was validated off the loop."""
+
+
+def _patch_css_here(doc) -> None:
+    """Panel's walk of every root for stylesheets to point at ``dist_url``, which it runs on
+    the loop when it renders the page's HTML: done here, and marked for :func:`_css_once`."""
+    dist_url = doc._template_variables.get("dist_url")
+    if dist_url is None:
+        return
+    for root in doc.roots:
+        _PATCH_MODEL_CSS(root, dist_url=dist_url)
+    setattr(doc, _CSS, dist_url)
+
+
+def _css_once(root, dist_url) -> None:
+    """``panel.io.server.patch_model_css``, a no-op for a root whose document was patched for
+    the same ``dist_url`` off the loop (:func:`_patch_css_here`)."""
+    doc = root.document
+    if doc is not None and getattr(doc, _CSS, None) == dist_url:
+        return
+    _PATCH_MODEL_CSS(root, dist_url=dist_url)
 
 
 class PrebuildHandler(Handler):
@@ -123,6 +147,8 @@ class PrebuildHandler(Handler):
 
 
 def install(application) -> None:
-    """Add :class:`PrebuildHandler` to ``application`` (a Bokeh Application), once."""
+    """Add :class:`PrebuildHandler` to ``application`` (a Bokeh Application), once, and skip
+    the stylesheet walk of a page's HTML for the pages it built (:func:`_css_once`)."""
     if not any(isinstance(h, PrebuildHandler) for h in application.handlers):
         application.add(PrebuildHandler(application))
+    panel_server.patch_model_css = _css_once

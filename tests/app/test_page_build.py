@@ -15,7 +15,10 @@ import pytest
 from bokeh.application import Application
 from bokeh.application.handlers.directory import DirectoryHandler
 from bokeh.document import Document
+from bokeh.models import ImportedStyleSheet
 from bokeh.server.contexts import BokehSessionContext
+from panel.io import server as panel_server
+from panel.io.resources import CDN_DIST
 from panel.io.state import set_curdoc
 
 import app.components.dashboard as dashboard_module
@@ -208,6 +211,19 @@ def test_a_served_page_is_built_off_the_event_loop_which_keeps_running(monkeypat
         assert cpu > 0.05
         during = sum(start < t < end for t in ticks)
         assert during >= 3, f"the loop ticked {during} times during a {end - start:.2f} s build"
+        # Panel's walk of the page's stylesheets for its HTML was done on the build's thread:
+        # every stylesheet names this server's dist, and the HTML's walk is skipped (only for
+        # that dist_url)
+        dist_url = doc._template_variables["dist_url"]
+        sheets = [m for m in doc.models if isinstance(m, ImportedStyleSheet)]
+        assert sheets and not [m.url for m in sheets if m.url.startswith(CDN_DIST)]
+        walked = []
+        monkeypatch.setattr(page, "_PATCH_MODEL_CSS", lambda root, dist_url: walked.append(1))
+        for root in doc.roots:
+            panel_server.patch_model_css(root, dist_url=dist_url)
+        assert walked == []
+        panel_server.patch_model_css(doc.roots[0], dist_url="elsewhere/")
+        assert walked == [1]
 
     finally:
         gc.unfreeze()
