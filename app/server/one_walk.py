@@ -1,14 +1,15 @@
 """One walk of a page's model graph per server callback, not one per change.
 
 Bokeh re-walks every model of a document (``doc.models.recompute``: the references of each of
-a page's thousands of models) after each change of a property that holds models: a pane's new
+a page's ~640 models) after each change of a property that holds models: a pane's new
 ``objects``, a widget's ``stylesheets``, a figure's renderers. One browser event (a preset's
-click) or one run result changes a dozen such properties, one after the other, in one callback
-on the event loop, so a page walked its graph a dozen times in a row (issue 22's longest
+click) or one run result changes several such properties, one after the other, in one callback
+on the event loop, so a page walked its graph up to 8 times in a row (issue 22's longest
 stalls). :func:`one_walk` runs one synchronous update with the document's events held and its
-model graph frozen: the graph is walked once when the update is over, and then the held
-changes go to the browser, serialised after that walk (a model added while frozen is attached
-to the document only by the walk: changes made to it before are in its full serialisation).
+model graph frozen: the graph is walked once when the update is over, and only if it changed
+(Bokeh's own freeze walks it at every end); then the held changes go to the browser,
+serialised after that walk (a model added while frozen is attached to the document only by
+the walk: changes made to it before are in its full serialisation).
 
 Nothing is held across callbacks or threads: what the update schedules (a next-tick callback,
 a run's result) waits only for the end of that update, not for another callback.
@@ -26,16 +27,64 @@ __all__ = ["install", "installed", "one_walk"]
 
 _LOCK = threading.Lock()
 _PATCHED = "_consensus_one_walk"
+#: Set on a document's model manager when its graph was invalidated (see :func:`_frozen`).
+_INVALIDATED = "_consensus_invalidated"
 
 
 @contextmanager
 def one_walk(doc):
     """Hold ``doc``'s events and freeze its model graph for one synchronous update: one walk of
-    the graph at the end, then the changes sent (the freeze ends inside the hold)."""
+    the graph at the end if the update changed it, then the changes sent (the freeze ends
+    inside the hold)."""
     import panel as pn
 
-    with pn.io.hold(doc), doc.models.freeze():
+    with pn.io.hold(doc), _frozen(doc.models):
         yield
+
+
+@contextmanager
+def _frozen(models):
+    """``models.freeze()``, whose end walks the graph only if it was invalidated meanwhile:
+    Bokeh's walks it at every end, and most updates (a status line, a progress tick, a
+    source's data) change no model-valued property."""
+    _track_invalidations()
+    outer = getattr(models, _INVALIDATED, False)
+    setattr(models, _INVALIDATED, False)
+    models._push_freeze()
+    try:
+        yield
+    finally:
+        changed = getattr(models, _INVALIDATED, False)
+        setattr(models, _INVALIDATED, outer or changed)  # an enclosing freeze walks then
+        if changed:
+            models._pop_freeze()  # walks unless another freeze is still open
+        else:
+            models._freeze_count -= 1
+
+
+def _track_invalidations() -> None:
+    """Mark a document's model manager when its graph may have changed: invalidated (a change
+    of a property that holds models) or a nested freeze ended (Bokeh's ``add_root`` and
+    ``remove_root``, Panel's update of a model-valued property, each counting on that end to
+    walk the graph)."""
+    from bokeh.document.models import DocumentModelManager
+
+    with _LOCK:
+        for name in ("invalidate", "_pop_freeze"):
+            original = getattr(DocumentModelManager, name)
+            if getattr(original, _PATCHED, False):
+                continue
+            setattr(DocumentModelManager, name, _marking(original))
+
+
+def _marking(original):
+    @functools.wraps(original)
+    def method(self) -> None:
+        setattr(self, _INVALIDATED, True)
+        original(self)
+
+    setattr(method, _PATCHED, True)
+    return method
 
 
 def _served_on_its_thread(doc) -> bool:

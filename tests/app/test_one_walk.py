@@ -127,3 +127,44 @@ def test_a_change_delivered_on_the_next_tick_walks_the_graph_once(page, monkeypa
     tick()
     assert dash.state.preset_key == key
     assert len(walks) == 1
+
+
+def _served_doc(monkeypatch, sid):
+    doc = Document()
+    root = Column(children=[Div(text="a")])
+    doc.add_root(root)
+    doc._session_context = weakref.ref(BokehSessionContext(sid, None, doc))
+    monkeypatch.setitem(state._connected, doc, True)
+    monkeypatch.setitem(state._thread_id_, doc, threading.get_ident())
+    return doc, root
+
+
+def test_an_update_that_changes_no_model_valued_property_walks_nothing(monkeypatch):
+    """A status line, a progress tick, a source's data: no walk at all (Bokeh's own freeze
+    walks the graph at every end)."""
+    doc, root = _served_doc(monkeypatch, "one-walk-3")
+    walks = _count_walks(doc, monkeypatch)
+    with set_curdoc(doc), one_walk.one_walk(doc):
+        root.children[0].text = "b"
+        root.width = 300
+    assert walks == []
+    with set_curdoc(doc), one_walk.one_walk(doc):
+        root.children = [*root.children, Div(text="c")]
+        with one_walk.one_walk(doc):  # nested: the outermost walks
+            root.children = [*root.children, Div(text="d")]
+        assert walks == []
+    assert len(walks) == 1
+
+
+def test_a_root_added_or_removed_in_the_update_is_walked(monkeypatch):
+    """Bokeh adds and removes roots inside its own freeze, without invalidating: its end is
+    what walks the graph, so the end of that nested freeze must count as a change."""
+    doc, root = _served_doc(monkeypatch, "one-walk-4")
+    extra = Column(children=[Div(text="e")])
+    with set_curdoc(doc), one_walk.one_walk(doc):
+        doc.add_root(extra)
+    assert extra.children[0].document is doc
+    assert doc.models.get_by_id(extra.children[0].id) is extra.children[0]
+    with set_curdoc(doc), one_walk.one_walk(doc):
+        doc.remove_root(extra)
+    assert extra.document is None and doc.models.get_by_id(extra.id) is None
