@@ -1,10 +1,10 @@
 """One walk of a page's model graph per server callback, not one per change.
 
 Bokeh re-walks every model of a document (``doc.models.recompute``: the references of each of
-a page's ~640 models) after each change of a property that holds models: a pane's new
+a page's hundreds of models) after each change of a property that holds models: a pane's new
 ``objects``, a widget's ``stylesheets``, a figure's renderers. One browser event (a preset's
 click) or one run result changes several such properties, one after the other, in one callback
-on the event loop, so a page walked its graph up to 8 times in a row (issue 22's longest
+on the event loop, so a page walked its graph that many times in a row (issue 22's longest
 stalls). :func:`one_walk` runs one synchronous update with the document's events held and its
 model graph frozen: the graph is walked once when the update is over, and only if it changed
 (Bokeh's own freeze walks it at every end); then the held changes go to the browser,
