@@ -68,6 +68,8 @@ JS_DOC = "() => !!(window.Bokeh && Bokeh.documents.length && Bokeh.documents[0].
 STALL = re.compile(r"event loop stalled for (\d+) ms")
 STATUS = ", ".join(f"span.status-{k}" for k in ("running", "done", "failed", "stopped", "invalid"))
 TIMEOUT_S = 600.0
+#: Seconds a story step waits for a new final status (some steps change nothing that runs).
+STEP_WAIT_S = 20.0
 #: Status texts of a run that has not finished (or not started) yet.
 UNSETTLED = ("Not run yet", "Running", "Compiling", "Waiting")
 
@@ -192,13 +194,13 @@ def _story(browser, base: str, log, mark) -> dict[str, Any]:
             if act.count() and act.first.is_visible() and act.first.is_enabled():
                 before = _status(page)[1]
                 act.first.click(timeout=10000)
-                seconds.append(_settled(page, before, 60)[0])
+                seconds.append(_settled(page, before, STEP_WAIT_S)[0])
             nxt = page.locator(".story-next button")
             if nxt.count() == 0 or not nxt.first.is_enabled():
                 break
             before = _status(page)[1]
             nxt.first.click(timeout=10000)
-            seconds.append(_settled(page, before, 60)[0])
+            seconds.append(_settled(page, before, STEP_WAIT_S)[0])
             steps += 1
         out.update(steps=steps, step_results_s=seconds)
     except Exception as exc:
