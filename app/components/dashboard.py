@@ -11,6 +11,7 @@ background runners, whose results arrive through the document's next-tick queue.
 from __future__ import annotations
 
 import logging
+import threading
 
 import numpy as np
 import panel as pn
@@ -64,17 +65,43 @@ class OfflineFast(Fast):
 
 
 def _session_schedule():
-    """``doc.add_next_tick_callback`` for a served session, None elsewhere (direct calls)."""
+    """``schedule(fn)``: ``fn`` on the session's next tick, in one model-graph walk, once the
+    browser shows the page; None outside a served session (direct calls).
+
+    Before the browser has shown the page, Panel applies each change of its models in a
+    callback of its own on the loop, a walk of the page's model graph each, while the same
+    loop is serving that browser the page's scripts and its document. A run's results that
+    arrive then wait for the page, and all that waited are delivered in one callback; a page
+    whose browser never connects (a bare HTTP request) costs the loop nothing more.
+    """
     doc = pn.state.curdoc
     if doc is None or doc.session_context is None:
         return None
+    lock = threading.Lock()
+    waiting: list | None = []  # None once the page is shown
 
-    def schedule(fn):
+    def deliver(fns) -> None:
         def callback():
             with set_curdoc(doc), one_walk(doc):
-                fn()
+                for fn in fns:
+                    fn()
         doc.add_next_tick_callback(callback)
 
+    def schedule(fn) -> None:
+        with lock:
+            if waiting is not None:
+                waiting.append(fn)
+                return
+        deliver([fn])
+
+    def shown() -> None:
+        nonlocal waiting
+        with lock:
+            fns, waiting = waiting or [], None
+        if fns:
+            deliver(fns)
+
+    pn.state.onload(shown)
     return schedule
 
 

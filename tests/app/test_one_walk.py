@@ -120,13 +120,40 @@ def test_a_change_delivered_on_the_next_tick_walks_the_graph_once(page, monkeypa
     dash, doc = page
     ticks = []
     monkeypatch.setattr(doc, "add_next_tick_callback", ticks.append)
+    state._on_load(doc)  # the browser shows the page (the runs' first deliveries go out)
+    before = len(ticks)
     key = "paper_undirected"
     dash._schedule(lambda: dash.controls._on_preset(key))
-    [tick] = ticks
+    assert len(ticks) == before + 1
+    tick = ticks[-1]
     walks = _count_walks(doc, monkeypatch)
     tick()
     assert dash.state.preset_key == key
     assert len(walks) == 1
+
+
+def test_deliveries_wait_for_the_browser_to_show_the_page_then_come_in_one_callback(
+        page, monkeypatch):
+    """Before the browser shows the page Panel applies each model change in a callback of its
+    own (a walk each): what the runs deliver then waits, and comes in one callback after."""
+    dash, doc = page
+    ticks, ran = [], []
+    monkeypatch.setattr(doc, "add_next_tick_callback", ticks.append)
+    with set_curdoc(doc):
+        schedule = dashboard_module._session_schedule()  # the page's runs have their own
+    schedule(lambda: ran.append(1))
+    schedule(lambda: ran.append(2))
+    assert ran == []
+    state._on_load(doc)
+    per_tick = []
+    for tick in list(ticks):
+        had = len(ran)
+        tick()
+        per_tick.append(len(ran) - had)
+    assert ran == [1, 2] and sorted(per_tick)[-2:] in ([2], [0, 2])  # both in one callback
+    schedule(lambda: ran.append(3))  # shown: on the next tick
+    ticks[-1]()
+    assert ran == [1, 2, 3]
 
 
 def _served_doc(monkeypatch, sid):
