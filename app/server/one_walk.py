@@ -15,6 +15,12 @@ Nothing is held across callbacks or threads: what the update schedules (a next-t
 a run's result) waits only for the end of that update, not for another callback.
 :func:`install` makes Panel's handlers of the browser's events (a widget's changed value, a
 button's click) run in :func:`one_walk`; the app's own next-tick callbacks use it directly.
+
+Most of those walks had one cause: a text pane (HTML, Markdown, an alert) sends all its
+properties with each new text, ``stylesheets`` too, computed there from the default theme
+rather than the page's design: each pane's first new text replaced its style sheets (a walk,
+and the browser restyling the pane). :func:`install` also keeps a text pane's style sheets
+when only its text changes, so that a new text changes no model-valued property.
 """
 
 from __future__ import annotations
@@ -117,7 +123,9 @@ def installed() -> bool:
 
 
 def install() -> None:
-    """Run Panel's handlers of the browser's changes and events in :func:`one_walk` (once)."""
+    """Run Panel's handlers of the browser's changes and events in :func:`one_walk`, and keep a
+    text pane's equal style sheets (once)."""
+    from panel.pane.markup import HTMLBasePane
     from panel.reactive import Syncable
 
     with _LOCK:
@@ -125,3 +133,28 @@ def install() -> None:
             method = getattr(Syncable, name)
             if not getattr(method, _PATCHED, False):
                 setattr(Syncable, name, _walked_once(method))
+        if not getattr(HTMLBasePane._update, _PATCHED, False):
+            HTMLBasePane._update = _keeping_sheets(HTMLBasePane._update)
+
+
+def _keeping_sheets(update):
+    """``HTMLBasePane._update`` (a new text: every property sent again) less ``stylesheets``:
+    Panel keeps them in step with the pane's ``stylesheets`` and design by their own watchers,
+    and here it computes them from the pane's default theme, not the page's design."""
+    @functools.wraps(update)
+    def wrapper(self, ref, model):
+        get_properties = type(self)._get_properties
+
+        def properties(doc):
+            props = get_properties(self, doc)
+            props.pop("stylesheets", None)
+            return props
+
+        self._get_properties = properties  # this call's, on the instance
+        try:
+            return update(self, ref, model)
+        finally:
+            del self._get_properties
+
+    setattr(wrapper, _PATCHED, True)
+    return wrapper

@@ -21,6 +21,7 @@ from bokeh.server.contexts import BokehSessionContext
 from panel.io.state import set_curdoc, state
 
 import app.components.dashboard as dashboard_module
+from app.components.widgets import set_alert
 from app.server import one_walk
 from app.server.resources import ASSETS
 from app.server.serving import gate
@@ -195,3 +196,22 @@ def test_a_root_added_or_removed_in_the_update_is_walked(monkeypatch):
     with set_curdoc(doc), one_walk.one_walk(doc):
         doc.remove_root(extra)
     assert extra.document is None and doc.models.get_by_id(extra.id) is None
+
+
+def test_a_text_panes_new_text_changes_no_model_valued_property(page, monkeypatch):
+    """An alert's, an HTML or Markdown pane's new text: the text changes, its style sheets
+    stay the models they were (Panel sent them again, computed from the default theme), and
+    nothing needs a walk of the page's graph."""
+    dash, doc = page
+    monkeypatch.setitem(state._connected, doc, True)
+    panes = [dash.results.stale_alert, dash.results.errors_caption]
+    models = [next(m for m, _p in p._models.values() if m.document is doc) for p in panes]
+    sheets = [list(m.stylesheets) for m in models]
+    walks = _count_walks(doc, monkeypatch)
+    with set_curdoc(doc), one_walk.one_walk(doc):
+        set_alert(panes[0], "A new warning")
+        panes[1].object = "A new caption."
+    assert "A new warning" in models[0].text
+    assert "A new caption." in models[1].text
+    assert [list(m.stylesheets) for m in models] == sheets
+    assert walks == []
