@@ -9,13 +9,14 @@ log = logging.getLogger(__name__)
 
 def on_server_loaded(server_context) -> None:
     """Install the security headers and the websocket Origin rule, the event-loop lag monitor,
-    one model-graph walk per browser event (``app/server/one_walk.py``), and start compiling
+    one model-graph walk per browser event (``app/components/one_walk.py``), and start compiling
     (or loading from the numba cache) every kernel variant the pages use.
 
     The warm-up runs on a background thread (``app.state.jobs.KERNELS``): the server answers at
     once, and a run that arrives before the kernels are ready waits for them, saying so in
     the page. ``make run`` runs ``python -m engine warm`` first, so that this only loads."""
-    from app.server import lag_monitor, one_walk
+    from app.components import one_walk
+    from app.server import lag_monitor
     from app.server.serving import install
     from app.state.jobs import KERNELS
 

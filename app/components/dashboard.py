@@ -11,7 +11,6 @@ background runners, whose results arrive through the document's next-tick queue.
 from __future__ import annotations
 
 import logging
-import threading
 
 import numpy as np
 import panel as pn
@@ -24,6 +23,7 @@ from app.components.comparison_panel import ComparisonPanel
 from app.components.controls import Controls
 from app.components.export_panel import ExportPanel
 from app.components.graph_panel import GraphPanel
+from app.components.one_walk import one_walk
 from app.components.presenter import (
     PresenterToggle,
     presenter_figures,
@@ -39,7 +39,6 @@ from app.components.sweep_tab import SweepTab
 from app.components.theorem_panel import TheoremPanel
 from app.components.widgets import CSS, callback
 from app.render.figures import TimeFigures
-from app.server.one_walk import one_walk
 from app.server.serving import LIMITS, gate
 from app.server.sharing import QUERY_KEY, ShareError, query_value
 from app.state.jobs import describe_error
@@ -65,43 +64,17 @@ class OfflineFast(Fast):
 
 
 def _session_schedule():
-    """``schedule(fn)``: ``fn`` on the session's next tick, in one model-graph walk, once the
-    browser shows the page; None outside a served session (direct calls).
-
-    Before the browser has shown the page, Panel applies each change of its models in a
-    callback of its own on the loop, a walk of the page's model graph each, while the same
-    loop is serving that browser the page's scripts and its document. A run's results that
-    arrive then wait for the page, and all that waited are delivered in one callback; a page
-    whose browser never connects (a bare HTTP request) costs the loop nothing more.
-    """
+    """``doc.add_next_tick_callback`` for a served session, None elsewhere (direct calls)."""
     doc = pn.state.curdoc
     if doc is None or doc.session_context is None:
         return None
-    lock = threading.Lock()
-    waiting: list | None = []  # None once the page is shown
 
-    def deliver(fns) -> None:
+    def schedule(fn):
         def callback():
             with set_curdoc(doc), one_walk(doc):
-                for fn in fns:
-                    fn()
+                fn()
         doc.add_next_tick_callback(callback)
 
-    def schedule(fn) -> None:
-        with lock:
-            if waiting is not None:
-                waiting.append(fn)
-                return
-        deliver([fn])
-
-    def shown() -> None:
-        nonlocal waiting
-        with lock:
-            fns, waiting = waiting or [], None
-        if fns:
-            deliver(fns)
-
-    pn.state.onload(shown)
     return schedule
 
 

@@ -15,11 +15,11 @@ from panel.io.state import set_curdoc
 
 import engine
 from app.components.explain import explain
+from app.components.one_walk import one_walk
 from app.components.paint_patch import PaintPatch
 from app.components.widgets import alert, callback, html_pane, set_alert
 from app.render import plot_trust, plots
 from app.render.figures import TimeFigures, assign, hatched, set_renderer_visible
-from app.server.one_walk import one_walk
 from app.state.state import ExplorerState
 
 __all__ = ["ResultsPanel"]
@@ -57,6 +57,9 @@ class ResultsPanel(pn.viewable.Viewer):
         super().__init__(state=state, **params)
         self.figs = figs
         self.relative_column = pn.Column(sizing_mode="stretch_width", margin=0)
+        # the current scenario's figures with the page: built on the loop by its first result,
+        # they were new models and a walk of the page's graph before that result could show
+        self._ensure_relative(state.scenario.n_states)
         self.errors_caption = html_pane("", css_classes=["errors-caption"], margin=(0, 10))
         self.gains_pane = pn.pane.Bokeh(figs.gains, sizing_mode="stretch_width")
         self.errors_pane = pn.pane.Bokeh(figs.errors, sizing_mode="stretch_width")
@@ -158,11 +161,7 @@ class ResultsPanel(pn.viewable.Viewer):
             "n_diverged": [int(res.n_diverged)], "complete": [bool(res.complete)],
             "generation": [int(self.state.runs.runner.generation)]}
         figs.set_time_axis(float(res.t[-1]) if len(res.t) else sc.T)
-        n = sc.n_states
-        rebuilt = figs.ensure_components(n) or len(self.relative_column) != n
-        if rebuilt:
-            self.relative_column.objects = [pn.pane.Bokeh(f, sizing_mode="stretch_width")
-                                            for f, _s, _c in figs.relative]
+        rebuilt = self._ensure_relative(sc.n_states)
         # The recorded sample paths are complete in the first partial result of a run and the
         # same array in all later ones, and the coarse ensemble's are the full run's first
         # paths: equal by value, their four sources are neither recomputed nor sent.
@@ -198,6 +197,14 @@ class ResultsPanel(pn.viewable.Viewer):
             figs.errors_paths.text = paths_txt
         self._set_errors_caption()
         figs.fit_y_ranges()
+
+    def _ensure_relative(self, n: int) -> bool:
+        """One relative-state figure per state component, in the column; True if rebuilt."""
+        rebuilt = self.figs.ensure_components(n) or len(self.relative_column) != n
+        if rebuilt:
+            self.relative_column.objects = [pn.pane.Bokeh(f, sizing_mode="stretch_width")
+                                            for f, _s, _c in self.figs.relative]
+        return rebuilt
 
     def _guaranteed_delta(self, scenario) -> float | None:
         s = self.state

@@ -1,4 +1,4 @@
-"""One browser event, one walk of the page's model graph (app/server/one_walk.py, issue 22).
+"""One browser event, one walk of the page's model graph (app/components/one_walk.py, issue 22).
 
 A served page (app/main.py in a session's document, as ``panel serve app`` builds it) gets a
 preset's click through Panel's own handler of a button's event: Bokeh must walk the document's
@@ -21,8 +21,9 @@ from bokeh.server.contexts import BokehSessionContext
 from panel.io.state import set_curdoc, state
 
 import app.components.dashboard as dashboard_module
+import engine
+from app.components import one_walk
 from app.components.widgets import set_alert
-from app.server import one_walk
 from app.server.resources import ASSETS
 from app.server.serving import gate
 
@@ -121,7 +122,6 @@ def test_a_change_delivered_on_the_next_tick_walks_the_graph_once(page, monkeypa
     dash, doc = page
     ticks = []
     monkeypatch.setattr(doc, "add_next_tick_callback", ticks.append)
-    state._on_load(doc)  # the browser shows the page (the runs' first deliveries go out)
     before = len(ticks)
     key = "paper_undirected"
     dash._schedule(lambda: dash.controls._on_preset(key))
@@ -131,30 +131,6 @@ def test_a_change_delivered_on_the_next_tick_walks_the_graph_once(page, monkeypa
     tick()
     assert dash.state.preset_key == key
     assert len(walks) == 1
-
-
-def test_deliveries_wait_for_the_browser_to_show_the_page_then_come_in_one_callback(
-        page, monkeypatch):
-    """Before the browser shows the page Panel applies each model change in a callback of its
-    own (a walk each): what the runs deliver then waits, and comes in one callback after."""
-    dash, doc = page
-    ticks, ran = [], []
-    monkeypatch.setattr(doc, "add_next_tick_callback", ticks.append)
-    with set_curdoc(doc):
-        schedule = dashboard_module._session_schedule()  # the page's runs have their own
-    schedule(lambda: ran.append(1))
-    schedule(lambda: ran.append(2))
-    assert ran == []
-    state._on_load(doc)
-    per_tick = []
-    for tick in list(ticks):
-        had = len(ran)
-        tick()
-        per_tick.append(len(ran) - had)
-    assert ran == [1, 2] and sorted(per_tick)[-2:] in ([2], [0, 2])  # both in one callback
-    schedule(lambda: ran.append(3))  # shown: on the next tick
-    ticks[-1]()
-    assert ran == [1, 2, 3]
 
 
 def _served_doc(monkeypatch, sid):
@@ -215,3 +191,20 @@ def test_a_text_panes_new_text_changes_no_model_valued_property(page, monkeypatc
     assert "A new caption." in models[1].text
     assert [list(m.stylesheets) for m in models] == sheets
     assert walks == []
+
+
+def test_the_first_result_of_the_pages_scenario_adds_no_model(page, monkeypatch):
+    """The page is built with its scenario's figures: drawing its first result only fills
+    their sources (no new Bokeh model, no walk of the page's graph on the loop)."""
+    dash, doc = page
+    monkeypatch.setitem(state._connected, doc, True)
+    before = {m.id for m in doc.models}
+    result = engine.simulate(dash.state.scenario.replace(n_paths=4))
+    walks = _count_walks(doc, monkeypatch)
+    with set_curdoc(doc), one_walk.one_walk(doc):
+        dash.state.result = result
+    assert len(dash.figs.gain_mean.data["xs"]) > 0  # it was drawn
+    assert all(len(src.data["xs"]) > 0 for _f, src, _c in dash.figs.relative)
+    assert walks == []
+    doc.models.recompute()
+    assert {m.id for m in doc.models} == before
