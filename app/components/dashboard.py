@@ -23,6 +23,7 @@ from app.components.comparison_panel import ComparisonPanel
 from app.components.controls import Controls
 from app.components.export_panel import ExportPanel
 from app.components.graph_panel import GraphPanel
+from app.components.one_walk import one_walk
 from app.components.paint_patch import PaintPatch
 from app.components.presenter import (
     PresenterToggle,
@@ -71,7 +72,7 @@ def _session_schedule():
 
     def schedule(fn):
         def callback():
-            with set_curdoc(doc), pn.io.hold(doc):
+            with set_curdoc(doc), one_walk(doc):
                 fn()
         doc.add_next_tick_callback(callback)
 
@@ -276,7 +277,7 @@ class Dashboard:
         sid = self._session_id
 
         def tell() -> None:  # on a document tick: Panel defers a periodic callback's edits
-            with set_curdoc(doc), pn.io.hold(doc):
+            with set_curdoc(doc), one_walk(doc):
                 self.state.notice = (
                     f"This page was idle for {LIMITS.idle_minutes:g} minutes, so the server "
                     "closed its connection to give its place to someone else. Reload the page "

@@ -1,0 +1,210 @@
+"""One browser event, one walk of the page's model graph (app/components/one_walk.py, issue 22).
+
+A served page (app/main.py in a session's document, as ``panel serve app`` builds it) gets a
+preset's click through Panel's own handler of a button's event: Bokeh must walk the document's
+model graph (``doc.models.recompute``) once for it, not once per changed property, and every
+change must still reach the browser, serialised after that walk.
+"""
+
+from __future__ import annotations
+
+import threading
+import weakref
+
+import pytest
+from bokeh.application import Application
+from bokeh.application.handlers.directory import DirectoryHandler
+from bokeh.document import Document
+from bokeh.events import ButtonClick
+from bokeh.models import Column, Div
+from bokeh.server.contexts import BokehSessionContext
+from panel.io.state import set_curdoc, state
+
+import app.components.dashboard as dashboard_module
+import engine
+from app.components import one_walk
+from app.components.widgets import set_alert
+from app.server.resources import ASSETS
+from app.server.serving import gate
+
+
+class _Request:
+    arguments: dict = {}
+    headers: dict = {}
+    cookies: dict = {}
+    remote_ip = "127.0.0.1"
+    protocol, host, uri, path = "http", "127.0.0.1", "/app", "/app"
+
+
+@pytest.fixture
+def page(monkeypatch):
+    """(dashboard, doc): one served page, built as app/main.py builds it."""
+    built = []
+    real = dashboard_module.create_app
+
+    def recording(*args, **kwargs):
+        template = real(*args, **kwargs)
+        built.append(template.dashboard)
+        return template
+
+    monkeypatch.setattr(dashboard_module, "create_app", recording)
+    one_walk.install()
+    doc = Document()
+    context = BokehSessionContext("one-walk", None, doc)
+    context._request = _Request()
+    doc._session_context = weakref.ref(context)
+    gate.session_created("one-walk", "127.0.0.1")
+    with set_curdoc(doc):
+        Application(DirectoryHandler(filename=str(ASSETS.parent / "app"))).initialize_document(doc)
+    yield built[-1], doc
+    for d in built:
+        d.state.close()
+    gate.release("one-walk")
+
+
+def _count_walks(doc, monkeypatch) -> list:
+    walks = []
+    real = doc.models.recompute
+
+    def counting():
+        walks.append(1)
+        return real()
+
+    monkeypatch.setattr(doc.models, "recompute", counting)
+    return walks
+
+
+def _click(button, doc) -> None:
+    model = next(m for m, _parent in button._models.values() if m.document is doc)
+    with set_curdoc(doc):
+        button._process_bokeh_event(doc, ButtonClick(model))
+
+
+def test_a_preset_click_walks_the_model_graph_once(page, monkeypatch):
+    dash, doc = page
+    assert one_walk.installed()
+    key = "paper_undirected"
+    assert dash.state.preset_key != key
+    button = next(b for b in dash.controls.preset_buttons if f"preset-{key}" in b.css_classes)
+    sent = []
+    doc.on_change(sent.append)
+    walks = _count_walks(doc, monkeypatch)
+    _click(button, doc)
+    assert dash.state.preset_key == key  # the click was handled
+    assert sent, "the click's changes never left the document"
+    assert len(walks) == 1
+
+
+def test_the_changes_leave_after_the_walk(monkeypatch):
+    """Frozen, a new model is attached to the document only by the walk at the end (a change
+    set on it before has no event of its own): the change that adds it must be sent after the
+    walk, when the new model is the document's and is serialised whole, as it is then."""
+    doc = Document()
+    root = Column(children=[])
+    doc.add_root(root)
+    doc._session_context = weakref.ref(BokehSessionContext("one-walk-2", None, doc))
+    monkeypatch.setitem(state._connected, doc, True)  # a browser is connected
+    monkeypatch.setitem(state._thread_id_, doc, threading.get_ident())  # served on this thread
+    sent = []
+    doc.on_change(lambda event: sent.append((event, doc.models.get_by_id(div.id))))
+    with set_curdoc(doc), one_walk.one_walk(doc):
+        div = Div(text="old")
+        root.children = [div]
+        div.text = "new"
+        assert sent == []  # held until the update is over
+    [(event, known)] = [(e, k) for e, k in sent if getattr(e, "attr", None) == "children"]
+    assert known is div  # the walk was done when the change went out
+
+
+def test_a_change_delivered_on_the_next_tick_walks_the_graph_once(page, monkeypatch):
+    """The page's own next-tick callbacks (a run's results, a story's step, a sweep cell
+    loaded: ``Dashboard``'s schedule) are one walk each, as a browser event is."""
+    dash, doc = page
+    ticks = []
+    monkeypatch.setattr(doc, "add_next_tick_callback", ticks.append)
+    before = len(ticks)
+    key = "paper_undirected"
+    dash._schedule(lambda: dash.controls._on_preset(key))
+    assert len(ticks) == before + 1
+    tick = ticks[-1]
+    walks = _count_walks(doc, monkeypatch)
+    tick()
+    assert dash.state.preset_key == key
+    assert len(walks) == 1
+
+
+def _served_doc(monkeypatch, sid):
+    doc = Document()
+    root = Column(children=[Div(text="a")])
+    doc.add_root(root)
+    doc._session_context = weakref.ref(BokehSessionContext(sid, None, doc))
+    monkeypatch.setitem(state._connected, doc, True)
+    monkeypatch.setitem(state._thread_id_, doc, threading.get_ident())
+    return doc, root
+
+
+def test_an_update_that_changes_no_model_valued_property_walks_nothing(monkeypatch):
+    """A status line, a progress tick, a source's data: no walk at all (Bokeh's own freeze
+    walks the graph at every end)."""
+    doc, root = _served_doc(monkeypatch, "one-walk-3")
+    walks = _count_walks(doc, monkeypatch)
+    with set_curdoc(doc), one_walk.one_walk(doc):
+        root.children[0].text = "b"
+        root.width = 300
+    assert walks == []
+    with set_curdoc(doc), one_walk.one_walk(doc):
+        root.children = [*root.children, Div(text="c")]
+        with one_walk.one_walk(doc):  # nested: the outermost walks
+            root.children = [*root.children, Div(text="d")]
+        assert walks == []
+    assert len(walks) == 1
+
+
+def test_a_root_added_or_removed_in_the_update_is_walked(monkeypatch):
+    """Bokeh adds and removes roots inside its own freeze, without invalidating: its end is
+    what walks the graph, so the end of that nested freeze must count as a change."""
+    doc, root = _served_doc(monkeypatch, "one-walk-4")
+    extra = Column(children=[Div(text="e")])
+    with set_curdoc(doc), one_walk.one_walk(doc):
+        doc.add_root(extra)
+    assert extra.children[0].document is doc
+    assert doc.models.get_by_id(extra.children[0].id) is extra.children[0]
+    with set_curdoc(doc), one_walk.one_walk(doc):
+        doc.remove_root(extra)
+    assert extra.document is None and doc.models.get_by_id(extra.id) is None
+
+
+def test_a_text_panes_new_text_changes_no_model_valued_property(page, monkeypatch):
+    """An alert's, an HTML or Markdown pane's new text: the text changes, its style sheets
+    stay the models they were (Panel sent them again, computed from the default theme), and
+    nothing needs a walk of the page's graph."""
+    dash, doc = page
+    monkeypatch.setitem(state._connected, doc, True)
+    panes = [dash.results.stale_alert, dash.results.errors_caption]
+    models = [next(m for m, _p in p._models.values() if m.document is doc) for p in panes]
+    sheets = [list(m.stylesheets) for m in models]
+    walks = _count_walks(doc, monkeypatch)
+    with set_curdoc(doc), one_walk.one_walk(doc):
+        set_alert(panes[0], "A new warning")
+        panes[1].object = "A new caption."
+    assert "A new warning" in models[0].text
+    assert "A new caption." in models[1].text
+    assert [list(m.stylesheets) for m in models] == sheets
+    assert walks == []
+
+
+def test_the_first_result_of_the_pages_scenario_adds_no_model(page, monkeypatch):
+    """The page is built with its scenario's figures: drawing its first result only fills
+    their sources (no new Bokeh model, no walk of the page's graph on the loop)."""
+    dash, doc = page
+    monkeypatch.setitem(state._connected, doc, True)
+    before = {m.id for m in doc.models}
+    result = engine.simulate(dash.state.scenario.replace(n_paths=4))
+    walks = _count_walks(doc, monkeypatch)
+    with set_curdoc(doc), one_walk.one_walk(doc):
+        dash.state.result = result
+    assert len(dash.figs.gain_mean.data["xs"]) > 0  # it was drawn
+    assert all(len(src.data["xs"]) > 0 for _f, src, _c in dash.figs.relative)
+    assert walks == []
+    doc.models.recompute()
+    assert {m.id for m in doc.models} == before
