@@ -56,7 +56,8 @@ def test_construction_fills_sources(editor: NetworkEditor) -> None:
     assert editor.positions.shape == (6, 2)
     leader, agent = nodes.data["fill_color"][0], nodes.data["fill_color"][5]
     assert leader != agent
-    assert [it.label.value for it in editor.view.legend.items] == ["agent", "leader set V_l"]
+    assert [it.label.value for it in editor.view.legend.items if it.visible] == [
+        "agent", "leader set V_l"]
 
 
 def test_arrow_points_from_sender_to_receiver(editor: NetworkEditor) -> None:
@@ -317,6 +318,10 @@ def test_set_graph(editor: NetworkEditor) -> None:
     np.testing.assert_array_equal(editor.positions, P)
     editor.set_graph(W, directed=False, highlight=[1])
     assert editor.highlight == [1] and editor.view.legend.visible
+    # the legend's items are the same two models, shown or hidden: no new model in the page
+    assert [it.visible for it in editor.view.legend.items] == [True, True]
+    assert [it.index for it in editor.view.legend.items] == [0, 1]
+    assert editor.view.legend.items == list(editor.view.legend_items)
     assert editor.weights[0, 1] == editor.weights[1, 0] == 1.0
     with pytest.raises(ValueError, match="positions"):
         editor.set_graph(W, positions=np.zeros((2, 2)))

@@ -80,7 +80,7 @@ def _click(button, doc) -> None:
         button._process_bokeh_event(doc, ButtonClick(model))
 
 
-def test_a_preset_click_walks_the_model_graph_once(page, monkeypatch):
+def test_a_preset_click_walks_the_model_graph_no_more(page, monkeypatch):
     dash, doc = page
     assert one_walk.installed()
     key = "paper_undirected"
@@ -92,7 +92,9 @@ def test_a_preset_click_walks_the_model_graph_once(page, monkeypatch):
     _click(button, doc)
     assert dash.state.preset_key == key  # the click was handled
     assert sent, "the click's changes never left the document"
-    assert len(walks) == 1
+    # no walk: the click changes no model-valued property (the text panes keep their style
+    # sheets, the editor's legend its two items), and the one freeze's end walks only then
+    assert len(walks) == 0
 
 
 def test_the_changes_leave_after_the_walk(monkeypatch):
@@ -116,7 +118,7 @@ def test_the_changes_leave_after_the_walk(monkeypatch):
     assert known is div  # the walk was done when the change went out
 
 
-def test_a_change_delivered_on_the_next_tick_walks_the_graph_once(page, monkeypatch):
+def test_a_change_delivered_on_the_next_tick_walks_the_graph_no_more(page, monkeypatch):
     """The page's own next-tick callbacks (a run's results, a story's step, a sweep cell
     loaded: ``Dashboard``'s schedule) are one walk each, as a browser event is."""
     dash, doc = page
@@ -130,7 +132,7 @@ def test_a_change_delivered_on_the_next_tick_walks_the_graph_once(page, monkeypa
     walks = _count_walks(doc, monkeypatch)
     tick()
     assert dash.state.preset_key == key
-    assert len(walks) == 1
+    assert len(walks) == 0
 
 
 def _served_doc(monkeypatch, sid):

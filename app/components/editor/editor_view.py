@@ -115,7 +115,14 @@ class EditorView:
                                 tooltips=[("edge", "@text"), ("weight", "@weight{0.[000]}")])
         fig.add_tools(self.point_draw, self.tap, hover_nodes, hover_edges)
 
-        self.legend = Legend(items=[], location="top_left", label_text_font_size="11px",
+        # two items made once and shown or hidden: new items on a preset switch would change
+        # the document's model graph, and Bokeh then walks every model of the page
+        self.legend_items = (LegendItem(label="agent", renderers=[node_r], index=0,
+                                        visible=False),
+                             LegendItem(label="leader set V_l", renderers=[node_r], index=0,
+                                        visible=False))
+        self.legend = Legend(items=list(self.legend_items), location="top_left",
+                             label_text_font_size="11px",
                              glyph_height=14, glyph_width=14, padding=4, spacing=2,
                              background_fill_alpha=0.6, border_line_alpha=0.0)
         fig.add_layout(self.legend)
@@ -275,15 +282,14 @@ class EditorView:
         if key == self._legend_key:
             return
         self._legend_key = key
-        items = []
-        if lead:
-            if follow:
-                items.append(LegendItem(label="agent", renderers=[self.node_renderer],
-                                        index=follow[0]))
-            items.append(LegendItem(label="leader set V_l", renderers=[self.node_renderer],
-                                    index=lead[0]))
-        self.legend.items = items
-        self.legend.visible = bool(items) and self.overlays.values is None  # a replay: its bar
+        agent, leader = self.legend_items
+        agent.update(visible=bool(lead and follow), index=follow[0] if follow else 0)
+        leader.update(visible=bool(lead), index=lead[0] if lead else 0)
+        self.legend.visible = self.legend_shown() and self.overlays.values is None  # a replay
+
+    def legend_shown(self) -> bool:
+        """Whether the legend has an item to show (agents and leaders told apart)."""
+        return any(item.visible for item in self.legend_items)
 
     # ------------------------------------------------------------------ overlays
     def show_node_values(self, values: Any, label: str) -> None:
@@ -295,7 +301,7 @@ class EditorView:
             # the wrong place (seen in Chromium with Bokeh 3.9)
             self.overlays.color_bar.update(title=label,
                                            **_bar_alphas(self.overlays.values is not None))
-            self.legend.visible = bool(self.legend.items) and self.overlays.values is None
+            self.legend.visible = self.legend_shown() and self.overlays.values is None
 
     def show_root_groups(self, groups: Any) -> None:
         if self.overlays.set_groups(groups, bool(self._editor.directed)):
