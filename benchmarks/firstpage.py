@@ -136,10 +136,11 @@ def _first_result(page, url: str, timeout: float = TIMEOUT_S,
             if parts is not None and "document_s" not in parts and page.evaluate(JS_DOC):
                 parts["document_s"] = time.perf_counter() - t0
             if page.evaluate(JS_COLUMN, ["gain_mean", "xs"]):
+                drawn = time.perf_counter() - t0  # before the status read, which takes seconds
                 if parts is not None:
-                    parts["drawn_s"] = time.perf_counter() - t0
+                    parts["drawn_s"] = drawn
                     parts["status"] = _status(page)[1][:80]
-                return time.perf_counter() - t0
+                return drawn
         except Exception:
             pass
         page.wait_for_timeout(50)
