@@ -12,6 +12,7 @@ import threading
 import weakref
 
 import pytest
+from _served import Request, record_dashboards
 from bokeh.application import Application
 from bokeh.application.handlers.directory import DirectoryHandler
 from bokeh.document import Document
@@ -20,7 +21,6 @@ from bokeh.models import Column, Div
 from bokeh.server.contexts import BokehSessionContext
 from panel.io.state import set_curdoc, state
 
-import app.components.dashboard as dashboard_module
 import engine
 from app.components import one_walk
 from app.components.widgets import set_alert
@@ -28,30 +28,14 @@ from app.server.resources import ASSETS
 from app.server.serving import gate
 
 
-class _Request:
-    arguments: dict = {}
-    headers: dict = {}
-    cookies: dict = {}
-    remote_ip = "127.0.0.1"
-    protocol, host, uri, path = "http", "127.0.0.1", "/app", "/app"
-
-
 @pytest.fixture
 def page(monkeypatch):
     """(dashboard, doc): one served page, built as app/main.py builds it."""
-    built = []
-    real = dashboard_module.create_app
-
-    def recording(*args, **kwargs):
-        template = real(*args, **kwargs)
-        built.append(template.dashboard)
-        return template
-
-    monkeypatch.setattr(dashboard_module, "create_app", recording)
+    built = record_dashboards(monkeypatch)
     one_walk.install()
     doc = Document()
     context = BokehSessionContext("one-walk", None, doc)
-    context._request = _Request()
+    context._request = Request()
     doc._session_context = weakref.ref(context)
     gate.session_created("one-walk", "127.0.0.1")
     with set_curdoc(doc):

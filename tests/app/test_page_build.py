@@ -12,6 +12,7 @@ import weakref
 
 import panel as pn
 import pytest
+from _served import Request, record_dashboards
 from bokeh.application import Application
 from bokeh.application.handlers.directory import DirectoryHandler
 from bokeh.document import Document
@@ -21,42 +22,17 @@ from panel.io import server as panel_server
 from panel.io.resources import CDN_DIST
 from panel.io.state import set_curdoc
 
-import app.components.dashboard as dashboard_module
 from app.components.dashboard import create_app
 from app.components.sweep_tab import SweepTab
 from app.server.resources import ASSETS
 from app.server.serving import gate
 
 
-class _Request:
-    """What a session's request offers the page (no ``?s=`` link, a local client)."""
-
-    arguments: dict = {}
-    headers: dict = {}
-    cookies: dict = {}
-    remote_ip = "127.0.0.1"
-    protocol, host, uri, path = "http", "127.0.0.1", "/app", "/app"
-
-
-def _record_dashboards(monkeypatch) -> list:
-    """The Dashboard of every page ``create_app`` builds from now on, in order."""
-    built = []
-    real = dashboard_module.create_app
-
-    def recording(*args, **kwargs):
-        template = real(*args, **kwargs)
-        built.append(template.dashboard)
-        return template
-
-    monkeypatch.setattr(dashboard_module, "create_app", recording)
-    return built
-
-
 @pytest.fixture
 def served_page(monkeypatch):
     """``build()``: one page of the ``app`` directory built as ``panel serve app`` builds it
     (Bokeh's directory handler running app/main.py in a session's document); its Dashboard."""
-    built = _record_dashboards(monkeypatch)
+    built = record_dashboards(monkeypatch)
     application = Application(DirectoryHandler(filename=str(ASSETS.parent / "app")))
     sessions = []
 
@@ -64,7 +40,7 @@ def served_page(monkeypatch):
         sid = f"page-build-{len(sessions)}"
         doc = Document()
         context = BokehSessionContext(sid, None, doc)
-        context._request = _Request()
+        context._request = Request()
         doc._session_context = weakref.ref(context)
         sessions.append((sid, context))
         gate.session_created(sid, "127.0.0.1")
@@ -167,7 +143,7 @@ def test_a_served_page_is_built_off_the_event_loop_which_keeps_running(monkeypat
         builds.append((threading.get_ident(), time.thread_time() - c0, t0, time.monotonic()))
 
     monkeypatch.setattr(page, "build_page", recording)
-    dashboards = _record_dashboards(monkeypatch)
+    dashboards = record_dashboards(monkeypatch)
     application = PanelApplication(DirectoryHandler(filename=str(ASSETS.parent / "app")))
     page.install(application)
     page.install(application)  # once
@@ -175,7 +151,7 @@ def test_a_served_page_is_built_off_the_event_loop_which_keeps_running(monkeypat
     sid = "page-build-off-loop"
     doc = Document()
     context = BokehSessionContext(sid, None, doc)
-    context._request = _Request()
+    context._request = Request()
     doc._session_context = weakref.ref(context)
     gate.session_created(sid, "127.0.0.1")
     ticks = []
