@@ -223,11 +223,11 @@ class Dashboard:
                         collapsed=True, sizing_mode="stretch_width", css_classes=["sweep-card"])
         self._sweep_card = sweep
         sweep.param.watch(self._on_sweep_card, "collapsed")
-        # the status bar and the time plots each in a root with a class: presenter mode
-        # (assets/presenter.css) finds the template's cards by them
         # Bokeh renders the roots in order: the paint patch in the first one is installed
         # before any figure paints (in the results panel, a page's first paints went unpatched)
         self.paint_patch = PaintPatch()
+        # the status bar and the time plots each in a root with a class: presenter mode
+        # (assets/presenter.css) finds the template's cards by them
         self.main_items = [
             pn.Column(self.paint_patch, self.status, css_classes=["status-panel"],
                       sizing_mode="stretch_width"),

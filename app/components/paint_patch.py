@@ -1,10 +1,14 @@
-"""One fix to Bokeh's painting, installed by an invisible element of the page.
+"""Fixes to Bokeh's painting (and one to FilePond's), installed by an invisible element in the
+page's first root, so before any figure paints (``app/components/js/paint_patch.js``):
 
-Bokeh 3.9 rewrites the position stylesheet of every renderer (axes, grids, legends, labels,
-glyphs) on each paint even when its text is unchanged; each rewrite invalidates the style of
-the plot's shadow tree, and the next guide's read of a computed style or a bounding box then
-forces a whole style and layout pass. The patch skips a rewrite to the same text, which
-changes nothing that is drawn (``app/components/js/paint_patch.js``).
+* Bokeh 3.9 rewrites the position stylesheet of every renderer on each paint even when its
+  text is unchanged, and each rewrite forces a style and layout pass at the next read: a
+  rewrite to the same text is skipped;
+* its ``--bk-*`` CSS lookups of line, fill, text and hatch values answer ``''``, what they
+  return while nothing on the page defines such a variable (tests/app/test_paint_patch.py);
+* a re-layout's stylesheet writes are held and only changed text is written at its end;
+* FilePond's frame loop (the scenario drop zone's library) is parked until the drop zone is
+  asked for, so an idle page requests no animation frames.
 """
 
 from __future__ import annotations

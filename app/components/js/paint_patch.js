@@ -45,7 +45,6 @@ export function patchLayoutWrites() {
     const held = new Map();  // sheet -> its text at the end of the layout so far
     let depth = 0;
     const write = sheet._update;  // the same-text skip above
-    sheet._update_unheld = write;
     sheet._update = function (text) {
       if (depth > 0) { held.set(this, text); } else { write.call(this, text); }
     };
