@@ -23,7 +23,9 @@ import math
 from collections.abc import Callable
 
 import numpy as np
-import scipy.stats
+
+# the functions scipy.stats' t.ppf and norm.ppf call, without importing scipy.stats at start-up
+from scipy.special import ndtri, stdtrit
 
 from . import kernels
 
@@ -32,7 +34,7 @@ CI_LEVEL = 0.95
 #: Hill's estimator uses the k = ⌊√n⌋ largest of n paths, clipped to this range.
 TAIL_K_MIN, TAIL_K_MAX = 10, 100
 #: One-sided level of the heavy-tail test (α < 2 rejected at this level): z = 1.645.
-TAIL_TEST_Z = float(scipy.stats.norm.ppf(0.95))
+TAIL_TEST_Z = float(ndtri(0.95))
 #: Paths are split into this many groups (path p in group p mod N_GROUPS) for jackknife intervals.
 N_GROUPS = 20
 
@@ -62,7 +64,7 @@ def t_quantile(n: int, level: float = CI_LEVEL) -> float:
     """Two-sided Student-t quantile with n − 1 degrees of freedom (NaN for n < 2)."""
     if n < 2:
         return float("nan")
-    return float(scipy.stats.t.ppf(0.5 + level / 2, n - 1))
+    return float(stdtrit(n - 1, 0.5 + level / 2))
 
 
 class RunningMoments:
@@ -140,7 +142,7 @@ def skewed_interval(count: int, mean: np.ndarray, m2: np.ndarray, m3: np.ndarray
     n = float(count)
     se = np.sqrt(np.maximum(m2, 0.0) / (n - 1) / n)
     gamma = skewness(count, m2, m3)
-    z = float(scipy.stats.norm.ppf(0.5 + level / 2))
+    z = float(ndtri(0.5 + level / 2))
     c = t_quantile(int(count), level) + gamma * gamma * z * (z ** 4 + 2 * z * z - 3) / (18 * n)
     a = gamma / (3.0 * math.sqrt(n))
     b = gamma / (6.0 * math.sqrt(n))

@@ -12,9 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.stats
 
 from ._gains import protocol_gains
+from ._stats import t_quantile
 from .errors import SareError
 from .graphs import GraphAnalysis, analyze_graph
 from .result import Result
@@ -297,7 +297,7 @@ def _jackknife_rate(result: Result, mask: np.ndarray, level: float) -> tuple[flo
         rates[j] = -_log_slope(t, y)[0]
     g = used.size
     variance = (g - 1) / g * float(np.sum((rates - rates.mean()) ** 2))
-    half = float(scipy.stats.t.ppf(0.5 + level / 2, g - 1)) * np.sqrt(variance)
+    half = t_quantile(g, level) * np.sqrt(variance)
     return half, half, g
 
 

@@ -206,3 +206,16 @@ def test_a_served_page_is_built_off_the_event_loop_which_keeps_running(monkeypat
         for dash in dashboards:
             dash.state.close()
         gate.release(sid)
+
+
+def test_the_served_page_imports_no_scipy_stats():
+    # scipy.stats' import was a fifth of a server's start to its first page (issue 22); the
+    # engine's quantiles come from scipy.special
+    import subprocess
+    import sys
+    code = ("import sys\nimport app.app_hooks, app.state.jobs, app.components.dashboard, "
+            "app.components.page, engine.cli\nprint('scipy.stats' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300, cwd=str(ASSETS.parent))
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "False"

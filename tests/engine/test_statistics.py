@@ -257,3 +257,22 @@ def test_quantiles_of_sorted_values_equal_numpy_quantile_bit_for_bit(n_paths):
         for levels in (QUANTILE_LEVELS, (0.0, 1.0, 0.25, 0.75), tuple(rng.random(5))):
             got = quantiles_of_sorted(np.sort(values, axis=-1), levels)
             assert np.array_equal(got, np.quantile(values, levels, axis=-1)), (n_paths, levels)
+
+
+@pytest.mark.parametrize("n", [2, 3, 5, 20, 101, 10_001])
+@pytest.mark.parametrize("level", [0.9, 0.95, 0.99])
+def test_t_quantile_equals_scipy_stats(n, level):
+    # engine._stats uses scipy.special (no scipy.stats import at start-up): same numbers
+    import scipy.stats
+
+    from engine._stats import t_quantile
+    assert t_quantile(n, level) == pytest.approx(scipy.stats.t.ppf(0.5 + level / 2, n - 1),
+                                                 rel=1e-12)
+    assert np.isnan(t_quantile(1, level))
+
+
+def test_the_heavy_tail_test_level_is_the_normal_95_percent_point():
+    import scipy.stats
+
+    from engine._stats import TAIL_TEST_Z
+    assert TAIL_TEST_Z == pytest.approx(scipy.stats.norm.ppf(0.95), rel=1e-12)
