@@ -127,9 +127,9 @@ def test_one_client_at_its_cap_does_not_lock_out_another(browser):
 
 
 def test_an_idle_page_is_told_and_gives_its_place_to_the_next(browser):
-    # 30 s (checked every 7.5 s). A render slower than that on a loaded machine still passes:
+    # 9 s (checked every 2.25 s). A render slower than that on a loaded machine still passes:
     # the page has its document (pulled at the websocket's open) and shows the notice after it
-    with _serve(idle_minutes=0.5, max_sessions=1, pages_per_minute=1000) as port:
+    with _serve(idle_minutes=0.15, max_sessions=1, pages_per_minute=1000) as port:
         first, console = _open_as(browser, port, None)
         try:
             assert _refusal(first) == ""
