@@ -28,6 +28,7 @@ from panel.io.state import set_curdoc
 
 from app.render.text import as_html
 from app.server.serving import gate
+from app.state.jobs import KERNELS
 
 log = logging.getLogger(__name__)
 
@@ -88,7 +89,7 @@ def _build_off_loop(application, doc) -> None:
     prefix = getattr(application, "_set_session_prefix", None)
     if prefix is not None:  # Panel's base_url/rel_path of this page, which it sets after us
         prefix(doc)
-    with set_curdoc(doc):
+    with set_curdoc(doc), KERNELS.building():
         build_page(doc)
         _patch_css_here(doc)
         if settings.perform_document_validation():

@@ -133,11 +133,13 @@ def test_a_served_page_is_built_off_the_event_loop_which_keeps_running(monkeypat
     from panel.io.application import Application as PanelApplication
 
     from app.components import page
+    from app.state.jobs import KERNELS
 
-    builds = []
+    builds, held = [], []
     real = page.build_page
 
     def recording(doc):
+        held.append(KERNELS.builds)  # the server's warm-up waits while it is 1
         t0, c0 = time.monotonic(), time.thread_time()
         real(doc)
         builds.append((threading.get_ident(), time.thread_time() - c0, t0, time.monotonic()))
@@ -180,6 +182,7 @@ def test_a_served_page_is_built_off_the_event_loop_which_keeps_running(monkeypat
         with set_curdoc(doc):
             application.initialize_document(doc)
         assert len(builds) == 1, "the page was built more than once (or never)"
+        assert held == [1] and KERNELS.builds == 0
         thread, cpu, start, end = builds[0]
         assert thread != loop_thread
         assert page.is_built(doc) and doc.title == "Adaptive consensus explorer"
