@@ -21,9 +21,11 @@ from concurrent.futures import ThreadPoolExecutor
 
 import panel as pn
 from bokeh.application.handlers.handler import Handler
+from bokeh.core.validation.check import check_integrity, process_validation_issues
+from bokeh.models import ImportedStyleSheet
 from bokeh.settings import settings
 from panel.io import server as panel_server
-from panel.io.resources import LOCAL_DIST
+from panel.io.resources import LOCAL_DIST, patch_stylesheet
 from panel.io.state import set_curdoc
 
 from app.render.text import as_html
@@ -93,9 +95,9 @@ def _build_off_loop(application, doc) -> None:
         build_page(doc)
         _patch_css_here(doc)
         if settings.perform_document_validation():
-            # Bokeh validates the document after app/main.py, on the loop (a walk of every
-            # model's properties): done here instead, and that one call made a no-op
-            doc.validate()
+            # Bokeh validates the document after app/main.py, on the loop, walking each root's
+            # references: done here on the models the build indexed, and that call made a no-op
+            process_validation_issues(check_integrity(list(doc.models)))
             doc.validate = _validated
     setattr(doc, _BUILT, True)
 
@@ -105,13 +107,16 @@ def _validated() -> None:
 
 
 def _patch_css_here(doc) -> None:
-    """Panel's walk of every root for stylesheets to point at ``dist_url``, which it runs on
-    the loop when it renders the page's HTML: done here, and marked for :func:`_css_once`."""
+    """What Panel's walk of every root does when it renders the page's HTML, on the loop (the
+    page's style sheets pointed at ``dist_url``): done here, and marked for :func:`_css_once`."""
     dist_url = doc._template_variables.get("dist_url")
     if dist_url is None:
         return
-    for root in doc.roots:
-        _PATCH_MODEL_CSS(root, dist_url=dist_url)
+    # the build's freeze ended with an index of the page's models: its style sheets are read
+    # there, not by a walk of every root (no session listens yet, so nothing is held)
+    for model in list(doc.models):
+        if isinstance(model, ImportedStyleSheet):
+            patch_stylesheet(model, dist_url)
     setattr(doc, _CSS, dist_url)
 
 

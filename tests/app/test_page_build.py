@@ -145,6 +145,10 @@ def test_a_served_page_is_built_off_the_event_loop_which_keeps_running(monkeypat
         builds.append((threading.get_ident(), time.thread_time() - c0, t0, time.monotonic()))
 
     monkeypatch.setattr(page, "build_page", recording)
+    checked = []
+    real_check = page.check_integrity
+    monkeypatch.setattr(page, "check_integrity",
+                        lambda models: checked.append(set(models)) or real_check(models))
     dashboards = record_dashboards(monkeypatch)
     application = PanelApplication(DirectoryHandler(filename=str(ASSETS.parent / "app")))
     page.install(application)
@@ -183,6 +187,9 @@ def test_a_served_page_is_built_off_the_event_loop_which_keeps_running(monkeypat
             application.initialize_document(doc)
         assert len(builds) == 1, "the page was built more than once (or never)"
         assert held == [1] and KERNELS.builds == 0
+        # Bokeh's validation ran on the build's thread, once, on every model of the page
+        assert checked == [set(doc.models)]
+        assert not real_check(list(doc.models)).error
         thread, cpu, start, end = builds[0]
         assert thread != loop_thread
         assert page.is_built(doc) and doc.title == "Adaptive consensus explorer"
