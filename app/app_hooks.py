@@ -12,13 +12,13 @@ def on_server_loaded(server_context) -> None:
     one model-graph walk per browser event (``app/components/one_walk.py``), and start compiling
     (or loading from the numba cache) every kernel variant the pages use.
 
-    The warm-up runs on a background thread (``app.state.jobs.KERNELS``): the server answers at
+    The warm-up runs on a background thread (``app.state.warmup.KERNELS``): the server answers at
     once, and a run that arrives before the kernels are ready waits for them, saying so in
     the page. ``make run`` runs ``python -m engine warm`` first, so that this only loads."""
     from app.components import one_walk
     from app.server import lag_monitor
     from app.server.serving import install
-    from app.state.jobs import KERNELS
+    from app.state.warmup import KERNELS
 
     install()
     one_walk.install()  # one walk of a page's model graph per browser event
@@ -29,8 +29,9 @@ def on_server_loaded(server_context) -> None:
         import app.components.dashboard  # noqa: F401
         from app.components import page
 
-        # every page is then built on a worker thread before Bokeh's loop-side build
-        page.install(server_context.application_context.application)
+        # every page is then built on a worker thread before Bokeh's loop-side build, and the
+        # next default page before it is asked for
+        page.install(server_context.application_context.application, server_context)
     KERNELS.start()
 
 

@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import dataclasses
 import threading
-import time
 
 import pytest
 
 import engine
 from app.state import jobs, runs
 from app.state.state import ExplorerState
+from app.state.warmup import KernelWarmup
 
 
 def _texts(state) -> list[str]:
@@ -57,7 +57,7 @@ def test_the_time_limit_stops_a_long_run_and_says_so(monkeypatch):
         state.close()
 
 
-class _SlowWarmup(jobs.KernelWarmup):
+class _SlowWarmup(KernelWarmup):
     """A warm-up that lasts until the test releases it."""
 
     def __init__(self) -> None:
@@ -122,57 +122,3 @@ def test_the_ticker_names_what_the_run_does(monkeypatch, compiling):
     else:
         assert got[0].text.startswith("Running 7 paths…") and got[0].fraction == 0.0
 
-
-def _counting_warm(starts: list, n: int = 4):
-    """An ``engine.warm`` of ``n`` quick runs that appends each run's start time to ``starts``."""
-    def warm(progress=None):
-        for k in range(n):
-            starts.append(time.monotonic())
-            if progress is not None:
-                progress(k + 1, n, f"run {k}")
-        return engine.WarmReport(compiled=0, loaded=0, variants=0, seconds=0.0)
-    return warm
-
-
-def test_the_warm_up_waits_while_a_page_is_built(monkeypatch):
-    # together they share the GIL and both took longer (RESULTS.md, section 11)
-    starts: list[float] = []
-    monkeypatch.setattr(jobs.engine, "warm", _counting_warm(starts))
-    monkeypatch.setattr(jobs.gc, "freeze", lambda: None)  # not this test process's objects
-    warmup = jobs.KernelWarmup(yield_s=30.0, grace_s=0.0)
-    with warmup.building():
-        warmup.start()
-        time.sleep(0.5)
-        assert starts == [] and warmup.pending  # not one run while the build is under way
-        ended = time.monotonic()
-    assert warmup.wait(10)
-    assert len(starts) == 4 and starts[0] >= ended
-    # a build that starts between two runs holds the next one back
-    starts.clear()
-    warmup = jobs.KernelWarmup(yield_s=30.0, grace_s=0.0)
-    building = warmup.building()
-    real = jobs.KernelWarmup._progress
-
-    def progress(self, done, total, label):
-        if done == 1:
-            building.__enter__()
-            threading.Timer(0.4, building.__exit__, (None, None, None)).start()
-        real(self, done, total, label)
-
-    monkeypatch.setattr(jobs.KernelWarmup, "_progress", progress)
-    warmup.start()
-    assert warmup.wait(10)
-    assert starts[1] - starts[0] >= 0.35
-
-
-def test_the_warm_up_yields_to_builds_for_a_bounded_time(monkeypatch):
-    # a burst of pages must not keep every page's run waiting for the kernels
-    starts: list[float] = []
-    monkeypatch.setattr(jobs.engine, "warm", _counting_warm(starts))
-    monkeypatch.setattr(jobs.gc, "freeze", lambda: None)  # not this test process's objects
-    warmup = jobs.KernelWarmup(yield_s=0.3, grace_s=0.0)
-    with warmup.building():  # a build that never ends, as far as the warm-up can tell
-        started = time.monotonic()
-        warmup.start()
-        assert warmup.wait(10), "the warm-up waited for the build beyond its bound"
-        assert len(starts) == 4 and 0.25 <= starts[0] - started < 5.0

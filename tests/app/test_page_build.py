@@ -133,15 +133,15 @@ def test_a_served_page_is_built_off_the_event_loop_which_keeps_running(monkeypat
     from panel.io.application import Application as PanelApplication
 
     from app.components import page
-    from app.state.jobs import KERNELS
+    from app.state.warmup import KERNELS
 
     builds, held = [], []
     real = page.build_page
 
-    def recording(doc):
+    def recording(doc, attach=True):
         held.append(KERNELS.builds)  # the server's warm-up waits while it is 1
         t0, c0 = time.monotonic(), time.thread_time()
-        real(doc)
+        real(doc, attach=attach)
         builds.append((threading.get_ident(), time.thread_time() - c0, t0, time.monotonic()))
 
     monkeypatch.setattr(page, "build_page", recording)

@@ -68,7 +68,7 @@ def app_server() -> Iterator[AppServer]:
     from app.components.dashboard import create_app
     from app.components.page import use_local_panel_dist
     from app.server import lag_monitor
-    from app.state.jobs import KERNELS
+    from app.state.warmup import KERNELS
 
     app_hooks.on_server_loaded(None)  # compile / load the kernels before the first page
     KERNELS.wait()
