@@ -257,18 +257,19 @@ def asks_default_page(request, token: str | None = None) -> bool:
     return all(str(name).startswith("bokeh-") for name in arguments)
 
 
-#: Seconds after a request took the page built ahead before the next one is built: the
-#: build shares the GIL with the loop, which is serving that page's scripts and first pull.
-REPLENISH_S = 5.0
+#: Seconds after the last new session before the next page is built ahead: a build shares
+#: the GIL with the loop, which is serving the new pages' scripts and first pulls.
+REPLENISH_S = 8.0
 
 
 class SparePages:
     """The next default page of each application, built before it is asked for (issue 22).
 
     A page's build is seconds of Python; a request for the default page takes the page built
-    ahead (built, or being built: it waits for the rest), and the next one is queued on
-    :data:`BUILDS` :data:`REPLENISH_S` later. Requests that find none, requests with arguments
-    and requests the gate would refuse get a document of their own, built as before.
+    ahead (built, or being built: it waits for the rest). The next one is queued on
+    :data:`BUILDS` once no new session came for :data:`REPLENISH_S`. Requests that find none,
+    requests with arguments and requests the gate would refuse get a document of their own,
+    built as before.
 
     Bokeh makes a session's document with ``Document()`` inside
     ``ApplicationContext.create_session_if_needed`` and awaits nothing before the
@@ -280,6 +281,7 @@ class SparePages:
         self._lock = threading.Lock()
         self._next: dict[int, _Spare] = {}
         self._server_context = {}
+        self._timers: dict[int, threading.Timer] = {}
 
     def prepare(self, application, server_context=None) -> None:
         """Queue the next page of ``application`` (once; it is kept until a request takes it)."""
@@ -292,7 +294,9 @@ class SparePages:
                 application, self._server_context.get(id(application)))
 
     def take(self, application, session_id: str, request, token: str | None):
-        """The page built ahead for this session's request, or None (build one for it)."""
+        """A new session of ``application``: the page built ahead for its request, or None
+        (build one for it). Either way the next page is built :data:`REPLENISH_S` later."""
+        self._later(application)
         if not asks_default_page(request, token):
             return None
         if gate.would_refuse(session_id, client_address(_Headers(request, token))):
@@ -302,12 +306,17 @@ class SparePages:
         if spare is None:
             return None
         setattr(spare.doc, _SPARE, spare)
-        # the next one a while later: built at once, it held the GIL against the loop while
-        # the loop served this page's scripts and first pull, which then came later
+        return spare.doc
+
+    def _later(self, application) -> None:
         timer = threading.Timer(REPLENISH_S, self.prepare, (application,))
         timer.daemon = True
+        with self._lock:
+            previous = self._timers.get(id(application))
+            if previous is not None:
+                previous.cancel()
+            self._timers[id(application)] = timer
         timer.start()
-        return spare.doc
 
     def pending(self, application) -> _Spare | None:
         with self._lock:

@@ -142,3 +142,30 @@ def test_which_requests_ask_for_the_default_page(arguments, token_arguments, def
     if token_arguments is not None:
         token = generate_jwt_token("t", extra_payload={"arguments": token_arguments})
     assert page.asks_default_page(ClientRequest(arguments), token) is default
+
+
+def test_each_new_session_puts_the_next_build_off(monkeypatch):
+    # a build shares the GIL with the loop serving the new pages: it waits for a quiet spell
+    made = []
+
+    class Spare:  # what SparePages keeps, without building a page
+        def __init__(self, application, server_context):
+            made.append(time.monotonic())
+
+    monkeypatch.setattr(page, "_Spare", Spare)
+    monkeypatch.setattr(page, "REPLENISH_S", 1.0)
+    spares, application = page.SparePages(), object()
+    link = ClientRequest({"s": [b"abc"]})  # takes no spare: only the timer matters
+    start = time.monotonic()
+    spares.take(application, "a", link, None)
+    time.sleep(0.5)
+    spares.take(application, "b", link, None)
+    second = time.monotonic()
+    time.sleep(0.8)  # 1.3 s after the first session, 0.8 s after the second
+    assert made == [], "the next page was built while sessions were still arriving"
+    deadline = start + 10
+    while not made:
+        assert time.monotonic() < deadline, "the next page was never built"
+        time.sleep(0.02)
+    assert made[0] - second >= 0.95
+    assert spares.pending(application) is not None
