@@ -14,7 +14,8 @@ empty), and there, with this interpreter's environment and ``PYTHONPATH`` set to
    default grid;
 5. reads the worst event-loop stall the server's lag monitor logged (``app/server/lag_monitor.py``
    logs every stall over 250 ms with its stack);
-6. stops the server and starts it again on the same clone: HTTP 200 and first result again.
+6. stops the server and starts it again on the same clone: HTTP 200 and first result again,
+   then the first result of a visitor who comes LATER_VISIT_S later (the page built ahead).
 
 ``python -m benchmarks.firstpage --reuse DIR`` measures the same in a checkout whose numba
 cache is already filled (no clone, no cold compile).
@@ -70,6 +71,9 @@ STATUS = ", ".join(f"span.status-{k}" for k in ("running", "done", "failed", "st
 TIMEOUT_S = 600.0
 #: Seconds a story step waits for a new final status (some steps change nothing that runs).
 STEP_WAIT_S = 20.0
+#: Seconds after the first page of the second start before another visitor opens one (more
+#: than app/components/page.py's REPLENISH_S and a build).
+LATER_VISIT_S = 15.0
 #: Status texts of a run that has not finished (or not started) yet.
 UNSETTLED = ("Not run yet", "Running", "Compiling", "Waiting")
 
@@ -290,6 +294,16 @@ def _session(clone: Path, label: str, scripted: bool, log, out_dir: Path) -> dic
             res["first_result_s"] = _first_result(page, url, parts=parts)
             log(f"  {label}: HTTP 200 {res['http_200_s']:.1f} s, first result "
                 f"{res['first_result_s']} s")
+            if not scripted:
+                # a visitor who comes a while later (a student after the lecturer, a user who
+                # read the URL first): the page built ahead is theirs (app/components/page.py)
+                page.wait_for_timeout(LATER_VISIT_S * 1000)
+                later = browser.new_page(viewport={"width": 1400, "height": 900})
+                mark("later visit")
+                res["later_visit_parts"] = later_parts = {}
+                res["later_visit_s"] = _first_result(later, url, parts=later_parts)
+                log(f"  {label}: a visit {LATER_VISIT_S:g} s later, first result "
+                    f"{res['later_visit_s']} s")
             if scripted:
                 keys = _preset_keys(clone)
                 _settled(page, "", 120)
@@ -388,6 +402,11 @@ def firstpage_report(res: dict[str, Any]) -> str:
                  f"{f(second.get('http_200_s'))} s, first result "
                  f"{f(second.get('first_result_s'))} s, worst stall "
                  f"{second.get('worst_stall_ms') or 'none over 250'} ms")
+    if second.get("later_visit_s") is not None or second.get("later_visit_parts"):
+        parts = second.get("later_visit_parts") or {}
+        lines.append(f"second start, a visitor {LATER_VISIT_S:g} s after the first page: first "
+                     f"result {f(second.get('later_visit_s'))} s (HTML {f(parts.get('html_s'))} "
+                     f"s, goto returned {f(parts.get('goto_s'))} s)")
     for label, start in (("first", first), ("second", second)):
         parts = start.get("first_result_parts") or {}
         if parts:
