@@ -67,10 +67,11 @@ def app_server() -> Iterator[AppServer]:
     from app import app_hooks
     from app.components.dashboard import create_app
     from app.components.page import use_local_panel_dist
-    from app.server import lag_monitor
+    from app.server import lag_monitor, pull
     from app.state.warmup import KERNELS
 
     app_hooks.on_server_loaded(None)  # compile / load the kernels before the first page
+    pull.install()  # as on_server_loaded does for a served app: a page's pull off the loop
     KERNELS.wait()
     port = free_port()
     server = AppServer(f"http://127.0.0.1:{port}/app", port)
