@@ -31,9 +31,8 @@ def on_server_loaded(server_context) -> None:
         import app.components.dashboard  # noqa: F401
         from app.components import page
 
-        # every page is then built on a worker thread before Bokeh's loop-side build, and the
-        # next default page before it is asked for
-        page.install(server_context.application_context.application, server_context)
+        # every page is then built on a worker thread before Bokeh's loop-side build
+        page.install(server_context.application_context.application)
     KERNELS.start()
 
 

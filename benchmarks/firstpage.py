@@ -15,7 +15,7 @@ empty), and there, with this interpreter's environment and ``PYTHONPATH`` set to
 5. reads the worst event-loop stall the server's lag monitor logged (``app/server/lag_monitor.py``
    logs every stall over 250 ms with its stack);
 6. stops the server and starts it again on the same clone: HTTP 200 and first result again,
-   then the first result of a visitor who comes LATER_VISIT_S later (the page built ahead).
+   then the first result of a visitor who comes LATER_VISIT_S later.
 
 ``python -m benchmarks.firstpage --reuse DIR`` measures the same in a checkout whose numba
 cache is already filled (no clone, no cold compile).
@@ -71,8 +71,7 @@ STATUS = ", ".join(f"span.status-{k}" for k in ("running", "done", "failed", "st
 TIMEOUT_S = 600.0
 #: Seconds a story step waits for a new final status (some steps change nothing that runs).
 STEP_WAIT_S = 20.0
-#: Seconds after the first page of the second start before another visitor opens one (more
-#: than app/components/page.py's REPLENISH_S and a build).
+#: Seconds after the first page of the second start before another visitor opens one.
 LATER_VISIT_S = 15.0
 #: Status texts of a run that has not finished (or not started) yet.
 UNSETTLED = ("Not run yet", "Running", "Compiling", "Waiting")
@@ -296,7 +295,7 @@ def _session(clone: Path, label: str, scripted: bool, log, out_dir: Path) -> dic
                 f"{res['first_result_s']} s")
             if not scripted:
                 # a visitor who comes a while later (a student after the lecturer, a user who
-                # read the URL first): the page built ahead is theirs (app/components/page.py)
+                # read the URL first): the server is warm and idle
                 page.wait_for_timeout(LATER_VISIT_S * 1000)
                 later = browser.new_page(viewport={"width": 1400, "height": 900})
                 mark("later visit")

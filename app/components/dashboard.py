@@ -101,8 +101,7 @@ class Dashboard:
     """One session's page: the state and the views composed around it."""
 
     def __init__(self, scenario: engine.Scenario | None = None, *, positions=None,
-                 compare_gammas: str | None = None, schedule="auto", served: bool | None = None,
-                 attach: bool = True):
+                 compare_gammas: str | None = None, schedule="auto", served: bool | None = None):
         doc = pn.state.curdoc
         self._session_id: str | None = None
         self.served = (doc is not None and doc.session_context is not None) if served is None \
@@ -153,8 +152,7 @@ class Dashboard:
         if self.served:
             pn.state.on_session_destroyed(self._on_destroyed)
             pn.state.onload(self.share.on_load)
-            if attach:  # a page built ahead (app/components/page.py) is attached when taken
-                self.attach(doc)
+            self.attach(doc)
 
     def _story_from_link(self, args) -> None:
         """``?story=<preset key>`` opens the page at that story's first step (a lecturer's

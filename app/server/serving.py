@@ -172,11 +172,6 @@ class SessionGate:
                 self._client[session_id] = client
             return reason
 
-    def would_refuse(self, session_id: str, address: str | None) -> bool:
-        """Whether :meth:`admit` would turn this session away now (nothing is registered)."""
-        with self._lock:
-            return self._decide(session_id, address or "?", self._clock())[0] is not None
-
     def _decide(self, session_id: str, client: str, now: float) -> tuple[str | None, bool]:
         """(the reason to refuse, or None; whether it is a session seen before), lock held."""
         recent = self._recent[client]

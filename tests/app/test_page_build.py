@@ -138,10 +138,10 @@ def test_a_served_page_is_built_off_the_event_loop_which_keeps_running(monkeypat
     builds, held = [], []
     real = page.build_page
 
-    def recording(doc, attach=True):
+    def recording(doc):
         held.append(KERNELS.builds)  # the server's warm-up waits while it is 1
         t0, c0 = time.monotonic(), time.thread_time()
-        real(doc, attach=attach)
+        real(doc)
         builds.append((threading.get_ident(), time.thread_time() - c0, t0, time.monotonic()))
 
     monkeypatch.setattr(page, "build_page", recording)
