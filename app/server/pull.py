@@ -2,7 +2,7 @@
 
 Bokeh answers a browser's PULL-DOC-REQ (a page's first message) by serialising the whole
 document on the event loop while it holds the session's document lock: for a page of about
-700 models that was the longest stall left in a scripted session (RESULTS.md, section 11).
+700 models that was the longest stall left in a scripted session (RESULTS.md, section 10).
 Here the lock is held just the same, so nothing changes the document meanwhile (a served
 document is changed under that lock: Bokeh's callbacks, the browser's events, Panel's updates
 from other threads, which it schedules as callbacks); only the serialising runs on

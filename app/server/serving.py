@@ -162,40 +162,34 @@ class SessionGate:
         client = address or "?"
         with self._lock:
             self._live[session_id] += 1
-            reason, again = self._decide(session_id, client, now)
-            if reason is None:
-                if not again:
-                    self._recent[client].append((now, session_id))
-                    log.info("page %s admitted for %s (%d open)", session_id, address,
-                             len(self._open) + 1)
+            recent = self._recent[client]
+            while recent and now - recent[0][0] > 60.0:
+                recent.popleft()
+            if any(seen == session_id for _t, seen in recent):
+                # Bokeh re-creates a session discarded before its websocket connected (same id)
                 self._open.add(session_id)
                 self._client[session_id] = client
-            return reason
-
-    def _decide(self, session_id: str, client: str, now: float) -> tuple[str | None, bool]:
-        """(the reason to refuse, or None; whether it is a session seen before), lock held."""
-        recent = self._recent[client]
-        while recent and now - recent[0][0] > 60.0:
-            recent.popleft()
-        if any(seen == session_id for _t, seen in recent):
-            # Bokeh re-creates a session discarded before its websocket connected (same id)
-            return None, True
-        if len(recent) >= self.per_minute:
-            wait = max(1, int(60.0 - (now - recent[0][0])) + 1)
-            return (f"Too many pages opened from your address in the last minute (limit "
-                    f"{self.per_minute}). Reload in {wait} s."), False
-        mine = sum(1 for c in self._client.values() if c == client)
-        if mine >= self.per_client:
-            return (f"Your address already has {mine} pages of this server open, the "
-                    f"limit per client ({self.per_client}), so that every student gets "
-                    f"a place. Close one of them and reload this page about "
-                    f"{FREED_WITHIN_SECONDS} s later."), False
-        if len(self._open) >= self.max_sessions:
-            return (f"The server already serves its limit of {self.max_sessions} open "
-                    f"pages. Try again in a few minutes: a closed page frees its place "
-                    f"within {FREED_WITHIN_SECONDS} s, and a page left idle for "
-                    f"{LIMITS.idle_minutes:g} minutes is closed."), False
-        return None, False
+                return None
+            if len(recent) >= self.per_minute:
+                wait = max(1, int(60.0 - (now - recent[0][0])) + 1)
+                return (f"Too many pages opened from your address in the last minute (limit "
+                        f"{self.per_minute}). Reload in {wait} s.")
+            mine = sum(1 for c in self._client.values() if c == client)
+            if mine >= self.per_client:
+                return (f"Your address already has {mine} pages of this server open, the "
+                        f"limit per client ({self.per_client}), so that every student gets "
+                        f"a place. Close one of them and reload this page about "
+                        f"{FREED_WITHIN_SECONDS} s later.")
+            if len(self._open) >= self.max_sessions:
+                return (f"The server already serves its limit of {self.max_sessions} open "
+                        f"pages. Try again in a few minutes: a closed page frees its place "
+                        f"within {FREED_WITHIN_SECONDS} s, and a page left idle for "
+                        f"{LIMITS.idle_minutes:g} minutes is closed.")
+            recent.append((now, session_id))
+            self._open.add(session_id)
+            self._client[session_id] = client
+            log.info("page %s admitted for %s (%d open)", session_id, address, len(self._open))
+            return None
 
     def release(self, session_id: str) -> None:
         """Bokeh's ``on_session_destroyed`` hook: one creation of ``session_id`` has ended."""

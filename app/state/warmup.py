@@ -16,7 +16,7 @@ log = logging.getLogger(__name__)
 __all__ = ["COMPILING", "KERNELS", "KernelWarmup"]
 
 #: The warm-up and a page build, run together, both hold the GIL and each took several times
-#: as long as alone (RESULTS.md, section 11): the warm-up waits while a page is built, for
+#: as long as alone (RESULTS.md, section 10): the warm-up waits while a page is built, for
 #: this many seconds in all (a burst of pages must not keep the kernels, and so every page's
 #: run, waiting for long) ...
 WARMUP_YIELD_S = 5.0

@@ -1,5 +1,5 @@
 """The server's kernel warm-up gives way to page builds (``app/state/warmup.py``): run
-together, both hold the GIL and each took several times as long (RESULTS.md, section 11)."""
+together, both hold the GIL and each took several times as long (RESULTS.md, section 10)."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ def _counting_warm(starts: list, n: int = 4):
 
 
 def test_the_warm_up_waits_while_a_page_is_built(monkeypatch):
-    # together they share the GIL and both took longer (RESULTS.md, section 11)
+    # together they share the GIL and both took longer (RESULTS.md, section 10)
     starts: list[float] = []
     monkeypatch.setattr(warmup_module.engine, "warm", _counting_warm(starts))
     monkeypatch.setattr(warmup_module.gc, "freeze", lambda: None)  # not this test process's objects
