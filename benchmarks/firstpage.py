@@ -150,6 +150,16 @@ def _first_result(page, url: str, timeout: float = TIMEOUT_S,
     return None
 
 
+def _visit(browser, url: str, res: dict[str, Any], key: str, mark, what: str):
+    """A new page opened at ``url``: its first result in ``res[key + "_s"]``, where the time
+    went in ``res[key + "_parts"]``; returns the page."""
+    page = browser.new_page(viewport={"width": 1400, "height": 900})
+    mark(what)
+    res[f"{key}_parts"] = parts = {}
+    res[f"{key}_s"] = _first_result(page, url, parts=parts)
+    return page
+
+
 def _settled(page, before: str, timeout: float) -> tuple[float | None, str]:
     """Seconds until the status line shows a final state other than ``before`` (a finished or
     stopped run, or a refusal; "Not run yet" is the moment between a load and its run)."""
@@ -287,20 +297,14 @@ def _session(clone: Path, label: str, scripted: bool, log, out_dir: Path) -> dic
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path="/usr/bin/chromium",
                                         args=["--headless", "--no-sandbox", "--disable-gpu"])
-            page = browser.new_page(viewport={"width": 1400, "height": 900})
-            mark("first page")
-            res["first_result_parts"] = parts = {}
-            res["first_result_s"] = _first_result(page, url, parts=parts)
+            page = _visit(browser, url, res, "first_result", mark, "first page")
             log(f"  {label}: HTTP 200 {res['http_200_s']:.1f} s, first result "
                 f"{res['first_result_s']} s")
             if not scripted:
                 # a visitor who comes a while later (a student after the lecturer, a user who
                 # read the URL first): the server is warm and idle
                 page.wait_for_timeout(LATER_VISIT_S * 1000)
-                later = browser.new_page(viewport={"width": 1400, "height": 900})
-                mark("later visit")
-                res["later_visit_parts"] = later_parts = {}
-                res["later_visit_s"] = _first_result(later, url, parts=later_parts)
+                _visit(browser, url, res, "later_visit", mark, "later visit")
                 log(f"  {label}: a visit {LATER_VISIT_S:g} s later, first result "
                     f"{res['later_visit_s']} s")
             if scripted:
