@@ -103,7 +103,6 @@ class Dashboard:
     def __init__(self, scenario: engine.Scenario | None = None, *, positions=None,
                  compare_gammas: str | None = None, schedule="auto", served: bool | None = None):
         doc = pn.state.curdoc
-        self._session_id: str | None = None
         self.served = (doc is not None and doc.session_context is not None) if served is None \
             else served
         notice = ""
@@ -152,7 +151,7 @@ class Dashboard:
         if self.served:
             pn.state.on_session_destroyed(self._on_destroyed)
             pn.state.onload(self.share.on_load)
-            self.attach(doc)
+            self._watch_connection(doc)
 
     def _story_from_link(self, args) -> None:
         """``?story=<preset key>`` opens the page at that story's first step (a lecturer's
@@ -250,10 +249,10 @@ class Dashboard:
         return self.share.view_token()
 
     # ------------------------------------------------------------------ session lifecycle
-    def attach(self, doc) -> None:
-        """The page's session is ``doc``'s: stop the runs as soon as its websocket closes
-        (Bokeh destroys the session 15-32 s later), and close a page whose browser has sent
-        nothing for ``CONSENSUS_IDLE_MINUTES`` (its place goes to another student)."""
+    def _watch_connection(self, doc) -> None:
+        """Stop the runs as soon as the page's websocket closes (Bokeh destroys the session
+        15-32 s later), and close a page whose browser has sent nothing for
+        ``CONSENSUS_IDLE_MINUTES`` (its place goes to another student)."""
         self._session_id = doc.session_context.id
         gate.on_disconnect(self._session_id, self.cancel_runs)
         limit = LIMITS.idle_minutes * 60.0
@@ -289,12 +288,7 @@ class Dashboard:
         doc.add_next_tick_callback(tell)
 
     def _on_destroyed(self, session_context) -> None:
-        self.close()
-
-    def close(self) -> None:
-        """The page is gone: its runs stopped, its results and sweep released."""
-        if self._session_id is not None:
-            gate.off_disconnect(self._session_id, self.cancel_runs)
+        gate.off_disconnect(self._session_id, self.cancel_runs)
         if self._sweep is not None:
             self._sweep.close()
         self.state.close()

@@ -34,14 +34,12 @@ from app.state.warmup import KERNELS
 
 log = logging.getLogger(__name__)
 
-__all__ = ["BUILDS", "PrebuildHandler", "build_page", "dashboard_of", "install", "is_built",
-           "use_local_panel_dist"]
+__all__ = ["BUILDS", "PrebuildHandler", "build_page", "install", "is_built", "use_local_panel_dist"]
 
 #: Builds one page at a time: two builds at once would only share the GIL, and Panel's
 #: per-server registries are then touched by one thread besides the loop's.
 BUILDS = ThreadPoolExecutor(max_workers=1, thread_name_prefix="page-build")
 _BUILT = "_consensus_page_built"
-_DASHBOARD = "_consensus_dashboard"
 _CSS = "_consensus_css_dist_url"
 _PATCH_MODEL_CSS = panel_server.patch_model_css
 
@@ -78,19 +76,12 @@ def build_page(doc) -> None:
     # The template adds its parts as ~26 document roots; Bokeh recomputes the document's
     # model graph after each one unless the model set is frozen (RESULTS.md, section 3).
     with doc.models.freeze():
-        template = create_app()
-        template.servable(title="Adaptive consensus explorer")
-    setattr(doc, _DASHBOARD, template.dashboard)
+        create_app().servable(title="Adaptive consensus explorer")
 
 
 def is_built(doc) -> bool:
     """Whether :class:`PrebuildHandler` already built ``doc``'s page."""
     return bool(getattr(doc, _BUILT, False))
-
-
-def dashboard_of(doc):
-    """The ``Dashboard`` built into ``doc`` (None for a refusal, or before the build)."""
-    return getattr(doc, _DASHBOARD, None)
 
 
 def _build_off_loop(application, doc) -> None:

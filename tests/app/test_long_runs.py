@@ -121,4 +121,3 @@ def test_the_ticker_names_what_the_run_does(monkeypatch, compiling):
         assert got[0].text.startswith(jobs.COMPILING) and got[0].fraction is None
     else:
         assert got[0].text.startswith("Running 7 paths…") and got[0].fraction == 0.0
-

@@ -11,7 +11,7 @@ import time
 import weakref
 
 import pytest
-from _served import Request
+from _served import Request, record_dashboards
 from bokeh.document import Document
 from bokeh.protocol import Protocol
 from bokeh.server.contexts import BokehSessionContext
@@ -36,7 +36,8 @@ class _Connection:
 
 
 @pytest.fixture
-def built_doc():
+def built_doc(monkeypatch):
+    built = record_dashboards(monkeypatch)
     doc = Document()
     context = BokehSessionContext("pull-test", None, doc)
     context._request = Request()
@@ -44,7 +45,8 @@ def built_doc():
     gate.session_created("pull-test", "10.77.0.2")
     page._build_off_loop(None, doc)
     yield doc
-    page.dashboard_of(doc).close()
+    for dashboard in built:
+        dashboard.state.close()
     gate.release("pull-test")
 
 
