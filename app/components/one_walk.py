@@ -21,6 +21,12 @@ properties with each new text, ``stylesheets`` too, computed there from the defa
 rather than the page's design: each pane's first new text replaced its style sheets (a walk,
 and the browser restyling the pane). :func:`install` also keeps a text pane's style sheets
 when only its text changes, so that a new text changes no model-valued property.
+
+The walk itself reads each model's stored values (:func:`references`): Bokeh's reads every
+property that may hold models through its descriptor, which recomputes the default of each
+unset one (a theme lookup and a copy) at every walk, and that was most of a walk's time. A
+default Bokeh does not store is immutable and holds no model (``has_unstable_default``; the
+test suite checks every model class for it), so the stored values reach the same models.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ import functools
 import threading
 from contextlib import contextmanager
 
-__all__ = ["install", "installed", "one_walk"]
+__all__ = ["install", "installed", "one_walk", "references"]
 
 _LOCK = threading.Lock()
 _PATCHED = "_consensus_one_walk"
@@ -115,20 +121,63 @@ def _walked_once(method):
     return wrapper
 
 
+def references(model) -> set:
+    """Every model reachable from ``model``, itself included: Bokeh's
+    ``Model.references()``, read from the values each model stores (an explicit value, a
+    theme's, or the mutable default Bokeh built with the model), not through its descriptors."""
+    from bokeh.model.util import visit_value_and_its_immediate_references
+
+    found: dict = {}
+    queued = [model]
+
+    def queue(child) -> None:
+        if child.id not in found:
+            queued.append(child)
+
+    while queued:
+        obj = queued.pop()
+        if obj.id in found:
+            continue
+        found[obj.id] = obj
+        values, defaults = obj._property_values, obj._unstable_default_values
+        themed = obj.themed_values()
+        for attr in type(obj).properties_with_refs():
+            if attr in values:
+                child = values[attr]
+            elif themed is not None and attr in themed:
+                child = getattr(obj, attr)  # a theme's value: Bokeh stores it on first read
+            elif attr in defaults:
+                child = defaults[attr]
+            else:
+                continue  # a default Bokeh did not store: immutable, no model in it
+            visit_value_and_its_immediate_references(child, queue)
+    return set(found.values())
+
+
+def _references(self) -> set:
+    return references(self)
+
+
 def installed() -> bool:
+    from bokeh.model import Model
     from panel.reactive import Syncable
 
-    return all(getattr(getattr(Syncable, name), _PATCHED, False)
-               for name in ("_change_event", "_process_bokeh_event"))
+    return getattr(Model.references, _PATCHED, False) and all(
+        getattr(getattr(Syncable, name), _PATCHED, False)
+        for name in ("_change_event", "_process_bokeh_event"))
 
 
 def install() -> None:
-    """Run Panel's handlers of the browser's changes and events in :func:`one_walk`, and keep a
-    text pane's equal style sheets (once)."""
+    """Run Panel's handlers of the browser's changes and events in :func:`one_walk`, keep a
+    text pane's equal style sheets, and walk a model graph by :func:`references` (once)."""
+    from bokeh.model import Model
     from panel.pane.markup import HTMLBasePane
     from panel.reactive import Syncable
 
     with _LOCK:
+        if not getattr(Model.references, _PATCHED, False):
+            setattr(_references, _PATCHED, True)
+            Model.references = _references
         for name in ("_change_event", "_process_bokeh_event"):
             method = getattr(Syncable, name)
             if not getattr(method, _PATCHED, False):

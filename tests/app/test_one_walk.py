@@ -194,3 +194,71 @@ def test_the_first_result_of_the_pages_scenario_adds_no_model(page, monkeypatch)
     assert walks == []
     doc.models.recompute()
     assert {m.id for m in doc.models} == before
+
+
+def _bokehs_walk(doc) -> set:
+    """The models Bokeh's own walk reaches from the document's roots (``collect_models``, which
+    reads every property through its descriptor; :func:`one_walk.references` replaces
+    ``Model.references`` only)."""
+    from bokeh.model.util import collect_models
+
+    return {m for root in doc.roots for m in collect_models(root)}
+
+
+def test_the_walk_reaches_the_models_that_bokehs_walk_reaches(page, monkeypatch):
+    """Through a page's life (built, its first result, a preset's click, the sweep's card
+    opened, a story's step), the walk from the stored values reaches every model Bokeh's own
+    walk reaches and no other, and the document holds exactly those."""
+    dash, doc = page
+    assert one_walk.installed()
+    monkeypatch.setitem(state._connected, doc, True)
+    monkeypatch.setitem(state._thread_id_, doc, threading.get_ident())
+
+    def check(moment: str) -> int:
+        ours = {m for root in doc.roots for m in root.references()}
+        theirs = _bokehs_walk(doc)
+        assert {m.id for m in ours} == {m.id for m in theirs}, moment
+        doc.models.recompute()
+        assert {m.id for m in doc.models} == {m.id for m in theirs}, moment
+        return len(theirs)
+
+    built = check("built")
+    with set_curdoc(doc), one_walk.one_walk(doc):
+        dash.state.result = engine.simulate(dash.state.scenario.replace(n_paths=4))
+    check("its first result")
+    button = next(b for b in dash.controls.preset_buttons
+                  if "preset-paper_directed" in b.css_classes)
+    _click(button, doc)
+    assert dash.state.preset_key == "paper_directed"
+    check("a preset's click")
+    with set_curdoc(doc):
+        dash._sweep_card.collapsed = False
+    assert check("the sweep's card opened") > built + 50  # the sweep's widgets and heat map
+    with set_curdoc(doc):
+        dash.story.start(next(iter(dash.story.stories)))
+    check("a story's first step")
+
+
+def test_no_default_that_bokeh_does_not_store_holds_a_model():
+    """The walk's premise: for every model class of Bokeh and Panel, a property that may hold
+    models either has a default that Bokeh builds and stores with each model (a callable or
+    mutable one) or a default without any model in it."""
+    import bokeh.models  # noqa: F401  (the catalogue of Bokeh's model classes)
+    import panel.models  # noqa: F401
+    from bokeh.core.has_props import HasProps
+    from bokeh.model import Model
+    from bokeh.model.util import visit_value_and_its_immediate_references
+
+    checked = 0
+    for cls in list(Model.model_class_reverse_map.values()):
+        for attr, prop in cls.properties_with_refs().items():
+            desc = cls.lookup(attr)
+            overridden = cls.__overridden_defaults__.get(attr)
+            if prop._may_have_unstable_default() or desc.is_unstable(overridden):
+                continue  # built with each model, and stored
+            default = overridden if attr in cls.__overridden_defaults__ else prop._default
+            held = []
+            visit_value_and_its_immediate_references(default, held.append)
+            assert not held and not isinstance(default, HasProps), (cls.__name__, attr, default)
+            checked += 1
+    assert checked > 100  # the catalogue was read
