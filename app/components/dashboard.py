@@ -79,6 +79,10 @@ def _session_schedule():
     return schedule
 
 
+def _now(fn) -> None:
+    fn()
+
+
 def _initial_view():
     """(scenario, positions, γ list, message) from the ``?s=`` query of the request."""
     args = pn.state.session_args or {}
@@ -198,9 +202,19 @@ class Dashboard:
 
     @callback
     def _on_sweep_card(self, event) -> None:
-        """The sweep's card opened for the first time: its content replaces the placeholder
-        (also when something built the tab before the card opened)."""
-        if not event.new and self.sweep not in self._sweep_card.objects:
+        """The sweep's card opened for the first time: the tab is built now and its content
+        replaces the placeholder on the next tick (also when something built the tab before
+        the card opened): two of the loop's callbacks rather than one twice as long."""
+        if not event.new and not self._sweep_shown():
+            (self._schedule or _now)(self._show_sweep)
+
+    def _sweep_shown(self) -> bool:
+        layout = self.sweep.__panel__()  # what the card holds of it
+        return any(obj is layout for obj in self._sweep_card.objects)
+
+    @callback
+    def _show_sweep(self) -> None:
+        if not self._sweep_shown():
             self._sweep_card.objects = [self.sweep]
 
     def _on_preset_for_story(self, event) -> None:

@@ -231,8 +231,12 @@ def test_the_walk_reaches_the_models_that_bokehs_walk_reaches(page, monkeypatch)
     _click(button, doc)
     assert dash.state.preset_key == "paper_directed"
     check("a preset's click")
+    ticks = []
+    monkeypatch.setattr(doc, "add_next_tick_callback", ticks.append)
     with set_curdoc(doc):
         dash._sweep_card.collapsed = False
+    for tick in ticks:
+        tick()
     assert check("the sweep's card opened") > built + 50  # the sweep's widgets and heat map
     with set_curdoc(doc):
         dash.story.start(next(iter(dash.story.stories)))
@@ -262,3 +266,32 @@ def test_no_default_that_bokeh_does_not_store_holds_a_model():
             assert not held and not isinstance(default, HasProps), (cls.__name__, attr, default)
             checked += 1
     assert checked > 100  # the catalogue was read
+
+
+def test_the_sweeps_card_is_filled_a_tick_after_its_tab_is_built(page, monkeypatch):
+    """A served page's first open of the sweep's card is two of the loop's callbacks: the
+    browser's event builds the tab (Python objects and the heat map's figure), and the next
+    tick puts it in the card (its Bokeh models, one walk, the patch): not one callback as
+    long as both."""
+    dash, doc = page
+    monkeypatch.setitem(state._connected, doc, True)
+    monkeypatch.setitem(state._thread_id_, doc, threading.get_ident())
+    ticks = []
+    monkeypatch.setattr(doc, "add_next_tick_callback", ticks.append)
+    card = dash._sweep_card
+    before = {m.id for m in doc.models}
+    with set_curdoc(doc):
+        card.collapsed = False
+    assert dash._sweep is not None  # built in the event's callback
+    assert not dash._sweep_shown() and len(ticks) == 1
+    assert {m.id for m in doc.models} == before  # nothing of it in the document yet
+    walks = _count_walks(doc, monkeypatch)
+    ticks[0]()
+    assert dash._sweep_shown() and len(card.objects) == 1
+    assert any(m is dash.sweep.figure for m in doc.models)
+    assert len(walks) == 1  # the tick's one walk
+    with set_curdoc(doc):
+        card.collapsed = True
+        card.collapsed = False
+    assert len(ticks) == 1 and len(walks) == 1  # opened again: nothing built, nothing walked
+    dash.sweep.close()
