@@ -51,6 +51,20 @@ JS_COLUMN = """([name, col]) => {
   const v = d instanceof Map ? d.get(col) : d[col];
   return v == null ? null : v.length;
 }"""
+#: Arms a flag that the next change of a data source (by name) sets: a new result was drawn,
+#: even when its status line reads as the one before ("Done: 100 paths in 0.08 s" twice).
+JS_ARM = """(name) => {
+  window.__benchDrawn = false;
+  const doc = Bokeh.documents[0];
+  const m = doc && doc.get_model_by_name(name);
+  if (!m) { return false; }
+  if (!m.__benchArmed) {
+    m.__benchArmed = true;
+    m.change.connect(() => { window.__benchDrawn = true; });
+  }
+  return true;
+}"""
+JS_DRAWN = "() => window.__benchDrawn === true"
 #: A Panel pane's visible text, less its shadow root's stylesheets (tests/browser/_support.py).
 JS_PANE_TEXT = """(e) => {
   const root = e.shadowRoot;
@@ -160,9 +174,19 @@ def _visit(browser, url: str, res: dict[str, Any], key: str, mark, what: str):
     return page
 
 
+def _arm(page) -> bool:
+    """Watch the gains' source: :func:`_settled` then also sees a new result whose status
+    text is the one before."""
+    try:
+        return bool(page.evaluate(JS_ARM, "gain_mean"))
+    except Exception:
+        return False
+
+
 def _settled(page, before: str, timeout: float) -> tuple[float | None, str]:
     """Seconds until the status line shows a final state other than ``before`` (a finished or
-    stopped run, or a refusal; "Not run yet" is the moment between a load and its run)."""
+    stopped run, or a refusal; "Not run yet" is the moment between a load and its run), or a
+    final state after a new result was drawn (:func:`_arm`, called before the click)."""
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < timeout:
         kind, text = _status(page)
@@ -172,10 +196,17 @@ def _settled(page, before: str, timeout: float) -> tuple[float | None, str]:
                  ("status-stopped" in kind and text.startswith(("Stopped", "Preview"))) or
                  (("status-failed" in kind or "status-invalid" in kind)
                   and not text.startswith(UNSETTLED)))
-        if final and text and text != before:
+        if final and text and (text != before or _drawn(page)):
             return time.perf_counter() - t0, text
         page.wait_for_timeout(50)
     return None, _status(page)[1]
+
+
+def _drawn(page) -> bool:
+    try:
+        return bool(page.evaluate(JS_DRAWN))
+    except Exception:
+        return False
 
 
 def _presets(page, keys: list[str], log, mark) -> list[dict[str, Any]]:
@@ -183,6 +214,7 @@ def _presets(page, keys: list[str], log, mark) -> list[dict[str, Any]]:
     for key in keys:
         mark(f"preset {key}")
         before = _status(page)[1]
+        _arm(page)
         t0 = time.perf_counter()
         try:
             page.locator(f".preset-{key} button").click(timeout=20000)
@@ -207,12 +239,14 @@ def _story(browser, base: str, log, mark) -> dict[str, Any]:
             act = page.locator(".story-act button")
             if act.count() and act.first.is_visible() and act.first.is_enabled():
                 before = _status(page)[1]
+                _arm(page)
                 act.first.click(timeout=10000)
                 seconds.append(_settled(page, before, STEP_WAIT_S)[0])
             nxt = page.locator(".story-next button")
             if nxt.count() == 0 or not nxt.first.is_enabled():
                 break
             before = _status(page)[1]
+            _arm(page)
             nxt.first.click(timeout=10000)
             seconds.append(_settled(page, before, STEP_WAIT_S)[0])
             steps += 1
