@@ -150,6 +150,10 @@ class Dashboard:
         self.results.relative_column.param.watch(self._on_relative_figures, "objects")
         self._story_from_link(args)
         self.state.param.watch(self._on_preset_for_story, ["preset_key"])
+        self._reveal_pending = False  # a preset picked in presenter mode, its run not settled
+        self.state.param.watch(self._on_preset_for_presenter, ["preset_key"])
+        self.state.param.watch(self._on_run_for_presenter,
+                               ["running", "run_error", "errors", "result"])
         self.state.start()  # the views are listening: run
         self.template = self._template()
         if self.served:
@@ -221,6 +225,23 @@ class Dashboard:
         """Another preset (or a link, an upload, a sweep cell) ends the story in progress."""
         if self.story.active and event.new != self.story.story_key:
             self.story.leave()
+
+    def _on_preset_for_presenter(self, event) -> None:
+        self._reveal_pending = self.presenter.on
+
+    @callback
+    def _on_run_for_presenter(self, *events) -> None:
+        """The run of a preset picked in presenter mode settled: its large plot, or the
+        refusal of its inputs, scrolled into sight (a story's step has its own focus)."""
+        if self.story.active:
+            self._reveal_pending = False
+        if not self._reveal_pending:
+            return
+        kind, _text = self.state.status()
+        refused = kind == "invalid" or (kind == "failed" and bool(self.state.run_error))
+        if refused or kind == "done":
+            self._reveal_pending = False
+            self.presenter.reveal(refused=refused)
 
     @property
     def editor(self):

@@ -236,6 +236,9 @@ class PresenterBridge(JSComponent):
     css = param.String(default="")
     applied = param.String(default="", doc="browser → server: the body's presenter classes")
     window_height = param.Integer(default=0, doc="browser → server: the window's inner height")
+    reveal = param.String(default="", doc="server → browser: a figure's name or a CSS selector "
+                                          "to scroll whole into sight at each pulse")
+    pulse = param.Integer(default=0, doc="server → browser: scroll ``reveal`` into sight now")
 
     _esm = read_js("presenter_bridge.js")
 
@@ -292,6 +295,17 @@ class PresenterToggle(pn.viewable.Viewer):
             presenter_styles(self.figs, self.on, self.extra_figures)
             if self.on:
                 fit_height(self.figs, self.plot, self.bridge.window_height, self.extra_figures)
+
+    def reveal(self, refused: bool = False) -> None:
+        """In presenter mode, scroll the large plot whole into sight, or the run's status when
+        its inputs were ``refused`` (at 150 % zoom the window is 480 px high, and the page
+        kept the scroll of the view shown before)."""
+        if not self.on:
+            return
+        figures = [] if refused or self.figs is None else large_figures(self.figs, self.plot)
+        what = (".status-panel" if refused else
+                figures[0].name if figures and figures[0].name else ".theorem-card")
+        self.bridge.param.update(reveal=what, pulse=self.bridge.pulse + 1)
 
     def follow(self, story) -> None:
         """Show large the plot a story's step points at (a step on the graph or the theorems

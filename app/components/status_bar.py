@@ -89,7 +89,7 @@ class StatusBar(pn.viewable.Viewer):
                      stylesheets=[WRAP_NARROW])
         return pn.Column(self.hint, row, self.summary, self.check_alert, self.notice_alert,
                          self.run_error_alert, self.ui_error_alert, self.divergence_alert,
-                         sizing_mode="stretch_width")
+                         sizing_mode="stretch_width", css_classes=["status-stack"])
 
     # ---------------------------------------------------------------- buttons
     @callback

@@ -424,3 +424,27 @@ def test_an_emptied_number_box_is_refused_and_stops_the_run(dash):
     dash.controls.inputs["T"].value = 1.0
     assert s.errors == {} and s.scenario.T == 1.0
     assert s.wait_idle(60) and s.result.scenario == s.scenario
+
+
+def test_a_preset_picked_in_presenter_mode_is_revealed_once_its_run_settles(dash):
+    """Presenter mode: a preset's large plot (or the refusal of its inputs) is scrolled into
+    sight once its run has settled, once per pick; not with presenter mode off, and not
+    during a story (its step has its own focus)."""
+    bridge = dash.presenter.bridge
+    dash.controls._on_preset("paper_directed")
+    assert dash.state.wait_idle(60)
+    assert bridge.pulse == 0  # presenter mode off
+    dash.presenter.on = True
+    dash.controls._on_preset("network_matters")
+    assert dash.state.wait_idle(60)
+    assert dash.state.status()[0] == "done"
+    assert bridge.pulse == 1 and bridge.reveal == "errors_figure"
+    dash.state.set(gamma=0.25)  # a later run of the same preset: the user's scroll stays
+    assert dash.state.wait_idle(60)
+    assert bridge.pulse == 1
+    dash.controls._on_preset("noise_too_strong")
+    assert dash.state.wait_idle(60)
+    assert bridge.pulse == 2 and bridge.reveal == ".status-panel"
+    dash.story.start(next(iter(dash.story.stories)))
+    assert dash.state.wait_idle(60)
+    assert bridge.pulse == 2

@@ -307,3 +307,26 @@ def test_the_graph_drawing_fits_a_short_window_too(figs):
     toggle.bridge.window_height = 480
     toggle.on = False
     assert fig.height == own
+
+
+def test_reveal_names_the_large_plots_figure_or_the_refusal(figs):
+    """``reveal`` tells the page what to scroll whole into sight: the large plot's figure (by
+    its name, which the page finds), the theorems' card, or the status panel of refused
+    inputs; it pulses once per call, and not at all with presenter mode off."""
+    t = PresenterToggle(figs)
+    t.reveal()
+    assert t.bridge.pulse == 0  # off: the page's scroll is the user's
+    t.on = True
+    names = {fig.name for fig in presenter_figures(figs)}
+    for plot in PLOTS:
+        t.plot = plot
+        before = t.bridge.pulse
+        t.reveal()
+        assert t.bridge.pulse == before + 1
+        if plot == "theorem":
+            assert t.bridge.reveal == ".theorem-card"
+        else:
+            assert t.bridge.reveal in names
+            assert t.bridge.reveal == pm.large_figures(figs, plot)[0].name
+    t.reveal(refused=True)
+    assert t.bridge.reveal == ".status-panel"

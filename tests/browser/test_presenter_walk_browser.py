@@ -308,15 +308,12 @@ class Lecturer:
         self.check(self.dash.presenter.plot, where)
 
 
-#: The sizes the suite walks. At 150 % ("150pct") four moments still put the view outside the
-#: window (issue #20 stays open for it): a step's view is not scrolled up past the status
-#: panel's long message, so the theorems' card of "noise too strong" step 1 starts at y=417
-#: (under the SARE message), a relative-state figure of "time step too large" step 4 ends at
-#: 532 of 480 (under the divergence note), the "time step too large" preset's comparison ends
-#: at 553, and the "noise too strong" preset's refusal is scrolled above the window (y=-51).
-#: It is walked by hand with ``-k 150pct`` after adding it here; a test that may fail and pass
-#: alike (an xfail) would guard nothing.
-WALKED = ("1280x720",)
+#: The sizes the suite walks. At 150 % the last two moments that failed were presets picked
+#: after a story: the main area kept the story's scroll, so the refusal of "noise too strong"
+#: was above the window and the comparison of "time step too large" below it (the page now
+#: reveals a preset's large plot, or its refusal, once its run settles), and the status row
+#: ran past the window's right edge (Bokeh's least width for it, the sum of its buttons').
+WALKED = ("1280x720", "150pct")
 
 
 @pytest.mark.parametrize("size", WALKED)

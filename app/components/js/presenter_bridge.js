@@ -86,15 +86,54 @@ export function render({ model }) {
   };
   // only the main area scrolls (scrollIntoView also scrolled the window: the sidebar, with
   // the story's buttons, went up out of sight)
-  const scrollTo = (el) => {
+  const scroller = (el) => {
     for (let n = el.parentNode || el.host; n; n = n.parentNode || n.host) {
-      if (n === document.body || n === document.documentElement) { return; }
+      if (n === document.body || n === document.documentElement) { return null; }
       if (n instanceof Element && n.scrollHeight > n.clientHeight + 1
           && /(auto|scroll)/.test(getComputedStyle(n).overflowY)) {
-        n.scrollTop += el.getBoundingClientRect().top - n.getBoundingClientRect().top - 6;
-        return;
+        return n;
       }
     }
+    return null;
+  };
+  const scrollTo = (el) => {
+    const n = scroller(el);
+    if (n) { n.scrollTop += el.getBoundingClientRect().top - n.getBoundingClientRect().top - 6; }
+  };
+  // the least scroll that puts el whole in sight (its top first when it is taller)
+  const reveal = (el) => {
+    const n = scroller(el);
+    if (!n) { return; }
+    const box = el.getBoundingClientRect();
+    const view = n.getBoundingClientRect();
+    const bottom = Math.min(view.bottom, window.innerHeight);
+    let by = box.bottom > bottom ? box.bottom - bottom + 6 : 0;
+    if (box.top - by < view.top) { by = box.top - view.top - 6; }
+    n.scrollTop += by;
+  };
+  // model.reveal: a figure's name, or a CSS selector (starting with '.'), found through every
+  // shadow root
+  const target = () => {
+    const what = model.reveal;
+    if (!what) { return null; }
+    if (!what.startsWith('.')) {
+      const doc = window.Bokeh && Bokeh.documents[0];
+      const m = doc && doc.get_model_by_name(what);
+      const v = m && Bokeh.index.find_one(m);
+      return v ? v.el : null;
+    }
+    const queue = [document];
+    while (queue.length) {
+      const root = queue.shift();
+      const el = root.querySelector(what);
+      if (el) { return el; }
+      for (const e of root.querySelectorAll('*')) { if (e.shadowRoot) queue.push(e.shadowRoot); }
+    }
+    return null;
+  };
+  const revealTarget = () => {
+    const el = model.active && target();
+    if (el) { reveal(el); }
   };
   const refocus = () => {
     const queue = [document];
@@ -112,6 +151,8 @@ export function render({ model }) {
   model.on('active', apply);
   model.on('plot', apply);
   model.on('css', apply);
+  // again while the page lays out what the run brought (an alert, the figure's new height)
+  model.on('pulse', () => [0, 150, 500, 1200].forEach((ms) => setTimeout(revealTarget, ms)));
   model.on('remove', () => {
     bodyObserver.disconnect();
     window.removeEventListener('resize', onResize);
