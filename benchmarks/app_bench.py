@@ -73,7 +73,9 @@ def app_side_cost(agents=AGENTS) -> dict[str, Any]:
 def browser(quick: bool) -> dict[str, Any]:
     from . import app_latency as lat
 
-    sys.path.insert(0, str(REPO / "tests" / "browser"))
+    for sub in ("tests", "tests/browser"):  # tests/browser/_support imports tests/_servers
+        if str(REPO / sub) not in sys.path:
+            sys.path.insert(0, str(REPO / sub))
     from _support import free_port, start_server, stop_server, wait_for_port  # noqa: PLC0415
 
     port = free_port()
