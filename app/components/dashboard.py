@@ -150,8 +150,10 @@ class Dashboard:
         self.results.relative_column.param.watch(self._on_relative_figures, "objects")
         self._story_from_link(args)
         self.state.param.watch(self._on_preset_for_story, ["preset_key"])
-        self._reveal_pending = False  # a preset picked in presenter mode, its run not settled
+        # a preset picked or a story's step entered in presenter mode, its run not settled
+        self._reveal_pending = False
         self.state.param.watch(self._on_preset_for_presenter, ["preset_key"])
+        self.story.param.watch(self._on_preset_for_presenter, ["step_index"])
         self.state.param.watch(self._on_run_for_presenter,
                                ["running", "run_error", "errors", "result"])
         self.state.start()  # the views are listening: run
@@ -231,17 +233,16 @@ class Dashboard:
 
     @callback
     def _on_run_for_presenter(self, *events) -> None:
-        """The run of a preset picked in presenter mode settled: its large plot, or the
-        refusal of its inputs, scrolled into sight (a story's step has its own focus)."""
-        if self.story.active:
-            self._reveal_pending = False
+        """The run of a preset picked, or of a story's step entered, in presenter mode
+        settled: the step's view, else the large plot or the refusal of the inputs, scrolled
+        into sight (what the run brought, an alert or a note, moved it)."""
         if not self._reveal_pending:
             return
         kind, _text = self.state.status()
         refused = kind == "invalid" or (kind == "failed" and bool(self.state.run_error))
         if refused or kind == "done":
             self._reveal_pending = False
-            self.presenter.reveal(refused=refused)
+            self.presenter.reveal(refused=refused, story_step=self.story.active)
 
     @property
     def editor(self):

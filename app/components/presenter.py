@@ -296,14 +296,16 @@ class PresenterToggle(pn.viewable.Viewer):
             if self.on:
                 fit_height(self.figs, self.plot, self.bridge.window_height, self.extra_figures)
 
-    def reveal(self, refused: bool = False) -> None:
-        """In presenter mode, scroll the large plot whole into sight, or the run's status when
-        its inputs were ``refused`` (at 150 % zoom the window is 480 px high, and the page
-        kept the scroll of the view shown before)."""
+    def reveal(self, refused: bool = False, story_step: bool = False) -> None:
+        """In presenter mode, scroll into sight the view a ``story_step`` points at (the
+        page's ``.story-focus``), else the large plot whole, or the run's status when its
+        inputs were ``refused`` (at 150 % zoom the window is 480 px high, and the page kept
+        the scroll of the view shown before)."""
         if not self.on:
             return
-        figures = [] if refused or self.figs is None else large_figures(self.figs, self.plot)
-        what = (".status-panel" if refused else
+        figures = ([] if refused or story_step or self.figs is None
+                   else large_figures(self.figs, self.plot))
+        what = (".story-focus" if story_step else ".status-panel" if refused else
                 figures[0].name if figures and figures[0].name else ".theorem-card")
         self.bridge.param.update(reveal=what, pulse=self.bridge.pulse + 1)
 

@@ -428,8 +428,8 @@ def test_an_emptied_number_box_is_refused_and_stops_the_run(dash):
 
 def test_a_preset_picked_in_presenter_mode_is_revealed_once_its_run_settles(dash):
     """Presenter mode: a preset's large plot (or the refusal of its inputs) is scrolled into
-    sight once its run has settled, once per pick; not with presenter mode off, and not
-    during a story (its step has its own focus)."""
+    sight once its run has settled, once per pick, and a story step's view once its run has
+    settled; not with presenter mode off."""
     bridge = dash.presenter.bridge
     dash.controls._on_preset("paper_directed")
     assert dash.state.wait_idle(60)
@@ -445,6 +445,10 @@ def test_a_preset_picked_in_presenter_mode_is_revealed_once_its_run_settles(dash
     dash.controls._on_preset("noise_too_strong")
     assert dash.state.wait_idle(60)
     assert bridge.pulse == 2 and bridge.reveal == ".status-panel"
-    dash.story.start(next(iter(dash.story.stories)))
+    dash.story.start("step_too_large")  # its first step runs another scenario
     assert dash.state.wait_idle(60)
-    assert bridge.pulse == 2
+    assert bridge.pulse == 3 and bridge.reveal == ".story-focus"
+    dash.presenter.on = False
+    dash.story.next()
+    assert dash.state.wait_idle(60)
+    assert bridge.pulse == 3

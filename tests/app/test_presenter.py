@@ -330,3 +330,5 @@ def test_reveal_names_the_large_plots_figure_or_the_refusal(figs):
             assert t.bridge.reveal == pm.large_figures(figs, plot)[0].name
     t.reveal(refused=True)
     assert t.bridge.reveal == ".status-panel"
+    t.reveal(refused=True, story_step=True)  # a story's step: the view it points at
+    assert t.bridge.reveal == ".story-focus"

@@ -125,7 +125,9 @@ export function render({ model }) {
     const queue = [document];
     while (queue.length) {
       const root = queue.shift();
-      const el = root.querySelector(what);
+      // the first one laid out (StoryFocus's own zero-size element may carry .story-focus)
+      const el = Array.from(root.querySelectorAll(what))
+        .find((e) => e.getBoundingClientRect().height > 0);
       if (el) { return el; }
       for (const e of root.querySelectorAll('*')) { if (e.shadowRoot) queue.push(e.shadowRoot); }
     }
