@@ -83,6 +83,13 @@ def _now(fn) -> None:
     fn()
 
 
+def _built_for_its_websocket(doc) -> bool:
+    """Whether Bokeh built this page for its websocket: the session made for the page's
+    request expired before the websocket connected (a busy server)."""
+    request = doc.session_context.request
+    return str(getattr(request, "path", "") or "").endswith("/ws")
+
+
 def _initial_view():
     """(scenario, positions, γ list, message) from the ``?s=`` query of the request."""
     args = pn.state.session_args or {}
@@ -162,6 +169,8 @@ class Dashboard:
             pn.state.on_session_destroyed(self._on_destroyed)
             pn.state.onload(self.share.on_load)
             self._watch_connection(doc)
+            if _built_for_its_websocket(doc):
+                pn.state.onload(self._resend_sources)
 
     def _story_from_link(self, args) -> None:
         """``?story=<preset key>`` opens the page at that story's first step (a lecturer's
@@ -285,6 +294,16 @@ class Dashboard:
         return self.share.view_token()
 
     # ------------------------------------------------------------------ session lifecycle
+    def _resend_sources(self) -> None:
+        """Send every data source again once the browser has the page. On a page built for
+        its websocket the first result, drawn while the browser pulled the page, sometimes
+        never reached the plots (1 in 3 such pages here; tests/browser/test_first_page_hosts)."""
+        from bokeh.models import ColumnDataSource
+
+        for model in list(pn.state.curdoc.models):
+            if isinstance(model, ColumnDataSource):
+                model.trigger("data", model.data, model.data)
+
     def _watch_connection(self, doc) -> None:
         """Stop the runs as soon as the page's websocket closes (Bokeh destroys the session
         15-32 s later), and close a page whose browser has sent nothing for

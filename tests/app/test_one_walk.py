@@ -295,3 +295,26 @@ def test_the_sweeps_card_is_filled_a_tick_after_its_tab_is_built(page, monkeypat
         card.collapsed = False
     assert len(ticks) == 1 and len(walks) == 1  # opened again: nothing built, nothing walked
     dash.sweep.close()
+
+
+def test_a_page_built_for_its_websocket_sends_its_sources_again_once_loaded(page, monkeypatch):
+    """A page Bokeh built for its websocket (the request's session expired first) sends every
+    data source again once the browser has it: its first result, drawn while the browser
+    pulled the page, sometimes never reached the plots (tests/browser/test_first_page_hosts)."""
+    from bokeh.models import ColumnDataSource
+
+    from app.components import dashboard
+
+    dash, doc = page
+    assert not dashboard._built_for_its_websocket(doc)  # the page's own request: /app
+    monkeypatch.setattr(Request, "path", "/app/ws")
+    assert dashboard._built_for_its_websocket(doc)
+    monkeypatch.setitem(state._connected, doc, True)
+    monkeypatch.setitem(state._thread_id_, doc, threading.get_ident())
+    sent = []
+    doc.on_change(sent.append)
+    with set_curdoc(doc):
+        dash._resend_sources()
+    sources = {m.id for m in doc.models if isinstance(m, ColumnDataSource)}
+    assert len(sources) > 10
+    assert {e.model.id for e in sent if getattr(e, "attr", None) == "data"} == sources
