@@ -86,8 +86,7 @@ def _now(fn) -> None:
 def _built_for_its_websocket(doc) -> bool:
     """Whether Bokeh built this page for its websocket: the session made for the page's
     request expired before the websocket connected (a busy server)."""
-    request = doc.session_context.request
-    return str(getattr(request, "path", "") or "").endswith("/ws")
+    return doc.session_context.request.path.endswith("/ws")
 
 
 def _initial_view():
@@ -294,6 +293,7 @@ class Dashboard:
         return self.share.view_token()
 
     # ------------------------------------------------------------------ session lifecycle
+    @callback
     def _resend_sources(self) -> None:
         """Send every data source again once the browser has the page. On a page built for
         its websocket the first result, drawn while the browser pulled the page, sometimes
