@@ -158,8 +158,8 @@ class Dashboard:
         self.state.param.watch(self._on_preset_for_story, ["preset_key"])
         # a preset picked or a story's step entered in presenter mode, its run not settled
         self._reveal_pending = False
-        self.state.param.watch(self._on_preset_for_presenter, ["preset_key"])
-        self.story.param.watch(self._on_preset_for_presenter, ["step_index"])
+        self.state.param.watch(self._on_pick_for_presenter, ["preset_key"])
+        self.story.param.watch(self._on_pick_for_presenter, ["step_index"])
         self.state.param.watch(self._on_run_for_presenter,
                                ["running", "run_error", "errors", "result"])
         self.state.start()  # the views are listening: run
@@ -236,7 +236,7 @@ class Dashboard:
         if self.story.active and event.new != self.story.story_key:
             self.story.leave()
 
-    def _on_preset_for_presenter(self, event) -> None:
+    def _on_pick_for_presenter(self, event) -> None:
         self._reveal_pending = self.presenter.on
 
     @callback

@@ -111,6 +111,19 @@ export function render({ model }) {
     if (box.top - by < view.top) { by = box.top - view.top - 6; }
     n.scrollTop += by;
   };
+  // the first element matching selector that is laid out, through every shadow root
+  // (StoryFocus's own zero-size element may carry .story-focus too)
+  const laidOut = (selector) => {
+    const queue = [document];
+    while (queue.length) {
+      const root = queue.shift();
+      const el = Array.from(root.querySelectorAll(selector))
+        .find((e) => e.getBoundingClientRect().height > 0);
+      if (el) { return el; }
+      for (const e of root.querySelectorAll('*')) { if (e.shadowRoot) queue.push(e.shadowRoot); }
+    }
+    return null;
+  };
   // model.reveal: a figure's name, or a CSS selector (starting with '.'), found through every
   // shadow root
   const target = () => {
@@ -122,31 +135,15 @@ export function render({ model }) {
       const v = m && Bokeh.index.find_one(m);
       return v ? v.el : null;
     }
-    const queue = [document];
-    while (queue.length) {
-      const root = queue.shift();
-      // the first one laid out (StoryFocus's own zero-size element may carry .story-focus)
-      const el = Array.from(root.querySelectorAll(what))
-        .find((e) => e.getBoundingClientRect().height > 0);
-      if (el) { return el; }
-      for (const e of root.querySelectorAll('*')) { if (e.shadowRoot) queue.push(e.shadowRoot); }
-    }
-    return null;
+    return laidOut(what);
   };
   const revealTarget = () => {
     const el = model.active && target();
     if (el) { reveal(el); }
   };
   const refocus = () => {
-    const queue = [document];
-    while (queue.length) {
-      const root = queue.shift();
-      // the view (StoryFocus's own zero-size element may carry the class too)
-      const el = Array.from(root.querySelectorAll('.story-focus'))
-        .find((e) => e.getBoundingClientRect().height > 0);
-      if (el) { scrollTo(el); return; }
-      for (const e of root.querySelectorAll('*')) { if (e.shadowRoot) queue.push(e.shadowRoot); }
-    }
+    const el = laidOut('.story-focus');
+    if (el) { scrollTo(el); }
   };
   const bodyObserver = new MutationObserver(schedule);
   bodyObserver.observe(document.body, { childList: true, subtree: true });
